@@ -1,0 +1,5 @@
+// Umbrella header of the beaconloc C++ core.
+#pragma once
+#include "beaconloc/types.hpp"
+#include "beaconloc/odometry.hpp"
+#include "beaconloc/version.hpp"

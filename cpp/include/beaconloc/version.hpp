@@ -1,0 +1,5 @@
+#pragma once
+namespace beaconloc {
+/// Version string of the compiled core.
+const char* version();
+}  // namespace beaconloc
