@@ -87,6 +87,32 @@ struct Cov3 {
   double operator()(int r, int c) const { return m[3 * r + c]; }
 };
 
+/// One beacon observation in the laser frame: range r (m) from the laser origin to the beacon's
+/// centre and bearing phi (rad, counter-clockwise from the laser's +x), with their covariance
+/// [[var_range, cov_range_bearing], [cov_range_bearing, var_bearing]]. A NaN range means bearing
+/// only (infrared, camera); a NaN bearing means range only (UWB). time_offset (s) is the time of
+/// the observation after the scan stamp (for deskew and tracking).
+struct Observation {
+  double range = 0.0;
+  double bearing = 0.0;
+  double var_range = 1e-4;
+  double cov_range_bearing = 0.0;
+  double var_bearing = 1e-4;
+  double time_offset = 0.0;
+  bool has_range() const { return std::isfinite(range); }
+  bool has_bearing() const { return std::isfinite(bearing); }
+};
+
+/// A pose estimate T_map_base with its covariance and the solver's bookkeeping.
+struct PoseEstimate {
+  Pose2 pose{};
+  Cov3 cov{};
+  bool ok = false;        ///< false: the solver could not produce a pose (too few or degenerate observations)
+  int n_used = 0;         ///< observations that entered the solution
+  int iterations = 0;
+  double cost = 0.0;      ///< final sum of squared whitened residuals (chi-square with dof = m - 3)
+};
+
 enum class FixStatus : int { ok = 0, ambiguous = 1, no_fix = 2 };
 
 }  // namespace beaconloc
