@@ -222,7 +222,7 @@ def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
         raise ValueError("poses: status and stamp differ in length")
     bad = ~np.isin(status, STATUSES)
     if np.any(bad):
-        raise ValueError(f"poses: unknown status {status[bad][0]!r}")
+        raise ValueError(f"poses: unknown status {str(status[bad][0])!r}")
     est = np.column_stack([np.asarray(poses[c], dtype=np.float64).reshape(-1) for c in ("x", "y", "theta")])
     var = np.column_stack([np.asarray(poses.get(c, np.full(n, np.nan)), dtype=np.float64).reshape(-1)
                            for c in ("var_x", "var_y", "var_theta")])

@@ -390,13 +390,46 @@ class Recording:
         """The LaserScans of ``topic`` (auto-detected when the recording has exactly one LaserScan
         topic) as :class:`~beaconloc.scan.Scan` in log-time order. Ranges are as recorded (``+inf`` =
         no return); ``Scan.normalized_ranges()`` gives NaN for every no-return."""
-        topic = self._pick(topic, (LASER_SCAN,), "", option="scan topic")
+        topic = self._pick(topic, (LASER_SCAN,), "", option="scan topic")  # errors now, not at next()
+        return self._iter_scans(topic)
+
+    def _iter_scans(self, topic: str) -> Iterator[Scan]:
         for m in self._messages(topic):
             yield Scan(stamp=_stamp_of(m.header), ranges=m.ranges, angle_min=float(m.angle_min),
                        angle_increment=float(m.angle_increment), range_min=float(m.range_min),
                        range_max=float(m.range_max), time_increment=float(m.time_increment),
                        scan_time=float(m.scan_time), intensities=m.intensities,
                        frame_id=m.header.frame_id)
+
+    def scan_arrays(self, topic: Optional[str] = None) -> Dict[str, object]:
+        """Batch form of :meth:`scans` for recordings with a fixed scan geometry: ``stamp`` (M,),
+        ``ranges`` (M, R) float64 as recorded, ``intensities`` (M, R) or (M, 0), ``frame_id`` and the
+        geometry (``angle_min, angle_increment, range_min, range_max, time_increment, scan_time``) as
+        floats. Raises :class:`RecordingError` when ray count, geometry or intensities change."""
+        keys = ("angle_min", "angle_increment", "range_min", "range_max", "time_increment", "scan_time")
+        stamps, ranges, inten = [], [], []
+        first = None
+        for s in self.scans(topic):
+            geo = tuple(getattr(s, k) for k in keys) + (s.n_rays, s.intensities.size, s.frame_id)
+            if first is None:
+                first = geo
+            elif geo != first:
+                raise RecordingError(f"{self.path}: scan at {s.stamp:.9f} s changes the scan geometry "
+                                     f"({dict(zip(keys + ('n_rays', 'n_intensities', 'frame_id'), geo))}); "
+                                     "use scans() instead")
+            stamps.append(s.stamp)
+            ranges.append(s.ranges)
+            inten.append(s.intensities)
+        n_rays = first[len(keys)] if first else 0
+        out: Dict[str, object] = {
+            "stamp": np.array(stamps, dtype=np.float64),
+            "ranges": np.array(ranges, dtype=np.float64).reshape(len(stamps), n_rays),
+            "intensities": np.array(inten, dtype=np.float64).reshape(len(stamps), first[-2] if first else 0),
+            "frame_id": first[-1] if first else "",
+        }
+        for i, k in enumerate(keys):
+            out[k] = first[i] if first else math.nan
+        return out
 
     # -- odometry / ground truth -----------------------------------------------------------------
     def _odometry_topics(self) -> List[str]:
