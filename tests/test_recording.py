@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from beaconloc.recording import (LASER_SCAN, ODOMETRY, Recording, RecordingError, RecordingWriter,
+from beaconloc.recording import (LASER_SCAN, ODOMETRY, RecordingError, RecordingWriter,
                                  open_recording)
 from beaconloc.scan import Scan
 
@@ -244,7 +244,7 @@ def test_truncated_recording(tmp_path, bags, which):
             list(r.scans())
 
 
-def test_corrupt_message_bytes(tmp_path, bags):
+def test_corrupt_message_bytes(tmp_path):
     """A recording whose scan payloads are damaged: a clear error, never a crash or a garbage scan."""
     p = tmp_path / "b"
     with RecordingWriter(p) as w:
@@ -349,3 +349,29 @@ def test_arbitrary_ranges_round_trip(tmp_path_factory, ranges, stamp):
     assert np.all(np.isposinf(s.ranges[~ok]))
     assert abs(s.stamp - stamp) <= 1e-9 * max(1.0, stamp) + 1e-9
     shutil.rmtree(p.parent, ignore_errors=True)
+
+
+# -- real data: a Hokuyo recording of Eurobot beacons (read from the shared folder, never copied) -------
+SKOLTECH = __import__("pathlib").Path("/work/shared/data/skoltech-eurobot-2018/laser_scans1.npy")
+
+
+@pytest.mark.skipif(not SKOLTECH.is_file(), reason=f"real-data fixture {SKOLTECH} not present")
+@pytest.mark.parametrize("storage,name", [("mcap", "bag"), ("ros1", "scans.bag")])
+def test_real_hokuyo_scans_round_trip(tmp_path, storage, name):
+    raw = np.load(SKOLTECH)[:20]  # (scans, 1081 beams, [range mm, intensity])
+    n_beams = raw.shape[1]
+    with RecordingWriter(tmp_path / name, storage) as w:
+        for k in range(raw.shape[0]):
+            w.write_scan("/scan", Scan(stamp=100.0 + 0.05 * k, ranges=raw[k, :, 0] / 1000.0,
+                                       angle_min=math.radians(-135), angle_increment=math.radians(0.25),
+                                       range_min=0.02, range_max=30.0, time_increment=2.5e-2 / 1440,
+                                       scan_time=0.025, intensities=raw[k, :, 1], frame_id="laser"))
+    with open_recording(tmp_path / name) as r:
+        b = r.scan_arrays()
+    assert b["ranges"].shape == (20, n_beams)
+    no_return = raw[:20, :, 0] >= 65532.5  # Hokuyo error code 65533 mm (stored as 65532.997)
+    assert no_return.any() and (~no_return).any()
+    np.testing.assert_array_equal(np.isposinf(b["ranges"]), no_return)
+    np.testing.assert_allclose(b["ranges"][~no_return], raw[:20, :, 0][~no_return] / 1000.0, rtol=1e-7)
+    np.testing.assert_array_equal(b["intensities"], raw[:20, :, 1].astype(np.float32))
+    assert b["angle_min"] + b["angle_increment"] * 540 == pytest.approx(0.0, abs=1e-5)  # beam 540 along +x
