@@ -14,8 +14,9 @@ constexpr double kTwoPi = 2.0 * kPi;
 constexpr double kOnSegmentTol = 1e-10;
 /// Relative tolerance of the parallel test and of the end-point parameter of a segment hit.
 constexpr double kParamTol = 1e-12;
-/// Extra half-width (rad) of every object's sector in the fast path; the exact test decides.
-constexpr double kSectorMargin = 1e-7;
+/// Extra half-width (rad) of every object's sector in the fast path, above the error of
+/// detail::approx_atan2 (< 2e-5 rad); the exact per-ray test decides.
+constexpr double kSectorMargin = 1e-4;
 
 /// Ray from the origin of frame f (the circle centre c at f = o - c) along unit u: the circle formula.
 ///   |f + t u|^2 = r^2  ->  t^2 + 2 b t + cc = 0,  b = f.u,  cc = |f|^2 - r^2
@@ -146,8 +147,9 @@ void scan_with_table(const Scene& scene, const Pose2& T, const FanTable& tab, do
     }
     const double d = std::sqrt(d2);
     if (d - cir.r > range_max) continue;
-    const double beta = std::atan2(ly, lx);
-    const double alpha = std::asin(std::min(1.0, cir.r / d)) + kSectorMargin;
+    const double beta = detail::approx_atan2(ly, lx);
+    // Half-width asin(r / d) = atan2(r, sqrt(d^2 - r^2)), in [0, pi/2).
+    const double alpha = detail::approx_atan2(cir.r, std::sqrt(d2 - r2)) + kSectorMargin;
     tab.for_sector(beta - alpha, 2.0 * alpha, [&](int i) {
       const double t = circle_t(-lx, -ly, tab.c[i], tab.s[i], cir.r);
       if (t < ranges[i]) offer(i, t, cir.tag);
@@ -164,18 +166,36 @@ void scan_with_table(const Scene& scene, const Pose2& T, const FanTable& tab, do
       continue;
     }
     if (dist2 > range_max * range_max) continue;
-    const double a1 = std::atan2(lay, lax), a2 = std::atan2(lby, lbx);
-    const double delta = wrap_angle(a2 - a1);
+    const double a1 = detail::approx_atan2(lay, lax), a2 = detail::approx_atan2(lby, lbx);
+    double delta = a2 - a1;  // in (-2 pi, 2 pi): wrap to (-pi, pi]
+    if (delta > kPi) delta -= kTwoPi;
+    else if (delta <= -kPi) delta += kTwoPi;
     double lo, w;
-    if (std::fabs(delta) > kPi - 1e-6) {  // origin (nearly) on the segment: test every ray
+    if (std::fabs(delta) > kPi - 1e-3) {  // origin (nearly) on the segment: test every ray
       lo = 0.0;
       w = kTwoPi;
     } else {
       lo = (delta >= 0.0 ? a1 : a2) - kSectorMargin;
       w = std::fabs(delta) + 2.0 * kSectorMargin;
     }
+    // Per-segment constants of segment_t with the origin at the laser: w = a, t = (a x e) / (u x e).
+    const double num_t = lax * ey - lay * ex;
+    const double par_tol = kParamTol * std::sqrt(ex * ex + ey * ey);
     tab.for_sector(lo, w, [&](int i) {
-      const double t = segment_t(lax, lay, ex, ey, tab.c[i], tab.s[i]);
+      const double ux = tab.c[i], uy = tab.s[i];
+      const double denom = ux * ey - uy * ex;
+      double t;
+      if (std::fabs(denom) <= par_tol) {
+        t = segment_t(lax, lay, ex, ey, ux, uy);  // parallel or degenerate: the careful path
+      } else {
+        // t = num_t / denom and s = num_s / denom, tested without dividing: multiply through by |denom|.
+        const double sg = denom > 0.0 ? 1.0 : -1.0, dn = sg * denom;
+        const double nt = sg * num_t;
+        if (nt < 0.0 || !(nt < ranges[i] * dn)) return;
+        const double ns = sg * (lax * uy - lay * ux);
+        if (ns < -kParamTol * dn || ns > (1.0 + kParamTol) * dn) return;
+        t = nt / dn;
+      }
       if (t < ranges[i]) offer(i, t, seg.tag);
     });
   }

@@ -231,3 +231,18 @@ TEST(CastScans, BatchEqualsComposedSingleScans) {
     }
   }
 }
+
+TEST(ApproxAtan2, ErrorBound) {
+  double worst = 0.0;
+  for (int k = 0; k < 200000; ++k) {
+    const double a = -kPi + 2 * kPi * k / 200000.0;
+    for (double rad : {1e-3, 1.0, 1e3}) {
+      const double x = rad * std::cos(a), y = rad * std::sin(a);
+      double e = std::fabs(detail::approx_atan2(y, x) - std::atan2(y, x));
+      e = std::min(e, 2 * kPi - e);  // +-pi are the same direction
+      worst = std::max(worst, e);
+    }
+  }
+  EXPECT_LT(worst, 2e-5);
+  EXPECT_EQ(detail::approx_atan2(0.0, 0.0), 0.0);
+}

@@ -69,6 +69,22 @@ struct RayFan {
   double angle(int i) const { return angle_min + i * angle_increment; }
 };
 
+namespace detail {
+/// atan2(y, x) by a degree-9 odd polynomial on [0, 1] plus octant folding; |error| < 2e-5 rad
+/// (checked by the tests). The fast path only uses it to pick candidate rays (with a wider margin).
+inline double approx_atan2(double y, double x) {
+  const double ax = std::fabs(x), ay = std::fabs(y);
+  const double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+  if (mx == 0.0) return 0.0;
+  const double a = mn / mx, s = a * a;
+  // Abramowitz & Stegun 4.4.47: |error| <= 1e-5 on [0, 1].
+  double r = a * (0.9998660 + s * (-0.3302995 + s * (0.1801410 + s * (-0.0851330 + s * 0.0208351))));
+  if (ay > ax) r = 1.57079632679489661923 - r;
+  if (x < 0.0) r = kPi - r;
+  return y < 0.0 ? -r : r;
+}
+}  // namespace detail
+
 /// Smallest t >= 0 with |o + t u - c| = r; 0 when the origin is inside or on the circle; +inf on a miss.
 /// u must be a unit vector.
 double ray_circle(double ox, double oy, double ux, double uy, const Circle& c);
