@@ -85,11 +85,21 @@ void check_fan(const RayFan& fan) {
     throw std::invalid_argument("angle_increment must be finite and non-zero");
 }
 
+/// floor / ceil of a value known to lie well inside the int range (cheaper than libm without SSE4.1).
+inline int ifloor(double x) {
+  const int i = static_cast<int>(x);
+  return i - (x < i);
+}
+inline int iceil(double x) {
+  const int i = static_cast<int>(x);
+  return i + (x > i);
+}
+
 /// Precomputed directions of a fan in the laser frame and the index arithmetic of sectors.
 struct FanTable {
   const RayFan& fan;
   std::vector<double> c, s;
-  double sign, ainc, span;
+  double sign, ainc, span, amin;  ///< amin: angle_min reduced to [-pi, pi)
 
   explicit FanTable(const RayFan& f) : fan(f), c(f.n_rays), s(f.n_rays) {
     for (int i = 0; i < f.n_rays; ++i) {
@@ -100,10 +110,12 @@ struct FanTable {
     sign = f.angle_increment > 0.0 ? 1.0 : -1.0;
     ainc = std::fabs(f.angle_increment);
     span = (f.n_rays - 1) * ainc;
+    amin = f.angle_min - kTwoPi * std::floor((f.angle_min + kPi) / kTwoPi);
   }
 
-  /// Calls fn(i) for every ray i whose angle lies in the laser-frame sector [lo, lo + w] modulo 2 pi.
-  /// Fan coordinate q(a) = sign * (a - angle_min) puts ray i at q = i * ainc, q in [0, span].
+  /// Calls fn(i) for every ray i whose angle lies in the laser-frame sector [lo, lo + w] modulo 2 pi,
+  /// for lo in [-2 pi, 2 pi] and w in [0, 2 pi]. Fan coordinate q(a) = sign * (a - angle_min) puts ray i
+  /// at q = i * ainc, q in [0, span].
   template <class Fn>
   void for_sector(double lo, double w, Fn&& fn) const {
     if (fan.n_rays == 0) return;
@@ -111,13 +123,16 @@ struct FanTable {
       for (int i = 0; i < fan.n_rays; ++i) fn(i);
       return;
     }
-    double q = sign > 0.0 ? lo - fan.angle_min : fan.angle_min - (lo + w);
-    q -= kTwoPi * std::floor(q / kTwoPi);  // [0, 2 pi)
+    double q = sign > 0.0 ? lo - amin : amin - (lo + w);  // in [-5 pi, 5 pi]
+    while (q < 0.0) q += kTwoPi;
+    while (q >= kTwoPi) q -= kTwoPi;
+    const double span_i = span / ainc;
     for (double qa = q - kTwoPi; qa <= span; qa += kTwoPi) {
       const double qb = qa + w;
       if (qb < 0.0) continue;
-      const int i0 = std::max(0, static_cast<int>(std::ceil(qa / ainc)));
-      const int i1 = std::min(fan.n_rays - 1, static_cast<int>(std::floor(qb / ainc)));
+      // Clamp before converting to int so that tiny increments cannot overflow.
+      const int i0 = std::max(0, iceil(std::max(qa / ainc, -1.0)));
+      const int i1 = std::min(fan.n_rays - 1, ifloor(std::min(qb / ainc, span_i + 1.0)));
       for (int i = i0; i <= i1; ++i) fn(i);
     }
   }

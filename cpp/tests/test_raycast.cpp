@@ -193,6 +193,8 @@ TEST(CastScan, FastPathEqualsGeneralPathOnRandomScenes) {
       {1.0, -2 * kPi / 400, 400},                  // clockwise full circle
       {0.3, -0.02, 100},                           // clockwise partial fan across the seam
       {-kPi, 2 * kPi / 200, 500},                  // more than one turn
+      {100.0, 0.02, 200},                          // angle_min far outside (-pi, pi]
+      {-50.0, -0.03, 300},
   };
   for (int trial = 0; trial < 30; ++trial) {
     const Scene s = random_scene(g);

@@ -1,0 +1,1 @@
+"""Benchmarks: plain scripts, single core, each printing a ratio against a plain-numpy baseline."""
