@@ -227,3 +227,17 @@ def test_run_rejects_bad_arguments():
         static_poses([[0, np.nan, 0]])
     with pytest.raises(ValueError, match="pose_at"):
         simulate_scan(w, quiet(), (0.0, 0.0), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"pose_at: expected poses of shape \(360, 3\)"):
+        simulate_scan(w, quiet(), lambda t: np.zeros((len(t), 2)), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="must be finite"):
+        simulate_scan(w, quiet(), lambda t: np.full((len(t), 3), np.nan), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"poses: expected shape \(n, 3\), got \(3, 2\)"):
+        w.cast_scans(np.zeros((3, 2)), quiet())
+    with pytest.raises(ValueError, match=r"angles: expected shape \(2,\)"):
+        w.cast_rays(np.zeros((2, 3)), np.zeros(3), 6.0)
+    with pytest.raises(ValueError, match=r"World.circles: expected shape \(n, 4\)"):
+        World(np.zeros((2, 2)), np.zeros((0, 5)), [])
+    with pytest.raises(ValueError, match="radii"):
+        World(np.array([[0, 0, -1, 0]]), np.zeros((0, 5)), [0])
+    with pytest.raises(ValueError, match="scan_period"):
+        run(w, quiet(scan_period=0.0), seconds=1.0)

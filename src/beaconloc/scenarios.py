@@ -35,7 +35,7 @@ from beaconloc.maps import Field, Map
 from beaconloc.robot import DiffDriveRobot, Trajectory, wrap
 from beaconloc.scan import Scan
 from beaconloc.sensors import LidarModel
-from beaconloc.simulator import World, compose, measure
+from beaconloc.simulator import World, as_rows, compose, measure
 
 ODOM_COLUMNS = ("stamp", "ticks_left", "ticks_right", "x", "y", "theta", "v", "omega")
 
@@ -103,7 +103,7 @@ class SimRun:
 
 
 def static_poses(poses, scans_per_pose: int = 1) -> StaticPoses:
-    P = np.asarray(poses, float).reshape(-1, 3) if np.size(poses) else np.zeros((0, 3))
+    P = as_rows(poses, 3, "static_poses: poses", allow_single=True)
     if not np.isfinite(P).all():
         raise ValueError("static_poses: poses must be finite")
     if int(scans_per_pose) != scans_per_pose or scans_per_pose < 1:
@@ -316,6 +316,8 @@ def run(world: World, lidar: LidarModel, robot: DiffDriveRobot | None = None, sc
     ss = np.random.SeedSequence(seed)
     rng_motion, rng_sensor = (np.random.default_rng(s) for s in ss.spawn(2))
     period = lidar.scan_period
+    if not (math.isfinite(period) and period > 0):
+        raise ValueError(f"lidar.scan_period must be a finite positive number, got {period!r}")
     if isinstance(scenario, StaticPoses):
         base = np.repeat(scenario.poses, scenario.scans_per_pose, axis=0)
         stamps = np.arange(len(base)) * period

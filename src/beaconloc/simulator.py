@@ -35,6 +35,19 @@ BEACON_INTENSITY = (9000.0, 300.0)
 OTHER_INTENSITY = (800.0, 100.0)
 
 
+def as_rows(a, cols: int, name: str, allow_single: bool = False) -> np.ndarray:
+    """``a`` as a C-contiguous float (n, cols) array; an empty input gives (0, cols); with
+    ``allow_single`` a (cols,) vector is one row. Any other shape raises ValueError naming ``name``."""
+    arr = np.asarray(a, dtype=float)
+    if arr.size == 0:
+        return np.zeros((0, cols))
+    if allow_single and arr.shape == (cols,):
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != cols:
+        raise ValueError(f"{name}: expected shape (n, {cols}), got {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
 def _objects_to_rows(objects: Iterable, tag: int, where: str):
     circles, segments = [], []
     for k, o in enumerate(objects):
@@ -57,8 +70,8 @@ class World:
     map: Map | None = None
 
     def __post_init__(self):
-        c = np.ascontiguousarray(np.asarray(self.circles, float).reshape(-1, 4))
-        s = np.ascontiguousarray(np.asarray(self.segments, float).reshape(-1, 5))
+        c = as_rows(self.circles, 4, "World.circles")
+        s = as_rows(self.segments, 5, "World.segments")
         if not (np.isfinite(c).all() and np.isfinite(s).all()):
             raise ValueError("World: circles and segments must be finite")
         if (c[:, 2] < 0).any():
@@ -91,16 +104,18 @@ class World:
 
     def cast_scans(self, poses, lidar: LidarModel):
         """Fast path: true ranges and tags (N, n_rays) from static robot poses T_map_base (N, 3)."""
-        P = np.ascontiguousarray(np.asarray(poses, float).reshape(-1, 3))
+        P = as_rows(poses, 3, "poses", allow_single=True)
         return _core.cast_scans(self.circles, self.segments, P, float(lidar.angle_min),
                                 float(lidar.angle_increment), int(lidar.n_rays), float(lidar.range_max),
                                 tuple(float(v) for v in lidar.T_base_laser))
 
     def cast_rays(self, laser_poses, angles, range_max: float):
         """General path: ray k from laser pose T_map_laser[k] (n, 3) at laser-frame angle angles[k]."""
-        return _core.cast_rays(self.circles, self.segments,
-                               np.ascontiguousarray(np.asarray(laser_poses, float).reshape(-1, 3)),
-                               np.ascontiguousarray(np.asarray(angles, float).reshape(-1)), float(range_max))
+        P = as_rows(laser_poses, 3, "laser_poses", allow_single=True)
+        a = np.ascontiguousarray(np.asarray(angles, dtype=float))
+        if a.shape != (len(P),):
+            raise ValueError(f"angles: expected shape ({len(P)},), one per laser pose, got {a.shape}")
+        return _core.cast_rays(self.circles, self.segments, P, a, float(range_max))
 
 
 def compose(T_a_b, T_b_c) -> np.ndarray:
@@ -141,16 +156,19 @@ PoseSource = Union[Callable[[np.ndarray], np.ndarray], np.ndarray, tuple, list]
 
 
 def simulate_scan(world: World, lidar: LidarModel, pose_at: PoseSource, t0: float = 0.0,
-                  rng: np.random.Generator | None = None):
+                  rng: np.random.Generator | int | None = None):
     """One simulated scan stamped t0. ``pose_at`` is a static pose T_map_base (3,) (fast path) or a
     function of times (n,) -> poses (n, 3) giving the robot pose when each ray is measured (general path).
+    ``rng``: a numpy Generator or an int seed (None: a fresh unseeded Generator).
     Returns (Scan, tags (n_rays,) int32)."""
-    rng = rng if rng is not None else np.random.default_rng()
+    if rng is None or isinstance(rng, (int, np.integer)):
+        rng = np.random.default_rng(rng)
     if callable(pose_at):
         times = t0 + lidar.ray_times()
-        base = np.asarray(pose_at(times), float).reshape(-1, 3)
-        if base.shape[0] != lidar.n_rays:
-            raise ValueError(f"pose_at returned {base.shape[0]} poses for {lidar.n_rays} ray times")
+        base = np.asarray(pose_at(times), float)
+        if base.shape != (lidar.n_rays, 3):
+            raise ValueError(f"pose_at: expected poses of shape ({lidar.n_rays}, 3) for the ray times, "
+                             f"got {base.shape}")
         laser = compose(base, np.asarray(lidar.T_base_laser, float))
         true_r, tags = world.cast_rays(laser, lidar.angles(), lidar.range_max)
     else:
