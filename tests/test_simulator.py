@@ -241,3 +241,15 @@ def test_run_rejects_bad_arguments():
         World(np.array([[0, 0, -1, 0]]), np.zeros((0, 5)), [0])
     with pytest.raises(ValueError, match="scan_period"):
         run(w, quiet(scan_period=0.0), seconds=1.0)
+
+
+def test_sim_run_csv_writers_round_trip(tmp_path):
+    lidar = lidar_preset("simtwo").with_(scan_period=0.1)
+    res = run(World.from_map(RAF), lidar, DiffDriveRobot(), figure_eight(RAF.field), seconds=1.0, seed=2)
+    truth = np.genfromtxt(res.write_truth_csv(tmp_path / "truth.csv"), delimiter=",", names=True)
+    assert truth.dtype.names == ("stamp", "x", "y", "theta") and len(truth) == 10
+    np.testing.assert_allclose(truth["x"], res.truth[:, 1], atol=1e-8)
+    odo = np.genfromtxt(res.write_odometry_csv(tmp_path / "odom.csv"), delimiter=",", names=True)
+    assert odo.dtype.names[:3] == ("stamp", "v", "omega") and len(odo) == len(res.odometry)
+    np.testing.assert_array_equal(odo["ticks_left"], res.odometry[:, 1])
+    np.testing.assert_allclose(odo["omega"], res.odometry[:, 7], atol=1e-8)

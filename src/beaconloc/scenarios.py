@@ -101,6 +101,22 @@ class SimRun:
     scenario: Scenario = None
     trajectory: Trajectory | None = field(default=None, repr=False)
 
+    def write_truth_csv(self, path: Union[str, Path]) -> Path:
+        """Ground truth as DESIGN.md's TRUTH.csv: ``stamp,x,y,theta``, one row per scan."""
+        p = Path(path)
+        np.savetxt(p, self.truth, delimiter=",", header="stamp,x,y,theta", comments="", fmt="%.9g")
+        return p
+
+    def write_odometry_csv(self, path: Union[str, Path]) -> Path:
+        """Wheel odometry as DESIGN.md's odometry CSV ``stamp,v,omega`` followed by the other
+        ODOM_COLUMNS (ticks_left, ticks_right, x, y, theta)."""
+        p = Path(path)
+        cols = [0, 6, 7, 1, 2, 3, 4, 5]
+        header = ",".join(ODOM_COLUMNS[c] for c in cols)
+        np.savetxt(p, self.odometry[:, cols].reshape(-1, 8), delimiter=",", header=header, comments="",
+                   fmt=["%.9g", "%.9g", "%.9g", "%d", "%d", "%.9g", "%.9g", "%.9g"])
+        return p
+
 
 def static_poses(poses, scans_per_pose: int = 1) -> StaticPoses:
     P = as_rows(poses, 3, "static_poses: poses", allow_single=True)
