@@ -57,6 +57,90 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
         Console().print(result.format_table())
     err.print("wrote " + ", ".join(str(p) for p in written), highlight=False)
 
+def _fail(message: str, code: int = 2):
+    """Print an error on stderr and exit with ``code``."""
+    from rich.console import Console
+
+    Console(stderr=True).print(f"[red]error:[/red] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def parse_triplet(text: Optional[str], what: str):
+    """'X,Y,THETA' -> (x, y, theta) floats, all finite; None passes through."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    import math
+
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        _fail(f"{what}: expected three finite numbers X,Y,THETA (metres, radians), got {text!r}")
+    return vals
+
+
+@app.command()
+def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help="Built-in map name or YAML map file."),
+             out: Path = typer.Option(..., "--out", help="Recording to write (a ROS 2 bag folder, MCAP storage); must not exist."),
+             lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset: simtwo, ydlidar-x4, hokuyo-270."),
+             seconds: float = typer.Option(60.0, "--seconds", help="Simulated time (s)."),
+             scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Override the preset's "
+                                                         "scan period (s), e.g. 0.1 for 10 Hz."),
+             seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same recording."),
+             scenario: str = typer.Option("figure-eight", "--scenario", help="figure-eight, random-waypoints or path."),
+             path: Optional[Path] = typer.Option(None, "--path", help="CSV with x,y columns for --scenario path."),
+             speed: float = typer.Option(0.25, "--speed", help="Driving speed (m/s)."),
+             laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+             noise: Optional[str] = typer.Option(None, "--noise", help="Range noise: none, simtwo, const:S, prop:K, "
+                                                 "or const:S,prop:K (default: the preset's)."),
+             walls: bool = typer.Option(False, "--walls/--no-walls", help="Let the LiDAR see the map's walls."),
+             clutter: int = typer.Option(0, "--clutter", help="Random clutter objects placed in the field."),
+             slip: float = typer.Option(2.5e-5, "--slip", help="Wheel slip variance per metre travelled (m)."),
+             wheel_base_scale: float = typer.Option(1.01, "--wheel-base-scale", help="True / nominal wheel base."),
+             radius_scale_left: float = typer.Option(1.003, "--radius-scale-left", help="True / nominal left wheel radius."),
+             truth_csv: Optional[Path] = typer.Option(None, "--truth", help="Where to write TRUTH.csv "
+                                                      "(default: TRUTH.csv beside the recording).")):
+    """Simulate a drive and write a ROS 2 recording (/scan, /odom, /ground_truth) plus TRUTH.csv."""
+    import time
+
+    from rich.console import Console
+
+    from beaconloc.maps import MapError, load_map
+    from beaconloc.recording import RecordingError
+    from beaconloc.robot import OdometryErrors
+    from beaconloc.simulate import SimulationSpec, make_lidar, run_spec, write_recording
+
+    err = Console(stderr=True)
+    mount = parse_triplet(laser_mount, "--laser-mount")
+    try:
+        m = load_map(map_name)
+        model = make_lidar(lidar, mount, noise)
+        if scan_period is not None:
+            if not scan_period > 0:
+                _fail(f"--scan-period must be positive, got {scan_period}")
+            model = model.with_(scan_period=scan_period)
+        errors = OdometryErrors(k_left=slip, k_right=slip, radius_scale_left=radius_scale_left,
+                                wheel_base_scale=wheel_base_scale)
+        spec = SimulationSpec(map=m, lidar=model, seconds=seconds, seed=seed, scenario=scenario, path_csv=path,
+                              speed=speed, walls=walls, clutter=clutter, odometry_errors=errors)
+        if out.exists():
+            _fail(f"{out}: already exists; choose a new path for the recording")
+        t0 = time.perf_counter()
+        with err.status(f"simulating {seconds:g} s on {m.name} with {model.name}"):
+            sim = run_spec(spec)
+        t1 = time.perf_counter()
+        with err.status(f"writing {len(sim.scans)} scans to {out}"):
+            write_recording(sim, out)
+        t2 = time.perf_counter()
+    except (MapError, RecordingError, ValueError) as e:
+        _fail(str(e))
+    truth_path = truth_csv if truth_csv is not None else out.parent / "TRUTH.csv"
+    sim.write_truth_csv(truth_path)
+    err.print(f"simulated {len(sim.scans)} scans and {len(sim.odometry)} odometry samples in {t1 - t0:.1f} s, "
+              f"wrote {out} in {t2 - t1:.1f} s and {truth_path}", highlight=False)
+
 
 def main():  # console-script entry point
     app()
