@@ -1,0 +1,91 @@
+// Scan normalisation and beacon detection: runs of neighbouring returns, known-radius circle fit,
+// clutter rejection (reference/algorithms.md section 1).
+//
+// Symbols (laser frame, metres, radians, counter-clockwise):
+//   z_k        measured range of ray k (NaN = no return, after normalize_ranges)
+//   theta_k    angle of ray k; u_k = (cos theta_k, sin theta_k) its direction
+//   p_k        = z_k u_k, the return point
+//   R          the beacon radius (DetectorConfig::radius); c = (x, y) the beacon centre
+//   rho_k(c)   = u_k.c - sqrt((u_k.c)^2 - |c|^2 + R^2): range at which ray k enters the circle
+//   sigma_k    = max(noise.sigma(z_k), min_sigma): range noise std of ray k
+//   chi2(c)    = sum_k (z_k - rho_k(c))^2 / sigma_k^2, minimised by Gauss-Newton (maximum likelihood)
+//   Sigma_c    = (J^T W J)^-1 at the solution, J_k = d rho_k / d c, W = diag(1 / sigma_k^2)
+//   r, phi     = |c|, atan2(c_y, c_x): the detection's range and bearing, covariance
+//                G Sigma_c G^T with G = d(r, phi)/dc
+//   W(r)       = 2 asin(R / r): the angular width the cylinder subtends at range r
+//
+// A ray of the run that misses the current circle (the discriminant (u_k.c)^2 - |c|^2 + R^2 < 0) is
+// scored against its closest approach to the centre, rho_k = u_k.c, Jacobian u_k: the model is
+// continuous at the tangent, so such rays pull the circle back instead of being dropped; a
+// discriminant near 0 (grazing ray) has its 1/sqrt term capped at sqrt(disc) >= 0.05 R in the fit
+// and >= 0.25 R in Sigma_c (the linearisation overstates a grazing ray's information; calibrated by
+// Monte-Carlo). With 2-3 points (a small beacon far away) Sigma_c still underestimates the spread.
+#pragma once
+#include <vector>
+
+#include "beaconloc/types.hpp"
+
+namespace beaconloc {
+
+/// Hokuyo URG/UTM error codes (65533..65535 mm): never a range.
+constexpr double kHokuyoErrorMin = 65.5325;
+
+/// out[i] = in[i] when it is a return, NaN otherwise: NaN, +-inf, <= 0, < range_min, > range_max
+/// (ignored when range_max is not finite or <= 0) and >= kHokuyoErrorMin are not returns.
+/// in and out may be the same array.
+void normalize_ranges(const double* in, int n, double range_min, double range_max, double* out);
+
+/// Tuning of detect_beacons. The defaults suit the SimTwo preset (360 rays of 1.003 deg, R = 0.05 m
+/// at 0.2-2 m: 2-30 points per beacon), a YDLIDAR X4 (720 rays) and a Hokuyo (0.25 deg,
+/// R = 0.048 m; set min_points = 4 and min_intensity for retro-reflective tape).
+struct DetectorConfig {
+  double radius = 0.05;        ///< R (m): beacon radius; 0 = point or flat reflector
+  RangeNoise noise{0.005, 0.0, 0.0, 0.0};  ///< sigma(z) of one range (m)
+  double min_sigma = 0.001;    ///< floor of sigma_k (m), so a noise-free model still weighs rays
+  double max_jump = 0.05;      ///< neighbouring returns stay in one run when |z_j - z_i| <= max_jump
+  double jump_sigmas = 3.0;    ///<   + jump_sigmas * sqrt(sigma_i^2 + sigma_j^2)
+  int max_gap = 1;             ///< up to max_gap missing rays inside a run; more end it
+  int min_points = 2;          ///< fewer returns in a run: rejected (stray points)
+  double max_residual = 3.0;   ///< rejected when rms_residual (whitened, see Detection) exceeds it
+  double width_tolerance = 0.5;  ///< run span must lie in [(1-tol) W(r) - 2 d, (1+tol) W(r) + d],
+                                 ///< d = mean ray spacing (a too-narrow run is accepted when occluded)
+  double reflector_width = 0.10;  ///< radius 0 only: the widest flat reflector accepted (m)
+  double min_intensity = 0.0;  ///< > 0: the run's mean intensity must reach it (needs intensities)
+  int max_iterations = 10;     ///< Gauss-Newton iterations per run
+};
+
+/// One detected beacon.
+struct Detection {
+  Observation obs;   ///< laser frame: range/bearing of the CENTRE, their 2x2 covariance, time_offset
+                     ///< (the time of the run's ray nearest the fitted bearing)
+  double x = 0.0, y = 0.0;    ///< centre in the laser frame (m)
+  double var_x = 0.0, cov_xy = 0.0, var_y = 0.0;  ///< Sigma_c (m^2)
+  double rms_residual = 0.0;  ///< sqrt(chi2 / max(n_points - 2, 1)); 0 for radius 0
+  double width = 0.0;         ///< angular span of the run, first to last ray (rad, >= 0)
+  int n_points = 0;           ///< returns in the run
+  int first_ray = 0, last_ray = 0;  ///< ray indices; first_ray > last_ray when the run wraps the seam
+  double mean_intensity = 0.0;  ///< mean over the run's returns (0 without intensities)
+  double quality = 0.0;  ///< in (0, 1]: min(1, width / W(r)) / (1 + max(0, rms_residual - 1)^2)
+  bool occluded = false;  ///< a closer return (or the fan's edge) borders the run
+};
+
+/// Beacons in one scan. ranges: n normalised ranges (NaN = none; non-finite or <= 0 also count as
+/// none); angles: n ray angles, finite and strictly monotonic (not necessarily uniform);
+/// intensities, times: n values or nullptr. full_circle: the last ray neighbours the first, so a
+/// run crossing the seam is joined with the run at the start.
+/// Throws std::invalid_argument on non-monotonic / non-finite angles, on min_intensity > 0 without
+/// intensities, and on a config with a negative or non-finite radius, sigma or tolerance.
+std::vector<Detection> detect_beacons(const double* ranges, const double* angles,
+                                      const double* intensities, const double* times, int n,
+                                      bool full_circle, const DetectorConfig& config);
+
+/// Many scans of one fan: ranges, intensities (nullable) n_scans x n row-major, raw (normalised here
+/// with range_min / range_max); angles n; times n (shared, times_per_scan = false) or n_scans x n
+/// (nullable). Appends every detection to `out` and its scan's index to `scan_index`.
+void detect_batch(const double* ranges, int n_scans, int n, const double* angles,
+                  const double* intensities, const double* times, bool times_per_scan,
+                  bool full_circle, double range_min, double range_max,
+                  const DetectorConfig& config, std::vector<Detection>& out,
+                  std::vector<int>& scan_index);
+
+}  // namespace beaconloc

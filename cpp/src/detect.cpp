@@ -1,0 +1,451 @@
+// Beacon detection: see detect.hpp for the model and its symbols.
+#include "beaconloc/detect.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace beaconloc {
+
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr double kInf = std::numeric_limits<double>::infinity();
+/// sqrt(discriminant) of a grazing ray is floored at kGrazingFloor * R in the fit's Jacobian and at
+/// kCovGrazingFloor * R in the covariance's: the linearisation overstates what a near-grazing ray
+/// says across the beam (Monte-Carlo calibrated at 0.3-1.5 m, 5 mm noise, 1 deg rays).
+constexpr double kGrazingFloor = 0.05;
+constexpr double kCovGrazingFloor = 0.25;
+/// Gauss-Newton stops when the step is shorter than this (m).
+constexpr double kStepTol = 1e-9;
+
+inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
+
+/// A run of neighbouring returns: rays first..last (through the seam when wrapped).
+struct Run {
+  int first = 0, last = 0, count = 0;
+  double zmin = kInf;
+  bool wrapped = false;
+};
+
+void check_config(const DetectorConfig& c) {
+  auto bad = [](const char* what) {
+    throw std::invalid_argument(std::string("DetectorConfig: ") + what);
+  };
+  if (!(std::isfinite(c.radius) && c.radius >= 0.0)) bad("radius must be finite and >= 0");
+  if (!(std::isfinite(c.min_sigma) && c.min_sigma > 0.0)) bad("min_sigma must be finite and > 0");
+  if (!(std::isfinite(c.noise.constant) && std::isfinite(c.noise.proportional) &&
+        std::isfinite(c.noise.exp_scale) && std::isfinite(c.noise.exp_rate)))
+    bad("noise terms must be finite");
+  if (!(std::isfinite(c.max_jump) && c.max_jump >= 0.0)) bad("max_jump must be finite and >= 0");
+  if (!(std::isfinite(c.jump_sigmas) && c.jump_sigmas >= 0.0)) bad("jump_sigmas must be finite and >= 0");
+  if (c.max_gap < 0) bad("max_gap must be >= 0");
+  if (c.min_points < 1) bad("min_points must be >= 1");
+  if (!(c.max_residual > 0.0)) bad("max_residual must be > 0");  // +inf allowed: no residual test
+  if (!(std::isfinite(c.width_tolerance) && c.width_tolerance >= 0.0))
+    bad("width_tolerance must be finite and >= 0");
+  if (!(std::isfinite(c.reflector_width) && c.reflector_width >= 0.0))
+    bad("reflector_width must be finite and >= 0");
+  if (std::isnan(c.min_intensity)) bad("min_intensity must not be NaN");
+  if (c.max_iterations < 1) bad("max_iterations must be >= 1");
+}
+
+/// +1 for increasing angles, -1 for decreasing; throws unless finite and strictly monotonic.
+int check_angles(const double* a, int n) {
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(a[i]))
+      throw std::invalid_argument("detect_beacons: angle " + std::to_string(i) + " is not finite");
+  if (n < 2) return 1;
+  const int dir = a[1] > a[0] ? 1 : -1;
+  for (int i = 1; i < n; ++i)
+    if (!((a[i] - a[i - 1]) * dir > 0.0))
+      throw std::invalid_argument("detect_beacons: angles must be strictly monotonic (ray " +
+                                  std::to_string(i) + ")");
+  return dir;
+}
+
+/// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
+inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
+
+class Detector {
+ public:
+  Detector(const DetectorConfig& cfg, const double* angles, int n, bool full_circle,
+           const double* cosv, const double* sinv)
+      : cfg_(cfg), ang_(angles), cos_(cosv), sin_(sinv), n_(n), full_(full_circle) {
+    dir_ = check_angles(angles, n);
+    spacing_ = n > 1 ? std::fabs(angles[n - 1] - angles[0]) / (n - 1) : 0.0;
+  }
+
+  void detect(const double* z, const double* inten, const double* times, int scan,
+              std::vector<Detection>& out, std::vector<int>* scan_index) {
+    segment(z);
+    for (const Run& run : runs_) {
+      Detection d;
+      if (evaluate(run, z, inten, times, d)) {
+        out.push_back(d);
+        if (scan_index) scan_index->push_back(scan);
+      }
+    }
+  }
+
+ private:
+  double sigma(double z) const { return std::max(cfg_.noise.sigma(z), cfg_.min_sigma); }
+
+  bool neighbours(double za, double zb) const {
+    const double dz = std::fabs(za - zb);
+    if (dz <= cfg_.max_jump) return true;  // fast path: no sigma evaluation
+    const double sa = sigma(za), sb = sigma(zb);
+    return dz <= cfg_.max_jump + cfg_.jump_sigmas * std::sqrt(sa * sa + sb * sb);
+  }
+
+  void segment(const double* z) {
+    runs_.clear();
+    Run cur;
+    int prev = -1;
+    for (int i = 0; i < n_; ++i) {
+      const double zi = z[i];
+      if (!is_return(zi)) continue;
+      if (prev >= 0 && i - prev - 1 <= cfg_.max_gap && neighbours(zi, z[prev])) {
+        cur.last = i;
+        ++cur.count;
+        cur.zmin = std::min(cur.zmin, zi);
+      } else {
+        if (prev >= 0) runs_.push_back(cur);
+        cur = Run{i, i, 1, zi, false};
+      }
+      prev = i;
+    }
+    if (prev >= 0) runs_.push_back(cur);
+    // The seam: a run ending at the last ray continues into the run starting at ray 0.
+    if (full_ && runs_.size() >= 2) {
+      Run& head = runs_.front();
+      Run& tail = runs_.back();
+      const int gap = (n_ - 1 - tail.last) + head.first;
+      if (gap <= cfg_.max_gap && neighbours(z[tail.last], z[head.first])) {
+        tail.last = head.last;
+        tail.count += head.count;
+        tail.zmin = std::min(tail.zmin, head.zmin);
+        tail.wrapped = true;
+        runs_.erase(runs_.begin());
+      }
+    }
+  }
+
+  /// Angle of ray i, unwrapped to continue the tail of a wrapped run.
+  double unwrapped(int i, const Run& run) const {
+    return (run.wrapped && i <= run.last) ? ang_[i] + dir_ * 2.0 * kPi : ang_[i];
+  }
+
+  /// A closer return or the fan's edge next to ray i on the side `step` (-1 before, +1 after).
+  bool bordered_closer(int i, int step, double zmin, const double* z) const {
+    int j = i + step;
+    if (j < 0 || j >= n_) {
+      if (!full_) return true;
+      j = (j + n_) % n_;
+    }
+    return is_return(z[j]) && z[j] < zmin;
+  }
+
+  bool evaluate(const Run& run, const double* z, const double* inten, const double* times,
+                Detection& d) {
+    if (run.count < cfg_.min_points) return false;
+    const double R = cfg_.radius;
+    const double span = std::fabs(unwrapped(run.last, run) - unwrapped(run.first, run));
+    const double tol = cfg_.width_tolerance;
+    // Cheap rejection of walls and big objects before any fit.
+    if (R > 0.0) {
+      if (span > (1.0 + tol) * subtended(R, run.zmin + R) + 2.0 * spacing_) return false;
+    } else if (run.zmin * span > (1.0 + tol) * cfg_.reflector_width + 2.0 * run.zmin * spacing_) {
+      return false;
+    }
+    // Gather the run's returns.
+    pz_.clear(); pux_.clear(); puy_.clear(); pw_.clear(); pidx_.clear();
+    double isum = 0.0;
+    auto take = [&](int i) {
+      const double zi = z[i];
+      if (!is_return(zi)) return;
+      pz_.push_back(zi);
+      pux_.push_back(cos_ ? cos_[i] : std::cos(ang_[i]));
+      puy_.push_back(sin_ ? sin_[i] : std::sin(ang_[i]));
+      const double s = sigma(zi);
+      pw_.push_back(1.0 / (s * s));
+      pidx_.push_back(i);
+      if (inten) isum += inten[i];
+    };
+    if (run.wrapped) {
+      for (int i = run.first; i < n_; ++i) take(i);
+      for (int i = 0; i <= run.last; ++i) take(i);
+    } else {
+      for (int i = run.first; i <= run.last; ++i) take(i);
+    }
+    const int m = static_cast<int>(pz_.size());
+    const double mean_int = inten ? isum / m : 0.0;
+    if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
+
+    double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0.0;
+    if (R > 0.0) {
+      if (!fit_circle(R, cx, cy, H00, H01, H11, rms)) return false;
+    } else {
+      mean_point(cx, cy, H00, H01, H11);
+    }
+    const double r = std::hypot(cx, cy);
+    if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
+    if (R > 0.0 && !(rms <= cfg_.max_residual)) return false;
+    const double phi = std::atan2(cy, cx);
+
+    // Width against the fitted range, and the centre must lie in front of the run.
+    const bool occluded = bordered_closer(run.first, -1, run.zmin, z) ||
+                          bordered_closer(run.last, +1, run.zmin, z);
+    double expected = 0.0;
+    if (R > 0.0) {
+      expected = subtended(R, r);
+      if (span > (1.0 + tol) * expected + spacing_) return false;
+      if (!occluded && span < (1.0 - tol) * expected - 2.0 * spacing_) return false;
+    } else if (r * span > (1.0 + tol) * cfg_.reflector_width + r * spacing_) {
+      return false;
+    }
+    const double along = wrap_angle(phi - ang_[run.first]) * dir_;  // from the run's first ray
+    if (along < -0.5 * expected - spacing_ || along > span + 0.5 * expected + spacing_) return false;
+
+    // Covariance of the centre: Sigma_c = H^-1, then (r, phi) by G = d(r, phi)/dc.
+    const double det = H00 * H11 - H01 * H01;
+    if (!(det > 0.0) || !std::isfinite(det)) return false;
+    const double S00 = H11 / det, S01 = -H01 / det, S11 = H00 / det;
+    const double g00 = cx / r, g01 = cy / r, g10 = -cy / (r * r), g11 = cx / (r * r);
+    const double vr = g00 * g00 * S00 + 2 * g00 * g01 * S01 + g01 * g01 * S11;
+    const double vp = g10 * g10 * S00 + 2 * g10 * g11 * S01 + g11 * g11 * S11;
+    const double crp = g00 * g10 * S00 + (g00 * g11 + g01 * g10) * S01 + g01 * g11 * S11;
+
+    // Time: the run's ray nearest the fitted bearing.
+    double t = 0.0;
+    if (times) {
+      double best = kInf;
+      for (int k = 0; k < m; ++k) {
+        const double e = std::fabs(wrap_angle(ang_[pidx_[k]] - phi));
+        if (e < best) { best = e; t = times[pidx_[k]]; }
+      }
+    }
+
+    d.obs.range = r;
+    d.obs.bearing = phi;
+    d.obs.var_range = vr;
+    d.obs.cov_range_bearing = crp;
+    d.obs.var_bearing = vp;
+    d.obs.time_offset = t;
+    d.x = cx;
+    d.y = cy;
+    d.var_x = S00;
+    d.cov_xy = S01;
+    d.var_y = S11;
+    d.rms_residual = rms;
+    d.width = span;
+    d.n_points = m;
+    d.first_ray = run.first;
+    d.last_ray = run.last;
+    d.mean_intensity = mean_int;
+    const double coverage = expected > 0.0 ? std::min(1.0, std::max(span, spacing_) / expected) : 1.0;
+    const double excess = std::max(0.0, rms - 1.0);
+    d.quality = coverage / (1.0 + excess * excess);
+    d.occluded = occluded;
+    return std::isfinite(vr) && std::isfinite(vp) && std::isfinite(crp) && std::isfinite(t);
+  }
+
+  /// chi2 at c, with the Gauss-Newton normal equations H = J^T W J, b = J^T W e.
+  double pass(double R, double cx, double cy, double& H00, double& H01, double& H11, double& b0,
+              double& b1, double floor_fraction = kGrazingFloor) const {
+    const double R2 = R * R, c2 = cx * cx + cy * cy, floor = floor_fraction * R;
+    double chi = 0.0;
+    H00 = H01 = H11 = b0 = b1 = 0.0;
+    const int m = static_cast<int>(pz_.size());
+    for (int k = 0; k < m; ++k) {
+      const double ux = pux_[k], uy = puy_[k];
+      const double a = ux * cx + uy * cy;
+      const double disc = a * a - c2 + R2;
+      double rho, gx, gy;
+      if (disc > 0.0) {
+        const double s = std::sqrt(disc);
+        rho = a - s;
+        const double inv = 1.0 / std::max(s, floor);
+        gx = ux - (a * ux - cx) * inv;
+        gy = uy - (a * uy - cy) * inv;
+      } else {  // the ray misses the circle: closest approach
+        rho = a;
+        gx = ux;
+        gy = uy;
+      }
+      const double e = pz_[k] - rho, w = pw_[k];
+      chi += w * e * e;
+      H00 += w * gx * gx;
+      H01 += w * gx * gy;
+      H11 += w * gy * gy;
+      b0 += w * gx * e;
+      b1 += w * gy * e;
+    }
+    return chi;
+  }
+
+  /// Information H = J^T W_eff J for Sigma_c. A ray's range is a curved function of the centre's
+  /// offset h across it: d^2 rho / dh^2 = R^2 / s^3, s = sqrt(disc). With sigma_h^2 the centre's
+  /// variance across the beam, the linearisation error adds 0.5 (R^2 sigma_h^2 / s^3)^2 to the ray's
+  /// variance (second-order term of a Gaussian); solved for sigma_h by a few fixed-point passes.
+  void covariance_info(double R, double cx, double cy, double& H00, double& H01, double& H11) const {
+    const double R2 = R * R, c2 = cx * cx + cy * cy, rr = std::sqrt(c2);
+    const double vx = -cy / rr, vy = cx / rr;  // across the beam
+    const int m = static_cast<int>(pz_.size());
+    double var_h = 0.0;
+    for (int rep = 0; rep < 4; ++rep) {
+      H00 = H01 = H11 = 0.0;
+      for (int k = 0; k < m; ++k) {
+        const double ux = pux_[k], uy = puy_[k];
+        const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
+        double gx = ux, gy = uy, w = pw_[k];
+        if (disc > 0.0) {
+          const double sq = std::max(std::sqrt(disc), kGrazingFloor * R);
+          gx = ux - (a * ux - cx) / sq;
+          gy = uy - (a * uy - cy) / sq;
+          const double curv = R2 * var_h / (sq * sq * sq);
+          w = 1.0 / (1.0 / pw_[k] + 0.5 * curv * curv);
+        }
+        H00 += w * gx * gx;
+        H01 += w * gx * gy;
+        H11 += w * gy * gy;
+      }
+      const double det = H00 * H11 - H01 * H01;
+      if (!(det > 0.0)) return;
+      var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
+    }
+  }
+
+  bool fit_circle(double R, double& cx, double& cy, double& H00, double& H01, double& H11,
+                  double& rms) const {
+    const int m = static_cast<int>(pz_.size());
+    double px = 0, py = 0, mx = 0, my = 0;
+    for (int k = 0; k < m; ++k) {
+      px += pz_[k] * pux_[k];
+      py += pz_[k] * puy_[k];
+      mx += pux_[k];
+      my += puy_[k];
+    }
+    const double mn = std::hypot(mx, my);
+    if (!(mn > 0.0)) return false;
+    cx = px / m + R * mx / mn;
+    cy = py / m + R * my / mn;
+    double b0, b1;
+    double chi = pass(R, cx, cy, H00, H01, H11, b0, b1);
+    for (int it = 0; it < cfg_.max_iterations; ++it) {
+      const double det = H00 * H11 - H01 * H01;
+      if (!(det > 0.0)) return false;
+      double sx = (H11 * b0 - H01 * b1) / det, sy = (H00 * b1 - H01 * b0) / det;
+      bool accepted = false;
+      for (int halve = 0; halve < 8; ++halve) {
+        double T00, T01, T11, t0, t1;
+        const double chi_try = pass(R, cx + sx, cy + sy, T00, T01, T11, t0, t1);
+        if (chi_try <= chi * (1.0 + 1e-12) + 1e-300) {
+          cx += sx; cy += sy; chi = chi_try;
+          H00 = T00; H01 = T01; H11 = T11; b0 = t0; b1 = t1;
+          accepted = true;
+          break;
+        }
+        sx *= 0.5; sy *= 0.5;
+      }
+      if (!accepted || std::hypot(sx, sy) < kStepTol) break;
+    }
+    covariance_info(R, cx, cy, H00, H01, H11);
+    rms = std::sqrt(chi / std::max(m - 2, 1));
+    return std::isfinite(cx) && std::isfinite(cy) && std::isfinite(rms);
+  }
+
+  /// Radius 0: the weighted mean point; along-ray variance from the ranges, across-ray variance
+  /// (r d)^2 / 12 from where the reflector's edges fall between rays (d = ray spacing).
+  void mean_point(double& cx, double& cy, double& H00, double& H01, double& H11) const {
+    const int m = static_cast<int>(pz_.size());
+    double W = 0, sx = 0, sy = 0, A00 = 0, A01 = 0, A11 = 0;
+    for (int k = 0; k < m; ++k) {
+      const double w = pw_[k];
+      W += w;
+      sx += w * pz_[k] * pux_[k];
+      sy += w * pz_[k] * puy_[k];
+      A00 += w * pux_[k] * pux_[k];
+      A01 += w * pux_[k] * puy_[k];
+      A11 += w * puy_[k] * puy_[k];
+    }
+    cx = sx / W;
+    cy = sy / W;
+    const double r = std::hypot(cx, cy);
+    const double vx = r > 0 ? -cy / r : 0.0, vy = r > 0 ? cx / r : 1.0;
+    const double lat = std::max(r * spacing_, cfg_.min_sigma);
+    const double vl = lat * lat / 12.0;
+    // Sigma_c = sum w u u^T / W^2 + vl v v^T; returned as its inverse H (the fit's convention).
+    const double S00 = A00 / (W * W) + vl * vx * vx, S01 = A01 / (W * W) + vl * vx * vy,
+                 S11 = A11 / (W * W) + vl * vy * vy;
+    const double det = S00 * S11 - S01 * S01;
+    H00 = S11 / det;
+    H01 = -S01 / det;
+    H11 = S00 / det;
+  }
+
+  const DetectorConfig& cfg_;
+  const double* ang_;
+  const double* cos_;
+  const double* sin_;
+  int n_;
+  bool full_;
+  int dir_ = 1;
+  double spacing_ = 0.0;
+  std::vector<Run> runs_;
+  std::vector<double> pz_, pux_, puy_, pw_;
+  std::vector<int> pidx_;
+};
+
+}  // namespace
+
+void normalize_ranges(const double* in, int n, double range_min, double range_max, double* out) {
+  const double lo = std::isfinite(range_min) ? std::max(range_min, 0.0) : 0.0;
+  const double hi = (std::isfinite(range_max) && range_max > 0.0) ? range_max : kInf;
+  for (int i = 0; i < n; ++i) {
+    const double r = in[i];
+    // NaN fails every comparison; -inf and <= 0 fail r > 0; +inf fails r < kHokuyoErrorMin.
+    const bool ok = r > 0.0 && r >= lo && r <= hi && r < kHokuyoErrorMin;
+    out[i] = ok ? r : kNaN;
+  }
+}
+
+std::vector<Detection> detect_beacons(const double* ranges, const double* angles,
+                                      const double* intensities, const double* times, int n,
+                                      bool full_circle, const DetectorConfig& config) {
+  check_config(config);
+  std::vector<Detection> out;
+  if (n <= 0) return out;
+  if (config.min_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  Detector det(config, angles, n, full_circle, nullptr, nullptr);
+  det.detect(ranges, intensities, times, 0, out, nullptr);
+  return out;
+}
+
+void detect_batch(const double* ranges, int n_scans, int n, const double* angles,
+                  const double* intensities, const double* times, bool times_per_scan,
+                  bool full_circle, double range_min, double range_max,
+                  const DetectorConfig& config, std::vector<Detection>& out,
+                  std::vector<int>& scan_index) {
+  check_config(config);
+  if (n <= 0 || n_scans <= 0) return;
+  if (config.min_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_batch: min_intensity > 0 needs intensities");
+  std::vector<double> cosv(n), sinv(n), z(n);
+  for (int i = 0; i < n; ++i) {
+    cosv[i] = std::cos(angles[i]);
+    sinv[i] = std::sin(angles[i]);
+  }
+  Detector det(config, angles, n, full_circle, cosv.data(), sinv.data());
+  for (int s = 0; s < n_scans; ++s) {
+    const size_t off = static_cast<size_t>(s) * static_cast<size_t>(n);
+    normalize_ranges(ranges + off, n, range_min, range_max, z.data());
+    det.detect(z.data(), intensities ? intensities + off : nullptr,
+               times ? (times_per_scan ? times + off : times) : nullptr, s, out, &scan_index);
+  }
+}
+
+}  // namespace beaconloc
