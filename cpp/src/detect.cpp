@@ -66,6 +66,16 @@ int check_angles(const double* a, int n) {
   return dir;
 }
 
+/// Degrees of freedom of a circle fit to m points (at least 1).
+inline int dof(int m) { return std::max(m - 2, 1); }
+
+/// Chi-square quantile of k degrees of freedom at the one-sided normal quantile z (Wilson-Hilferty):
+/// k (1 - 2/(9k) + z sqrt(2/(9k)))^3; within 3 % of the exact value for z = 3, k >= 1.
+inline double chi2_gate(int k, double z) {
+  const double h = 2.0 / (9.0 * k), t = 1.0 - h + z * std::sqrt(h);
+  return t > 0.0 ? k * t * t * t : 0.0;
+}
+
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
 
@@ -192,7 +202,7 @@ class Detector {
     }
     const double r = std::hypot(cx, cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
-    if (R > 0.0 && !(rms <= cfg_.max_residual)) return false;
+    if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
     const double phi = std::atan2(cy, cx);
 
     // Width against the fitted range, and the centre must lie in front of the run.
@@ -353,7 +363,7 @@ class Detector {
       if (!accepted || std::hypot(sx, sy) < kStepTol) break;
     }
     covariance_info(R, cx, cy, H00, H01, H11);
-    rms = std::sqrt(chi / std::max(m - 2, 1));
+    rms = std::sqrt(chi / dof(m));
     return std::isfinite(cx) && std::isfinite(cy) && std::isfinite(rms);
   }
 

@@ -46,7 +46,9 @@ struct DetectorConfig {
   double jump_sigmas = 3.0;    ///<   + jump_sigmas * sqrt(sigma_i^2 + sigma_j^2)
   int max_gap = 1;             ///< up to max_gap missing rays inside a run; more end it
   int min_points = 2;          ///< fewer returns in a run: rejected (stray points)
-  double max_residual = 3.0;   ///< rejected when rms_residual (whitened, see Detection) exceeds it
+  double max_residual = 3.0;   ///< residual gate in sigmas: rejected when chi2 exceeds the chi-square
+                               ///< quantile of dof = max(n - 2, 1) at normal quantile max_residual
+                               ///< (3 -> 0.13 % of true beacons rejected); +inf: no residual test
   double width_tolerance = 0.5;  ///< run span must lie in [(1-tol) W(r) - 2 d, (1+tol) W(r) + d],
                                  ///< d = mean ray spacing (a too-narrow run is accepted when occluded)
   double reflector_width = 0.10;  ///< radius 0 only: the widest flat reflector accepted (m)
