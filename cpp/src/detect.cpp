@@ -18,8 +18,10 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 /// says across the beam (Monte-Carlo calibrated at 0.3-1.5 m, 5 mm noise, 1 deg rays).
 constexpr double kGrazingFloor = 0.05;
 constexpr double kCovGrazingFloor = 0.25;
-/// Gauss-Newton stops when the step is shorter than this (m).
+/// Gauss-Newton stops when the step is shorter than kStepTol (m) or its predicted chi2 decrease
+/// is below kDecrementTol.
 constexpr double kStepTol = 1e-9;
+constexpr double kDecrementTol = 1e-6;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -112,22 +114,28 @@ class Detector {
 
   void segment(const double* z) {
     runs_.clear();
-    Run cur;
-    int prev = -1;
+    // The current run in locals (registers), not in memory the push_back could alias.
+    int first = 0, last = -1, count = 0;
+    double zmin = kInf, zprev = 0.0;
+    const int max_gap = cfg_.max_gap;
+    const double max_jump = cfg_.max_jump;
     for (int i = 0; i < n_; ++i) {
       const double zi = z[i];
       if (!is_return(zi)) continue;
-      if (prev >= 0 && i - prev - 1 <= cfg_.max_gap && neighbours(zi, z[prev])) {
-        cur.last = i;
-        ++cur.count;
-        cur.zmin = std::min(cur.zmin, zi);
+      if (last >= 0 && i - last - 1 <= max_gap &&
+          (std::fabs(zi - zprev) <= max_jump || neighbours(zi, zprev))) {
+        ++count;
+        zmin = std::min(zmin, zi);
       } else {
-        if (prev >= 0) runs_.push_back(cur);
-        cur = Run{i, i, 1, zi, false};
+        if (last >= 0) runs_.push_back(Run{first, last, count, zmin, false});
+        first = i;
+        count = 1;
+        zmin = zi;
       }
-      prev = i;
+      last = i;
+      zprev = zi;
     }
-    if (prev >= 0) runs_.push_back(cur);
+    if (last >= 0) runs_.push_back(Run{first, last, count, zmin, false});
     // The seam: a run ending at the last ray continues into the run starting at ray 0.
     if (full_ && runs_.size() >= 2) {
       Run& head = runs_.front();
@@ -200,7 +208,7 @@ class Detector {
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
-    const double r = std::hypot(cx, cy);
+    const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
     if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
     const double phi = std::atan2(cy, cx);
@@ -305,7 +313,7 @@ class Detector {
     const double vx = -cy / rr, vy = cx / rr;  // across the beam
     const int m = static_cast<int>(pz_.size());
     double var_h = 0.0;
-    for (int rep = 0; rep < 4; ++rep) {
+    for (int rep = 0; rep < 2; ++rep) {
       H00 = H01 = H11 = 0.0;
       for (int k = 0; k < m; ++k) {
         const double ux = pux_[k], uy = puy_[k];
@@ -338,16 +346,41 @@ class Detector {
       mx += pux_[k];
       my += puy_[k];
     }
-    const double mn = std::hypot(mx, my);
+    const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
-    cx = px / m + R * mx / mn;
-    cy = py / m + R * my / mn;
+    // c0 = t v, v = mean direction, t the far root of mean_k |p_k - t v|^2 = R^2 (the centre behind
+    // the points at the right depth); fallback mean point + R v.
+    const double vx = mx / mn, vy = my / mn;
+    double pv = 0.0, pp = 0.0;
+    for (int k = 0; k < m; ++k) {
+      const double x = pz_[k] * pux_[k], y = pz_[k] * puy_[k];
+      pv += x * vx + y * vy;
+      pp += x * x + y * y;
+    }
+    pv /= m;
+    pp /= m;
+    const double q = pv * pv - pp + R * R;
+    if (q >= 0.0) {
+      const double t = pv + std::sqrt(q);
+      cx = t * vx;
+      cy = t * vy;
+    } else {
+      cx = px / m + R * vx;
+      cy = py / m + R * vy;
+    }
     double b0, b1;
     double chi = pass(R, cx, cy, H00, H01, H11, b0, b1);
     for (int it = 0; it < cfg_.max_iterations; ++it) {
       const double det = H00 * H11 - H01 * H01;
       if (!(det > 0.0)) return false;
       double sx = (H11 * b0 - H01 * b1) / det, sy = (H00 * b1 - H01 * b0) / det;
+      // Gauss-Newton is linear-rate with noisy data: stop once the step's predicted chi2 decrease
+      // (step^T H step = step . b) is statistically nil (the step is < 1e-3 of the centre's sigma).
+      if (sx * b0 + sy * b1 < kDecrementTol) {
+        cx += sx;
+        cy += sy;
+        break;
+      }
       bool accepted = false;
       for (int halve = 0; halve < 8; ++halve) {
         double T00, T01, T11, t0, t1;
@@ -360,7 +393,7 @@ class Detector {
         }
         sx *= 0.5; sy *= 0.5;
       }
-      if (!accepted || std::hypot(sx, sy) < kStepTol) break;
+      if (!accepted || sx * sx + sy * sy < kStepTol * kStepTol) break;
     }
     covariance_info(R, cx, cy, H00, H01, H11);
     rms = std::sqrt(chi / dof(m));
@@ -383,7 +416,7 @@ class Detector {
     }
     cx = sx / W;
     cy = sy / W;
-    const double r = std::hypot(cx, cy);
+    const double r = std::sqrt(cx * cx + cy * cy);
     const double vx = r > 0 ? -cy / r : 0.0, vy = r > 0 ? cx / r : 1.0;
     const double lat = std::max(r * spacing_, cfg_.min_sigma);
     const double vl = lat * lat / 12.0;
@@ -412,13 +445,16 @@ class Detector {
 }  // namespace
 
 void normalize_ranges(const double* in, int n, double range_min, double range_max, double* out) {
-  const double lo = std::isfinite(range_min) ? std::max(range_min, 0.0) : 0.0;
-  const double hi = (std::isfinite(range_max) && range_max > 0.0) ? range_max : kInf;
+  // A return is r in [lo, hi]: lo > 0 (the smallest positive double when range_min <= 0), hi below
+  // the Hokuyo codes and range_max. NaN and +-inf fail one of the two comparisons; the loop is
+  // branch-free, so it vectorises.
+  double lo = std::isfinite(range_min) ? range_min : 0.0;
+  if (!(lo > 0.0)) lo = std::numeric_limits<double>::denorm_min();
+  double hi = std::nextafter(kHokuyoErrorMin, 0.0);
+  if (std::isfinite(range_max) && range_max > 0.0) hi = std::min(hi, range_max);
   for (int i = 0; i < n; ++i) {
     const double r = in[i];
-    // NaN fails every comparison; -inf and <= 0 fail r > 0; +inf fails r < kHokuyoErrorMin.
-    const bool ok = r > 0.0 && r >= lo && r <= hi && r < kHokuyoErrorMin;
-    out[i] = ok ? r : kNaN;
+    out[i] = (r >= lo && r <= hi) ? r : kNaN;
   }
 }
 
