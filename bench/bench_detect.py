@@ -82,8 +82,6 @@ def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.
         if span > (1 + tol) * 2 * math.asin(min(1.0, R / r0)) + 2 * spacing:
             continue
         ux, uy, zk, w = np.cos(th), np.sin(th), zi[k], 1.0 / sig[k] ** 2
-        mu = np.array([ux.sum(), uy.sum()])
-        c = np.array([(zk * ux).mean(), (zk * uy).mean()]) + R * mu / np.hypot(*mu)
 
         def pass_(c):
             a = ux * c[0] + uy * c[1]
@@ -98,9 +96,17 @@ def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.
             J = np.stack([gx, gy], 1)
             return float(w @ (e * e)), (J * w[:, None]).T @ J, (J * w[:, None]).T @ e
 
+        mu = np.array([(zk * ux).mean(), (zk * uy).mean()])
+        v = np.array([ux.sum(), uy.sum()]) / np.hypot(ux.sum(), uy.sum())
+        pv, pp = float(mu @ v), float(np.mean(zk * zk))
+        q = pv * pv - pp + R * R
+        c = (pv + math.sqrt(q)) * v if q >= 0 else mu + R * v
         chi, H, b = pass_(c)
         for _ in range(cfg.max_iterations):
             step = np.linalg.solve(H, b)
+            if step @ b < 1e-6:  # predicted chi2 decrease statistically nil
+                c = c + step
+                break
             for _h in range(8):
                 chi2, H2, b2 = pass_(c + step)
                 if chi2 <= chi * (1 + 1e-12) + 1e-300:

@@ -314,3 +314,18 @@ def test_random_ranges_never_crash(z, radius, full):
        st.floats(0.0, 1.0), st.floats(0.5, 100.0))
 def test_normalize_matches_numpy(r, lo, hi):
     np.testing.assert_array_equal(normalize_ranges(r, lo, hi), np_normalize(r, lo, hi))
+
+
+@pytest.mark.parametrize("model, R, r, max_rmse", [(YDLIDAR, 0.05, 1.5, 0.003), (HOKUYO, 0.048, 3.5, 0.010),
+                                                   (SIMTWO, 0.05, 0.5, 0.002)])
+def test_noisy_sensors_found_and_accurate(model, R, r, max_rmse):
+    a = model.angles()
+    x, y = polar(r, 0.37)
+    z = ray_circles(a, [(x, y, R)])
+    rng = np.random.default_rng(5)
+    noisy = z + model.noise.sigma(np.nan_to_num(z)) * rng.standard_normal((300, z.size))
+    noisy[:, np.isnan(z)] = model.no_return
+    det = detect_batch(noisy, a, config=DetectorConfig.for_lidar(model, R), range_min=model.range_min,
+                       range_max=model.range_max)
+    assert len(det) >= 0.98 * 300 and np.unique(det.scan_index).size == len(det)
+    assert math.sqrt(np.mean((det.x - x) ** 2 + (det.y - y) ** 2)) < max_rmse

@@ -13,11 +13,9 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kInf = std::numeric_limits<double>::infinity();
-/// sqrt(discriminant) of a grazing ray is floored at kGrazingFloor * R in the fit's Jacobian and at
-/// kCovGrazingFloor * R in the covariance's: the linearisation overstates what a near-grazing ray
-/// says across the beam (Monte-Carlo calibrated at 0.3-1.5 m, 5 mm noise, 1 deg rays).
+/// sqrt(discriminant) of a grazing ray is floored at kGrazingFloor * R in the Jacobian (no division
+/// by ~0 at the tangent).
 constexpr double kGrazingFloor = 0.05;
-constexpr double kCovGrazingFloor = 0.25;
 /// Gauss-Newton stops when the step is shorter than kStepTol (m) or its predicted chi2 decrease
 /// is below kDecrementTol.
 constexpr double kStepTol = 1e-9;

@@ -17,9 +17,16 @@
 // A ray of the run that misses the current circle (the discriminant (u_k.c)^2 - |c|^2 + R^2 < 0) is
 // scored against its closest approach to the centre, rho_k = u_k.c, Jacobian u_k: the model is
 // continuous at the tangent, so such rays pull the circle back instead of being dropped; a
-// discriminant near 0 (grazing ray) has its 1/sqrt term capped at sqrt(disc) >= 0.05 R in the fit
-// and >= 0.25 R in Sigma_c (the linearisation overstates a grazing ray's information; calibrated by
-// Monte-Carlo). With 2-3 points (a small beacon far away) Sigma_c still underestimates the spread.
+// discriminant near 0 (grazing ray) has its 1/sqrt term capped at sqrt(disc) >= 0.05 R.
+// Sigma_c adds to each ray's variance the second-order error of the linearisation,
+// 0.5 (R^2 sigma_h^2 / sqrt(disc)^3)^2 (sigma_h: the centre's std across the beam), since a
+// near-grazing ray's range is a strongly curved function of the centre. Monte-Carlo (5 mm noise,
+// 1-deg rays): Sigma_c matches the spread along the beam within ~10 %; across it within ~20 % up to
+// 1 m, and it underestimates by up to ~30 % at 1.5 m and ~50 % at 2 m (2-3 points), depending on
+// where the rays fall on the beacon.
+// Gauss-Newton starts from c0 = t v (v the mean ray direction, t the far root of
+// mean_k |p_k - t v|^2 = R^2), backtracks by halving when chi2 grows, and stops once the step's
+// predicted chi2 decrease is below 1e-6 (a step under 1e-3 of the centre's sigma).
 #pragma once
 #include <vector>
 
@@ -37,7 +44,8 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
 
 /// Tuning of detect_beacons. The defaults suit the SimTwo preset (360 rays of 1.003 deg, R = 0.05 m
 /// at 0.2-2 m: 2-30 points per beacon), a YDLIDAR X4 (720 rays) and a Hokuyo (0.25 deg,
-/// R = 0.048 m; set min_points = 4 and min_intensity for retro-reflective tape).
+/// R = 0.048 m: min_points 3-5, max_gap 2, and min_intensity for retro-reflective tape; Python's
+/// DetectorConfig.for_lidar picks these per sensor).
 struct DetectorConfig {
   double radius = 0.05;        ///< R (m): beacon radius; 0 = point or flat reflector
   RangeNoise noise{0.005, 0.0, 0.0, 0.0};  ///< sigma(z) of one range (m)
