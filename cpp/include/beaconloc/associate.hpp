@@ -18,6 +18,10 @@
 // which every pair is individually compatible, no beacon is used twice and the joint NIS passes the
 // joint gate of its total dof, take the one with the most pairs, ties broken by the smallest joint NIS.
 // Nearby beacons whose gates overlap are therefore resolved by the shared pose error, not pair by pair.
+// The joint NIS is linearised, so a large prior error with precise observations makes it too big;
+// the search is therefore repeated (max_passes) with the linearisation moved to the MAP pose of the
+// previous best hypothesis (the prior then enters through its residual x_prior - x_ref), until the
+// hypothesis stops changing; the best hypothesis of all passes (most pairs, then smallest NIS) is kept.
 // The search is exact for small sets; it stops after max_nodes tree nodes (then the best hypothesis
 // found so far is returned and budget_exhausted is set).
 #pragma once
@@ -30,7 +34,8 @@ namespace beaconloc {
 
 struct AssociateOptions {
   double gate_chi2 = 9.21;  ///< 2-dof chi-square threshold (9.21: 1 % tail)
-  long max_nodes = 200000;  ///< search budget (tree nodes)
+  long max_nodes = 200000;  ///< search budget (tree nodes, over all passes)
+  int max_passes = 4;       ///< relinearisation passes (1 = linearise at the prior only)
 };
 
 struct AssociationResult {
