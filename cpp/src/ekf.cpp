@@ -357,7 +357,9 @@ int Ekf::update(const Observation* obs, const Vec2* landmarks, int n, const Pose
   for (int k = 0; k < n_used && ok; ++k) ok = kalman_step(lin[k], dx, P);
   const Pose2 xn{x0.x + dx[0], x0.y + dx[1], wrap_angle(x0.theta + dx[2])};
   for (double v : P) ok = ok && std::isfinite(v);
-  ok = ok && finite_pose(xn) && P[0] >= 0 && P[4] >= 0 && P[8] >= 0;
+  Cov3 Pc;
+  std::copy(P, P + 9, Pc.m);
+  ok = ok && finite_pose(xn) && is_valid_covariance(Pc);  // PSD up to rounding (1e-9 of the trace)
   if (!ok) {  // numerically impossible update: keep the prior, report the observations as unusable
     for (int i = 0; i < n; ++i)
       if (status[i] == ObsStatus::used) status[i] = ObsStatus::invalid;

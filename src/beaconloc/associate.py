@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from beaconloc import _core
-from beaconloc.ekf import _as_obs, _gate, as_cov, as_pose
+from beaconloc.ekf import _gate, as_cov, as_observations, as_pose
 
 __all__ = ["Association", "associate", "beacon_xy"]
 
@@ -54,8 +54,7 @@ def associate(observations, beacons, T_map_base, cov, T_base_laser=(0.0, 0.0, 0.
               max_nodes: int = 200_000, max_passes: int = 4) -> Association:
     """Associate observations (n, 5) (see beaconloc.ekf) to beacons given the prior pose and covariance."""
     xy, ids = beacon_xy(beacons)
-    o, _ = _as_obs(observations, np.zeros((np.asarray(observations).reshape(-1, 5).shape[0]
-                                           if np.size(observations) else 0, 2)))
+    o = as_observations(observations)
     if int(max_nodes) < 1 or int(max_passes) < 1:
         raise ValueError("max_nodes and max_passes must be >= 1")
     idx, nis, joint, dof, nodes, exhausted = _core.associate_gated(

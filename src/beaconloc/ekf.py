@@ -30,7 +30,7 @@ import numpy as np
 from beaconloc import _core
 
 __all__ = ["DiffDrive", "OdometryNoise", "VelocityNoise", "ObsStatus", "UpdateResult", "Ekf",
-           "make_observations", "as_pose", "as_cov"]
+           "make_observations", "as_pose", "as_cov", "as_observations"]
 
 
 @dataclass(frozen=True)
@@ -136,20 +136,26 @@ def make_observations(ranges, bearings, range_sigma, bearing_sigma, cov_range_be
     return out
 
 
-def _as_obs(observations, landmarks):
+def as_observations(observations) -> np.ndarray:
+    """Observation rows as a C-contiguous (n, 5) float array, or ValueError."""
     o = np.asarray(observations, dtype=np.float64)
     if o.ndim == 1 and o.size == 0:
         o = o.reshape(0, 5)
     if o.ndim != 2 or o.shape[1] != 5:
         raise ValueError("observations must have shape (n, 5): range, bearing, var_range, cov_range_bearing, "
                          f"var_bearing; got {o.shape}")
+    return np.ascontiguousarray(o)
+
+
+def _as_obs(observations, landmarks):
+    o = as_observations(observations)
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.size == 0 and o.shape[0] == 0:
         lm = lm.reshape(0, 2)
     if lm.shape != (o.shape[0], 2):
         raise ValueError(f"landmarks must have shape ({o.shape[0]}, 2), one beacon centre per observation "
                          f"(NaN = not associated); got {lm.shape}")
-    return np.ascontiguousarray(o), np.ascontiguousarray(lm)
+    return o, np.ascontiguousarray(lm)
 
 
 def _gate(gate) -> float:
