@@ -251,6 +251,42 @@ void bind_ekf(nb::module_& m) {
       nb::arg("ranges"), nb::arg("angles"), nb::arg("poses"), nb::arg("T_base_laser"),
       "Deskew a scan with per-ray base poses relative to the stamp pose.");
   m.def(
+      "constant_velocity_poses",
+      [](double v, double w, In1 times) {
+        const size_t n = times.shape(0);
+        Out<double> P = make_out<double>({n, 3}, 0.0);
+        for (size_t i = 0; i < n; ++i) {
+          const Pose2 T = constant_velocity_pose(v, w, times(i));
+          P.data[3 * i] = T.x;
+          P.data[3 * i + 1] = T.y;
+          P.data[3 * i + 2] = T.theta;
+        }
+        return P.array;
+      },
+      nb::arg("v"), nb::arg("omega"), nb::arg("times"), "constant_velocity_pose for many times: (n, 3).");
+  m.def(
+      "deskew_observations",
+      [](In2 obs, In2 poses, In1 mount) {
+        std::vector<Observation> o = obs_rows(obs);
+        const size_t n = o.size();
+        need(poses.shape(0) == n && poses.shape(1) == 3, "poses must have shape (n, 3): T_basestamp_baseobs");
+        const Pose2 l = pose_of(mount, "T_base_laser");
+        Out<double> out = make_out<double>({n, 5}, 0.0);
+        Out<bool> moved = make_out<bool>({n}, false);
+        for (size_t i = 0; i < n; ++i) {
+          moved.data[i] = deskew_observation(&o[i], {poses(i, 0), poses(i, 1), poses(i, 2)}, l);
+          double* row = out.data + 5 * i;
+          row[0] = o[i].range;
+          row[1] = o[i].bearing;
+          row[2] = o[i].var_range;
+          row[3] = o[i].cov_range_bearing;
+          row[4] = o[i].var_bearing;
+        }
+        return nb::make_tuple(out.array, moved.array);
+      },
+      nb::arg("observations"), nb::arg("poses"), nb::arg("T_base_laser"),
+      "Move range+bearing observations into the stamp laser frame; returns (observations (n, 5), moved (n,)).");
+  m.def(
       "constant_velocity_pose",
       [](double v, double w, double t) { return pose_array(constant_velocity_pose(v, w, t)); }, nb::arg("v"),
       nb::arg("omega"), nb::arg("t"), "Base pose after t s at constant (v, omega), relative to the start.");

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from beaconloc.deskew import constant_velocity_pose, deskew, deskew_scan, deskew_scan_poses, relative_poses
+from beaconloc.deskew import (constant_velocity_pose, deskew, deskew_observations, deskew_scan,
+                              deskew_scan_poses, relative_poses)
 from beaconloc.scan import Scan
 
 CIRCLES = np.array([[1.0, 0.5, 0.25], [-0.8, -0.4, 0.15], [0.2, 1.1, 0.1]])  # x, y, radius
@@ -93,3 +94,19 @@ def test_boundary_errors():
         deskew_scan_poses([1, 2], [0, 1], np.zeros((2, 2)))
     with pytest.raises(ValueError, match="increasing"):
         relative_poses([0, 0], np.zeros((2, 3)), [0], 0)
+
+
+def test_observations_deskewed_point_at_the_same_map_point():
+    mount = np.array([0.1, 0.0, 0.2])
+    obs = np.array([[1.0, 0.3, 1e-4, 0.0, 1e-4], [2.0, -1.0, 4e-4, 1e-6, 1e-4], [np.nan, 0.5, 1e-4, 0, 1e-4]])
+    times = np.array([0.02, 0.05, 0.01])
+    out, moved = deskew_observations(obs, mount, times=times, v=0.5, omega=0.7)
+    assert moved.tolist() == [True, True, False]
+    np.testing.assert_array_equal(out[2], obs[2])
+    for i in range(2):
+        T_s_o = constant_velocity_pose(0.5, 0.7, times[i])
+        p_obs = compose(compose(T_s_o, mount), [obs[i, 0] * math.cos(obs[i, 1]), obs[i, 0] * math.sin(obs[i, 1]), 0])
+        p_new = compose(mount, [out[i, 0] * math.cos(out[i, 1]), out[i, 0] * math.sin(out[i, 1]), 0])
+        np.testing.assert_allclose(p_new[:2], p_obs[:2], atol=1e-12)
+    with pytest.raises(ValueError, match="poses"):
+        deskew_observations(obs, mount)

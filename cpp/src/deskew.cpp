@@ -63,4 +63,39 @@ void deskew_scan(const double* ranges, const double* angles, const double* times
   }
 }
 
+bool deskew_observation(Observation* obs, const Pose2& T_basestamp_baseobs, const Pose2& T_base_laser) {
+  if (!obs || !finite_pose(T_basestamp_baseobs) || !finite_pose(T_base_laser)) return false;
+  Observation& o = *obs;
+  if (!(std::isfinite(o.range) && o.range > 0 && std::isfinite(o.bearing))) return false;
+  if (!std::isfinite(o.var_range) || !std::isfinite(o.var_bearing) || !std::isfinite(o.cov_range_bearing)) return false;
+  const Pose2 T = T_base_laser.inverse() * T_basestamp_baseobs * T_base_laser;  // T_laserstamp_laserobs
+  const double c = std::cos(o.bearing), s = std::sin(o.bearing), r = o.range;
+  const Vec2 q = T.apply({r * c, r * s});
+  const double r2 = std::hypot(q.x, q.y);
+  if (!(r2 > 0)) return false;
+  // d(q) / d(r, phi) = R(T.theta) [[c, -r s], [s, r c]];  d(r', phi') / dq = [[qx, qy] / r', [-qy, qx] / r'^2].
+  const double ct = std::cos(T.theta), st = std::sin(T.theta);
+  const double Jp[2][2] = {{ct * c - st * s, -r * (ct * s + st * c)}, {st * c + ct * s, r * (ct * c - st * s)}};
+  const double Jq[2][2] = {{q.x / r2, q.y / r2}, {-q.y / (r2 * r2), q.x / (r2 * r2)}};
+  double J[2][2];
+  for (int a = 0; a < 2; ++a)
+    for (int b = 0; b < 2; ++b) J[a][b] = Jq[a][0] * Jp[0][b] + Jq[a][1] * Jp[1][b];
+  const double S[2][2] = {{o.var_range, o.cov_range_bearing}, {o.cov_range_bearing, o.var_bearing}};
+  double Sn[2][2];
+  for (int a = 0; a < 2; ++a)
+    for (int b = 0; b < 2; ++b) {
+      double v = 0;
+      for (int i = 0; i < 2; ++i)
+        for (int j = 0; j < 2; ++j) v += J[a][i] * S[i][j] * J[b][j];
+      Sn[a][b] = v;
+    }
+  o.range = r2;
+  o.bearing = std::atan2(q.y, q.x);
+  o.var_range = Sn[0][0];
+  o.cov_range_bearing = 0.5 * (Sn[0][1] + Sn[1][0]);
+  o.var_bearing = Sn[1][1];
+  o.time_offset = 0.0;
+  return true;
+}
+
 }  // namespace beaconloc

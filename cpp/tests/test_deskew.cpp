@@ -140,3 +140,36 @@ TEST(Deskew, ZeroMotionIsIdentityAndBadInput) {
   EXPECT_NEAR(r2[0], 1.0, 1e-12);
   EXPECT_TRUE(std::isnan(r2[1]));
 }
+
+TEST(Deskew, ObservationMovedWithCovariance) {
+  // The robot drives 0.2 m straight ahead between the stamp and the observation: a beacon seen at
+  // range 1 straight ahead is, from the stamp laser, at range 1.2 straight ahead; its bearing variance
+  // shrinks by (1 / 1.2)^2 (same lateral error at a longer range), the range variance is unchanged.
+  Observation o;
+  o.range = 1.0;
+  o.bearing = 0.0;
+  o.var_range = 1e-4;
+  o.var_bearing = 4e-4;
+  o.cov_range_bearing = 0.0;
+  o.time_offset = 0.1;
+  ASSERT_TRUE(deskew_observation(&o, constant_velocity_pose(2.0, 0.0, 0.1), {}));
+  EXPECT_NEAR(o.range, 1.2, 1e-12);
+  EXPECT_NEAR(o.bearing, 0.0, 1e-12);
+  EXPECT_NEAR(o.var_range, 1e-4, 1e-15);
+  EXPECT_NEAR(o.var_bearing, 4e-4 / 1.44, 1e-15);
+  EXPECT_EQ(o.time_offset, 0.0);
+  // With a mounting and a turn, the moved observation points at the same map point.
+  const Pose2 mount{0.1, -0.05, 0.4}, T_s_o = constant_velocity_pose(0.5, 1.0, 0.08);
+  Observation p;
+  p.range = 1.3;
+  p.bearing = -0.7;
+  const Vec2 map_pt = (T_s_o * mount).apply({1.3 * std::cos(-0.7), 1.3 * std::sin(-0.7)});
+  ASSERT_TRUE(deskew_observation(&p, T_s_o, mount));
+  const Vec2 back = mount.apply({p.range * std::cos(p.bearing), p.range * std::sin(p.bearing)});
+  EXPECT_NEAR(back.x, map_pt.x, 1e-12);
+  EXPECT_NEAR(back.y, map_pt.y, 1e-12);
+  EXPECT_GT(p.var_range * p.var_bearing - p.cov_range_bearing * p.cov_range_bearing, 0.0);
+  Observation q;
+  q.range = kNaN;  // bearing only: cannot be moved
+  EXPECT_FALSE(deskew_observation(&q, T_s_o, mount));
+}

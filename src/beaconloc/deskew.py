@@ -14,9 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from beaconloc import _core
-from beaconloc.ekf import as_pose
+from beaconloc.ekf import as_observations, as_pose
 
-__all__ = ["deskew_scan", "deskew_scan_poses", "deskew", "relative_poses", "constant_velocity_pose"]
+__all__ = ["deskew_scan", "deskew_scan_poses", "deskew", "relative_poses", "constant_velocity_pose",
+           "deskew_observations"]
 
 
 def _vec(a, name, n=None):
@@ -89,3 +90,21 @@ def relative_poses(odom_times, odom_poses, ray_times, stamp: float) -> np.ndarra
     dx, dy = q[:, 0] - s[0], q[:, 1] - s[1]
     rel = np.stack([c * dx + si * dy, -si * dx + c * dy, np.angle(np.exp(1j * (q[:, 2] - s[2])))], axis=-1)
     return np.ascontiguousarray(rel)
+
+
+def deskew_observations(observations, T_base_laser=(0.0, 0.0, 0.0), *, times=None, v=None, omega=None,
+                        poses=None):
+    """Move range+bearing observations (n, 5) made at their own times into the stamp laser frame, the
+    covariance carried along. Give either ``poses`` (n, 3) = T_basestamp_baseobs, or ``times`` (n,) with
+    constant velocities ``v``, ``omega``. Returns (observations (n, 5), moved (n,) bool); range-only and
+    bearing-only rows are returned unchanged with moved False."""
+    o = as_observations(observations)
+    if poses is None:
+        if times is None or v is None or omega is None:
+            raise ValueError("give poses=(n, 3), or times=, v= and omega=")
+        p = _core.constant_velocity_poses(_finite(v, "v"), _finite(omega, "omega"), _vec(times, "times", len(o)))
+    else:
+        p = np.ascontiguousarray(np.asarray(poses, dtype=np.float64))
+        if p.shape != (len(o), 3):
+            raise ValueError(f"poses must have shape ({len(o)}, 3), got {p.shape}")
+    return _core.deskew_observations(o, p, as_pose(T_base_laser, "T_base_laser"))

@@ -3,3 +3,6 @@
 #include "beaconloc/types.hpp"
 #include "beaconloc/odometry.hpp"
 #include "beaconloc/version.hpp"
+#include "beaconloc/ekf.hpp"
+#include "beaconloc/associate.hpp"
+#include "beaconloc/deskew.hpp"

@@ -30,4 +30,11 @@ void deskew_scan_poses(const double* ranges, const double* angles, int n, const 
 void deskew_scan(const double* ranges, const double* angles, const double* times, int n, double v, double omega,
                  const Pose2& T_base_laser, double* out_ranges, double* out_angles);
 
+/// Move one range+bearing observation made at T_basestamp_baseobs (its base pose relative to the stamp
+/// pose, e.g. constant_velocity_pose(v, omega, obs.time_offset)) into the stamp laser frame, with its
+/// covariance carried through the polar -> Cartesian -> rigid motion -> polar Jacobians; time_offset
+/// becomes 0. Returns false (obs untouched) for range-only or bearing-only observations (their point is
+/// not known) and for non-finite input.
+bool deskew_observation(Observation* obs, const Pose2& T_basestamp_baseobs, const Pose2& T_base_laser);
+
 }  // namespace beaconloc
