@@ -142,6 +142,9 @@ TEST(Associate, BudgetIsReportedAndBestSoFarReturned) {
   EXPECT_LE(r.nodes, 51);
   // Whatever it returns uses no beacon twice.
   std::vector<int> count(9, 0);
-  for (int b : r.beacon)
-    if (b >= 0) EXPECT_EQ(++count[b], 1);
+  for (int b : r.beacon) {
+    if (b >= 0) {
+      EXPECT_EQ(++count[b], 1);
+    }
+  }
 }
