@@ -1,1 +1,1 @@
-"""Benchmarks: plain scripts, single core, each printing a ratio against a plain-numpy baseline."""
+"""Benchmarks: single-core timings with a numpy baseline measured in the same run (python -m bench.<name>)."""

@@ -4,3 +4,6 @@
 #include "beaconloc/detect.hpp"
 #include "beaconloc/odometry.hpp"
 #include "beaconloc/version.hpp"
+#include "beaconloc/ekf.hpp"
+#include "beaconloc/associate.hpp"
+#include "beaconloc/deskew.hpp"
