@@ -1,0 +1,64 @@
+// The single-scan localization pipeline: raw ranges -> normalised -> detections -> associations ->
+// pose with covariance and status. One call per scan, or a batch of scans in one call.
+//
+//   ranges_raw  n readings as the sensor wrote them (any no-return encoding)
+//   detections  beacons found in the scan (laser frame), see detect.hpp
+//   prior       optional T_map_base with covariance P (an --initial-pose, or the previous fix):
+//               detections are associated to beacons jointly inside a chi-square gate (associate.hpp);
+//               with >= 2 associated, the pose is solved from them and the status is ok
+//   global      otherwise (no prior, or the prior did not explain >= 2 detections): identification
+//               with no prior (identify.hpp); one best hypothesis -> ok, several equally good
+//               (a symmetric layout) -> ambiguous (the best is returned, n_hypotheses counts them),
+//               none -> no_fix
+#pragma once
+#include <vector>
+
+#include "beaconloc/associate.hpp"
+#include "beaconloc/detect.hpp"
+#include "beaconloc/identify.hpp"
+#include "beaconloc/solve.hpp"
+#include "beaconloc/types.hpp"
+
+namespace beaconloc {
+
+struct LocalizerConfig {
+  LidarGeometry lidar{};           ///< fan, range limits and T_base_laser
+  DetectorConfig detector{};
+  IdentifyConfig identify{};
+  SolveOptions solve{};
+  std::vector<Beacon> beacons;
+  double prior_gate_chi2 = 13.82;  ///< 2-dof gate of the association with a prior (99.9 %)
+  int min_beacons = 2;             ///< fewest associated beacons for a fix
+};
+
+enum class FixSource : int { none = 0, prior = 1, global = 2 };
+
+struct ScanFix {
+  PoseEstimate estimate{};
+  FixStatus status = FixStatus::no_fix;
+  FixSource source = FixSource::none;
+  int n_detections = 0;
+  int n_beacons = 0;      ///< beacons (associated detections) the pose was solved from
+  int n_hypotheses = 0;   ///< global identification hypotheses reported (0 when the prior was used)
+};
+
+/// Working memory reused across scans (no allocation per scan once warm).
+struct PipelineWorkspace {
+  std::vector<double> ranges, angles;
+  std::vector<Detection> detections;
+  std::vector<Observation> observations;
+  std::vector<int> beacon_of_detection;
+  std::vector<Vec2> landmarks;
+  std::vector<Observation> used;
+};
+
+/// Localize one scan. intensities may be null; prior and P null = no prior. Detections and the
+/// beacon index of each (-1 = not used) stay in the workspace for the caller.
+ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& config,
+                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws);
+
+/// Many scans (n_scans x lidar.n_rays, row-major), each on its own with no prior.
+void localize_batch(const double* ranges_raw, const double* intensities, int n_scans,
+                    const LocalizerConfig& config, ScanFix* out);
+
+}  // namespace beaconloc
