@@ -271,11 +271,15 @@ class X4Revolution:
 
 @dataclass
 class X4Counters:
-    """Parser counters: good packets, bad ones by reason, skipped bytes, revolutions."""
+    """Parser counters: good packets; bad ones by reason (checksum; header: LSN 0 or a zero packet
+    with LSN != 1; length: LSN runs into a later valid packet); ``garbage_bytes`` skipped (not part of
+    a good packet); revolutions emitted; packets seen before the first zero packet; revolutions dropped
+    for exceeding ``max_revolution_samples``."""
 
     good_packets: int = 0
     bad_checksum: int = 0
     bad_header: int = 0
+    bad_length: int = 0
     garbage_bytes: int = 0
     revolutions: int = 0
     packets_before_first_zero: int = 0
@@ -283,15 +287,16 @@ class X4Counters:
 
     @property
     def bad_packets(self) -> int:
-        return self.bad_checksum + self.bad_header
+        return self.bad_checksum + self.bad_header + self.bad_length
 
 
 class X4Parser:
     """Incremental X4 scan-stream parser: ``feed(bytes) -> list[X4Revolution]`` (complete ones).
 
     Resynchronises on AA 55: a candidate packet whose header is implausible (LSN 0, a zero packet
-    with LSN != 1) or whose checksum fails is counted and dropped, and the search restarts two bytes
-    after its sync (so a corrupted length can never swallow the good packets after it).  The carry-over
+    with LSN != 1), whose checksum fails, or whose LSN claims more bytes than remain before a complete
+    valid packet, is counted and dropped, and the search restarts two bytes after its sync (so a
+    corrupted length can never swallow or stall the good packets after it).  The carry-over
     buffer never exceeds one maximal packet (520 bytes) and a revolution never exceeds
     ``max_revolution_samples`` (else it is dropped and counted), so memory stays bounded on garbage.
     Packets before the first zero packet belong to no complete revolution and are only counted.
@@ -351,6 +356,15 @@ class X4Parser:
                 continue
             end = i + PACKET_HEADER_LEN + 2 * lsn
             if end > n:
+                # LSN against the remaining bytes: a complete valid packet starting inside the span
+                # this one claims means its LSN is corrupt (or it was truncated): drop it now rather
+                # than stall the good packets behind it until the claimed length has arrived.
+                if _valid_packet_in(buf, i + 2, n):
+                    c.bad_length += 1
+                    self._rev_dropped += 1
+                    c.garbage_bytes += 2
+                    i += 2
+                    continue
                 break
             s = np.frombuffer(buf, dtype="<u2", count=lsn, offset=i + PACKET_HEADER_LEN)
             x = PH_WORD ^ fsa ^ lsa ^ ((lsn << 8) | ct) ^ int(np.bitwise_xor.reduce(s))
@@ -402,6 +416,21 @@ class X4Parser:
         ang = np.mod(raw + angle_correction_deg(d), 360.0)
         self.counters.revolutions += 1
         return X4Revolution(ang, raw, d, self._rev_stamp, end_stamp, len(parts), self._rev_dropped)
+
+
+def _valid_packet_in(buf: bytes, start: int, stop: int) -> bool:
+    """True if a complete packet with a plausible header and a good checksum starts in buf[start:stop]."""
+    j = buf.find(PACKET_SYNC, start, stop)
+    while j >= 0:
+        if stop - j >= PACKET_HEADER_LEN:
+            ct, lsn, fsa, lsa, cs = _HDR.unpack_from(buf, j + 2)
+            end = j + PACKET_HEADER_LEN + 2 * lsn
+            if lsn and not ((ct & 1) and lsn != 1) and end <= stop:
+                s = np.frombuffer(buf, dtype="<u2", count=lsn, offset=j + PACKET_HEADER_LEN)
+                if PH_WORD ^ fsa ^ lsa ^ ((lsn << 8) | ct) ^ int(np.bitwise_xor.reduce(s)) == cs:
+                    return True
+        j = buf.find(PACKET_SYNC, j + 1, stop)
+    return False
 
 
 # ----------------------------------------------------------------------------------------------
