@@ -58,7 +58,6 @@ TEXT_FIELDS = ("header", "ranges", "encoders", "truth", "trailer")
 
 _NUMERIC_LINE = re.compile(r"[0-9eE+\-.,\s]*\Z")  # digits, signs, exponents, separators only
 _LINE_SPLIT = re.compile(r"\r?\n")
-_TOKEN_SPLIT = re.compile(r"[,\s]+")
 
 
 class PacketError(ValueError):
@@ -80,17 +79,26 @@ class Sweep:
         return Scan.from_model(model, stamp, self.ranges)
 
 
-def _parse_floats(line: str, what: str, sep_re=_TOKEN_SPLIT) -> np.ndarray:
+def _parse_floats(line: str, what: str, comma: bool = False) -> np.ndarray:
+    """Finite floats from one line: separated by commas (``comma``: exactly one between values,
+    one trailing allowed, blanks around them ignored) or else by whitespace."""
     if not _NUMERIC_LINE.match(line):
-        bad = next((c for c in line if not _NUMERIC_LINE.match(c)), "?")
+        bad = next((ch for ch in line if not _NUMERIC_LINE.match(ch)), "?")
         raise PacketError(f"{what}: non-numeric character {bad!r}")
-    tokens = sep_re.split(line.strip())
-    if tokens and tokens[-1] == "":
-        tokens.pop()  # a trailing separator
-    if not tokens or tokens == [""]:
-        raise PacketError(f"{what}: empty")
-    if any(t == "" for t in tokens):
-        raise PacketError(f"{what}: empty value between separators")
+    if comma:
+        tokens = [t.strip() for t in line.split(",")]
+        if len(tokens) > 1 and tokens[-1] == "":
+            tokens.pop()  # a trailing separator
+        if tokens == [""]:
+            raise PacketError(f"{what}: empty")
+        if any(t == "" for t in tokens):
+            raise PacketError(f"{what}: empty value between separators")
+    else:
+        if "," in line:
+            raise PacketError(f"{what}: ',' in a space-separated list")
+        tokens = line.split()
+        if not tokens:
+            raise PacketError(f"{what}: empty")
     try:
         v = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError as exc:
@@ -177,12 +185,7 @@ class PacketFormat:
                 if self.strict_header and line.strip() != want:
                     raise PacketError(f"{name} line {line[:20]!r}, expected {want!r}")
             elif name == "ranges":
-                sep_re = _TOKEN_SPLIT if self.range_sep == "," else re.compile(r"\s+")
-                if self.range_sep == "," and not line.strip().replace(",", "").strip():
-                    raise PacketError("ranges: empty")
-                if self.range_sep == " " and "," in line:
-                    raise PacketError("ranges: ',' in a space-separated list")
-                ranges = _parse_floats(line, "ranges", sep_re)
+                ranges = _parse_floats(line, "ranges", comma=self.range_sep == ",")
                 if ranges.size != self.n_rays:
                     raise PacketError(f"{ranges.size} ranges, expected {self.n_rays}")
                 ranges[ranges <= 0.0] = np.nan
