@@ -211,23 +211,26 @@ def test_bridge_roundtrip_each_format(bridge_factory, name):
                 assert rep.theta == pytest.approx(0.1 * k) and rep.n_beacons == 4
             else:
                 assert rep.theta == pytest.approx(-math.pi) and rep.n_beacons == 0
+    b.stop()  # counters are final once the loop has ended
     assert b.counters.packets == 5 and b.counters.fixes == 5 and b.counters.ambiguous == 1
     assert b.counters.replies == 5 and b.counters.rejected == 0 and len(b.latencies) == 5
     assert seen[0] == (-math.pi, 2 * math.pi / 359, 360)  # SimTwo ray geometry
 
 
 def malformed(rng, good: bytes) -> bytes:
+    """A thesis packet that is malformed for sure: junk, cut to under half, a '#' in the ranges line,
+    an extra line, or the header alone."""
     kind = rng.integers(0, 5)
     if kind == 0:
-        return rng.integers(0, 256, int(rng.integers(0, 800))).astype(np.uint8).tobytes()
+        return b"#" + rng.integers(0, 256, int(rng.integers(0, 800))).astype(np.uint8).tobytes()
     if kind == 1:
-        return good[:int(rng.integers(0, len(good) - 1))]
+        return good[:int(rng.integers(0, len(good) // 2))]
     if kind == 2:
-        return good + b" 1"
-    if kind == 3:
         b = bytearray(good)
-        b[int(rng.integers(6, len(b)))] = ord("x")
+        b[int(rng.integers(7, len(b)))] = ord("#")
         return bytes(b)
+    if kind == 3:
+        return good + b"\n1"
     return b"lidar"
 
 
@@ -245,6 +248,7 @@ def test_bridge_malformed_interleaved_every_good_answered_every_bad_counted(brid
             rep, _ = c.request(good[k % 4])
             assert rep is not None and rep.status == "ok"
             n_good += 1
+    b.stop()
     assert b.counters.rejected == n_bad == 1000
     assert b.counters.packets == n_good + n_bad and b.counters.replies == n_good == 100
     assert c.lost == 0 and c.stale == 0
@@ -267,6 +271,7 @@ def test_bridge_callback_failures_answer_no_fix(bridge_factory):
     pkt = packet_format("binary").encode(Sweep(ranges_fixture()))
     with ReplayClient(b.address, timeout=2.0) as c:
         reps = [c.request(pkt)[0] for _ in range(3)]
+    b.stop()
     assert all(r.status == "no_fix" for r in reps)
     assert b.counters.callback_errors == 3 and b.counters.no_fix == 3 and b.counters.fixes == 0
 

@@ -57,7 +57,6 @@ STATUSES = ("ok", "ambiguous", "no_fix")
 TEXT_FIELDS = ("header", "ranges", "encoders", "truth", "trailer")
 
 _NUMERIC_LINE = re.compile(r"[0-9eE+\-.,\s]*\Z")  # digits, signs, exponents, separators only
-_LINE_SPLIT = re.compile(r"\r?\n")
 
 
 class PacketError(ValueError):
@@ -86,22 +85,22 @@ def _parse_floats(line: str, what: str, comma: bool = False) -> np.ndarray:
         bad = next((ch for ch in line if not _NUMERIC_LINE.match(ch)), "?")
         raise PacketError(f"{what}: non-numeric character {bad!r}")
     if comma:
-        tokens = [t.strip() for t in line.split(",")]
-        if len(tokens) > 1 and tokens[-1] == "":
+        tokens = line.split(",")
+        if len(tokens) > 1 and not tokens[-1].strip():
             tokens.pop()  # a trailing separator
-        if tokens == [""]:
-            raise PacketError(f"{what}: empty")
-        if any(t == "" for t in tokens):
-            raise PacketError(f"{what}: empty value between separators")
     else:
         if "," in line:
             raise PacketError(f"{what}: ',' in a space-separated list")
         tokens = line.split()
         if not tokens:
             raise PacketError(f"{what}: empty")
-    try:
-        v = np.array([float(t) for t in tokens], dtype=np.float64)
+    try:  # float() ignores blanks around a value and rejects an empty one
+        v = np.fromiter(map(float, tokens), dtype=np.float64, count=len(tokens))
     except ValueError as exc:
+        if all(not t.strip() for t in tokens):
+            raise PacketError(f"{what}: empty") from None
+        if any(not t.strip() for t in tokens):
+            raise PacketError(f"{what}: empty value between separators") from None
         raise PacketError(f"{what}: {exc}") from None
     if not np.all(np.isfinite(v)):
         raise PacketError(f"{what}: value out of range")
@@ -173,7 +172,7 @@ class PacketFormat:
             text = packet.decode("ascii")
         except UnicodeDecodeError as exc:
             raise PacketError(f"text packet is not ASCII (byte {exc.start})") from None
-        lines = _LINE_SPLIT.split(text)
+        lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
         if len(lines) > 1 and lines[-1] == "":
             lines.pop()  # a final line end
         if len(lines) != len(self.fields):

@@ -1,0 +1,144 @@
+"""SimTwo bridge benchmark on 127.0.0.1: latency at 100 packets/s of 360-ray sweeps, and robustness
+against 10,000 malformed packets interleaved with good ones.
+
+    python -m bench.bench_simtwo [--format thesis|lines|binary] [--seconds 10] [--rate 100]
+                                 [--malformed 10000] [--callback module:function]
+
+Latency is measured at the bridge from ``recvfrom`` returning to ``sendto`` returning (packet-in to
+reply-out), and also as the client's round trip.  ``--callback`` plugs a real localizer
+(``localize(scan, encoders, truth) -> PoseReply``); the default is a fake one that does a little
+numpy work on the scan.  The parse step is also timed against a plain numpy parser of the same
+packet (``np.array(line.split(','), float)``, no validation), in the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import platform
+import time
+
+import numpy as np
+
+from beaconloc.simtwo import PoseReply, ReplayClient, SimTwoBridge, Sweep, packet_format
+
+
+def fake_localize(scan, encoders, truth):
+    r = scan.normalized_ranges()
+    ok = np.isfinite(r)
+    a = scan.angles()[ok]
+    x = float(np.mean(r[ok] * np.cos(a))) if ok.any() else 0.0
+    y = float(np.mean(r[ok] * np.sin(a))) if ok.any() else 0.0
+    return PoseReply(x, y, 0.0, "ok", int(ok.sum()))
+
+
+def load_callback(spec: str):
+    mod, _, fn = spec.partition(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def sweeps(n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        r = rng.uniform(0.2, 5.8, 360)
+        r[rng.random(360) < 0.2] = np.nan
+        out.append(Sweep(r, np.round(rng.normal(0, 1000, 4)), tuple(rng.normal(0, 0.5, 3))))
+    return out
+
+
+def pct(a, q):
+    return float(np.percentile(np.asarray(a) * 1e3, q))
+
+
+def malformed(rng, good: bytes, binary: bool) -> bytes:
+    """A packet malformed for sure: junk, cut to under half, a corrupted ranges line (text: a '#')
+    or magic (binary), or one byte / line too many."""
+    k = int(rng.integers(0, 4))
+    if k == 0:
+        return b"#" + rng.integers(0, 256, int(rng.integers(0, 1500)), dtype=np.uint8).tobytes()
+    if k == 1:
+        return good[:int(rng.integers(0, len(good) // 2))]
+    b = bytearray(good)
+    if k == 2:
+        if binary:
+            b[int(rng.integers(0, 3))] ^= 0x20
+        else:
+            start = b.index(b"\n") + 1  # the ranges follow the header line in every text preset
+            b[int(rng.integers(start, start + 1500))] = ord("#")
+        return bytes(b)
+    return bytes(b) + (b"\0" if binary else b"\n1")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--format", default="thesis", choices=["thesis", "lines", "binary"])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--malformed", type=int, default=10000)
+    ap.add_argument("--bad-per-good", type=int, default=10)
+    ap.add_argument("--callback", default=None, help="module:function localizer (default: a fake)")
+    args = ap.parse_args(argv)
+    cb = load_callback(args.callback) if args.callback else fake_localize
+    fmt = packet_format(args.format)
+    n = int(args.seconds * args.rate)
+    packets = [fmt.encode(s) for s in sweeps(min(n, 200))]
+    print(f"machine: {platform.machine()} {platform.python_implementation()} {platform.python_version()}; "
+          f"format {args.format}, {len(packets[0])} bytes/packet, callback "
+          f"{args.callback or 'fake (numpy mean of the points)'}")
+
+    # parse step against a plain numpy parser of the same packets
+    if args.format != "binary":
+        sep = "," if args.format == "thesis" else None
+        reps = 2000
+        t = time.perf_counter()
+        for i in range(reps):
+            fmt.parse(packets[i % len(packets)])
+        t_ours = (time.perf_counter() - t) / reps
+        t = time.perf_counter()
+        for i in range(reps):
+            line = packets[i % len(packets)].decode().split("\r\n")[1]
+            r = np.array(line.split(sep), dtype=float)
+            r[r <= 0] = np.nan
+        t_plain = (time.perf_counter() - t) / reps
+        print(f"parse: {1e6 * t_ours:.1f} us/packet validated vs {1e6 * t_plain:.1f} us plain numpy "
+              f"(ratio plain/ours = {t_plain / t_ours:.2f}x)")
+
+    with SimTwoBridge(cb, fmt=fmt, listen=("127.0.0.1", 0)) as bridge, \
+            ReplayClient(bridge.address, timeout=1.0) as client:
+        res = client.replay([packets[i % len(packets)] for i in range(n)], rate_hz=args.rate)
+        rtts = [r for rep, r in res if rep is not None]
+        lat = list(bridge.latencies)
+        answered = sum(rep is not None for rep, _ in res)
+        bridge.stop()
+        print(f"latency at {args.rate:.0f} packets/s, {n} sweeps of 360 rays: answered {answered}/{n}")
+        print(f"  bridge packet-in -> reply-out: p50 {pct(lat, 50):.3f} ms, p99 {pct(lat, 99):.3f} ms, "
+              f"max {pct(lat, 100):.3f} ms (target p99 <= 2 ms)")
+        print(f"  client round trip:             p50 {pct(rtts, 50):.3f} ms, p99 {pct(rtts, 99):.3f} ms")
+        p99 = pct(lat, 99)
+
+    rng = np.random.default_rng(1)
+    with SimTwoBridge(cb, fmt=fmt, listen=("127.0.0.1", 0)) as bridge, \
+            ReplayClient(bridge.address, timeout=2.0) as client:
+        n_good = n_bad = answered = 0
+        t = time.perf_counter()
+        while n_bad < args.malformed:
+            good = packets[n_good % len(packets)]
+            for _ in range(min(args.bad_per_good, args.malformed - n_bad)):
+                client.send(malformed(rng, good, args.format == "binary"))
+                n_bad += 1
+            rep, _ = client.request(good)
+            n_good += 1
+            answered += rep is not None
+        dt = time.perf_counter() - t
+        bridge.stop()  # counters are final once the loop has ended
+        c = bridge.counters
+        ok = answered == n_good and c.rejected == n_bad and c.packets == n_good + n_bad
+        print(f"robustness: {n_bad} malformed interleaved with {n_good} good in {dt:.1f} s: "
+              f"{answered}/{n_good} good answered, {c.rejected}/{n_bad} malformed counted -> "
+              f"{'PASS' if ok else 'FAIL'}")
+        print(f"  {bridge.status_line()}")
+    return 0 if ok and p99 <= 2.0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
