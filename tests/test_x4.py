@@ -14,7 +14,11 @@ from beaconloc.x4 import (DeviceInfo, Health, X4Driver, X4Emulator, X4Error, X4P
                           ReplyScanner, decode_packet, encode_packet, revolution_points,
                           revolution_to_scan, synth_stream)
 
-serial = pytest.importorskip("serial")
+try:
+    import serial  # pyserial: the `serial` extra; only the port tests need it
+except ImportError:  # pragma: no cover
+    serial = None
+needs_serial = pytest.mark.skipif(serial is None, reason="pyserial not installed")
 
 
 def corr_deg(d):
@@ -188,6 +192,7 @@ def test_corrupted_stream_every_good_packet_decoded_every_bad_counted(chunk):
     assert sum(r.dropped_packets for r in revs) <= 14 and any(r.dropped_packets for r in revs)
 
 
+@needs_serial
 def test_loop_url_roundtrip_with_corruption():
     rng = np.random.default_rng(3)
     _, packets = synth_stream(2, distance_fn=dist_fn)
@@ -352,6 +357,25 @@ def test_replies_roundtrip_and_scanner():
         Health.from_bytes(b"\0")
 
 
+def test_scan_header_keeps_every_following_byte():
+    stream, _ = synth_stream(3, distance_fn=dist_fn)
+    sc = ReplyScanner()
+    reps = sc.feed(b"\x00" * 9000 + x4.SCAN_REPLY_HEADER + stream)
+    assert [r.type_code for r in reps] == [0x81] and sc.buf == stream
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.binary(max_size=600), max_size=12))
+def test_fuzz_reply_scanner_bounded(chunks):
+    sc = ReplyScanner()
+    for ch in chunks:
+        for r in sc.feed(ch):
+            if r.mode == 1:
+                return  # a stream follows: the driver hands the rest to X4Parser
+            assert len(r.content) == {0x04: 20, 0x06: 3}[r.type_code]
+        assert len(sc.buf) <= ReplyScanner.MAX_BUFFER
+
+
 # ------------------------------------------------------------------------------------- driver
 
 @pytest.fixture
@@ -363,6 +387,7 @@ def pty_device():
     os.close(slave)
 
 
+@needs_serial
 def test_driver_on_pty_with_emulated_device(pty_device):
     master, path, stream = pty_device
     t = [100.0]
@@ -397,6 +422,7 @@ def test_driver_on_pty_with_emulated_device(pty_device):
         drv.close()
 
 
+@needs_serial
 def test_driver_on_loop_url():
     drv = X4Driver("loop://", timeout=0.01).open()
     stream, _ = synth_stream(2, distance_fn=dist_fn)
@@ -412,6 +438,27 @@ def test_driver_on_loop_url():
     drv.close()
 
 
+@needs_serial
+def test_driver_stop_from_another_thread_ends_scans(pty_device):
+    import threading
+
+    master, path, stream = pty_device
+    drv = X4Driver(path).open()
+    emu = X4Emulator(master, stream, power_on_info=False, bytes_per_s=50_000).start()
+    try:
+        drv.start()
+        n = 0
+        for _ in drv.scans(idle_timeout=2.0):
+            n += 1
+            if n == 2:
+                threading.Timer(0.05, drv.stop).start()
+        assert n >= 2 and not drv.scanning  # the loop ended by itself after stop()
+    finally:
+        emu.stop()
+        drv.close()
+
+
+@needs_serial
 def test_driver_errors():
     drv = X4Driver("loop://", timeout=0.01)
     with pytest.raises(X4Error, match="not open"):

@@ -579,8 +579,8 @@ class ReplyScanner:
     """Finds command replies in a byte stream (``A5 5A`` headers), skipping anything else.
 
     A single-mode reply of a known type must have its documented length (20 for device info, 3 for
-    health) or it is counted in ``bad`` and skipped; a continuous (scan) header is returned at once
-    and every byte after it is left in ``rest`` for the packet parser.  The buffer is bounded.
+    health) or it is counted in ``bad`` and skipped; a continuous (scan) header ends ``feed`` and
+    every byte after it is left in ``buf`` for the packet parser.  Otherwise the buffer is bounded.
     """
 
     MAX_BUFFER = 4096
@@ -605,7 +605,7 @@ class ReplyScanner:
             if mode == 1:
                 out.append(Reply(length, mode, tc))
                 self.buf = self.buf[REPLY_HEADER_LEN:]
-                break  # continuous stream follows: the caller takes self.buf
+                return out  # a continuous stream follows: the caller takes all of self.buf
             want = _REPLY_CONTENT_LEN.get(tc)
             if mode != 0 or want is None or length != want:
                 self.bad += 1
@@ -652,6 +652,7 @@ class X4Driver:
         self.last_health: Optional[Health] = None
         self.motor_control = True
         self.scanning = False
+        self._pending: List[X4Revolution] = []
         self._stop = threading.Event()
 
     # -- port ------------------------------------------------------------------------------
@@ -723,10 +724,13 @@ class X4Driver:
             chunk = self._read_chunk()
             if not chunk:
                 continue
+            found = None
             for rep in self.replies.feed(chunk):
                 got = self._absorb(rep)
-                if rep.type_code == reply_type:
-                    return got
+                if rep.type_code == reply_type and found is None:
+                    found = got
+            if found is not None:
+                return found
         raise X4Error(f"no reply of type {reply_type:#04x} to {cmd.hex(' ')} within {timeout} s")
 
     def _absorb(self, rep: Reply):
@@ -780,9 +784,9 @@ class X4Driver:
         a byte."""
         if not self.scanning:
             raise X4Error("not scanning: call start() first")
-        for rev in getattr(self, "_pending", []):
+        pending, self._pending = self._pending, []
+        for rev in pending:
             yield rev
-        self._pending = []
         last = time.monotonic()
         while not self._stop.is_set():
             chunk = self._read_chunk()
