@@ -312,7 +312,8 @@ def test_revolution_to_scan_grid_exact_and_gap():
 
 def test_revolution_to_scan_no_return_and_range_limits():
     rev = make_rev([10.0, 10.5, 11.0], [0.0, 50.0, 2000.0])
-    s = revolution_to_scan(rev, stamp=9.0)
+    # no_return_mm = 155.3: zero correction, so the no-return sample stays at its raw 10 deg
+    s = revolution_to_scan(rev, stamp=9.0, no_return_mm=155.3)
     i10 = int(round((math.radians(-10.0) - s.angle_min) / s.angle_increment))
     assert math.isinf(s.ranges[i10])             # 0 mm -> no return
     nr = s.normalized_ranges()
@@ -321,8 +322,15 @@ def test_revolution_to_scan_no_return_and_range_limits():
     # rays one increment beyond the fan's ends take the end samples (max_gap = 1 ray): 2.0 and none
     assert s.ranges[i10 - 3] == 2.0 and math.isinf(s.ranges[i10 + 1])
     assert np.isfinite(s.ranges).sum() == 3
-    tight = revolution_to_scan(rev, max_gap=0.4)
+    tight = revolution_to_scan(rev, max_gap=0.4, no_return_mm=155.3)
     assert np.isfinite(tight.ranges).sum() == 2 and math.isinf(tight.ranges[i10 - 3])
+    # default: the no-return is placed like a 10 m return (raw 10 + corr(10 m) ~ 2.1 deg clockwise),
+    # so ray -10 deg now takes the neighbouring 10.5 deg sample
+    assert corr_deg(10000.0) == pytest.approx(-7.868, abs=0.001)
+    d = revolution_to_scan(rev)
+    assert d.ranges[i10] == 0.05 and np.isfinite(d.ranges).sum() == 4
+    with pytest.raises(ValueError, match="no_return_mm"):
+        revolution_to_scan(rev, no_return_mm=0.0)
 
 
 def test_end_to_end_stream_to_scan_geometry():
@@ -331,6 +339,19 @@ def test_end_to_end_stream_to_scan_geometry():
     rev = X4Parser().feed(stream)[0]
     s = revolution_to_scan(rev)
     assert np.all(s.ranges == 1.0)
+
+
+def test_end_to_end_object_lands_where_the_conventions_put_it():
+    """An object seen at raw (clockwise, uncorrected) 325..335 deg, 1500 mm: the correction moves it
+    by corr(1500) (about -7.2 deg) and the ccw conversion puts it at 360 - a, i.e. 32.2..42.2 deg."""
+    stream, _ = synth_stream(1, distance_fn=lambda a: np.where((a >= 325) & (a <= 335), 1500.0, 0.0))
+    s = revolution_to_scan(X4Parser().feed(stream)[0])
+    hit = np.degrees(s.angles()[np.isfinite(s.ranges)])
+    want_lo, want_hi = -(335 + corr_deg(1500.0)) + 360, -(325 + corr_deg(1500.0)) + 360
+    assert want_lo == pytest.approx(32.17, abs=0.01)
+    assert hit.min() >= want_lo - 0.51 and hit.max() <= want_hi + 0.51
+    assert hit.max() - hit.min() >= 10 - 1.0
+    assert np.all(s.ranges[np.isfinite(s.ranges)] == 1.5)
 
 
 # ------------------------------------------------------------------------------------- replies

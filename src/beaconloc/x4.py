@@ -448,12 +448,16 @@ def revolution_points(rev: X4Revolution, angle_offset: float = 0.0) -> tuple:
 
 
 def revolution_to_scan(rev: X4Revolution, model: Optional[LidarModel] = None, stamp: Optional[float] = None,
-                       angle_offset: float = 0.0, max_gap: float = 1.0) -> Scan:
+                       angle_offset: float = 0.0, max_gap: float = 1.0,
+                       no_return_mm: Optional[float] = None) -> Scan:
     """Resample a revolution onto ``model``'s angle grid (default the ``ydlidar-x4`` preset).
 
     Ray ``k`` (angle ``angle_min + k * angle_increment``) takes the range of the sample nearest in
     angle (+inf if that sample is a no-return, d == 0) if it lies within ``max_gap * |angle_increment|``;
-    otherwise (a gap, e.g. a dropped packet) +inf.
+    otherwise (a gap, e.g. a dropped packet) +inf.  For this placement only, a no-return sample is
+    put where a return from ``no_return_mm`` (default the model's range_max) would be, i.e. its raw
+    angle plus that distance's correction (about -7.9 deg at 10 m): the vendor leaves d == 0 samples
+    uncorrected, which would interleave them with the returns that the correction shifts by ~7 deg.
     ``stamp`` defaults to ``rev.stamp`` (0.0 if unknown); ``scan_time`` is the measured revolution
     time when known and within [0.4, 2.5] x the model's period (bytes read in one burst give
     meaningless host stamps), else the model's period.
@@ -462,6 +466,14 @@ def revolution_to_scan(rev: X4Revolution, model: Optional[LidarModel] = None, st
     if model.n_rays < 1 or not math.isfinite(model.angle_increment) or model.angle_increment == 0:
         raise ValueError(f"LiDAR model {model.name!r} has no usable angle grid")
     phi, r = revolution_points(rev, angle_offset)
+    none = rev.distance_mm == 0
+    if np.any(none):
+        ref = no_return_mm if no_return_mm is not None else 1000.0 * model.range_max
+        if not (math.isfinite(ref) and ref > 0):
+            raise ValueError(f"no_return_mm must be finite and > 0, got {ref}")
+        shift = float(angle_correction_deg(np.array([ref]))[0])  # clockwise degrees
+        phi = phi.copy()
+        phi[none] = np.mod(phi[none] - math.radians(shift) + math.pi, 2 * math.pi) - math.pi
     ranges = np.full(model.n_rays, np.inf)
     if r.size:
         two_pi = 2 * math.pi
