@@ -30,8 +30,9 @@ robot mounting itself belongs in ``LidarModel.T_base_laser``).
 
 ``revolution_to_scan`` resamples one revolution onto the fixed angle grid of a ``LidarModel`` (the
 ``ydlidar-x4`` preset: 720 rays from -pi, 0.5 deg): each grid ray takes the range of the sample
-nearest to it in angle (no-return samples included, so edges are not widened) if that sample lies
-within ``max_gap`` rays (default 1.0) of the ray, else "no return" (+inf).  The grid is a resampling: exact per-sample geometry is available from
+nearest to it in angle (no-return samples included, placed like a return from range_max, so object
+edges are not widened) if that sample lies within ``max_gap`` rays (default 1.0) of the ray, else
+"no return" (+inf).  The grid is a resampling: exact per-sample geometry is available from
 ``revolution_points``.  Samples are measured clockwise starting at the zero packet, so the Scan's
 uniform ``time_increment`` is only an approximation of each ray's time (the revolution stamp is exact
 to the host's receive time of the zero packet).
