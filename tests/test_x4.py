@@ -469,10 +469,12 @@ def test_driver_stop_from_another_thread_ends_scans(pty_device):
     try:
         drv.start()
         n = 0
+        timer = threading.Timer(0.05, drv.stop)
         for _ in drv.scans(idle_timeout=2.0):
             n += 1
             if n == 2:
-                threading.Timer(0.05, drv.stop).start()
+                timer.start()
+        timer.join()
         assert n >= 2 and not drv.scanning  # the loop ended by itself after stop()
     finally:
         emu.stop()

@@ -781,11 +781,11 @@ class X4Driver:
     def stop(self) -> None:
         """A5 65 (no reply), motor off.  Safe to call from another thread to end ``scans()``."""
         self._stop.set()
+        self.scanning = False
         if self.ser is not None:
             self.ser.write(CMD_STOP)
             self.ser.flush()
             self.set_motor(False)
-        self.scanning = False
 
     def restart(self) -> None:
         self._need().write(CMD_RESTART)
