@@ -1,0 +1,357 @@
+// Global beacon identification; see identify.hpp for the algorithm and symbols.
+#include "beaconloc/identify.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <set>
+
+namespace beaconloc {
+namespace {
+
+bool finite(double v) { return std::isfinite(v); }
+
+/// An observation prepared for identification.
+struct ObsInfo {
+  bool has_r = false, has_b = false, valid = false;  // valid: at least one usable component
+  double qx = 0, qy = 0;                             // laser-frame centre (has_r && has_b)
+  double sxx = 0, sxy = 0, syy = 0;                  // its 2x2 covariance
+};
+
+struct MapPair {
+  double dist;
+  int m, n;
+};
+
+struct Candidate {
+  double d2;
+  int o, m;
+};
+
+/// Greedy unique assignment from gated candidates (smallest distance first).
+std::vector<int> assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched) {
+  std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) {
+    if (a.d2 != b.d2) return a.d2 < b.d2;
+    if (a.o != b.o) return a.o < b.o;
+    return a.m < b.m;
+  });
+  std::vector<int> of_obs(static_cast<size_t>(n_obs), -1);
+  std::vector<char> used(static_cast<size_t>(n_b), 0);
+  int k = 0;
+  for (const Candidate& c : cands) {
+    if (of_obs[c.o] >= 0 || used[c.m]) continue;
+    of_obs[c.o] = c.m;
+    used[c.m] = 1;
+    ++k;
+  }
+  *n_matched = k;
+  return of_obs;
+}
+
+class Identifier {
+ public:
+  Identifier(const Observation* obs, int n_obs, const Beacon* beacons, int n_b, const Pose2& T_base_laser,
+             const IdentifyConfig& cfg)
+      : obs_(obs), n_obs_(n_obs), b_(beacons), n_b_(n_b), T_bl_(T_base_laser), cfg_(cfg) {}
+
+  std::vector<Hypothesis> run() {
+    std::vector<Hypothesis> none;
+    if (!obs_ || !b_ || n_obs_ < 2 || n_b_ < 2) return none;
+    if (!finite(T_bl_.x) || !finite(T_bl_.y) || !finite(T_bl_.theta)) return none;
+    for (int m = 0; m < n_b_; ++m)
+      if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) return none;
+    if (!prepare_observations()) return none;
+    std::vector<int> rb;  // observations with range and bearing
+    for (int d = 0; d < n_obs_; ++d)
+      if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
+    if (rb.size() < 2) return none;
+    build_pair_table();
+    T_lb_ = T_bl_.inverse();
+
+    std::set<std::vector<int>> tried;
+    std::vector<Hypothesis> found;
+    int best_matched = 0;
+    for (size_t i = 0; i < rb.size(); ++i)
+      for (size_t j = i + 1; j < rb.size(); ++j) {
+        const int d = rb[i], e = rb[j];
+        const ObsInfo &A = info_[d], &B = info_[e];
+        const double ux0 = B.qx - A.qx, uy0 = B.qy - A.qy, delta = std::hypot(ux0, uy0);
+        if (!(delta > 1e-9)) continue;
+        const double ux = ux0 / delta, uy = uy0 / delta;
+        const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
+        const double sigma = std::sqrt(var + cfg_.sigma_floor * cfg_.sigma_floor);
+        const double lo = delta - cfg_.k_sigma * sigma, hi = delta + cfg_.k_sigma * sigma;
+        auto it = std::lower_bound(pairs_.begin(), pairs_.end(), lo,
+                                   [](const MapPair& p, double v) { return p.dist < v; });
+        for (; it != pairs_.end() && it->dist <= hi; ++it)
+          for (int flip = 0; flip < 2; ++flip) {
+            const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
+            Pose2 T_map_laser;
+            if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser)) continue;
+            if (!in_field(T_map_laser * T_bl_)) continue;
+            int k = 0;
+            std::vector<int> a0 = loose_gate(T_map_laser, A, B, &k);
+            if (k < cfg_.min_matched || k + 1 < best_matched) continue;
+            if (!tried.insert(a0).second) continue;
+            Hypothesis h;
+            if (!refine(T_map_laser * T_bl_, a0, h)) continue;
+            best_matched = std::max(best_matched, h.n_matched);
+            found.push_back(std::move(h));
+          }
+      }
+    return select(found);
+  }
+
+ private:
+  bool prepare_observations() {
+    info_.assign(static_cast<size_t>(n_obs_), ObsInfo{});
+    for (int d = 0; d < n_obs_; ++d) {
+      const Observation& o = obs_[d];
+      ObsInfo& I = info_[d];
+      const bool rn = std::isnan(o.range), bn = std::isnan(o.bearing);
+      if ((!rn && (!finite(o.range) || o.range < 0)) || (!bn && !finite(o.bearing))) return false;
+      if (!rn && !(finite(o.var_range) && o.var_range > 0)) return false;
+      if (!bn && !(finite(o.var_bearing) && o.var_bearing > 0)) return false;
+      I.has_r = !rn;
+      I.has_b = !bn;
+      I.valid = I.has_r || I.has_b;
+      if (I.has_r && I.has_b) {
+        if (!finite(o.cov_range_bearing) ||
+            !(o.var_range * o.var_bearing - o.cov_range_bearing * o.cov_range_bearing > 0))
+          return false;
+        const double c = std::cos(o.bearing), s = std::sin(o.bearing), r = o.range;
+        I.qx = r * c;
+        I.qy = r * s;
+        // G Sigma G^T, G = [[c, -r s], [s, r c]]
+        const double g00 = c, g01 = -r * s, g10 = s, g11 = r * c;
+        const double vr = o.var_range, vb = o.var_bearing, crb = o.cov_range_bearing;
+        const double t00 = g00 * vr + g01 * crb, t01 = g00 * crb + g01 * vb;
+        const double t10 = g10 * vr + g11 * crb, t11 = g10 * crb + g11 * vb;
+        I.sxx = t00 * g00 + t01 * g01;
+        I.sxy = t00 * g10 + t01 * g11;
+        I.syy = t10 * g10 + t11 * g11;
+      }
+    }
+    return true;
+  }
+
+  void build_pair_table() {
+    pairs_.clear();
+    pairs_.reserve(static_cast<size_t>(n_b_) * (n_b_ - 1) / 2);
+    for (int m = 0; m < n_b_; ++m)
+      for (int n = m + 1; n < n_b_; ++n)
+        pairs_.push_back({std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y), m, n});
+    std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
+  }
+
+  /// T_map_laser mapping q_A -> b_m, q_B -> b_n (rotation from the directions, translation from the means).
+  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, const Beacon& bm, const Beacon& bn, Pose2& T) {
+    const double th = std::atan2(bn.y - bm.y, bn.x - bm.x) - std::atan2(B.qy - A.qy, B.qx - A.qx);
+    const double c = std::cos(th), s = std::sin(th);
+    const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
+    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), wrap_angle(th)};
+    return finite(T.x) && finite(T.y) && finite(T.theta);
+  }
+
+  bool in_field(const Pose2& T_map_base) const {
+    return cfg_.field.size() < 3 || inside_polygon(cfg_.field, {T_map_base.x, T_map_base.y}, cfg_.field_margin);
+  }
+
+  /// Assignment of the range+bearing observations at a two-point fix, with a position gate that
+  /// includes the fix's own uncertainty (rotation error grows with the lever arm from the pair).
+  std::vector<int> loose_gate(const Pose2& T_map_laser, const ObsInfo& A, const ObsInfo& B, int* k) const {
+    const double trA = A.sxx + A.syy, trB = B.sxx + B.syy;
+    const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+    const double pdx = B.qx - A.qx, pdy = B.qy - A.qy, len2 = pdx * pdx + pdy * pdy;
+    const double var_th = (trA + trB + 2 * fl2) / (2 * len2);
+    const double var_t = 0.25 * (trA + trB) + fl2;
+    const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
+    const double k2 = cfg_.k_sigma * cfg_.k_sigma;
+    std::vector<Candidate> cands;
+    for (int d = 0; d < n_obs_; ++d) {
+      const ObsInfo& I = info_[d];
+      if (!(I.has_r && I.has_b)) continue;
+      const Vec2 p = T_map_laser.apply({I.qx, I.qy});
+      const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
+      const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
+      for (int m = 0; m < n_b_; ++m) {
+        const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
+        if (d2 <= gate2) cands.push_back({d2 / gate2, d, m});
+      }
+    }
+    return assign(cands, n_obs_, n_b_, k);
+  }
+
+  /// Mahalanobis assignment of every observation at T_map_base.
+  std::vector<int> strict_gate(const Pose2& T_map_base, int* k) const {
+    const Pose2 T_map_laser = T_map_base * T_bl_;
+    const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+    std::vector<Candidate> cands;
+    for (int d = 0; d < n_obs_; ++d) {
+      const ObsInfo& I = info_[d];
+      if (!I.valid) continue;
+      const Observation& o = obs_[d];
+      for (int m = 0; m < n_b_; ++m) {
+        const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y, r = std::hypot(dx, dy);
+        if (!(r > 1e-9)) continue;
+        const double er = I.has_r ? o.range - r : 0.0;
+        const double eb = I.has_b ? wrap_angle(o.bearing - (std::atan2(dy, dx) - T_map_laser.theta)) : 0.0;
+        const double vr = o.var_range + fl2, vb = o.var_bearing + fl2 / (r * r);
+        double d2, gate;
+        if (I.has_r && I.has_b) {
+          const double c = o.cov_range_bearing, det = vr * vb - c * c;
+          d2 = (vb * er * er - 2 * c * er * eb + vr * eb * eb) / det;
+          gate = cfg_.gate_chi2_2dof;
+        } else if (I.has_r) {
+          d2 = er * er / vr;
+          gate = cfg_.gate_chi2_1dof;
+        } else {
+          d2 = eb * eb / vb;
+          gate = cfg_.gate_chi2_1dof;
+        }
+        if (d2 <= gate) cands.push_back({d2, d, m});
+      }
+    }
+    return assign(cands, n_obs_, n_b_, k);
+  }
+
+  PoseEstimate solve_assigned(const std::vector<int>& of_obs, const Pose2& X0) const {
+    std::vector<Observation> o;
+    std::vector<Vec2> b;
+    for (int d = 0; d < n_obs_; ++d)
+      if (of_obs[d] >= 0) {
+        o.push_back(obs_[d]);
+        b.push_back({b_[of_obs[d]].x, b_[of_obs[d]].y});
+      }
+    return solve_pose(o.data(), b.data(), static_cast<int>(o.size()), T_bl_, &X0, cfg_.solve);
+  }
+
+  bool refine(const Pose2& X0, std::vector<int> of_obs, Hypothesis& h) const {
+    PoseEstimate est;
+    Pose2 X = X0;
+    int k = 0;
+    for (int round = 0; round < 4; ++round) {
+      est = solve_assigned(of_obs, X);
+      if (!est.ok) return false;
+      X = est.pose;
+      std::vector<int> next = strict_gate(X, &k);
+      if (k < cfg_.min_matched) return false;
+      if (next == of_obs) break;
+      of_obs = std::move(next);
+      if (round == 3) {
+        est = solve_assigned(of_obs, X);
+        if (!est.ok) return false;
+      }
+    }
+    if (!in_field(est.pose)) return false;
+    h.estimate = est;
+    h.beacon_of_obs = std::move(of_obs);
+    h.n_matched = 0;
+    for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
+    if (h.n_matched < cfg_.min_matched) return false;
+    h.n_missed = cfg_.use_visibility ? count_missed(est.pose, h.beacon_of_obs) : 0;
+    h.score = h.n_matched - cfg_.miss_penalty * h.n_missed;
+    return true;
+  }
+
+  /// Beacons predicted in clear view (inside fan and range limits by the margins, not behind a
+  /// nearer beacon) that no observation was matched to.
+  int count_missed(const Pose2& T_map_base, const std::vector<int>& of_obs) const {
+    const Pose2 T_map_laser = T_map_base * T_bl_;
+    std::vector<char> matched(static_cast<size_t>(n_b_), 0);
+    for (int m : of_obs)
+      if (m >= 0) matched[m] = 1;
+    std::vector<double> r(static_cast<size_t>(n_b_)), phi(static_cast<size_t>(n_b_));
+    for (int m = 0; m < n_b_; ++m) {
+      const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y;
+      r[m] = std::hypot(dx, dy);
+      phi[m] = wrap_angle(std::atan2(dy, dx) - T_map_laser.theta);
+    }
+    const double width = cfg_.fan_max - cfg_.fan_min;
+    const bool full = width >= 2 * kPi;
+    int missed = 0;
+    for (int m = 0; m < n_b_; ++m) {
+      if (matched[m]) continue;
+      if (r[m] < cfg_.range_min + cfg_.visibility_margin_range || r[m] > cfg_.range_max - cfg_.visibility_margin_range)
+        continue;
+      if (r[m] <= b_[m].radius) continue;  // sensor inside the beacon: nonsense, do not count
+      if (!full) {
+        double rel = std::fmod(phi[m] - cfg_.fan_min, 2 * kPi);
+        if (rel < 0) rel += 2 * kPi;
+        if (rel < cfg_.visibility_margin_angle || rel > width - cfg_.visibility_margin_angle) continue;
+      }
+      bool hidden = false;
+      for (int k = 0; k < n_b_ && !hidden; ++k) {
+        if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
+        const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
+        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+      }
+      if (!hidden) ++missed;
+    }
+    return missed;
+  }
+
+  std::vector<Hypothesis> select(std::vector<Hypothesis>& found) const {
+    std::sort(found.begin(), found.end(), [](const Hypothesis& a, const Hypothesis& b) {
+      if (a.score != b.score) return a.score > b.score;
+      if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
+      return a.beacon_of_obs < b.beacon_of_obs;
+    });
+    std::vector<Hypothesis> kept;
+    for (Hypothesis& h : found) {
+      bool dup = false;
+      for (const Hypothesis& k : kept) {
+        const double dd = std::hypot(h.estimate.pose.x - k.estimate.pose.x, h.estimate.pose.y - k.estimate.pose.y);
+        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
+        if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
+          dup = true;
+          break;
+        }
+      }
+      if (!dup) kept.push_back(std::move(h));
+    }
+    if (cfg_.report_all || kept.empty()) return kept;
+    const double best_score = kept.front().score, best_cost = kept.front().estimate.cost;
+    std::vector<Hypothesis> out;
+    for (Hypothesis& h : kept)
+      if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) out.push_back(std::move(h));
+    return out;
+  }
+
+  const Observation* obs_;
+  int n_obs_;
+  const Beacon* b_;
+  int n_b_;
+  Pose2 T_bl_, T_lb_;
+  const IdentifyConfig& cfg_;
+  std::vector<ObsInfo> info_;
+  std::vector<MapPair> pairs_;
+};
+
+}  // namespace
+
+bool inside_polygon(const std::vector<Vec2>& poly, const Vec2& p, double margin) {
+  const size_t n = poly.size();
+  if (n < 3 || !finite(p.x) || !finite(p.y)) return false;
+  bool inside = false;
+  double dmin = std::numeric_limits<double>::infinity();
+  for (size_t i = 0, j = n - 1; i < n; j = i++) {
+    const Vec2 &a = poly[j], &b = poly[i];
+    if ((b.y > p.y) != (a.y > p.y)) {
+      const double xc = b.x + (p.y - b.y) * (a.x - b.x) / (a.y - b.y);
+      if (p.x < xc) inside = !inside;
+    }
+    const double abx = b.x - a.x, aby = b.y - a.y, l2 = abx * abx + aby * aby;
+    double t = l2 > 0 ? ((p.x - a.x) * abx + (p.y - a.y) * aby) / l2 : 0.0;
+    t = std::min(1.0, std::max(0.0, t));
+    dmin = std::min(dmin, std::hypot(p.x - a.x - t * abx, p.y - a.y - t * aby));
+  }
+  return inside || dmin <= margin;
+}
+
+std::vector<Hypothesis> identify_global(const Observation* obs, int n_obs, const Beacon* beacons, int n_b,
+                                        const Pose2& T_base_laser, const IdentifyConfig& config) {
+  return Identifier(obs, n_obs, beacons, n_b, T_base_laser, config).run();
+}
+
+}  // namespace beaconloc

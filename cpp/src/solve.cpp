@@ -1,0 +1,569 @@
+// Pose solvers and Cramer-Rao bound; see solve.hpp for the model and symbols.
+#include "beaconloc/solve.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace beaconloc {
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr int kMaxStack = 64;  // observations solved without heap allocation
+
+/// One observation prepared for the solver: beacon, measured values and information (inverse cov).
+struct Prep {
+  double bx, by;
+  double r;       // measured range (when has_r)
+  double mc, ms;  // unit vector of the measured bearing (when has_b)
+  double wrr, wrb, wbb;
+  bool has_r, has_b;
+};
+
+bool finite(double v) { return std::isfinite(v); }
+
+/// Validate and prepare observation i; mode 0 = all components, 1 = bearings only, 2 = ranges only.
+/// Returns -1 on invalid input, 0 when nothing is used from it, 1 when prepared.
+int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
+  const bool rn = std::isnan(o.range), bn = std::isnan(o.bearing);
+  bool use_r = !rn && mode != 1, use_b = !bn && mode != 2;
+  if (!use_r && !use_b) return 0;
+  if (!finite(b.x) || !finite(b.y)) return -1;
+  if (use_r && (!finite(o.range) || o.range < 0.0 || !finite(o.var_range) || o.var_range <= 0.0)) return -1;
+  if (use_b && (!finite(o.bearing) || !finite(o.var_bearing) || o.var_bearing <= 0.0)) return -1;
+  p.bx = b.x;
+  p.by = b.y;
+  p.has_r = use_r;
+  p.has_b = use_b;
+  p.r = use_r ? o.range : 0.0;
+  p.mc = use_b ? std::cos(o.bearing) : 1.0;
+  p.ms = use_b ? std::sin(o.bearing) : 0.0;
+  if (use_r && use_b) {
+    if (!finite(o.cov_range_bearing)) return -1;
+    const double det = o.var_range * o.var_bearing - o.cov_range_bearing * o.cov_range_bearing;
+    if (!(det > 1e-12 * o.var_range * o.var_bearing)) return -1;  // not positive definite
+    p.wrr = o.var_bearing / det;
+    p.wbb = o.var_range / det;
+    p.wrb = -o.cov_range_bearing / det;
+  } else {
+    p.wrr = use_r ? 1.0 / o.var_range : 0.0;
+    p.wbb = use_b ? 1.0 / o.var_bearing : 0.0;
+    p.wrb = 0.0;
+  }
+  return 1;
+}
+
+/// Symmetric 3x3 (upper triangle h00 h01 h02 h11 h12 h22) and gradient.
+struct Normal {
+  double h[6];
+  double g[3];
+  double cost;
+};
+
+/// Linearize at X = (x, y, th). Returns false when a beacon coincides with the sensor.
+bool linearize(const Prep* p, int n, double x, double y, double th, double lx, double ly, double clt,
+               double slt, Normal& N) {
+  const double c = std::cos(th), s = std::sin(th);
+  const double tx = x + c * lx - s * ly, ty = y + s * lx + c * ly;
+  const double ex = -s * lx - c * ly, ey = c * lx - s * ly;  // dt/dtheta
+  const double cL = c * clt - s * slt, sL = s * clt + c * slt;  // theta_L = theta + ltheta
+  double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0, cost = 0;
+  for (int i = 0; i < n; ++i) {
+    const Prep& o = p[i];
+    const double dx = o.bx - tx, dy = o.by - ty;
+    const double r2 = dx * dx + dy * dy;
+    if (!(r2 > 1e-18)) return false;
+    double er = 0, eb = 0;
+    double a0 = 0, a1 = 0, a2 = 0, b0 = 0, b1 = 0, b2 = 0;
+    if (o.has_r) {
+      const double r = std::sqrt(r2), ir = 1.0 / r;
+      er = o.r - r;
+      a0 = -dx * ir;
+      a1 = -dy * ir;
+      a2 = -(dx * ex + dy * ey) * ir;
+    }
+    if (o.has_b) {
+      const double ir2 = 1.0 / r2;
+      const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
+      eb = std::atan2(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms);
+      b0 = dy * ir2;
+      b1 = -dx * ir2;
+      b2 = (dy * ex - dx * ey) * ir2 - 1.0;
+    }
+    // W e and W J: u = wrr er + wrb eb, v = wrb er + wbb eb
+    const double u = o.wrr * er + o.wrb * eb, v = o.wrb * er + o.wbb * eb;
+    cost += er * u + eb * v;
+    g0 += a0 * u + b0 * v;
+    g1 += a1 * u + b1 * v;
+    g2 += a2 * u + b2 * v;
+    // H += wrr a a^T + wrb (a b^T + b a^T) + wbb b b^T
+    const double p0 = o.wrr * a0 + o.wrb * b0, p1 = o.wrr * a1 + o.wrb * b1, p2 = o.wrr * a2 + o.wrb * b2;
+    const double q0 = o.wrb * a0 + o.wbb * b0, q1 = o.wrb * a1 + o.wbb * b1, q2 = o.wrb * a2 + o.wbb * b2;
+    h00 += a0 * p0 + b0 * q0;
+    h01 += a0 * p1 + b0 * q1;
+    h02 += a0 * p2 + b0 * q2;
+    h11 += a1 * p1 + b1 * q1;
+    h12 += a1 * p2 + b1 * q2;
+    h22 += a2 * p2 + b2 * q2;
+  }
+  N.h[0] = h00; N.h[1] = h01; N.h[2] = h02; N.h[3] = h11; N.h[4] = h12; N.h[5] = h22;
+  N.g[0] = g0; N.g[1] = g1; N.g[2] = g2;
+  N.cost = cost;
+  return true;
+}
+
+/// Solve (H + lambda diag H) d = g by Cholesky; false when (numerically) singular.
+bool solve3(const double* h, const double* g, double lambda, double* d) {
+  const double a00 = h[0] * (1 + lambda), a11 = h[3] * (1 + lambda), a22 = h[5] * (1 + lambda);
+  const double eps = 1e-11;
+  if (!(h[0] > 0 && h[3] > 0 && h[5] > 0)) return false;
+  const double l00 = std::sqrt(a00);
+  const double l10 = h[1] / l00, l20 = h[2] / l00;
+  const double s11 = a11 - l10 * l10;
+  if (!(s11 > eps * a11)) return false;
+  const double l11 = std::sqrt(s11);
+  const double l21 = (h[4] - l20 * l10) / l11;
+  const double s22 = a22 - l20 * l20 - l21 * l21;
+  if (!(s22 > eps * a22)) return false;
+  const double l22 = std::sqrt(s22);
+  const double y0 = g[0] / l00, y1 = (g[1] - l10 * y0) / l11, y2 = (g[2] - l20 * y0 - l21 * y1) / l22;
+  d[2] = y2 / l22;
+  d[1] = (y1 - l21 * d[2]) / l11;
+  d[0] = (y0 - l10 * d[1] - l20 * d[2]) / l00;
+  return true;
+}
+
+/// Inverse of the symmetric 3x3 h (upper triangle) into cov; false when singular.
+bool inverse3(const double* h, Cov3& cov) {
+  const double a = h[0], b = h[1], c = h[2], d = h[3], e = h[4], f = h[5];
+  const double c00 = d * f - e * e, c01 = c * e - b * f, c02 = b * e - c * d;
+  const double c11 = a * f - c * c, c12 = b * c - a * e, c22 = a * d - b * b;
+  const double det = a * c00 + b * c01 + c * c02;
+  if (!(det > 0) || !finite(det)) return false;
+  const double id = 1.0 / det;
+  cov.m[0] = c00 * id; cov.m[1] = c01 * id; cov.m[2] = c02 * id;
+  cov.m[3] = c01 * id; cov.m[4] = c11 * id; cov.m[5] = c12 * id;
+  cov.m[6] = c02 * id; cov.m[7] = c12 * id; cov.m[8] = c22 * id;
+  for (double v : cov.m)
+    if (!finite(v)) return false;
+  return true;
+}
+
+/// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
+PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2 X, const SolveOptions& opts) {
+  PoseEstimate out;
+  out.n_used = n;
+  const double lx = T_base_laser.x, ly = T_base_laser.y;
+  const double clt = std::cos(T_base_laser.theta), slt = std::sin(T_base_laser.theta);
+  if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return out;
+  Normal N, Nprev{};
+  Pose2 Xprev = X;
+  double lambda = opts.lambda_initial;
+  const int max_it = std::max(1, opts.max_iterations);
+  bool converged = false;
+  int it = 0;
+  for (; it < max_it; ++it) {
+    if (!linearize(p, n, X.x, X.y, X.theta, lx, ly, clt, slt, N) || !finite(N.cost)) {
+      if (it == 0) return out;
+      N.cost = std::numeric_limits<double>::infinity();
+    }
+    if (it > 0 && !(N.cost <= Nprev.cost * (1.0 + 1e-12) + 1e-300)) {
+      // the last step increased the cost: go back and damp
+      X = Xprev;
+      N = Nprev;
+      lambda = std::max(lambda * 10.0, 1e-4);
+      if (lambda > 1e8) break;
+    } else {
+      lambda *= 0.1;
+      if (lambda < 1e-12) lambda = 0.0;
+      Nprev = N;
+      Xprev = X;
+    }
+    double d[3];
+    if (!solve3(N.h, N.g, lambda, d)) return out;
+    X.x += d[0];
+    X.y += d[1];
+    X.theta = wrap_angle(X.theta + d[2]);
+    if (std::fabs(d[0]) < opts.tolerance && std::fabs(d[1]) < opts.tolerance && std::fabs(d[2]) < opts.tolerance) {
+      converged = true;
+      ++it;
+      break;
+    }
+  }
+  out.iterations = it;
+  if (!converged) return out;
+  if (!inverse3(N.h, out.cov)) return out;
+  out.pose = X;
+  out.cost = N.cost;
+  out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N.cost);
+  return out;
+}
+
+/// Small buffer: stack storage for up to kMaxStack observations, heap beyond.
+struct PrepBuf {
+  Prep stack[kMaxStack];
+  std::vector<Prep> heap;
+  Prep* data;
+  explicit PrepBuf(int n) {
+    if (n > kMaxStack) {
+      heap.resize(static_cast<size_t>(n));
+      data = heap.data();
+    } else {
+      data = stack;
+    }
+  }
+};
+
+/// Prepare all n observations; returns the number prepared or -1 on invalid input.
+int prepare_all(const Observation* obs, const Vec2* b, int n, int mode, Prep* out) {
+  int m = 0;
+  for (int i = 0; i < n; ++i) {
+    const int r = prepare(obs[i], b[i], mode, out[m]);
+    if (r < 0) return -1;
+    m += r;
+  }
+  return m;
+}
+
+Pose2 base_from_laser(const Pose2& T_map_laser, const Pose2& T_base_laser) {
+  return T_map_laser * T_base_laser.inverse();
+}
+
+/// Best ToTal start from the bearings in obs: tries triples (up to 12 bearings), keeps smallest 1/|D|.
+bool total_start(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser, Pose2& X) {
+  int idx[12];
+  int m = 0;
+  for (int i = 0; i < n && m < 12; ++i)
+    if (finite(obs[i].bearing)) idx[m++] = i;
+  bool found = false;
+  double best = std::numeric_limits<double>::infinity();
+  for (int i = 0; i < m; ++i)
+    for (int j = i + 1; j < m; ++j)
+      for (int k = j + 1; k < m; ++k) {
+        const double a[3] = {obs[idx[i]].bearing, obs[idx[j]].bearing, obs[idx[k]].bearing};
+        const Vec2 bb[3] = {b[idx[i]], b[idx[j]], b[idx[k]]};
+        const TotalResult t = total_triangulate(a, bb, T_base_laser);
+        if (t.ok && t.inv_abs_d < best) {
+          best = t.inv_abs_d;
+          X = t.T_map_base;
+          found = true;
+        }
+      }
+  return found;
+}
+
+}  // namespace
+
+PoseEstimate closed_form_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser) {
+  PoseEstimate out;
+  if (!obs || !b || n < 2) return out;
+  double sqx = 0, sqy = 0, sbx = 0, sby = 0;
+  int m = 0;
+  for (int i = 0; i < n; ++i) {
+    const Observation& o = obs[i];
+    if (!o.has_range() || !o.has_bearing()) {
+      if (std::isinf(o.range) || std::isinf(o.bearing)) return out;
+      continue;
+    }
+    if (o.range < 0 || !finite(b[i].x) || !finite(b[i].y)) return out;
+    sqx += o.range * std::cos(o.bearing);
+    sqy += o.range * std::sin(o.bearing);
+    sbx += b[i].x;
+    sby += b[i].y;
+    ++m;
+  }
+  if (m < 2) return out;
+  const double mqx = sqx / m, mqy = sqy / m, mbx = sbx / m, mby = sby / m;
+  double sdot = 0, scross = 0, nq = 0, nb = 0;
+  for (int i = 0; i < n; ++i) {
+    const Observation& o = obs[i];
+    if (!o.has_range() || !o.has_bearing()) continue;
+    const double qx = o.range * std::cos(o.bearing) - mqx, qy = o.range * std::sin(o.bearing) - mqy;
+    const double bx = b[i].x - mbx, by = b[i].y - mby;
+    sdot += qx * bx + qy * by;
+    scross += qx * by - qy * bx;
+    nq += qx * qx + qy * qy;
+    nb += bx * bx + by * by;
+  }
+  // degenerate: all observed points (or all beacons) coincide
+  if (!(nq > 1e-12) || !(nb > 1e-12) || !(std::hypot(sdot, scross) > 1e-9 * std::sqrt(nq * nb))) return out;
+  const double th = std::atan2(scross, sdot);
+  const double c = std::cos(th), s = std::sin(th);
+  const Pose2 T_map_laser{mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), th};
+  double cost = 0;
+  for (int i = 0; i < n; ++i) {
+    const Observation& o = obs[i];
+    if (!o.has_range() || !o.has_bearing()) continue;
+    const Vec2 pm = T_map_laser.apply({o.range * std::cos(o.bearing), o.range * std::sin(o.bearing)});
+    cost += (pm.x - b[i].x) * (pm.x - b[i].x) + (pm.y - b[i].y) * (pm.y - b[i].y);
+  }
+  out.pose = base_from_laser(T_map_laser, T_base_laser);
+  out.n_used = m;
+  out.cost = cost;
+  out.ok = finite(out.pose.x) && finite(out.pose.y) && finite(out.pose.theta);
+  return out;
+}
+
+PositionEstimate trilaterate(const Observation* obs, const Vec2* b, int n) {
+  PositionEstimate out;
+  if (!obs || !b || n < 3) return out;
+  int first = -1, m = 0;
+  // normal equations of A t = c, rows a_i = 2 (b_i - b_1), c_i = |b_i|^2 - |b_1|^2 - (r_i^2 - r_1^2);
+  // shifted to b_1 as origin for conditioning: t = b_1 + u, rows 2 (b_i - b_1)^T u = |b_i - b_1|^2 - (r_i^2 - r_1^2)
+  double m00 = 0, m01 = 0, m11 = 0, v0 = 0, v1 = 0;
+  double ox = 0, oy = 0, r1 = 0;
+  for (int i = 0; i < n; ++i) {
+    const Observation& o = obs[i];
+    if (std::isnan(o.range)) continue;
+    if (!finite(o.range) || o.range < 0 || !finite(b[i].x) || !finite(b[i].y)) return out;
+    ++m;
+    if (first < 0) {
+      first = i;
+      ox = b[i].x;
+      oy = b[i].y;
+      r1 = o.range;
+      continue;
+    }
+    const double ax = 2 * (b[i].x - ox), ay = 2 * (b[i].y - oy);
+    const double c = 0.25 * (ax * ax + ay * ay) - (o.range * o.range - r1 * r1);
+    m00 += ax * ax;
+    m01 += ax * ay;
+    m11 += ay * ay;
+    v0 += ax * c;
+    v1 += ay * c;
+  }
+  if (m < 3) return out;
+  const double det = m00 * m11 - m01 * m01, tr = m00 + m11;
+  if (!(det > 1e-10 * tr * tr)) return out;  // collinear beacons: rank deficient
+  out.p = {ox + (m11 * v0 - m01 * v1) / det, oy + (m00 * v1 - m01 * v0) / det};
+  out.n_used = m;
+  out.ok = finite(out.p.x) && finite(out.p.y);
+  return out;
+}
+
+PositionEstimate solve_position(const Observation* obs, const Vec2* b, int n, const Vec2* initial,
+                                const SolveOptions& opts) {
+  PositionEstimate out;
+  if (!obs || !b || n < 3) return out;
+  PrepBuf buf(n);
+  const int m = prepare_all(obs, b, n, 2, buf.data);
+  if (m < 3) return out;
+  Vec2 t;
+  if (initial) {
+    t = *initial;
+  } else {
+    const PositionEstimate tri = trilaterate(obs, b, n);
+    if (!tri.ok) return out;
+    t = tri.p;
+  }
+  if (!finite(t.x) || !finite(t.y)) return out;
+  const Prep* p = buf.data;
+  double lambda = opts.lambda_initial, prev_cost = std::numeric_limits<double>::infinity();
+  Vec2 tprev = t;
+  double H[3] = {0, 0, 0}, Hp[3] = {0, 0, 0}, g[2], gp[2] = {0, 0}, cost = 0;
+  bool converged = false;
+  int it = 0;
+  for (; it < std::max(1, opts.max_iterations); ++it) {
+    H[0] = H[1] = H[2] = g[0] = g[1] = cost = 0;
+    bool good = true;
+    for (int i = 0; i < m; ++i) {
+      const double dx = p[i].bx - t.x, dy = p[i].by - t.y, r = std::hypot(dx, dy);
+      if (!(r > 1e-9)) {
+        good = false;
+        break;
+      }
+      const double a0 = -dx / r, a1 = -dy / r, e = p[i].r - r, w = p[i].wrr;
+      H[0] += w * a0 * a0;
+      H[1] += w * a0 * a1;
+      H[2] += w * a1 * a1;
+      g[0] += w * a0 * e;
+      g[1] += w * a1 * e;
+      cost += w * e * e;
+    }
+    if (!good) {
+      if (it == 0) return out;
+      cost = std::numeric_limits<double>::infinity();
+    }
+    if (it > 0 && !(cost <= prev_cost * (1 + 1e-12) + 1e-300)) {
+      t = tprev;
+      std::copy(Hp, Hp + 3, H);
+      g[0] = gp[0];
+      g[1] = gp[1];
+      cost = prev_cost;
+      lambda = std::max(lambda * 10, 1e-4);
+      if (lambda > 1e8) break;
+    } else {
+      lambda *= 0.1;
+      if (lambda < 1e-12) lambda = 0;
+      std::copy(H, H + 3, Hp);
+      gp[0] = g[0];
+      gp[1] = g[1];
+      prev_cost = cost;
+      tprev = t;
+    }
+    const double a = H[0] * (1 + lambda), c = H[2] * (1 + lambda), bb = H[1];
+    const double det = a * c - bb * bb;
+    if (!(det > 1e-12 * a * c)) return out;
+    const double d0 = (c * g[0] - bb * g[1]) / det, d1 = (a * g[1] - bb * g[0]) / det;
+    t.x += d0;
+    t.y += d1;
+    if (std::fabs(d0) < opts.tolerance && std::fabs(d1) < opts.tolerance) {
+      converged = true;
+      ++it;
+      break;
+    }
+  }
+  out.iterations = it;
+  if (!converged) return out;
+  const double det = H[0] * H[2] - H[1] * H[1];
+  if (!(det > 0)) return out;
+  out.cov[0] = H[2] / det;
+  out.cov[1] = out.cov[2] = -H[1] / det;
+  out.cov[3] = H[0] / det;
+  out.p = t;
+  out.cost = cost;
+  out.n_used = m;
+  out.ok = finite(t.x) && finite(t.y) && finite(cost);
+  return out;
+}
+
+TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose2& T_base_laser) {
+  TotalResult out;
+  const double x1 = b[0].x - b[1].x, y1 = b[0].y - b[1].y;
+  const double x3 = b[2].x - b[1].x, y3 = b[2].y - b[1].y;
+  const double s12 = std::sin(alpha[1] - alpha[0]), c12 = std::cos(alpha[1] - alpha[0]);
+  const double s23 = std::sin(alpha[2] - alpha[1]), c23 = std::cos(alpha[2] - alpha[1]);
+  if (s12 == 0.0 || s23 == 0.0) return out;
+  const double T12 = c12 / s12, T23 = c23 / s23;
+  const double den = T12 + T23;
+  if (den == 0.0) return out;
+  const double T31 = (1.0 - T12 * T23) / den;
+  const double x12 = x1 + T12 * y1, y12 = y1 - T12 * x1;
+  const double x23 = x3 - T23 * y3, y23 = y3 + T23 * x3;
+  const double x31 = (x3 + x1) + T31 * (y3 - y1), y31 = (y3 + y1) - T31 * (x3 - x1);
+  const double k31 = x1 * x3 + y1 * y3 + T31 * (x1 * y3 - x3 * y1);
+  const double D = (x12 - x23) * (y23 - y31) - (y12 - y23) * (x23 - x31);
+  if (D == 0.0 || !finite(D)) return out;
+  const double iD = 1.0 / D;
+  const double x = b[1].x + k31 * (y12 - y23) * iD, y = b[1].y + k31 * (x23 - x12) * iD;
+  // laser heading from beacon 1, then the base pose through the mounting
+  const Pose2 T_map_laser{x, y, wrap_angle(std::atan2(b[0].y - y, b[0].x - x) - alpha[0])};
+  out.T_map_base = base_from_laser(T_map_laser, T_base_laser);
+  out.inv_abs_d = std::fabs(iD);
+  out.ok = finite(out.T_map_base.x) && finite(out.T_map_base.y) && finite(out.T_map_base.theta);
+  return out;
+}
+
+PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
+                        const Pose2* initial, const SolveOptions& opts) {
+  PoseEstimate out;
+  if (!obs || !b || n < 1) return out;
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  PrepBuf buf(n);
+  const int m = prepare_all(obs, b, n, 0, buf.data);
+  if (m < 2) return out;
+  int n_rb = 0, n_r = 0, n_b = 0;
+  for (int i = 0; i < m; ++i) {
+    n_r += buf.data[i].has_r;
+    n_b += buf.data[i].has_b;
+    n_rb += buf.data[i].has_r && buf.data[i].has_b;
+  }
+  if (n_b == 0 || n_r + n_b < 3) return out;  // heading unobservable / fewer scalars than unknowns
+  Pose2 X;
+  if (initial) {
+    X = *initial;
+  } else if (n_rb >= 2) {
+    const PoseEstimate cf = closed_form_pose(obs, b, n, T_base_laser);
+    if (!cf.ok) return out;
+    X = cf.pose;
+  } else if (n_b >= 3 && total_start(obs, b, n, T_base_laser, X)) {
+  } else if (n_r >= 3) {
+    const PositionEstimate tri = trilaterate(obs, b, n);
+    if (!tri.ok) return out;
+    int k = 0;
+    while (!finite(obs[k].bearing)) ++k;
+    const double thL = std::atan2(b[k].y - tri.p.y, b[k].x - tri.p.x) - obs[k].bearing;
+    X = base_from_laser({tri.p.x, tri.p.y, wrap_angle(thL)}, T_base_laser);
+  } else {
+    return out;
+  }
+  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+}
+
+PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
+                            const Pose2* initial, const SolveOptions& opts) {
+  PoseEstimate out;
+  if (!obs || !b || n < 3) return out;
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  PrepBuf buf(n);
+  const int m = prepare_all(obs, b, n, 1, buf.data);
+  if (m < 3) return out;
+  Pose2 X;
+  if (initial) {
+    X = *initial;
+  } else if (!total_start(obs, b, n, T_base_laser, X)) {
+    return out;
+  }
+  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+}
+
+Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_laser,
+           const double* sigma_r, const double* sigma_phi) {
+  Bound out;
+  if (!b || !sigma_r || !sigma_phi || n < 1) return out;
+  if (!finite(T_map_base.x) || !finite(T_map_base.y) || !finite(T_map_base.theta)) return out;
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  // Fisher information = J^T W J of the model at the truth: reuse the solver's linearization with
+  // zero residuals (measured = predicted) so that only the information matrix matters.
+  PrepBuf buf(n);
+  int m = 0;
+  for (int i = 0; i < n; ++i) {
+    const double sr = sigma_r[i], sp = sigma_phi[i];
+    if (std::isnan(sr) || std::isnan(sp) || !(sr > 0) || !(sp > 0)) return out;
+    if (!finite(b[i].x) || !finite(b[i].y)) return out;
+    const bool hr = finite(sr), hb = finite(sp);
+    if (!hr && !hb) continue;
+    Prep& p = buf.data[m++];
+    p = Prep{b[i].x, b[i].y, 0.0, 1.0, 0.0, hr ? 1.0 / (sr * sr) : 0.0, 0.0, hb ? 1.0 / (sp * sp) : 0.0, hr, hb};
+  }
+  if (m < 1) return out;
+  Normal N;
+  if (!linearize(buf.data, m, T_map_base.x, T_map_base.y, T_map_base.theta, T_base_laser.x, T_base_laser.y,
+                 std::cos(T_base_laser.theta), std::sin(T_base_laser.theta), N))
+    return out;
+  // relative singularity check before inverting
+  double d[3];
+  const double zero[3] = {0, 0, 0};
+  if (!solve3(N.h, zero, 0.0, d)) return out;
+  out.ok = inverse3(N.h, out.cov);
+  return out;
+}
+
+Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_laser, const RangeNoise& noise,
+           double sigma_phi) {
+  if (!b || n < 1 || n > 100000) return {};
+  const Pose2 T_map_laser = T_map_base * T_base_laser;
+  std::vector<double> sr(static_cast<size_t>(n)), sp(static_cast<size_t>(n), sigma_phi);
+  for (int i = 0; i < n; ++i) sr[i] = noise.sigma(std::hypot(b[i].x - T_map_laser.x, b[i].y - T_map_laser.y));
+  return crlb(T_map_base, b, n, T_base_laser, sr.data(), sp.data());
+}
+
+double position_rmse_bound(const Cov3& cov) { return std::sqrt(cov(0, 0) + cov(1, 1)); }
+double heading_rmse_bound(const Cov3& cov) { return std::sqrt(cov(2, 2)); }
+
+double gdop(const Vec2& p, const Vec2* b, int n) {
+  if (!b || n < 2 || !finite(p.x) || !finite(p.y)) return kNaN;
+  double a = 0, c = 0, d = 0;
+  for (int i = 0; i < n; ++i) {
+    const double dx = b[i].x - p.x, dy = b[i].y - p.y, r2 = dx * dx + dy * dy;
+    if (!(r2 > 1e-18) || !finite(r2)) return kNaN;
+    a += dx * dx / r2;
+    c += dx * dy / r2;
+    d += dy * dy / r2;
+  }
+  const double det = a * d - c * c;
+  if (!(det > 1e-12 * (a + d) * (a + d))) return kNaN;
+  return std::sqrt((a + d) / det);
+}
+
+}  // namespace beaconloc
