@@ -88,13 +88,13 @@ class Identifier {
             const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
             Pose2 T_map_laser;
             if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser)) continue;
-            if (!in_field(T_map_laser * T_bl_)) continue;
+            if (!in_field(T_map_laser * T_lb_)) continue;
             int k = 0;
             std::vector<int> a0 = loose_gate(T_map_laser, A, B, &k);
             if (k < cfg_.min_matched || k + 1 < best_matched) continue;
             if (!tried.insert(a0).second) continue;
             Hypothesis h;
-            if (!refine(T_map_laser * T_bl_, a0, h)) continue;
+            if (!refine(T_map_laser * T_lb_, a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
             found.push_back(std::move(h));
           }

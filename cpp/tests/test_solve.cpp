@@ -3,6 +3,7 @@
 #include <cmath>
 #include <limits>
 #include <random>
+#include <string>
 
 #include "beaconloc/solve.hpp"
 #include "sim_helpers.hpp"
@@ -99,7 +100,8 @@ TEST_P(Mounting, IgnoringTheMountingIsWrong) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Offsets, Mounting,
-                         ::testing::Values(Pose2{0.15, 0.0, 0.0}, Pose2{0.0, 0.06, kPi / 2}, Pose2{-0.05, 0.03, -2.5}));
+                         ::testing::Values(Pose2{0.15, 0.0, 0.0}, Pose2{0.0, 0.06, kPi / 2}, Pose2{-0.05, 0.03, -2.5}),
+                         [](const ::testing::TestParamInfo<Pose2>& i) { return "mount" + std::to_string(i.index); });
 
 TEST(GaussNewton, MonteCarloReachesCramerRao) {
   const Pose2 T_bl{0.15, 0.0, 0.0};
