@@ -1,12 +1,17 @@
 // Pose solvers and Cramer-Rao bound; see solve.hpp for the model and symbols.
 #include "beaconloc/solve.hpp"
 
+#include "fastmath.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
 namespace beaconloc {
 namespace {
+
+using fastmath::atan2_fast;
+using fastmath::sincos_fast;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr int kMaxStack = 64;  // observations solved without heap allocation
@@ -22,6 +27,37 @@ struct Prep {
 
 bool finite(double v) { return std::isfinite(v); }
 
+/// wrap_angle without fmod for the common case |a| < 3 pi.
+inline double wrap_fast(double a) {
+  if (a > kPi) a -= 2.0 * kPi;
+  else if (a <= -kPi) a += 2.0 * kPi;
+  if (a > kPi || a <= -kPi) a = wrap_angle(a);
+  return a;
+}
+
+/// atan2(y, x) with a series for the small angles of converging residuals (|y| < x / 8: the
+/// truncation error of the odd series to t^15 is below 2e-17), std::atan2 otherwise.
+inline double atan2_residual(double y, double x) {
+  if (x > 0.0 && std::fabs(y) < 0.125 * x) {
+    const double t = y / x, t2 = t * t, t4 = t2 * t2, t8 = t4 * t4;
+    const double p = ((-1.0 / 3 + t2 * (1.0 / 5)) + t4 * (-1.0 / 7 + t2 * (1.0 / 9))) +
+                     t8 * ((-1.0 / 11 + t2 * (1.0 / 13)) + t4 * (-1.0 / 15));  // Estrin's scheme
+    return t + t * t2 * p;
+  }
+  return atan2_fast(y, x);
+}
+
+/// The sensor mounting T_base_laser with its trigonometry evaluated once.
+struct Mount {
+  double lx, ly, lt, clt, slt;
+  explicit Mount(const Pose2& T) : lx(T.x), ly(T.y), lt(T.theta) { sincos_fast(T.theta, &slt, &clt); }
+  /// T_map_base = T_map_laser * T_base_laser^-1, given T_map_laser's heading cosine/sine.
+  Pose2 base(double tx, double ty, double thL, double cL, double sL) const {
+    const double cb = cL * clt + sL * slt, sb = sL * clt - cL * slt;  // R(thL - lt)
+    return {tx - (cb * lx - sb * ly), ty - (sb * lx + cb * ly), wrap_fast(thL - lt)};
+  }
+};
+
 /// Validate and prepare observation i; mode 0 = all components, 1 = bearings only, 2 = ranges only.
 /// Returns -1 on invalid input, 0 when nothing is used from it, 1 when prepared.
 int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
@@ -36,8 +72,9 @@ int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
   p.has_r = use_r;
   p.has_b = use_b;
   p.r = use_r ? o.range : 0.0;
-  p.mc = use_b ? std::cos(o.bearing) : 1.0;
-  p.ms = use_b ? std::sin(o.bearing) : 0.0;
+  p.mc = 1.0;
+  p.ms = 0.0;
+  if (use_b) sincos_fast(o.bearing, &p.ms, &p.mc);
   if (use_r && use_b) {
     if (!finite(o.cov_range_bearing)) return -1;
     const double det = o.var_range * o.var_bearing - o.cov_range_bearing * o.cov_range_bearing;
@@ -63,7 +100,8 @@ struct Normal {
 /// Linearize at X = (x, y, th). Returns false when a beacon coincides with the sensor.
 bool linearize(const Prep* p, int n, double x, double y, double th, double lx, double ly, double clt,
                double slt, Normal& N) {
-  const double c = std::cos(th), s = std::sin(th);
+  double c, s;
+  sincos_fast(th, &s, &c);
   const double tx = x + c * lx - s * ly, ty = y + s * lx + c * ly;
   const double ex = -s * lx - c * ly, ey = c * lx - s * ly;  // dt/dtheta
   const double cL = c * clt - s * slt, sL = s * clt + c * slt;  // theta_L = theta + ltheta
@@ -73,23 +111,13 @@ bool linearize(const Prep* p, int n, double x, double y, double th, double lx, d
     const double dx = o.bx - tx, dy = o.by - ty;
     const double r2 = dx * dx + dy * dy;
     if (!(r2 > 1e-18)) return false;
-    double er = 0, eb = 0;
-    double a0 = 0, a1 = 0, a2 = 0, b0 = 0, b1 = 0, b2 = 0;
-    if (o.has_r) {
-      const double r = std::sqrt(r2), ir = 1.0 / r;
-      er = o.r - r;
-      a0 = -dx * ir;
-      a1 = -dy * ir;
-      a2 = -(dx * ex + dy * ey) * ir;
-    }
-    if (o.has_b) {
-      const double ir2 = 1.0 / r2;
-      const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
-      eb = std::atan2(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms);
-      b0 = dy * ir2;
-      b1 = -dx * ir2;
-      b2 = (dy * ex - dx * ey) * ir2 - 1.0;
-    }
+    // Branch-free: both rows are always formed; a missing component has zero weight (prepare).
+    const double ir = 1.0 / std::sqrt(r2), ir2 = ir * ir, r = r2 * ir;
+    const double er = o.r - r;
+    const double a0 = -dx * ir, a1 = -dy * ir, a2 = -(dx * ex + dy * ey) * ir;
+    const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
+    const double eb = atan2_residual(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms);
+    const double b0 = dy * ir2, b1 = -dx * ir2, b2 = (dy * ex - dx * ey) * ir2 - 1.0;
     // W e and W J: u = wrr er + wrb eb, v = wrb er + wbb eb
     const double u = o.wrr * er + o.wrb * eb, v = o.wrb * er + o.wbb * eb;
     cost += er * u + eb * v;
@@ -112,25 +140,20 @@ bool linearize(const Prep* p, int n, double x, double y, double th, double lx, d
   return true;
 }
 
-/// Solve (H + lambda diag H) d = g by Cholesky; false when (numerically) singular.
+/// Solve (H + lambda diag H) d = g with the adjugate (one division); false when (numerically)
+/// singular: det / (h00 h11 h22) (1 for a diagonal matrix, 0 for a singular one) below 1e-11.
 bool solve3(const double* h, const double* g, double lambda, double* d) {
-  const double a00 = h[0] * (1 + lambda), a11 = h[3] * (1 + lambda), a22 = h[5] * (1 + lambda);
-  const double eps = 1e-11;
-  if (!(h[0] > 0 && h[3] > 0 && h[5] > 0)) return false;
-  const double l00 = std::sqrt(a00);
-  const double l10 = h[1] / l00, l20 = h[2] / l00;
-  const double s11 = a11 - l10 * l10;
-  if (!(s11 > eps * a11)) return false;
-  const double l11 = std::sqrt(s11);
-  const double l21 = (h[4] - l20 * l10) / l11;
-  const double s22 = a22 - l20 * l20 - l21 * l21;
-  if (!(s22 > eps * a22)) return false;
-  const double l22 = std::sqrt(s22);
-  const double y0 = g[0] / l00, y1 = (g[1] - l10 * y0) / l11, y2 = (g[2] - l20 * y0 - l21 * y1) / l22;
-  d[2] = y2 / l22;
-  d[1] = (y1 - l21 * d[2]) / l11;
-  d[0] = (y0 - l10 * d[1] - l20 * d[2]) / l00;
-  return true;
+  const double a = h[0] * (1 + lambda), b = h[1], c = h[2], e = h[3] * (1 + lambda), f = h[4], k = h[5] * (1 + lambda);
+  if (!(a > 0 && e > 0 && k > 0)) return false;
+  const double c00 = e * k - f * f, c01 = c * f - b * k, c02 = b * f - c * e;
+  const double c11 = a * k - c * c, c12 = b * c - a * f, c22 = a * e - b * b;
+  const double det = a * c00 + b * c01 + c * c02;
+  if (!(det > 1e-11 * a * e * k)) return false;
+  const double id = 1.0 / det;
+  d[0] = (c00 * g[0] + c01 * g[1] + c02 * g[2]) * id;
+  d[1] = (c01 * g[0] + c11 * g[1] + c12 * g[2]) * id;
+  d[2] = (c02 * g[0] + c12 * g[1] + c22 * g[2]) * id;
+  return finite(d[0]) && finite(d[1]) && finite(d[2]);
 }
 
 /// Inverse of the symmetric 3x3 h (upper triangle) into cov; false when singular.
@@ -153,8 +176,8 @@ bool inverse3(const double* h, Cov3& cov) {
 PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2 X, const SolveOptions& opts) {
   PoseEstimate out;
   out.n_used = n;
-  const double lx = T_base_laser.x, ly = T_base_laser.y;
-  const double clt = std::cos(T_base_laser.theta), slt = std::sin(T_base_laser.theta);
+  const Mount M(T_base_laser);
+  const double lx = M.lx, ly = M.ly, clt = M.clt, slt = M.slt;
   if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return out;
   Normal N, Nprev{};
   Pose2 Xprev = X;
@@ -183,8 +206,14 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
     if (!solve3(N.h, N.g, lambda, d)) return out;
     X.x += d[0];
     X.y += d[1];
-    X.theta = wrap_angle(X.theta + d[2]);
-    if (std::fabs(d[0]) < opts.tolerance && std::fabs(d[1]) < opts.tolerance && std::fabs(d[2]) < opts.tolerance) {
+    X.theta = wrap_fast(X.theta + d[2]);
+    // converged: every component below the absolute tolerance, or the step is a negligible
+    // fraction of the estimate's own uncertainty (d^T H d, a squared Mahalanobis length)
+    const double* h = N.h;
+    const double q = d[0] * (h[0] * d[0] + 2 * h[1] * d[1] + 2 * h[2] * d[2]) + d[1] * (h[3] * d[1] + 2 * h[4] * d[2]) +
+                     h[5] * d[2] * d[2];
+    if ((std::fabs(d[0]) < opts.tolerance && std::fabs(d[1]) < opts.tolerance && std::fabs(d[2]) < opts.tolerance) ||
+        q < opts.step_chi2) {
       converged = true;
       ++it;
       break;
@@ -197,6 +226,37 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
   out.cost = N.cost;
   out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N.cost);
   return out;
+}
+
+/// Closed form (2-D Kabsch) on prepared observations that have both range and bearing.
+bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
+  double sqx = 0, sqy = 0, sbx = 0, sby = 0;
+  int m = 0;
+  for (int i = 0; i < n; ++i) {
+    if (!(p[i].has_r && p[i].has_b)) continue;
+    sqx += p[i].r * p[i].mc;
+    sqy += p[i].r * p[i].ms;
+    sbx += p[i].bx;
+    sby += p[i].by;
+    ++m;
+  }
+  if (m < 2) return false;
+  const double im = 1.0 / m, mqx = sqx * im, mqy = sqy * im, mbx = sbx * im, mby = sby * im;
+  double sdot = 0, scross = 0, nq = 0, nb = 0;
+  for (int i = 0; i < n; ++i) {
+    if (!(p[i].has_r && p[i].has_b)) continue;
+    const double qx = p[i].r * p[i].mc - mqx, qy = p[i].r * p[i].ms - mqy;
+    const double bx = p[i].bx - mbx, by = p[i].by - mby;
+    sdot += qx * bx + qy * by;
+    scross += qx * by - qy * bx;
+    nq += qx * qx + qy * qy;
+    nb += bx * bx + by * by;
+  }
+  const double h = std::sqrt(sdot * sdot + scross * scross);
+  if (!(nq > 1e-12) || !(nb > 1e-12) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
+  const double c = sdot / h, s = scross / h;
+  X = M.base(mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), atan2_fast(scross, sdot), c, s);
+  return finite(X.x) && finite(X.y) && finite(X.theta);
 }
 
 /// Small buffer: stack storage for up to kMaxStack observations, heap beyond.
@@ -257,50 +317,32 @@ bool total_start(const Observation* obs, const Vec2* b, int n, const Pose2& T_ba
 PoseEstimate closed_form_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser) {
   PoseEstimate out;
   if (!obs || !b || n < 2) return out;
-  double sqx = 0, sqy = 0, sbx = 0, sby = 0;
-  int m = 0;
-  for (int i = 0; i < n; ++i) {
-    const Observation& o = obs[i];
-    if (!o.has_range() || !o.has_bearing()) {
-      if (std::isinf(o.range) || std::isinf(o.bearing)) return out;
-      continue;
-    }
-    if (o.range < 0 || !finite(b[i].x) || !finite(b[i].y)) return out;
-    sqx += o.range * std::cos(o.bearing);
-    sqy += o.range * std::sin(o.bearing);
-    sbx += b[i].x;
-    sby += b[i].y;
-    ++m;
-  }
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  PrepBuf buf(n);
+  const int m = prepare_all(obs, b, n, 0, buf.data);
   if (m < 2) return out;
-  const double mqx = sqx / m, mqy = sqy / m, mbx = sbx / m, mby = sby / m;
-  double sdot = 0, scross = 0, nq = 0, nb = 0;
-  for (int i = 0; i < n; ++i) {
-    const Observation& o = obs[i];
-    if (!o.has_range() || !o.has_bearing()) continue;
-    const double qx = o.range * std::cos(o.bearing) - mqx, qy = o.range * std::sin(o.bearing) - mqy;
-    const double bx = b[i].x - mbx, by = b[i].y - mby;
-    sdot += qx * bx + qy * by;
-    scross += qx * by - qy * bx;
-    nq += qx * qx + qy * qy;
-    nb += bx * bx + by * by;
-  }
-  // degenerate: all observed points (or all beacons) coincide
-  if (!(nq > 1e-12) || !(nb > 1e-12) || !(std::hypot(sdot, scross) > 1e-9 * std::sqrt(nq * nb))) return out;
-  const double th = std::atan2(scross, sdot);
-  const double c = std::cos(th), s = std::sin(th);
-  const Pose2 T_map_laser{mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), th};
+  const Mount M(T_base_laser);
+  Pose2 X;
+  if (!closed_form_prepared(buf.data, m, M, X)) return out;
+  // T_map_laser = X * T_base_laser
+  double c, s;
+  sincos_fast(X.theta, &s, &c);
+  const double tx = X.x + c * M.lx - s * M.ly, ty = X.y + s * M.lx + c * M.ly;
+  const double cL = c * M.clt - s * M.slt, sL = s * M.clt + c * M.slt;
   double cost = 0;
-  for (int i = 0; i < n; ++i) {
-    const Observation& o = obs[i];
-    if (!o.has_range() || !o.has_bearing()) continue;
-    const Vec2 pm = T_map_laser.apply({o.range * std::cos(o.bearing), o.range * std::sin(o.bearing)});
-    cost += (pm.x - b[i].x) * (pm.x - b[i].x) + (pm.y - b[i].y) * (pm.y - b[i].y);
+  int used = 0;
+  for (int i = 0; i < m; ++i) {
+    const Prep& p = buf.data[i];
+    if (!(p.has_r && p.has_b)) continue;
+    const double qx = p.r * p.mc, qy = p.r * p.ms;
+    const Vec2 pm{tx + cL * qx - sL * qy, ty + sL * qx + cL * qy};
+    cost += (pm.x - p.bx) * (pm.x - p.bx) + (pm.y - p.by) * (pm.y - p.by);
+    ++used;
   }
-  out.pose = base_from_laser(T_map_laser, T_base_laser);
-  out.n_used = m;
+  out.pose = X;
+  out.n_used = used;
   out.cost = cost;
-  out.ok = finite(out.pose.x) && finite(out.pose.y) && finite(out.pose.theta);
+  out.ok = true;
   return out;
 }
 
@@ -431,8 +473,9 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
   TotalResult out;
   const double x1 = b[0].x - b[1].x, y1 = b[0].y - b[1].y;
   const double x3 = b[2].x - b[1].x, y3 = b[2].y - b[1].y;
-  const double s12 = std::sin(alpha[1] - alpha[0]), c12 = std::cos(alpha[1] - alpha[0]);
-  const double s23 = std::sin(alpha[2] - alpha[1]), c23 = std::cos(alpha[2] - alpha[1]);
+  double s12, c12, s23, c23;
+  sincos_fast(alpha[1] - alpha[0], &s12, &c12);
+  sincos_fast(alpha[2] - alpha[1], &s23, &c23);
   if (s12 == 0.0 || s23 == 0.0) return out;
   const double T12 = c12 / s12, T23 = c23 / s23;
   const double den = T12 + T23;
@@ -447,8 +490,15 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
   const double iD = 1.0 / D;
   const double x = b[1].x + k31 * (y12 - y23) * iD, y = b[1].y + k31 * (x23 - x12) * iD;
   // laser heading from beacon 1, then the base pose through the mounting
-  const Pose2 T_map_laser{x, y, wrap_angle(std::atan2(b[0].y - y, b[0].x - x) - alpha[0])};
-  out.T_map_base = base_from_laser(T_map_laser, T_base_laser);
+  const double thL = atan2_fast(b[0].y - y, b[0].x - x) - alpha[0];
+  if (T_base_laser.x == 0.0 && T_base_laser.y == 0.0) {
+    out.T_map_base = {x, y, wrap_fast(thL - T_base_laser.theta)};
+  } else {
+    double c, s;
+    sincos_fast(thL - T_base_laser.theta, &s, &c);
+    out.T_map_base = {x - (c * T_base_laser.x - s * T_base_laser.y), y - (s * T_base_laser.x + c * T_base_laser.y),
+                      wrap_fast(thL - T_base_laser.theta)};
+  }
   out.inv_abs_d = std::fabs(iD);
   out.ok = finite(out.T_map_base.x) && finite(out.T_map_base.y) && finite(out.T_map_base.theta);
   return out;
@@ -473,9 +523,7 @@ PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose
   if (initial) {
     X = *initial;
   } else if (n_rb >= 2) {
-    const PoseEstimate cf = closed_form_pose(obs, b, n, T_base_laser);
-    if (!cf.ok) return out;
-    X = cf.pose;
+    if (!closed_form_prepared(buf.data, m, Mount(T_base_laser), X)) return out;
   } else if (n_b >= 3 && total_start(obs, b, n, T_base_laser, X)) {
   } else if (n_r >= 3) {
     const PositionEstimate tri = trilaterate(obs, b, n);

@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -363,4 +364,32 @@ TEST(Gdop, HandComputed) {
   const Vec2 line[2] = {{1, 0}, {2, 0}};
   EXPECT_TRUE(std::isnan(gdop({0, 0}, line, 2)));
   EXPECT_TRUE(std::isnan(gdop({1, 0}, two, 2)));
+}
+
+#include "../src/fastmath.hpp"
+
+TEST(FastMath, SinCosAndAtan2MatchLibm) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> wide(-50.0, 50.0), unit(-1.0, 1.0);
+  double worst_sc = 0, worst_at = 0;
+  for (int k = 0; k < 200000; ++k) {
+    const double x = (k % 2) ? wide(rng) : unit(rng) * kPi;
+    double s, c;
+    fastmath::sincos_fast(x, &s, &c);
+    worst_sc = std::max({worst_sc, std::fabs(s - std::sin(x)), std::fabs(c - std::cos(x))});
+    const double y = unit(rng) * std::pow(10.0, 4 * unit(rng)), z = unit(rng) * std::pow(10.0, 4 * unit(rng));
+    worst_at = std::max(worst_at, std::fabs(fastmath::atan2_fast(y, z) - std::atan2(y, z)));
+  }
+  EXPECT_LT(worst_sc, 1e-15);
+  EXPECT_LT(worst_at, 1e-15);
+  // special values: signed zeros, axes, huge and non-finite arguments fall back to libm semantics
+  for (double y : {0.0, -0.0, 1.0, -1.0}) {
+    for (double x : {0.0, -0.0, 1.0, -1.0}) EXPECT_DOUBLE_EQ(fastmath::atan2_fast(y, x), std::atan2(y, x)) << y << " " << x;
+  }
+  double s, c;
+  fastmath::sincos_fast(1e7, &s, &c);
+  EXPECT_DOUBLE_EQ(s, std::sin(1e7));
+  fastmath::sincos_fast(kNaN, &s, &c);
+  EXPECT_TRUE(std::isnan(s) && std::isnan(c));
+  EXPECT_TRUE(std::isnan(fastmath::atan2_fast(kNaN, 1.0)));
 }

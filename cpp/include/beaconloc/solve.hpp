@@ -26,7 +26,9 @@ namespace beaconloc {
 
 struct SolveOptions {
   int max_iterations = 30;         ///< Gauss-Newton / Levenberg-Marquardt iterations
-  double tolerance = 1e-9;         ///< converged when |dx|, |dy| (m) and |dtheta| (rad) are all below this
+  double tolerance = 1e-9;         ///< converged when |dx|, |dy| (m) and |dtheta| (rad) are all below this,
+  double step_chi2 = 1e-6;         ///< ... or when the step's squared Mahalanobis length d^T (J^T W J) d is below this
+                                   ///< (the step is 1e-3 of a standard deviation: the rest is numerically irrelevant)
   double lambda_initial = 0.0;     ///< initial LM damping (0 = pure Gauss-Newton until a step increases the cost)
 };
 
@@ -53,7 +55,8 @@ PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose
 /// q_i = r_i (cos phi_i, sin phi_i) in the laser frame, centred q'_i, b'_i:
 /// theta_L = atan2(sum q'_i x b'_i, sum q'_i . b'_i), t = mean(b) - R(theta_L) mean(q),
 /// T_map_base = T_map_laser * T_base_laser^-1. Unweighted; cov is left zero; cost is the sum of squared
-/// position residuals |R q_i + t - b_i|^2 (m^2). Always a proper rotation (never a mirror).
+/// position residuals |R q_i + t - b_i|^2 (m^2). Always a proper rotation (never a mirror). Input is
+/// validated as in solve_pose (an invalid observation fails the call).
 PoseEstimate closed_form_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser);
 
 /// Linear trilateration of the sensor origin t (map frame) from n >= 3 ranges (bearings ignored):
