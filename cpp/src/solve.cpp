@@ -35,14 +35,16 @@ inline double wrap_fast(double a) {
   return a;
 }
 
-/// atan2(y, x) with a series for the small angles of converging residuals (|y| < x / 8: the
-/// truncation error of the odd series to t^15 is below 2e-17), std::atan2 otherwise.
-inline double atan2_residual(double y, double x) {
-  if (x > 0.0 && std::fabs(y) < 0.125 * x) {
-    const double t = y / x, t2 = t * t, t4 = t2 * t2, t8 = t4 * t4;
-    const double p = ((-1.0 / 3 + t2 * (1.0 / 5)) + t4 * (-1.0 / 7 + t2 * (1.0 / 9))) +
-                     t8 * ((-1.0 / 11 + t2 * (1.0 / 13)) + t4 * (-1.0 / 15));  // Estrin's scheme
-    return t + t * t2 * p;
+/// Angle of the vector (x, y) of length r, given ir = 1/r: for the small angles of converging
+/// residuals (x > 0, |y| / r < 1/8) the series of asin(y / r) to the 15th power (truncation below
+/// 1e-17; no division), atan2 otherwise.
+inline double angle_residual(double y, double x, double ir) {
+  const double z = y * ir;
+  if (x > 0.0 && std::fabs(z) < 0.125) {
+    const double z2 = z * z, z4 = z2 * z2, z8 = z4 * z4;
+    const double p = ((1.0 / 6 + z2 * (3.0 / 40)) + z4 * (5.0 / 112 + z2 * (35.0 / 1152))) +
+                     z8 * ((63.0 / 2816 + z2 * (231.0 / 13312)) + z4 * (143.0 / 10240));  // Estrin's scheme
+    return z + z * z2 * p;
   }
   return atan2_fast(y, x);
 }
@@ -116,7 +118,7 @@ bool linearize(const Prep* p, int n, double x, double y, double th, double lx, d
     const double er = o.r - r;
     const double a0 = -dx * ir, a1 = -dy * ir, a2 = -(dx * ex + dy * ey) * ir;
     const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
-    const double eb = atan2_residual(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms);
+    const double eb = angle_residual(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms, ir);
     const double b0 = dy * ir2, b1 = -dx * ir2, b2 = (dy * ex - dx * ey) * ir2 - 1.0;
     // W e and W J: u = wrr er + wrb eb, v = wrb er + wbb eb
     const double u = o.wrr * er + o.wrb * eb, v = o.wrb * er + o.wbb * eb;

@@ -393,3 +393,18 @@ TEST(FastMath, SinCosAndAtan2MatchLibm) {
   EXPECT_TRUE(std::isnan(s) && std::isnan(c));
   EXPECT_TRUE(std::isnan(fastmath::atan2_fast(kNaN, 1.0)));
 }
+
+TEST(GaussNewton, ManyBeaconsBeyondTheStackBuffer) {
+  std::mt19937 rng(21);
+  std::uniform_real_distribution<double> ux(-20, 20);
+  std::vector<Vec2> b;
+  for (int i = 0; i < 150; ++i) b.push_back({ux(rng), ux(rng)});
+  const Pose2 truth{1.0, -2.0, 0.5}, T_bl{0.1, 0.0, 0.0};
+  const auto o = simulate(truth, T_bl, b, 0.01, 0.002, &rng);
+  const PoseEstimate e = solve_pose(o.data(), b.data(), 150, T_bl, nullptr);
+  ASSERT_TRUE(e.ok);
+  EXPECT_EQ(e.n_used, 150);
+  EXPECT_LT(std::hypot(e.pose.x - truth.x, e.pose.y - truth.y), 5 * position_rmse_bound(e.cov));
+  // chi-square with 300 - 3 dof: within +-5 sigma (sigma = sqrt(2 * 297))
+  EXPECT_NEAR(e.cost, 297.0, 5 * std::sqrt(594.0));
+}
