@@ -14,7 +14,7 @@ using fastmath::atan2_fast;
 using fastmath::sincos_fast;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-constexpr int kMaxStack = 64;  // observations solved without heap allocation
+constexpr int kMaxStack = 16;  // observations solved without heap allocation
 
 /// One observation prepared for the solver: beacon, measured values and information (inverse cov).
 struct Prep {
@@ -81,9 +81,10 @@ int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
     if (!finite(o.cov_range_bearing)) return -1;
     const double det = o.var_range * o.var_bearing - o.cov_range_bearing * o.cov_range_bearing;
     if (!(det > 1e-12 * o.var_range * o.var_bearing)) return -1;  // not positive definite
-    p.wrr = o.var_bearing / det;
-    p.wbb = o.var_range / det;
-    p.wrb = -o.cov_range_bearing / det;
+    const double idet = 1.0 / det;
+    p.wrr = o.var_bearing * idet;
+    p.wbb = o.var_range * idet;
+    p.wrb = -o.cov_range_bearing * idet;
   } else {
     p.wrr = use_r ? 1.0 / o.var_range : 0.0;
     p.wbb = use_b ? 1.0 / o.var_bearing : 0.0;
@@ -475,7 +476,9 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
   TotalResult out;
   const double x1 = b[0].x - b[1].x, y1 = b[0].y - b[1].y;
   const double x3 = b[2].x - b[1].x, y3 = b[2].y - b[1].y;
-  double s12, c12, s23, c23;
+  const bool offset = T_base_laser.x != 0.0 || T_base_laser.y != 0.0;
+  double s12, c12, s23, c23, sbeta = 0.0, cbeta = 1.0;
+  if (offset) sincos_fast(alpha[0] + T_base_laser.theta, &sbeta, &cbeta);
   sincos_fast(alpha[1] - alpha[0], &s12, &c12);
   sincos_fast(alpha[2] - alpha[1], &s23, &c23);
   if (s12 == 0.0 || s23 == 0.0) return out;
@@ -493,11 +496,14 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
   const double x = b[1].x + k31 * (y12 - y23) * iD, y = b[1].y + k31 * (x23 - x12) * iD;
   // laser heading from beacon 1, then the base pose through the mounting
   const double thL = atan2_fast(b[0].y - y, b[0].x - x) - alpha[0];
-  if (T_base_laser.x == 0.0 && T_base_laser.y == 0.0) {
+  if (!offset) {
     out.T_map_base = {x, y, wrap_fast(thL - T_base_laser.theta)};
   } else {
-    double c, s;
-    sincos_fast(thL - T_base_laser.theta, &s, &c);
+    // R(theta_base) with theta_base = psi - beta, psi = atan2(b_1 - t), beta = alpha_1 + ltheta:
+    // from the unit vector to b_1 and (cos, sin) beta, off the critical path of the atan2
+    const double ux = b[0].x - x, uy = b[0].y - y, iu = 1.0 / std::sqrt(ux * ux + uy * uy);
+    const double cp = ux * iu, sp = uy * iu;
+    const double c = cp * cbeta + sp * sbeta, s = sp * cbeta - cp * sbeta;
     out.T_map_base = {x - (c * T_base_laser.x - s * T_base_laser.y), y - (s * T_base_laser.x + c * T_base_laser.y),
                       wrap_fast(thL - T_base_laser.theta)};
   }
