@@ -10,7 +10,8 @@ and the ratio numpy / C++ measured in the same run, twice: for a batch of proble
 numpy versions vectorised over the problems, the fastest plain-numpy form) and for one problem per
 call (what a robot does once per scan). The numpy versions do the same steps: closed form, a fixed
 number of GN iterations (the C++ solver's median count), covariance (J^T W J)^-1.
-Times are the best of several repeats (the machine may be shared).
+Times are the best of several repeats (the machine may be shared). The batch rows include the
+binding's per-problem copies; bench/bench_solve_core.cpp times the C++ calls alone.
 """
 from __future__ import annotations
 

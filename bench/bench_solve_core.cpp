@@ -1,0 +1,72 @@
+// Direct C++ timing of the solvers (no Python): ns per call, best of 15 repeats over 2000 problems.
+//   g++ -std=c++17 -O3 -Icpp/include bench/bench_solve_core.cpp cpp/src/solve.cpp -o /tmp/bench_solve_core
+//   /tmp/bench_solve_core
+// Problems: Robot@Factory Lite rectangle (4 beacons), random poses in the field, sigma_r = 5 mm,
+// sigma_phi = 3 mrad, laser mounted at (0.15, 0, 0) unless stated.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <functional>
+#include <random>
+#include <vector>
+
+#include "beaconloc/solve.hpp"
+
+using namespace beaconloc;
+
+static double best_ns(int P, const std::function<void(int)>& f) {
+  double best = 1e30;
+  for (int r = 0; r < 15; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int k = 0; k < P; ++k) f(k);
+    const auto t1 = std::chrono::steady_clock::now();
+    best = std::min(best, std::chrono::duration<double>(t1 - t0).count() / P * 1e9);
+  }
+  return best;
+}
+
+int main() {
+  const Vec2 b[4] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
+  const Pose2 T_bl{0.15, 0.0, 0.0};
+  const int P = 2000;
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<double> ux(-0.8, 0.8), uy(-0.55, 0.55), ut(-kPi, kPi);
+  std::normal_distribution<double> n01;
+  std::vector<Observation> obs(4 * P);
+  std::vector<Pose2> truth(P), init(P);
+  for (int k = 0; k < P; ++k) {
+    truth[k] = {ux(rng), uy(rng), ut(rng)};
+    init[k] = {truth[k].x + 0.02 * n01(rng), truth[k].y + 0.02 * n01(rng), truth[k].theta + 0.02 * n01(rng)};
+    const Pose2 T_map_laser = truth[k] * T_bl;
+    for (int i = 0; i < 4; ++i) {
+      const Vec2 p = T_map_laser.inverse().apply(b[i]);
+      Observation& o = obs[4 * k + i];
+      o.range = std::hypot(p.x, p.y) + 0.005 * n01(rng);
+      o.bearing = std::atan2(p.y, p.x) + 0.003 * n01(rng);
+      o.var_range = 0.005 * 0.005;
+      o.var_bearing = 0.003 * 0.003;
+    }
+  }
+  volatile double sink = 0;
+  long iters = 0;
+  for (int k = 0; k < P; ++k) iters += solve_pose(&obs[4 * k], b, 4, T_bl, nullptr).iterations;
+  std::printf("%-52s %8.1f ns  (mean %.2f iterations)\n", "solve_pose, 4 beacons + cov, closed-form start",
+              best_ns(P, [&](int k) { sink = sink + solve_pose(&obs[4 * k], b, 4, T_bl, nullptr).pose.x; }),
+              double(iters) / P);
+  std::printf("%-52s %8.1f ns\n", "solve_pose, 4 beacons + cov, from initial pose",
+              best_ns(P, [&](int k) { sink = sink + solve_pose(&obs[4 * k], b, 4, T_bl, &init[k]).pose.x; }));
+  std::printf("%-52s %8.1f ns\n", "closed_form_pose, 4 beacons",
+              best_ns(P, [&](int k) { sink = sink + closed_form_pose(&obs[4 * k], b, 4, T_bl).pose.x; }));
+  for (const Pose2 mount : {Pose2{}, T_bl}) {
+    std::printf("%-52s %8.1f ns\n", mount.x == 0 ? "total_triangulate, laser at the centre" : "total_triangulate, laser at (0.15, 0, 0)",
+                best_ns(P, [&](int k) {
+                  const double a[3] = {obs[4 * k].bearing, obs[4 * k + 1].bearing, obs[4 * k + 2].bearing};
+                  sink = sink + total_triangulate(a, b, mount).T_map_base.x;
+                }));
+  }
+  const double sr[4] = {0.005, 0.005, 0.005, 0.005}, sp[4] = {0.003, 0.003, 0.003, 0.003};
+  std::printf("%-52s %8.1f ns\n", "crlb, 4 beacons",
+              best_ns(P, [&](int k) { sink = sink + crlb(truth[k], b, 4, T_bl, sr, sp).cov.m[0]; }));
+  return 0;
+}
