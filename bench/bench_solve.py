@@ -187,6 +187,34 @@ def main(argv=None):
     print(f"{'step':42s} {'C++ ns/call':>12s} {'numpy ns/call':>14s} {'numpy/C++':>10s}  note")
     for name, tc, tn, note in rows:
         print(f"{name:42s} {tc / P * 1e9:12.1f} {tn / P * 1e9:14.1f} {tn / tc:10.1f}  {note}")
+    bench_identify()
+
+
+def bench_identify():
+    """identify_global timing (ms per call; no numpy baseline: informational) on random maps."""
+    from beaconloc.identify import identify_global
+    rng = np.random.default_rng(1)
+    print(f"\n{'identify_global (no prior pose)':42s} {'ms/call':>12s}  result")
+    for M, n_seen, n_clutter in [(5, 5, 0), (120, 8, 3), (400, 15, 5)]:
+        if M == 5:
+            B = np.vstack([RECT, [[0.35, 0.65]]])
+            truth = np.array([0.2, 0.1, 0.5])
+        else:
+            B = np.column_stack([rng.uniform(0, 40, M), rng.uniform(0, 30, M)])
+            truth = np.array([20.0, 15.0, 0.3])
+        near = B[np.argsort(np.hypot(*(B - truth[:2]).T))[:n_seen]]
+        d = near - truth[:2]
+        r = np.hypot(d[:, 0], d[:, 1]) + 0.01 * rng.standard_normal(n_seen)
+        phi = np.arctan2(d[:, 1], d[:, 0]) - truth[2] + 0.002 * rng.standard_normal(n_seen)
+        r = np.concatenate([r, rng.uniform(1, 8, n_clutter)])
+        phi = np.concatenate([phi, rng.uniform(-3, 3, n_clutter)])
+        cov = np.tile([0.01 ** 2, 0.002 ** 2], (len(r), 1))
+        obs = observation_array(r, phi, cov)
+        hyps = identify_global(obs, B)
+        t = best_of(lambda: identify_global(obs, B), 3)
+        good = bool(hyps) and np.hypot(*(hyps[0].pose[:2] - truth[:2])) < 0.05
+        print(f"{f'{M} beacons, {n_seen} seen + {n_clutter} clutter':42s} {t * 1e3:12.2f}  "
+              f"{len(hyps)} hypothesis(es), best correct: {good}")
 
 
 if __name__ == "__main__":

@@ -65,7 +65,9 @@ class Identifier {
     for (int d = 0; d < n_obs_; ++d)
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
     if (rb.size() < 2) return none;
+    n_rb_ = static_cast<int>(rb.size());
     build_pair_table();
+    build_x_index();
     T_lb_ = T_bl_.inverse();
 
     std::set<std::vector<int>> tried;
@@ -90,8 +92,9 @@ class Identifier {
             if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser)) continue;
             if (!in_field(T_map_laser * T_lb_)) continue;
             int k = 0;
-            std::vector<int> a0 = loose_gate(T_map_laser, A, B, &k);
-            if (k < cfg_.min_matched || k + 1 < best_matched) continue;
+            const int need = std::max(cfg_.min_matched, best_matched - 1);
+            std::vector<int> a0 = loose_gate(T_map_laser, A, B, need, &k);
+            if (k < need) continue;
             if (!tried.insert(a0).second) continue;
             Hypothesis h;
             if (!refine(T_map_laser * T_lb_, a0, h)) continue;
@@ -144,6 +147,29 @@ class Identifier {
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
 
+  /// Beacons sorted by x, for the lookups "every beacon within R of p" (a strip search).
+  void build_x_index() {
+    by_x_.resize(static_cast<size_t>(n_b_));
+    for (int m = 0; m < n_b_; ++m) by_x_[m] = m;
+    std::sort(by_x_.begin(), by_x_.end(), [this](int a, int b) { return b_[a].x < b_[b].x; });
+    xs_.resize(by_x_.size());
+    for (size_t i = 0; i < by_x_.size(); ++i) xs_[i] = b_[by_x_[i]].x;
+  }
+
+  /// Calls f(m) for every beacon m with |b_m - p| <= R (and some just outside: the caller gates).
+  template <class F>
+  void near(double px, double py, double R, F&& f) const {
+    if (!(R < 1e300) || !finite(px) || !finite(py)) {
+      for (int m = 0; m < n_b_; ++m) f(m);
+      return;
+    }
+    auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
+    for (size_t i = static_cast<size_t>(it - xs_.begin()); i < xs_.size() && xs_[i] <= px + R; ++i) {
+      const int m = by_x_[i];
+      if (std::fabs(b_[m].y - py) <= R) f(m);
+    }
+  }
+
   /// T_map_laser mapping q_A -> b_m, q_B -> b_n (rotation from the directions, translation from the means).
   static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, const Beacon& bm, const Beacon& bn, Pose2& T) {
     const double th = std::atan2(bn.y - bm.y, bn.x - bm.x) - std::atan2(B.qy - A.qy, B.qx - A.qx);
@@ -159,7 +185,8 @@ class Identifier {
 
   /// Assignment of the range+bearing observations at a two-point fix, with a position gate that
   /// includes the fix's own uncertainty (rotation error grows with the lever arm from the pair).
-  std::vector<int> loose_gate(const Pose2& T_map_laser, const ObsInfo& A, const ObsInfo& B, int* k) const {
+  /// Stops early (k = 0) once fewer than `need` observations can still be matched.
+  std::vector<int> loose_gate(const Pose2& T_map_laser, const ObsInfo& A, const ObsInfo& B, int need, int* k) const {
     const double trA = A.sxx + A.syy, trB = B.sxx + B.syy;
     const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
     const double pdx = B.qx - A.qx, pdy = B.qy - A.qy, len2 = pdx * pdx + pdy * pdy;
@@ -167,17 +194,29 @@ class Identifier {
     const double var_t = 0.25 * (trA + trB) + fl2;
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
     const double k2 = cfg_.k_sigma * cfg_.k_sigma;
-    std::vector<Candidate> cands;
+    std::vector<Candidate>& cands = scratch_;
+    cands.clear();
+    int possible = n_rb_;  // observations that may still be matched
     for (int d = 0; d < n_obs_; ++d) {
       const ObsInfo& I = info_[d];
       if (!(I.has_r && I.has_b)) continue;
+      if (possible < need) {
+        *k = 0;
+        return {};
+      }
+      const size_t before = cands.size();
       const Vec2 p = T_map_laser.apply({I.qx, I.qy});
       const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
       const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
-      for (int m = 0; m < n_b_; ++m) {
+      near(p.x, p.y, std::sqrt(gate2), [&](int m) {
         const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
         if (d2 <= gate2) cands.push_back({d2 / gate2, d, m});
-      }
+      });
+      if (cands.size() == before) --possible;
+    }
+    if (possible < need) {
+      *k = 0;
+      return {};
     }
     return assign(cands, n_obs_, n_b_, k);
   }
@@ -191,9 +230,9 @@ class Identifier {
       const ObsInfo& I = info_[d];
       if (!I.valid) continue;
       const Observation& o = obs_[d];
-      for (int m = 0; m < n_b_; ++m) {
+      auto gate_one = [&](int m) {
         const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y, r = std::hypot(dx, dy);
-        if (!(r > 1e-9)) continue;
+        if (!(r > 1e-9)) return;
         const double er = I.has_r ? o.range - r : 0.0;
         const double eb = I.has_b ? wrap_angle(o.bearing - (std::atan2(dy, dx) - T_map_laser.theta)) : 0.0;
         const double vr = o.var_range + fl2, vb = o.var_bearing + fl2 / (r * r);
@@ -210,6 +249,15 @@ class Identifier {
           gate = cfg_.gate_chi2_1dof;
         }
         if (d2 <= gate) cands.push_back({d2, d, m});
+      };
+      if (I.has_r && I.has_b) {
+        // a beacon inside the gate lies within sqrt(gate * trace of the inflated centre covariance)
+        // of the observed centre (2x for the linearisation), so only nearby beacons are tried
+        const Vec2 p = T_map_laser.apply({I.qx, I.qy});
+        const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
+        near(p.x, p.y, 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9, gate_one);
+      } else {
+        for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
     }
     return assign(cands, n_obs_, n_b_, k);
@@ -326,6 +374,10 @@ class Identifier {
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
+  std::vector<int> by_x_;
+  int n_rb_ = 0;
+  mutable std::vector<Candidate> scratch_;
+  std::vector<double> xs_;
 };
 
 }  // namespace
