@@ -116,3 +116,24 @@ def test_arbitrary_observations_never_crash(obs):
         assert np.all(np.isfinite(h.pose))
         assert h.n_matched >= 2
         assert ((h.beacon_of_obs >= -1) & (h.beacon_of_obs < 5)).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(3, 9), st.integers(0, 2 ** 32 - 1))
+def test_random_layouts_truth_is_always_among_the_hypotheses(n_beacons, seed):
+    rng = np.random.default_rng(seed)
+    b = rng.uniform(-3, 3, (n_beacons, 2))
+    d = np.hypot(*(b[:, None] - b[None]).transpose(2, 0, 1))
+    if np.min(d[np.triu_indices(n_beacons, 1)]) < 0.3:
+        return  # near-coincident beacons: not a layout anyone builds
+    truth = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi)])
+    mount = (0.1, -0.05, 0.3)
+    r, phi, cov = simulate(truth, mount, b, 0.003, 0.002, rng)
+    perm = rng.permutation(n_beacons)
+    hyps = identify_global((r[perm], phi[perm], cov[perm]), b, T_base_laser=mount)
+    assert hyps, "no hypothesis for a fully observed layout"
+    assert all(h.n_matched == n_beacons for h in hyps)
+    errs = [np.hypot(*(h.pose[:2] - truth[:2])) + ang_diff(h.pose[2], truth[2]) for h in hyps]
+    k = int(np.argmin(errs))
+    assert errs[k] < 0.05
+    np.testing.assert_array_equal(hyps[k].beacon_of_obs, perm)

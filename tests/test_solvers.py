@@ -162,3 +162,19 @@ def test_arbitrary_input_never_crashes_and_ok_means_finite(obs, beacons):
     tl = solvers.triangulate_ls_batch(obs[None], beacons)
     if tl.ok[0]:
         assert np.all(np.isfinite(tl.pose[0]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(2, 8), st.integers(0, 2 ** 32 - 1))
+def test_random_layouts_noise_free_recovery(n, seed):
+    rng = np.random.default_rng(seed)
+    b = rng.uniform(-5, 5, (n, 2))
+    truth = np.array([*rng.uniform(-2, 2, 2), rng.uniform(-math.pi, math.pi)])
+    mount = tuple(rng.uniform(-0.2, 0.2, 2)) + (rng.uniform(-math.pi, math.pi),)
+    r, phi = predict(truth, mount, b)
+    if r.min() < 0.05 or np.ptp(b, axis=0).max() < 0.1:
+        return
+    res = solvers.solve_pose(r, phi, np.tile([1e-4, 1e-6], (n, 1)), b, T_base_laser=mount)
+    assert res.ok
+    np.testing.assert_allclose(res.pose[:2], truth[:2], atol=1e-7)
+    assert ang_diff(res.pose[2], truth[2]) < 1e-7
