@@ -1,6 +1,8 @@
 // Beacon detection: see detect.hpp for the model and its symbols.
 #include "beaconloc/detect.hpp"
 
+#include "detect_engine.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -99,6 +101,8 @@ class Detector {
       }
     }
   }
+
+  const DetectorConfig& config() const { return cfg_; }
 
  private:
   double sigma(double z) const { return std::max(cfg_.noise.sigma(z), cfg_.min_sigma); }
@@ -455,6 +459,39 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
     out[i] = (r >= lo && r <= hi) ? r : kNaN;
   }
 }
+
+namespace detail {
+
+struct DetectorEngine::Impl {
+  std::vector<double> cosv, sinv;
+  Detector det;
+  Impl(const DetectorConfig& config, const double* angles, int n, bool full_circle)
+      : cosv(tabulate(angles, n, true)), sinv(tabulate(angles, n, false)),
+        det(config, angles, n, full_circle, cosv.data(), sinv.data()) {}
+  static std::vector<double> tabulate(const double* a, int n, bool cosine) {
+    std::vector<double> v(static_cast<size_t>(std::max(n, 0)));
+    for (int i = 0; i < n; ++i) v[i] = cosine ? std::cos(a[i]) : std::sin(a[i]);
+    return v;
+  }
+};
+
+DetectorEngine::DetectorEngine(const DetectorConfig& config, const double* angles, int n, bool full_circle) {
+  check_config(config);
+  impl_ = std::make_unique<Impl>(config, angles, n, full_circle);
+}
+
+DetectorEngine::~DetectorEngine() = default;
+
+void DetectorEngine::detect(const double* ranges, const double* intensities, const double* times,
+                            std::vector<Detection>& out) {
+  out.clear();
+  if (impl_->cosv.empty()) return;
+  if (impl_->det.config().min_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  impl_->det.detect(ranges, intensities, times, 0, out, nullptr);
+}
+
+}  // namespace detail
 
 std::vector<Detection> detect_beacons(const double* ranges, const double* angles,
                                       const double* intensities, const double* times, int n,

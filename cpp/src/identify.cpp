@@ -1,15 +1,24 @@
 // Global beacon identification; see identify.hpp for the algorithm and symbols.
 #include "beaconloc/identify.hpp"
 
+#include "fastmath.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
-#include <set>
 
 namespace beaconloc {
 namespace {
 
 bool finite(double v) { return std::isfinite(v); }
+
+/// wrap_angle without fmod for the common case |a| < 3 pi.
+inline double wrap_fast(double a) {
+  if (a > kPi) a -= 2.0 * kPi;
+  else if (a <= -kPi) a += 2.0 * kPi;
+  if (a > kPi || a <= -kPi) a = wrap_angle(a);
+  return a;
+}
 
 /// An observation prepared for identification.
 struct ObsInfo {
@@ -28,15 +37,17 @@ struct Candidate {
   int o, m;
 };
 
-/// Greedy unique assignment from gated candidates (smallest distance first).
-std::vector<int> assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched) {
+/// Greedy unique assignment from gated candidates (smallest distance first) into of_obs (n_obs);
+/// used: scratch of n_b flags.
+void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
+            std::vector<char>& used) {
   std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) {
     if (a.d2 != b.d2) return a.d2 < b.d2;
     if (a.o != b.o) return a.o < b.o;
     return a.m < b.m;
   });
-  std::vector<int> of_obs(static_cast<size_t>(n_obs), -1);
-  std::vector<char> used(static_cast<size_t>(n_b), 0);
+  of_obs.assign(static_cast<size_t>(n_obs), -1);
+  used.assign(static_cast<size_t>(n_b), 0);
   int k = 0;
   for (const Candidate& c : cands) {
     if (of_obs[c.o] >= 0 || used[c.m]) continue;
@@ -45,32 +56,37 @@ std::vector<int> assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* 
     ++k;
   }
   *n_matched = k;
-  return of_obs;
 }
 
 class Identifier {
  public:
-  Identifier(const Observation* obs, int n_obs, const Beacon* beacons, int n_b, const Pose2& T_base_laser,
-             const IdentifyConfig& cfg)
-      : obs_(obs), n_obs_(n_obs), b_(beacons), n_b_(n_b), T_bl_(T_base_laser), cfg_(cfg) {}
+  /// The map's part (validation, pair table, x index) once; run() then identifies many scans.
+  Identifier(const Beacon* beacons, int n_b, const Pose2& T_base_laser, const IdentifyConfig& cfg)
+      : b_(beacons), n_b_(n_b), T_bl_(T_base_laser), cfg_(cfg) {
+    map_ok_ = b_ && n_b_ >= 2 && finite(T_bl_.x) && finite(T_bl_.y) && finite(T_bl_.theta);
+    for (int m = 0; map_ok_ && m < n_b_; ++m)
+      if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) map_ok_ = false;
+    if (!map_ok_) return;
+    build_pair_table();
+    build_x_index();
+    T_lb_ = T_bl_.inverse();
+  }
 
-  std::vector<Hypothesis> run() {
+  std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
+    obs_ = obs;
+    n_obs_ = n_obs;
     std::vector<Hypothesis> none;
-    if (!obs_ || !b_ || n_obs_ < 2 || n_b_ < 2) return none;
-    if (!finite(T_bl_.x) || !finite(T_bl_.y) || !finite(T_bl_.theta)) return none;
-    for (int m = 0; m < n_b_; ++m)
-      if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) return none;
+    if (!obs_ || n_obs_ < 2 || !map_ok_) return none;
     if (!prepare_observations()) return none;
-    std::vector<int> rb;  // observations with range and bearing
+    std::vector<int>& rb = rb_;  // observations with range and bearing
+    rb.clear();
     for (int d = 0; d < n_obs_; ++d)
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
     if (rb.size() < 2) return none;
     n_rb_ = static_cast<int>(rb.size());
-    build_pair_table();
-    build_x_index();
-    T_lb_ = T_bl_.inverse();
 
-    std::set<std::vector<int>> tried;
+    std::vector<std::vector<int>>& tried = tried_;  // loose assignments already refined (few: a linear search)
+    tried.clear();
     std::vector<Hypothesis> found;
     int best_matched = 0;
     for (size_t i = 0; i < rb.size(); ++i)
@@ -89,13 +105,20 @@ class Identifier {
           for (int flip = 0; flip < 2; ++flip) {
             const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
             Pose2 T_map_laser;
-            if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser)) continue;
-            if (!in_field(T_map_laser * T_lb_)) continue;
+            double c, s;
+            if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser, c, s)) continue;
+            // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
+            if (cfg_.field.size() >= 3 &&
+                !inside_polygon(cfg_.field, {T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y},
+                                cfg_.field_margin))
+              continue;
             int k = 0;
             const int need = std::max(cfg_.min_matched, best_matched - 1);
-            std::vector<int> a0 = loose_gate(T_map_laser, A, B, need, &k);
+            std::vector<int>& a0 = a0_;
+            loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
             if (k < need) continue;
-            if (!tried.insert(a0).second) continue;
+            if (std::find(tried.begin(), tried.end(), a0) != tried.end()) continue;
+            tried.push_back(a0);
             Hypothesis h;
             if (!refine(T_map_laser * T_lb_, a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
@@ -171,9 +194,11 @@ class Identifier {
   }
 
   /// T_map_laser mapping q_A -> b_m, q_B -> b_n (rotation from the directions, translation from the means).
-  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, const Beacon& bm, const Beacon& bn, Pose2& T) {
-    const double th = std::atan2(bn.y - bm.y, bn.x - bm.x) - std::atan2(B.qy - A.qy, B.qx - A.qx);
-    const double c = std::cos(th), s = std::sin(th);
+  /// c, s = cos, sin of T.theta.
+  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, const Beacon& bm, const Beacon& bn, Pose2& T,
+                             double& c, double& s) {
+    const double th = fastmath::atan2_fast(bn.y - bm.y, bn.x - bm.x) - fastmath::atan2_fast(B.qy - A.qy, B.qx - A.qx);
+    fastmath::sincos_fast(th, &s, &c);
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
     T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), wrap_angle(th)};
     return finite(T.x) && finite(T.y) && finite(T.theta);
@@ -186,7 +211,8 @@ class Identifier {
   /// Assignment of the range+bearing observations at a two-point fix, with a position gate that
   /// includes the fix's own uncertainty (rotation error grows with the lever arm from the pair).
   /// Stops early (k = 0) once fewer than `need` observations can still be matched.
-  std::vector<int> loose_gate(const Pose2& T_map_laser, const ObsInfo& A, const ObsInfo& B, int need, int* k) const {
+  void loose_gate(const Pose2& T_map_laser, double c, double s, const ObsInfo& A, const ObsInfo& B, int need,
+                  int* k, std::vector<int>& of_obs) const {
     const double trA = A.sxx + A.syy, trB = B.sxx + B.syy;
     const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
     const double pdx = B.qx - A.qx, pdy = B.qy - A.qy, len2 = pdx * pdx + pdy * pdy;
@@ -202,10 +228,10 @@ class Identifier {
       if (!(I.has_r && I.has_b)) continue;
       if (possible < need) {
         *k = 0;
-        return {};
+        return;
       }
       const size_t before = cands.size();
-      const Vec2 p = T_map_laser.apply({I.qx, I.qy});
+      const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
       const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
       const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
       near(p.x, p.y, std::sqrt(gate2), [&](int m) {
@@ -216,25 +242,29 @@ class Identifier {
     }
     if (possible < need) {
       *k = 0;
-      return {};
+      return;
     }
-    return assign(cands, n_obs_, n_b_, k);
+    assign(cands, n_obs_, n_b_, k, of_obs, used_);
   }
 
   /// Mahalanobis assignment of every observation at T_map_base.
-  std::vector<int> strict_gate(const Pose2& T_map_base, int* k) const {
+  void strict_gate(const Pose2& T_map_base, int* k, std::vector<int>& of_obs) const {
     const Pose2 T_map_laser = T_map_base * T_bl_;
+    double cL, sL;
+    fastmath::sincos_fast(T_map_laser.theta, &sL, &cL);
     const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
-    std::vector<Candidate> cands;
+    std::vector<Candidate>& cands = scratch_;
+    cands.clear();
     for (int d = 0; d < n_obs_; ++d) {
       const ObsInfo& I = info_[d];
       if (!I.valid) continue;
       const Observation& o = obs_[d];
       auto gate_one = [&](int m) {
-        const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y, r = std::hypot(dx, dy);
+        const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y, r = std::sqrt(dx * dx + dy * dy);
         if (!(r > 1e-9)) return;
         const double er = I.has_r ? o.range - r : 0.0;
-        const double eb = I.has_b ? wrap_angle(o.bearing - (std::atan2(dy, dx) - T_map_laser.theta)) : 0.0;
+        const double eb =
+            I.has_b ? wrap_fast(o.bearing - (fastmath::atan2_fast(dy, dx) - T_map_laser.theta)) : 0.0;
         const double vr = o.var_range + fl2, vb = o.var_bearing + fl2 / (r * r);
         double d2, gate;
         if (I.has_r && I.has_b) {
@@ -253,19 +283,21 @@ class Identifier {
       if (I.has_r && I.has_b) {
         // a beacon inside the gate lies within sqrt(gate * trace of the inflated centre covariance)
         // of the observed centre (2x for the linearisation), so only nearby beacons are tried
-        const Vec2 p = T_map_laser.apply({I.qx, I.qy});
+        const Vec2 p{T_map_laser.x + cL * I.qx - sL * I.qy, T_map_laser.y + sL * I.qx + cL * I.qy};
         const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
         near(p.x, p.y, 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9, gate_one);
       } else {
         for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
     }
-    return assign(cands, n_obs_, n_b_, k);
+    assign(cands, n_obs_, n_b_, k, of_obs, used_);
   }
 
   PoseEstimate solve_assigned(const std::vector<int>& of_obs, const Pose2& X0) const {
-    std::vector<Observation> o;
-    std::vector<Vec2> b;
+    std::vector<Observation>& o = solve_obs_;
+    std::vector<Vec2>& b = solve_b_;
+    o.clear();
+    b.clear();
     for (int d = 0; d < n_obs_; ++d)
       if (of_obs[d] >= 0) {
         o.push_back(obs_[d]);
@@ -282,10 +314,11 @@ class Identifier {
       est = solve_assigned(of_obs, X);
       if (!est.ok) return false;
       X = est.pose;
-      std::vector<int> next = strict_gate(X, &k);
+      std::vector<int>& next = next_;
+      strict_gate(X, &k, next);
       if (k < cfg_.min_matched) return false;
       if (next == of_obs) break;
-      of_obs = std::move(next);
+      of_obs.swap(next);
       if (round == 3) {
         est = solve_assigned(of_obs, X);
         if (!est.ok) return false;
@@ -306,14 +339,18 @@ class Identifier {
   /// nearer beacon) that no observation was matched to.
   int count_missed(const Pose2& T_map_base, const std::vector<int>& of_obs) const {
     const Pose2 T_map_laser = T_map_base * T_bl_;
-    std::vector<char> matched(static_cast<size_t>(n_b_), 0);
+    std::vector<char>& matched = used_;
+    matched.assign(static_cast<size_t>(n_b_), 0);
     for (int m : of_obs)
       if (m >= 0) matched[m] = 1;
-    std::vector<double> r(static_cast<size_t>(n_b_)), phi(static_cast<size_t>(n_b_));
+    std::vector<double>& r = vis_r_;
+    std::vector<double>& phi = vis_phi_;
+    r.resize(static_cast<size_t>(n_b_));
+    phi.resize(static_cast<size_t>(n_b_));
     for (int m = 0; m < n_b_; ++m) {
       const double dx = b_[m].x - T_map_laser.x, dy = b_[m].y - T_map_laser.y;
-      r[m] = std::hypot(dx, dy);
-      phi[m] = wrap_angle(std::atan2(dy, dx) - T_map_laser.theta);
+      r[m] = std::sqrt(dx * dx + dy * dy);
+      phi[m] = wrap_fast(fastmath::atan2_fast(dy, dx) - T_map_laser.theta);
     }
     const double width = cfg_.fan_max - cfg_.fan_min;
     const bool full = width >= 2 * kPi;
@@ -366,8 +403,9 @@ class Identifier {
     return out;
   }
 
-  const Observation* obs_;
-  int n_obs_;
+  const Observation* obs_ = nullptr;
+  int n_obs_ = 0;
+  bool map_ok_ = false;
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
@@ -376,7 +414,15 @@ class Identifier {
   std::vector<MapPair> pairs_;
   std::vector<int> by_x_;
   int n_rb_ = 0;
+  // scratch reused across the hypotheses of one call (no allocation per two-point fix once warm)
   mutable std::vector<Candidate> scratch_;
+  mutable std::vector<char> used_;
+  mutable std::vector<int> a0_, next_;
+  mutable std::vector<Observation> solve_obs_;
+  mutable std::vector<Vec2> solve_b_;
+  mutable std::vector<double> vis_r_, vis_phi_;
+  std::vector<int> rb_;
+  std::vector<std::vector<int>> tried_;
   std::vector<double> xs_;
 };
 
@@ -386,24 +432,30 @@ bool inside_polygon(const std::vector<Vec2>& poly, const Vec2& p, double margin)
   const size_t n = poly.size();
   if (n < 3 || !finite(p.x) || !finite(p.y)) return false;
   bool inside = false;
-  double dmin = std::numeric_limits<double>::infinity();
   for (size_t i = 0, j = n - 1; i < n; j = i++) {
     const Vec2 &a = poly[j], &b = poly[i];
     if ((b.y > p.y) != (a.y > p.y)) {
       const double xc = b.x + (p.y - b.y) * (a.x - b.x) / (a.y - b.y);
       if (p.x < xc) inside = !inside;
     }
+  }
+  if (inside) return true;
+  if (!(margin >= 0.0)) return false;  // a distance is never below a negative margin
+  double d2min = std::numeric_limits<double>::infinity();  // squared distance to the border
+  for (size_t i = 0, j = n - 1; i < n; j = i++) {
+    const Vec2 &a = poly[j], &b = poly[i];
     const double abx = b.x - a.x, aby = b.y - a.y, l2 = abx * abx + aby * aby;
     double t = l2 > 0 ? ((p.x - a.x) * abx + (p.y - a.y) * aby) / l2 : 0.0;
     t = std::min(1.0, std::max(0.0, t));
-    dmin = std::min(dmin, std::hypot(p.x - a.x - t * abx, p.y - a.y - t * aby));
+    const double ex = p.x - a.x - t * abx, ey = p.y - a.y - t * aby;
+    d2min = std::min(d2min, ex * ex + ey * ey);
   }
-  return inside || dmin <= margin;
+  return std::sqrt(d2min) <= margin;
 }
 
 std::vector<Hypothesis> identify_global(const Observation* obs, int n_obs, const Beacon* beacons, int n_b,
                                         const Pose2& T_base_laser, const IdentifyConfig& config) {
-  return Identifier(obs, n_obs, beacons, n_b, T_base_laser, config).run();
+  return Identifier(beacons, n_b, T_base_laser, config).run(obs, n_obs);
 }
 
 }  // namespace beaconloc

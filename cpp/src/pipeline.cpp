@@ -1,5 +1,7 @@
 #include "beaconloc/pipeline.hpp"
 
+#include "detect_engine.hpp"
+
 #include <cmath>
 #include <stdexcept>
 
@@ -30,18 +32,24 @@ PoseEstimate solve_associated(const LocalizerConfig& c, PipelineWorkspace& ws, c
 
 bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.theta); }
 
-}  // namespace
-
-ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
-                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
+void check_config(const LocalizerConfig& c) {
   if (c.lidar.n_rays <= 0) throw std::invalid_argument("localize_scan: lidar.n_rays must be positive");
   if (c.beacons.size() < 2) throw std::invalid_argument("localize_scan: the map needs at least 2 beacons");
+}
+
+/// One scan; `engine` (the detector kept across a batch, on ws.angles) or null: detect_beacons.
+ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
+                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine) {
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
-  prepare_angles(c.lidar, ws.angles);
-  ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
-                                 c.lidar.full_circle(), c.detector);
+  if (engine) {
+    engine->detect(ws.ranges.data(), intensities, nullptr, ws.detections);
+  } else {
+    prepare_angles(c.lidar, ws.angles);
+    ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
+                                   c.lidar.full_circle(), c.detector);
+  }
   ScanFix fix;
   fix.n_detections = static_cast<int>(ws.detections.size());
   ws.observations.resize(ws.detections.size());
@@ -79,13 +87,27 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   return fix;
 }
 
+}  // namespace
+
+ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
+                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
+  check_config(c);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr);
+}
+
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,
                     ScanFix* out) {
+  if (n_scans <= 0) return;
+  check_config(c);
   PipelineWorkspace ws;
+  prepare_angles(c.lidar, ws.angles);
+  // The per-fan work of detection (checks, cos / sin of every ray) once for the whole batch.
+  detail::DetectorEngine engine(c.detector, ws.angles.data(), c.lidar.n_rays, c.lidar.full_circle());
   const int n = c.lidar.n_rays;
   for (int k = 0; k < n_scans; ++k) {
-    out[k] = localize_scan(ranges_raw + static_cast<size_t>(k) * n,
-                           intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws);
+    out[k] = localize_one(ranges_raw + static_cast<size_t>(k) * n,
+                          intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws,
+                          &engine);
   }
 }
 

@@ -1,0 +1,264 @@
+// Direct C++ timing of the single-scan pipeline and its stages (no Python), single core.
+//   g++ -std=c++17 -O3 -Icpp/include bench/bench_pipeline_core.cpp cpp/src/{detect,solve,identify,associate,ekf,pipeline,raycast}.cpp -o /tmp/bench_pipeline_core
+//   /tmp/bench_pipeline_core [--scans N] [--save FILE] [--compare FILE]
+// Scans: the SimTwo preset (360 rays of 360/359 deg, range 0..6 m, sigma(d) = 0.001524 exp(1.3103 d),
+// -1 = no return) cast by the core's ray caster in the Robot@Factory Lite scene: 4 beacons
+// (+-0.90, +-0.65), R = 0.05, and 10 clutter objects (5 cylinders of other radii, 5 boxes; the same
+// list as bench/bench_pipeline.py), robot poses uniform over the field (away from the clutter) with
+// uniform headings. Times are medians over repeats of ns per scan of each stage run on its own:
+// normalise, detect, identify_global, solve_pose (4 beacons + covariance), ToTal, localize_batch.
+// --save writes every scan's fix (status, pose, covariance) as text; --compare reads such a file and
+// prints the largest pose / covariance differences (the "results unchanged" check of an optimisation).
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <functional>
+#include <random>
+#include <vector>
+
+#include "beaconloc/pipeline.hpp"
+#include "beaconloc/raycast.hpp"
+
+using namespace beaconloc;
+
+namespace {
+
+double median_ns(int n_items, int repeats, const std::function<void()>& f) {
+  std::vector<double> t;
+  for (int r = 0; r < repeats; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    f();
+    const auto t1 = std::chrono::steady_clock::now();
+    t.push_back(std::chrono::duration<double>(t1 - t0).count() / n_items * 1e9);
+  }
+  std::sort(t.begin(), t.end());
+  return t[t.size() / 2];
+}
+
+void add_box(Scene& s, double x, double y, double w, double h, double yaw) {
+  const double c = std::cos(yaw), sn = std::sin(yaw), hw = w / 2, hh = h / 2;
+  const double lx[4] = {hw, -hw, -hw, hw}, ly[4] = {hh, hh, -hh, -hh};
+  double px[4], py[4];
+  for (int i = 0; i < 4; ++i) {
+    px[i] = x + c * lx[i] - sn * ly[i];
+    py[i] = y + sn * lx[i] + c * ly[i];
+  }
+  for (int i = 0; i < 4; ++i) s.segments.push_back({px[i], py[i], px[(i + 1) % 4], py[(i + 1) % 4], -2});
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int n_scans = 2000;
+  const char* save = nullptr;
+  const char* compare = nullptr;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) n_scans = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--save") && i + 1 < argc) save = argv[++i];
+    else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
+  }
+  // Scene (map frame)
+  const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
+  Scene scene;
+  for (int i = 0; i < 4; ++i) scene.circles.push_back({B[i][0], B[i][1], 0.05, i});
+  const double cyl[5][3] = {{0.30, -0.30, 0.02}, {-0.45, 0.25, 0.10}, {0.55, 0.35, 0.03}, {-0.60, -0.40, 0.15},
+                            {0.05, 0.45, 0.08}};
+  for (auto& c : cyl) scene.circles.push_back({c[0], c[1], c[2], -2});
+  const double box[5][5] = {{-0.20, -0.35, 0.20, 0.10, 0.0}, {0.40, -0.05, 0.10, 0.30, 0.5},
+                            {-0.70, 0.45, 0.10, 0.10, 0.0}, {0.70, -0.45, 0.15, 0.05, 0.3},
+                            {0.10, 0.10, 0.05, 0.05, 0.8}};
+  for (auto& b : box) add_box(scene, b[0], b[1], b[2], b[3], b[4]);
+
+  LocalizerConfig cfg;
+  cfg.lidar.n_rays = 360;
+  cfg.lidar.angle_min = -kPi;
+  cfg.lidar.angle_increment = 2 * kPi / 359;
+  cfg.lidar.range_min = 0.0;
+  cfg.lidar.range_max = 6.0;
+  const RangeNoise noise{0.0, 0.0, 0.001524, 1.3103};
+  cfg.detector.radius = 0.05;
+  cfg.detector.noise = noise;
+  cfg.detector.min_points = 2;
+  cfg.detector.max_gap = 1;
+  for (int i = 0; i < 4; ++i) cfg.beacons.push_back({i + 1, B[i][0], B[i][1], 0.05});
+  cfg.identify.field = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.60}, {-0.85, 0.60}};
+  cfg.identify.use_visibility = true;
+  cfg.identify.fan_min = -kPi;
+  cfg.identify.fan_max = kPi + 1e-9;
+  cfg.identify.range_min = 0.0;
+  cfg.identify.range_max = 6.0;
+
+  // Poses and scans
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> ux(-0.80, 0.80), uy(-0.55, 0.55), ut(-kPi, kPi);
+  std::normal_distribution<double> n01;
+  std::vector<Pose2> poses;
+  while (static_cast<int>(poses.size()) < n_scans) {
+    const Pose2 p{ux(rng), uy(rng), ut(rng)};
+    bool clear = true;
+    for (auto& c : cyl) clear = clear && std::hypot(p.x - c[0], p.y - c[1]) > c[2] + 0.12;
+    for (auto& b : box) clear = clear && std::hypot(p.x - b[0], p.y - b[1]) > 0.5 * std::hypot(b[2], b[3]) + 0.12;
+    if (clear) poses.push_back(p);
+  }
+  const int n = cfg.lidar.n_rays;
+  std::vector<double> ranges(static_cast<size_t>(n_scans) * n);
+  std::vector<int> tags(ranges.size());
+  const RayFan fan{cfg.lidar.angle_min, cfg.lidar.angle_increment, n};
+  cast_scans(scene, poses.data(), poses.size(), cfg.lidar.T_base_laser, fan, cfg.lidar.range_max, ranges.data(),
+             tags.data());
+  for (double& r : ranges) {
+    if (!(std::isfinite(r) && r > 0)) {
+      r = -1.0;
+      continue;
+    }
+    const double z = std::max(0.0, r + noise.sigma(r) * n01(rng));
+    r = (z > 0 && z <= cfg.lidar.range_max) ? z : -1.0;
+  }
+
+  // Stage inputs, computed once
+  std::vector<double> angles(n);
+  for (int i = 0; i < n; ++i) angles[i] = cfg.lidar.ray_angle(i);
+  std::vector<double> z(ranges.size());
+  for (int k = 0; k < n_scans; ++k)
+    normalize_ranges(&ranges[static_cast<size_t>(k) * n], n, 0.0, 6.0, &z[static_cast<size_t>(k) * n]);
+  std::vector<std::vector<Observation>> dets(n_scans);
+  size_t n_det = 0;
+  for (int k = 0; k < n_scans; ++k) {
+    for (const Detection& d : detect_beacons(&z[static_cast<size_t>(k) * n], angles.data(), nullptr, nullptr, n,
+                                             true, cfg.detector))
+      dets[k].push_back(d.obs);
+    n_det += dets[k].size();
+  }
+  std::vector<ScanFix> fixes(n_scans);
+  localize_batch(ranges.data(), nullptr, n_scans, cfg, fixes.data());
+  int n_ok = 0, n_amb = 0, n_good = 0;
+  for (int k = 0; k < n_scans; ++k) {
+    n_ok += fixes[k].status == FixStatus::ok;
+    n_amb += fixes[k].status == FixStatus::ambiguous;
+    if (fixes[k].status != FixStatus::no_fix) {
+      const Pose2& p = fixes[k].estimate.pose;
+      const double e = std::hypot(p.x - poses[k].x, p.y - poses[k].y);
+      const double e2 = std::hypot(p.x + poses[k].x, p.y + poses[k].y);  // the half-turned twin
+      n_good += std::min(e, e2) < 0.05;
+    }
+  }
+  std::printf("%d scans, %.2f detections/scan; fixes: %d ok, %d ambiguous, %d no fix; %d within 5 cm (or its twin)\n",
+              n_scans, double(n_det) / n_scans, n_ok, n_amb, n_scans - n_ok - n_amb, n_good);
+
+  // Solver problems: the true beacons of each scan with a good fix, from the detections associated.
+  std::vector<Observation> sobs;
+  std::vector<Vec2> sb;
+  std::vector<int> sstart;
+  {
+    PipelineWorkspace ws;
+    for (int k = 0; k < n_scans; ++k) {
+      const ScanFix f = localize_scan(&ranges[static_cast<size_t>(k) * n], nullptr, cfg, nullptr, nullptr, ws);
+      int cnt = 0;
+      for (size_t d = 0; d < ws.detections.size(); ++d) cnt += ws.beacon_of_detection[d] >= 0;
+      if (f.status == FixStatus::no_fix || cnt != 4) continue;
+      sstart.push_back(static_cast<int>(sobs.size()));
+      for (size_t d = 0; d < ws.detections.size(); ++d) {
+        const int m = ws.beacon_of_detection[d];
+        if (m < 0) continue;
+        sobs.push_back(ws.detections[d].obs);
+        sb.push_back({cfg.beacons[m].x, cfg.beacons[m].y});
+      }
+    }
+  }
+  const int n_solve = static_cast<int>(sstart.size());
+
+  volatile double sink = 0;
+  const int R = 9;
+  const double t_norm = median_ns(n_scans, R, [&] {
+    std::vector<double> out(n);
+    for (int k = 0; k < n_scans; ++k) normalize_ranges(&ranges[static_cast<size_t>(k) * n], n, 0.0, 6.0, out.data());
+    sink = sink + out[0];
+  });
+  const double t_det = median_ns(n_scans, R, [&] {
+    for (int k = 0; k < n_scans; ++k)
+      sink = sink + detect_beacons(&z[static_cast<size_t>(k) * n], angles.data(), nullptr, nullptr, n, true,
+                                   cfg.detector).size();
+  });
+  const double t_id = median_ns(n_scans, R, [&] {
+    for (int k = 0; k < n_scans; ++k)
+      sink = sink + identify_global(dets[k].data(), static_cast<int>(dets[k].size()), cfg.beacons.data(), 4,
+                                    cfg.lidar.T_base_laser, cfg.identify)
+                        .size();
+  });
+  const double t_solve = median_ns(n_solve, R, [&] {
+    for (int k = 0; k < n_solve; ++k)
+      sink = sink + solve_pose(&sobs[sstart[k]], &sb[sstart[k]], 4, cfg.lidar.T_base_laser, nullptr).pose.x;
+  });
+  const double t_total = median_ns(n_solve, R, [&] {
+    for (int k = 0; k < n_solve; ++k) {
+      const double a[3] = {sobs[sstart[k]].bearing, sobs[sstart[k] + 1].bearing, sobs[sstart[k] + 2].bearing};
+      sink = sink + total_triangulate(a, &sb[sstart[k]], cfg.lidar.T_base_laser).T_map_base.x;
+    }
+  });
+  const double t_pipe = median_ns(n_scans, R, [&] {
+    localize_batch(ranges.data(), nullptr, n_scans, cfg, fixes.data());
+    sink = sink + fixes[0].estimate.pose.x;
+  });
+  std::printf("%-44s %9.1f ns/scan\n", "normalize_ranges", t_norm);
+  std::printf("%-44s %9.1f ns/scan\n", "detect_beacons (normalised)", t_det);
+  std::printf("%-44s %9.1f ns/scan\n", "identify_global (detections)", t_id);
+  std::printf("%-44s %9.1f ns/call (%d problems)\n", "solve_pose 4 beacons + cov, no initial", t_solve, n_solve);
+  std::printf("%-44s %9.1f ns/call\n", "total_triangulate", t_total);
+  std::printf("%-44s %9.1f ns/scan\n", "localize_batch (full pipeline, no prior)", t_pipe);
+
+  if (save) {
+    FILE* f = std::fopen(save, "w");
+    for (const ScanFix& x : fixes) {
+      std::fprintf(f, "%d %d %d %d %.17g %.17g %.17g", int(x.status), x.n_detections, x.n_beacons, x.n_hypotheses,
+                   x.estimate.pose.x, x.estimate.pose.y, x.estimate.pose.theta);
+      for (double v : x.estimate.cov.m) std::fprintf(f, " %.17g", v);
+      std::fprintf(f, "\n");
+    }
+    std::fclose(f);
+  }
+  if (compare) {
+    FILE* f = std::fopen(compare, "r");
+    if (!f) {
+      std::printf("cannot read %s\n", compare);
+      return 1;
+    }
+    double dpos = 0, dth = 0, dcov = 0;
+    int mism = 0, reordered = 0;
+    for (const ScanFix& x : fixes) {
+      int st, nd, nb, nh;
+      double p[3], c[9];
+      if (std::fscanf(f, "%d %d %d %d %lf %lf %lf", &st, &nd, &nb, &nh, &p[0], &p[1], &p[2]) != 7) break;
+      for (double& v : c)
+        if (std::fscanf(f, "%lf", &v) != 1) v = 0;
+      if (st != int(x.status) || nd != x.n_detections || nb != x.n_beacons || nh != x.n_hypotheses) {
+        ++mism;
+        continue;
+      }
+      // An ambiguous fix of this rectangle has a half-turned twin of equal cost (up to rounding):
+      // which one comes first is decided by rounding, so the twin counts as the same answer.
+      const Pose2& q = x.estimate.pose;
+      const bool twin = x.status == FixStatus::ambiguous &&
+                        std::hypot(p[0] + q.x, p[1] + q.y) < std::hypot(p[0] - q.x, p[1] - q.y);
+      const double sx = twin ? -1.0 : 1.0;
+      const double dp = std::hypot(p[0] - sx * q.x, p[1] - sx * q.y);
+      if (dp > 1e-6 && x.status == FixStatus::ambiguous && x.n_hypotheses > 2) {
+        ++reordered;  // another of several equally good hypotheses came first
+        continue;
+      }
+      dpos = std::max(dpos, dp);
+      dth = std::max(dth, std::fabs(wrap_angle(p[2] - q.theta - (twin ? kPi : 0.0))));
+      for (int i = 0; i < 9; ++i) {
+        const double sign = (twin && (i == 2 || i == 5 || i == 6 || i == 7)) ? -1.0 : 1.0;  // x-theta, y-theta
+        if (c[i] != 0) dcov = std::max(dcov, std::fabs(c[i] - sign * x.estimate.cov.m[i]) / std::fabs(c[i]));
+      }
+    }
+    std::fclose(f);
+    std::printf("compare with %s: %d scans differ in status/counts, %d ambiguous ones (> 2 hypotheses) report another\n"
+                "  equally good hypothesis first; the others: max |dpos| %.2e m, |dtheta| %.2e rad, relative |dcov| %.2e\n",
+                compare, mism, reordered, dpos, dth, dcov);
+  }
+  return 0;
+}
