@@ -1,6 +1,6 @@
 // Direct C++ timing of the single-scan pipeline and its stages (no Python), single core.
 //   g++ -std=c++17 -O3 -Icpp/include bench/bench_pipeline_core.cpp cpp/src/{detect,solve,identify,associate,ekf,pipeline,raycast}.cpp -o /tmp/bench_pipeline_core
-//   /tmp/bench_pipeline_core [--scans N] [--save FILE] [--compare FILE]
+//   /tmp/bench_pipeline_core [--scans N] [--repeats K] [--save FILE] [--compare FILE]
 // Scans: the SimTwo preset (360 rays of 360/359 deg, range 0..6 m, sigma(d) = 0.001524 exp(1.3103 d),
 // -1 = no return) cast by the core's ray caster in the Robot@Factory Lite scene: 4 beacons
 // (+-0.90, +-0.65), R = 0.05, and 10 clutter objects (5 cylinders of other radii, 5 boxes; the same
@@ -55,10 +55,12 @@ int main(int argc, char** argv) {
   int n_scans = 2000;
   const char* save = nullptr;
   const char* compare = nullptr;
+  int repeats = 9;  // --repeats 1 (and few --scans) for a run under valgrind --tool=callgrind
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) n_scans = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--save") && i + 1 < argc) save = argv[++i];
     else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
+    else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::atoi(argv[++i]);
   }
   // Scene (map frame)
   const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
@@ -171,16 +173,20 @@ int main(int argc, char** argv) {
   const int n_solve = static_cast<int>(sstart.size());
 
   volatile double sink = 0;
-  const int R = 9;
+  const int R = std::max(1, repeats);
   const double t_norm = median_ns(n_scans, R, [&] {
     std::vector<double> out(n);
     for (int k = 0; k < n_scans; ++k) normalize_ranges(&ranges[static_cast<size_t>(k) * n], n, 0.0, 6.0, out.data());
     sink = sink + out[0];
   });
+  std::vector<Detection> det_out;
+  std::vector<int> det_scan;
   const double t_det = median_ns(n_scans, R, [&] {
-    for (int k = 0; k < n_scans; ++k)
-      sink = sink + detect_beacons(&z[static_cast<size_t>(k) * n], angles.data(), nullptr, nullptr, n, true,
-                                   cfg.detector).size();
+    det_out.clear();
+    det_scan.clear();
+    detect_batch(ranges.data(), n_scans, n, angles.data(), nullptr, nullptr, false, true, 0.0, 6.0, cfg.detector,
+                 det_out, det_scan);
+    sink = sink + det_out.size();
   });
   const double t_id = median_ns(n_scans, R, [&] {
     for (int k = 0; k < n_scans; ++k)
@@ -203,7 +209,7 @@ int main(int argc, char** argv) {
     sink = sink + fixes[0].estimate.pose.x;
   });
   std::printf("%-44s %9.1f ns/scan\n", "normalize_ranges", t_norm);
-  std::printf("%-44s %9.1f ns/scan\n", "detect_beacons (normalised)", t_det);
+  std::printf("%-44s %9.1f ns/scan\n", "normalise + detect_batch", t_det);
   std::printf("%-44s %9.1f ns/scan\n", "identify_global (detections)", t_id);
   std::printf("%-44s %9.1f ns/call (%d problems)\n", "solve_pose 4 beacons + cov, no initial", t_solve, n_solve);
   std::printf("%-44s %9.1f ns/call\n", "total_triangulate", t_total);

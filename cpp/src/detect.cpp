@@ -283,18 +283,14 @@ class Detector {
       const double ux = pux_[k], uy = puy_[k];
       const double a = ux * cx + uy * cy;
       const double disc = a * a - c2 + R2;
-      double rho, gx, gy;
-      if (disc > 0.0) {
-        const double s = std::sqrt(disc);
-        rho = a - s;
-        const double inv = 1.0 / std::max(s, floor);
-        gx = ux - (a * ux - cx) * inv;
-        gy = uy - (a * uy - cy) * inv;
-      } else {  // the ray misses the circle: closest approach
-        rho = a;
-        gx = ux;
-        gy = uy;
-      }
+      // Branch-free (hits and misses alternate unpredictably at a run's edges): a ray that misses
+      // the circle (disc <= 0) gets s = 0 and inv = 0, i.e. its closest approach rho = a, J = u.
+      const bool hit = disc > 0.0;
+      const double s = std::sqrt(hit ? disc : 0.0);
+      const double inv = hit ? 1.0 / std::max(s, floor) : 0.0;
+      const double rho = a - s;
+      const double gx = ux - (a * ux - cx) * inv;
+      const double gy = uy - (a * uy - cy) * inv;
       const double e = pz_[k] - rho, w = pw_[k];
       chi += w * e * e;
       H00 += w * gx * gx;

@@ -2,6 +2,7 @@
 #include "beaconloc/identify.hpp"
 
 #include "fastmath.hpp"
+#include "identify_engine.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -452,6 +453,22 @@ bool inside_polygon(const std::vector<Vec2>& poly, const Vec2& p, double margin)
   }
   return std::sqrt(d2min) <= margin;
 }
+
+namespace detail {
+
+class IdentifyEngine::Impl : public Identifier {
+ public:
+  using Identifier::Identifier;
+};
+
+IdentifyEngine::IdentifyEngine(const Beacon* beacons, int n_b, const Pose2& T_base_laser, const IdentifyConfig& config)
+    : impl_(std::make_unique<Impl>(beacons, n_b, T_base_laser, config)) {}
+
+IdentifyEngine::~IdentifyEngine() = default;
+
+std::vector<Hypothesis> IdentifyEngine::identify(const Observation* obs, int n_obs) { return impl_->run(obs, n_obs); }
+
+}  // namespace detail
 
 std::vector<Hypothesis> identify_global(const Observation* obs, int n_obs, const Beacon* beacons, int n_b,
                                         const Pose2& T_base_laser, const IdentifyConfig& config) {

@@ -1,6 +1,7 @@
 #include "beaconloc/pipeline.hpp"
 
 #include "detect_engine.hpp"
+#include "identify_engine.hpp"
 
 #include <cmath>
 #include <stdexcept>
@@ -37,9 +38,11 @@ void check_config(const LocalizerConfig& c) {
   if (c.beacons.size() < 2) throw std::invalid_argument("localize_scan: the map needs at least 2 beacons");
 }
 
-/// One scan; `engine` (the detector kept across a batch, on ws.angles) or null: detect_beacons.
+/// One scan; `engine` / `ident` (kept across a batch; the detector on ws.angles) or null:
+/// detect_beacons / identify_global.
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
-                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine) {
+                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
+                     detail::IdentifyEngine* ident) {
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
@@ -72,9 +75,10 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
 
-  std::vector<Hypothesis> hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()),
-                                                 c.beacons.data(), static_cast<int>(c.beacons.size()),
-                                                 c.lidar.T_base_laser, c.identify);
+  std::vector<Hypothesis> hyps =
+      ident ? ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()))
+            : identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                              static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, c.identify);
   if (hyps.empty() || !hyps[0].estimate.ok) return fix;
   const Hypothesis& best = hyps[0];
   fix.estimate = best.estimate;
@@ -92,7 +96,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
   check_config(c);
-  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
 }
 
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,
@@ -103,11 +107,13 @@ void localize_batch(const double* ranges_raw, const double* intensities, int n_s
   prepare_angles(c.lidar, ws.angles);
   // The per-fan work of detection (checks, cos / sin of every ray) once for the whole batch.
   detail::DetectorEngine engine(c.detector, ws.angles.data(), c.lidar.n_rays, c.lidar.full_circle());
+  detail::IdentifyEngine ident(c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
+                               c.identify);
   const int n = c.lidar.n_rays;
   for (int k = 0; k < n_scans; ++k) {
     out[k] = localize_one(ranges_raw + static_cast<size_t>(k) * n,
                           intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws,
-                          &engine);
+                          &engine, &ident);
   }
 }
 

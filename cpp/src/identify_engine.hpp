@@ -1,0 +1,30 @@
+// Private header of the core: global identification kept across the scans of one map, so that the
+// pipeline's batch validates the map and builds the pair-distance table and x index once (and
+// reuses every scratch buffer). Same results as identify_global (identify.hpp) scan by scan.
+#pragma once
+#include <memory>
+#include <vector>
+
+#include "beaconloc/identify.hpp"
+
+namespace beaconloc {
+namespace detail {
+
+class IdentifyEngine {
+ public:
+  /// beacons and config must outlive the engine (they are not copied).
+  IdentifyEngine(const Beacon* beacons, int n_b, const Pose2& T_base_laser, const IdentifyConfig& config);
+  ~IdentifyEngine();
+  IdentifyEngine(const IdentifyEngine&) = delete;
+  IdentifyEngine& operator=(const IdentifyEngine&) = delete;
+
+  /// identify_global(obs, n_obs, beacons, n_b, T_base_laser, config).
+  std::vector<Hypothesis> identify(const Observation* obs, int n_obs);
+
+ private:
+  class Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace detail
+}  // namespace beaconloc
