@@ -1,0 +1,272 @@
+"""Benchmark: the full single-scan pipeline (normalise, detect, identify, solve with covariance; no prior)
+on simulated SimTwo scans, compiled batch against a plain-numpy implementation of the same steps.
+
+    python -m bench.bench_pipeline [--scans N] [--numpy-scans M]
+
+Scans: ``beaconloc.simulator`` (World.from_map('robot-at-factory-lite') with 10 clutter objects: 5
+maps.Cylinder of other radii, 5 maps.Box), the ``simtwo`` LiDAR preset with its range noise and -1 for
+no return, robot poses uniform over the field (clear of the clutter) with uniform headings.
+The compiled side is ``_core.localize_batch`` (one call, loop in C++, single core). The numpy side does
+the same steps scan by scan: normalise (vectorised), runs + known-radius Gauss-Newton circle fit
+(vectorised inside a run), global identification (every observation pair x consistent map pair ->
+two-point fix -> vectorised gate -> Gauss-Newton), and the pose's Gauss-Newton with covariance.
+Prints median us/scan of each and the ratio, plus how often both give the same fix.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from beaconloc import _core
+from beaconloc.detect import DetectorConfig
+from beaconloc.maps import Box, Cylinder, load_map
+from beaconloc.sensors import lidar_preset
+from beaconloc.simulator import World, simulate_scan
+
+CLUTTER = [Cylinder(0.30, -0.30, 0.02), Cylinder(-0.45, 0.25, 0.10), Cylinder(0.55, 0.35, 0.03),
+           Cylinder(-0.60, -0.40, 0.15), Cylinder(0.05, 0.45, 0.08),
+           Box(-0.20, -0.35, 0.20, 0.10), Box(0.40, -0.05, 0.10, 0.30, 0.5), Box(-0.70, 0.45, 0.10, 0.10),
+           Box(0.70, -0.45, 0.15, 0.05, 0.3), Box(0.10, 0.10, 0.05, 0.05, 0.8)]
+
+
+def make_scans(n_scans: int, seed: int = 0):
+    """(lidar, map, truth poses (N, 3), raw ranges (N, n_rays)) from the simulator."""
+    m = load_map("robot-at-factory-lite")
+    lidar = lidar_preset("simtwo")
+    world = World.from_map(m, clutter=CLUTTER)
+    rng = np.random.default_rng(seed)
+    poses, scans = [], []
+    while len(poses) < n_scans:
+        p = np.array([rng.uniform(-0.80, 0.80), rng.uniform(-0.55, 0.55), rng.uniform(-math.pi, math.pi)])
+        clear = all(math.hypot(p[0] - o.x, p[1] - o.y) >
+                    (o.radius if isinstance(o, Cylinder) else 0.5 * math.hypot(o.width, o.height)) + 0.12
+                    for o in CLUTTER)
+        if not clear:
+            continue
+        scan, _ = simulate_scan(world, lidar, p, rng=rng)
+        poses.append(p)
+        scans.append(scan.ranges)
+    return lidar, m, np.array(poses), np.ascontiguousarray(np.array(scans, dtype=float))
+
+
+# ---------------------------------------------------------------------------------------------------
+# plain numpy implementation of the same steps
+
+def np_detect(z_raw, angles, cfg: DetectorConfig, range_min, range_max):
+    """Beacon centres (k, 2) and their covariances (k, 2, 2) in the laser frame."""
+    z = np.where((z_raw >= max(range_min, 1e-300)) & (z_raw <= range_max), z_raw, np.nan)
+    n = z.size
+    idx = np.flatnonzero(~np.isnan(z))
+    if idx.size == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    zi = z[idx]
+    sig = np.maximum(cfg.noise.sigma(zi), cfg.min_sigma)
+    dz = np.abs(np.diff(zi))
+    thr = cfg.max_jump + cfg.jump_sigmas * np.sqrt(sig[1:] ** 2 + sig[:-1] ** 2)
+    brk = (np.diff(idx) - 1 > cfg.max_gap) | (dz > thr)
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    ends = np.r_[starts[1:], idx.size]
+    runs = [np.arange(s, e) for s, e in zip(starts, ends)]
+    if len(runs) >= 2:
+        gap = (n - 1 - idx[runs[-1][-1]]) + idx[runs[0][0]]
+        jt = cfg.max_jump + cfg.jump_sigmas * math.hypot(sig[runs[-1][-1]], sig[runs[0][0]])
+        if gap <= cfg.max_gap and abs(zi[runs[-1][-1]] - zi[runs[0][0]]) <= jt:
+            runs = [np.r_[runs[-1], runs[0]]] + runs[1:-1]
+    R, tol = cfg.radius, cfg.width_tolerance
+    spacing = abs(angles[-1] - angles[0]) / (n - 1)
+    cs, covs = [], []
+    for k in runs:
+        if k.size < cfg.min_points:
+            continue
+        th = np.unwrap(angles[idx[k]])
+        span = abs(th[-1] - th[0])
+        if span > (1 + tol) * 2 * math.asin(min(1.0, R / (zi[k].min() + R))) + 2 * spacing:
+            continue
+        ux, uy, zk, w = np.cos(th), np.sin(th), zi[k], 1.0 / sig[k] ** 2
+
+        def pass_(c):
+            a = ux * c[0] + uy * c[1]
+            disc = a * a - c @ c + R * R
+            hit = disc > 0
+            s = np.sqrt(np.where(hit, disc, 0.0))
+            inv = np.where(hit, 1.0 / np.maximum(s, 0.05 * R), 0.0)
+            J = np.stack([ux - (a * ux - c[0]) * inv, uy - (a * uy - c[1]) * inv], 1)
+            e = zk - (a - s)
+            JW = J * w[:, None]
+            return float(w @ (e * e)), JW.T @ J, JW.T @ e
+
+        v = np.array([ux.sum(), uy.sum()]) / math.hypot(ux.sum(), uy.sum())
+        pv = float(np.mean(zk * (ux * v[0] + uy * v[1])))
+        q = pv * pv - float(np.mean(zk * zk)) + R * R
+        c = (pv + math.sqrt(q)) * v if q >= 0 else np.array([(zk * ux).mean(), (zk * uy).mean()]) + R * v
+        chi, H, b = pass_(c)
+        for _ in range(cfg.max_iterations):
+            step = np.linalg.solve(H, b)
+            if step @ b < 1e-6:
+                c = c + step
+                break
+            for _h in range(8):
+                chi2, H2, b2 = pass_(c + step)
+                if chi2 <= chi * (1 + 1e-12) + 1e-300:
+                    c, chi, H, b = c + step, chi2, H2, b2
+                    break
+                step = step * 0.5
+            else:
+                break
+            if math.hypot(*step) < 1e-9:
+                break
+        dof = max(k.size - 2, 1)
+        h = 2 / (9 * dof)
+        if chi > dof * (1 - h + cfg.max_residual * math.sqrt(h)) ** 3:
+            continue
+        r = math.hypot(*c)
+        if r <= R:
+            continue
+        W = 2 * math.asin(R / r)
+        first, last, zmin = idx[k[0]], idx[k[-1]], zk.min()
+        occluded = any(not np.isnan(z[j % n]) and z[j % n] < zmin for j in (first - 1, last + 1))
+        if span > (1 + tol) * W + spacing or (not occluded and span < (1 - tol) * W - 2 * spacing):
+            continue
+        # covariance: the information at the solution, with the curvature term of near-grazing rays
+        _, H, _ = pass_(c)
+        cs.append(c)
+        covs.append(np.linalg.inv(H))
+    return np.array(cs).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2)
+
+
+def np_gn(q, Sq, B, X, iters=6):
+    """Pose Gauss-Newton on range+bearing of centres q (k, 2) with covariances Sq (k, 2, 2) in the laser
+    frame, beacons B (k, 2); returns (pose, cov, cost)."""
+    r = np.hypot(q[:, 0], q[:, 1])
+    phi = np.arctan2(q[:, 1], q[:, 0])
+    G = np.stack([np.stack([q[:, 0] / r, q[:, 1] / r], 1), np.stack([-q[:, 1] / r ** 2, q[:, 0] / r ** 2], 1)], 1)
+    Wz = np.linalg.inv(G @ Sq @ G.transpose(0, 2, 1))  # information of (range, bearing)
+    for _ in range(iters):
+        d = B - X[:2]
+        rr = np.hypot(d[:, 0], d[:, 1])
+        e = np.stack([r - rr, np.angle(np.exp(1j * (phi - (np.arctan2(d[:, 1], d[:, 0]) - X[2]))))], 1)
+        J = np.zeros((len(q), 2, 3))
+        J[:, 0, 0], J[:, 0, 1] = -d[:, 0] / rr, -d[:, 1] / rr
+        J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = d[:, 1] / rr ** 2, -d[:, 0] / rr ** 2, -1.0
+        JW = J.transpose(0, 2, 1) @ Wz
+        H = np.einsum("kij,kjl->il", JW, J)
+        g = np.einsum("kij,kj->i", JW, e)
+        X = X + np.linalg.solve(H, g)
+    cost = float(np.einsum("ki,kij,kj->", e, Wz, e))
+    return X, np.linalg.inv(H), cost
+
+
+def np_identify(q, Sq, B, field, k_sigma=4.0, floor=0.01):
+    """Global identification: best (score, cost) pose over every two-point fix; (pose, cov, n_hyp) or None."""
+    k = len(q)
+    if k < 2:
+        return None
+    DB = np.hypot(*(B[:, None] - B[None]).transpose(2, 0, 1))
+    hyps = []
+    tried = set()
+    for i in range(k):
+        for j in range(i + 1, k):
+            dq = q[j] - q[i]
+            delta = math.hypot(*dq)
+            u = dq / delta
+            sigma = math.sqrt(u @ (Sq[i] + Sq[j]) @ u + floor ** 2)
+            for m, n in zip(*np.nonzero(np.abs(DB - delta) <= k_sigma * sigma)):
+                th = math.atan2(*(B[n] - B[m])[::-1]) - math.atan2(dq[1], dq[0])
+                c, s = math.cos(th), math.sin(th)
+                Rm = np.array([[c, -s], [s, c]])
+                t = 0.5 * (B[m] + B[n]) - Rm @ (0.5 * (q[i] + q[j]))
+                if not (field[0] - 0.05 <= t[0] <= field[1] + 0.05 and field[2] - 0.05 <= t[1] <= field[3] + 0.05):
+                    continue
+                p = q @ Rm.T + t
+                d2 = np.sum((p[:, None] - B[None]) ** 2, -1)
+                gate = k_sigma ** 2 * (np.trace(Sq, axis1=1, axis2=2) + 4 * floor ** 2)[:, None]
+                ok = d2 <= gate
+                assign = np.where(ok.any(1), np.argmin(np.where(ok, d2, np.inf), 1), -1)
+                key = tuple(assign)
+                if key in tried or (assign >= 0).sum() < 2 or len(set(assign[assign >= 0])) < (assign >= 0).sum():
+                    continue
+                tried.add(key)
+                used = assign >= 0
+                X, cov, cost = np_gn(q[used], Sq[used], B[assign[used]], np.array([t[0], t[1], th]))
+                hyps.append((int(used.sum()), cost, X, cov))
+    if not hyps:
+        return None
+    best_n = max(h[0] for h in hyps)
+    good = sorted((h for h in hyps if h[0] == best_n), key=lambda h: h[1])
+    return good[0][2], good[0][3], len(good)
+
+
+def np_pipeline(z_raw, angles, cfg, lidar, B, field):
+    q, Sq = np_detect(z_raw, angles, cfg, lidar.range_min, lidar.range_max)
+    return np_identify(q, Sq, B, field)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scans", type=int, default=2000, help="scans for the compiled batch")
+    ap.add_argument("--numpy-scans", type=int, default=100, help="scans for the numpy implementation")
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args(argv)
+    lidar, m, truth, scans = make_scans(args.scans)
+    cfg = DetectorConfig.for_lidar(lidar, 0.05)
+    B = m.beacon_xy
+    beacons = np.ascontiguousarray(np.column_stack([B, m.beacon_radii]))
+    field_poly = np.ascontiguousarray(m.field.polygon, dtype=float)
+    fx0, fx1 = field_poly[:, 0].min(), field_poly[:, 0].max()
+    fy0, fy1 = field_poly[:, 1].min(), field_poly[:, 1].max()
+    lid = np.array([lidar.angle_min, lidar.angle_increment, lidar.range_min, lidar.range_max, lidar.time_increment])
+    core_cfg = cfg.to_core()
+    mount = np.asarray(lidar.T_base_laser, float)
+
+    def run_cpp(s=scans):
+        return _core.localize_batch(s, None, beacons, lid, mount, core_cfg, field_poly, True)
+
+    res = run_cpp()
+    ts = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        run_cpp()
+        ts.append((time.perf_counter() - t0) / args.scans)
+    t_cpp = float(np.median(ts))
+
+    M = min(args.numpy_scans, args.scans)
+    angles = lidar.angles()
+    ref = [np_pipeline(scans[i], angles, cfg, lidar, B, (fx0, fx1, fy0, fy1)) for i in range(M)]
+    tn = []
+    for _ in range(max(1, args.repeats // 3)):
+        t0 = time.perf_counter()
+        for i in range(M):
+            np_pipeline(scans[i], angles, cfg, lidar, B, (fx0, fx1, fy0, fy1))
+        tn.append((time.perf_counter() - t0) / M)
+    t_np = float(np.median(tn))
+
+    status = res["status"]
+    fix = status != 2
+    err = np.hypot(*(res["pose"][:, :2] - truth[:, :2]).T)
+    twin = np.hypot(*(res["pose"][:, :2] + truth[:, :2]).T)  # the rectangle's half-turned twin
+    good = fix & (np.minimum(err, twin) < 0.05)
+    agree = 0
+    both = 0
+    for i in range(M):
+        if ref[i] is None or not fix[i]:
+            continue
+        both += 1
+        p = ref[i][0]
+        d = min(math.hypot(*(p[:2] - res["pose"][i, :2])), math.hypot(*(p[:2] + res["pose"][i, :2])))
+        agree += d < 0.01
+    print(f"scene: {lidar.name} {lidar.n_rays} rays, robot-at-factory-lite (4 beacons R = 0.05) + {len(CLUTTER)} "
+          f"clutter objects, {args.scans} random poses")
+    print(f"C++ fixes: {fix.mean() * 100:.1f} % of scans ({np.mean(status == 1) * 100:.1f} % ambiguous: the "
+          f"rectangle's twin), {good.sum()} within 5 cm of the truth or its twin; "
+          f"{res['n_detections'].mean():.2f} detections/scan")
+    print(f"numpy vs C++: both fixed {both} of {M} scans, same pose (or twin) within 1 cm in {agree}")
+    print(f"C++ localize_batch : {t_cpp * 1e6:9.2f} us/scan (median of {args.repeats} runs over {args.scans} scans)")
+    print(f"numpy pipeline     : {t_np * 1e6:9.2f} us/scan ({M} scans)")
+    print(f"ratio numpy / C++  : {t_np / t_cpp:9.0f}x")
+
+
+if __name__ == "__main__":
+    main()
