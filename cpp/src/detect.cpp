@@ -78,6 +78,16 @@ inline double chi2_gate(int k, double z) {
   return t > 0.0 ? k * t * t * t : 0.0;
 }
 
+/// exp(d) for |d| <= 1/4 by its series to d^13 (truncation < 3e-18 relative).
+inline double exp_near0(double d) {
+  const double d2 = d * d, d4 = d2 * d2, d8 = d4 * d4;
+  // Estrin's scheme on 1 + d + d^2/2! + ... + d^13/13!
+  const double p01 = 1.0 + d, p23 = 0.5 + d * (1.0 / 6), p45 = 1.0 / 24 + d * (1.0 / 120),
+               p67 = 1.0 / 720 + d * (1.0 / 5040), p89 = 1.0 / 40320 + d * (1.0 / 362880),
+               pab = 1.0 / 3628800 + d * (1.0 / 39916800), pcd = 1.0 / 479001600 + d * (1.0 / 6227020800.0);
+  return (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
+}
+
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
 
@@ -183,13 +193,26 @@ class Detector {
     // Gather the run's returns.
     pz_.clear(); pux_.clear(); puy_.clear(); pw_.clear(); pidx_.clear();
     double isum = 0.0;
+    // sigma's exponential term relative to the run's first range: exp(k z) = exp(k z0) exp(k (z - z0)),
+    // the second factor by its series (the ranges of one run are close); libm's exp once per run
+    const RangeNoise& nz = cfg_.noise;
+    const double z0 = run.zmin, e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
+    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
+    auto sigma_run = [&](double zi) {
+      double s = nz.constant + nz.proportional * zi;
+      if (nz.exp_scale != 0.0) {
+        const double d = nz.exp_rate * (zi - z0);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
+      }
+      return std::max(s, cfg_.min_sigma);
+    };
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
       pz_.push_back(zi);
       pux_.push_back(cos_ ? cos_[i] : std::cos(ang_[i]));
       puy_.push_back(sin_ ? sin_[i] : std::sin(ang_[i]));
-      const double s = sigma(zi);
+      const double s = sigma_run(zi);
       pw_.push_back(1.0 / (s * s));
       pidx_.push_back(i);
       if (inten) isum += inten[i];

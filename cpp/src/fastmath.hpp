@@ -23,7 +23,10 @@ inline void sincos_fast(double x, double* s, double* c) {
   constexpr double kTwoOverPi = 0.63661977236758134308;
   constexpr double kPio2Hi = 1.57079632673412561417e+00;  // first 33 bits of pi/2
   constexpr double kPio2Lo = 6.07710050650619224932e-11;  // pi/2 - kPio2Hi
-  const double k = std::floor(x * kTwoOverPi + 0.5);
+  // k = x * 2/pi rounded to the nearest integer by the 1.5 * 2^52 shifter (exact for |k| < 2^51; no
+  // libm call, which std::floor is without SSE4.1): at a tie either neighbour gives |r| <= pi/4.
+  constexpr double kShifter = 6755399441055744.0;  // 1.5 * 2^52
+  const double k = (x * kTwoOverPi + kShifter) - kShifter;
   const double r = (x - k * kPio2Hi) - k * kPio2Lo;
   // polynomials in r2 by Estrin's scheme (short dependency chains)
   const double r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
