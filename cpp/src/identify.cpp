@@ -146,7 +146,9 @@ class Identifier {
         if (!finite(o.cov_range_bearing) ||
             !(o.var_range * o.var_bearing - o.cov_range_bearing * o.cov_range_bearing > 0))
           return false;
-        const double c = std::cos(o.bearing), s = std::sin(o.bearing), r = o.range;
+        double c, s;
+        fastmath::sincos_fast(o.bearing, &s, &c);
+        const double r = o.range;
         I.qx = r * c;
         I.qy = r * s;
         // G Sigma G^T, G = [[c, -r s], [s, r c]]
