@@ -186,7 +186,11 @@ class Detector {
     const double tol = cfg_.width_tolerance;
     // Cheap rejection of walls and big objects before any fit.
     if (R > 0.0) {
-      if (span > (1.0 + tol) * subtended(R, run.zmin + R) + 2.0 * spacing_) return false;
+      // asin(x) >= x: a span within the bound with x in place of asin(x) passes without the asin
+      const double r0 = run.zmin + R;
+      if (span > (1.0 + tol) * 2.0 * (R / r0) + 2.0 * spacing_ &&
+          span > (1.0 + tol) * subtended(R, r0) + 2.0 * spacing_)
+        return false;
     } else if (run.zmin * span > (1.0 + tol) * cfg_.reflector_width + 2.0 * run.zmin * spacing_) {
       return false;
     }
