@@ -8,6 +8,9 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace beaconloc {
 
@@ -306,7 +309,43 @@ class Detector {
     double chi = 0.0;
     H00 = H01 = H11 = b0 = b1 = 0.0;
     const int m = static_cast<int>(pz_.size());
-    for (int k = 0; k < m; ++k) {
+    int k = 0;
+#if defined(__SSE2__)
+    // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
+    // loop below, in the same order; only the sums run as two interleaved partial sums.
+    {
+      const __m128d vcx = _mm_set1_pd(cx), vcy = _mm_set1_pd(cy), vc2 = _mm_set1_pd(c2), vR2 = _mm_set1_pd(R2);
+      const __m128d vfloor = _mm_set1_pd(floor), zero = _mm_setzero_pd(), one = _mm_set1_pd(1.0);
+      __m128d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero;
+      for (; k + 1 < m; k += 2) {
+        const __m128d ux = _mm_loadu_pd(&pux_[k]), uy = _mm_loadu_pd(&puy_[k]);
+        const __m128d a = _mm_add_pd(_mm_mul_pd(ux, vcx), _mm_mul_pd(uy, vcy));
+        const __m128d disc = _mm_add_pd(_mm_sub_pd(_mm_mul_pd(a, a), vc2), vR2);
+        const __m128d hit = _mm_cmpgt_pd(disc, zero);
+        const __m128d sq = _mm_sqrt_pd(_mm_and_pd(hit, disc));
+        const __m128d inv = _mm_and_pd(hit, _mm_div_pd(one, _mm_max_pd(sq, vfloor)));
+        const __m128d rho = _mm_sub_pd(a, sq);
+        const __m128d gx = _mm_sub_pd(ux, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, ux), vcx), inv));
+        const __m128d gy = _mm_sub_pd(uy, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, uy), vcy), inv));
+        const __m128d e = _mm_sub_pd(_mm_loadu_pd(&pz_[k]), rho), w = _mm_loadu_pd(&pw_[k]);
+        schi = _mm_add_pd(schi, _mm_mul_pd(_mm_mul_pd(w, e), e));
+        const __m128d wgx = _mm_mul_pd(w, gx), wgy = _mm_mul_pd(w, gy);
+        s00 = _mm_add_pd(s00, _mm_mul_pd(wgx, gx));
+        s01 = _mm_add_pd(s01, _mm_mul_pd(wgx, gy));
+        s11 = _mm_add_pd(s11, _mm_mul_pd(wgy, gy));
+        sb0 = _mm_add_pd(sb0, _mm_mul_pd(wgx, e));
+        sb1 = _mm_add_pd(sb1, _mm_mul_pd(wgy, e));
+      }
+      auto hsum = [](__m128d v) { return _mm_cvtsd_f64(v) + _mm_cvtsd_f64(_mm_unpackhi_pd(v, v)); };
+      chi = hsum(schi);
+      H00 = hsum(s00);
+      H01 = hsum(s01);
+      H11 = hsum(s11);
+      b0 = hsum(sb0);
+      b1 = hsum(sb1);
+    }
+#endif
+    for (; k < m; ++k) {
       const double ux = pux_[k], uy = puy_[k];
       const double a = ux * cx + uy * cy;
       const double disc = a * a - c2 + R2;
