@@ -6,9 +6,17 @@
 // (+-0.90, +-0.65), R = 0.05, and 10 clutter objects (5 cylinders of other radii, 5 boxes; the same
 // list as bench/bench_pipeline.py), robot poses uniform over the field (away from the clutter) with
 // uniform headings. Times are medians over repeats of ns per scan of each stage run on its own:
-// normalise, detect, identify_global, solve_pose (4 beacons + covariance), ToTal, localize_batch.
+// normalise, normalise + detect_batch, identify_global (public call, on each scan's detections),
+// solve_pose (4 beacons + covariance, the scans whose 4 beacons were identified), ToTal,
+// localize_batch (the whole pipeline, no prior). Only the public API is used, so the same file
+// builds against older sources too.
 // --save writes every scan's fix (status, pose, covariance) as text; --compare reads such a file and
-// prints the largest pose / covariance differences (the "results unchanged" check of an optimisation).
+// prints the largest pose / covariance differences (the "results unchanged" check of an optimisation):
+//   (build against the old sources) /tmp/bench_old --save /tmp/fixes_old.txt
+//   (build against the new sources) /tmp/bench_pipeline_core --compare /tmp/fixes_old.txt
+// Same --scans for both (the scans depend on it). An ambiguous fix of this rectangle has a half-turned
+// twin of equal cost, and with > 2 equally good hypotheses which one is reported first is decided by
+// rounding: those are counted separately.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
