@@ -27,7 +27,16 @@ nb::object to_numpy(std::vector<T>&& v, std::vector<size_t> shape) {
   return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.data(), owner));
 }
 
-nb::dict columns(const std::vector<Detection>& dets, std::vector<int>* scan_index) {
+
+void need_1d(const CArray& a, size_t n, const char* what) {
+  if (a.ndim() != 1 || a.shape(0) != n)
+    throw std::invalid_argument(std::string(what) + ": expected shape (" + std::to_string(n) + ",)");
+}
+
+}  // namespace
+
+/// Detections as a dict of numpy columns (shared with the pipeline bindings).
+nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index) {
   const size_t k = dets.size();
   std::vector<double> range(k), bearing(k), cov(4 * k), x(k), y(k), cov_xy(4 * k), rms(k), width(k),
       inten(k), t(k), quality(k);
@@ -75,13 +84,6 @@ nb::dict columns(const std::vector<Detection>& dets, std::vector<int>* scan_inde
   out["scan_index"] = to_numpy(std::move(idx), {k});
   return out;
 }
-
-void need_1d(const CArray& a, size_t n, const char* what) {
-  if (a.ndim() != 1 || a.shape(0) != n)
-    throw std::invalid_argument(std::string(what) + ": expected shape (" + std::to_string(n) + ",)");
-}
-
-}  // namespace
 
 void bind_detect(nb::module_& m) {
   m.attr("HOKUYO_ERROR_MIN") = kHokuyoErrorMin;
@@ -135,7 +137,7 @@ void bind_detect(nb::module_& m) {
           dets = detect_beacons(ranges.data(), angles.data(), intensities ? intensities->data() : nullptr,
                                 times ? times->data() : nullptr, static_cast<int>(n), full_circle, config);
         }
-        return columns(dets, nullptr);
+        return detection_columns(dets, nullptr);
       },
       nb::arg("ranges"), nb::arg("angles"), nb::arg("intensities").none(), nb::arg("times").none(),
       nb::arg("full_circle"), nb::arg("config"),
@@ -163,7 +165,7 @@ void bind_detect(nb::module_& m) {
                        intensities ? intensities->data() : nullptr, times ? times->data() : nullptr, per_scan,
                        full_circle, range_min, range_max, config, dets, idx);
         }
-        return columns(dets, &idx);
+        return detection_columns(dets, &idx);
       },
       nb::arg("ranges"), nb::arg("angles"), nb::arg("intensities").none(), nb::arg("times").none(),
       nb::arg("full_circle"), nb::arg("range_min"), nb::arg("range_max"), nb::arg("config"),

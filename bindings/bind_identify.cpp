@@ -12,9 +12,7 @@ namespace nb = nanobind;
 using namespace beaconloc;
 using namespace beaconloc_bind;
 
-namespace {
-
-IdentifyConfig config_from(const nb::dict& d) {
+IdentifyConfig identify_config_from(const nb::dict& d) {
   IdentifyConfig c;
   for (auto [k, v] : d) {
     const std::string key = nb::cast<std::string>(k);
@@ -50,8 +48,6 @@ IdentifyConfig config_from(const nb::dict& d) {
   return c;
 }
 
-}  // namespace
-
 void bind_identify(nb::module_& m) {
   m.def(
       "identify_global",
@@ -59,7 +55,7 @@ void bind_identify(nb::module_& m) {
         check_shape(obs, "observations", {-1, 5});
         check_shape(beacons, "beacons", {-1, 3});
         const Pose2 T_base_laser = pose_from(T_bl, "T_base_laser");
-        const IdentifyConfig cfg = config_from(config);
+        const IdentifyConfig cfg = identify_config_from(config);
         const size_t N = obs.shape(0), M = beacons.shape(0);
         std::vector<Observation> o(N);
         for (size_t i = 0; i < N; ++i) o[i] = obs_from_row(obs.data() + 5 * i);

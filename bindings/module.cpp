@@ -10,6 +10,7 @@ void bind_detect(nb::module_& m);
 void bind_solve(nb::module_& m);
 void bind_identify(nb::module_& m);
 void bind_ekf(nb::module_& m);
+void bind_pipeline(nb::module_& m);
 
 NB_MODULE(_core, m) {
   m.doc() = "beaconloc compiled core (C++17)";
@@ -21,4 +22,5 @@ NB_MODULE(_core, m) {
   bind_solve(m);
   bind_identify(m);
   bind_ekf(m);
+  bind_pipeline(m);
 }

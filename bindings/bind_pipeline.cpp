@@ -1,0 +1,168 @@
+// Bindings of the single-scan pipeline: a stateful ScanLocalizer (one scan per call, optional prior)
+// and localize_batch (many scans, no prior).
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "beaconloc/pipeline.hpp"
+#include "solve_common.hpp"
+
+namespace nb = nanobind;
+using namespace beaconloc;
+using namespace beaconloc_bind;
+
+IdentifyConfig identify_config_from(const nb::dict& d);
+nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index);
+
+namespace {
+
+LocalizerConfig make_config(const nb::dict& lidar, const DetectorConfig& detector, const nb::dict& identify,
+                            const InArray& beacons, double prior_gate_chi2, int min_beacons) {
+  LocalizerConfig c;
+  auto get = [&](const char* key) -> double {
+    if (!lidar.contains(key)) throw nb::value_error((std::string("lidar: missing key '") + key + "'").c_str());
+    return nb::cast<double>(lidar[key]);
+  };
+  c.lidar.n_rays = static_cast<int>(get("n_rays"));
+  c.lidar.angle_min = get("angle_min");
+  c.lidar.angle_increment = get("angle_increment");
+  c.lidar.range_min = get("range_min");
+  c.lidar.range_max = get("range_max");
+  c.lidar.T_base_laser = {get("mount_x"), get("mount_y"), get("mount_yaw")};
+  if (c.lidar.n_rays <= 0) throw nb::value_error("lidar: n_rays must be positive");
+  c.detector = detector;
+  c.identify = identify_config_from(identify);
+  check_shape(beacons, "beacons", {-1, 4});
+  if (beacons.shape(0) < 2) throw nb::value_error("beacons: the map needs at least 2 beacons");
+  const double* b = beacons.data();
+  for (size_t i = 0; i < beacons.shape(0); ++i)
+    c.beacons.push_back({static_cast<int>(b[4 * i]), b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]});
+  c.prior_gate_chi2 = prior_gate_chi2;
+  c.min_beacons = min_beacons;
+  return c;
+}
+
+struct ScanLocalizer {
+  LocalizerConfig config;
+  PipelineWorkspace ws;
+};
+
+nb::dict fix_dict(const ScanFix& f) {
+  nb::dict d;
+  d["x"] = f.estimate.pose.x;
+  d["y"] = f.estimate.pose.y;
+  d["theta"] = f.estimate.pose.theta;
+  std::vector<double> cov(f.estimate.cov.m, f.estimate.cov.m + 9);
+  d["cov"] = to_numpy(std::move(cov), {3, 3});
+  d["status"] = static_cast<int>(f.status);
+  d["source"] = static_cast<int>(f.source);
+  d["n_detections"] = f.n_detections;
+  d["n_beacons"] = f.n_beacons;
+  d["n_hypotheses"] = f.n_hypotheses;
+  d["cost"] = f.estimate.cost;
+  return d;
+}
+
+}  // namespace
+
+void bind_pipeline(nb::module_& m) {
+  nb::class_<ScanLocalizer>(m, "ScanLocalizer",
+                            "The single-scan pipeline with its working memory (beaconloc::localize_scan).")
+      .def("__init__",
+           [](ScanLocalizer* self, const nb::dict& lidar, const DetectorConfig& detector, const nb::dict& identify,
+              const InArray& beacons, double prior_gate_chi2, int min_beacons) {
+             new (self) ScanLocalizer{make_config(lidar, detector, identify, beacons, prior_gate_chi2, min_beacons), {}};
+           },
+           nb::arg("lidar"), nb::arg("detector"), nb::arg("identify"), nb::arg("beacons"),
+           nb::arg("prior_gate_chi2") = 13.82, nb::arg("min_beacons") = 2,
+           "lidar: dict n_rays, angle_min, angle_increment, range_min, range_max, mount_x, mount_y, mount_yaw;\n"
+           "identify: dict of IdentifyConfig fields; beacons: (M, 4) [id, x, y, radius].")
+      .def(
+          "localize",
+          [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
+             nb::object prior_cov) {
+            const int n = self.config.lidar.n_rays;
+            check_shape(ranges, "ranges", {n});
+            const double* inten = nullptr;
+            InArray inten_arr;
+            if (!intensities.is_none()) {
+              inten_arr = nb::cast<InArray>(intensities);
+              check_shape(inten_arr, "intensities", {n});
+              inten = inten_arr.data();
+            }
+            Pose2 p;
+            Cov3 P;
+            const Pose2* pp = nullptr;
+            const Cov3* PP = nullptr;
+            if (!prior.is_none()) {
+              const InArray pa = nb::cast<InArray>(prior);
+              check_shape(pa, "prior", {3});
+              const InArray ca = nb::cast<InArray>(prior_cov);
+              check_shape(ca, "prior_cov", {3, 3});
+              p = {pa.data()[0], pa.data()[1], pa.data()[2]};
+              for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
+              pp = &p;
+              PP = &P;
+            }
+            ScanFix f;
+            {
+              nb::gil_scoped_release release;
+              f = localize_scan(ranges.data(), inten, self.config, pp, PP, self.ws);
+            }
+            nb::dict d = fix_dict(f);
+            d["detections"] = detection_columns(self.ws.detections, nullptr);
+            std::vector<int> assoc(self.ws.beacon_of_detection);
+            d["beacon_of_detection"] = to_numpy(std::move(assoc), {self.ws.beacon_of_detection.size()});
+            return d;
+          },
+          nb::arg("ranges"), nb::arg("intensities") = nb::none(), nb::arg("prior") = nb::none(),
+          nb::arg("prior_cov") = nb::none(),
+          "Localize one scan (raw ranges, any no-return encoding). Returns a dict: x, y, theta, cov (3,3),\n"
+          "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
+          "n_hypotheses, cost, detections (columns), beacon_of_detection (beacon index or -1).")
+      .def(
+          "localize_batch",
+          [](ScanLocalizer& self, const InArray& ranges, nb::object intensities) {
+            const int n = self.config.lidar.n_rays;
+            check_shape(ranges, "ranges", {-1, n});
+            const size_t N = ranges.shape(0);
+            const double* inten = nullptr;
+            InArray inten_arr;
+            if (!intensities.is_none()) {
+              inten_arr = nb::cast<InArray>(intensities);
+              check_shape(inten_arr, "intensities", {static_cast<long>(N), n});
+              inten = inten_arr.data();
+            }
+            std::vector<ScanFix> fixes(N);
+            {
+              nb::gil_scoped_release release;
+              localize_batch(ranges.data(), inten, static_cast<int>(N), self.config, fixes.data());
+            }
+            std::vector<double> pose(3 * N), cov(9 * N);
+            std::vector<int> status(N), nb_(N), nh(N), nd(N);
+            for (size_t k = 0; k < N; ++k) {
+              pose[3 * k] = fixes[k].estimate.pose.x;
+              pose[3 * k + 1] = fixes[k].estimate.pose.y;
+              pose[3 * k + 2] = fixes[k].estimate.pose.theta;
+              for (int i = 0; i < 9; ++i) cov[9 * k + i] = fixes[k].estimate.cov.m[i];
+              status[k] = static_cast<int>(fixes[k].status);
+              nb_[k] = fixes[k].n_beacons;
+              nh[k] = fixes[k].n_hypotheses;
+              nd[k] = fixes[k].n_detections;
+            }
+            nb::dict d;
+            d["pose"] = to_numpy(std::move(pose), {N, 3});
+            d["cov"] = to_numpy(std::move(cov), {N, 3, 3});
+            d["status"] = to_numpy(std::move(status), {N});
+            d["n_beacons"] = to_numpy(std::move(nb_), {N});
+            d["n_hypotheses"] = to_numpy(std::move(nh), {N});
+            d["n_detections"] = to_numpy(std::move(nd), {N});
+            return d;
+          },
+          nb::arg("ranges"), nb::arg("intensities") = nb::none(),
+          "Localize many scans (N, n_rays) independently, with no prior (global identification each).");
+}

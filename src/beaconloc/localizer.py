@@ -1,0 +1,231 @@
+"""Single-scan localization: the facade over the compiled pipeline (``beaconloc/pipeline.hpp``).
+
+One scan in, one :class:`Fix` out: the ranges are normalised, beacons detected (known-radius circle
+fit, clutter rejected), associated to the map's beacons and the pose T_map_base = (x, y, theta)
+solved by weighted Gauss-Newton with its covariance:
+
+- with a prior (``--initial-pose``, or the previous scan's fix in a sequence) the detections are
+  associated jointly inside a chi-square gate around the prior;
+- otherwise (or when the prior explains fewer than two detections) beacons are identified with no
+  prior: ``status`` is ``ok`` when one pose explains the scan best, ``ambiguous`` when several poses
+  explain it equally well (a symmetric layout: the row holds the best, ``n_hypotheses`` counts them),
+  ``no_fix`` when no pose can be fixed (fewer than two beacons, nothing consistent).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Iterable, Iterator, Optional
+
+import numpy as np
+
+from beaconloc import _core
+from beaconloc.detect import DetectorConfig, Detections
+from beaconloc.identify import IdentifyConfig
+from beaconloc.maps import Map
+from beaconloc.scan import Scan
+from beaconloc.sensors import LidarModel, RangeNoise
+
+STATUS_NAMES = ("ok", "ambiguous", "no_fix")
+SOURCE_NAMES = ("none", "prior", "global")
+
+
+@dataclass(frozen=True)
+class LocalizerSettings:
+    """Tuning of the single-scan localizer (written beside results as the resolved config).
+
+    range_sigma: constant range noise (m) replacing the LiDAR model's (None = the model's).
+    min_intensity: > 0 keeps only beacons whose mean return intensity reaches it (retro-reflectors).
+    prior_sigma_xy, prior_sigma_theta: 1-sigma uncertainty of an ``--initial-pose`` (m, rad).
+    motion_sigma_xy, motion_sigma_theta: uncertainty added to the previous fix per scan when it is
+    used as the prior of the next scan with no odometry (m, rad).
+    prior_gate_chi2: 2-dof chi-square gate of the association with a prior (13.82 = 99.9 %).
+    min_beacons: fewest beacons for a fix (2: range+bearing to two beacons fix the pose).
+    """
+
+    range_sigma: Optional[float] = None
+    min_intensity: float = 0.0
+    prior_sigma_xy: float = 0.25
+    prior_sigma_theta: float = 0.5
+    motion_sigma_xy: float = 0.15
+    motion_sigma_theta: float = 0.5
+    prior_gate_chi2: float = 13.82
+    min_beacons: int = 2
+
+    def __post_init__(self):
+        if self.range_sigma is not None and not (math.isfinite(self.range_sigma) and self.range_sigma > 0):
+            raise ValueError(f"range_sigma must be a positive number of metres, got {self.range_sigma!r}")
+        for name in ("prior_sigma_xy", "prior_sigma_theta", "motion_sigma_xy", "motion_sigma_theta",
+                     "prior_gate_chi2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive and finite, got {v!r}")
+        if int(self.min_beacons) < 2:
+            raise ValueError("min_beacons must be at least 2")
+
+
+@dataclass
+class Fix:
+    """One scan's result: T_map_base ``pose`` (3,) (NaN when no_fix), covariance ``cov`` (3, 3),
+    ``status`` ok/ambiguous/no_fix, beacons used, hypotheses counted, and what the scan showed."""
+
+    stamp: float
+    pose: np.ndarray
+    cov: np.ndarray
+    status: str
+    n_beacons: int
+    n_hypotheses: int
+    n_detections: int
+    source: str
+    detections: Optional[Detections] = None
+    beacon_of_detection: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def has_pose(self) -> bool:
+        return self.status != "no_fix"
+
+
+def _pose_or_nan(d: dict) -> tuple[np.ndarray, np.ndarray]:
+    pose = np.array([d["x"], d["y"], d["theta"]], float)
+    cov = np.asarray(d["cov"], float).reshape(3, 3)
+    if d["status"] == 2 or not np.isfinite(pose).all():
+        return np.full(3, np.nan), np.full((3, 3), np.nan)
+    return pose, cov
+
+
+class Localizer:
+    """Single-scan localizer for one map and one LiDAR (its geometry, mounting and noise)."""
+
+    def __init__(self, beacon_map: Map, lidar: LidarModel, settings: LocalizerSettings | None = None,
+                 detector: DetectorConfig | None = None, identify: IdentifyConfig | None = None):
+        self.map = beacon_map
+        self.settings = settings or LocalizerSettings()
+        if self.settings.range_sigma is not None:
+            lidar = lidar.with_(noise=RangeNoise(constant=self.settings.range_sigma))
+        elif lidar.noise.is_zero:
+            lidar = lidar.with_(noise=RangeNoise(constant=0.001))  # noise-free data: weights need a scale
+        self.lidar = lidar
+        if len(beacon_map.beacons) < 2:
+            raise ValueError(f"{beacon_map.source}: a map needs at least 2 beacons to localize")
+        radii = np.unique(beacon_map.beacon_radii)
+        if radii.size != 1:
+            raise ValueError(f"{beacon_map.source}: beacons of several radii ({', '.join(f'{r:g}' for r in radii)}) "
+                             "are not supported by the single-scan detector yet")
+        self.detector_config = detector or DetectorConfig.for_lidar(lidar, float(radii[0]),
+                                                                    min_intensity=self.settings.min_intensity)
+        self.identify_config = identify or IdentifyConfig.for_lidar(lidar)
+        ident = asdict(self.identify_config)
+        fld = ident.pop("field")
+        if fld is None and beacon_map.field is not None:
+            fld = beacon_map.field.polygon
+        if fld is not None and np.asarray(fld).size:
+            ident["field"] = np.ascontiguousarray(np.asarray(fld, float))
+        mx, my, myaw = (float(v) for v in lidar.T_base_laser)
+        geometry = dict(n_rays=lidar.n_rays, angle_min=lidar.angle_min, angle_increment=lidar.angle_increment,
+                        range_min=lidar.range_min, range_max=lidar.range_max, mount_x=mx, mount_y=my, mount_yaw=myaw)
+        beacons = np.column_stack([beacon_map.beacon_ids, beacon_map.beacon_xy, beacon_map.beacon_radii]).astype(float)
+        self._core = _core.ScanLocalizer(geometry, self.detector_config.to_core(), ident,
+                                         np.ascontiguousarray(beacons), float(self.settings.prior_gate_chi2),
+                                         int(self.settings.min_beacons))
+
+    # -- priors -----------------------------------------------------------------------------------
+    def initial_prior_cov(self) -> np.ndarray:
+        s = self.settings
+        return np.diag([s.prior_sigma_xy ** 2, s.prior_sigma_xy ** 2, s.prior_sigma_theta ** 2])
+
+    def motion_cov(self) -> np.ndarray:
+        s = self.settings
+        return np.diag([s.motion_sigma_xy ** 2, s.motion_sigma_xy ** 2, s.motion_sigma_theta ** 2])
+
+    # -- one scan ---------------------------------------------------------------------------------
+    def _check_scan(self, scan: Scan) -> None:
+        if scan.n_rays != self.lidar.n_rays:
+            raise ValueError(f"scan at {scan.stamp}: {scan.n_rays} rays, the LiDAR model has {self.lidar.n_rays}")
+        if abs(scan.angle_min - self.lidar.angle_min) > 1e-6 or \
+                abs(scan.angle_increment - self.lidar.angle_increment) > 1e-9:
+            raise ValueError(f"scan at {scan.stamp}: angles ({scan.angle_min}, {scan.angle_increment}) differ from "
+                             f"the LiDAR model's ({self.lidar.angle_min}, {self.lidar.angle_increment})")
+
+    def localize(self, scan: Scan, prior=None, prior_cov=None) -> Fix:
+        """Localize one scan; ``prior`` (3,) T_map_base with ``prior_cov`` (3, 3) (default: the
+        initial-pose uncertainty of the settings)."""
+        self._check_scan(scan)
+        ranges = np.ascontiguousarray(scan.ranges, float)
+        inten = None
+        if self.detector_config.min_intensity > 0:
+            if scan.intensities.size != scan.n_rays:
+                raise ValueError(f"scan at {scan.stamp}: intensity gating asked for, but the scan has no intensities")
+            inten = np.ascontiguousarray(scan.intensities, float)
+        if prior is not None:
+            prior = np.asarray(prior, float).reshape(3)
+            if not np.isfinite(prior).all():
+                raise ValueError(f"prior pose must be finite, got {prior}")
+            prior_cov = self.initial_prior_cov() if prior_cov is None else np.asarray(prior_cov, float).reshape(3, 3)
+            if not np.isfinite(prior_cov).all():
+                raise ValueError("prior covariance must be finite")
+            prior_cov = np.ascontiguousarray(prior_cov)
+        d = self._core.localize(ranges, inten, prior, prior_cov)
+        pose, cov = _pose_or_nan(d)
+        return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=STATUS_NAMES[d["status"]],
+                   n_beacons=int(d["n_beacons"]) if d["status"] != 2 else 0, n_hypotheses=int(d["n_hypotheses"]),
+                   n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
+                   detections=Detections._from_core(d["detections"]),
+                   beacon_of_detection=np.asarray(d["beacon_of_detection"], int))
+
+    def localize_batch(self, ranges, intensities=None) -> dict:
+        """Many scans (N, n_rays), each with no prior: dict of pose (N,3), cov (N,3,3), status (N,) str,
+        n_beacons, n_hypotheses, n_detections."""
+        r = np.ascontiguousarray(np.asarray(ranges, float))
+        if r.ndim != 2 or r.shape[1] != self.lidar.n_rays:
+            raise ValueError(f"ranges: expected shape (N, {self.lidar.n_rays}), got {r.shape}")
+        inten = None
+        if self.detector_config.min_intensity > 0:
+            if intensities is None:
+                raise ValueError("intensity gating asked for, but no intensities given")
+            inten = np.ascontiguousarray(np.asarray(intensities, float))
+        d = self._core.localize_batch(r, inten)
+        status = np.asarray(d["status"])
+        pose = np.asarray(d["pose"]).copy()
+        cov = np.asarray(d["cov"]).copy()
+        pose[status == 2] = np.nan
+        cov[status == 2] = np.nan
+        return dict(pose=pose, cov=cov, status=np.array(STATUS_NAMES)[status], n_beacons=np.asarray(d["n_beacons"]),
+                    n_hypotheses=np.asarray(d["n_hypotheses"]), n_detections=np.asarray(d["n_detections"]))
+
+    # -- a sequence -------------------------------------------------------------------------------
+    def localize_sequence(self, scans: Iterable[Scan], initial_pose=None) -> Iterator[Fix]:
+        """Localize scans in order; each ``ok`` fix (or the initial pose) is the prior of the next scan,
+        its covariance grown by the settings' motion uncertainty. An ambiguous fix is never used as a
+        prior: the ambiguity stays until a prior resolves it."""
+        prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
+        prior_cov = None if prior is None else self.initial_prior_cov()
+        for scan in scans:
+            fix = self.localize(scan, prior, prior_cov)
+            if fix.status == "ok":
+                prior, prior_cov = fix.pose, fix.cov + self.motion_cov()
+            yield fix
+
+    def resolved_config(self) -> dict:
+        """Everything that shaped the results, for writing beside them."""
+        return {"map": self.map.name, "map_source": self.map.source,
+                "lidar": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.lidar).items()},
+                "settings": asdict(self.settings), "detector": self.detector_config.to_dict(),
+                "identify": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                             for k, v in asdict(self.identify_config).items()}}
+
+
+def lidar_from_scan(scan: Scan, laser_mount=(0.0, 0.0, 0.0), noise: RangeNoise | None = None,
+                    name: str = "recording") -> LidarModel:
+    """A LiDAR model from a scan's own geometry (a LaserScan carries it), with a mounting and noise."""
+    period = scan.scan_time if scan.scan_time > 0 else scan.time_increment * scan.n_rays
+    return LidarModel(name, scan.n_rays, float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
+                      float(scan.range_max) if scan.range_max > 0 else math.inf, float(period) if period > 0 else 0.1,
+                      T_base_laser=tuple(float(v) for v in laser_mount),
+                      noise=noise if noise is not None else RangeNoise(constant=0.01))
+
+
+__all__ = ["Localizer", "LocalizerSettings", "Fix", "STATUS_NAMES", "lidar_from_scan"]
