@@ -142,6 +142,37 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
               f"wrote {out} in {t2 - t1:.1f} s and {truth_path}", highlight=False)
 
 
+@app.command()
+def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan."),
+             map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
+             out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
+             tracker: str = typer.Option("none", "--tracker", help="none: each scan on its own (the previous fix "
+                                         "as prior); ekf: fuse wheel odometry."),
+             initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan "
+                                                        "(m, rad): resolves symmetric layouts."),
+             laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+             range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+             lidar: Optional[str] = typer.Option(None, "--lidar", help="LiDAR preset whose noise model to use."),
+             min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
+                                                 "reaches this (retro-reflectors); 0 = geometry only."),
+             scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
+             odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
+             odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf.")):
+    """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
+    from beaconloc.localize_job import LocalizeJob, run_localize
+
+    job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
+                      initial_pose=parse_triplet(initial_pose, "--initial-pose"),
+                      laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                      range_sigma=range_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
+                      odom_topic=odom_topic, odom_csv=odom_csv)
+    try:
+        summary = run_localize(job)
+    except ValueError as e:  # MapError, SourceError, FormatError, RecordingError-derived messages
+        _fail(str(e))
+    typer.echo(summary)
+
+
 def main():  # console-script entry point
     app()
 

@@ -1,0 +1,81 @@
+"""The ``localize`` job: a source of scans -> poses -> POSES.csv (+ the resolved config beside it)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from beaconloc.formats import PosesWriter
+from beaconloc.localizer import Localizer, LocalizerSettings
+from beaconloc.maps import load_map
+from beaconloc.recording import RecordingError
+from beaconloc.sources import lidar_for, open_source
+
+TRACKERS = ("none", "ekf")
+
+
+@dataclass
+class LocalizeJob:
+    source: Path
+    map_name: str
+    out: Path
+    tracker: str = "none"
+    initial_pose: Optional[tuple] = None
+    laser_mount: tuple = (0.0, 0.0, 0.0)
+    range_sigma: Optional[float] = None
+    lidar: Optional[str] = None
+    min_intensity: float = 0.0
+    scan_topic: Optional[str] = None
+    odom_topic: Optional[str] = None
+    odom_csv: Optional[Path] = None
+    progress: bool = True
+    counts: dict = field(default_factory=dict)
+
+
+def _progress(enabled: bool, total):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("localizing"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    console=Console(stderr=True), disable=not enabled, transient=True)
+
+
+def run_localize(job: LocalizeJob) -> str:
+    """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
+    if job.tracker not in TRACKERS:
+        raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
+    m = load_map(job.map_name)
+    try:
+        src = open_source(job.source, job.scan_topic)
+    except RecordingError as e:
+        raise ValueError(str(e)) from None
+    model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar)
+    settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity)
+    counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
+    job.out.parent.mkdir(parents=True, exist_ok=True)
+    if job.tracker == "none":
+        loc = Localizer(m, model, settings)
+        config = loc.resolved_config()
+        with PosesWriter(job.out, extra_columns=("n_hypotheses", "n_detections")) as w, \
+                _progress(job.progress, src.count) as bar:
+            task = bar.add_task("scans", total=src.count)
+            for fix in loc.localize_sequence(src.scans(), job.initial_pose):
+                counts[fix.status] += 1
+                if fix.has_pose:
+                    w.write(fix.stamp, *fix.pose, fix.cov[0, 0], fix.cov[1, 1], fix.cov[2, 2], fix.n_beacons,
+                            fix.status, n_hypotheses=fix.n_hypotheses, n_detections=fix.n_detections)
+                else:
+                    w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, n_detections=fix.n_detections)
+                bar.advance(task)
+    else:
+        from beaconloc.tracker import track_source
+
+        config = track_source(job, m, model, settings, src, counts)
+    config["job"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}
+    cfg_path = job.out.with_suffix(".config.json")
+    cfg_path.write_text(json.dumps(config, indent=2, default=str))
+    job.counts = counts
+    n = sum(counts.values())
+    return (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']} "
+            f"-> {job.out} (config: {cfg_path})")

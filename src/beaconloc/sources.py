@@ -1,0 +1,88 @@
+"""Scan sources for ``localize``: ROS recordings (ROS 2 bag folder, bare .mcap/.db3, ROS 1 .bag).
+
+``open_source(path)`` gives a :class:`ScanSource`: the scans in order, their count when known, the
+recording's odometry (for tracking) and a LiDAR model for the scans' geometry. The LiDAR's noise is,
+in this order: ``--range-sigma`` (constant), a named preset's, the preset whose geometry the scans
+match (ray count and increment), else 1 cm constant.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator, Optional
+
+import numpy as np
+
+from beaconloc.localizer import lidar_from_scan
+from beaconloc.recording import RecordingError, open_recording
+from beaconloc.scan import Scan
+from beaconloc.sensors import LIDAR_PRESETS, LidarModel, RangeNoise, lidar_preset
+
+
+class SourceError(ValueError):
+    """A source that cannot be read as scans; the message names the path."""
+
+
+@dataclass
+class ScanSource:
+    path: Path
+    scans: Callable[[], Iterator[Scan]]   # a fresh iterator of the scans, in order
+    count: Optional[int]
+    odometry: Callable[[Optional[str]], Optional[np.ndarray]]  # (M, 6) [stamp, x, y, theta, v, omega] or None
+    first: Scan
+
+
+def matching_preset(scan: Scan) -> Optional[LidarModel]:
+    """The LiDAR preset with this scan's ray count and angle increment, if any."""
+    for name in LIDAR_PRESETS:
+        p = lidar_preset(name)
+        if p.n_rays == scan.n_rays and abs(p.angle_increment - scan.angle_increment) < 1e-6:
+            return p
+    return None
+
+
+def lidar_for(scan: Scan, laser_mount=(0.0, 0.0, 0.0), range_sigma: float | None = None,
+              preset: str | None = None) -> LidarModel:
+    """The LiDAR model localize uses for scans like ``scan`` (geometry from the scan itself)."""
+    if range_sigma is not None:
+        noise = RangeNoise(constant=range_sigma)
+        name = "recording"
+    else:
+        p = lidar_preset(preset) if preset else matching_preset(scan)
+        noise = p.noise if p is not None else RangeNoise(constant=0.01)
+        name = p.name if p is not None else "recording"
+    return lidar_from_scan(scan, laser_mount, noise, name)
+
+
+def open_source(path, scan_topic: str | None = None) -> ScanSource:
+    p = Path(path)
+    if not p.exists():
+        raise SourceError(f"{p}: no such file or folder")
+    try:
+        rec = open_recording(p)
+        topics = rec.topics()
+        it = rec.scans(scan_topic)
+        first = next(it, None)
+    except RecordingError as e:
+        raise SourceError(str(e)) from None
+    if first is None:
+        raise SourceError(f"{p}: the scan topic has no messages")
+    chosen = scan_topic or next(t for t, ty in topics.items() if ty == "sensor_msgs/msg/LaserScan")
+
+    def scans() -> Iterator[Scan]:
+        return rec.scans(scan_topic)
+
+    def odometry(topic: str | None = None):
+        try:
+            return rec.odometry(topic)
+        except RecordingError:
+            if topic is not None:
+                raise
+            return None
+
+    return ScanSource(p, scans, rec.message_count(chosen), odometry, first)
+
+
+__all__ = ["ScanSource", "SourceError", "open_source", "lidar_for", "matching_preset"]
