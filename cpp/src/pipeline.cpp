@@ -1,5 +1,7 @@
 #include "beaconloc/pipeline.hpp"
 
+#include "beaconloc/refine.hpp"
+
 #include <cmath>
 #include <stdexcept>
 
@@ -30,6 +32,36 @@ PoseEstimate solve_associated(const LocalizerConfig& c, PipelineWorkspace& ws, c
 
 bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.theta); }
 
+// Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
+double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
+  const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
+  double S[9];
+  for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
+  // inverse of the symmetric 3x3 S by cofactors
+  const double c00 = S[4] * S[8] - S[5] * S[7], c01 = S[5] * S[6] - S[3] * S[8], c02 = S[3] * S[7] - S[4] * S[6];
+  const double det = S[0] * c00 + S[1] * c01 + S[2] * c02;
+  if (!(det > 0) || !std::isfinite(det)) return INFINITY;
+  const double inv[9] = {c00 / det, (S[2] * S[7] - S[1] * S[8]) / det, (S[1] * S[5] - S[2] * S[4]) / det,
+                         c01 / det, (S[0] * S[8] - S[2] * S[6]) / det, (S[2] * S[3] - S[0] * S[5]) / det,
+                         c02 / det, (S[1] * S[6] - S[0] * S[7]) / det, (S[0] * S[4] - S[1] * S[3]) / det};
+  double d2 = 0.0;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) d2 += e[i] * inv[3 * i + j] * e[j];
+  return d2;
+}
+
+constexpr double kChi2_3dof_999 = 16.27;  // 99.9 % quantile of chi-square with 3 dof
+
+PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est) {
+  bool refined = false;
+  PoseEstimate out = refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
+                                         ws.beacon_of_detection.data(), static_cast<int>(ws.detections.size()),
+                                         c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
+                                         c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
+  out.n_used = est.n_used;
+  return out;
+}
+
 }  // namespace
 
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
@@ -54,6 +86,7 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
                                              c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
                                              c.lidar.T_base_laser, c.prior_gate_chi2);
     PoseEstimate est = solve_associated(c, ws, prior);
+    if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
     if (est.ok) {
       fix.estimate = est;
       fix.status = FixStatus::ok;
@@ -68,14 +101,27 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
                                                  c.beacons.data(), static_cast<int>(c.beacons.size()),
                                                  c.lidar.T_base_laser, c.identify);
   if (hyps.empty() || !hyps[0].estimate.ok) return fix;
-  const Hypothesis& best = hyps[0];
-  fix.estimate = best.estimate;
-  fix.n_hypotheses = static_cast<int>(hyps.size());
-  fix.status = hyps.size() > 1 ? FixStatus::ambiguous : FixStatus::ok;
-  fix.source = FixSource::global;
-  fix.n_beacons = best.n_matched;
+  size_t pick = 0;
+  bool resolved_by_prior = false;
+  if (hyps.size() > 1 && prior != nullptr && P != nullptr && finite_pose(*prior)) {
+    // A prior that the association could not use still tells equally good hypotheses apart.
+    int inside = 0;
+    for (size_t h = 0; h < hyps.size(); ++h) {
+      if (pose_mahalanobis2(hyps[h].estimate.pose, hyps[h].estimate.cov, *prior, *P) <= kChi2_3dof_999) {
+        if (inside++ == 0) pick = h;
+      }
+    }
+    resolved_by_prior = inside == 1;
+    if (!resolved_by_prior) pick = 0;
+  }
+  const Hypothesis& best = hyps[pick];
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
+  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
+  fix.n_hypotheses = static_cast<int>(hyps.size());
+  fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
+  fix.source = FixSource::global;
+  fix.n_beacons = best.n_matched;
   return fix;
 }
 

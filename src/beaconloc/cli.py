@@ -173,6 +173,80 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
     typer.echo(summary)
 
 
+@app.command()
+def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder for the CSV tables and the figure."),
+           trials: int = typer.Option(200, "--trials", help="Monte-Carlo scans per pose for the noisy runs."),
+           seed: int = typer.Option(0, "--seed", help="Random seed of the Monte-Carlo.")):
+    """The seed thesis's experiments (Tables 4.1-4.5) in the simulated SimTwo world, beside its numbers."""
+    import json
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from beaconloc.thesis import format_report, run_thesis, summary, write_thesis
+
+    if trials < 1:
+        _fail("--trials must be at least 1")
+    err = Console(stderr=True)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("Monte-Carlo over the 8 poses", total=8)
+        res = run_thesis(trials=trials, seed=seed, progress=lambda k, n: bar.update(task, completed=k))
+    written = write_thesis(res, out)
+    con = Console()
+    for t in format_report(res):
+        con.print(t)
+    s = summary(res)
+    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    con.print(f"noise-free: max position error {s['noise_free_max_pos'] * 1000:.2e} mm, max heading error "
+              f"{s['noise_free_max_theta'] * 180 / 3.141592653589793:.2e} deg (thesis: RMSE {s['thesis_rmse_pos'] * 1000:.1f} mm, "
+              "heading copied from the ground truth)")
+    con.print(f"simtwo noise, pooled over the 8 poses: position RMSE {s['noisy_rmse_pos'] * 1000:.3f} mm "
+              f"(reference {s['oracle_rmse_pos'] * 1000:.3f}, ratio {s['noisy_rmse_pos'] / s['oracle_rmse_pos']:.3f}; "
+              f"CRLB {s['crlb_pos'] * 1000:.3f}), heading RMSE {s['noisy_rmse_theta'] * 180 / 3.141592653589793:.4f} deg "
+              f"(reference {s['oracle_rmse_theta'] * 180 / 3.141592653589793:.4f}, ratio "
+              f"{s['noisy_rmse_theta'] / s['oracle_rmse_theta']:.3f}; CRLB {s['crlb_theta'] * 180 / 3.141592653589793:.4f})")
+    err.print("wrote " + ", ".join(str(p) for p in written + [out / "summary.json"]), highlight=False)
+
+
+@app.command()
+def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML map file."),
+           lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset (its fan, range and noise)."),
+           laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+           step: float = typer.Option(0.05, "--step", help="Grid step (m)."),
+           headings: int = typer.Option(8, "--headings", help="Headings per cell (the worst is mapped)."),
+           out: Path = typer.Option(Path("out/layout"), "--out", help="Folder for layout.csv and layout.png.")):
+    """Accuracy map of a beacon layout: Cramer-Rao position/heading RMSE over the field, and where
+    global identification is ambiguous."""
+    from rich.console import Console
+
+    from beaconloc.layout import ambiguity_counter, plot_layout, study_layout, write_layout_csv
+    from beaconloc.maps import MapError, load_map
+    from beaconloc.simulate import make_lidar
+
+    if not step > 0 or headings < 1:
+        _fail("--step must be positive and --headings at least 1")
+    try:
+        m = load_map(map_name)
+        model = make_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"))
+    except (MapError, ValueError) as e:
+        _fail(str(e))
+    err = Console(stderr=True)
+    with err.status("computing the bound over the field"):
+        study = study_layout(m, model, step=step, n_headings=headings, identify=ambiguity_counter(m, model))
+    out.mkdir(parents=True, exist_ok=True)
+    write_layout_csv(study, out / "layout.csv")
+    plot_layout(study, m, out / "layout.png")
+    import numpy as np
+
+    inside = study.inside & np.isfinite(study.pos_rmse)
+    amb = (study.n_hypotheses > 1) & study.inside
+    typer.echo(f"{m.name} with {model.name}: CRLB position RMSE (worst heading) median "
+               f"{np.median(study.pos_rmse[inside]) * 1000:.2f} mm, max {study.pos_rmse[inside].max() * 1000:.2f} mm; "
+               f"heading median {np.degrees(np.median(study.theta_rmse[inside])):.3f} deg; "
+               f"ambiguous cells {amb.sum()} of {study.inside.sum()}")
+    err.print(f"wrote {out / 'layout.csv'}, {out / 'layout.png'}", highlight=False)
+
+
 def main():  # console-script entry point
     app()
 

@@ -89,11 +89,13 @@ def plot_layout(study: LayoutStudy, m: Map, path: Path) -> None:
         finite = np.where(np.isfinite(data), data, np.nan)
         im = ax.imshow(finite, origin="lower", extent=ext, cmap="viridis", aspect="equal")
         fig.colorbar(im, ax=ax, label=label)
-        amb = study.n_hypotheses > 1
+        amb = (study.n_hypotheses > 1) & study.inside
         if amb.any():
             yy, xx = np.nonzero(amb)
-            ax.scatter(study.xs[xx], study.ys[yy], s=6, c="red", marker="x", label="ambiguous")
-            ax.legend(loc="upper right", fontsize=8)
+            ax.scatter(study.xs[xx], study.ys[yy], s=3, c="red", marker=".", alpha=0.6,
+                       label=f"ambiguous ({amb.sum()} of {study.inside.sum()} cells, up to "
+                             f"{study.n_hypotheses.max()} poses)")
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=8)
         bxy = m.beacon_xy
         ax.scatter(bxy[:, 0], bxy[:, 1], s=60, c="orange", edgecolors="k", label="beacons", zorder=3)
         for b in m.beacons:
@@ -106,3 +108,23 @@ def plot_layout(study: LayoutStudy, m: Map, path: Path) -> None:
         ax.set_title(f"{m.name}: {label.split(',')[0]}")
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def ambiguity_counter(m: Map, lidar: LidarModel):
+    """A function pose -> number of global-identification hypotheses for a noise-free scan from that
+    pose (beacons only), for :func:`study_layout`."""
+    from beaconloc.localizer import Localizer
+    from beaconloc.scan import Scan
+    from beaconloc.sensors import RangeNoise
+    from beaconloc.simulator import World
+
+    clean = lidar.with_(noise=RangeNoise())
+    world = World.from_map(m)
+    loc = Localizer(m, clean)
+
+    def count(pose) -> int:
+        r, _ = world.cast_scans(np.asarray(pose, float)[None], clean)
+        fix = loc.localize(Scan.from_model(clean, 0.0, r[0]))
+        return fix.n_hypotheses if fix.has_pose else 0
+
+    return count

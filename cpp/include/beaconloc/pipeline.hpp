@@ -9,13 +9,16 @@
 //   global      otherwise (no prior, or the prior did not explain >= 2 detections): identification
 //               with no prior (identify.hpp); one best hypothesis -> ok, several equally good
 //               (a symmetric layout) -> ambiguous (the best is returned, n_hypotheses counts them),
-//               none -> no_fix
+//               none -> no_fix; a prior that the association could not use still picks among
+//               equally good hypotheses when exactly one lies inside its 99.9 % gate (then ok)
+//   refine      the pose is finally refined on every ray of the associated beacons (refine.hpp)
 #pragma once
 #include <vector>
 
 #include "beaconloc/associate.hpp"
 #include "beaconloc/detect.hpp"
 #include "beaconloc/identify.hpp"
+#include "beaconloc/refine.hpp"
 #include "beaconloc/solve.hpp"
 #include "beaconloc/types.hpp"
 
@@ -29,6 +32,8 @@ struct LocalizerConfig {
   std::vector<Beacon> beacons;
   double prior_gate_chi2 = 13.82;  ///< 2-dof gate of the association with a prior (99.9 %)
   int min_beacons = 2;             ///< fewest associated beacons for a fix
+  bool refine_on_rays = true;      ///< finish with the one-stage fit on every beacon ray (refine.hpp)
+  RayRefineOptions ray_refine{};
 };
 
 enum class FixSource : int { none = 0, prior = 1, global = 2 };

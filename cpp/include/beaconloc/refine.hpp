@@ -1,0 +1,35 @@
+// One-stage refinement of a pose on every beacon ray (the maximum-likelihood estimate from the raw
+// ranges once the association is known; algorithms.md section 3's reference estimator).
+//
+// Robot pose T_map_base = (x, y, theta), laser mounting T_base_laser = (m_x, m_y, m_yaw). Ray k of a
+// detection associated with beacon j (centre c_j, radius R_j) has angle a_k in the laser frame and
+// measured range z_k with std sigma_k = max(noise.sigma(z_k), min_sigma):
+//   o = (x, y) + R(theta) (m_x, m_y)            laser origin
+//   phi_k = theta + m_yaw + a_k,  u_k = (cos phi_k, sin phi_k)
+//   d = c_j - o,  s = u_k . d,  w = sqrt(s^2 - |d|^2 + R_j^2)
+//   rho_k = s - w                               predicted range (near intersection)
+// Gauss-Newton on sum_k (z_k - rho_k)^2 / sigma_k^2; rays that miss the circle at the current pose
+// (s^2 - |d|^2 + R^2 <= 0) are left out of that iteration. Covariance (J^T W J)^-1 at the solution.
+#pragma once
+#include "beaconloc/detect.hpp"
+#include "beaconloc/types.hpp"
+
+namespace beaconloc {
+
+struct RayRefineOptions {
+  int max_iterations = 6;
+  double tolerance = 1e-9;   ///< m / rad: stop when every step component is below this
+  double max_shift_sigmas = 4.0;  ///< reject the refinement if it moves the pose further than this
+                                  ///< (Mahalanobis, under the start's covariance)
+};
+
+/// Refine `start` (from the detections' centres) on the rays of the associated detections.
+/// ranges: n normalised ranges (NaN = none), angles: n ray angles. Returns start unchanged (and
+/// refined = false) when fewer than 3 rays remain, the normal matrix is singular, or the step is
+/// implausibly large.
+PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int n, const Detection* dets,
+                                 const int* beacon_of_det, int n_dets, const Beacon* beacons, int n_beacons,
+                                 const Pose2& T_base_laser, const RangeNoise& noise, double min_sigma,
+                                 const PoseEstimate& start, const RayRefineOptions& options, bool* refined);
+
+}  // namespace beaconloc
