@@ -61,7 +61,7 @@ def _fail(message: str, code: int = 2):
     """Print an error on stderr and exit with ``code``."""
     from rich.console import Console
 
-    Console(stderr=True).print(f"[red]error:[/red] {message}", highlight=False)
+    Console(stderr=True, soft_wrap=True).print(f"[red]error:[/red] {message}", highlight=False)
     raise typer.Exit(code)
 
 

@@ -1,0 +1,56 @@
+"""The commands end to end, in-process: simulate -> localize -> evaluate, thesis, layout, bad input."""
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from beaconloc.cli import app
+from beaconloc.formats import read_poses
+
+runner = CliRunner()
+
+
+def test_simulate_localize_evaluate(tmp_path):
+    rec = tmp_path / "rec"
+    r = runner.invoke(app, ["simulate", "--map", "robot-at-factory-lite-asym5", "--out", str(rec), "--seconds", "4",
+                            "--clutter", "3", "--seed", "2"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "TRUTH.csv").is_file()
+    poses = tmp_path / "POSES.csv"
+    r = runner.invoke(app, ["localize", str(rec), "--map", "robot-at-factory-lite-asym5", "--out", str(poses)])
+    assert r.exit_code == 0, r.output
+    p = read_poses(poses)
+    truth = np.loadtxt(tmp_path / "TRUTH.csv", delimiter=",", skiprows=1)
+    assert len(p["stamp"]) == len(truth) == 20
+    np.testing.assert_allclose(p["stamp"], truth[:, 0], atol=1e-6)
+    assert (poses.with_suffix(".config.json")).is_file()
+    r = runner.invoke(app, ["evaluate", str(poses), "--truth", str(tmp_path / "TRUTH.csv"), "--out",
+                            str(tmp_path / "ev"), "--json"])
+    assert r.exit_code == 0, r.output
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    # a moving robot without deskew: centimetres at worst, never a wrong identification
+    assert metrics["position_m"]["max"] < 0.1
+
+
+def test_localize_bad_inputs(tmp_path):
+    r = runner.invoke(app, ["localize", str(tmp_path / "missing"), "--map", "robot-at-factory-lite", "--out",
+                            str(tmp_path / "p.csv")])
+    assert r.exit_code == 2 and "no such file" in r.output
+    r = runner.invoke(app, ["localize", str(tmp_path), "--map", "no-such-map", "--out", str(tmp_path / "p.csv")])
+    assert r.exit_code == 2 and "unknown built-in map" in r.output
+    r = runner.invoke(app, ["localize", str(tmp_path), "--map", "robot-at-factory-lite", "--out",
+                            str(tmp_path / "p.csv"), "--initial-pose", "1,2"])
+    assert r.exit_code == 2 and "three finite numbers" in r.output
+
+
+def test_thesis_and_layout_commands(tmp_path):
+    r = runner.invoke(app, ["thesis", "--out", str(tmp_path / "t"), "--trials", "3"])
+    assert r.exit_code == 0, r.output
+    for name in ("positions.csv", "beacons.csv", "positions_noisy.csv", "positions.png"):
+        assert (tmp_path / "t" / name).is_file()
+    r = runner.invoke(app, ["layout", "robot-at-factory-lite-asym5", "--step", "0.2", "--headings", "2", "--out",
+                            str(tmp_path / "l")])
+    assert r.exit_code == 0, r.output
+    assert "ambiguous cells 0 of" in r.output
+    rows = (tmp_path / "l" / "layout.csv").read_text().splitlines()
+    assert rows[0] == "x,y,crlb_pos,crlb_theta,n_hypotheses" and len(rows) > 10
