@@ -1,0 +1,131 @@
+// The single-scan pipeline on ray-cast scans: exact poses, ambiguity on a symmetric layout,
+// prior resolution, ray refinement, and no_fix on bad scans.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "beaconloc/beaconloc.hpp"
+
+using namespace beaconloc;
+
+namespace {
+
+LocalizerConfig config_for(const std::vector<Beacon>& beacons) {
+  LocalizerConfig c;
+  c.lidar = LidarGeometry{};  // SimTwo ranger2d: 360 rays, -pi .. pi in steps of 2 pi / 359, 6 m
+  c.beacons = beacons;
+  c.detector.radius = 0.05;
+  c.detector.noise = RangeNoise{0.001, 0, 0, 0};
+  c.identify.field = {{-0.85, -0.6}, {0.85, -0.6}, {0.85, 0.6}, {-0.85, 0.6}};
+  return c;
+}
+
+std::vector<double> scan_from(const std::vector<Beacon>& beacons, const Pose2& T_map_base, const LocalizerConfig& c,
+                              double sigma = 0.0, unsigned seed = 1) {
+  Scene scene;
+  for (size_t i = 0; i < beacons.size(); ++i)
+    scene.circles.push_back({beacons[i].x, beacons[i].y, beacons[i].radius, static_cast<int>(i)});
+  std::vector<double> ranges(c.lidar.n_rays);
+  std::vector<int> tags(c.lidar.n_rays);
+  cast_scan(scene, T_map_base * c.lidar.T_base_laser, RayFan{c.lidar.angle_min, c.lidar.angle_increment, c.lidar.n_rays},
+            c.lidar.range_max, ranges.data(), tags.data());
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n(0.0, 1.0);
+  for (double& r : ranges) r = std::isfinite(r) ? r + sigma * n(rng) : -1.0;  // SimTwo: -1 = no return
+  return ranges;
+}
+
+const std::vector<Beacon> kRectangle = {{1, 0.9, 0.65, 0.05}, {2, -0.9, 0.65, 0.05}, {3, -0.9, -0.65, 0.05},
+                                        {4, 0.9, -0.65, 0.05}};
+const std::vector<Beacon> kAsym5 = {{1, 0.9, 0.65, 0.05}, {2, -0.9, 0.65, 0.05}, {3, -0.9, -0.65, 0.05},
+                                    {4, 0.9, -0.65, 0.05}, {5, 0.35, 0.65, 0.05}};
+
+}  // namespace
+
+TEST(Pipeline, AsymmetricLayoutExactFromNoiseFreeScan) {
+  LocalizerConfig c = config_for(kAsym5);
+  c.lidar.T_base_laser = {0.1, -0.02, 0.4};
+  PipelineWorkspace ws;
+  const Pose2 truth{0.31, -0.22, 2.1};
+  const auto ranges = scan_from(kAsym5, truth, c);
+  const ScanFix f = localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws);
+  ASSERT_EQ(f.status, FixStatus::ok);
+  EXPECT_EQ(f.n_beacons, 5);
+  EXPECT_EQ(f.n_hypotheses, 1);
+  EXPECT_NEAR(f.estimate.pose.x, truth.x, 1e-7);
+  EXPECT_NEAR(f.estimate.pose.y, truth.y, 1e-7);
+  EXPECT_NEAR(wrap_angle(f.estimate.pose.theta - truth.theta), 0.0, 1e-7);
+}
+
+TEST(Pipeline, RectangleIsAmbiguousAndAPriorResolvesIt) {
+  LocalizerConfig c = config_for(kRectangle);
+  PipelineWorkspace ws;
+  const Pose2 truth{0.4, 0.2, 0.3};
+  const auto ranges = scan_from(kRectangle, truth, c);
+  const ScanFix g = localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws);
+  EXPECT_EQ(g.status, FixStatus::ambiguous);
+  EXPECT_EQ(g.n_hypotheses, 2);
+  Pose2 prior{0.5, 0.1, 0.5};
+  Cov3 P;
+  P(0, 0) = P(1, 1) = 0.04;
+  P(2, 2) = 0.25;
+  const ScanFix f = localize_scan(ranges.data(), nullptr, c, &prior, &P, ws);
+  ASSERT_EQ(f.status, FixStatus::ok);
+  EXPECT_EQ(f.source, FixSource::prior);
+  EXPECT_NEAR(f.estimate.pose.x, truth.x, 1e-7);
+  EXPECT_NEAR(f.estimate.pose.y, truth.y, 1e-7);
+}
+
+TEST(Pipeline, RayRefinementDoesNotHurtAndCovarianceIsSane) {
+  // Monte-Carlo: the refined pose error is consistent with its covariance (mean NEES near 3).
+  LocalizerConfig c = config_for(kAsym5);
+  c.detector.noise = RangeNoise{0.005, 0, 0, 0};
+  PipelineWorkspace ws;
+  const Pose2 truth{-0.2, 0.1, -1.0};
+  double nees = 0.0;
+  int n = 0;
+  for (unsigned s = 0; s < 300; ++s) {
+    const auto ranges = scan_from(kAsym5, truth, c, 0.005, s + 10);
+    const ScanFix f = localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws);
+    if (f.status != FixStatus::ok) continue;
+    const double e[3] = {f.estimate.pose.x - truth.x, f.estimate.pose.y - truth.y,
+                         wrap_angle(f.estimate.pose.theta - truth.theta)};
+    // NEES with the 3x3 inverse by Cholesky-free cofactors
+    const double* S = f.estimate.cov.m;
+    const double c00 = S[4] * S[8] - S[5] * S[7], c01 = S[5] * S[6] - S[3] * S[8], c02 = S[3] * S[7] - S[4] * S[6];
+    const double det = S[0] * c00 + S[1] * c01 + S[2] * c02;
+    const double inv[9] = {c00 / det, (S[2] * S[7] - S[1] * S[8]) / det, (S[1] * S[5] - S[2] * S[4]) / det,
+                           c01 / det, (S[0] * S[8] - S[2] * S[6]) / det, (S[2] * S[3] - S[0] * S[5]) / det,
+                           c02 / det, (S[1] * S[6] - S[0] * S[7]) / det, (S[0] * S[4] - S[1] * S[3]) / det};
+    double q = 0.0;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) q += e[i] * inv[3 * i + j] * e[j];
+    nees += q;
+    ++n;
+  }
+  ASSERT_GT(n, 280);
+  EXPECT_GT(nees / n, 2.0);
+  EXPECT_LT(nees / n, 4.5);
+}
+
+TEST(Pipeline, BadScansGiveNoFix) {
+  LocalizerConfig c = config_for(kAsym5);
+  PipelineWorkspace ws;
+  std::vector<double> ranges(c.lidar.n_rays, std::nan(""));
+  EXPECT_EQ(localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws).status, FixStatus::no_fix);
+  for (size_t i = 0; i < ranges.size(); ++i) ranges[i] = (i % 3 == 0) ? -1.0 : (i % 3 == 1 ? INFINITY : 0.0);
+  EXPECT_EQ(localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws).status, FixStatus::no_fix);
+  // a NaN prior is ignored (global identification runs), never propagated
+  Pose2 prior{std::nan(""), 0, 0};
+  Cov3 P;
+  P(0, 0) = P(1, 1) = P(2, 2) = 1.0;
+  const auto good = scan_from(kAsym5, {0.1, 0.1, 0.1}, c);
+  const ScanFix f = localize_scan(good.data(), nullptr, c, &prior, &P, ws);
+  EXPECT_EQ(f.status, FixStatus::ok);
+  EXPECT_TRUE(std::isfinite(f.estimate.pose.x));
+  LocalizerConfig one = c;
+  one.beacons.resize(1);
+  EXPECT_THROW(localize_scan(good.data(), nullptr, one, nullptr, nullptr, ws), std::invalid_argument);
+}
