@@ -1,4 +1,4 @@
-"""Run every shipped benchmark in turn (single core each): ``python -m bench.run_all [--quick]``.
+"""Run every shipped benchmark in turn (single core each): ``python -m bench.run_all``.
 
 Each benchmark prints its own table with the baseline measured in the same run. Timings on a shared
 machine vary by +-20 %: compare ratios, not absolute numbers, across machines.
@@ -23,7 +23,7 @@ def main() -> int:
             continue
         print(f"\n=== {name} ===", flush=True)
         t0 = time.perf_counter()
-        rc = subprocess.call([sys.executable, "-m", f"bench.{name}", *sys.argv[1:]], env=env)
+        rc = subprocess.call([sys.executable, "-m", f"bench.{name}"], env=env)
         print(f"=== {name}: exit {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
         if rc:
             failed.append(name)
