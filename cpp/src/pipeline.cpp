@@ -1,7 +1,9 @@
 #include "beaconloc/pipeline.hpp"
 
 #include "beaconloc/refine.hpp"
+#include "beaconloc/visibility.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -97,9 +99,16 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
 
+  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp).
+  IdentifyConfig all = c.identify;
+  all.report_all = true;
+  all.use_visibility = false;
   std::vector<Hypothesis> hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()),
                                                  c.beacons.data(), static_cast<int>(c.beacons.size()),
-                                                 c.lidar.T_base_laser, c.identify);
+                                                 c.lidar.T_base_laser, all);
+  hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
+                          static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
+                          c.identify.cost_margin);
   if (hyps.empty() || !hyps[0].estimate.ok) return fix;
   size_t pick = 0;
   bool resolved_by_prior = false;
@@ -120,6 +129,11 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
   fix.n_hypotheses = static_cast<int>(hyps.size());
   fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
+  if (best.weak && !resolved_by_prior) {
+    // two beacons with no way to cross-check them: other poses are possible, even if none is listed
+    fix.status = FixStatus::ambiguous;
+    fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
+  }
   fix.source = FixSource::global;
   fix.n_beacons = best.n_matched;
   return fix;

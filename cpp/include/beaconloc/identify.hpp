@@ -61,6 +61,7 @@ struct Hypothesis {
   int n_matched = 0;
   int n_missed = 0;                 ///< beacons predicted in clear view but not detected
   double score = 0.0;               ///< n_matched - miss_penalty * n_missed
+  bool weak = false;                ///< two matches that the scan cannot cross-check (visibility.hpp)
 };
 
 /// Identify the observed beacons with no prior pose. Returns the hypotheses sorted best first (see

@@ -11,6 +11,8 @@
 //               (a symmetric layout) -> ambiguous (the best is returned, n_hypotheses counts them),
 //               none -> no_fix; a prior that the association could not use still picks among
 //               equally good hypotheses when exactly one lies inside its 99.9 % gate (then ok)
+//   weak        a global fix on two beacons that the scan cannot cross-check (a beacon that should be in
+//               view is hidden, or a detection is unexplained) is ambiguous, n_hypotheses >= 2
 //   refine      the pose is finally refined on every ray of the associated beacons (refine.hpp)
 #pragma once
 #include <vector>

@@ -1,0 +1,38 @@
+// Negative information from the scan itself: which beacons a pose hypothesis says the LiDAR should
+// have seen, and whether the scan shows free space where they should be.
+//
+// For hypothesis T_map_base and beacon j (centre c_j, radius R_j) not matched to a detection, the
+// beacon's centre in the laser frame has range r and bearing phi; it is "in clear view" when
+// range_min + R < r - R and r + R < range_max and phi lies inside the fan. The rays within its
+// angular half-width asin(R / r) (the central ones, shrunk by half a ray) then tell:
+//   occluded  some ray returns closer than r - R - tol: something (clutter, a person) hides it;
+//   present   some ray returns within tol of the beacon's surface: it is there but was not detected;
+//   missed    every ray shows no return or a return beyond r + R + tol: the scan sees through the
+//             place where the beacon should stand - evidence against the hypothesis.
+// tol = max(3 sigma(r), 2 cm).
+#pragma once
+#include <vector>
+
+#include "beaconloc/identify.hpp"
+#include "beaconloc/types.hpp"
+
+namespace beaconloc {
+
+/// Beacons a hypothesis predicts in clear view that the scan shows free space through (see above).
+/// ranges: normalised (NaN = no return); beacon_of_obs marks the matched beacons; n_hidden (optional)
+/// receives the number of beacons in clear view that are occluded or present but not detected.
+int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, const double* ranges,
+                       const Beacon* beacons, int n_beacons, const std::vector<int>& beacon_of_obs,
+                       const RangeNoise& noise, int* n_hidden = nullptr);
+
+/// Re-score hypotheses with count_seen_through (score = n_matched - miss_penalty * missed), drop
+/// those whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)
+/// (loose on purpose: detection covariances of far beacons with few points are optimistic), and return
+/// every hypothesis with the best score and a cost within cost_margin of the best, best first.
+/// A hypothesis resting on two matches is marked weak when a beacon it predicts in view is hidden or
+/// a detection is left unexplained (a clutter object at the right distance would fit as well).
+std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar,
+                                         const double* ranges, const Beacon* beacons, int n_beacons,
+                                         const RangeNoise& noise, double miss_penalty, double cost_margin);
+
+}  // namespace beaconloc

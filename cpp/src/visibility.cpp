@@ -1,0 +1,93 @@
+#include "beaconloc/visibility.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "beaconloc/ekf.hpp"
+
+namespace beaconloc {
+
+int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
+                       int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden) {
+  const Pose2 T_laser_map = (T_map_base * g.T_base_laser).inverse();
+  const bool full = g.full_circle();
+  const double inc = g.angle_increment;
+  int missed = 0, hidden = 0;
+  for (int j = 0; j < n_beacons; ++j) {
+    if (std::find(beacon_of_obs.begin(), beacon_of_obs.end(), j) != beacon_of_obs.end()) continue;
+    const Vec2 p = T_laser_map.apply({beacons[j].x, beacons[j].y});
+    const double R = beacons[j].radius;
+    const double r = std::hypot(p.x, p.y);
+    if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
+    const double phi = std::atan2(p.y, p.x);
+    const double tol = std::max(3.0 * noise.sigma(r), 0.02);
+    const double half = std::asin(std::min(1.0, R / r)) - 0.5 * std::fabs(inc);
+    // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
+    double u = (phi - g.angle_min) / inc;
+    if (full) {
+      const double n = static_cast<double>(g.n_rays);
+      const double period = 2.0 * kPi / std::fabs(inc);
+      u = std::fmod(u, period);
+      if (u < 0) u += period;
+      if (u > n - 0.5) u -= period;  // beyond the last ray: the seam, nearest to ray 0
+    }
+    const int centre = static_cast<int>(std::lround(u));
+    const int span = half > 0 ? static_cast<int>(std::floor(half / std::fabs(inc))) : 0;
+    bool any = false, blocked = false, present = false;
+    for (int q = -span; q <= span; ++q) {
+      int k = centre + q;
+      if (full) {
+        k %= g.n_rays;
+        if (k < 0) k += g.n_rays;
+      } else if (k < 0 || k >= g.n_rays) {
+        continue;
+      }
+      any = true;
+      const double z = ranges[k];
+      if (!std::isfinite(z)) continue;
+      if (z < r - R - tol) blocked = true;
+      else if (z <= r + R + tol) present = true;
+    }
+    if (any && !blocked && !present) ++missed;
+    if (any && (blocked || present)) ++hidden;
+  }
+  if (n_hidden) *n_hidden = hidden;
+  return missed;
+}
+
+std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar, const double* ranges,
+                                         const Beacon* beacons, int n_beacons, const RangeNoise& noise,
+                                         double miss_penalty, double cost_margin) {
+  std::vector<Hypothesis> kept;
+  kept.reserve(hyps.size());
+  for (Hypothesis& h : hyps) {
+    if (!h.estimate.ok) continue;
+    const int dof = 2 * h.n_matched - 3;
+    // cost far beyond its chi-square: a forced match (loose: detection covariances of far beacons with
+    // few points can be optimistic by a factor of a few in variance)
+    if (dof >= 1 && h.estimate.cost > std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof)) continue;
+    int hidden = 0;
+    h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden);
+    // two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as
+    // well, so the fix is weak unless nothing else in the scan could be a beacon and no beacon is hidden
+    int unexplained = 0;
+    for (int b : h.beacon_of_obs) unexplained += b < 0;
+    h.weak = h.n_matched <= 2 && (hidden > 0 || unexplained > 0);
+    // the scan sees through as many places where beacons should stand as it has matches: not this pose
+    if (2 * h.n_missed >= h.n_matched) continue;
+    h.score = h.n_matched - miss_penalty * h.n_missed;
+    kept.push_back(std::move(h));
+  }
+  std::sort(kept.begin(), kept.end(), [](const Hypothesis& a, const Hypothesis& b) {
+    if (a.score != b.score) return a.score > b.score;
+    return a.estimate.cost < b.estimate.cost;
+  });
+  std::vector<Hypothesis> out;
+  if (kept.empty()) return out;
+  const double best_score = kept.front().score, best_cost = kept.front().estimate.cost;
+  for (Hypothesis& h : kept)
+    if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cost_margin) out.push_back(std::move(h));
+  return out;
+}
+
+}  // namespace beaconloc

@@ -1,0 +1,1 @@
+"""Shipped evaluations: Monte-Carlo studies against ground truth (python -m evaluations.<name>)."""
