@@ -2,17 +2,22 @@
 against 10,000 malformed packets interleaved with good ones.
 
     python -m bench.bench_simtwo [--format thesis|lines|binary] [--seconds 10] [--rate 100]
-                                 [--malformed 10000] [--callback module:function]
+                                 [--malformed 10000] [--callback module:function] [--real]
 
 Latency is measured at the bridge from ``recvfrom`` returning to ``sendto`` returning (packet-in to
 reply-out), and also as the client's round trip.  ``--callback`` plugs a real localizer
 (``localize(scan, encoders, truth) -> PoseReply``); the default is a fake one that does a little
-numpy work on the scan.  The parse step is also timed against a plain numpy parser of the same
+numpy work on the scan.  ``--real`` runs the ``beaconloc simtwo`` command body itself
+(``beaconloc.live.run_simtwo``: the real localizer with the previous fix as prior, POSES.csv written
+to a temporary folder) on sweeps of a robot driving a figure eight, simulated by
+``beaconloc.live.simulated_sweeps`` (the thesis's LiDAR and noise on the Robot@Factory Lite map), and
+also reports the position error of the replies against the packets' ground truth.  The parse step is also timed against a plain numpy parser of the same
 packet (``np.array(line.split(','), float)``, no validation), in the same run.
 """
 from __future__ import annotations
 
 import argparse
+import logging
 import importlib
 import platform
 import time
@@ -64,9 +69,109 @@ def malformed(rng, good: bytes, binary: bool) -> bytes:
             b[int(rng.integers(0, 3))] ^= 0x20
         else:
             start = b.index(b"\n") + 1  # the ranges follow the header line in every text preset
-            b[int(rng.integers(start, start + 1500))] = ord("#")
+            b[int(rng.integers(start, min(start + 1500, len(b))))] = ord("#")
         return bytes(b)
     return bytes(b) + (b"\0" if binary else b"\n1")
+
+
+def _serve_real(fmt, n_packets, initial_pose, out, q):
+    from beaconloc.live import run_simtwo
+
+    logging.getLogger("beaconloc.simtwo").setLevel(logging.ERROR)  # 10,000 rejections are expected
+    try:
+        r = run_simtwo(fmt=fmt, listen=("127.0.0.1", 0), out=out, max_packets=n_packets, timeout=10.0,
+                       initial_pose=initial_pose, status=False, on_ready=lambda addr: q.put(("ready", addr)))
+        q.put(("done", r))
+    except BaseException as e:  # report, never hang the benchmark
+        q.put(("error", repr(e)))
+
+
+class _RealBridge:
+    """``run_simtwo`` (the ``beaconloc simtwo`` body) in its own process, as SimTwo would talk to it:
+    ``.address`` once serving, ``.result`` (a ``live.SimtwoResult``) after the last packet."""
+
+    def __init__(self, fmt, n_packets: int, initial_pose, out):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self._q = ctx.Queue()
+        self._proc = ctx.Process(target=_serve_real, args=(fmt, n_packets, initial_pose, out, self._q), daemon=True)
+        self.result = None
+        self.address = None
+
+    def __enter__(self):
+        self._proc.start()
+        kind, val = self._q.get(timeout=60)
+        if kind != "ready":
+            raise RuntimeError(f"run_simtwo did not start: {val}")
+        self.address = val
+        return self
+
+    def __exit__(self, *exc):
+        kind, val = self._q.get(timeout=60)
+        if kind != "done":
+            raise RuntimeError(f"run_simtwo failed: {val}")
+        self.result = val
+        self._proc.join(10)
+
+
+def main_real(args, fmt) -> int:
+    import math
+    import tempfile
+    from pathlib import Path
+
+    from beaconloc.live import simulated_sweeps
+
+    n = int(args.seconds * args.rate)
+    n_sim = min(n, 500)
+    sw, truth = simulated_sweeps(n_sim, seed=0)
+    packets = [fmt.encode(s) for s in sw]
+    print(f"machine: {platform.machine()} {platform.python_implementation()} {platform.python_version()}; "
+          f"format {args.format}, {len(packets[0])} bytes/packet; REAL localizer (beaconloc simtwo body) on "
+          f"{n_sim} simulated sweeps of a moving robot, replayed {n} times in a loop")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_simtwo_"))
+    with _RealBridge(fmt, n, tuple(truth[0, 1:4]), tmp / "poses.csv") as rb, \
+            ReplayClient(rb.address, timeout=1.0) as client:
+        t = time.perf_counter()
+        res = client.replay([packets[i % n_sim] for i in range(n)], rate_hz=args.rate)
+        dt = time.perf_counter() - t
+    r = rb.result
+    rtts = [x for rep, x in res if rep is not None]
+    answered = sum(rep is not None for rep, _ in res)
+    err = [math.hypot(rep.x - sw[i % n_sim].truth[0], rep.y - sw[i % n_sim].truth[1])
+           for i, (rep, _) in enumerate(res) if rep is not None and rep.status != "no_fix"]
+    print(f"latency at {n / dt:.0f} packets/s achieved ({args.rate:.0f} asked), {n} sweeps: answered {answered}/{n}, "
+          f"fixes {r.counters['fixes']}, no_fix {r.counters['no_fix']}")
+    print(f"  bridge packet-in -> reply-out: p50 {r.latency_ms['p50']:.3f} ms, p99 {r.latency_ms['p99']:.3f} ms, "
+          f"max {r.latency_ms['max']:.3f} ms (target p99 <= 2 ms)")
+    print(f"  client round trip:             p50 {pct(rtts, 50):.3f} ms, p99 {pct(rtts, 99):.3f} ms")
+    if err:
+        print(f"  position error vs packet truth (the sweep's start): median {1e3 * np.median(err):.1f} mm, "
+              f"max {1e3 * np.max(err):.1f} mm")
+    p99 = r.latency_ms["p99"]
+
+    rng = np.random.default_rng(1)
+    n_good = -(-args.malformed // args.bad_per_good)
+    with _RealBridge(fmt, n_good + args.malformed, tuple(truth[0, 1:4]), tmp / "poses_bad.csv") as rb, \
+            ReplayClient(rb.address, timeout=2.0) as client:
+        n_bad = answered = sent_good = 0
+        t = time.perf_counter()
+        while n_bad < args.malformed:
+            good = packets[sent_good % n_sim]
+            for _ in range(min(args.bad_per_good, args.malformed - n_bad)):
+                client.send(malformed(rng, good, args.format == "binary"))
+                n_bad += 1
+            rep, _ = client.request(good)
+            sent_good += 1
+            answered += rep is not None
+        dt = time.perf_counter() - t
+    c = rb.result.counters
+    ok = answered == sent_good and c["rejected"] == n_bad and c["packets"] == sent_good + n_bad
+    print(f"robustness: {n_bad} malformed interleaved with {sent_good} good in {dt:.1f} s: "
+          f"{answered}/{sent_good} good answered, {c['rejected']}/{n_bad} malformed counted, "
+          f"{rb.result.rows} POSES rows -> {'PASS' if ok else 'FAIL'}")
+    print(f"  {rb.result.summary}")
+    return 0 if ok and p99 <= 2.0 else 1
 
 
 def main(argv=None) -> int:
@@ -77,7 +182,11 @@ def main(argv=None) -> int:
     ap.add_argument("--malformed", type=int, default=10000)
     ap.add_argument("--bad-per-good", type=int, default=10)
     ap.add_argument("--callback", default=None, help="module:function localizer (default: a fake)")
+    ap.add_argument("--real", action="store_true", help="the real localizer (beaconloc simtwo) on simulated "
+                    "sweeps of a moving robot")
     args = ap.parse_args(argv)
+    if args.real:
+        return main_real(args, packet_format(args.format))
     cb = load_callback(args.callback) if args.callback else fake_localize
     fmt = packet_format(args.format)
     n = int(args.seconds * args.rate)

@@ -143,7 +143,8 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
 
 
 @app.command()
-def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan."),
+def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan, "
+                                           "or an observations CSV (stamp,beacon,range,bearing)."),
              map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
              out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
              tracker: str = typer.Option("none", "--tracker", help="none: each scan on its own (the previous fix "
@@ -152,6 +153,8 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                                         "(m, rad): resolves symmetric layouts."),
              laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
              range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+             bearing_sigma: Optional[float] = typer.Option(None, "--bearing-sigma", help="Bearing noise (rad) of "
+                                                           "observations CSV rows without a bearing_sigma."),
              lidar: Optional[str] = typer.Option(None, "--lidar", help="LiDAR preset whose noise model to use."),
              min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
                                                  "reaches this (retro-reflectors); 0 = geometry only."),
@@ -164,7 +167,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
     job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                       laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
-                      range_sigma=range_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
+                      range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv)
     try:
         summary = run_localize(job)

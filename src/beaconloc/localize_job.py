@@ -24,6 +24,7 @@ class LocalizeJob:
     initial_pose: Optional[tuple] = None
     laser_mount: tuple = (0.0, 0.0, 0.0)
     range_sigma: Optional[float] = None
+    bearing_sigma: Optional[float] = None
     lidar: Optional[str] = None
     min_intensity: float = 0.0
     scan_topic: Optional[str] = None
@@ -45,6 +46,10 @@ def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
         raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
+    if Path(job.source).suffix.lower() == ".csv":  # an observations CSV (range-only / bearing-only / both)
+        from beaconloc.observations import run_observations
+
+        return run_observations(job)
     m = load_map(job.map_name)
     try:
         src = open_source(job.source, job.scan_topic)

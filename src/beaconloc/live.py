@@ -1,0 +1,415 @@
+"""Live localization: the bodies of ``beaconloc simtwo`` (UDP bridge) and ``beaconloc x4`` (serial LiDAR).
+
+Both run the single-scan :class:`beaconloc.localizer.Localizer` on each sweep with the previous ``ok``
+fix as the prior (its covariance grown by the settings' motion uncertainty), write one POSES.csv row
+per sweep (``beaconloc.formats.PosesWriter``, DESIGN.md's columns plus ``n_hypotheses,n_detections``
+and, when the packets carry ground truth, ``x_true,y_true,theta_true``) and show a rich status line
+on stderr.
+
+:class:`LiveLocalizer` holds that state. Fusing wheel encoders with an EKF is not done here yet: a
+tracker plugs in as ``tracker(scan, fix, odometry) -> Fix`` (called after each single-scan fix with
+the packet's encoder counts or None; the fix it returns is the one written, replied and used as the
+next prior).
+
+``run_simtwo`` serves UDP (``beaconloc.simtwo.SimTwoBridge``) until Ctrl-C, ``max_packets`` packets
+(good or malformed) or ``timeout`` seconds without a packet.  The reply is
+``x y theta status n_beacons`` (pose of the robot base in the map frame).  Defaults reproduce the
+thesis's scene: the Robot@Factory Lite map, the ``simtwo`` LiDAR turned by pi
+(``thesis.THESIS_T_BASE_LASER``: ray 0 along the robot's +x) and the ``thesis`` text packet.
+
+``run_x4`` reads a YDLIDAR X4 (``beaconloc.x4.X4Driver``), turns each revolution into a scan of the
+``ydlidar-x4`` preset (``x4.revolution_to_scan``), localizes it and optionally records the scans to
+MCAP (topic ``/scan``) for ``beaconloc localize``; it stops on Ctrl-C, after ``max_scans`` scans or
+when the device is silent for ``idle_timeout`` seconds.  Bad bytes and packets are counted
+(``X4Parser.counters``).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence, Tuple
+
+import numpy as np
+
+from beaconloc.formats import PosesWriter
+from beaconloc.localizer import Fix, Localizer, LocalizerSettings
+from beaconloc.maps import load_map
+from beaconloc.scan import Scan
+from beaconloc.sensors import LidarModel, lidar_preset
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LiveLocalizer", "PoseLog", "parse_host_port", "simtwo_lidar", "run_simtwo", "run_x4",
+           "simulated_sweeps", "X4_TOPIC", "DEFAULT_MAP"]
+
+DEFAULT_MAP = "robot-at-factory-lite"
+X4_TOPIC = "/scan"
+Tracker = Callable[[Scan, Fix, Optional[np.ndarray]], Fix]
+
+
+class LiveLocalizer:
+    """A stream of scans -> fixes; each ``ok`` fix (or the initial pose) is the prior of the next scan.
+
+    ``tracker``: optional ``tracker(scan, fix, odometry) -> Fix`` hook (see the module docstring)."""
+
+    def __init__(self, localizer: Localizer, initial_pose=None, tracker: Optional[Tracker] = None):
+        self.localizer = localizer
+        self.tracker = tracker
+        self.prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
+        if self.prior is not None and not np.isfinite(self.prior).all():
+            raise ValueError(f"initial pose must be finite, got {initial_pose!r}")
+        self.prior_cov = None if self.prior is None else localizer.initial_prior_cov()
+
+    def step(self, scan: Scan, odometry: Optional[np.ndarray] = None) -> Fix:
+        fix = self.localizer.localize(scan, self.prior, self.prior_cov)
+        if self.tracker is not None:
+            fix = self.tracker(scan, fix, odometry)
+        if fix.status == "ok":
+            self.prior, self.prior_cov = fix.pose.copy(), fix.cov + self.localizer.motion_cov()
+        return fix
+
+
+class PoseLog:
+    """POSES.csv rows for live fixes (``with_truth``: the ``x_true,y_true,theta_true`` columns)."""
+
+    def __init__(self, path, with_truth: bool = False):
+        self.with_truth = with_truth
+        cols = ("n_hypotheses", "n_detections") + (("x_true", "y_true", "theta_true") if with_truth else ())
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.writer = PosesWriter(path, extra_columns=cols)
+        self.last_stamp = -math.inf
+
+    def write(self, fix: Fix, truth: Optional[Tuple[float, float, float]] = None,
+              stamp: Optional[float] = None) -> None:
+        s = fix.stamp if stamp is None else stamp
+        s = max(float(s), self.last_stamp)  # a host clock stepping back must not stop the log
+        self.last_stamp = s
+        extra = {"n_hypotheses": fix.n_hypotheses, "n_detections": fix.n_detections}
+        if self.with_truth and truth is not None:
+            extra.update(x_true=float(truth[0]), y_true=float(truth[1]), theta_true=float(truth[2]))
+        if fix.has_pose:
+            self.writer.write(s, *fix.pose, fix.cov[0, 0], fix.cov[1, 1], fix.cov[2, 2], fix.n_beacons,
+                              fix.status, **extra)
+        else:
+            self.writer.write(s, status="no_fix", n_beacons=0, **extra)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def parse_host_port(text: str, what: str) -> Tuple[str, int]:
+    """'HOST:PORT' (or ':PORT' / 'PORT' for 127.0.0.1) -> (host, port); ValueError if malformed."""
+    host, sep, port = str(text).rpartition(":")
+    if not sep:
+        host, port = "", text
+    try:
+        p = int(port)
+    except ValueError:
+        p = -1
+    if not 0 <= p <= 65535:
+        raise ValueError(f"{what}: expected HOST:PORT with a port 0..65535, got {text!r}")
+    return (host or "127.0.0.1", p)
+
+
+def simtwo_lidar(preset: str = "simtwo", laser_mount=None, n_rays: Optional[int] = None,
+                 angle_min: Optional[float] = None, angle_increment: Optional[float] = None) -> LidarModel:
+    """The bridge's LiDAR: ``preset`` with the thesis's mounting (ray 0 along +x) unless
+    ``laser_mount`` is given, and optional ray count / fan overrides for another ranger2d."""
+    from beaconloc.thesis import THESIS_T_BASE_LASER
+
+    model = lidar_preset(preset)
+    mount = THESIS_T_BASE_LASER if laser_mount is None else tuple(float(v) for v in laser_mount)
+    changes = {"T_base_laser": mount}
+    if n_rays is not None:
+        if not 3 <= int(n_rays) <= 65535:
+            raise ValueError(f"--rays must be 3..65535, got {n_rays}")
+        changes["n_rays"] = int(n_rays)
+        if angle_increment is None and angle_min is None and preset == "simtwo":
+            changes["angle_increment"] = 2 * math.pi / (int(n_rays) - 1)  # SimTwo: both ends point back
+    if angle_min is not None:
+        if not math.isfinite(angle_min):
+            raise ValueError("--angle-min must be finite")
+        changes["angle_min"] = float(angle_min)
+    if angle_increment is not None:
+        if not (math.isfinite(angle_increment) and angle_increment != 0):
+            raise ValueError("--angle-increment must be finite and non-zero")
+        changes["angle_increment"] = float(angle_increment)
+    return model.with_(**changes)
+
+
+class _NoLive:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, _renderable) -> None:
+        pass
+
+
+def _status_live(con, text: str, enabled: bool):
+    """A rich Live status line on ``con`` (or a do-nothing stand-in when disabled)."""
+    if not enabled:
+        return _NoLive()
+    from rich.live import Live
+    from rich.text import Text
+
+    return Live(Text(text), console=con, refresh_per_second=4, transient=False)
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+@dataclass
+class SimtwoResult:
+    counters: dict
+    latency_ms: dict
+    rows: int
+    out: Optional[Path]
+    interrupted: bool = False
+    summary: str = ""
+
+
+def _fix_reply(fix: Fix):
+    from beaconloc.simtwo import PoseReply
+
+    if not fix.has_pose:
+        return PoseReply.no_fix(0)
+    return PoseReply(float(fix.pose[0]), float(fix.pose[1]), float(fix.pose[2]), fix.status, int(fix.n_beacons))
+
+
+def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, fmt="thesis",
+               listen: Tuple[str, int] = ("127.0.0.1", 9810), reply_to: Optional[Tuple[str, int]] = None,
+               initial_pose=None, out: Optional[Path] = None, max_packets: Optional[int] = None,
+               timeout: Optional[float] = None, settings: Optional[LocalizerSettings] = None,
+               tracker: Optional[Tracker] = None, status: bool = True,
+               on_ready: Optional[Callable[[Tuple[str, int]], None]] = None) -> SimtwoResult:
+    """Serve the SimTwo bridge with the real localizer (see the module docstring)."""
+    from rich.text import Text
+
+    from beaconloc.simtwo import SimTwoBridge, packet_format
+
+    if max_packets is not None and max_packets < 1:
+        raise ValueError(f"--max-packets must be at least 1, got {max_packets}")
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
+    m = load_map(map_name)
+    model = lidar or simtwo_lidar()
+    pf = packet_format(fmt, n_rays=model.n_rays) if isinstance(fmt, str) else fmt
+    live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker)
+    plog = PoseLog(out, with_truth="truth" in pf.fields) if out is not None else None
+
+    def localize(scan, encoders, truth):
+        try:
+            fix = live_loc.step(scan, encoders)
+        except Exception:
+            if plog is not None:  # one row per answered sweep, even when the localizer failed
+                plog.write(Fix(scan.stamp, np.full(3, np.nan), np.full((3, 3), np.nan), "no_fix", 0, 0, 0,
+                               "none"), truth)
+            raise
+        if plog is not None:
+            plog.write(fix, truth)
+        return _fix_reply(fix)
+
+    bridge = SimTwoBridge(localize, fmt=pf, model=model, listen=listen, reply_to=reply_to)
+    con = _console()
+    addr = bridge.address
+    con.print(f"SimTwo bridge: {pf.name} packets of {model.n_rays} rays on {addr[0]}:{addr[1]}, map {m.name}, "
+              f"T_base_laser {tuple(round(v, 6) for v in model.T_base_laser)}"
+              + (f", replies to {reply_to[0]}:{reply_to[1]}" if reply_to else "") + " (Ctrl-C stops)",
+              highlight=False)
+    interrupted = False
+    bridge.start()
+    if on_ready is not None:
+        on_ready(addr)
+    try:
+        last_n, last_t = 0, time.monotonic()
+        with _status_live(con, bridge.status_line(), status) as live:
+            while True:
+                time.sleep(0.05)  # few wake-ups: the bridge thread keeps the GIL to itself
+                now = time.monotonic()
+                n = bridge.counters.packets
+                if n != last_n:
+                    last_n, last_t = n, now
+                if max_packets is not None and n >= max_packets:
+                    break
+                if timeout is not None and now - last_t >= timeout:
+                    break
+                live.update(Text(bridge.status_line()))
+            bridge.stop()
+            live.update(Text(bridge.status_line()))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bridge.close()
+        if plog is not None:
+            plog.close()
+    c = bridge.counters
+    lat = np.asarray(bridge.latencies) * 1e3
+    latency = ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                "max": float(lat.max())} if lat.size else {})
+    summary = (f"{c.packets} packets: {c.fixes} fixes ({c.ambiguous} ambiguous), {c.no_fix} no_fix, "
+               f"{c.rejected} rejected" + (f" (last: {bridge.last_rejection})" if c.rejected else "")
+               + (f", {c.callback_errors} localizer errors" if c.callback_errors else "")
+               + (f"; latency p50 {latency['p50']:.2f} ms p99 {latency['p99']:.2f} ms" if latency else "")
+               + (f" -> {out}" if out is not None else ""))
+    return SimtwoResult(dict(c.__dict__), latency, plog.writer.n_rows if plog else 0, out, interrupted, summary)
+
+
+# ----------------------------------------------------------------------------------------------
+# X4
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class X4Result:
+    scans: int
+    counts: dict
+    parser: dict
+    out: Optional[Path]
+    record: Optional[Path]
+    interrupted: bool = False
+    summary: str = ""
+    fixes: list = field(default_factory=list)
+
+
+class _McapRecorder:
+    """``/scan`` to MCAP: a path ending in ``.mcap`` becomes one bare MCAP file (readable by
+    ``beaconloc localize``); any other path a ROS 2 bag folder."""
+
+    def __init__(self, path: Path):
+        from beaconloc.recording import RecordingWriter
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise ValueError(f"{self.path}: already exists; choose a new path for the recording")
+        self.bare = self.path.suffix.lower() == ".mcap"
+        self.folder = self.path.with_name(self.path.name + ".tmpbag") if self.bare else self.path
+        if self.folder.exists():
+            raise ValueError(f"{self.folder}: already exists")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.w = RecordingWriter(self.folder, storage="mcap").open()
+
+    def write(self, scan: Scan) -> None:
+        self.w.write_scan(X4_TOPIC, scan, frame_id="laser")
+
+    def close(self) -> None:
+        self.w.close()
+        if self.bare and self.folder.exists():
+            files = sorted(self.folder.glob("*.mcap"))
+            if len(files) == 1:
+                files[0].replace(self.path)
+                shutil.rmtree(self.folder)
+            else:
+                log.warning("recording left as the bag folder %s", self.folder)
+
+
+def run_x4(port: str, map_name: str = DEFAULT_MAP, out: Optional[Path] = None, record: Optional[Path] = None,
+           laser_mount=(0.0, 0.0, 0.0), initial_pose=None, max_scans: Optional[int] = None,
+           angle_offset: float = 0.0, idle_timeout: float = 2.0, settings: Optional[LocalizerSettings] = None,
+           tracker: Optional[Tracker] = None, status: bool = True, serial_factory=None,
+           keep_fixes: bool = False) -> X4Result:
+    """Live localization from a YDLIDAR X4 on ``port`` (see the module docstring)."""
+    from rich.text import Text
+
+    from beaconloc.x4 import X4Driver, X4Error, revolution_to_scan
+
+    if max_scans is not None and max_scans < 1:
+        raise ValueError(f"--max-scans must be at least 1, got {max_scans}")
+    m = load_map(map_name)
+    model = lidar_preset("ydlidar-x4").with_(T_base_laser=tuple(float(v) for v in laser_mount))
+    live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker)
+    con = _console()
+    drv = X4Driver(port, model=model, angle_offset=angle_offset, serial_factory=serial_factory)
+    counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
+    plog = rec = None
+    interrupted = False
+    n = 0
+    fixes = []
+    last_pose = "-"
+
+    def line() -> str:
+        pc = drv.parser.counters
+        return (f"scans={n} ok={counts['ok']} ambiguous={counts['ambiguous']} no_fix={counts['no_fix']} "
+                f"bad_packets={pc.bad_packets} garbage_bytes={pc.garbage_bytes} last={last_pose}")
+
+    try:
+        drv.open()
+        plog = PoseLog(out) if out is not None else None
+        rec = _McapRecorder(record) if record is not None else None
+        drv.start()
+        con.print(f"X4 on {port}: map {m.name}, T_base_laser {tuple(model.T_base_laser)}"
+                  + (f", recording {record}" if record else "") + " (Ctrl-C stops)", highlight=False)
+        with _status_live(con, line(), status) as live:
+            for rev in drv.revolutions(idle_timeout=idle_timeout):
+                scan = revolution_to_scan(rev, model, angle_offset=angle_offset)
+                if rec is not None:
+                    rec.write(scan)
+                fix = live_loc.step(scan)
+                n += 1
+                counts[fix.status] += 1
+                if fix.has_pose:
+                    last_pose = f"{fix.pose[0]:.3f},{fix.pose[1]:.3f},{fix.pose[2]:.3f}"
+                if plog is not None:
+                    plog.write(fix)
+                if keep_fixes:
+                    fixes.append(fix)
+                live.update(Text(line()))
+                if max_scans is not None and n >= max_scans:
+                    break
+    except KeyboardInterrupt:
+        interrupted = True
+    except X4Error as e:
+        raise ValueError(f"X4 on {port}: {e}") from None
+    except OSError as e:  # serial.SerialException is an OSError: a missing or busy device
+        raise ValueError(f"X4 on {port}: {e}") from None
+    finally:
+        try:
+            drv.close()
+        finally:
+            if plog is not None:
+                plog.close()
+            if rec is not None:
+                rec.close()
+    pc = drv.parser.counters
+    parser = dict(pc.__dict__, bad_packets=pc.bad_packets)
+    summary = (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']}; "
+               f"bad packets {pc.bad_packets}, garbage bytes {pc.garbage_bytes}"
+               + (f" -> {out}" if out is not None else "") + (f", recorded {record}" if record else ""))
+    return X4Result(n, counts, parser, out, record, interrupted, summary, fixes)
+
+
+# ----------------------------------------------------------------------------------------------
+# Simulated sweeps (benchmarks, tests, demos without SimTwo)
+# ----------------------------------------------------------------------------------------------
+
+def simulated_sweeps(n: int, map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None,
+                     seconds: Optional[float] = None, seed: int = 0, with_encoders: bool = False):
+    """``n`` sweeps of a robot driving a figure eight in the map's field, simulated by
+    ``beaconloc.scenarios.run`` with the LiDAR's noise: a list of ``simtwo.Sweep`` (ranges in SimTwo's
+    ray order, NaN = no return, ``truth`` = T_map_base at the sweep's stamp) and the (n, 4) truth."""
+    from beaconloc.scenarios import run
+    from beaconloc.simtwo import Sweep
+    from beaconloc.simulator import World
+
+    model = lidar or simtwo_lidar()
+    m = load_map(map_name)
+    secs = seconds if seconds is not None else (n + 1) * model.scan_period
+    sim = run(World.from_map(m), model, seconds=secs, seed=seed)
+    if len(sim.scans) < n:
+        raise ValueError(f"simulated {len(sim.scans)} sweeps, asked for {n}")
+    out = []
+    for k in range(n):
+        r = np.asarray(sim.scans[k].ranges, float).copy()
+        r[~np.isfinite(r) | (r <= 0)] = np.nan
+        truth = tuple(float(v) for v in sim.truth[k, 1:4])
+        enc = np.zeros(4) if with_encoders else None
+        out.append(Sweep(r, enc, truth))
+    return out, sim.truth[:n]
