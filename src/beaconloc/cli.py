@@ -250,6 +250,78 @@ def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML m
     err.print(f"wrote {out / 'layout.csv'}, {out / 'layout.png'}", highlight=False)
 
 
+@app.command()
+def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:PORT to receive SimTwo's sweep packets on."),
+           reply: Optional[str] = typer.Option(None, "--reply", help="HOST:PORT to send the pose lines to "
+                                               "(default: the address each packet came from)."),
+           fmt: str = typer.Option("thesis", "--format", help="Packet format: thesis, lines or binary (docs/simtwo.md)."),
+           fields: Optional[str] = typer.Option(None, "--fields", help="Lines of a 'lines' packet, comma-separated "
+                                                "(from header,ranges,encoders,truth,trailer)."),
+           lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset (fan, range, noise)."),
+           rays: Optional[int] = typer.Option(None, "--rays", help="Rays per sweep (a ranger2d with another count)."),
+           angle_min: Optional[float] = typer.Option(None, "--angle-min", help="Angle of ray 0 in the laser frame (rad)."),
+           angle_increment: Optional[float] = typer.Option(None, "--angle-increment", help="Angle between rays (rad)."),
+           laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad); "
+                                                     "default 0,0,pi: the thesis's ray 0 along the robot's +x."),
+           map_name: str = typer.Option("robot-at-factory-lite", "--map", help="Built-in map name or YAML map file."),
+           initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first sweep (m, rad)."),
+           range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray "
+                                                       "(default: the preset's model)."),
+           out: Optional[Path] = typer.Option(None, "--out", help="POSES.csv to write (one row per answered sweep)."),
+           max_packets: Optional[int] = typer.Option(None, "--max-packets", help="Stop after N packets (good or bad)."),
+           timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a packet."),
+           status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+    """UDP bridge to SimTwo: localize each sweep packet and reply `x y theta status n_beacons`."""
+    from beaconloc.live import parse_host_port, run_simtwo, simtwo_lidar
+    from beaconloc.localizer import LocalizerSettings
+    from beaconloc.simtwo import TEXT_FIELDS, packet_format
+
+    try:
+        model = simtwo_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"), rays, angle_min, angle_increment)
+        kw = {}
+        if fields is not None:
+            kw["fields"] = tuple(f.strip() for f in fields.split(",") if f.strip())
+            if any(f not in TEXT_FIELDS for f in kw["fields"]):
+                _fail(f"--fields: expected names from {', '.join(TEXT_FIELDS)}, got {fields!r}")
+        pf = packet_format(fmt, n_rays=model.n_rays, **kw)
+        res = run_simtwo(map_name, model, pf, parse_host_port(listen, "--listen"),
+                         parse_host_port(reply, "--reply") if reply else None,
+                         parse_triplet(initial_pose, "--initial-pose"), out, max_packets, timeout,
+                         LocalizerSettings(range_sigma=range_sigma), status=status)
+    except OSError as e:
+        _fail(f"--listen {listen}: {e}")
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(res.summary)
+
+
+@app.command()
+def x4(port: str = typer.Option(..., "--port", help="Serial device of the YDLIDAR X4 (e.g. /dev/ttyUSB0) or a pyserial URL."),
+       map_name: str = typer.Option("robot-at-factory-lite", "--map", help="Built-in map name or YAML map file."),
+       out: Optional[Path] = typer.Option(None, "--out", help="POSES.csv to write (one row per revolution)."),
+       record: Optional[Path] = typer.Option(None, "--record", help="Record the scans (/scan) to this new .mcap "
+                                             "(replay with `beaconloc localize`)."),
+       laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+       initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan (m, rad)."),
+       angle_offset: float = typer.Option(0.0, "--angle-offset", help="Added to the X4's angles (rad): pi flips "
+                                          "it like the vendor driver's reversion."),
+       range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+       max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
+       idle_timeout: float = typer.Option(2.0, "--idle-timeout", help="Give up after S seconds without data."),
+       status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+    """Live localization from a YDLIDAR X4: each revolution -> pose, printed and written."""
+    from beaconloc.live import run_x4
+    from beaconloc.localizer import LocalizerSettings
+
+    try:
+        res = run_x4(port, map_name, out, record, parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                     parse_triplet(initial_pose, "--initial-pose"), max_scans, angle_offset, idle_timeout,
+                     LocalizerSettings(range_sigma=range_sigma), status=status)
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(res.summary)
+
+
 def main():  # console-script entry point
     app()
 

@@ -236,6 +236,38 @@ def synth_stream(n_revolutions: int, scan_hz: float = 7.0, sample_hz: float = 50
     return b"".join(packets), packets
 
 
+def synth_world_stream(world, T_map_base, n_revolutions: int = 3, T_base_laser=(0.0, 0.0, 0.0),
+                       angle_offset: float = 0.0, range_max: float = 10.0, noise_mm: float = 0.0,
+                       seed: int = 0, **kw) -> tuple:
+    """``synth_stream`` of a static X4 at ``T_map_base`` in a simulator ``world``
+    (``beaconloc.simulator.World``): each sample's distance is the ray cast along the direction the
+    X4 reports for it, the corrected raw angle ``a + c(d)`` (laser frame ``angle_offset - radians(a + c)``),
+    solved by fixed-point iteration on d; no hit within ``range_max`` m -> 0 (no return); ``noise_mm``
+    adds N(0, noise_mm^2) to each return.  ``kw`` goes to ``synth_stream``."""
+    from beaconloc.simulator import compose
+
+    T_map_laser = compose(np.asarray(T_map_base, float), np.asarray(T_base_laser, float))
+    rng = np.random.default_rng(seed)
+
+    def cast(raw_deg):
+        raw = np.asarray(raw_deg, float)
+        d = np.full(raw.size, 1000.0)
+        poses = np.ascontiguousarray(np.broadcast_to(T_map_laser, (raw.size, 3)))
+        for _ in range(6):
+            c = angle_correction_deg(d)
+            phi = angle_offset - np.radians(raw.reshape(-1) + c)
+            r, _tags = world.cast_rays(poses, phi, range_max)
+            hit = np.isfinite(r) & (r > 0)
+            d = np.where(hit, np.asarray(r) * 1000.0, 1000.0 * range_max)
+        # a sample whose cast direction and reported direction disagree (a beacon edge where the
+        # iteration flips between hit and miss) is written as no return
+        consistent = np.abs(angle_correction_deg(d) - c) < 1e-3
+        out = np.where(hit & consistent, d + noise_mm * rng.standard_normal(d.shape), 0.0)
+        return np.clip(out, 0.0, 16383.0).reshape(raw.shape)
+
+    return synth_stream(n_revolutions, distance_fn=cast, **kw)
+
+
 # ----------------------------------------------------------------------------------------------
 # Incremental parser
 # ----------------------------------------------------------------------------------------------
@@ -924,6 +956,7 @@ __all__ = [
     "SCAN_REPLY_HEADER", "X4Error", "X4Packet", "X4Revolution", "X4Counters", "X4Parser", "X4Driver",
     "DeviceInfo", "Health", "Reply", "ReplyScanner", "encode_packet", "decode_packet", "packet_checksum",
     "sample_angles", "angle_correction_deg", "angle_to_word", "word_to_angle", "synth_stream",
+    "synth_world_stream",
     "revolution_to_scan", "revolution_points", "encode_reply_header", "encode_device_info_reply",
     "encode_health_reply", "X4Emulator",
 ]
