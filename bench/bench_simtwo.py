@@ -74,6 +74,26 @@ def malformed(rng, good: bytes, binary: bool) -> bytes:
     return bytes(b) + (b"\0" if binary else b"\n1")
 
 
+def parse_ratio(args, fmt, packets) -> None:
+    """The parse step against a plain numpy parser of the same packets."""
+    if args.format != "binary":
+        sep = "," if args.format == "thesis" else None
+        reps = 2000
+        t = time.perf_counter()
+        for i in range(reps):
+            fmt.parse(packets[i % len(packets)])
+        t_ours = (time.perf_counter() - t) / reps
+        t = time.perf_counter()
+        for i in range(reps):
+            line = packets[i % len(packets)].decode().split("\r\n")[1]
+            r = np.array(line.split(sep), dtype=float)
+            r[r <= 0] = np.nan
+        t_plain = (time.perf_counter() - t) / reps
+        print(f"parse: {1e6 * t_ours:.1f} us/packet validated vs {1e6 * t_plain:.1f} us plain numpy "
+              f"(ratio plain/ours = {t_plain / t_ours:.2f}x)")
+
+
+
 def _serve_real(fmt, n_packets, initial_pose, out, q):
     from beaconloc.live import run_simtwo
 
@@ -123,12 +143,28 @@ def main_real(args, fmt) -> int:
     from beaconloc.live import simulated_sweeps
 
     n = int(args.seconds * args.rate)
-    n_sim = min(n, 500)
+    n_sim = n  # one drive, no jump back to its start
     sw, truth = simulated_sweeps(n_sim, seed=0)
     packets = [fmt.encode(s) for s in sw]
     print(f"machine: {platform.machine()} {platform.python_implementation()} {platform.python_version()}; "
           f"format {args.format}, {len(packets[0])} bytes/packet; REAL localizer (beaconloc simtwo body) on "
-          f"{n_sim} simulated sweeps of a moving robot, replayed {n} times in a loop")
+          f"{n_sim} simulated sweeps of a moving robot")
+    parse_ratio(args, fmt, packets)
+    # the localizer step alone, in this process (what the bridge adds on top is parse + UDP + the log)
+    from beaconloc.live import LiveLocalizer, simtwo_lidar
+    from beaconloc.localizer import Localizer
+    from beaconloc.maps import load_map
+
+    model = simtwo_lidar()
+    ll = LiveLocalizer(Localizer(load_map("robot-at-factory-lite"), model), tuple(truth[0, 1:4]))
+    steps = []
+    for k in range(min(n_sim, 1000)):
+        scan = sw[k].to_scan(model, float(k))
+        t = time.perf_counter()
+        ll.step(scan)
+        steps.append(time.perf_counter() - t)
+    print(f"localizer step alone (360 rays, previous fix as prior): p50 {pct(steps, 50):.3f} ms, "
+          f"p99 {pct(steps, 99):.3f} ms")
     tmp = Path(tempfile.mkdtemp(prefix="bench_simtwo_"))
     with _RealBridge(fmt, n, tuple(truth[0, 1:4]), tmp / "poses.csv") as rb, \
             ReplayClient(rb.address, timeout=1.0) as client:
@@ -195,22 +231,7 @@ def main(argv=None) -> int:
           f"format {args.format}, {len(packets[0])} bytes/packet, callback "
           f"{args.callback or 'fake (numpy mean of the points)'}")
 
-    # parse step against a plain numpy parser of the same packets
-    if args.format != "binary":
-        sep = "," if args.format == "thesis" else None
-        reps = 2000
-        t = time.perf_counter()
-        for i in range(reps):
-            fmt.parse(packets[i % len(packets)])
-        t_ours = (time.perf_counter() - t) / reps
-        t = time.perf_counter()
-        for i in range(reps):
-            line = packets[i % len(packets)].decode().split("\r\n")[1]
-            r = np.array(line.split(sep), dtype=float)
-            r[r <= 0] = np.nan
-        t_plain = (time.perf_counter() - t) / reps
-        print(f"parse: {1e6 * t_ours:.1f} us/packet validated vs {1e6 * t_plain:.1f} us plain numpy "
-              f"(ratio plain/ours = {t_plain / t_ours:.2f}x)")
+    parse_ratio(args, fmt, packets)
 
     with SimTwoBridge(cb, fmt=fmt, listen=("127.0.0.1", 0)) as bridge, \
             ReplayClient(bridge.address, timeout=1.0) as client:

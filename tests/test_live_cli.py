@@ -344,3 +344,21 @@ def test_live_localizer_uses_the_previous_fix_as_prior():
     with pytest.raises(ValueError):
         LiveLocalizer(Localizer(load_map("robot-at-factory-lite"), lid), initial_pose=(0, math.nan, 0))
     assert PoseReply.parse(b"1 2 3 ok 4").n_beacons == 4
+
+
+def test_a_fix_with_an_invalid_covariance_becomes_no_fix():
+    from beaconloc.localizer import Fix, Localizer
+    from beaconloc.maps import load_map
+
+    def poison(scan, fix, odometry):
+        cov = fix.cov.copy()
+        cov[0, 0] = -5e7  # what a degenerate refinement can return
+        return Fix(fix.stamp, fix.pose, cov, "ok", fix.n_beacons, 1, fix.n_detections, fix.source)
+
+    world = World.from_map("robot-at-factory-lite")
+    lid = thesis_lidar()
+    loc = LiveLocalizer(Localizer(load_map("robot-at-factory-lite"), lid), (0.3, 0.1, 0.2), tracker=poison)
+    scan, _ = simulate_scan(world, lid, np.array((0.3, 0.1, 0.2)), rng=0)
+    fix = loc.step(scan)
+    assert fix.status == "no_fix" and np.isnan(fix.pose).all() and loc.bad_covariance == 1
+    np.testing.assert_allclose(loc.prior, (0.3, 0.1, 0.2))  # the prior is not replaced by it

@@ -51,10 +51,19 @@ X4_TOPIC = "/scan"
 Tracker = Callable[[Scan, Fix, Optional[np.ndarray]], Fix]
 
 
+def _cov_ok(cov) -> bool:
+    c = np.asarray(cov, float)
+    if c.shape != (3, 3) or not np.isfinite(c).all() or not np.allclose(c, c.T, rtol=1e-9, atol=1e-15):
+        return False
+    return bool(np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-12 * max(1.0, float(np.abs(c).max())))
+
+
 class LiveLocalizer:
     """A stream of scans -> fixes; each ``ok`` fix (or the initial pose) is the prior of the next scan.
 
-    ``tracker``: optional ``tracker(scan, fix, odometry) -> Fix`` hook (see the module docstring)."""
+    ``tracker``: optional ``tracker(scan, fix, odometry) -> Fix`` hook (see the module docstring).
+    A fix whose covariance is not finite and positive semi-definite is turned into ``no_fix`` (counted
+    in ``bad_covariance``, logged): it would poison the next scan's prior gate."""
 
     def __init__(self, localizer: Localizer, initial_pose=None, tracker: Optional[Tracker] = None):
         self.localizer = localizer
@@ -63,11 +72,20 @@ class LiveLocalizer:
         if self.prior is not None and not np.isfinite(self.prior).all():
             raise ValueError(f"initial pose must be finite, got {initial_pose!r}")
         self.prior_cov = None if self.prior is None else localizer.initial_prior_cov()
+        self.bad_covariance = 0  # fixes dropped because their covariance was not finite / PSD
 
     def step(self, scan: Scan, odometry: Optional[np.ndarray] = None) -> Fix:
         fix = self.localizer.localize(scan, self.prior, self.prior_cov)
         if self.tracker is not None:
             fix = self.tracker(scan, fix, odometry)
+        if fix.has_pose and not _cov_ok(fix.cov):
+            # a pose whose covariance is not a covariance cannot be trusted (nor gate the next scan)
+            self.bad_covariance += 1
+            if self.bad_covariance <= 10:
+                log.warning("scan at %.6f: %s fix with an invalid covariance (eigenvalues %s): written as no_fix",
+                            fix.stamp, fix.status, np.linalg.eigvalsh(np.nan_to_num(fix.cov)).tolist())
+            fix = Fix(fix.stamp, np.full(3, np.nan), np.full((3, 3), np.nan), "no_fix", 0, fix.n_hypotheses,
+                      fix.n_detections, fix.source, fix.detections, fix.beacon_of_detection)
         if fix.status == "ok":
             self.prior, self.prior_cov = fix.pose.copy(), fix.cov + self.localizer.motion_cov()
         return fix
@@ -259,6 +277,7 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
     summary = (f"{c.packets} packets: {c.fixes} fixes ({c.ambiguous} ambiguous), {c.no_fix} no_fix, "
                f"{c.rejected} rejected" + (f" (last: {bridge.last_rejection})" if c.rejected else "")
                + (f", {c.callback_errors} localizer errors" if c.callback_errors else "")
+               + (f", {live_loc.bad_covariance} fixes dropped (invalid covariance)" if live_loc.bad_covariance else "")
                + (f"; latency p50 {latency['p50']:.2f} ms p99 {latency['p99']:.2f} ms" if latency else "")
                + (f" -> {out}" if out is not None else ""))
     return SimtwoResult(dict(c.__dict__), latency, plog.writer.n_rows if plog else 0, out, interrupted, summary)
@@ -382,6 +401,7 @@ def run_x4(port: str, map_name: str = DEFAULT_MAP, out: Optional[Path] = None, r
     parser = dict(pc.__dict__, bad_packets=pc.bad_packets)
     summary = (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']}; "
                f"bad packets {pc.bad_packets}, garbage bytes {pc.garbage_bytes}"
+               + (f", {live_loc.bad_covariance} fixes dropped (invalid covariance)" if live_loc.bad_covariance else "")
                + (f" -> {out}" if out is not None else "") + (f", recorded {record}" if record else ""))
     return X4Result(n, counts, parser, out, record, interrupted, summary, fixes)
 
