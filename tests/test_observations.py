@@ -156,6 +156,19 @@ def test_unknown_ids_range_bearing_uses_global_identification():
     assert res.status == "ok" and np.hypot(*(res.pose[:2] - POSE[:2])) < 0.03
 
 
+def test_mixed_epoch_rows_with_only_a_range_or_only_a_bearing():
+    sr, sb = 0.01, 0.005
+    loc = ObservationLocalizer(ASYM5, ObservationSettings(range_sigma=sr, bearing_sigma=sb))
+    r, b = _measure(POSE, ASYM5.beacon_xy, np.random.default_rng(8), sr, sb)
+    r[[0, 1]] = np.nan  # rows 0, 1 bearing only; 2, 3 range only; 4 both
+    b[[2, 3]] = np.nan
+    for ids in (ASYM5.beacon_ids, -np.ones(5)):
+        f = loc.localize(Epoch(0.0, ids, r, b))
+        assert f.status == "ok" and f.mode == "range_bearing" and f.theta_observed
+        np.testing.assert_array_equal(f.beacon_index, [0, 1, 2, 3, 4])
+        assert np.hypot(*(f.pose[:2] - POSE[:2])) < 0.03 and abs(_wrap(f.pose[2] - POSE[2])) < 0.03
+
+
 def test_too_many_unknown_assignments_is_an_error():
     loc = ObservationLocalizer(ASYM5, ObservationSettings(max_assignments=10))
     r, b = _measure(POSE, ASYM5.beacon_xy, np.random.default_rng(0), None, 0.01)

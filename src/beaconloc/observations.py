@@ -10,8 +10,9 @@ Symbols
     epoch                        the rows sharing one stamp
 
 Single-epoch solution (``tracker none``), chosen by what the epoch measured:
-    range+bearing (every row has at least one, >= 2 rows with both, or >= 3 constraints with a bearing)
-                    ``solvers.solve_pose`` (weighted Gauss-Newton, closed-form start, covariance)
+    range+bearing   (the epoch has some range and some bearing, on the same rows or not; >= 3 measured
+                    values in all) ``solvers.solve_pose`` (weighted Gauss-Newton, closed-form start,
+                    covariance)
     range-only      ``solvers.trilaterate(refine=True)`` (>= 3 ranges): position and its covariance.
                     The heading is not observable: ``theta`` is written as the last known heading (the
                     previous fix's, else the initial pose's, else 0) with ``var_theta`` empty and
