@@ -361,3 +361,31 @@ def test_a_fix_with_an_invalid_covariance_becomes_no_fix():
     fix = loc.step(scan)
     assert fix.status == "no_fix" and np.isnan(fix.pose).all() and loc.bad_covariance == 1
     np.testing.assert_allclose(loc.prior, (0.3, 0.1, 0.2))  # the prior is not replaced by it
+
+
+def test_simtwo_command_stops_cleanly_on_ctrl_c(tmp_path):
+    import signal
+
+    port = _free_port()
+    out = tmp_path / "POSES.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "beaconloc.cli", "simtwo", "--listen", f"127.0.0.1:{port}",
+                             "--out", str(out), "--no-status"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sweeps, _ = simulated_sweeps(1, seed=0)
+        with ReplayClient(("127.0.0.1", port), timeout=0.5) as c:
+            rep = None
+            for _ in range(60):
+                rep, _ = c.request(packet_format("thesis").encode(sweeps[0]))
+                if rep is not None:
+                    break
+        assert rep is not None
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    n_packets = int(stdout.split(" packets")[0])
+    assert n_packets >= 1 and len(read_poses(out)["stamp"]) == n_packets
