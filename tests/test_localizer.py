@@ -127,3 +127,20 @@ def test_batch_equals_single_calls():
         f = loc.localize(s)
         assert batch["status"][k] == f.status
         np.testing.assert_allclose(batch["pose"][k], f.pose, atol=1e-12)
+
+
+def test_sequence_covariances_stay_valid_on_a_moving_robot():
+    """Regression: a two-beacon fix from grazing rays once gave an indefinite covariance (sweep 357)."""
+    from beaconloc import live
+
+    sweeps, truth = live.simulated_sweeps(400, seed=0)
+    model = live.simtwo_lidar()
+    loc = Localizer(load_map("robot-at-factory-lite"), model)
+    scans = [Scan.from_model(model, k * model.scan_period, s.ranges) for k, s in enumerate(sweeps)]
+    n_ok = 0
+    for fix in loc.localize_sequence(scans, initial_pose=truth[0, 1:4]):
+        if fix.has_pose:
+            assert np.linalg.eigvalsh(0.5 * (fix.cov + fix.cov.T)).min() > 0
+            assert np.allclose(fix.cov, fix.cov.T)
+            n_ok += fix.status == "ok"
+    assert n_ok > 390

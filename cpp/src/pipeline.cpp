@@ -1,5 +1,6 @@
 #include "beaconloc/pipeline.hpp"
 
+#include "beaconloc/ekf.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
 
@@ -88,6 +89,7 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
                                              c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
                                              c.lidar.T_base_laser, c.prior_gate_chi2);
     PoseEstimate est = solve_associated(c, ws, prior);
+    if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
     if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
     if (est.ok) {
       fix.estimate = est;

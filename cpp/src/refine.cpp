@@ -2,6 +2,8 @@
 
 #include <cmath>
 
+#include "beaconloc/ekf.hpp"
+
 namespace beaconloc {
 
 namespace {
@@ -111,6 +113,10 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   double Hinv[9];
   if (!invert3(H, Hinv)) return start;
   for (int i = 0; i < 9; ++i) out.cov.m[i] = Hinv[i];
+  // symmetrise; a normal matrix that is not positive definite (grazing rays of two beacons) keeps the start
+  for (int a = 0; a < 3; ++a)
+    for (int bb = a + 1; bb < 3; ++bb) out.cov.m[3 * a + bb] = out.cov.m[3 * bb + a] = 0.5 * (Hinv[3 * a + bb] + Hinv[3 * bb + a]);
+  if (!(out.cov.m[0] > 0 && out.cov.m[4] > 0 && out.cov.m[8] > 0) || !is_valid_covariance(out.cov)) return start;
   out.cost = cost;
   if (refined) *refined = true;
   return out;

@@ -61,7 +61,7 @@ std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const Lid
   std::vector<Hypothesis> kept;
   kept.reserve(hyps.size());
   for (Hypothesis& h : hyps) {
-    if (!h.estimate.ok) continue;
+    if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
     const int dof = 2 * h.n_matched - 3;
     // cost far beyond its chi-square: a forced match (loose: detection covariances of far beacons with
     // few points can be optimistic by a factor of a few in variance)

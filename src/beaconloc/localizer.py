@@ -92,7 +92,8 @@ class Fix:
 def _pose_or_nan(d: dict) -> tuple[np.ndarray, np.ndarray]:
     pose = np.array([d["x"], d["y"], d["theta"]], float)
     cov = np.asarray(d["cov"], float).reshape(3, 3)
-    if d["status"] == 2 or not np.isfinite(pose).all():
+    if d["status"] == 2 or not np.isfinite(pose).all() or not np.isfinite(cov).all() \
+            or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < 0:
         return np.full(3, np.nan), np.full((3, 3), np.nan)
     return pose, cov
 
@@ -170,8 +171,9 @@ class Localizer:
             prior_cov = np.ascontiguousarray(prior_cov)
         d = self._core.localize(ranges, inten, prior, prior_cov)
         pose, cov = _pose_or_nan(d)
-        return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=STATUS_NAMES[d["status"]],
-                   n_beacons=int(d["n_beacons"]) if d["status"] != 2 else 0, n_hypotheses=int(d["n_hypotheses"]),
+        status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
+        return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=status,
+                   n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
                    detections=Detections._from_core(d["detections"]),
                    beacon_of_detection=np.asarray(d["beacon_of_detection"], int))
