@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from beaconloc import _core
 from beaconloc.detect import DetectorConfig
+from beaconloc.localizer import Localizer
 from beaconloc.maps import Box, Cylinder, load_map
 from beaconloc.sensors import lidar_preset
 from beaconloc.simulator import World, simulate_scan
@@ -55,13 +55,13 @@ def make_scans(n_scans: int, seed: int = 0):
 # ---------------------------------------------------------------------------------------------------
 # plain numpy implementation of the same steps
 
-def np_detect(z_raw, angles, cfg: DetectorConfig, range_min, range_max):
-    """Beacon centres (k, 2) and their covariances (k, 2, 2) in the laser frame."""
-    z = np.where((z_raw >= max(range_min, 1e-300)) & (z_raw <= range_max), z_raw, np.nan)
+def np_detect(z, angles, cfg: DetectorConfig):
+    """Beacon centres (k, 2), their covariances (k, 2, 2) in the laser frame and each one's ray indices,
+    from normalised ranges z."""
     n = z.size
     idx = np.flatnonzero(~np.isnan(z))
     if idx.size == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+        return np.zeros((0, 2)), np.zeros((0, 2, 2)), []
     zi = z[idx]
     sig = np.maximum(cfg.noise.sigma(zi), cfg.min_sigma)
     dz = np.abs(np.diff(zi))
@@ -77,7 +77,7 @@ def np_detect(z_raw, angles, cfg: DetectorConfig, range_min, range_max):
             runs = [np.r_[runs[-1], runs[0]]] + runs[1:-1]
     R, tol = cfg.radius, cfg.width_tolerance
     spacing = abs(angles[-1] - angles[0]) / (n - 1)
-    cs, covs = [], []
+    cs, covs, rays = [], [], []
     for k in runs:
         if k.size < cfg.min_points:
             continue
@@ -134,7 +134,8 @@ def np_detect(z_raw, angles, cfg: DetectorConfig, range_min, range_max):
         _, H, _ = pass_(c)
         cs.append(c)
         covs.append(np.linalg.inv(H))
-    return np.array(cs).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2)
+        rays.append(idx[k])
+    return np.array(cs).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2), rays
 
 
 def np_gn(q, Sq, B, X, iters=6):
@@ -159,8 +160,37 @@ def np_gn(q, Sq, B, X, iters=6):
     return X, np.linalg.inv(H), cost
 
 
+def np_refine(z, angles, rays, assign, B, R, cfg: DetectorConfig, X, iters=6):
+    """Pose Gauss-Newton on every ray of the associated detections (laser at the base origin)."""
+    k = np.concatenate([rays[d] for d in range(len(rays)) if assign[d] >= 0])
+    c = np.concatenate([np.repeat(B[assign[d]][None], len(rays[d]), 0) for d in range(len(rays)) if assign[d] >= 0])
+    zk, ak = z[k], angles[k]
+    w = 1.0 / np.maximum(cfg.noise.sigma(zk), cfg.min_sigma) ** 2
+    for _ in range(iters):
+        phi = X[2] + ak
+        ux, uy = np.cos(phi), np.sin(phi)
+        dx, dy = c[:, 0] - X[0], c[:, 1] - X[1]
+        s = ux * dx + uy * dy
+        disc = s * s - (dx * dx + dy * dy) + R * R
+        hit = disc > 0
+        sq = np.sqrt(np.where(hit, disc, 1.0))
+        e = np.where(hit, zk - (s - sq), 0.0)
+        # d rho / d (x, y, theta): ds/dx = -ux, d|d|^2/dx = -2 dx, ds/dtheta = -uy dx + ux dy
+        dsx, dsy, dst = -ux, -uy, -uy * dx + ux * dy
+        J = np.stack([dsx - (s * dsx + dx) / sq, dsy - (s * dsy + dy) / sq, dst - s * dst / sq], 1)
+        J = J * hit[:, None]
+        JW = J * w[:, None]
+        H = JW.T @ J
+        step = np.linalg.solve(H, JW.T @ e)
+        X = X + step
+        if np.all(np.abs(step) < 1e-9):
+            break
+    return X, np.linalg.inv(H)
+
+
 def np_identify(q, Sq, B, field, k_sigma=4.0, floor=0.01):
-    """Global identification: best (score, cost) pose over every two-point fix; (pose, cov, n_hyp) or None."""
+    """Global identification: best (score, cost) pose over every two-point fix; (pose, cov, n_hyp, assign)
+    or None."""
     k = len(q)
     if k < 2:
         return None
@@ -191,17 +221,23 @@ def np_identify(q, Sq, B, field, k_sigma=4.0, floor=0.01):
                 tried.add(key)
                 used = assign >= 0
                 X, cov, cost = np_gn(q[used], Sq[used], B[assign[used]], np.array([t[0], t[1], th]))
-                hyps.append((int(used.sum()), cost, X, cov))
+                hyps.append((int(used.sum()), cost, X, cov, assign))
     if not hyps:
         return None
     best_n = max(h[0] for h in hyps)
     good = sorted((h for h in hyps if h[0] == best_n), key=lambda h: h[1])
-    return good[0][2], good[0][3], len(good)
+    return good[0][2], good[0][3], len(good), good[0][4]
 
 
 def np_pipeline(z_raw, angles, cfg, lidar, B, field):
-    q, Sq = np_detect(z_raw, angles, cfg, lidar.range_min, lidar.range_max)
-    return np_identify(q, Sq, B, field)
+    """normalise -> detect -> identify -> solve with covariance -> refine on the rays."""
+    z = np.where((z_raw >= max(lidar.range_min, 1e-300)) & (z_raw <= lidar.range_max), z_raw, np.nan)
+    q, Sq, rays = np_detect(z, angles, cfg)
+    fix = np_identify(q, Sq, B, field)
+    if fix is None:
+        return None
+    X, cov = np_refine(z, angles, rays, fix[3], B, cfg.radius, cfg, fix[0])
+    return X, cov, fix[2]
 
 
 def main(argv=None):
@@ -213,16 +249,14 @@ def main(argv=None):
     lidar, m, truth, scans = make_scans(args.scans)
     cfg = DetectorConfig.for_lidar(lidar, 0.05)
     B = m.beacon_xy
-    beacons = np.ascontiguousarray(np.column_stack([B, m.beacon_radii]))
     field_poly = np.ascontiguousarray(m.field.polygon, dtype=float)
     fx0, fx1 = field_poly[:, 0].min(), field_poly[:, 0].max()
     fy0, fy1 = field_poly[:, 1].min(), field_poly[:, 1].max()
-    lid = np.array([lidar.angle_min, lidar.angle_increment, lidar.range_min, lidar.range_max, lidar.time_increment])
-    core_cfg = cfg.to_core()
-    mount = np.asarray(lidar.T_base_laser, float)
+    loc = Localizer(m, lidar)  # the CLI's configuration: DetectorConfig / IdentifyConfig.for_lidar, the map's field
+    core = loc._core  # _core.ScanLocalizer: localize_batch is beaconloc::localize_batch, one call
 
     def run_cpp(s=scans):
-        return _core.localize_batch(s, None, beacons, lid, mount, core_cfg, field_poly, True)
+        return core.localize_batch(s, None)
 
     res = run_cpp()
     ts = []

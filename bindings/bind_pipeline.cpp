@@ -1,16 +1,11 @@
-// Minimal binding of the single-scan pipeline's batch form (beaconloc::localize_batch), written for
-// bench/bench_pipeline.py; the lead's fuller pipeline binding may replace it.
-//   localize_batch(ranges (S, n), intensities (S, n) | None, beacons (M, 3) [x, y, radius],
-//                  lidar (5,) [angle_min, angle_increment, range_min, range_max, time_increment],
-//                  T_base_laser (3,), detector DetectorConfig, field (K, 2) | None, use_visibility)
-//   -> dict: pose (S, 3), cov (S, 3, 3), status (S,) int32 (0 ok, 1 ambiguous, 2 no fix),
-//            source (S,) int32 (0 none, 1 prior, 2 global), n_detections, n_beacons, n_hypotheses (S,) int32
+// Bindings of the single-scan pipeline: a stateful ScanLocalizer (one scan per call, optional prior)
+// and localize_batch (many scans, no prior).
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
-#include <nanobind/stl/optional.h>
+#include <nanobind/stl/string.h>
 
-#include <cmath>
-#include <optional>
+#include <memory>
+#include <string>
 #include <vector>
 
 #include "beaconloc/pipeline.hpp"
@@ -20,82 +15,154 @@ namespace nb = nanobind;
 using namespace beaconloc;
 using namespace beaconloc_bind;
 
+IdentifyConfig identify_config_from(const nb::dict& d);
+nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index);
+
+namespace {
+
+LocalizerConfig make_config(const nb::dict& lidar, const DetectorConfig& detector, const nb::dict& identify,
+                            const InArray& beacons, double prior_gate_chi2, int min_beacons) {
+  LocalizerConfig c;
+  auto get = [&](const char* key) -> double {
+    if (!lidar.contains(key)) throw nb::value_error((std::string("lidar: missing key '") + key + "'").c_str());
+    return nb::cast<double>(lidar[key]);
+  };
+  c.lidar.n_rays = static_cast<int>(get("n_rays"));
+  c.lidar.angle_min = get("angle_min");
+  c.lidar.angle_increment = get("angle_increment");
+  c.lidar.range_min = get("range_min");
+  c.lidar.range_max = get("range_max");
+  c.lidar.T_base_laser = {get("mount_x"), get("mount_y"), get("mount_yaw")};
+  if (c.lidar.n_rays <= 0) throw nb::value_error("lidar: n_rays must be positive");
+  c.detector = detector;
+  c.identify = identify_config_from(identify);
+  check_shape(beacons, "beacons", {-1, 4});
+  if (beacons.shape(0) < 2) throw nb::value_error("beacons: the map needs at least 2 beacons");
+  const double* b = beacons.data();
+  for (size_t i = 0; i < beacons.shape(0); ++i)
+    c.beacons.push_back({static_cast<int>(b[4 * i]), b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]});
+  c.prior_gate_chi2 = prior_gate_chi2;
+  c.min_beacons = min_beacons;
+  return c;
+}
+
+struct ScanLocalizer {
+  LocalizerConfig config;
+  PipelineWorkspace ws;
+};
+
+nb::dict fix_dict(const ScanFix& f) {
+  nb::dict d;
+  d["x"] = f.estimate.pose.x;
+  d["y"] = f.estimate.pose.y;
+  d["theta"] = f.estimate.pose.theta;
+  std::vector<double> cov(f.estimate.cov.m, f.estimate.cov.m + 9);
+  d["cov"] = to_numpy(std::move(cov), {3, 3});
+  d["status"] = static_cast<int>(f.status);
+  d["source"] = static_cast<int>(f.source);
+  d["n_detections"] = f.n_detections;
+  d["n_beacons"] = f.n_beacons;
+  d["n_hypotheses"] = f.n_hypotheses;
+  d["cost"] = f.estimate.cost;
+  return d;
+}
+
+}  // namespace
+
 void bind_pipeline(nb::module_& m) {
-  m.def(
-      "localize_batch",
-      [](const InArray& ranges, std::optional<InArray> intensities, const InArray& beacons, const InArray& lidar,
-         const InArray& T_bl, const DetectorConfig& detector, std::optional<InArray> field, bool use_visibility) {
-        check_shape(ranges, "ranges", {-1, -1});
-        const size_t S = ranges.shape(0), n = ranges.shape(1);
-        if (n == 0) throw nb::value_error("ranges: need at least one ray per scan");
-        if (intensities) check_shape(*intensities, "intensities", {static_cast<long>(S), static_cast<long>(n)});
-        check_shape(beacons, "beacons", {-1, 3});
-        check_shape(lidar, "lidar", {5});
-        LocalizerConfig c;
-        const double* L = lidar.data();
-        for (int i = 0; i < 5; ++i)
-          if (!std::isfinite(L[i]) && i != 3) throw nb::value_error("lidar: values must be finite (range_max may be inf)");
-        if (!(L[1] != 0.0)) throw nb::value_error("lidar: angle_increment must be non-zero");
-        c.lidar.n_rays = static_cast<int>(n);
-        c.lidar.angle_min = L[0];
-        c.lidar.angle_increment = L[1];
-        c.lidar.range_min = L[2];
-        c.lidar.range_max = L[3];
-        c.lidar.time_increment = L[4];
-        c.lidar.T_base_laser = pose_from(T_bl, "T_base_laser");
-        c.detector = detector;
-        for (size_t i = 0; i < beacons.shape(0); ++i) {
-          const double* b = beacons.data() + 3 * i;
-          c.beacons.push_back({static_cast<int>(i), b[0], b[1], b[2]});
-        }
-        if (c.beacons.size() < 2) throw nb::value_error("beacons: need at least 2");
-        if (field) {
-          check_shape(*field, "field", {-1, 2});
-          for (size_t i = 0; i < field->shape(0); ++i) c.identify.field.push_back({field->data()[2 * i], field->data()[2 * i + 1]});
-        }
-        if (use_visibility) {
-          c.identify.use_visibility = true;
-          const double a0 = c.lidar.angle_min, a1 = c.lidar.ray_angle(c.lidar.n_rays - 1);
-          c.identify.fan_min = std::min(a0, a1);
-          c.identify.fan_max = std::max(a0, a1);
-          if (c.lidar.full_circle()) {
-            c.identify.fan_min = -kPi;
-            c.identify.fan_max = kPi + 1e-9;
-          }
-          c.identify.range_min = c.lidar.range_min;
-          c.identify.range_max = c.lidar.range_max;
-        }
-        std::vector<ScanFix> fixes(S);
-        {
-          nb::gil_scoped_release release;
-          localize_batch(ranges.data(), intensities ? intensities->data() : nullptr, static_cast<int>(S), c,
-                         fixes.data());
-        }
-        std::vector<double> pose(3 * S), cov(9 * S);
-        std::vector<int> status(S), source(S), n_det(S), n_b(S), n_h(S);
-        for (size_t k = 0; k < S; ++k) {
-          const ScanFix& f = fixes[k];
-          pose[3 * k] = f.estimate.pose.x;
-          pose[3 * k + 1] = f.estimate.pose.y;
-          pose[3 * k + 2] = f.estimate.pose.theta;
-          for (int i = 0; i < 9; ++i) cov[9 * k + i] = f.estimate.cov.m[i];
-          status[k] = static_cast<int>(f.status);
-          source[k] = static_cast<int>(f.source);
-          n_det[k] = f.n_detections;
-          n_b[k] = f.n_beacons;
-          n_h[k] = f.n_hypotheses;
-        }
-        nb::dict out;
-        out["pose"] = to_numpy(std::move(pose), {S, 3});
-        out["cov"] = to_numpy(std::move(cov), {S, 3, 3});
-        out["status"] = to_numpy(std::move(status), {S});
-        out["source"] = to_numpy(std::move(source), {S});
-        out["n_detections"] = to_numpy(std::move(n_det), {S});
-        out["n_beacons"] = to_numpy(std::move(n_b), {S});
-        out["n_hypotheses"] = to_numpy(std::move(n_h), {S});
-        return out;
-      },
-      nb::arg("ranges"), nb::arg("intensities").none(), nb::arg("beacons"), nb::arg("lidar"), nb::arg("T_base_laser"),
-      nb::arg("detector"), nb::arg("field").none(), nb::arg("use_visibility"),
-      "Full single-scan pipeline on each scan (no prior) -> dict of numpy columns (bind_pipeline.cpp).");
+  nb::class_<ScanLocalizer>(m, "ScanLocalizer",
+                            "The single-scan pipeline with its working memory (beaconloc::localize_scan).")
+      .def("__init__",
+           [](ScanLocalizer* self, const nb::dict& lidar, const DetectorConfig& detector, const nb::dict& identify,
+              const InArray& beacons, double prior_gate_chi2, int min_beacons) {
+             new (self) ScanLocalizer{make_config(lidar, detector, identify, beacons, prior_gate_chi2, min_beacons), {}};
+           },
+           nb::arg("lidar"), nb::arg("detector"), nb::arg("identify"), nb::arg("beacons"),
+           nb::arg("prior_gate_chi2") = 13.82, nb::arg("min_beacons") = 2,
+           "lidar: dict n_rays, angle_min, angle_increment, range_min, range_max, mount_x, mount_y, mount_yaw;\n"
+           "identify: dict of IdentifyConfig fields; beacons: (M, 4) [id, x, y, radius].")
+      .def(
+          "localize",
+          [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
+             nb::object prior_cov) {
+            const int n = self.config.lidar.n_rays;
+            check_shape(ranges, "ranges", {n});
+            const double* inten = nullptr;
+            InArray inten_arr;
+            if (!intensities.is_none()) {
+              inten_arr = nb::cast<InArray>(intensities);
+              check_shape(inten_arr, "intensities", {n});
+              inten = inten_arr.data();
+            }
+            Pose2 p;
+            Cov3 P;
+            const Pose2* pp = nullptr;
+            const Cov3* PP = nullptr;
+            if (!prior.is_none()) {
+              const InArray pa = nb::cast<InArray>(prior);
+              check_shape(pa, "prior", {3});
+              const InArray ca = nb::cast<InArray>(prior_cov);
+              check_shape(ca, "prior_cov", {3, 3});
+              p = {pa.data()[0], pa.data()[1], pa.data()[2]};
+              for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
+              pp = &p;
+              PP = &P;
+            }
+            ScanFix f;
+            {
+              nb::gil_scoped_release release;
+              f = localize_scan(ranges.data(), inten, self.config, pp, PP, self.ws);
+            }
+            nb::dict d = fix_dict(f);
+            d["detections"] = detection_columns(self.ws.detections, nullptr);
+            std::vector<int> assoc(self.ws.beacon_of_detection);
+            d["beacon_of_detection"] = to_numpy(std::move(assoc), {self.ws.beacon_of_detection.size()});
+            return d;
+          },
+          nb::arg("ranges"), nb::arg("intensities") = nb::none(), nb::arg("prior") = nb::none(),
+          nb::arg("prior_cov") = nb::none(),
+          "Localize one scan (raw ranges, any no-return encoding). Returns a dict: x, y, theta, cov (3,3),\n"
+          "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
+          "n_hypotheses, cost, detections (columns), beacon_of_detection (beacon index or -1).")
+      .def(
+          "localize_batch",
+          [](ScanLocalizer& self, const InArray& ranges, nb::object intensities) {
+            const int n = self.config.lidar.n_rays;
+            check_shape(ranges, "ranges", {-1, n});
+            const size_t N = ranges.shape(0);
+            const double* inten = nullptr;
+            InArray inten_arr;
+            if (!intensities.is_none()) {
+              inten_arr = nb::cast<InArray>(intensities);
+              check_shape(inten_arr, "intensities", {static_cast<long>(N), n});
+              inten = inten_arr.data();
+            }
+            std::vector<ScanFix> fixes(N);
+            {
+              nb::gil_scoped_release release;
+              localize_batch(ranges.data(), inten, static_cast<int>(N), self.config, fixes.data());
+            }
+            std::vector<double> pose(3 * N), cov(9 * N);
+            std::vector<int> status(N), nb_(N), nh(N), nd(N);
+            for (size_t k = 0; k < N; ++k) {
+              pose[3 * k] = fixes[k].estimate.pose.x;
+              pose[3 * k + 1] = fixes[k].estimate.pose.y;
+              pose[3 * k + 2] = fixes[k].estimate.pose.theta;
+              for (int i = 0; i < 9; ++i) cov[9 * k + i] = fixes[k].estimate.cov.m[i];
+              status[k] = static_cast<int>(fixes[k].status);
+              nb_[k] = fixes[k].n_beacons;
+              nh[k] = fixes[k].n_hypotheses;
+              nd[k] = fixes[k].n_detections;
+            }
+            nb::dict d;
+            d["pose"] = to_numpy(std::move(pose), {N, 3});
+            d["cov"] = to_numpy(std::move(cov), {N, 3, 3});
+            d["status"] = to_numpy(std::move(status), {N});
+            d["n_beacons"] = to_numpy(std::move(nb_), {N});
+            d["n_hypotheses"] = to_numpy(std::move(nh), {N});
+            d["n_detections"] = to_numpy(std::move(nd), {N});
+            return d;
+          },
+          nb::arg("ranges"), nb::arg("intensities") = nb::none(),
+          "Localize many scans (N, n_rays) independently, with no prior (global identification each).");
 }

@@ -1,8 +1,12 @@
 #include "beaconloc/pipeline.hpp"
 
+#include "beaconloc/ekf.hpp"
+#include "beaconloc/refine.hpp"
+#include "beaconloc/visibility.hpp"
 #include "detect_engine.hpp"
 #include "identify_engine.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -33,13 +37,52 @@ PoseEstimate solve_associated(const LocalizerConfig& c, PipelineWorkspace& ws, c
 
 bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.theta); }
 
+// Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
+double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
+  const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
+  double S[9];
+  for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
+  // inverse of the symmetric 3x3 S by cofactors
+  const double c00 = S[4] * S[8] - S[5] * S[7], c01 = S[5] * S[6] - S[3] * S[8], c02 = S[3] * S[7] - S[4] * S[6];
+  const double det = S[0] * c00 + S[1] * c01 + S[2] * c02;
+  if (!(det > 0) || !std::isfinite(det)) return INFINITY;
+  const double inv[9] = {c00 / det, (S[2] * S[7] - S[1] * S[8]) / det, (S[1] * S[5] - S[2] * S[4]) / det,
+                         c01 / det, (S[0] * S[8] - S[2] * S[6]) / det, (S[2] * S[3] - S[0] * S[5]) / det,
+                         c02 / det, (S[1] * S[6] - S[0] * S[7]) / det, (S[0] * S[4] - S[1] * S[3]) / det};
+  double d2 = 0.0;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) d2 += e[i] * inv[3 * i + j] * e[j];
+  return d2;
+}
+
+constexpr double kChi2_3dof_999 = 16.27;  // 99.9 % quantile of chi-square with 3 dof
+
+PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est) {
+  bool refined = false;
+  PoseEstimate out = refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
+                                         ws.beacon_of_detection.data(), static_cast<int>(ws.detections.size()),
+                                         c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
+                                         c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
+  out.n_used = est.n_used;
+  return out;
+}
+
 void check_config(const LocalizerConfig& c) {
   if (c.lidar.n_rays <= 0) throw std::invalid_argument("localize_scan: lidar.n_rays must be positive");
   if (c.beacons.size() < 2) throw std::invalid_argument("localize_scan: the map needs at least 2 beacons");
 }
 
-/// One scan; `engine` / `ident` (kept across a batch; the detector on ws.angles) or null:
-/// detect_beacons / identify_global.
+/// The identification's config in the pipeline: every distinct hypothesis, re-scored afterwards with
+/// the negative information of the scan (visibility.hpp).
+IdentifyConfig identify_all(const LocalizerConfig& c) {
+  IdentifyConfig all = c.identify;
+  all.report_all = true;
+  all.use_visibility = false;
+  return all;
+}
+
+/// One scan. `engine` / `ident` (kept across a batch; the detector on ws.angles, the identification
+/// on identify_all(c)) or null: detect_beacons / identify_global per call.
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
                      detail::IdentifyEngine* ident) {
@@ -65,6 +108,8 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
                                              c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
                                              c.lidar.T_base_laser, c.prior_gate_chi2);
     PoseEstimate est = solve_associated(c, ws, prior);
+    if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
+    if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
     if (est.ok) {
       fix.estimate = est;
       fix.status = FixStatus::ok;
@@ -75,19 +120,45 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
 
-  std::vector<Hypothesis> hyps =
-      ident ? ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()))
-            : identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
-                              static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, c.identify);
+  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp).
+  std::vector<Hypothesis> hyps;
+  if (ident) {
+    hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()));
+  } else {
+    const IdentifyConfig all = identify_all(c);
+    hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                           static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+  }
+  hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
+                          static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
+                          c.identify.cost_margin);
   if (hyps.empty() || !hyps[0].estimate.ok) return fix;
-  const Hypothesis& best = hyps[0];
-  fix.estimate = best.estimate;
-  fix.n_hypotheses = static_cast<int>(hyps.size());
-  fix.status = hyps.size() > 1 ? FixStatus::ambiguous : FixStatus::ok;
-  fix.source = FixSource::global;
-  fix.n_beacons = best.n_matched;
+  size_t pick = 0;
+  bool resolved_by_prior = false;
+  if (hyps.size() > 1 && prior != nullptr && P != nullptr && finite_pose(*prior)) {
+    // A prior that the association could not use still tells equally good hypotheses apart.
+    int inside = 0;
+    for (size_t h = 0; h < hyps.size(); ++h) {
+      if (pose_mahalanobis2(hyps[h].estimate.pose, hyps[h].estimate.cov, *prior, *P) <= kChi2_3dof_999) {
+        if (inside++ == 0) pick = h;
+      }
+    }
+    resolved_by_prior = inside == 1;
+    if (!resolved_by_prior) pick = 0;
+  }
+  const Hypothesis& best = hyps[pick];
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
+  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
+  fix.n_hypotheses = static_cast<int>(hyps.size());
+  fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
+  if (best.weak && !resolved_by_prior) {
+    // two beacons with no way to cross-check them: other poses are possible, even if none is listed
+    fix.status = FixStatus::ambiguous;
+    fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
+  }
+  fix.source = FixSource::global;
+  fix.n_beacons = best.n_matched;
   return fix;
 }
 
@@ -105,10 +176,11 @@ void localize_batch(const double* ranges_raw, const double* intensities, int n_s
   check_config(c);
   PipelineWorkspace ws;
   prepare_angles(c.lidar, ws.angles);
-  // The per-fan work of detection (checks, cos / sin of every ray) once for the whole batch.
+  // The per-fan work of detection (checks, cos / sin of every ray) and the map's tables of the
+  // identification once for the whole batch.
   detail::DetectorEngine engine(c.detector, ws.angles.data(), c.lidar.n_rays, c.lidar.full_circle());
-  detail::IdentifyEngine ident(c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
-                               c.identify);
+  const IdentifyConfig all = identify_all(c);
+  detail::IdentifyEngine ident(c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
   const int n = c.lidar.n_rays;
   for (int k = 0; k < n_scans; ++k) {
     out[k] = localize_one(ranges_raw + static_cast<size_t>(k) * n,

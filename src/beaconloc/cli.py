@@ -61,7 +61,7 @@ def _fail(message: str, code: int = 2):
     """Print an error on stderr and exit with ``code``."""
     from rich.console import Console
 
-    Console(stderr=True).print(f"[red]error:[/red] {message}", highlight=False)
+    Console(stderr=True, soft_wrap=True).print(f"[red]error:[/red] {message}", highlight=False)
     raise typer.Exit(code)
 
 
@@ -140,6 +140,186 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
     sim.write_truth_csv(truth_path)
     err.print(f"simulated {len(sim.scans)} scans and {len(sim.odometry)} odometry samples in {t1 - t0:.1f} s, "
               f"wrote {out} in {t2 - t1:.1f} s and {truth_path}", highlight=False)
+
+
+@app.command()
+def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan, "
+                                           "or an observations CSV (stamp,beacon,range,bearing)."),
+             map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
+             out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
+             tracker: str = typer.Option("none", "--tracker", help="none: each scan on its own (the previous fix "
+                                         "as prior); ekf: fuse wheel odometry."),
+             initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan "
+                                                        "(m, rad): resolves symmetric layouts."),
+             laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+             range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+             bearing_sigma: Optional[float] = typer.Option(None, "--bearing-sigma", help="Bearing noise (rad) of "
+                                                           "observations CSV rows without a bearing_sigma."),
+             lidar: Optional[str] = typer.Option(None, "--lidar", help="LiDAR preset whose noise model to use."),
+             min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
+                                                 "reaches this (retro-reflectors); 0 = geometry only."),
+             scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
+             odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
+             odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf.")):
+    """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
+    from beaconloc.localize_job import LocalizeJob, run_localize
+
+    job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
+                      initial_pose=parse_triplet(initial_pose, "--initial-pose"),
+                      laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                      range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
+                      odom_topic=odom_topic, odom_csv=odom_csv)
+    try:
+        summary = run_localize(job)
+    except ValueError as e:  # MapError, SourceError, FormatError, RecordingError-derived messages
+        _fail(str(e))
+    typer.echo(summary)
+
+
+@app.command()
+def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder for the CSV tables and the figure."),
+           trials: int = typer.Option(200, "--trials", help="Monte-Carlo scans per pose for the noisy runs."),
+           seed: int = typer.Option(0, "--seed", help="Random seed of the Monte-Carlo.")):
+    """The seed thesis's experiments (Tables 4.1-4.5) in the simulated SimTwo world, beside its numbers."""
+    import json
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from beaconloc.thesis import format_report, run_thesis, summary, write_thesis
+
+    if trials < 1:
+        _fail("--trials must be at least 1")
+    err = Console(stderr=True)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("Monte-Carlo over the 8 poses", total=8)
+        res = run_thesis(trials=trials, seed=seed, progress=lambda k, n: bar.update(task, completed=k))
+    written = write_thesis(res, out)
+    con = Console()
+    for t in format_report(res):
+        con.print(t)
+    s = summary(res)
+    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    con.print(f"noise-free: max position error {s['noise_free_max_pos'] * 1000:.2e} mm, max heading error "
+              f"{s['noise_free_max_theta'] * 180 / 3.141592653589793:.2e} deg (thesis: RMSE {s['thesis_rmse_pos'] * 1000:.1f} mm, "
+              "heading copied from the ground truth)")
+    con.print(f"simtwo noise, pooled over the 8 poses: position RMSE {s['noisy_rmse_pos'] * 1000:.3f} mm "
+              f"(reference {s['oracle_rmse_pos'] * 1000:.3f}, ratio {s['noisy_rmse_pos'] / s['oracle_rmse_pos']:.3f}; "
+              f"CRLB {s['crlb_pos'] * 1000:.3f}), heading RMSE {s['noisy_rmse_theta'] * 180 / 3.141592653589793:.4f} deg "
+              f"(reference {s['oracle_rmse_theta'] * 180 / 3.141592653589793:.4f}, ratio "
+              f"{s['noisy_rmse_theta'] / s['oracle_rmse_theta']:.3f}; CRLB {s['crlb_theta'] * 180 / 3.141592653589793:.4f})")
+    err.print("wrote " + ", ".join(str(p) for p in written + [out / "summary.json"]), highlight=False)
+
+
+@app.command()
+def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML map file."),
+           lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset (its fan, range and noise)."),
+           laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+           step: float = typer.Option(0.05, "--step", help="Grid step (m)."),
+           headings: int = typer.Option(8, "--headings", help="Headings per cell (the worst is mapped)."),
+           out: Path = typer.Option(Path("out/layout"), "--out", help="Folder for layout.csv and layout.png.")):
+    """Accuracy map of a beacon layout: Cramer-Rao position/heading RMSE over the field, and where
+    global identification is ambiguous."""
+    from rich.console import Console
+
+    from beaconloc.layout import ambiguity_counter, plot_layout, study_layout, write_layout_csv
+    from beaconloc.maps import MapError, load_map
+    from beaconloc.simulate import make_lidar
+
+    if not step > 0 or headings < 1:
+        _fail("--step must be positive and --headings at least 1")
+    try:
+        m = load_map(map_name)
+        model = make_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"))
+    except (MapError, ValueError) as e:
+        _fail(str(e))
+    err = Console(stderr=True)
+    with err.status("computing the bound over the field"):
+        study = study_layout(m, model, step=step, n_headings=headings, identify=ambiguity_counter(m, model))
+    out.mkdir(parents=True, exist_ok=True)
+    write_layout_csv(study, out / "layout.csv")
+    plot_layout(study, m, out / "layout.png")
+    import numpy as np
+
+    inside = study.inside & np.isfinite(study.pos_rmse)
+    amb = (study.n_hypotheses > 1) & study.inside
+    typer.echo(f"{m.name} with {model.name}: CRLB position RMSE (worst heading) median "
+               f"{np.median(study.pos_rmse[inside]) * 1000:.2f} mm, max {study.pos_rmse[inside].max() * 1000:.2f} mm; "
+               f"heading median {np.degrees(np.median(study.theta_rmse[inside])):.3f} deg; "
+               f"ambiguous cells {amb.sum()} of {study.inside.sum()}")
+    err.print(f"wrote {out / 'layout.csv'}, {out / 'layout.png'}", highlight=False)
+
+
+@app.command()
+def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:PORT to receive SimTwo's sweep packets on."),
+           reply: Optional[str] = typer.Option(None, "--reply", help="HOST:PORT to send the pose lines to "
+                                               "(default: the address each packet came from)."),
+           fmt: str = typer.Option("thesis", "--format", help="Packet format: thesis, lines or binary (docs/simtwo.md)."),
+           fields: Optional[str] = typer.Option(None, "--fields", help="Lines of a 'lines' packet, comma-separated "
+                                                "(from header,ranges,encoders,truth,trailer)."),
+           lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset (fan, range, noise)."),
+           rays: Optional[int] = typer.Option(None, "--rays", help="Rays per sweep (a ranger2d with another count)."),
+           angle_min: Optional[float] = typer.Option(None, "--angle-min", help="Angle of ray 0 in the laser frame (rad)."),
+           angle_increment: Optional[float] = typer.Option(None, "--angle-increment", help="Angle between rays (rad)."),
+           laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad); "
+                                                     "default 0,0,pi: the thesis's ray 0 along the robot's +x."),
+           map_name: str = typer.Option("robot-at-factory-lite", "--map", help="Built-in map name or YAML map file."),
+           initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first sweep (m, rad)."),
+           range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray "
+                                                       "(default: the preset's model)."),
+           out: Optional[Path] = typer.Option(None, "--out", help="POSES.csv to write (one row per answered sweep)."),
+           max_packets: Optional[int] = typer.Option(None, "--max-packets", help="Stop after N packets (good or bad)."),
+           timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a packet."),
+           status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+    """UDP bridge to SimTwo: localize each sweep packet and reply `x y theta status n_beacons`."""
+    from beaconloc.live import parse_host_port, run_simtwo, simtwo_lidar
+    from beaconloc.localizer import LocalizerSettings
+    from beaconloc.simtwo import TEXT_FIELDS, packet_format
+
+    try:
+        model = simtwo_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"), rays, angle_min, angle_increment)
+        kw = {}
+        if fields is not None:
+            kw["fields"] = tuple(f.strip() for f in fields.split(",") if f.strip())
+            if any(f not in TEXT_FIELDS for f in kw["fields"]):
+                _fail(f"--fields: expected names from {', '.join(TEXT_FIELDS)}, got {fields!r}")
+        pf = packet_format(fmt, n_rays=model.n_rays, **kw)
+        res = run_simtwo(map_name, model, pf, parse_host_port(listen, "--listen"),
+                         parse_host_port(reply, "--reply") if reply else None,
+                         parse_triplet(initial_pose, "--initial-pose"), out, max_packets, timeout,
+                         LocalizerSettings(range_sigma=range_sigma), status=status)
+    except OSError as e:
+        _fail(f"--listen {listen}: {e}")
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(res.summary)
+
+
+@app.command()
+def x4(port: str = typer.Option(..., "--port", help="Serial device of the YDLIDAR X4 (e.g. /dev/ttyUSB0) or a pyserial URL."),
+       map_name: str = typer.Option("robot-at-factory-lite", "--map", help="Built-in map name or YAML map file."),
+       out: Optional[Path] = typer.Option(None, "--out", help="POSES.csv to write (one row per revolution)."),
+       record: Optional[Path] = typer.Option(None, "--record", help="Record the scans (/scan) to this new .mcap "
+                                             "(replay with `beaconloc localize`)."),
+       laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+       initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan (m, rad)."),
+       angle_offset: float = typer.Option(0.0, "--angle-offset", help="Added to the X4's angles (rad): pi flips "
+                                          "it like the vendor driver's reversion."),
+       range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+       max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
+       idle_timeout: float = typer.Option(2.0, "--idle-timeout", help="Give up after S seconds without data."),
+       status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+    """Live localization from a YDLIDAR X4: each revolution -> pose, printed and written."""
+    from beaconloc.live import run_x4
+    from beaconloc.localizer import LocalizerSettings
+
+    try:
+        res = run_x4(port, map_name, out, record, parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                     parse_triplet(initial_pose, "--initial-pose"), max_scans, angle_offset, idle_timeout,
+                     LocalizerSettings(range_sigma=range_sigma), status=status)
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(res.summary)
 
 
 def main():  # console-script entry point
