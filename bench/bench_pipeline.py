@@ -6,11 +6,15 @@ on simulated SimTwo scans, compiled batch against a plain-numpy implementation o
 Scans: ``beaconloc.simulator`` (World.from_map('robot-at-factory-lite') with 10 clutter objects: 5
 maps.Cylinder of other radii, 5 maps.Box), the ``simtwo`` LiDAR preset with its range noise and -1 for
 no return, robot poses uniform over the field (clear of the clutter) with uniform headings.
-The compiled side is ``_core.localize_batch`` (one call, loop in C++, single core). The numpy side does
-the same steps scan by scan: normalise (vectorised), runs + known-radius Gauss-Newton circle fit
+The compiled side is ``ScanLocalizer.localize_batch`` (``beaconloc::localize_batch``: one call, loop in
+C++, single core) configured as the CLI does (``beaconloc.localizer.Localizer``). The numpy side does the
+same steps scan by scan: normalise (vectorised), runs + known-radius Gauss-Newton circle fit
 (vectorised inside a run), global identification (every observation pair x consistent map pair ->
-two-point fix -> vectorised gate -> Gauss-Newton), and the pose's Gauss-Newton with covariance.
+two-point fix -> vectorised gate -> pose Gauss-Newton with covariance), and the pose's refinement on
+every ray of the identified beacons (vectorised Gauss-Newton); it leaves out the C++ pipeline's
+re-scoring of the hypotheses with the scan's negative information (visibility.hpp), a small step.
 Prints median us/scan of each and the ratio, plus how often both give the same fix.
+bench/bench_pipeline_core.cpp times the C++ stages one by one and checks results before/after.
 """
 from __future__ import annotations
 
@@ -247,13 +251,13 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
     lidar, m, truth, scans = make_scans(args.scans)
-    cfg = DetectorConfig.for_lidar(lidar, 0.05)
     B = m.beacon_xy
     field_poly = np.ascontiguousarray(m.field.polygon, dtype=float)
     fx0, fx1 = field_poly[:, 0].min(), field_poly[:, 0].max()
     fy0, fy1 = field_poly[:, 1].min(), field_poly[:, 1].max()
     loc = Localizer(m, lidar)  # the CLI's configuration: DetectorConfig / IdentifyConfig.for_lidar, the map's field
     core = loc._core  # _core.ScanLocalizer: localize_batch is beaconloc::localize_batch, one call
+    cfg = loc.detector_config  # the numpy side detects with the same configuration
 
     def run_cpp(s=scans):
         return core.localize_batch(s, None)
