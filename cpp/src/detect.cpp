@@ -2,6 +2,7 @@
 #include "beaconloc/detect.hpp"
 
 #include "detect_engine.hpp"
+#include "fastmath.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -89,6 +90,14 @@ inline double exp_near0(double d) {
                p67 = 1.0 / 720 + d * (1.0 / 5040), p89 = 1.0 / 40320 + d * (1.0 / 362880),
                pab = 1.0 / 3628800 + d * (1.0 / 39916800), pcd = 1.0 / 479001600 + d * (1.0 / 6227020800.0);
   return (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
+}
+
+/// wrap_angle without fmod for the common case |a| < 3 pi.
+inline double wrap_fast(double a) {
+  if (a > kPi) a -= 2.0 * kPi;
+  else if (a <= -kPi) a += 2.0 * kPi;
+  if (a > kPi || a <= -kPi) a = wrap_angle(a);
+  return a;
 }
 
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
@@ -243,7 +252,7 @@ class Detector {
     const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
     if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
-    const double phi = std::atan2(cy, cx);
+    const double phi = fastmath::atan2_fast(cy, cx);
 
     // Width against the fitted range, and the centre must lie in front of the run.
     const bool occluded = bordered_closer(run.first, -1, run.zmin, z) ||
@@ -256,7 +265,7 @@ class Detector {
     } else if (r * span > (1.0 + tol) * cfg_.reflector_width + r * spacing_) {
       return false;
     }
-    const double along = wrap_angle(phi - ang_[run.first]) * dir_;  // from the run's first ray
+    const double along = wrap_fast(phi - ang_[run.first]) * dir_;  // from the run's first ray
     if (along < -0.5 * expected - spacing_ || along > span + 0.5 * expected + spacing_) return false;
 
     // Covariance of the centre: Sigma_c = H^-1, then (r, phi) by G = d(r, phi)/dc.
@@ -273,7 +282,7 @@ class Detector {
     if (times) {
       double best = kInf;
       for (int k = 0; k < m; ++k) {
-        const double e = std::fabs(wrap_angle(ang_[pidx_[k]] - phi));
+        const double e = std::fabs(wrap_fast(ang_[pidx_[k]] - phi));
         if (e < best) { best = e; t = times[pidx_[k]]; }
       }
     }
