@@ -1,0 +1,564 @@
+"""EKF tracking of T_map_base over a sequence of scans with wheel odometry (``localize --tracker ekf``).
+
+Symbols (metres, radians, seconds; REP-103)
+    T_map_base = (x, y, theta)   the state of each pose hypothesis, P its 3x3 covariance (beaconloc.ekf.Ekf)
+    T_odom_base(t)               the wheel odometry's pose, linearly interpolated between samples
+                                 (heading unwrapped); only its increments are used
+    delta_k                      T_odom_base(t_k)^-1 T_odom_base(t_k+1): the odometry increment of one
+                                 segment between consecutive odometry samples or scan stamps
+    d, dtheta                    arc length and turn of delta_k (the constant-curvature arc through it)
+    d_l, d_r                     wheel arcs d -/+ dtheta b / 2 (b = ``settings.robot.wheel_base``)
+    Q_wheel                      diag(k |d_l|, k |d_r|): the random wheel-slip model, k = ``odometry_noise.k_*``
+                                 = ``robot.OdometryErrors.k_left/k_right`` (m^2/m)
+    Q_sys                        diag((s |d|)^2, (s |dtheta|)^2) on (d, dtheta), s = ``systematic``:
+                                 extra noise for the systematic errors (wheel-radius and wheel-base
+                                 scale) a white-noise model cannot hold; s = 0.01 covers a wheel base 1 %
+                                 off and a wheel radius 0.3 % off (``simulate.REALISTIC_ODOMETRY``); the
+                                 error these cause is correlated along the drive, so it is bounded per
+                                 step rather than modelled - the beacons remove it at every scan
+    random walk                  with no usable odometry over dt: P += diag(q_p^2 dt, q_p^2 dt, q_th^2 dt),
+                                 q_p = ``random_walk_position``, q_th = ``random_walk_heading``
+    observations                 detections of the (deskewed) scan: range, bearing (laser frame) and
+                                 their 2x2 covariance from the circle fit
+    association                  joint compatibility at the predicted pose (beaconloc.associate), gate =
+                                 ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
+    gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
+                                 2 unexplained ("good detections that keep failing the gates")
+
+Life of the tracker
+    start-up      with ``initial_pose``: one hypothesis, covariance diag(initial_sigma^2); without: the
+                  first scan whose single-scan global identification (beaconloc.identify) gives a pose
+                  starts one EKF per hypothesis (up to ``max_hypotheses``); event ``init``
+    hypotheses    each hypothesis is its own EKF, predicted and updated at every scan; one that fails
+                  its gates ``fail_scans`` scans in a row or whose position leaves the map's field (by
+                  more than ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
+                  (within 5 cm and 0.05 rad) are merged. A layout with an exact symmetry that the field
+                  shares (the ``robot-at-factory-lite`` rectangle: a half turn about the centre) keeps its
+                  twin forever - no odometry or observation can tell them apart - and is reported as
+                  ``ambiguous`` with ``n_hypotheses`` = 2; give an initial pose to resolve it.
+    kidnapping    when the last hypothesis fails its gates ``fail_scans`` scans in a row the robot was
+                  moved: global identification on the scan replaces it (event ``relocalized``); with no
+                  global fix the row is ``no_fix`` and identification is retried at every scan
+    coasting      with fewer than two beacons seen the pose coasts on odometry (one beacon still
+                  updates), covariance growing; the row is ``no_fix`` once the position standard
+                  deviation (square root of the largest eigenvalue of the 2x2 position covariance) passes
+                  ``max_position_std`` (default 0.1 m). Tracking goes on; when a scan then gives a global
+                  fix compatible with the coasting estimate (or any fix if none is) it re-initialises
+                  the tracker (event ``relocalized``)
+    deskew        every detection is moved from the laser frame at its own time (its rays' time,
+                  stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
+                  (beaconloc.deskew; see :meth:`Tracker.detect` for why per detection); on by default
+                  when odometry is present (``deskew=None``), off without it.
+
+Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
+n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with
+``extra_columns=("n_hypotheses", "event")``). ``ok``: one hypothesis; ``ambiguous``: several, the row
+holds the one with the smallest accumulated NIS; ``no_fix``: none, or the covariance bound passed.
+
+Bad input (each defined, none crashes or silently diverges)
+    odometry shape            not (M, 6) [stamp, x, y, theta, v, omega] nor (M, 3) [stamp, v, omega]: ValueError
+    NaN / inf values          the odometry row is dropped (``OdometryTrack.n_dropped``); bridged like a gap
+    out-of-order stamps       ValueError naming the row (a merged or corrupt log; never re-sorted)
+    duplicate stamps          the last sample of a run of equal stamps is kept
+    gaps                      segments longer than ``max_odom_gap`` (0.5 s) use the odometry increment
+                              across the gap and also get the random-walk noise of the gap's length
+    jumps                     a segment implying more than ``max_speed`` (3 m/s) or ``max_omega``
+                              (20 rad/s) - an encoder glitch or a counter wrap-around read as a
+                              jump, an odometry reset - is not applied: random-walk noise instead
+                              (``OdometryTrack.n_jumps``). Encoder counters that wrap (16-bit) are
+                              unwrapped by :func:`odometry_from_ticks` (``counter_bits=16``)
+    scans without odometry    ``odometry=None`` or scans outside the odometry's time span: the random
+                              walk predicts, deskew is off for those scans
+    scans out of order        a scan stamped before the previous one: ValueError
+    scans with no returns     no detections: the pose coasts
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Iterable, Iterator, Optional
+
+import numpy as np
+
+from beaconloc.associate import associate
+from beaconloc.deskew import deskew_observations
+from beaconloc.detect import DetectorConfig, Detections, detect
+from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
+from beaconloc.identify import IdentifyConfig, identify_global
+from beaconloc.maps import Map
+from beaconloc.scan import Scan
+from beaconloc.sensors import LidarModel
+from beaconloc.solvers import observation_array
+
+__all__ = ["TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
+           "odometry_from_ticks", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
+
+#: Columns after the nine POSES.csv columns.
+TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event")
+
+
+def _wrap(a):
+    return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class TrackerSettings:
+    """Tuning of the tracker; see the module docstring for each symbol."""
+
+    robot: DiffDrive = field(default_factory=DiffDrive)
+    odometry_noise: OdometryNoise = field(default_factory=lambda: OdometryNoise(k_left=2.5e-5, k_right=2.5e-5))
+    systematic: float = 0.01
+    random_walk_position: float = 0.1     # m / sqrt(s)
+    random_walk_heading: float = 0.3      # rad / sqrt(s)
+    gate: float = 9.21
+    max_position_std: float = 0.1
+    deskew: Optional[bool] = None         # None: on when odometry is given
+    initial_sigma: tuple = (0.05, 0.05, 0.1)
+    fail_scans: int = 2
+    max_hypotheses: int = 8
+    field_margin: float = 0.1
+    max_odom_gap: float = 0.5
+    max_speed: float = 3.0
+    max_omega: float = 20.0
+    min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
+    detector: Optional[DetectorConfig] = None   # None: DetectorConfig.for_lidar(lidar, beacon radius)
+    identify: Optional[IdentifyConfig] = None   # None: IdentifyConfig.for_lidar(lidar)
+
+    def __post_init__(self):
+        for name in ("systematic", "random_walk_position", "random_walk_heading"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
+        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega"):
+            v = float(getattr(self, name))
+            if math.isnan(v) or v <= 0:
+                raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
+        s = np.asarray(self.initial_sigma, float)
+        if s.shape != (3,) or not np.all(np.isfinite(s) & (s > 0)):
+            raise ValueError(f"TrackerSettings.initial_sigma must be 3 finite sigmas > 0, got {self.initial_sigma!r}")
+        if int(self.fail_scans) < 1 or int(self.max_hypotheses) < 1:
+            raise ValueError("TrackerSettings.fail_scans and max_hypotheses must be >= 1")
+
+
+@dataclass
+class TrackRow:
+    """One output row (POSES.csv columns + n_hypotheses, event). Pose fields NaN for no_fix."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    var_x: float
+    var_y: float
+    var_theta: float
+    n_beacons: int
+    status: str
+    n_hypotheses: int
+    event: str = ""
+    cov: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan), repr=False)
+    n_detections: int = 0
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    def as_poses_kwargs(self) -> dict:
+        """Keyword arguments of ``formats.PosesWriter.write`` (declare TRACK_EXTRA_COLUMNS)."""
+        return dict(stamp=self.stamp, x=self.x, y=self.y, theta=self.theta, var_x=self.var_x, var_y=self.var_y,
+                    var_theta=self.var_theta, n_beacons=self.n_beacons, status=self.status,
+                    n_hypotheses=self.n_hypotheses, event=self.event)
+
+
+# ------------------------------------------------------------------------------------------------ odometry
+
+def unwrap_counter(counts, bits: int = 16) -> np.ndarray:
+    """Cumulative counts (int64) from a counter that wraps modulo 2**bits (each step taken as the
+    shortest signed difference, i.e. |true step| < 2**(bits-1))."""
+    c = np.asarray(counts).astype(np.int64).reshape(-1)
+    if c.size == 0:
+        return c
+    m = 1 << int(bits)
+    d = np.mod(np.diff(c), m)
+    d = np.where(d >= m // 2, d - m, d)
+    return np.concatenate([[c[0]], c[0] + np.cumsum(d)])
+
+
+def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = DiffDrive(),
+                        counter_bits: Optional[int] = None, start=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(M, 6) odometry [stamp, x, y, theta, v, omega] from encoder counts (midpoint rule, nominal
+    geometry). ``counter_bits`` (e.g. 16): the counters wrap and are unwrapped first."""
+    t = np.asarray(stamps, float).reshape(-1)
+    tl = np.asarray(ticks_left).reshape(-1)
+    tr = np.asarray(ticks_right).reshape(-1)
+    if not (t.size == tl.size == tr.size):
+        raise ValueError(f"stamps ({t.size}), ticks_left ({tl.size}) and ticks_right ({tr.size}) differ in length")
+    if counter_bits is not None:
+        tl, tr = unwrap_counter(tl, counter_bits), unwrap_counter(tr, counter_bits)
+    dl = np.diff(tl.astype(float)) * robot.tick_left
+    dr = np.diff(tr.astype(float)) * robot.tick_right
+    d = 0.5 * (dl + dr)
+    dth = (dr - dl) / robot.wheel_base
+    x0, y0, th0 = (float(v) for v in start)
+    th = th0 + np.concatenate([[0.0], np.cumsum(dth)])
+    mid = th[:-1] + 0.5 * dth
+    out = np.zeros((t.size, 6))
+    out[:, 0] = t
+    out[:, 1] = x0 + np.concatenate([[0.0], np.cumsum(d * np.cos(mid))])
+    out[:, 2] = y0 + np.concatenate([[0.0], np.cumsum(d * np.sin(mid))])
+    out[:, 3] = _wrap(th)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt = np.diff(t)
+        out[1:, 4] = np.where(dt > 0, d / dt, 0.0)
+        out[1:, 5] = np.where(dt > 0, dth / dt, 0.0)
+    return out
+
+
+def _relative(a, b):
+    """T_a^-1 T_b for poses (..., 3) (heading not wrapped)."""
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, b[..., 2] - a[..., 2]], axis=-1)
+
+
+class OdometryTrack:
+    """Cleaned odometry as a pose track T_odom_base(t) (see the module docstring for the rules).
+
+    ``odometry``: (M, 6) [stamp, x, y, theta, v, omega] (poses used; v, omega only checked) or (M, 3)
+    [stamp, v, omega] (each velocity held from its stamp to the next, integrated along exact arcs)."""
+
+    def __init__(self, odometry):
+        a = np.asarray(odometry, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] not in (3, 6):
+            raise ValueError("odometry must have shape (M, 6) [stamp, x, y, theta, v, omega] or (M, 3) "
+                             f"[stamp, v, omega], got {a.shape}")
+        finite = np.all(np.isfinite(a), axis=1)
+        self.n_dropped = int(np.count_nonzero(~finite))
+        a = a[finite]
+        if len(a) >= 2:
+            back = np.nonzero(np.diff(a[:, 0]) < 0)[0]
+            if back.size:
+                i = int(back[0]) + 1
+                raise ValueError(f"odometry stamps go backwards at row {i} ({a[i, 0]!r} after {a[i - 1, 0]!r}): "
+                                 "out-of-order samples are not re-sorted")
+            keep = np.concatenate([np.diff(a[:, 0]) > 0, [True]])   # last of a run of equal stamps
+            a = a[keep]
+        self.velocity_input = a.shape[1] == 3
+        self.t = np.ascontiguousarray(a[:, 0])
+        if self.velocity_input:
+            v, w = a[:, 1], a[:, 2]
+            poses = np.zeros((len(a), 3))
+            for k in range(1, len(a)):
+                dt = self.t[k] - self.t[k - 1]
+                th = poses[k - 1, 2]
+                dth = w[k - 1] * dt
+                chord = v[k - 1] * dt * (np.sinc(dth / (2 * np.pi)))
+                poses[k] = poses[k - 1] + (chord * math.cos(th + 0.5 * dth), chord * math.sin(th + 0.5 * dth), dth)
+            self.poses = poses
+        else:
+            p = a[:, 1:4].copy()
+            p[:, 2] = np.unwrap(p[:, 2])
+            self.poses = p
+        self.n_jumps = 0
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        return (float(self.t[0]), float(self.t[-1])) if len(self) else (math.nan, math.nan)
+
+    def covers(self, t0: float, t1: float) -> bool:
+        return len(self) >= 2 and self.t[0] <= t0 and t1 <= self.t[-1]
+
+    def pose_at(self, t) -> np.ndarray:
+        """Interpolated T_odom_base at times t (held at the ends), heading unwrapped."""
+        t = np.asarray(t, float)
+        return np.stack([np.interp(t, self.t, self.poses[:, k]) for k in range(3)], axis=-1)
+
+    def segments(self, t0: float, t1: float):
+        """The increments between t0 and t1: a list of (dt, delta (3,)) over the odometry samples inside."""
+        i0, i1 = np.searchsorted(self.t, [t0, t1], side="right")
+        knots = np.concatenate([[t0], self.t[i0:i1], [t1]])
+        knots = knots[np.concatenate([[True], np.diff(knots) > 0])]
+        if knots.size < 2:
+            return []
+        P = self.pose_at(knots)
+        rel = _relative(P[:-1], P[1:])
+        return list(zip(np.diff(knots), rel))
+
+    def relative_poses(self, stamp: float, times) -> np.ndarray:
+        """T_odom_base(stamp)^-1 T_odom_base(t) for each t (n, 3), held at the ends of the span."""
+        s = self.pose_at(np.array([stamp]))[0]
+        rel = _relative(s[None], self.pose_at(np.asarray(times, float)))
+        rel[:, 2] = _wrap(rel[:, 2])
+        return np.ascontiguousarray(rel)
+
+
+# ------------------------------------------------------------------------------------------------ tracker
+
+@dataclass
+class _Hyp:
+    ekf: Ekf
+    fails: int = 0
+    score: float = 0.0      # accumulated NIS + unexplained-detection penalty (smaller = better)
+    n_used: int = 0
+
+
+def scan_observations(det: Detections) -> np.ndarray:
+    """Observation rows (k, 5) from detections (laser frame)."""
+    if len(det) == 0:
+        return np.zeros((0, 5))
+    return observation_array(det.range, det.bearing, det.cov)
+
+
+class Tracker:
+    """Multi-hypothesis EKF tracker over scans; see the module docstring.
+
+    ``map``: a :class:`beaconloc.maps.Map`; ``lidar``: its LidarModel (fan, noise, T_base_laser);
+    ``odometry``: (M, 6) / (M, 3) array, an :class:`OdometryTrack`, or None."""
+
+    def __init__(self, map: Map, lidar: LidarModel, settings: Optional[TrackerSettings] = None,
+                 odometry=None, initial_pose=None, initial_cov=None):
+        self.map = map
+        self.lidar = lidar
+        self.settings = s = settings or TrackerSettings()
+        self.odometry = None if odometry is None else (odometry if isinstance(odometry, OdometryTrack)
+                                                       else OdometryTrack(odometry))
+        self.deskew = (self.odometry is not None) if s.deskew is None else bool(s.deskew)
+        radii = map.beacon_radii
+        self.detector_config = s.detector or DetectorConfig.for_lidar(lidar, radius=float(np.median(radii)))
+        self.identify_config = s.identify or IdentifyConfig.for_lidar(lidar)
+        self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
+        self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
+        self.hyps: list[_Hyp] = []
+        self.t: Optional[float] = None
+        self._started = False
+        self._pending_event = ""
+        if initial_pose is not None:
+            cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
+            self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _new_ekf(self, pose, cov) -> Ekf:
+        return Ekf(pose, cov, odometry_noise=self.settings.odometry_noise, robot=self.settings.robot)
+
+    def _random_walk(self, h: _Hyp, dt: float) -> None:
+        s = self.settings
+        q = np.diag([s.random_walk_position ** 2 * dt, s.random_walk_position ** 2 * dt,
+                     s.random_walk_heading ** 2 * dt])
+        h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
+
+    def _predict(self, t1: float) -> None:
+        if self.t is None:
+            self.t = t1
+            return
+        t0, s = self.t, self.settings
+        self.t = t1
+        if t1 <= t0 or not self.hyps:
+            return
+        od = self.odometry
+        if od is None or not od.covers(t0, t1):
+            for h in self.hyps:
+                self._random_walk(h, t1 - t0)
+            return
+        b = s.robot.wheel_base
+        for dt, (dx, dy, dth) in od.segments(t0, t1):
+            chord = math.hypot(dx, dy)
+            if chord / dt > s.max_speed or abs(dth) / dt > s.max_omega:
+                od.n_jumps += 1
+                for h in self.hyps:
+                    self._random_walk(h, dt)
+                continue
+            sgn = -1.0 if dx < 0 else 1.0
+            half = 0.5 * dth
+            d = sgn * chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0)
+            dl, dr = d - 0.5 * dth * b, d + 0.5 * dth * b
+            for h in self.hyps:
+                th = float(h.ekf.pose[2])
+                h.ekf.predict_arcs(dl, dr, b)
+                if s.systematic > 0 or dt > s.max_odom_gap:
+                    a = th + half
+                    G = np.array([[math.cos(a), -0.5 * d * math.sin(a)], [math.sin(a), 0.5 * d * math.cos(a)],
+                                  [0.0, 1.0]])
+                    q = G @ np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2]) @ G.T
+                    if dt > s.max_odom_gap:
+                        q += np.diag([s.random_walk_position ** 2 * dt] * 2 + [s.random_walk_heading ** 2 * dt])
+                    h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
+
+    def detect(self, scan: Scan):
+        """Detections of a scan and their observation rows (k, 5) in the laser frame at the stamp.
+
+        With deskew on and odometry covering the scan, each detection is moved from the laser frame at
+        its own time (``time_offset``: the time of its rays, stamp + i * time_increment) into the laser
+        frame at the stamp by the odometry's motion (``beaconloc.deskew.deskew_observations``, covariance
+        carried along). Deskewing is done per detection rather than per ray before detection: moving
+        every ray reorders the fan at depth edges (a near beacon against a far background shifts by a
+        different angle) and at the seam of a full circle, and run segmentation needs the rays in order;
+        the motion within one beacon's rays (a few ms) is negligible."""
+        det = detect(scan, config=self.detector_config, full_circle=self.lidar.full_circle)
+        obs = scan_observations(det)
+        if (self.deskew and len(obs) and self.odometry is not None and scan.time_increment > 0
+                and self.odometry.covers(scan.stamp, scan.stamp)):
+            rel = self.odometry.relative_poses(scan.stamp, scan.stamp + det.time_offset)
+            obs, _ = deskew_observations(obs, self.T_base_laser, poses=rel)
+            # The odometry's motion between the stamp and a detection's time has the errors of the
+            # prediction model: wheel slip (k |d_l|, k |d_r|) and the systematic share s. With
+            # var_th = (k_l |d_l| + k_r |d_r|) / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4
+            # + (s |t|)^2:  var_bearing += var_th + var_t / r^2,  var_range += var_t.
+            st, nz, b = self.settings, self.settings.odometry_noise, self.settings.robot.wheel_base
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            dl, dr = np.abs(dist - 0.5 * b * rel[:, 2]), np.abs(dist + 0.5 * b * rel[:, 2])
+            slip = nz.k_left * dl + nz.k_right * dr
+            var_th = slip / b ** 2 + (st.systematic * rel[:, 2]) ** 2
+            var_t = 0.25 * slip + (st.systematic * dist) ** 2
+            # The error is common to all detections of the scan: entered as independent, each gets n
+            # times its variance so that together they carry it once (n = number of detections).
+            n = len(obs)
+            obs = obs.copy()
+            obs[:, 4] += n * (var_th + var_t / np.maximum(obs[:, 0], 0.05) ** 2)
+            obs[:, 2] += n * var_t
+        return det, obs
+
+    def _global(self, obs: np.ndarray, prior: Optional[_Hyp] = None) -> list[_Hyp]:
+        if len(obs) < 2:
+            return []
+        hyps = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
+        floor = np.diag(np.asarray(self.settings.min_cov, float))
+        out = [_Hyp(self._new_ekf(h.pose, h.cov + floor), n_used=h.n_matched)
+               for h in hyps[: self.settings.max_hypotheses]]
+        if prior is not None and out:
+            P = prior.ekf.cov
+            near = []
+            for h in out:
+                e = h.ekf.pose - prior.ekf.pose
+                e[2] = _wrap(e[2])
+                try:
+                    m = float(e @ np.linalg.solve(P + h.ekf.cov, e))
+                except np.linalg.LinAlgError:
+                    m = math.inf
+                if m < 16.27:   # chi-square 3 dof, 0.1 % tail
+                    near.append(h)
+            if near:
+                out = near
+        return out
+
+    def _position_std(self, h: _Hyp) -> float:
+        c = h.ekf.cov[:2, :2]
+        return float(math.sqrt(max(np.linalg.eigvalsh(0.5 * (c + c.T))[-1], 0.0)))
+
+    def _inside(self, h: _Hyp) -> bool:
+        f = self.map.field
+        if f is None:
+            return True
+        x, y = float(h.ekf.pose[0]), float(h.ekf.pose[1])
+        return bool(f.contains(x, y, margin=self.settings.field_margin))
+
+    # -- one scan --------------------------------------------------------------------------------
+    def step(self, scan: Scan) -> TrackRow:
+        """Predict to the scan's stamp, detect, associate, update; one output row."""
+        stamp = float(scan.stamp)
+        if not math.isfinite(stamp):
+            raise ValueError(f"scan stamp must be finite, got {scan.stamp!r}")
+        if self.t is not None and stamp < self.t:
+            raise ValueError(f"scan at {stamp!r} is before the previous one at {self.t!r}: scans must be in order")
+        s = self.settings
+        self._predict(stamp)
+        det, obs = self.detect(scan)
+        events = []
+        if not self.hyps:
+            self.hyps = self._global(obs)
+            if self.hyps:
+                events.append("init" if not self._started else "relocalized")
+                self._started = True
+            return self._row(stamp, events, len(det), fresh=True)
+        self._started = True
+        if self._pending_event:
+            events.append(self._pending_event)
+            self._pending_event = ""
+        n = len(obs)
+        for h in self.hyps:
+            if n:
+                a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
+                lm = np.full((n, 2), np.nan)
+                ok = a.beacon >= 0
+                lm[ok] = self.beacons_xy[a.beacon[ok]]
+                res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
+                used = res.n_used
+                h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + 9.0 * (n - used)
+            else:
+                used = 0
+            h.n_used = used
+            failed = n >= 2 and used < 2 and (n - used) >= 2
+            h.fails = h.fails + 1 if failed else 0
+        # drop, merge, relocalize
+        keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)]
+        if not keep:
+            lost = min(self.hyps, key=lambda h: h.score)
+            new = self._global(obs)
+            self.hyps = new
+            events.append("relocalized" if new else "lost")
+            del lost
+            return self._row(stamp, events, len(det), fresh=True)
+        if len(keep) < len(self.hyps):
+            events.append("hypothesis_dropped")
+        merged: list[_Hyp] = []
+        for h in sorted(keep, key=lambda h: h.score):
+            if not any(np.hypot(*(h.ekf.pose[:2] - g.ekf.pose[:2])) < 0.05
+                       and abs(_wrap(h.ekf.pose[2] - g.ekf.pose[2])) < 0.05 for g in merged):
+                merged.append(h)
+        if len(merged) < len(keep) and "hypothesis_dropped" not in events:
+            events.append("hypothesis_dropped")
+        self.hyps = merged
+        best = self.hyps[0]
+        if self._position_std(best) > s.max_position_std and n >= 2:
+            new = self._global(obs, prior=best if len(self.hyps) == 1 else None)
+            if new:
+                self.hyps = new
+                events.append("relocalized")
+                return self._row(stamp, events, len(det), fresh=True)
+        return self._row(stamp, events, len(det))
+
+    def _row(self, stamp, events, n_det, fresh=False) -> TrackRow:
+        ev = ";".join(dict.fromkeys(events))
+        if not self.hyps:
+            return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
+                            n_detections=n_det)
+        if fresh:
+            for h in self.hyps:
+                h.score = 0.0
+        best = min(self.hyps, key=lambda h: h.score)
+        p, c = best.ekf.pose, best.ekf.cov
+        nh = len(self.hyps)
+        status = "ok" if nh == 1 else "ambiguous"
+        if self._position_std(best) > self.settings.max_position_std:
+            status = "no_fix"
+        if status == "no_fix":
+            return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
+                            "no_fix", nh, ev, cov=c, n_detections=n_det)
+        return TrackRow(stamp, float(p[0]), float(p[1]), float(p[2]), float(c[0, 0]), float(c[1, 1]), float(c[2, 2]),
+                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det)
+
+    @property
+    def best(self):
+        """(pose, cov) of the best hypothesis, or None."""
+        if not self.hyps:
+            return None
+        h = min(self.hyps, key=lambda h: h.score)
+        return h.ekf.pose, h.ekf.cov
+
+
+def track_recording(scans: Iterable[Scan], odometry, map: Map, lidar: LidarModel,
+                    settings: Optional[TrackerSettings] = None, initial_pose=None) -> Iterator[TrackRow]:
+    """Track a sequence of scans (one :class:`TrackRow` per scan, in input order).
+
+    ``odometry``: (M, 6) [stamp, x, y, theta, v, omega] (``Recording.odometry()``), (M, 3) [stamp, v, omega]
+    (odometry CSV) or None. ``lidar``: the LidarModel whose mounting (T_base_laser), fan and noise
+    apply to the scans. Write rows with ``formats.PosesWriter(path, extra_columns=TRACK_EXTRA_COLUMNS)``
+    and ``writer.write(**row.as_poses_kwargs())``."""
+    tr = Tracker(map, lidar, settings, odometry=odometry, initial_pose=initial_pose)
+    for scan in scans:
+        yield tr.step(scan)
+
+
+def _replace_settings(settings: Optional[TrackerSettings], **kw) -> TrackerSettings:
+    return replace(settings or TrackerSettings(), **kw)
