@@ -85,6 +85,7 @@ from beaconloc.deskew import deskew_observations
 from beaconloc.detect import DetectorConfig, Detections, detect
 from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
 from beaconloc.identify import IdentifyConfig, identify_global
+from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import Map
 from beaconloc.scan import Scan
 from beaconloc.sensors import LidarModel
@@ -121,8 +122,9 @@ class TrackerSettings:
     max_speed: float = 3.0
     max_omega: float = 20.0
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
-    detector: Optional[DetectorConfig] = None   # None: DetectorConfig.for_lidar(lidar, beacon radius)
-    identify: Optional[IdentifyConfig] = None   # None: IdentifyConfig.for_lidar(lidar)
+    localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as `--tracker none`)
+    detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
+    identify: Optional[IdentifyConfig] = None   # None: the single-scan Localizer's (IdentifyConfig.for_lidar)
 
     def __post_init__(self):
         for name in ("systematic", "random_walk_position", "random_walk_heading"):
@@ -325,9 +327,11 @@ class Tracker:
         self.odometry = None if odometry is None else (odometry if isinstance(odometry, OdometryTrack)
                                                        else OdometryTrack(odometry))
         self.deskew = (self.odometry is not None) if s.deskew is None else bool(s.deskew)
-        radii = map.beacon_radii
-        self.detector_config = s.detector or DetectorConfig.for_lidar(lidar, radius=float(np.median(radii)))
-        self.identify_config = s.identify or IdentifyConfig.for_lidar(lidar)
+        # The single-scan localizer validates the map and resolves the detector / identification
+        # settings (noise override, intensity gate) exactly as `--tracker none` does.
+        self.localizer = Localizer(map, lidar, s.localizer, detector=s.detector, identify=s.identify)
+        self.detector_config = self.localizer.detector_config
+        self.identify_config = self.localizer.identify_config
         self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
         self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
         self.hyps: list[_Hyp] = []
