@@ -38,22 +38,27 @@ Life of the tracker
                   ``ambiguous`` with ``n_hypotheses`` = 2; give an initial pose to resolve it.
     kidnapping    when the last hypothesis fails its gates ``fail_scans`` scans in a row the robot was
                   moved: global identification on the scan replaces it (event ``relocalized``); with no
-                  global fix the row is ``no_fix`` and identification is retried at every scan
+                  global fix the row is ``no_fix`` (event ``lost``) and identification is retried at
+                  every scan
     coasting      with fewer than two beacons seen the pose coasts on odometry (one beacon still
                   updates), covariance growing; the row is ``no_fix`` once the position standard
                   deviation (square root of the largest eigenvalue of the 2x2 position covariance) passes
                   ``max_position_std`` (default 0.1 m). Tracking goes on; when a scan then gives a global
                   fix compatible with the coasting estimate (or any fix if none is) it re-initialises
                   the tracker (event ``relocalized``)
+    no odometry   the prediction is the constant body velocity of the last two ``ok`` rows (when
+                  there are such rows) plus the random walk, and deskew uses that velocity; after any
+                  other row the velocity is forgotten and the random walk alone predicts
     deskew        every detection is moved from the laser frame at its own time (its rays' time,
                   stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
                   (beaconloc.deskew; see :meth:`Tracker.detect` for why per detection); on by default
-                  when odometry is present (``deskew=None``), off without it.
+                  (``deskew=None`` or True) with odometry, or with the tracked velocity without it.
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
 n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with
 ``extra_columns=("n_hypotheses", "event")``). ``ok``: one hypothesis; ``ambiguous``: several, the row
 holds the one with the smallest accumulated NIS; ``no_fix``: none, or the covariance bound passed.
+``event``: empty, or ``;``-joined of ``init``, ``relocalized``, ``hypothesis_dropped``, ``lost``.
 
 Bad input (each defined, none crashes or silently diverges)
     odometry shape            not (M, 6) [stamp, x, y, theta, v, omega] nor (M, 3) [stamp, v, omega]: ValueError
@@ -75,7 +80,7 @@ Bad input (each defined, none crashes or silently diverges)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Iterable, Iterator, Optional
 
 import numpy as np
@@ -326,7 +331,9 @@ class Tracker:
         self.settings = s = settings or TrackerSettings()
         self.odometry = None if odometry is None else (odometry if isinstance(odometry, OdometryTrack)
                                                        else OdometryTrack(odometry))
-        self.deskew = (self.odometry is not None) if s.deskew is None else bool(s.deskew)
+        self.deskew = True if s.deskew is None else bool(s.deskew)
+        self._velocity = None          # (v, omega) from the last two ok rows, used with no odometry
+        self._last_ok = None           # (stamp, pose) of the last ok row
         # The single-scan localizer validates the map and resolves the detector / identification
         # settings (noise override, intensity gate) exactly as `--tracker none` does.
         self.localizer = Localizer(map, lidar, s.localizer, detector=s.detector, identify=s.identify)
@@ -337,7 +344,6 @@ class Tracker:
         self.hyps: list[_Hyp] = []
         self.t: Optional[float] = None
         self._started = False
-        self._pending_event = ""
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -363,6 +369,8 @@ class Tracker:
         od = self.odometry
         if od is None or not od.covers(t0, t1):
             for h in self.hyps:
+                if self._velocity is not None:
+                    h.ekf.predict_velocity(self._velocity[0], self._velocity[1], t1 - t0)
                 self._random_walk(h, t1 - t0)
             return
         b = s.robot.wheel_base
@@ -401,6 +409,12 @@ class Tracker:
         the motion within one beacon's rays (a few ms) is negligible."""
         det = detect(scan, config=self.detector_config, full_circle=self.lidar.full_circle)
         obs = scan_observations(det)
+        if (self.deskew and len(obs) and scan.time_increment > 0 and self._velocity is not None
+                and (self.odometry is None or not self.odometry.covers(scan.stamp, scan.stamp))):
+            # no odometry here: the motion over the scan from the tracked constant velocity
+            obs, _ = deskew_observations(obs, self.T_base_laser, times=det.time_offset, v=self._velocity[0],
+                                         omega=self._velocity[1])
+            return det, obs
         if (self.deskew and len(obs) and self.odometry is not None and scan.time_increment > 0
                 and self.odometry.covers(scan.stamp, scan.stamp)):
             rel = self.odometry.relative_poses(scan.stamp, scan.stamp + det.time_offset)
@@ -475,10 +489,9 @@ class Tracker:
                 events.append("init" if not self._started else "relocalized")
                 self._started = True
             return self._row(stamp, events, len(det), fresh=True)
-        self._started = True
-        if self._pending_event:
-            events.append(self._pending_event)
-            self._pending_event = ""
+        if not self._started:
+            events.append("init")     # the first scan of a tracker started at an initial pose
+            self._started = True
         n = len(obs)
         for h in self.hyps:
             if n:
@@ -497,11 +510,9 @@ class Tracker:
         # drop, merge, relocalize
         keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)]
         if not keep:
-            lost = min(self.hyps, key=lambda h: h.score)
             new = self._global(obs)
             self.hyps = new
             events.append("relocalized" if new else "lost")
-            del lost
             return self._row(stamp, events, len(det), fresh=True)
         if len(keep) < len(self.hyps):
             events.append("hypothesis_dropped")
@@ -536,6 +547,15 @@ class Tracker:
         status = "ok" if nh == 1 else "ambiguous"
         if self._position_std(best) > self.settings.max_position_std:
             status = "no_fix"
+        if status == "ok" and not fresh:
+            if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
+                dt = stamp - self._last_ok[0]
+                rel = _relative(self._last_ok[1], p)
+                self._velocity = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt),
+                                  float(_wrap(rel[2]) / dt))
+            self._last_ok = (stamp, p.copy())
+        else:
+            self._last_ok, self._velocity = None, None
         if status == "no_fix":
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
                             "no_fix", nh, ev, cov=c, n_detections=n_det)
@@ -562,7 +582,3 @@ def track_recording(scans: Iterable[Scan], odometry, map: Map, lidar: LidarModel
     tr = Tracker(map, lidar, settings, odometry=odometry, initial_pose=initial_pose)
     for scan in scans:
         yield tr.step(scan)
-
-
-def _replace_settings(settings: Optional[TrackerSettings], **kw) -> TrackerSettings:
-    return replace(settings or TrackerSettings(), **kw)
