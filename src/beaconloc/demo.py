@@ -317,7 +317,7 @@ def _figures(out: Path, m: Map, sim: SimRun, P_odo, P_single, P_ekf, V_ekf) -> l
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title("beaconloc demo: trajectory (EKF 3-sigma ellipses drawn 20x)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     p1 = out / "trajectory.png"
     fig.savefig(p1, dpi=120, bbox_inches="tight")
     plt.close(fig)

@@ -29,15 +29,20 @@ Life of the tracker
     start-up      with ``initial_pose``: one hypothesis, covariance diag(initial_sigma^2); without: the
                   first scan whose single-scan global identification (beaconloc.identify) gives a pose
                   starts one EKF per hypothesis (up to ``max_hypotheses``); event ``init``
-    hypotheses    each hypothesis is its own EKF, predicted and updated at every scan; one that fails
-                  its gates ``fail_scans`` scans in a row or whose position leaves the map's field (by
-                  more than ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
+    hypotheses    each hypothesis is its own EKF, predicted and updated at every scan, with a score
+                  accumulated since it was created: sum of the NIS of its used observations + ``gate``
+                  per detection it does not explain + ``miss_penalty`` per beacon it predicts in clear
+                  view (within ``visible_range``, in the fan) that was not seen. One that fails its gates
+                  ``fail_scans`` scans in a row, whose score exceeds the best's by more than
+                  ``drop_margin``, or whose position leaves the map's field (by more than
+                  ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
                   (within 5 cm and 0.05 rad) are merged. A layout with an exact symmetry that the field
                   shares (the ``robot-at-factory-lite`` rectangle: a half turn about the centre) keeps its
                   twin forever - no odometry or observation can tell them apart - and is reported as
                   ``ambiguous`` with ``n_hypotheses`` = 2; give an initial pose to resolve it.
     kidnapping    when the last hypothesis fails its gates ``fail_scans`` scans in a row the robot was
-                  moved: global identification on the scan replaces it (event ``relocalized``); with no
+                  moved: global identification on the scan replaces it (event ``relocalized``); already
+                  at its first failing scan when that scan identifies one pose from >= 3 beacons; with no
                   global fix the row is ``no_fix`` (event ``lost``) and identification is retried at
                   every scan
     coasting      with fewer than two beacons seen the pose coasts on odometry (one beacon still
@@ -88,7 +93,7 @@ import numpy as np
 from beaconloc.associate import associate
 from beaconloc.deskew import deskew_observations
 from beaconloc.detect import DetectorConfig, Detections, detect
-from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
+from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose, predict_observations
 from beaconloc.identify import IdentifyConfig, identify_global
 from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import Map
@@ -121,6 +126,9 @@ class TrackerSettings:
     deskew: Optional[bool] = None         # None: on when odometry is given
     initial_sigma: tuple = (0.05, 0.05, 0.1)
     fail_scans: int = 2
+    miss_penalty: float = 3.0             # score per beacon predicted in view but not seen
+    visible_range: float = 3.0            # beacons beyond this are not expected to be seen (m)
+    drop_margin: float = 12.0             # a hypothesis whose score exceeds the best's by this is dropped
     max_hypotheses: int = 8
     field_margin: float = 0.1
     max_odom_gap: float = 0.5
@@ -464,6 +472,18 @@ class Tracker:
         c = h.ekf.cov[:2, :2]
         return float(math.sqrt(max(np.linalg.eigvalsh(0.5 * (c + c.T))[-1], 0.0)))
 
+    def _n_missed(self, h: _Hyp, seen) -> int:
+        """Beacons the hypothesis predicts in clear view (range within [range_min, min(range_max,
+        visible_range)], inside the fan) that no detection was used for (negative information)."""
+        pr, _ = predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)
+        r, b = pr[:, 0], pr[:, 1]
+        vis = (r >= self.lidar.range_min + 0.05) & (r <= min(self.lidar.range_max, self.settings.visible_range))
+        if not self.lidar.full_circle:
+            lo, hi = sorted((self.lidar.angle_min, self.lidar.angle_max))
+            vis &= (b >= lo + 0.05) & (b <= hi - 0.05)
+        vis[np.asarray(seen, int)] = False
+        return int(np.count_nonzero(vis))
+
     def _inside(self, h: _Hyp) -> bool:
         f = self.map.field
         if f is None:
@@ -501,14 +521,27 @@ class Tracker:
                 lm[ok] = self.beacons_xy[a.beacon[ok]]
                 res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
                 used = res.n_used
-                h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + 9.0 * (n - used)
+                h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
+                seen = a.beacon[(a.beacon >= 0) & (res.status == 0)]
             else:
                 used = 0
+                seen = np.zeros(0, int)
+            h.score += s.miss_penalty * self._n_missed(h, seen)
             h.n_used = used
             failed = n >= 2 and used < 2 and (n - used) >= 2
             h.fails = h.fails + 1 if failed else 0
         # drop, merge, relocalize
-        keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)]
+        best_score = min(h.score for h in self.hyps)
+        keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)
+                and h.score - best_score <= s.drop_margin]
+        if len(self.hyps) == 1 and keep and keep[0].fails == 1 and n >= 3:
+            # the first failing scan of the only hypothesis: relocalize at once when the scan alone
+            # identifies a single pose from >= 3 beacons (strong evidence the robot was moved)
+            new = self._global(obs)
+            if len(new) == 1 and new[0].n_used >= 3:
+                self.hyps = new
+                events.append("relocalized")
+                return self._row(stamp, events, len(det), fresh=True)
         if not keep:
             new = self._global(obs)
             self.hyps = new
