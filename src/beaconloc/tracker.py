@@ -19,7 +19,12 @@ Symbols (metres, radians, seconds; REP-103)
     random walk                  with no usable odometry over dt: P += diag(q_p^2 dt, q_p^2 dt, q_th^2 dt),
                                  q_p = ``random_walk_position``, q_th = ``random_walk_heading``
     observations                 detections of the (deskewed) scan: range, bearing (laser frame) and
-                                 their 2x2 covariance from the circle fit
+                                 their 2x2 covariance from the circle fit, plus the deskew's own error
+                                 (the odometry error model over the detection's time offset tau:
+                                 var_th = (k_l |d_l| + k_r |d_r|) / b^2 + (s dth)^2, var_t = (k_l |d_l| +
+                                 k_r |d_r|) / 4 + (s |t|)^2 over the motion (t, dth) from the stamp to
+                                 tau; var_bearing += sqrt(n) (var_th + var_t / r^2), var_range +=
+                                 sqrt(n) var_t, n = detections in the scan, for the error they share)
     association                  joint compatibility at the predicted pose (beaconloc.associate), gate =
                                  ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
     gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
@@ -91,7 +96,8 @@ from typing import Iterable, Iterator, Optional
 import numpy as np
 
 from beaconloc.associate import associate
-from beaconloc.deskew import deskew_observations
+from beaconloc import _core
+from beaconloc.deskew import deskew_observations, deskew_scan_poses
 from beaconloc.detect import DetectorConfig, Detections, detect
 from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose, predict_observations
 from beaconloc.identify import IdentifyConfig, identify_global
@@ -405,44 +411,93 @@ class Tracker:
                         q += np.diag([s.random_walk_position ** 2 * dt] * 2 + [s.random_walk_heading ** 2 * dt])
                     h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
 
+    def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
+        """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
+        it covers the scan, else from the tracked constant velocity, else None (no deskew)."""
+        if not (self.deskew and scan.time_increment > 0):
+            return None
+        t_end = scan.stamp + scan.time_increment * scan.n_rays
+        if self.odometry is not None and self.odometry.covers(scan.stamp, scan.stamp):
+            if self.odometry.covers(scan.stamp, t_end) or self._velocity is None:
+                return self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+        if self._velocity is not None:
+            return _core.constant_velocity_poses(self._velocity[0], self._velocity[1],
+                                                 np.ascontiguousarray(times, dtype=float))
+        return None
+
+    def _refit(self, scan: Scan, z, a, times, det: Detections, j: int) -> Optional[np.ndarray]:
+        """Detection j refitted on its own rays deskewed into the stamp laser frame (one (5,) row), or
+        None when the deskewed run is not a clean single detection."""
+        n = scan.n_rays
+        f, l = int(det.first_ray[j]), int(det.last_ray[j])
+        k = np.arange(f, f + (l - f) % n + 1)
+        idx = k % n
+        inc = scan.angle_increment
+        ang = scan.angle_min + inc * k                       # unwrapped across the seam
+        rel = self._ray_poses(scan, times[idx])
+        if rel is None or not np.all(np.isfinite(rel)):
+            return None
+        rz, ra = deskew_scan_poses(z[idx], ang, rel, self.T_base_laser)
+        bad = ~np.isfinite(ra)
+        ra = ra.copy()
+        ra[bad] = ang[bad] + rel[bad, 2]                     # no return: the rotation alone
+        ra = ang[0] + np.unwrap(ra - ang[0])
+        step = np.diff(ra)
+        if step.size and not (np.all(step > 0) if inc > 0 else np.all(step < 0)):
+            return None
+        rr = np.concatenate([[np.nan], rz, [np.nan]])
+        aa = np.concatenate([[ra[0] - inc], ra, [ra[-1] + inc]])
+        d2 = detect(rr, angles=aa, config=self.detector_config, full_circle=False)
+        if len(d2) != 1:
+            return None
+        row = scan_observations(d2)[0]
+        row[1] = float(_wrap(row[1]))
+        return row
+
     def detect(self, scan: Scan):
         """Detections of a scan and their observation rows (k, 5) in the laser frame at the stamp.
 
-        With deskew on and odometry covering the scan, each detection is moved from the laser frame at
-        its own time (``time_offset``: the time of its rays, stamp + i * time_increment) into the laser
-        frame at the stamp by the odometry's motion (``beaconloc.deskew.deskew_observations``, covariance
-        carried along). Deskewing is done per detection rather than per ray before detection: moving
-        every ray reorders the fan at depth edges (a near beacon against a far background shifts by a
-        different angle) and at the seam of a full circle, and run segmentation needs the rays in order;
-        the motion within one beacon's rays (a few ms) is negligible."""
+        Deskew (when on, and the odometry covers the scan or a tracked velocity exists): each detected
+        beacon's rays are moved from the laser frame at their own times (stamp + i * time_increment)
+        into the laser frame at the stamp (``beaconloc.deskew.deskew_scan_poses``) and the circle is
+        refitted on them; a run whose deskewed rays do not give one clean detection falls back to moving
+        the detection as a whole at its time (``deskew_observations``, covariance carried along).
+        Deskewing every ray of the scan before detection would reorder the fan at depth edges (a near
+        beacon against a far background shifts by a different angle) and at the seam of a full circle,
+        and run segmentation needs the rays in order; runs are found on the raw scan (the motion over a
+        beacon's few rays does not split or merge runs), then fitted on deskewed rays.
+        The deskewed rows get the odometry's own error over their time offset (module docstring)."""
         det = detect(scan, config=self.detector_config, full_circle=self.lidar.full_circle)
         obs = scan_observations(det)
-        if (self.deskew and len(obs) and scan.time_increment > 0 and self._velocity is not None
-                and (self.odometry is None or not self.odometry.covers(scan.stamp, scan.stamp))):
-            # no odometry here: the motion over the scan from the tracked constant velocity
-            obs, _ = deskew_observations(obs, self.T_base_laser, times=det.time_offset, v=self._velocity[0],
-                                         omega=self._velocity[1])
+        if not len(obs):
             return det, obs
-        if (self.deskew and len(obs) and self.odometry is not None and scan.time_increment > 0
-                and self.odometry.covers(scan.stamp, scan.stamp)):
-            rel = self.odometry.relative_poses(scan.stamp, scan.stamp + det.time_offset)
-            obs, _ = deskew_observations(obs, self.T_base_laser, poses=rel)
-            # The odometry's motion between the stamp and a detection's time has the errors of the
-            # prediction model: wheel slip (k |d_l|, k |d_r|) and the systematic share s. With
-            # var_th = (k_l |d_l| + k_r |d_r|) / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4
-            # + (s |t|)^2:  var_bearing += var_th + var_t / r^2,  var_range += var_t.
-            st, nz, b = self.settings, self.settings.odometry_noise, self.settings.robot.wheel_base
-            dist = np.hypot(rel[:, 0], rel[:, 1])
-            dl, dr = np.abs(dist - 0.5 * b * rel[:, 2]), np.abs(dist + 0.5 * b * rel[:, 2])
-            slip = nz.k_left * dl + nz.k_right * dr
-            var_th = slip / b ** 2 + (st.systematic * rel[:, 2]) ** 2
-            var_t = 0.25 * slip + (st.systematic * dist) ** 2
-            # The error is common to all detections of the scan: entered as independent, each gets n
-            # times its variance so that together they carry it once (n = number of detections).
-            n = len(obs)
-            obs = obs.copy()
-            obs[:, 4] += n * (var_th + var_t / np.maximum(obs[:, 0], 0.05) ** 2)
-            obs[:, 2] += n * var_t
+        rel = self._ray_poses(scan, det.time_offset)
+        if rel is None:
+            return det, obs
+        times = scan.time_increment * np.arange(scan.n_rays)
+        z = scan.normalized_ranges()
+        moved, _ = deskew_observations(obs, self.T_base_laser, poses=rel)
+        obs = moved.copy()
+        for j in range(len(det)):
+            row = self._refit(scan, z, None, times, det, j)
+            if row is not None:
+                obs[j] = row
+        # The motion between the stamp and a detection's time has the errors of the prediction model:
+        # wheel slip (k |d_l|, k |d_r|) and the systematic share s. With var_th = (k_l |d_l| + k_r |d_r|)
+        # / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4 + (s |t|)^2: var_bearing += var_th +
+        # var_t / r^2, var_range += var_t. The error is shared by the detections of a scan (partly: they
+        # are at different times): entered as independent, each gets sqrt(n) times its variance, between
+        # independent (1) and fully shared (n); chosen on the NEES Monte-Carlo of bench/eval_tracking.py.
+        st, nz, b = self.settings, self.settings.odometry_noise, self.settings.robot.wheel_base
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        dl, dr = np.abs(dist - 0.5 * b * rel[:, 2]), np.abs(dist + 0.5 * b * rel[:, 2])
+        slip = nz.k_left * dl + nz.k_right * dr
+        var_th = slip / b ** 2 + (st.systematic * rel[:, 2]) ** 2
+        var_t = 0.25 * slip + (st.systematic * dist) ** 2
+        n = math.sqrt(len(obs))
+        r2 = np.maximum(obs[:, 0], 0.05) ** 2
+        obs[:, 4] += n * (var_th + var_t / r2)
+        obs[:, 2] += n * var_t
         return det, obs
 
     def _global(self, obs: np.ndarray, prior: Optional[_Hyp] = None) -> list[_Hyp]:
