@@ -46,3 +46,11 @@ def test_demo_rejects_bad_duration(tmp_path):
 
     with pytest.raises(ValueError):
         run_demo(tmp_path, seconds=math.nan, progress=False)
+
+
+def test_demo_writes_a_rerun_recording_when_rerun_is_installed(tmp_path):
+    import pytest
+
+    pytest.importorskip("rerun")
+    r = run_demo(tmp_path, seconds=3.0, seed=2, progress=False)
+    assert (tmp_path / "demo.rrd") in r.files and (tmp_path / "demo.rrd").stat().st_size > 1000

@@ -311,3 +311,27 @@ def test_rows_round_trip_through_poses_csv(drive, tmp_path):
     assert back["n_hypotheses"].tolist() == [r.n_hypotheses for r in rows]
     assert str(back["event"][0]) == "init"
     assert np.allclose(back["x"], [r.x for r in rows])
+
+
+def test_velocity_odometry_from_csv_tracks(drive, tmp_path):
+    from beaconloc.formats import write_odometry_csv
+    from beaconloc.tracker import odometry_from_csv
+
+    od = drive.odometry
+    # v, omega hold from each stamp on: the simulator's are over the interval ending at the stamp
+    vel = np.column_stack([od[:-1, 0], od[1:, 6], od[1:, 7]])
+    p = tmp_path / "odom.csv"
+    write_odometry_csv(p, vel)
+    arr = odometry_from_csv(p)
+    assert arr.shape == vel.shape and np.allclose(arr, vel)
+    rows = list(track_recording(drive.scans, arr, RECT, SIMTWO, initial_pose=drive.truth[0, 1:]))
+    e, eth = errors(rows, drive.truth[:, 1:])
+    assert all(r.status == "ok" for r in rows)
+    assert np.sqrt(np.mean(e ** 2)) < 0.004 and np.sqrt(np.mean(eth ** 2)) < math.radians(0.5)
+
+
+def test_scan_of_another_lidar_is_rejected(drive):
+    tr = Tracker(RECT, SIMTWO, odometry=odo6(drive))
+    x4 = lidar_preset("ydlidar-x4")
+    with pytest.raises(ValueError, match="rays"):
+        tr.step(Scan.from_model(x4, 0.0, np.full(x4.n_rays, 1.0)))

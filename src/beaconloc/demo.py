@@ -351,13 +351,17 @@ def _rerun(path: Path, m: Map, sim: SimRun, P_single, P_ekf) -> Optional[Path]:
     rec.log("map/beacons", rr.Points2D(m.beacon_xy, radii=np.maximum(m.beacon_radii, 0.02)), static=True)
     rec.log("map/truth_path", rr.LineStrips2D([sim.truth[:, 1:3]]), static=True)
     for k, t in enumerate(sim.truth[:, 0]):
-        rec.set_time_seconds("time", float(t)) if hasattr(rec, "set_time_seconds") else rec.set_time("time", duration=float(t))
+        if hasattr(rec, "set_time"):          # rerun-sdk >= 0.23
+            rec.set_time("time", duration=float(t))
+        else:
+            rec.set_time_seconds("time", float(t))
         rec.log("robot/truth", rr.Points2D([sim.truth[k, 1:3]]))
         if np.all(np.isfinite(P_ekf[k])):
             rec.log("robot/ekf", rr.Points2D([P_ekf[k, :2]]))
         if np.all(np.isfinite(P_single[k])):
             rec.log("robot/single_scan", rr.Points2D([P_single[k, :2]]))
-    rec.flush() if hasattr(rec, "flush") else None
+    if hasattr(rec, "flush"):
+        rec.flush()
     return path
 
 

@@ -59,10 +59,11 @@ Life of the tracker
     no odometry   the prediction is the constant body velocity of the last two ``ok`` rows (when
                   there are such rows) plus the random walk, and deskew uses that velocity; after any
                   other row the velocity is forgotten and the random walk alone predicts
-    deskew        every detection is moved from the laser frame at its own time (its rays' time,
-                  stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
-                  (beaconloc.deskew; see :meth:`Tracker.detect` for why per detection); on by default
-                  (``deskew=None`` or True) with odometry, or with the tracked velocity without it.
+    deskew        the rays of every detected beacon are moved from the laser frame at their own times
+                  (stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
+                  and the beacon refitted on them (beaconloc.deskew; :meth:`Tracker.detect` says why per
+                  beacon and not the whole scan before detection); on by default (``deskew=None`` or
+                  True) with odometry, or with the tracked velocity without it.
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
 n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with
@@ -82,8 +83,10 @@ Bad input (each defined, none crashes or silently diverges)
                               jump, an odometry reset - is not applied: random-walk noise instead
                               (``OdometryTrack.n_jumps``). Encoder counters that wrap (16-bit) are
                               unwrapped by :func:`odometry_from_ticks` (``counter_bits=16``)
-    scans without odometry    ``odometry=None`` or scans outside the odometry's time span: the random
-                              walk predicts, deskew is off for those scans
+    scans without odometry    ``odometry=None`` or scans outside the odometry's time span: the tracked
+                              constant velocity (if any) plus the random walk predicts and deskews
+                              ("no odometry" above); rays after the odometry's last sample hold its
+                              last pose
     scans out of order        a scan stamped before the previous one: ValueError
     scans with no returns     no detections: the pose coasts
 """
@@ -95,8 +98,8 @@ from typing import Iterable, Iterator, Optional
 
 import numpy as np
 
-from beaconloc.associate import associate
 from beaconloc import _core
+from beaconloc.associate import associate
 from beaconloc.deskew import deskew_observations, deskew_scan_poses
 from beaconloc.detect import DetectorConfig, Detections, detect
 from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose, predict_observations
@@ -108,7 +111,7 @@ from beaconloc.sensors import LidarModel
 from beaconloc.solvers import observation_array
 
 __all__ = ["TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
-           "odometry_from_ticks", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
+           "odometry_from_ticks", "odometry_from_csv", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
 
 #: Columns after the nine POSES.csv columns.
 TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event")
@@ -232,6 +235,15 @@ def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = Diff
         out[1:, 4] = np.where(dt > 0, d / dt, 0.0)
         out[1:, 5] = np.where(dt > 0, dth / dt, 0.0)
     return out
+
+
+def odometry_from_csv(path) -> np.ndarray:
+    """(M, 3) [stamp, v, omega] from an odometry CSV (``formats.read_odometry_csv``: FormatError on a
+    malformed file), ready for :func:`track_recording`."""
+    from beaconloc.formats import read_odometry_csv
+
+    d = read_odometry_csv(path)
+    return np.column_stack([d["stamp"], d["v"], d["omega"]]).reshape(-1, 3)
 
 
 def _relative(a, b):
@@ -554,6 +566,7 @@ class Tracker:
             raise ValueError(f"scan stamp must be finite, got {scan.stamp!r}")
         if self.t is not None and stamp < self.t:
             raise ValueError(f"scan at {stamp!r} is before the previous one at {self.t!r}: scans must be in order")
+        self.localizer._check_scan(scan)    # ray count and fan must match the LiDAR model: ValueError
         s = self.settings
         self._predict(stamp)
         det, obs = self.detect(scan)
