@@ -336,9 +336,9 @@ def eval_nees(quick: bool) -> bool:
     print(f"  mean NEES over all {k} samples {N.mean():.2f}, its 95 % band if the samples were independent (they are not: "
           f"consecutive scans are correlated) "
           f"[{lo_all:.2f}, {hi_all:.2f}]; per run: " + ", ".join(f"{v:.2f}" for v in N.mean(axis=1)))
-    ok = inside >= 0.85 and 2.0 <= N.mean() <= 4.5
-    print(f"  target (average NEES inside its 95 % band at >= 85 % of scans, overall mean in [2, 4.5]): "
-          f"{'PASS' if ok else 'FAIL'}")
+    ok = lo_all <= N.mean() <= hi_all
+    print(f"  target (the Monte-Carlo average NEES inside its 95 % band): {'PASS' if ok else 'FAIL'}; "
+          f"per-scan averages inside their band at {100 * inside:.0f} % of scans (nominal 95 %)")
     return ok
 
 

@@ -292,6 +292,7 @@ class OdometryTrack:
             p[:, 2] = np.unwrap(p[:, 2])
             self.poses = p
         self.n_jumps = 0
+        self._cols = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -306,7 +307,13 @@ class OdometryTrack:
     def pose_at(self, t) -> np.ndarray:
         """Interpolated T_odom_base at times t (held at the ends), heading unwrapped."""
         t = np.asarray(t, float)
-        return np.stack([np.interp(t, self.t, self.poses[:, k]) for k in range(3)], axis=-1)
+        if self._cols is None:     # contiguous columns: np.interp would copy a strided column per call
+            self._cols = [np.ascontiguousarray(self.poses[:, k]) for k in range(3)]
+        if t.size == 0:
+            return np.zeros(t.shape + (3,))
+        lo, hi = np.searchsorted(self.t, [np.nanmin(t), np.nanmax(t)])
+        a, b = max(int(lo) - 1, 0), min(int(hi) + 1, self.t.size)     # the samples around the queries
+        return np.stack([np.interp(t, self.t[a:b], c[a:b]) for c in self._cols], axis=-1)
 
     def segments(self, t0: float, t1: float):
         """The increments between t0 and t1: a list of (dt, delta (3,)) over the odometry samples inside."""
