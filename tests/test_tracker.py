@@ -281,7 +281,7 @@ def test_odometry_arbitrary_input_is_accepted_or_rejected_cleanly(rows):
         return
     assert np.all(np.isfinite(od.poses)) and np.all(np.diff(od.t) > 0)
     if len(od) >= 2:
-        for dt, rel in od.segments(od.t[0], od.t[-1]):
+        for dt, rel, spacing in od.segments(od.t[0], od.t[-1]):
             assert dt > 0 and np.all(np.isfinite(rel))
 
 
@@ -335,3 +335,18 @@ def test_scan_of_another_lidar_is_rejected(drive):
     x4 = lidar_preset("ydlidar-x4")
     with pytest.raises(ValueError, match="rays"):
         tr.step(Scan.from_model(x4, 0.0, np.full(x4.n_rays, 1.0)))
+
+
+def test_odometry_gap_inflates_the_covariance_and_tracking_survives(drive):
+    od = odo6(drive)
+    gap = od[(od[:, 0] < 4.0) | (od[:, 0] > 5.0)]          # 1 s without odometry samples
+    full = list(track_recording(drive.scans, od, RECT, SIMTWO, initial_pose=drive.truth[0, 1:]))
+    holed = list(track_recording(drive.scans, gap, RECT, SIMTWO, initial_pose=drive.truth[0, 1:]))
+    k = int(np.searchsorted(drive.truth[:, 0], 4.5))
+    blind = [blank(s) if 4.0 < s.stamp <= 5.0 else s for s in drive.scans]
+    full_b = list(track_recording(blind, od, RECT, SIMTWO, initial_pose=drive.truth[0, 1:]))
+    holed_b = list(track_recording(blind, gap, RECT, SIMTWO, initial_pose=drive.truth[0, 1:]))
+    assert np.trace(holed_b[k].cov) > 2 * np.trace(full_b[k].cov)   # the gap's random walk
+    e, _ = errors(holed, drive.truth[:, 1:])
+    assert all(r.status == "ok" for r in holed) and e.max() < 0.015
+    del full

@@ -76,8 +76,9 @@ Bad input (each defined, none crashes or silently diverges)
     NaN / inf values          the odometry row is dropped (``OdometryTrack.n_dropped``); bridged like a gap
     out-of-order stamps       ValueError naming the row (a merged or corrupt log; never re-sorted)
     duplicate stamps          the last sample of a run of equal stamps is kept
-    gaps                      segments longer than ``max_odom_gap`` (0.5 s) use the odometry increment
-                              across the gap and also get the random-walk noise of the gap's length
+    gaps                      between odometry samples more than ``max_odom_gap`` (0.5 s) apart the
+                              interpolated odometry increment is used and the random-walk noise of
+                              the time spent in the gap is added
     jumps                     a segment implying more than ``max_speed`` (3 m/s) or ``max_omega``
                               (20 rad/s) - an encoder glitch or a counter wrap-around read as a
                               jump, an odometry reset - is not applied: random-walk noise instead
@@ -316,7 +317,8 @@ class OdometryTrack:
         return np.stack([np.interp(t, self.t[a:b], c[a:b]) for c in self._cols], axis=-1)
 
     def segments(self, t0: float, t1: float):
-        """The increments between t0 and t1: a list of (dt, delta (3,)) over the odometry samples inside."""
+        """The increments between t0 and t1: a list of (dt, delta (3,), spacing) over the odometry samples
+        inside; spacing = the time between the two odometry samples that bracket the segment."""
         i0, i1 = np.searchsorted(self.t, [t0, t1], side="right")
         knots = np.concatenate([[t0], self.t[i0:i1], [t1]])
         knots = knots[np.concatenate([[True], np.diff(knots) > 0])]
@@ -324,7 +326,10 @@ class OdometryTrack:
             return []
         P = self.pose_at(knots)
         rel = _relative(P[:-1], P[1:])
-        return list(zip(np.diff(knots), rel))
+        mid = 0.5 * (knots[:-1] + knots[1:])
+        j = np.clip(np.searchsorted(self.t, mid, side="right"), 1, self.t.size - 1)
+        spacing = self.t[j] - self.t[j - 1]          # the odometry samples' spacing around each segment
+        return list(zip(np.diff(knots), rel, spacing))
 
     def relative_poses(self, stamp: float, times) -> np.ndarray:
         """T_odom_base(stamp)^-1 T_odom_base(t) for each t (n, 3), held at the ends of the span."""
@@ -407,7 +412,8 @@ class Tracker:
                 self._random_walk(h, t1 - t0)
             return
         b = s.robot.wheel_base
-        for dt, (dx, dy, dth) in od.segments(t0, t1):
+        for dt, (dx, dy, dth), spacing in od.segments(t0, t1):
+            gap = spacing > s.max_odom_gap
             chord = math.hypot(dx, dy)
             if chord / dt > s.max_speed or abs(dth) / dt > s.max_omega:
                 od.n_jumps += 1
@@ -421,12 +427,12 @@ class Tracker:
             for h in self.hyps:
                 th = float(h.ekf.pose[2])
                 h.ekf.predict_arcs(dl, dr, b)
-                if s.systematic > 0 or dt > s.max_odom_gap:
+                if s.systematic > 0 or gap:
                     a = th + half
                     G = np.array([[math.cos(a), -0.5 * d * math.sin(a)], [math.sin(a), 0.5 * d * math.cos(a)],
                                   [0.0, 1.0]])
                     q = G @ np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2]) @ G.T
-                    if dt > s.max_odom_gap:
+                    if gap:
                         q += np.diag([s.random_walk_position ** 2 * dt] * 2 + [s.random_walk_heading ** 2 * dt])
                     h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
 
