@@ -123,7 +123,7 @@ def eval_hour(quick: bool) -> bool:
     statuses = {}
     rss = []
     t0 = time.perf_counter()
-    checkpoints = set(int(n_scans * f) - 1 for f in (0.1, 0.25, 0.5, 0.75, 1.0))
+    every = max(n_scans // 100, 1)       # RSS sampled at every 1 % of the run
     for k, (scan, truth) in enumerate(_scan_stream(world, lidar, traj, n_scans, rng_s)):
         row = tr.step(scan)
         statuses[row.status] = statuses.get(row.status, 0) + 1
@@ -135,18 +135,24 @@ def eval_hour(quick: bool) -> bool:
             sqh += eh * eh
             emax = max(emax, e)
             n_ok += 1
-        if k in checkpoints:
+        if (k + 1) % every == 0:
             rss.append((k + 1, _rss_mb()))
     t_track = time.perf_counter() - t0
     rmse = math.sqrt(sq / max(n_ok, 1))
     hrmse = math.sqrt(sqh / max(n_ok, 1))
-    growth = rss[-1][1] - rss[0][1]
+    # growth: median RSS over the last 10 % of the run minus the median over 10-20 % (the median
+    # absorbs the allocator's swings from the scan chunks in flight)
+    vals = np.array([v for _, v in rss])
+    q = max(len(vals) // 10, 1)
+    growth = float(np.median(vals[-q:]) - np.median(vals[q:2 * q]))
     print(f"[hour] {seconds:g} s at 10 Hz: {n} scans, statuses {statuses}; drive+odometry simulated in {t_sim:.1f} s, "
           f"scans simulated and tracked in {t_track:.1f} s ({1e3 * t_track / n:.2f} ms/scan)")
     print(f"  position RMSE {1000 * rmse:.2f} mm, max {1000 * emax:.2f} mm (max/RMSE = {emax / rmse:.2f}); "
           f"heading RMSE {math.degrees(hrmse):.3f} deg")
-    print("  resident memory (scans done, MB): " + ", ".join(f"{k}: {v:.1f}" for k, v in rss)
-          + f"; growth from 10 % to the end {growth:+.1f} MB")
+    show = [rss[i] for i in np.linspace(0, len(rss) - 1, 6).astype(int)]
+    print("  resident memory (scans done, MB): " + ", ".join(f"{k}: {v:.1f}" for k, v in show)
+          + f"; min {vals.min():.1f}, max {vals.max():.1f}; growth (median of the last 10 % - median of "
+          f"10-20 %) {growth:+.1f} MB")
     ok = emax <= 5 * rmse and growth < 5.0 and statuses.get("no_fix", 0) == 0
     print(f"  target (max <= 5 x RMSE, memory flat (< 5 MB growth), no no_fix): {'PASS' if ok else 'FAIL'}")
     return ok
