@@ -52,7 +52,8 @@ from beaconloc.simulate import REALISTIC_ODOMETRY
 from beaconloc.simulator import World
 from beaconloc.tracker import TRACK_EXTRA_COLUMNS, TrackerSettings, track_recording
 
-__all__ = ["DemoResult", "MethodResult", "run_demo", "print_demo_table", "demo_path", "simulate_demo",
+__all__ = ["DemoResult", "MethodResult", "run_demo", "print_demo_table", "demo_path", "simulate_demo", "odometry6",
+           "single_scan_oracle",
            "DEMO_MAP", "DEMO_LIDAR"]
 
 DEMO_MAP = "robot-at-factory-lite"
