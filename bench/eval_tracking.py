@@ -76,11 +76,12 @@ def eval_demo(quick: bool) -> bool:
     print(f"  {'CRLB (one scan, every ray)':40s} {1000 * r.crlb_position_rmse:12.2f} {'':11s} "
           f"{math.degrees(r.crlb_heading_rmse):14.3f}")
     ok = True
-    for name in ("single scan", "single scan, best hypothesis", "single scan + deskew, best hypothesis"):
+    for name in ("single scan (ok rows)", "single scan, twin picked by the truth",
+                 "single scan + deskew, twin picked by the truth"):
         s = r.method(name)
         rp, rh = e.position_rmse / s.position_rmse, e.heading_rmse / s.heading_rmse
         print(f"  EKF / {name}: position x{rp:.2f}, heading x{rh:.2f}")
-        if name == "single scan":
+        if name == "single scan (ok rows)":
             ok = rp <= 0.8 and rh <= 0.8
     print(f"  target (EKF <= 0.8 x single scan, position and heading): {'PASS' if ok else 'FAIL'}")
     return ok

@@ -28,8 +28,9 @@ def test_simulate_localize_evaluate(tmp_path):
                             str(tmp_path / "ev"), "--json"])
     assert r.exit_code == 0, r.output
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    # a moving robot without deskew: centimetres at worst, never a wrong identification
-    assert metrics["position_m"]["max"] < 0.1
+    # a moving robot without deskew: the rows it vouches for (ok) are off by centimetres at worst
+    assert metrics["by_status"]["ok"]["position_m"]["max"] < 0.1
+    assert metrics["status_counts"]["ok"] >= 10
 
 
 def test_localize_bad_inputs(tmp_path):

@@ -22,7 +22,7 @@ def test_demo_short_drive(tmp_path):
     assert np.array_equal(ekf["stamp"], truth["stamp"])
     assert "n_hypotheses" in ekf and "event" in ekf
     e, o = r.method("EKF"), r.method("odometry")
-    sd = r.method("single scan + deskew, best hypothesis")
+    sd = r.method("single scan + deskew, twin picked by the truth")
     assert e.n_with_pose == r.n_scans
     assert e.position_rmse < 0.8 * sd.position_rmse and e.position_rmse < 0.1 * o.position_rmse
     assert e.position_rmse >= 0.5 * r.crlb_position_rmse     # not below the bound by much (it is per scan)

@@ -103,7 +103,11 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   ws.beacon_of_detection.assign(ws.detections.size(), -1);
   if (ws.detections.size() < static_cast<size_t>(c.min_beacons)) return fix;
 
-  if (prior != nullptr && P != nullptr && finite_pose(*prior)) {
+  bool have_prior_fix = false;
+  std::vector<int> prior_assoc;
+  const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
+  // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
+  if (have_prior && (*P)(2, 2) <= c.prior_assoc_max_var_theta) {
     ws.beacon_of_detection = associate_gated(ws.observations.data(), static_cast<int>(ws.observations.size()),
                                              c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
                                              c.lidar.T_base_laser, c.prior_gate_chi2);
@@ -111,11 +115,24 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
     if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
     if (est.ok) {
+      // the same negative information as for global hypotheses: a pose that predicts beacons where the
+      // scan sees through (a skewed scan, a wrong association) is not a fix
+      std::vector<int> matched;
+      for (size_t d = 0; d < ws.detections.size(); ++d) matched.push_back(ws.beacon_of_detection[d]);
+      const int missed = count_seen_through(est.pose, c.lidar, ws.ranges.data(), c.beacons.data(),
+                                            static_cast<int>(c.beacons.size()), matched, c.detector.noise);
+      if (est.n_used <= 2 && missed > 0) est.ok = false;
+    }
+    if (est.ok) {
       fix.estimate = est;
       fix.status = FixStatus::ok;
       fix.source = FixSource::prior;
       fix.n_beacons = est.n_used;
-      return fix;
+      // Every detection explained: done. Otherwise the prior may be stale (the robot turned fast, or
+      // was moved): the global identification below is asked whether it explains more.
+      if (est.n_used >= static_cast<int>(ws.detections.size())) return fix;
+      prior_assoc = ws.beacon_of_detection;
+      have_prior_fix = true;
     }
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
@@ -132,10 +149,16 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
                           static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                           c.identify.cost_margin);
+  if (have_prior_fix && (hyps.empty() || hyps[0].n_matched <= fix.n_beacons)) {
+    ws.beacon_of_detection = prior_assoc;  // the prior's association explains as much as any other
+    return fix;
+  }
+  fix = ScanFix{};
+  fix.n_detections = static_cast<int>(ws.detections.size());
   if (hyps.empty() || !hyps[0].estimate.ok) return fix;
   size_t pick = 0;
   bool resolved_by_prior = false;
-  if (hyps.size() > 1 && prior != nullptr && P != nullptr && finite_pose(*prior)) {
+  if ((hyps.size() > 1 || hyps[0].weak) && have_prior) {
     // A prior that the association could not use still tells equally good hypotheses apart.
     int inside = 0;
     for (size_t h = 0; h < hyps.size(); ++h) {

@@ -27,6 +27,25 @@ def _root(version: Optional[bool] = typer.Option(None, "--version", callback=_ve
 
 
 @app.command()
+def demo(out: Path = typer.Option(Path("out/demo"), "--out", help="Folder for the poses, TRUTH.csv and figures."),
+         seconds: float = typer.Option(60.0, "--seconds", help="Length of the simulated drive (s)."),
+         seed: int = typer.Option(0, "--seed", help="Random seed of the simulation.")):
+    """The main job: a drive through the Robot@Factory Lite world, localized by odometry alone, by single
+    scans and by the EKF; prints the accuracy table (with the Cramer-Rao bound) and writes poses and figures."""
+    from rich.console import Console
+
+    from beaconloc.demo import print_demo_table, run_demo
+
+    if not seconds > 0:
+        _fail("--seconds must be positive")
+    import sys
+
+    result = run_demo(out, seconds=seconds, seed=seed, progress=True)
+    print_demo_table(result, Console(width=None if sys.stdout.isatty() else 150))
+    Console(stderr=True, soft_wrap=True).print("wrote " + ", ".join(str(p) for p in result.files), highlight=False)
+
+
+@app.command()
 def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaconloc localize`."),
              truth: Path = typer.Option(..., "--truth", help="TRUTH.csv with stamp,x,y,theta."),
              out: Optional[Path] = typer.Option(None, "--out", help="Folder for metrics.json, errors.csv "

@@ -11,10 +11,10 @@ of the beacons), across the centre and with two half-turns that the controller m
 
 Methods compared at every scan stamp (T_map_base against the simulator's truth):
     odometry      the wheel odometry alone (started at the true start pose)
-    single scan, best hypothesis   every hypothesis of the single-scan global identification, the
+    single scan, twin picked by the truth   every hypothesis of the single-scan global identification, the
                   one nearest the truth kept: single-scan accuracy with its ambiguity resolved by an oracle
                   (the baseline of the EKF's accuracy targets)
-    single scan + deskew, best hypothesis   the same on scans deskewed by the odometry as the EKF
+    single scan + deskew, twin picked by the truth   the same on scans deskewed by the odometry as the EKF
                   does: what the filter adds beyond deskewing
     single scan   ``Localizer.localize_sequence`` (``localize --tracker none``): each scan alone, the
                   previous fix as prior for the association, no odometry, no deskew
@@ -254,13 +254,14 @@ def run_demo(out_dir, seconds: float = 60.0, seed: int = 0, progress: bool = Tru
         files += [out / "POSES_odometry.csv", out / "POSES_single_scan.csv", out / "POSES_ekf.csv"]
         bar.advance(task)
 
-        P_single = np.array([f.pose if f.status != "no_fix" else np.full(3, np.nan) for f in fixes])
-        V_single = np.array([f.cov if f.status != "no_fix" else np.full((3, 3), np.nan) for f in fixes])
+        # only the rows the localizer vouches for: an ambiguous row holds one of the rectangle's twins
+        P_single = np.array([f.pose if f.status == "ok" else np.full(3, np.nan) for f in fixes])
+        V_single = np.array([f.cov if f.status == "ok" else np.full((3, 3), np.nan) for f in fixes])
         P_ekf = np.array([r.pose for r in rows])
         V_ekf = np.array([r.cov if r.status != "no_fix" else np.full((3, 3), np.nan) for r in rows])
-        methods = [_stats("odometry", P_odo, truth), _stats("single scan", P_single, truth, V_single),
-                   _stats("single scan, best hypothesis", P_oracle, truth, V_oracle),
-                   _stats("single scan + deskew, best hypothesis", P_oracle_d, truth, V_oracle_d),
+        methods = [_stats("odometry", P_odo, truth), _stats("single scan (ok rows)", P_single, truth, V_single),
+                   _stats("single scan, twin picked by the truth", P_oracle, truth, V_oracle),
+                   _stats("single scan + deskew, twin picked by the truth", P_oracle_d, truth, V_oracle_d),
                    _stats("EKF", P_ekf, truth, V_ekf)]
         # cross-check with the evaluate module on the written file (the user's `beaconloc evaluate`)
         ev = evaluate(out / "POSES_ekf.csv", sim.truth, max_dt=1e-6)
@@ -385,7 +386,8 @@ def print_demo_table(result: DemoResult, console=None) -> None:
                 f"{math.degrees(result.crlb_heading_rmse):.3f}", "", "")
     console.print(tab)
     e = result.method("EKF")
-    for name in ("single scan, best hypothesis", "single scan + deskew, best hypothesis"):
+    for name in ("single scan (ok rows)", "single scan, twin picked by the truth",
+                 "single scan + deskew, twin picked by the truth"):
         s = result.method(name)
         console.print(f"EKF / {name}: position RMSE x{e.position_rmse / s.position_rmse:.2f}, "
                       f"heading RMSE x{e.heading_rmse / s.heading_rmse:.2f}", highlight=False)

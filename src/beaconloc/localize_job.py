@@ -42,6 +42,32 @@ def _progress(enabled: bool, total):
                     console=Console(stderr=True), disable=not enabled, transient=True)
 
 
+def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts: dict) -> dict:
+    """``--tracker ekf``: the recording's odometry topic (or ``--odom`` CSV) fused with the beacons."""
+    from dataclasses import asdict
+
+    from beaconloc.tracker import TRACK_EXTRA_COLUMNS, TrackerSettings, odometry_from_csv, track_recording
+
+    if job.odom_csv is not None:
+        odometry = odometry_from_csv(job.odom_csv)
+    else:
+        try:
+            odometry = src.odometry(job.odom_topic)
+        except RecordingError as e:
+            raise ValueError(str(e)) from None
+    tsettings = TrackerSettings(localizer=settings)
+    with PosesWriter(job.out, extra_columns=TRACK_EXTRA_COLUMNS) as w, _progress(job.progress, src.count) as bar:
+        task = bar.add_task("scans", total=src.count)
+        for row in track_recording(src.scans(), odometry, m, model, tsettings, job.initial_pose):
+            counts[row.status] += 1
+            w.write(**row.as_poses_kwargs())
+            bar.advance(task)
+    return {"map": m.name, "map_source": m.source, "tracker": "ekf",
+            "odometry": "csv" if job.odom_csv is not None else ("none" if odometry is None else "recording"),
+            "settings": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
+                         for k, v in asdict(tsettings).items()}}
+
+
 def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
@@ -74,9 +100,7 @@ def run_localize(job: LocalizeJob) -> str:
                     w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, n_detections=fix.n_detections)
                 bar.advance(task)
     else:
-        from beaconloc.tracker import track_source
-
-        config = track_source(job, m, model, settings, src, counts)
+        config = _track(job, m, model, settings, src, counts)
     config["job"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}
     cfg_path = job.out.with_suffix(".config.json")
     cfg_path.write_text(json.dumps(config, indent=2, default=str))

@@ -41,6 +41,8 @@ class LocalizerSettings:
     used as the prior of the next scan with no odometry (m, rad).
     prior_gate_chi2: 2-dof chi-square gate of the association with a prior (13.82 = 99.9 %).
     min_beacons: fewest beacons for a fix (2: range+bearing to two beacons fix the pose).
+    max_prior_sigma_theta: in a sequence, a prior whose heading uncertainty grows past this (rad) after
+    scans without a fix is dropped: it could no longer tell a symmetric layout's twins apart.
     """
 
     range_sigma: Optional[float] = None
@@ -51,12 +53,13 @@ class LocalizerSettings:
     motion_sigma_theta: float = 0.5
     prior_gate_chi2: float = 13.82
     min_beacons: int = 2
+    max_prior_sigma_theta: float = math.pi / 2
 
     def __post_init__(self):
         if self.range_sigma is not None and not (math.isfinite(self.range_sigma) and self.range_sigma > 0):
             raise ValueError(f"range_sigma must be a positive number of metres, got {self.range_sigma!r}")
         for name in ("prior_sigma_xy", "prior_sigma_theta", "motion_sigma_xy", "motion_sigma_theta",
-                     "prior_gate_chi2"):
+                     "prior_gate_chi2", "max_prior_sigma_theta"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive and finite, got {v!r}")
@@ -201,14 +204,18 @@ class Localizer:
     # -- a sequence -------------------------------------------------------------------------------
     def localize_sequence(self, scans: Iterable[Scan], initial_pose=None) -> Iterator[Fix]:
         """Localize scans in order; each ``ok`` fix (or the initial pose) is the prior of the next scan,
-        its covariance grown by the settings' motion uncertainty. An ambiguous fix is never used as a
-        prior: the ambiguity stays until a prior resolves it."""
+        its covariance grown by the settings' motion uncertainty for every scan since. An ambiguous fix
+        is never used as a prior: the ambiguity stays until a prior resolves it."""
         prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         prior_cov = None if prior is None else self.initial_prior_cov()
         for scan in scans:
             fix = self.localize(scan, prior, prior_cov)
             if fix.status == "ok":
                 prior, prior_cov = fix.pose, fix.cov + self.motion_cov()
+            elif prior is not None:
+                prior_cov = prior_cov + self.motion_cov()  # the prior ages with every scan without a fix
+                if prior_cov[2, 2] > self.settings.max_prior_sigma_theta ** 2:
+                    prior, prior_cov = None, None  # too old to tell a symmetric twin apart: let it go
             yield fix
 
     def resolved_config(self) -> dict:

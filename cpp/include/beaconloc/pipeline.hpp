@@ -5,7 +5,11 @@
 //   detections  beacons found in the scan (laser frame), see detect.hpp
 //   prior       optional T_map_base with covariance P (an --initial-pose, or the previous fix):
 //               detections are associated to beacons jointly inside a chi-square gate (associate.hpp);
-//               with >= 2 associated, the pose is solved from them and the status is ok
+//               with >= 2 associated, the pose is solved from them and the status is ok - unless some
+//               detections stay unexplained and the global identification explains more of them
+//               (a stale prior), when the global result below is used; a prior fix that the scan sees
+//               through (a two-beacon fix predicting a beacon where the scan sees through, visibility.hpp)
+//               is no fix either; a prior with heading std > pi/4 only picks among hypotheses
 //   global      otherwise (no prior, or the prior did not explain >= 2 detections): identification
 //               with no prior (identify.hpp); one best hypothesis -> ok, several equally good
 //               (a symmetric layout) -> ambiguous (the best is returned, n_hypotheses counts them),
@@ -33,6 +37,8 @@ struct LocalizerConfig {
   SolveOptions solve{};
   std::vector<Beacon> beacons;
   double prior_gate_chi2 = 13.82;  ///< 2-dof gate of the association with a prior (99.9 %)
+  double prior_assoc_max_var_theta = 0.6169;  ///< (pi/4)^2: a prior with a larger heading variance is not
+                                              ///< used for association, only to pick among hypotheses
   int min_beacons = 2;             ///< fewest associated beacons for a fix
   bool refine_on_rays = true;      ///< finish with the one-stage fit on every beacon ray (refine.hpp)
   RayRefineOptions ray_refine{};
