@@ -120,6 +120,7 @@ void bind_detect(nb::module_& m) {
       .def_rw("width_tolerance", &DetectorConfig::width_tolerance)
       .def_rw("reflector_width", &DetectorConfig::reflector_width)
       .def_rw("min_intensity", &DetectorConfig::min_intensity)
+      .def_rw("min_ray_intensity", &DetectorConfig::min_ray_intensity)
       .def_rw("max_iterations", &DetectorConfig::max_iterations);
 
   m.def(

@@ -49,6 +49,7 @@ void check_config(const DetectorConfig& c) {
   if (!(std::isfinite(c.reflector_width) && c.reflector_width >= 0.0))
     bad("reflector_width must be finite and >= 0");
   if (std::isnan(c.min_intensity)) bad("min_intensity must not be NaN");
+  if (std::isnan(c.min_ray_intensity)) bad("min_ray_intensity must not be NaN");
   if (c.max_iterations < 1) bad("max_iterations must be >= 1");
 }
 
@@ -90,6 +91,14 @@ class Detector {
 
   void detect(const double* z, const double* inten, const double* times, int scan,
               std::vector<Detection>& out, std::vector<int>* scan_index) {
+    const double* zs = z;
+    if (cfg_.min_ray_intensity > 0.0 && inten) {  // dim rays are not returns
+      gated_.assign(z, z + n_);
+      for (int i = 0; i < n_; ++i)
+        if (!(inten[i] >= cfg_.min_ray_intensity)) gated_[i] = kNaN;
+      zs = gated_.data();
+    }
+    z = zs;
     segment(z);
     for (const Run& run : runs_) {
       Detection d;
@@ -436,6 +445,7 @@ class Detector {
   int dir_ = 1;
   double spacing_ = 0.0;
   std::vector<Run> runs_;
+  std::vector<double> gated_;  // ranges with dim rays removed (min_ray_intensity)
   std::vector<double> pz_, pux_, puy_, pw_;
   std::vector<int> pidx_;
 };
@@ -464,6 +474,8 @@ std::vector<Detection> detect_beacons(const double* ranges, const double* angles
   if (n <= 0) return out;
   if (config.min_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  if (config.min_ray_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_ray_intensity > 0 needs intensities");
   Detector det(config, angles, n, full_circle, nullptr, nullptr);
   det.detect(ranges, intensities, times, 0, out, nullptr);
   return out;
@@ -478,6 +490,8 @@ void detect_batch(const double* ranges, int n_scans, int n, const double* angles
   if (n <= 0 || n_scans <= 0) return;
   if (config.min_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_batch: min_intensity > 0 needs intensities");
+  if (config.min_ray_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_batch: min_ray_intensity > 0 needs intensities");
   std::vector<double> cosv(n), sinv(n), z(n);
   for (int i = 0; i < n; ++i) {
     cosv[i] = std::cos(angles[i]);

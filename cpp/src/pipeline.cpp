@@ -52,6 +52,23 @@ double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const C
 
 constexpr double kChi2_3dof_999 = 16.27;  // 99.9 % quantile of chi-square with 3 dof
 
+// A covariance that carries information: finite, symmetric positive definite (Cholesky succeeds) and
+// the heading's standard deviation below pi (beyond it the heading is undetermined). A fix without
+// such a covariance is no fix (it must never become the prior of the next scan).
+bool informative_cov(const Cov3& P) {
+  const double* S = P.m;
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(S[i])) return false;
+  const double l00 = S[0];
+  if (!(l00 > 0.0)) return false;
+  const double a = std::sqrt(l00), l10 = S[3] / a, l20 = S[6] / a;
+  const double d1 = S[4] - l10 * l10;
+  if (!(d1 > 0.0)) return false;
+  const double b = std::sqrt(d1), l21 = (S[7] - l20 * l10) / b;
+  const double d2 = S[8] - l20 * l20 - l21 * l21;
+  return d2 > 0.0 && S[8] < kPi * kPi;
+}
+
 PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est) {
   bool refined = false;
   PoseEstimate out = refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
@@ -87,7 +104,7 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
                                              c.lidar.T_base_laser, c.prior_gate_chi2);
     PoseEstimate est = solve_associated(c, ws, prior);
     if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
-    if (est.ok) {
+    if (est.ok && informative_cov(est.cov)) {
       fix.estimate = est;
       fix.status = FixStatus::ok;
       fix.source = FixSource::prior;
@@ -118,6 +135,11 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
   fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
+  if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
+    fix.estimate = PoseEstimate{};
+    ws.beacon_of_detection.assign(ws.detections.size(), -1);
+    return fix;
+  }
   fix.n_hypotheses = static_cast<int>(hyps.size());
   fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
   fix.source = FixSource::global;

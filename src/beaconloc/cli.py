@@ -143,7 +143,8 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
 
 
 @app.command()
-def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan."),
+def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan, "
+                                          "or a Skoltech scans .npy ((N, 1081, 2) range mm, intensity)."),
              map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
              out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
              tracker: str = typer.Option("none", "--tracker", help="none: each scan on its own (the previous fix "
@@ -157,7 +158,9 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                                  "reaches this (retro-reflectors); 0 = geometry only."),
              scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
              odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
-             odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf.")):
+             odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf."),
+             scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Time between scans (s) for "
+                                                         "sources without stamps (Skoltech .npy: default 0.1).")):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.localize_job import LocalizeJob, run_localize
 
@@ -165,7 +168,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                       laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
                       range_sigma=range_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
-                      odom_topic=odom_topic, odom_csv=odom_csv)
+                      odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period)
     try:
         summary = run_localize(job)
     except ValueError as e:  # MapError, SourceError, FormatError, RecordingError-derived messages

@@ -40,7 +40,9 @@ class DetectorConfig:
     (chi2 <= chi-square quantile of dof n - 2 at this normal quantile; 3 rejects 0.13 % of true beacons).
     width_tolerance: a run's span must lie in ``[(1-tol) W - 2 d, (1+tol) W + d]`` (d = ray spacing).
     reflector_width: widest flat reflector (radius 0 only, m). min_intensity: > 0 gates on the run's
-    mean intensity. max_iterations: Gauss-Newton iterations.
+    mean intensity. min_ray_intensity: > 0 drops rays dimmer than it before segmentation (a taped
+    beacon standing in front of a wall at its own range is a run of its own). max_iterations:
+    Gauss-Newton iterations.
     """
 
     radius: float = 0.05
@@ -54,6 +56,7 @@ class DetectorConfig:
     width_tolerance: float = 0.5
     reflector_width: float = 0.10
     min_intensity: float = 0.0
+    min_ray_intensity: float = 0.0
     max_iterations: int = 10
 
     @classmethod
@@ -61,7 +64,8 @@ class DetectorConfig:
                   min_intensity: float = 0.0) -> "DetectorConfig":
         """Values for a sensor: its noise model; ``min_points`` ~60 % of the rays a beacon of this radius
         gives at ``max_range`` (default min(range_max, 4 m)), clipped to 2..5; ``max_gap`` 2 for fans
-        finer than 0.5 deg (they drop more single rays), else 1."""
+        finer than 0.5 deg (they drop more single rays), else 1; ``min_intensity`` gates both each ray
+        (``min_ray_intensity``) and the run's mean."""
         if not (math.isfinite(radius) and radius >= 0):
             raise ValueError(f"radius must be finite and >= 0, got {radius}")
         inc = abs(model.angle_increment)
@@ -75,7 +79,7 @@ class DetectorConfig:
             min_points = 1
         return cls(radius=float(radius), noise=model.noise, min_points=min_points,
                    max_gap=2 if inc < math.radians(0.5) - 1e-12 else 1,
-                   min_intensity=float(min_intensity))
+                   min_intensity=float(min_intensity), min_ray_intensity=float(min_intensity))
 
     def to_core(self) -> "_core.DetectorConfig":
         c = _core.DetectorConfig()

@@ -10,6 +10,7 @@ from beaconloc.formats import PosesWriter
 from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import load_map
 from beaconloc.recording import RecordingError
+from beaconloc.sides import MapGroupLocalizer, map_group_names
 from beaconloc.sources import lidar_for, open_source
 
 TRACKERS = ("none", "ekf")
@@ -29,6 +30,7 @@ class LocalizeJob:
     scan_topic: Optional[str] = None
     odom_topic: Optional[str] = None
     odom_csv: Optional[Path] = None
+    scan_period: Optional[float] = None  # time between scans (s) for sources without stamps (.npy)
     progress: bool = True
     counts: dict = field(default_factory=dict)
 
@@ -45,9 +47,10 @@ def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
         raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
-    m = load_map(job.map_name)
+    group = map_group_names(job.map_name)  # e.g. eurobot-2018: the robot is on one of these maps
+    m = load_map(group[0] if group else job.map_name)
     try:
-        src = open_source(job.source, job.scan_topic)
+        src = open_source(job.source, job.scan_topic, job.scan_period)
     except RecordingError as e:
         raise ValueError(str(e)) from None
     model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar)
@@ -55,18 +58,24 @@ def run_localize(job: LocalizeJob) -> str:
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
     if job.tracker == "none":
-        loc = Localizer(m, model, settings)
+        loc = MapGroupLocalizer.from_names(group, model, settings) if group else Localizer(m, model, settings)
         config = loc.resolved_config()
-        with PosesWriter(job.out, extra_columns=("n_hypotheses", "n_detections")) as w, \
+        extra = ("n_hypotheses", "n_detections") + (("side",) if group else ())
+        with PosesWriter(job.out, extra_columns=extra) as w, \
                 _progress(job.progress, src.count) as bar:
             task = bar.add_task("scans", total=src.count)
             for fix in loc.localize_sequence(src.scans(), job.initial_pose):
+                side = {}
+                if group:
+                    side = {"side": fix.side}
+                    fix = fix.fix
                 counts[fix.status] += 1
                 if fix.has_pose:
                     w.write(fix.stamp, *fix.pose, fix.cov[0, 0], fix.cov[1, 1], fix.cov[2, 2], fix.n_beacons,
-                            fix.status, n_hypotheses=fix.n_hypotheses, n_detections=fix.n_detections)
+                            fix.status, n_hypotheses=fix.n_hypotheses, n_detections=fix.n_detections, **side)
                 else:
-                    w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, n_detections=fix.n_detections)
+                    w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, n_detections=fix.n_detections,
+                            **side)
                 bar.advance(task)
     else:
         from beaconloc.tracker import track_source

@@ -1,4 +1,5 @@
-"""Scan sources for ``localize``: ROS recordings (ROS 2 bag folder, bare .mcap/.db3, ROS 1 .bag).
+"""Scan sources for ``localize``: ROS recordings (ROS 2 bag folder, bare .mcap/.db3, ROS 1 .bag), and
+numpy scan arrays (``.npy``: the Skoltech Eurobot layout, :mod:`beaconloc.skoltech`).
 
 ``open_source(path)`` gives a :class:`ScanSource`: the scans in order, their count when known, the
 recording's odometry (for tracking) and a LiDAR model for the scans' geometry. The LiDAR's noise is,
@@ -56,10 +57,29 @@ def lidar_for(scan: Scan, laser_mount=(0.0, 0.0, 0.0), range_sigma: float | None
     return lidar_from_scan(scan, laser_mount, noise, name)
 
 
-def open_source(path, scan_topic: str | None = None) -> ScanSource:
+def _open_npy(p: Path, scan_period: float | None) -> ScanSource:
+    """A ``.npy`` scans array (Skoltech layout, recognised from shape/dtype; odometry from the
+    ``odom_coords*.npy`` beside it). ``scan_period`` (s) spaces the stamps (default 0.1 s)."""
+    from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, SkoltechError, load_skoltech
+
+    try:
+        rec = load_skoltech(p, DEFAULT_FRAME_PERIOD if scan_period is None else scan_period)
+    except SkoltechError as e:
+        raise SourceError(str(e)) from None
+    if not rec.scans:
+        raise SourceError(f"{p}: no scans")
+    odom = rec.odometry
+    return ScanSource(p, lambda: iter(rec.scans), len(rec.scans), lambda topic=None: odom, rec.scans[0])
+
+
+def open_source(path, scan_topic: str | None = None, scan_period: float | None = None) -> ScanSource:
+    """The scans of ``path``; ``scan_period`` (s) is the time between scans for sources that do not
+    record stamps (``.npy``), ignored otherwise."""
     p = Path(path)
     if not p.exists():
         raise SourceError(f"{p}: no such file or folder")
+    if p.is_file() and p.suffix.lower() == ".npy":
+        return _open_npy(p, scan_period)
     try:
         rec = open_recording(p)
         topics = rec.topics()

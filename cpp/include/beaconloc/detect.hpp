@@ -61,6 +61,8 @@ struct DetectorConfig {
                                  ///< d = mean ray spacing (a too-narrow run is accepted when occluded)
   double reflector_width = 0.10;  ///< radius 0 only: the widest flat reflector accepted (m)
   double min_intensity = 0.0;  ///< > 0: the run's mean intensity must reach it (needs intensities)
+  double min_ray_intensity = 0.0;  ///< > 0: rays dimmer than this are not returns (segmentation by
+                                   ///< intensity: a taped beacon in front of a wall at its range)
   int max_iterations = 10;     ///< Gauss-Newton iterations per run
 };
 
