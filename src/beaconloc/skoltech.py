@@ -50,9 +50,11 @@ class SkoltechError(ValueError):
 
 
 def is_skoltech_array(shape, dtype) -> bool:
-    """Whether an array of this shape/dtype has the scans layout ((N,) 1081 x 2, floating)."""
+    """Whether an array of this shape/dtype has the scans layout ((N,) 1081 x 2, real numbers)."""
     shape = tuple(shape)
-    return (np.issubdtype(np.dtype(dtype), np.floating) and len(shape) in (2, 3)
+    dt = np.dtype(dtype)
+    real = np.issubdtype(dt, np.floating) or (np.issubdtype(dt, np.integer) and dt != np.bool_)
+    return (real and len(shape) in (2, 3)
             and shape[-2:] == (N_RAYS, 2) and (len(shape) == 2 or shape[0] >= 1))
 
 
@@ -69,7 +71,7 @@ def scans_from_array(a, frame_period: float = DEFAULT_FRAME_PERIOD, start_stamp:
     (1081, 2) array. No-return beams (65533 mm, and anything non-finite or <= 0) become +inf."""
     a = np.asarray(a)
     if not is_skoltech_array(a.shape, a.dtype):
-        raise SkoltechError(f"{where}: expected a float array of shape (N, {N_RAYS}, 2) or ({N_RAYS}, 2) "
+        raise SkoltechError(f"{where}: expected a numeric array of shape (N, {N_RAYS}, 2) or ({N_RAYS}, 2) "
                             f"[range mm, intensity], got {a.dtype} {a.shape}")
     frame_period = _check_period("frame_period", frame_period)
     revolution_period = _check_period("revolution_period", revolution_period)
