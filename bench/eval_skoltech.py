@@ -30,7 +30,8 @@ import numpy as np
 from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import load_map
 from beaconloc.sides import MAP_GROUPS, MapGroupLocalizer
-from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, DEFAULT_REVOLUTION_PERIOD, load_skoltech
+from beaconloc.sensors import RangeNoise
+from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, DEFAULT_REVOLUTION_PERIOD, RANGE_SIGMA, load_skoltech
 from beaconloc.sources import lidar_for
 
 T_BASE_LASER = (0.0, 0.06, math.pi / 2)
@@ -137,7 +138,7 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
     scans = rec.scans
     orange = load_map("eurobot-2018-orange")
     radius = float(orange.beacon_radii[0])
-    model = lidar_for(scans[0], T_BASE_LASER, range_sigma)
+    model = lidar_for(scans[0], T_BASE_LASER, range_sigma, source_noise=RangeNoise(constant=RANGE_SIGMA))
     res: dict = {"n_frames": len(scans), "lidar_noise": model.noise, "min_intensity": min_intensity}
 
     loc_i = Localizer(orange, model, LocalizerSettings(range_sigma=range_sigma, min_intensity=min_intensity))
@@ -161,6 +162,18 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
             per_beacon.setdefault(int(orange.beacon_ids[b]), []).append(e)
             all_e.append(e)
             dof += max(e.size - 2, 1)
+    # Distance between the two beacon centres seen while still, against the map's.
+    spacing = []
+    for k in range(STILL.start, STILL.stop):
+        f = fi[k]
+        used = np.flatnonzero(f.beacon_of_detection >= 0) if f.has_pose else []
+        if len(used) == 2:
+            d = f.detections
+            spacing.append((math.hypot(d.x[used[0]] - d.x[used[1]], d.y[used[0]] - d.y[used[1]]),
+                            float(np.linalg.norm(np.subtract(*orange.beacon_xy[f.beacon_of_detection[used]])))))
+    sp_arr = np.array(spacing)
+    res["spacing"] = dict(n=len(sp_arr), measured=float(sp_arr[:, 0].mean()), std=float(sp_arr[:, 0].std(ddof=1)),
+                          map=float(sp_arr[0, 1]))
     e = np.concatenate(all_e) if all_e else np.zeros(0)
     res["sigma_hat"] = float(math.sqrt((e ** 2).sum() / dof)) if dof else math.nan
     res["sigma_hat_per_beacon"] = {b: float(math.sqrt(sum((x ** 2).sum() for x in v) /
@@ -274,6 +287,8 @@ def format_report(r: dict) -> str:
         f"{r['residuals_still'].size} rays; per beacon "
         + ", ".join(f"id {b}: {1e3 * s:.1f} mm" for b, s in sorted(r['sigma_hat_per_beacon'].items()))
         + f"; detector rms residual (sigmas) median {np.median(r['rms_residual_sigmas']):.2f}",
+        f"beacon spacing seen while still: {1e3 * r['spacing']['measured']:.1f} +- {1e3 * r['spacing']['std']:.1f} mm "
+        f"over {r['spacing']['n']} frames; the map says {1e3 * r['spacing']['map']:.1f} mm",
         f"still frames 0-44 ({st['n']} poses): mean x {1e3 * st['mean'][0]:.1f} mm, y {1e3 * st['mean'][1]:.1f} mm, "
         f"theta {math.degrees(st['mean'][2]):.2f} deg; std x {1e3 * st['std'][0]:.2f} mm, y {1e3 * st['std'][1]:.2f} mm, "
         f"theta {math.degrees(st['std'][2]):.3f} deg",
@@ -385,7 +400,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="folder for frames.csv and the figures")
     ap.add_argument("--data", default=None, help="folder with laser_scans1.npy and odom_coords1.npy")
     ap.add_argument("--min-intensity", type=float, default=3500.0)
-    ap.add_argument("--range-sigma", type=float, default=None, help="range noise (m); default: the LiDAR preset's")
+    ap.add_argument("--range-sigma", type=float, default=None, help="range noise (m); default: beaconloc.skoltech.RANGE_SIGMA")
     ap.add_argument("--scan-period", type=float, default=DEFAULT_FRAME_PERIOD, help="time between frames (s)")
     a = ap.parse_args(argv)
     data = find_data(a.data)

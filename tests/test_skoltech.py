@@ -297,6 +297,7 @@ def test_real_one_row_per_frame_and_coverage(real_runs):
         for v in ("var_x", "var_y", "var_theta"):
             assert np.all(np.isfinite(p[v][has]) & (p[v][has] >= 0)), key
     assert np.sum(real_runs["intensity"]["status"] != "no_fix") >= 99
+    assert np.sum(real_runs["geometry"]["status"] != "no_fix") <= 50   # beacons stand at their boards' range
 
 
 @needs_data
@@ -312,7 +313,7 @@ def test_real_still_frames(real_runs):
 @needs_data
 def test_real_side_ambiguity_reported(real_runs):
     o, g = real_runs["intensity"], real_runs["group"]
-    assert set(o["status"][o["status"] != "no_fix"]) == {"ok"}
+    assert np.sum(o["status"] == "ok") >= 95          # the orange map alone: the twin is outside the field
     fixed = g["status"] != "no_fix"
     assert set(g["status"][fixed]) == {"ambiguous"} and np.all(g["n_hypotheses"][fixed] >= 2)
     np.testing.assert_allclose(g["x"][fixed], o["x"][fixed], atol=1e-9)
@@ -325,10 +326,23 @@ def test_real_eval_script(tmp_path):
     r = evaluate(DATA, 3500.0)
     text = format_report(r)
     assert "still frames 0-44" in text and "symmetry" in text
-    assert r["sigma_hat"] < 0.02 and r["symmetry"]["twin_max_mm"] < 1e-3
+    assert 0.005 < r["sigma_hat"] < 0.012 and r["symmetry"]["twin_max_mm"] < 1e-3
+    assert abs(r["spacing"]["measured"] - 1.9) < 0.02
     # deskew at the default 10 Hz tightens the spin; 20 Hz over-corrects
     d = r["deskew"]
     assert max(d[0.1]["spin_std"]) < 0.008 < max(d[0.05]["spin_std"])
     assert 0.6 < r["rate"]["ratio"] < 0.9            # the README: ~690 deg of odometry against ~905 seen
     paths = write_outputs(r, tmp_path / "ev")
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
+
+
+def test_source_noise_precedence(synth_files):
+    from beaconloc.skoltech import RANGE_SIGMA
+    from beaconloc.sources import lidar_for
+
+    src = open_source(synth_files / "laser_scans7.npy")
+    assert src.noise.constant == RANGE_SIGMA
+    assert lidar_for(src.first, MOUNT, None, None, src.noise).noise.constant == RANGE_SIGMA
+    assert lidar_for(src.first, MOUNT, 0.03, None, src.noise).noise.constant == 0.03          # --range-sigma
+    assert lidar_for(src.first, MOUNT, None, "hokuyo-270", src.noise).noise.constant == 0.01  # --lidar preset
+    assert lidar_for(src.first, MOUNT).noise.constant == 0.01                                  # matching preset

@@ -53,7 +53,7 @@ def run_localize(job: LocalizeJob) -> str:
         src = open_source(job.source, job.scan_topic, job.scan_period)
     except RecordingError as e:
         raise ValueError(str(e)) from None
-    model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar)
+    model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar, src.noise)
     settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)

@@ -12,8 +12,10 @@ Layout (the team's ``eurobot_tests`` files; see ``shared/data/skoltech-eurobot-2
 
 Timing is not recorded. Symbols of the resulting :class:`~beaconloc.scan.Scan`:
 
-- ``frame_period`` (s, default ``DEFAULT_FRAME_PERIOD`` = 0.1, i.e. 10 Hz, the README's lower
-  guess): scan ``k`` has ``stamp = start_stamp + k * frame_period``;
+- ``frame_period`` (s, default ``DEFAULT_FRAME_PERIOD`` = 0.1, i.e. 10 Hz; ``localize
+  --scan-period``): scan ``k`` has ``stamp = start_stamp + k * frame_period``. The README says 10 or
+  20 Hz; the data prefer 10 Hz: deskewing the spin frames with the turn rate this period implies
+  tightens the spin centre (std ~5 mm), 20 Hz over-corrects (~15 mm; ``bench/eval_skoltech.py``);
 - ``revolution_period`` (s, default 0.025): the Hokuyo's mirror revolution (the 1081-beam,
   270-deg models turn at 40 Hz, the recording kept one scan in 2 or 4); it gives
   ``time_increment = revolution_period * 0.25 deg / 360 deg`` between beams and ``scan_time``.
@@ -29,7 +31,7 @@ import numpy as np
 
 from beaconloc.scan import Scan
 
-__all__ = ["ANGLE_MIN", "ANGLE_INCREMENT", "N_RAYS", "NO_RETURN_MM", "RANGE_MIN", "RANGE_MAX",
+__all__ = ["ANGLE_MIN", "ANGLE_INCREMENT", "N_RAYS", "NO_RETURN_MM", "RANGE_MIN", "RANGE_MAX", "RANGE_SIGMA",
            "DEFAULT_FRAME_PERIOD", "DEFAULT_REVOLUTION_PERIOD", "SkoltechError", "SkoltechRecording",
            "is_skoltech_array", "scans_from_array", "odometry_from_array", "load_skoltech", "odometry_path_for"]
 
@@ -40,6 +42,12 @@ NO_RETURN_MM = 65533.0
 #: Range limits of the scans (m): the Hokuyo UST/UTM class (recorded returns lie in 0.59-6.4 m).
 RANGE_MIN = 0.06
 RANGE_MAX = 30.0
+#: Range noise of one beam (m) for localizing these recordings: the RMS circle-fit residual of the
+#: worse of the two beacons over the still frames 0-44 (11.8 mm; 9.8 mm pooled over both,
+#: ``python -m bench.eval_skoltech``). The residuals are mostly systematic (the range profile of the
+#: retro-reflective tape), so the per-beam sigma must cover the worse beacon: with 10 mm its fits
+#: fail the detector's 3-sigma residual gate and two-beacon fixes fail the solver's consistency tests.
+RANGE_SIGMA = 0.012
 DEFAULT_FRAME_PERIOD = 0.1
 DEFAULT_REVOLUTION_PERIOD = 0.025
 YAW_PERIOD = math.pi / 2

@@ -3,8 +3,9 @@ numpy scan arrays (``.npy``: the Skoltech Eurobot layout, :mod:`beaconloc.skolte
 
 ``open_source(path)`` gives a :class:`ScanSource`: the scans in order, their count when known, the
 recording's odometry (for tracking) and a LiDAR model for the scans' geometry. The LiDAR's noise is,
-in this order: ``--range-sigma`` (constant), a named preset's, the preset whose geometry the scans
-match (ray count and increment), else 1 cm constant.
+in this order: ``--range-sigma`` (constant), a named preset's, the source's own (Skoltech .npy:
+:data:`beaconloc.skoltech.RANGE_SIGMA`), the preset whose geometry the scans match (ray count and
+increment), else 1 cm constant.
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ class ScanSource:
     count: Optional[int]
     odometry: Callable[[Optional[str]], Optional[np.ndarray]]  # (M, 6) [stamp, x, y, theta, v, omega] or None
     first: Scan
+    noise: Optional[RangeNoise] = None  # the source's own range-noise model (None: see lidar_for)
 
 
 def matching_preset(scan: Scan) -> Optional[LidarModel]:
@@ -45,10 +47,15 @@ def matching_preset(scan: Scan) -> Optional[LidarModel]:
 
 
 def lidar_for(scan: Scan, laser_mount=(0.0, 0.0, 0.0), range_sigma: float | None = None,
-              preset: str | None = None) -> LidarModel:
-    """The LiDAR model localize uses for scans like ``scan`` (geometry from the scan itself)."""
+              preset: str | None = None, source_noise: RangeNoise | None = None) -> LidarModel:
+    """The LiDAR model localize uses for scans like ``scan`` (geometry from the scan itself); noise:
+    ``range_sigma``, else the ``preset``'s, else ``source_noise`` (a source that knows its sensor),
+    else the matching preset's, else 1 cm."""
     if range_sigma is not None:
         noise = RangeNoise(constant=range_sigma)
+        name = "recording"
+    elif preset is None and source_noise is not None:
+        noise = source_noise
         name = "recording"
     else:
         p = lidar_preset(preset) if preset else matching_preset(scan)
@@ -60,7 +67,7 @@ def lidar_for(scan: Scan, laser_mount=(0.0, 0.0, 0.0), range_sigma: float | None
 def _open_npy(p: Path, scan_period: float | None) -> ScanSource:
     """A ``.npy`` scans array (Skoltech layout, recognised from shape/dtype; odometry from the
     ``odom_coords*.npy`` beside it). ``scan_period`` (s) spaces the stamps (default 0.1 s)."""
-    from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, SkoltechError, load_skoltech
+    from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, RANGE_SIGMA, SkoltechError, load_skoltech
 
     try:
         rec = load_skoltech(p, DEFAULT_FRAME_PERIOD if scan_period is None else scan_period)
@@ -69,7 +76,8 @@ def _open_npy(p: Path, scan_period: float | None) -> ScanSource:
     if not rec.scans:
         raise SourceError(f"{p}: no scans")
     odom = rec.odometry
-    return ScanSource(p, lambda: iter(rec.scans), len(rec.scans), lambda topic=None: odom, rec.scans[0])
+    return ScanSource(p, lambda: iter(rec.scans), len(rec.scans), lambda topic=None: odom, rec.scans[0],
+                      noise=RangeNoise(constant=RANGE_SIGMA))
 
 
 def open_source(path, scan_topic: str | None = None, scan_period: float | None = None) -> ScanSource:
