@@ -221,7 +221,8 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
                        scan_std=float(np.degrees(d_scan.std(ddof=1))), odo_mean=float(np.degrees(d_odo.mean())),
                        odo_std=float(np.degrees(d_odo.std(ddof=1))),
                        total_scan=float(np.degrees(d_scan.sum())), total_odo=float(np.degrees(d_odo.sum())),
-                       ratio=float(d_odo.sum() / d_scan.sum()), d_scan=d_scan, d_odo=d_odo, pairs_idx=ok_pairs)
+                       ratio=float(d_odo.sum() / d_scan.sum()), d_scan=d_scan, d_odo=d_odo, pairs_idx=ok_pairs,
+                       corr=float(np.corrcoef(d_scan, d_odo)[0, 1]) if len(ok_pairs) > 2 else math.nan)
     res["odometry"] = rec.odometry
 
     # Symmetry: green map alone, and the group (side unknown).
@@ -252,6 +253,32 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
     res["single_scan_status"] = single["status"]
     res["green"] = Gr
     return res
+
+
+def ekf_run(data: Path, min_intensity: float, range_sigma: float | None, scan_period: float, out: Path) -> dict | None:
+    """``beaconloc localize --tracker ekf`` on the recording (wheel odometry from odom_coords1.npy), through
+    the job so that the CLI's own path is measured; None when the tracker is not installed."""
+    try:
+        import beaconloc.tracker  # noqa: F401
+    except ImportError:
+        return None
+    from beaconloc.formats import read_poses
+    from beaconloc.localize_job import LocalizeJob, run_localize
+
+    out.mkdir(parents=True, exist_ok=True)
+    job = LocalizeJob(source=data / "laser_scans1.npy", map_name="eurobot-2018-orange", out=out / "POSES_ekf.csv",
+                      tracker="ekf", laser_mount=T_BASE_LASER, range_sigma=range_sigma, min_intensity=min_intensity,
+                      scan_period=scan_period, progress=False)
+    summary = run_localize(job)
+    p = read_poses(job.out)
+    P = np.column_stack([p["x"], p["y"], p["theta"]])
+    has = p["status"] != "no_fix"
+    k = np.arange(len(P))
+    sp = P[(k >= SPIN.start) & has]
+    st = P[(k < STILL.stop) & has]
+    return dict(summary=summary, counts=_counts(p["status"]), spin_std=sp[:, :2].std(0, ddof=1),
+                spin_mean=sp[:, :2].mean(0), still_std=st[:, :2].std(0, ddof=1),
+                still_theta_std=float(np.std(np.unwrap(st[:, 2]), ddof=1)), poses=P, status=p["status"])
 
 
 def _counts(status) -> dict:
@@ -303,7 +330,7 @@ def format_report(r: dict) -> str:
           for T, v in r["deskew"].items()],
         f"heading rate over {ra['pairs']} frame pairs: scans {ra['scan_mean']:.2f} +- {ra['scan_std']:.2f} deg/frame, "
         f"odometry {ra['odo_mean']:.2f} +- {ra['odo_std']:.2f} deg/frame; totals {ra['total_scan']:.0f} vs "
-        f"{ra['total_odo']:.0f} deg (odometry / scans = {ra['ratio']:.3f})",
+        f"{ra['total_odo']:.0f} deg (odometry / scans = {ra['ratio']:.3f}); frame-to-frame correlation {ra['corr']:.2f}",
         "",
         f"symmetry: orange map {sy['orange']}, green map {sy['green']}, group {sy['group_name']} (side unknown) "
         f"{sy['group']}",
@@ -410,6 +437,14 @@ def main(argv=None) -> int:
         return 2
     r = evaluate(data, a.min_intensity, a.range_sigma, a.scan_period)
     print(format_report(r))
+    e = ekf_run(data, a.min_intensity, a.range_sigma, a.scan_period, Path(a.out))
+    if e is None:
+        print("EKF (--tracker ekf): beaconloc.tracker is not installed; the spin figures above are single-scan")
+    else:
+        print(f"EKF (--tracker ekf, wheel odometry): {e['counts']}; still std x {1e3 * e['still_std'][0]:.2f} mm, "
+              f"y {1e3 * e['still_std'][1]:.2f} mm, theta {math.degrees(e['still_theta_std']):.3f} deg; spin base std "
+              f"x {1e3 * e['spin_std'][0]:.1f} mm, y {1e3 * e['spin_std'][1]:.1f} mm, mean "
+              f"({1e3 * e['spin_mean'][0]:.1f}, {1e3 * e['spin_mean'][1]:.1f}) mm")
     paths = write_outputs(r, Path(a.out))
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     return 0
