@@ -25,6 +25,7 @@ class LocalizeJob:
     initial_pose: Optional[tuple] = None
     laser_mount: tuple = (0.0, 0.0, 0.0)
     range_sigma: Optional[float] = None
+    bearing_sigma: Optional[float] = None
     lidar: Optional[str] = None
     min_intensity: float = 0.0
     scan_topic: Optional[str] = None
@@ -47,6 +48,10 @@ def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
         raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
+    if Path(job.source).suffix.lower() == ".csv":  # an observations CSV (range-only / bearing-only / both)
+        from beaconloc.observations import run_observations
+
+        return run_observations(job)
     group = map_group_names(job.map_name)  # e.g. eurobot-2018: the robot is on one of these maps
     m = load_map(group[0] if group else job.map_name)
     try:
