@@ -346,3 +346,19 @@ def test_source_noise_precedence(synth_files):
     assert lidar_for(src.first, MOUNT, 0.03, None, src.noise).noise.constant == 0.03          # --range-sigma
     assert lidar_for(src.first, MOUNT, None, "hokuyo-270", src.noise).noise.constant == 0.01  # --lidar preset
     assert lidar_for(src.first, MOUNT).noise.constant == 0.01                                  # matching preset
+
+
+@needs_data
+def test_real_single_scans(tmp_path):
+    """The two single-scan files: three beacons in view (a fix on all three) and one (no fix)."""
+    rows = {}
+    for name in ("sim_bag_scan", "pf_scan"):
+        out = tmp_path / f"{name}.csv"
+        r = runner.invoke(app, ["localize", str(DATA / f"{name}.npy"), "--map", "eurobot-2018-orange",
+                                "--laser-mount", MOUNT_ARG, "--min-intensity", "3500", "--out", str(out)])
+        assert r.exit_code == 0, r.output
+        rows[name] = read_poses(out)
+    a, b = rows["sim_bag_scan"], rows["pf_scan"]
+    assert list(a["status"]) == ["ok"] and a["n_beacons"][0] == 3
+    assert 0 < a["x"][0] < 3 and 0 < a["y"][0] < 2
+    assert list(b["status"]) == ["no_fix"] and b["n_detections"][0] == 1
