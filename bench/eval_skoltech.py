@@ -162,18 +162,19 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
             per_beacon.setdefault(int(orange.beacon_ids[b]), []).append(e)
             all_e.append(e)
             dof += max(e.size - 2, 1)
-    # Distance between the two beacon centres seen while still, against the map's.
-    spacing = []
-    for k in range(STILL.start, STILL.stop):
-        f = fi[k]
+    # Distances between the beacon centres seen in one scan (every frame), against the map's.
+    pairs: dict = {}
+    for f in fi:
         used = np.flatnonzero(f.beacon_of_detection >= 0) if f.has_pose else []
-        if len(used) == 2:
-            d = f.detections
-            spacing.append((math.hypot(d.x[used[0]] - d.x[used[1]], d.y[used[0]] - d.y[used[1]]),
-                            float(np.linalg.norm(np.subtract(*orange.beacon_xy[f.beacon_of_detection[used]])))))
-    sp_arr = np.array(spacing)
-    res["spacing"] = dict(n=len(sp_arr), measured=float(sp_arr[:, 0].mean()), std=float(sp_arr[:, 0].std(ddof=1)),
-                          map=float(sp_arr[0, 1]))
+        d = f.detections
+        for i in range(len(used)):
+            for j in range(i + 1, len(used)):
+                a_, b_ = used[i], used[j]
+                ids = tuple(sorted(int(orange.beacon_ids[f.beacon_of_detection[q]]) for q in (a_, b_)))
+                mp = float(np.linalg.norm(np.subtract(*orange.beacon_xy[f.beacon_of_detection[[a_, b_]]])))
+                pairs.setdefault(ids, ([], mp))[0].append(math.hypot(d.x[a_] - d.x[b_], d.y[a_] - d.y[b_]))
+    res["spacing"] = {k: dict(n=len(v), measured=float(np.mean(v)), std=float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
+                              map=mp) for k, (v, mp) in sorted(pairs.items())}
     e = np.concatenate(all_e) if all_e else np.zeros(0)
     res["sigma_hat"] = float(math.sqrt((e ** 2).sum() / dof)) if dof else math.nan
     res["sigma_hat_per_beacon"] = {b: float(math.sqrt(sum((x ** 2).sum() for x in v) /
@@ -314,8 +315,9 @@ def format_report(r: dict) -> str:
         f"{r['residuals_still'].size} rays; per beacon "
         + ", ".join(f"id {b}: {1e3 * s:.1f} mm" for b, s in sorted(r['sigma_hat_per_beacon'].items()))
         + f"; detector rms residual (sigmas) median {np.median(r['rms_residual_sigmas']):.2f}",
-        f"beacon spacing seen while still: {1e3 * r['spacing']['measured']:.1f} +- {1e3 * r['spacing']['std']:.1f} mm "
-        f"over {r['spacing']['n']} frames; the map says {1e3 * r['spacing']['map']:.1f} mm",
+        "beacon spacing measured in one scan against the map: " + "; ".join(
+            f"ids {a}-{b}: {1e3 * v['measured']:.1f} +- {1e3 * v['std']:.1f} mm ({v['n']} scans), map {1e3 * v['map']:.1f}"
+            for (a, b), v in r["spacing"].items()),
         f"still frames 0-44 ({st['n']} poses): mean x {1e3 * st['mean'][0]:.1f} mm, y {1e3 * st['mean'][1]:.1f} mm, "
         f"theta {math.degrees(st['mean'][2]):.2f} deg; std x {1e3 * st['std'][0]:.2f} mm, y {1e3 * st['std'][1]:.2f} mm, "
         f"theta {math.degrees(st['std'][2]):.3f} deg",

@@ -327,7 +327,7 @@ def test_real_eval_script(tmp_path):
     text = format_report(r)
     assert "still frames 0-44" in text and "symmetry" in text
     assert 0.005 < r["sigma_hat"] < 0.012 and r["symmetry"]["twin_max_mm"] < 1e-3
-    assert abs(r["spacing"]["measured"] - 1.9) < 0.02
+    assert abs(r["spacing"][(2, 3)]["measured"] - 1.9) < 0.02 and r["spacing"][(2, 3)]["n"] >= 45
     # deskew at the default 10 Hz tightens the spin; 20 Hz over-corrects
     d = r["deskew"]
     assert max(d[0.1]["spin_std"]) < 0.008 < max(d[0.05]["spin_std"])
