@@ -1,11 +1,17 @@
 // Beacon detection: see detect.hpp for the model and its symbols.
 #include "beaconloc/detect.hpp"
 
+#include "detect_engine.hpp"
+#include "fastmath.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
 #include <string>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace beaconloc {
 
@@ -77,6 +83,24 @@ inline double chi2_gate(int k, double z) {
   return t > 0.0 ? k * t * t * t : 0.0;
 }
 
+/// exp(d) for |d| <= 1/4 by its series to d^13 (truncation < 3e-18 relative).
+inline double exp_near0(double d) {
+  const double d2 = d * d, d4 = d2 * d2, d8 = d4 * d4;
+  // Estrin's scheme on 1 + d + d^2/2! + ... + d^13/13!
+  const double p01 = 1.0 + d, p23 = 0.5 + d * (1.0 / 6), p45 = 1.0 / 24 + d * (1.0 / 120),
+               p67 = 1.0 / 720 + d * (1.0 / 5040), p89 = 1.0 / 40320 + d * (1.0 / 362880),
+               pab = 1.0 / 3628800 + d * (1.0 / 39916800), pcd = 1.0 / 479001600 + d * (1.0 / 6227020800.0);
+  return (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
+}
+
+/// wrap_angle without fmod for the common case |a| < 3 pi.
+inline double wrap_fast(double a) {
+  if (a > kPi) a -= 2.0 * kPi;
+  else if (a <= -kPi) a += 2.0 * kPi;
+  if (a > kPi || a <= -kPi) a = wrap_angle(a);
+  return a;
+}
+
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
 
@@ -108,6 +132,8 @@ class Detector {
       }
     }
   }
+
+  const DetectorConfig& config() const { return cfg_; }
 
  private:
   double sigma(double z) const { return std::max(cfg_.noise.sigma(z), cfg_.min_sigma); }
@@ -181,20 +207,37 @@ class Detector {
     const double tol = cfg_.width_tolerance;
     // Cheap rejection of walls and big objects before any fit.
     if (R > 0.0) {
-      if (span > (1.0 + tol) * subtended(R, run.zmin + R) + 2.0 * spacing_) return false;
+      // asin(x) >= x: a span within the bound with x in place of asin(x) passes without the asin
+      const double r0 = run.zmin + R;
+      if (span > (1.0 + tol) * 2.0 * (R / r0) + 2.0 * spacing_ &&
+          span > (1.0 + tol) * subtended(R, r0) + 2.0 * spacing_)
+        return false;
     } else if (run.zmin * span > (1.0 + tol) * cfg_.reflector_width + 2.0 * run.zmin * spacing_) {
       return false;
     }
     // Gather the run's returns.
     pz_.clear(); pux_.clear(); puy_.clear(); pw_.clear(); pidx_.clear();
     double isum = 0.0;
+    // sigma's exponential term relative to the run's first range: exp(k z) = exp(k z0) exp(k (z - z0)),
+    // the second factor by its series (the ranges of one run are close); libm's exp once per run
+    const RangeNoise& nz = cfg_.noise;
+    const double z0 = run.zmin, e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
+    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
+    auto sigma_run = [&](double zi) {
+      double s = nz.constant + nz.proportional * zi;
+      if (nz.exp_scale != 0.0) {
+        const double d = nz.exp_rate * (zi - z0);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
+      }
+      return std::max(s, cfg_.min_sigma);
+    };
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
       pz_.push_back(zi);
       pux_.push_back(cos_ ? cos_[i] : std::cos(ang_[i]));
       puy_.push_back(sin_ ? sin_[i] : std::sin(ang_[i]));
-      const double s = sigma(zi);
+      const double s = sigma_run(zi);
       pw_.push_back(1.0 / (s * s));
       pidx_.push_back(i);
       if (inten) isum += inten[i];
@@ -218,7 +261,7 @@ class Detector {
     const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
     if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
-    const double phi = std::atan2(cy, cx);
+    const double phi = fastmath::atan2_fast(cy, cx);
 
     // Width against the fitted range, and the centre must lie in front of the run.
     const bool occluded = bordered_closer(run.first, -1, run.zmin, z) ||
@@ -231,7 +274,7 @@ class Detector {
     } else if (r * span > (1.0 + tol) * cfg_.reflector_width + r * spacing_) {
       return false;
     }
-    const double along = wrap_angle(phi - ang_[run.first]) * dir_;  // from the run's first ray
+    const double along = wrap_fast(phi - ang_[run.first]) * dir_;  // from the run's first ray
     if (along < -0.5 * expected - spacing_ || along > span + 0.5 * expected + spacing_) return false;
 
     // Covariance of the centre: Sigma_c = H^-1, then (r, phi) by G = d(r, phi)/dc.
@@ -248,7 +291,7 @@ class Detector {
     if (times) {
       double best = kInf;
       for (int k = 0; k < m; ++k) {
-        const double e = std::fabs(wrap_angle(ang_[pidx_[k]] - phi));
+        const double e = std::fabs(wrap_fast(ang_[pidx_[k]] - phi));
         if (e < best) { best = e; t = times[pidx_[k]]; }
       }
     }
@@ -284,22 +327,54 @@ class Detector {
     double chi = 0.0;
     H00 = H01 = H11 = b0 = b1 = 0.0;
     const int m = static_cast<int>(pz_.size());
-    for (int k = 0; k < m; ++k) {
+    int k = 0;
+#if defined(__SSE2__)
+    // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
+    // loop below, in the same order; only the sums run as two interleaved partial sums.
+    {
+      const __m128d vcx = _mm_set1_pd(cx), vcy = _mm_set1_pd(cy), vc2 = _mm_set1_pd(c2), vR2 = _mm_set1_pd(R2);
+      const __m128d vfloor = _mm_set1_pd(floor), zero = _mm_setzero_pd(), one = _mm_set1_pd(1.0);
+      __m128d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero;
+      for (; k + 1 < m; k += 2) {
+        const __m128d ux = _mm_loadu_pd(&pux_[k]), uy = _mm_loadu_pd(&puy_[k]);
+        const __m128d a = _mm_add_pd(_mm_mul_pd(ux, vcx), _mm_mul_pd(uy, vcy));
+        const __m128d disc = _mm_add_pd(_mm_sub_pd(_mm_mul_pd(a, a), vc2), vR2);
+        const __m128d hit = _mm_cmpgt_pd(disc, zero);
+        const __m128d sq = _mm_sqrt_pd(_mm_and_pd(hit, disc));
+        const __m128d inv = _mm_and_pd(hit, _mm_div_pd(one, _mm_max_pd(sq, vfloor)));
+        const __m128d rho = _mm_sub_pd(a, sq);
+        const __m128d gx = _mm_sub_pd(ux, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, ux), vcx), inv));
+        const __m128d gy = _mm_sub_pd(uy, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, uy), vcy), inv));
+        const __m128d e = _mm_sub_pd(_mm_loadu_pd(&pz_[k]), rho), w = _mm_loadu_pd(&pw_[k]);
+        schi = _mm_add_pd(schi, _mm_mul_pd(_mm_mul_pd(w, e), e));
+        const __m128d wgx = _mm_mul_pd(w, gx), wgy = _mm_mul_pd(w, gy);
+        s00 = _mm_add_pd(s00, _mm_mul_pd(wgx, gx));
+        s01 = _mm_add_pd(s01, _mm_mul_pd(wgx, gy));
+        s11 = _mm_add_pd(s11, _mm_mul_pd(wgy, gy));
+        sb0 = _mm_add_pd(sb0, _mm_mul_pd(wgx, e));
+        sb1 = _mm_add_pd(sb1, _mm_mul_pd(wgy, e));
+      }
+      auto hsum = [](__m128d v) { return _mm_cvtsd_f64(v) + _mm_cvtsd_f64(_mm_unpackhi_pd(v, v)); };
+      chi = hsum(schi);
+      H00 = hsum(s00);
+      H01 = hsum(s01);
+      H11 = hsum(s11);
+      b0 = hsum(sb0);
+      b1 = hsum(sb1);
+    }
+#endif
+    for (; k < m; ++k) {
       const double ux = pux_[k], uy = puy_[k];
       const double a = ux * cx + uy * cy;
       const double disc = a * a - c2 + R2;
-      double rho, gx, gy;
-      if (disc > 0.0) {
-        const double s = std::sqrt(disc);
-        rho = a - s;
-        const double inv = 1.0 / std::max(s, floor);
-        gx = ux - (a * ux - cx) * inv;
-        gy = uy - (a * uy - cy) * inv;
-      } else {  // the ray misses the circle: closest approach
-        rho = a;
-        gx = ux;
-        gy = uy;
-      }
+      // Branch-free (hits and misses alternate unpredictably at a run's edges): a ray that misses
+      // the circle (disc <= 0) gets s = 0 and inv = 0, i.e. its closest approach rho = a, J = u.
+      const bool hit = disc > 0.0;
+      const double s = std::sqrt(hit ? disc : 0.0);
+      const double inv = hit ? 1.0 / std::max(s, floor) : 0.0;
+      const double rho = a - s;
+      const double gx = ux - (a * ux - cx) * inv;
+      const double gy = uy - (a * uy - cy) * inv;
       const double e = pz_[k] - rho, w = pw_[k];
       chi += w * e * e;
       H00 += w * gx * gx;
@@ -465,6 +540,39 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
     out[i] = (r >= lo && r <= hi) ? r : kNaN;
   }
 }
+
+namespace detail {
+
+struct DetectorEngine::Impl {
+  std::vector<double> cosv, sinv;
+  Detector det;
+  Impl(const DetectorConfig& config, const double* angles, int n, bool full_circle)
+      : cosv(tabulate(angles, n, true)), sinv(tabulate(angles, n, false)),
+        det(config, angles, n, full_circle, cosv.data(), sinv.data()) {}
+  static std::vector<double> tabulate(const double* a, int n, bool cosine) {
+    std::vector<double> v(static_cast<size_t>(std::max(n, 0)));
+    for (int i = 0; i < n; ++i) v[i] = cosine ? std::cos(a[i]) : std::sin(a[i]);
+    return v;
+  }
+};
+
+DetectorEngine::DetectorEngine(const DetectorConfig& config, const double* angles, int n, bool full_circle) {
+  check_config(config);
+  impl_ = std::make_unique<Impl>(config, angles, n, full_circle);
+}
+
+DetectorEngine::~DetectorEngine() = default;
+
+void DetectorEngine::detect(const double* ranges, const double* intensities, const double* times,
+                            std::vector<Detection>& out) {
+  out.clear();
+  if (impl_->cosv.empty()) return;
+  if (impl_->det.config().min_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  impl_->det.detect(ranges, intensities, times, 0, out, nullptr);
+}
+
+}  // namespace detail
 
 std::vector<Detection> detect_beacons(const double* ranges, const double* angles,
                                       const double* intensities, const double* times, int n,

@@ -3,6 +3,8 @@
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
+#include "detect_engine.hpp"
+#include "identify_engine.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -82,18 +84,35 @@ PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseE
   return out;
 }
 
-}  // namespace
-
-ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
-                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
+void check_config(const LocalizerConfig& c) {
   if (c.lidar.n_rays <= 0) throw std::invalid_argument("localize_scan: lidar.n_rays must be positive");
   if (c.beacons.size() < 2) throw std::invalid_argument("localize_scan: the map needs at least 2 beacons");
+}
+
+/// The identification's config in the pipeline: every distinct hypothesis, re-scored afterwards with
+/// the negative information of the scan (visibility.hpp).
+IdentifyConfig identify_all(const LocalizerConfig& c) {
+  IdentifyConfig all = c.identify;
+  all.report_all = true;
+  all.use_visibility = false;
+  return all;
+}
+
+/// One scan. `engine` / `ident` (kept across a batch; the detector on ws.angles, the identification
+/// on identify_all(c)) or null: detect_beacons / identify_global per call.
+ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
+                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
+                     detail::IdentifyEngine* ident) {
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
-  prepare_angles(c.lidar, ws.angles);
-  ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
-                                 c.lidar.full_circle(), c.detector);
+  if (engine) {
+    engine->detect(ws.ranges.data(), intensities, nullptr, ws.detections);
+  } else {
+    prepare_angles(c.lidar, ws.angles);
+    ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
+                                   c.lidar.full_circle(), c.detector);
+  }
   ScanFix fix;
   fix.n_detections = static_cast<int>(ws.detections.size());
   ws.observations.resize(ws.detections.size());
@@ -119,12 +138,14 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   }
 
   // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp).
-  IdentifyConfig all = c.identify;
-  all.report_all = true;
-  all.use_visibility = false;
-  std::vector<Hypothesis> hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()),
-                                                 c.beacons.data(), static_cast<int>(c.beacons.size()),
-                                                 c.lidar.T_base_laser, all);
+  std::vector<Hypothesis> hyps;
+  if (ident) {
+    hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()));
+  } else {
+    const IdentifyConfig all = identify_all(c);
+    hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                           static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+  }
   hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
                           static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                           c.identify.cost_margin);
@@ -163,13 +184,30 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   return fix;
 }
 
+}  // namespace
+
+ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
+                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
+  check_config(c);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
+}
+
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,
                     ScanFix* out) {
+  if (n_scans <= 0) return;
+  check_config(c);
   PipelineWorkspace ws;
+  prepare_angles(c.lidar, ws.angles);
+  // The per-fan work of detection (checks, cos / sin of every ray) and the map's tables of the
+  // identification once for the whole batch.
+  detail::DetectorEngine engine(c.detector, ws.angles.data(), c.lidar.n_rays, c.lidar.full_circle());
+  const IdentifyConfig all = identify_all(c);
+  detail::IdentifyEngine ident(c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
   const int n = c.lidar.n_rays;
   for (int k = 0; k < n_scans; ++k) {
-    out[k] = localize_scan(ranges_raw + static_cast<size_t>(k) * n,
-                           intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws);
+    out[k] = localize_one(ranges_raw + static_cast<size_t>(k) * n,
+                          intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws,
+                          &engine, &ident);
   }
 }
 
