@@ -256,30 +256,58 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
     return res
 
 
-def ekf_run(data: Path, min_intensity: float, range_sigma: float | None, scan_period: float, out: Path) -> dict | None:
-    """``beaconloc localize --tracker ekf`` on the recording (wheel odometry from odom_coords1.npy), through
-    the job so that the CLI's own path is measured; None when the tracker is not installed."""
+def ekf_runs(data: Path, r: dict, min_intensity: float, range_sigma: float | None, scan_period: float) -> dict | None:
+    """The EKF tracker (:func:`beaconloc.tracker.track_recording`, the engine of ``--tracker ekf``) on the
+    recording, three ways: wheel odometry with the tracker's default systematic share (0.01), wheel
+    odometry with the share estimated from this recording, ``s_hat = rms(dtheta_odo - dtheta_scan) /
+    rms(dtheta_scan)`` over the spin's frame pairs (the odometry is ~25 % short in rotation and jittery), and
+    no odometry (constant velocity of the last fixes, random-walk heading 3 rad/sqrt(s) for a robot
+    spinning at ~3 rad/s). None when the tracker is not installed."""
     try:
-        import beaconloc.tracker  # noqa: F401
+        from beaconloc.tracker import TrackerSettings, track_recording
     except ImportError:
         return None
-    from beaconloc.formats import read_poses
-    from beaconloc.localize_job import LocalizeJob, run_localize
+    rec = load_skoltech(data / "laser_scans1.npy", frame_period=scan_period)
+    orange = load_map("eurobot-2018-orange")
+    model = lidar_for(rec.scans[0], T_BASE_LASER, range_sigma, source_noise=RangeNoise(constant=RANGE_SIGMA))
+    ra = r["rate"]
+    s_hat = float(np.sqrt(np.mean((ra["d_odo"] - ra["d_scan"]) ** 2)) / np.sqrt(np.mean(ra["d_scan"] ** 2)))
+    loc = LocalizerSettings(range_sigma=range_sigma, min_intensity=min_intensity)
+    runs = {"odometry, systematic 0.01 (default)": (rec.odometry, TrackerSettings(localizer=loc)),
+            f"odometry, systematic {s_hat:.2f} (estimated)": (rec.odometry, TrackerSettings(localizer=loc,
+                                                                                            systematic=s_hat)),
+            "no odometry": (None, TrackerSettings(localizer=loc, random_walk_heading=3.0))}
+    out = {"s_hat": s_hat, "runs": {}}
+    k = np.arange(len(rec.scans))
+    for name, (odo, ts) in runs.items():
+        rows = list(track_recording(rec.scans, odo, orange, model, ts))
+        st = np.array([row.status for row in rows])
+        P = np.array([row.pose for row in rows], float)
+        has = st != "no_fix"
+        sp, still = P[(k >= SPIN.start) & has], P[(k < STILL.stop) & has]
+        out["runs"][name] = dict(counts=_counts(st), relocalized=sum(row.event == "relocalized" for row in rows),
+                                 spin_mean=sp[:, :2].mean(0), spin_std=sp[:, :2].std(0, ddof=1),
+                                 still_mean=still[:, :2].mean(0), still_std=still[:, :2].std(0, ddof=1),
+                                 still_theta_std=float(np.std(np.unwrap(still[:, 2]), ddof=1)), poses=P, status=st,
+                                 # frames 1-43: without the start-up scan and frame 44, where the odometry
+                                 # already turns (+1.3 deg) while the scans still see the robot stand
+                                 inner_std=P[1:44, :2].std(0, ddof=1),
+                                 inner_theta_std=float(np.std(np.unwrap(P[1:44, 2]), ddof=1)))
+    return out
 
-    out.mkdir(parents=True, exist_ok=True)
-    job = LocalizeJob(source=data / "laser_scans1.npy", map_name="eurobot-2018-orange", out=out / "POSES_ekf.csv",
-                      tracker="ekf", laser_mount=T_BASE_LASER, range_sigma=range_sigma, min_intensity=min_intensity,
-                      scan_period=scan_period, progress=False)
-    summary = run_localize(job)
-    p = read_poses(job.out)
-    P = np.column_stack([p["x"], p["y"], p["theta"]])
-    has = p["status"] != "no_fix"
-    k = np.arange(len(P))
-    sp = P[(k >= SPIN.start) & has]
-    st = P[(k < STILL.stop) & has]
-    return dict(summary=summary, counts=_counts(p["status"]), spin_std=sp[:, :2].std(0, ddof=1),
-                spin_mean=sp[:, :2].mean(0), still_std=st[:, :2].std(0, ddof=1),
-                still_theta_std=float(np.std(np.unwrap(st[:, 2]), ddof=1)), poses=P, status=p["status"])
+
+def format_ekf(e: dict | None) -> str:
+    if e is None:
+        return "EKF: beaconloc.tracker is not installed; the spin figures above are single-scan"
+    lines = [f"EKF tracker (beaconloc.tracker.track_recording), odometry error share estimated s_hat = {e['s_hat']:.2f}:"]
+    for name, v in e["runs"].items():
+        lines.append(f"  {name:38s} {v['counts']}, relocalized {v['relocalized']}; still std x "
+                     f"{1e3 * v['still_std'][0]:.2f} mm, y {1e3 * v['still_std'][1]:.2f} mm, theta "
+                     f"{math.degrees(v['still_theta_std']):.3f} deg (mean {1e3 * v['still_mean'][0]:.1f}, "
+                     f"{1e3 * v['still_mean'][1]:.1f}; frames 1-43: {1e3 * v['inner_std'][0]:.2f}, {1e3 * v['inner_std'][1]:.2f} mm, "
+                     f"{math.degrees(v['inner_theta_std']):.3f} deg); spin base std x {1e3 * v['spin_std'][0]:.1f} mm, "
+                     f"y {1e3 * v['spin_std'][1]:.1f} mm (mean {1e3 * v['spin_mean'][0]:.1f}, {1e3 * v['spin_mean'][1]:.1f})")
+    return "\n".join(lines)
 
 
 def _counts(status) -> dict:
@@ -439,14 +467,8 @@ def main(argv=None) -> int:
         return 2
     r = evaluate(data, a.min_intensity, a.range_sigma, a.scan_period)
     print(format_report(r))
-    e = ekf_run(data, a.min_intensity, a.range_sigma, a.scan_period, Path(a.out))
-    if e is None:
-        print("EKF (--tracker ekf): beaconloc.tracker is not installed; the spin figures above are single-scan")
-    else:
-        print(f"EKF (--tracker ekf, wheel odometry): {e['counts']}; still std x {1e3 * e['still_std'][0]:.2f} mm, "
-              f"y {1e3 * e['still_std'][1]:.2f} mm, theta {math.degrees(e['still_theta_std']):.3f} deg; spin base std "
-              f"x {1e3 * e['spin_std'][0]:.1f} mm, y {1e3 * e['spin_std'][1]:.1f} mm, mean "
-              f"({1e3 * e['spin_mean'][0]:.1f}, {1e3 * e['spin_mean'][1]:.1f}) mm")
+    e = ekf_runs(data, r, a.min_intensity, a.range_sigma, a.scan_period)
+    print(format_ekf(e))
     paths = write_outputs(r, Path(a.out))
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     return 0

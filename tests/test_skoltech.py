@@ -362,3 +362,38 @@ def test_real_single_scans(tmp_path):
     assert list(a["status"]) == ["ok"] and a["n_beacons"][0] == 3
     assert 0 < a["x"][0] < 3 and 0 < a["y"][0] < 2
     assert list(b["status"]) == ["no_fix"] and b["n_detections"][0] == 1
+
+
+@needs_data
+def test_real_ekf_spin_centre():
+    """The tracker with the recording's odometry, its error share estimated from the data: every frame
+    fixed and the spinning robot's centre within 10 mm (standard deviation)."""
+    pytest.importorskip("beaconloc.tracker")
+    from bench.eval_skoltech import ekf_runs, evaluate
+
+    r = evaluate(DATA, 3500.0)
+    e = ekf_runs(DATA, r, 3500.0, None, 0.1)
+    assert 0.2 < e["s_hat"] < 0.7
+    est = next(v for k, v in e["runs"].items() if "estimated" in k)
+    assert est["counts"]["no_fix"] == 0 and est["counts"]["ok"] >= 99
+    assert max(est["spin_std"]) <= 0.010
+    assert max(est["inner_std"]) <= 0.004 and np.degrees(est["inner_theta_std"]) <= 0.15
+
+
+def test_tracker_with_intensity_gate_synthetic(tmp_path):
+    """The tracker's deskew refit keeps the rays' intensities (an intensity-gated detector needs them):
+    a robot standing still, odometry standing still, the refit runs on every beacon."""
+    tracker = pytest.importorskip("beaconloc.tracker")
+    from beaconloc.localizer import LocalizerSettings
+    from beaconloc.sources import lidar_for
+
+    m = load_map("eurobot-2018-orange")
+    pose = TRUE_POSES[0]
+    np.save(tmp_path / "laser_scans2.npy", np.stack([synth_scan(pose, m)] * 4))
+    np.save(tmp_path / "odom_coords2.npy", np.tile([0.1, 0.2, 0.3], (4, 1)))
+    src = open_source(tmp_path / "laser_scans2.npy")
+    model = lidar_for(src.first, MOUNT, None, None, src.noise)
+    ts = tracker.TrackerSettings(localizer=LocalizerSettings(min_intensity=3500.0))
+    rows = list(tracker.track_recording(src.scans(), src.odometry(None), m, model, ts))
+    assert [r.status for r in rows] == ["ok"] * 4
+    assert max(math.hypot(r.x - pose[0], r.y - pose[1]) for r in rows) < 0.003

@@ -76,7 +76,8 @@ def _check_period(name: str, v: float) -> float:
 def scans_from_array(a, frame_period: float = DEFAULT_FRAME_PERIOD, start_stamp: float = 0.0,
                      revolution_period: float = DEFAULT_REVOLUTION_PERIOD, where: str = "<array>") -> list[Scan]:
     """Scans (metres, intensities, stamps ``start_stamp + k * frame_period``) from a (N, 1081, 2) or
-    (1081, 2) array. No-return beams (65533 mm, and anything non-finite or <= 0) become +inf."""
+    (1081, 2) array. No-return beams (65533 mm and beyond, and anything non-finite or <= 0 m after the
+    conversion) become +inf."""
     a = np.asarray(a)
     if not is_skoltech_array(a.shape, a.dtype):
         raise SkoltechError(f"{where}: expected a numeric array of shape (N, {N_RAYS}, 2) or ({N_RAYS}, 2) "
@@ -88,9 +89,10 @@ def scans_from_array(a, frame_period: float = DEFAULT_FRAME_PERIOD, start_stamp:
     a = a.reshape(-1, N_RAYS, 2).astype(np.float64, copy=False)
     r_mm = a[:, :, 0]
     inten = np.array(a[:, :, 1], dtype=np.float64)
+    r_m = r_mm / 1000.0
     with np.errstate(invalid="ignore"):
-        none = ~np.isfinite(r_mm) | (r_mm <= 0) | (np.abs(r_mm - NO_RETURN_MM) < 0.5) | (r_mm > NO_RETURN_MM)
-    ranges = np.where(none, np.inf, r_mm / 1000.0)
+        none = (~np.isfinite(r_m) | (r_m <= 0) | (np.abs(r_mm - NO_RETURN_MM) < 0.5) | (r_mm > NO_RETURN_MM))
+    ranges = np.where(none, np.inf, r_m)
     inten[~np.isfinite(inten) | none] = 0.0
     dt = revolution_period * ANGLE_INCREMENT / (2 * math.pi)
     return [Scan(stamp=float(start_stamp) + k * frame_period, ranges=ranges[k], angle_min=ANGLE_MIN,

@@ -472,7 +472,10 @@ class Tracker:
             return None
         rr = np.concatenate([[np.nan], rz, [np.nan]])
         aa = np.concatenate([[ra[0] - inc], ra, [ra[-1] + inc]])
-        d2 = detect(rr, angles=aa, config=self.detector_config, full_circle=False)
+        ii = None  # the rays' intensities, for an intensity-gated detector
+        if scan.intensities.size == n:
+            ii = np.concatenate([[0.0], scan.intensities[idx], [0.0]])
+        d2 = detect(rr, angles=aa, intensities=ii, config=self.detector_config, full_circle=False)
         if len(d2) != 1:
             return None
         row = scan_observations(d2)[0]
