@@ -15,7 +15,10 @@ Prints a table and writes ``frames.csv`` and figures to ``--out``:
   the laser's positions (its centre is the spin centre, its radius the laser's distance from it);
 - the heading rate (deg per frame) against the wheel odometry's;
 - the orange/green symmetry: the statuses on each side's map and on the group ``eurobot-2018``, and
-  the largest distance of the green fix from the orange fix's 180-degree twin.
+  the largest distance of the green fix from the orange fix's 180-degree twin;
+- scan skew: the spin re-solved with deskewed detections for several frame periods (10 Hz vs 20 Hz);
+- the EKF tracker (when installed) with the wheel odometry (default and data-estimated error share)
+  and without it.
 """
 from __future__ import annotations
 
