@@ -55,3 +55,26 @@ def test_thesis_and_layout_commands(tmp_path):
     assert "ambiguous cells 0 of" in r.output
     rows = (tmp_path / "l" / "layout.csv").read_text().splitlines()
     assert rows[0] == "x,y,crlb_pos,crlb_theta,n_hypotheses" and len(rows) > 10
+
+
+def test_localize_with_the_ekf_on_a_recording(tmp_path):
+    rec = tmp_path / "rec"
+    r = runner.invoke(app, ["simulate", "--map", "robot-at-factory-lite-asym5", "--out", str(rec), "--seconds", "6",
+                            "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    poses = tmp_path / "POSES.csv"
+    r = runner.invoke(app, ["localize", str(rec), "--map", "robot-at-factory-lite-asym5", "--out", str(poses),
+                            "--tracker", "ekf", "--odom-error", "0.02"])
+    assert r.exit_code == 0, r.output
+    p = read_poses(poses)
+    truth = np.loadtxt(tmp_path / "TRUTH.csv", delimiter=",", skiprows=1)
+    assert len(p["stamp"]) == len(truth) == 30 and "event" in p
+    ok = p["status"] == "ok"
+    assert ok.sum() >= 28
+    err = np.hypot(p["x"][ok] - truth[ok, 1], p["y"][ok] - truth[ok, 2])
+    assert err.max() < 0.02  # deskewed and fused: millimetres, against centimetres for single scans
+    cfg = json.loads(poses.with_suffix(".config.json").read_text())
+    assert cfg["tracker"] == "ekf" and cfg["odometry"] == "recording"
+    r = runner.invoke(app, ["localize", str(rec), "--map", "robot-at-factory-lite-asym5", "--out", str(poses),
+                            "--tracker", "ekf", "--odom-error", "-1"])
+    assert r.exit_code == 2 and "--odom-error" in r.output

@@ -182,7 +182,10 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
              odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf."),
              scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Time between scans (s) for "
-                                                         "sources without stamps (Skoltech .npy: default 0.1).")):
+                                                         "sources without stamps (Skoltech .npy: default 0.1)."),
+             odom_error: float = typer.Option(0.01, "--odom-error", help="--tracker ekf: the odometry's systematic "
+                                              "error as a share of each step's distance and turn (0.01 = 1 %; a "
+                                              "slipping robot needs more).")):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.localize_job import LocalizeJob, run_localize
 
@@ -190,7 +193,8 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                       laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
-                      odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period)
+                      odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
+                      odom_error=odom_error)
     try:
         summary = run_localize(job)
     except ValueError as e:  # MapError, SourceError, FormatError, RecordingError-derived messages

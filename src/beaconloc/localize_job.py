@@ -32,6 +32,7 @@ class LocalizeJob:
     odom_topic: Optional[str] = None
     odom_csv: Optional[Path] = None
     scan_period: Optional[float] = None  # time between scans (s) for sources without stamps (.npy)
+    odom_error: float = 0.01  # --tracker ekf: systematic odometry error share (TrackerSettings.systematic)
     progress: bool = True
     counts: dict = field(default_factory=dict)
 
@@ -57,7 +58,9 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
             odometry = src.odometry(job.odom_topic)
         except RecordingError as e:
             raise ValueError(str(e)) from None
-    tsettings = TrackerSettings(localizer=settings)
+    if not (job.odom_error >= 0):
+        raise ValueError(f"--odom-error must be >= 0, got {job.odom_error}")
+    tsettings = TrackerSettings(localizer=settings, systematic=job.odom_error)
     with PosesWriter(job.out, extra_columns=TRACK_EXTRA_COLUMNS) as w, _progress(job.progress, src.count) as bar:
         task = bar.add_task("scans", total=src.count)
         for row in track_recording(src.scans(), odometry, m, model, tsettings, job.initial_pose):
