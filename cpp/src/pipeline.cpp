@@ -3,6 +3,7 @@
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
+#include "small_mat.hpp"
 #include "detect_engine.hpp"
 #include "identify_engine.hpp"
 
@@ -40,19 +41,10 @@ bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.
 // Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
 double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
   const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
-  double S[9];
+  double S[9], x[3];
   for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
-  // inverse of the symmetric 3x3 S by cofactors
-  const double c00 = S[4] * S[8] - S[5] * S[7], c01 = S[5] * S[6] - S[3] * S[8], c02 = S[3] * S[7] - S[4] * S[6];
-  const double det = S[0] * c00 + S[1] * c01 + S[2] * c02;
-  if (!(det > 0) || !std::isfinite(det)) return INFINITY;
-  const double inv[9] = {c00 / det, (S[2] * S[7] - S[1] * S[8]) / det, (S[1] * S[5] - S[2] * S[4]) / det,
-                         c01 / det, (S[0] * S[8] - S[2] * S[6]) / det, (S[2] * S[3] - S[0] * S[5]) / det,
-                         c02 / det, (S[1] * S[6] - S[0] * S[7]) / det, (S[0] * S[4] - S[1] * S[3]) / det};
-  double d2 = 0.0;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) d2 += e[i] * inv[3 * i + j] * e[j];
-  return d2;
+  if (!smallmat::solve3_spd(S, e, x)) return INFINITY;
+  return e[0] * x[0] + e[1] * x[1] + e[2] * x[2];
 }
 
 constexpr double kChi2_3dof_999 = 16.27;  // 99.9 % quantile of chi-square with 3 dof

@@ -3,29 +3,10 @@
 #include <cmath>
 
 #include "beaconloc/ekf.hpp"
+#include "small_mat.hpp"
 
 namespace beaconloc {
 
-namespace {
-
-bool invert3(const double A[9], double inv[9]) {
-  const double c00 = A[4] * A[8] - A[5] * A[7], c01 = A[5] * A[6] - A[3] * A[8], c02 = A[3] * A[7] - A[4] * A[6];
-  const double det = A[0] * c00 + A[1] * c01 + A[2] * c02;
-  if (!(std::fabs(det) > 1e-300) || !std::isfinite(det)) return false;
-  const double id = 1.0 / det;
-  inv[0] = c00 * id;
-  inv[1] = (A[2] * A[7] - A[1] * A[8]) * id;
-  inv[2] = (A[1] * A[5] - A[2] * A[4]) * id;
-  inv[3] = c01 * id;
-  inv[4] = (A[0] * A[8] - A[2] * A[6]) * id;
-  inv[5] = (A[2] * A[3] - A[0] * A[5]) * id;
-  inv[6] = c02 * id;
-  inv[7] = (A[1] * A[6] - A[0] * A[7]) * id;
-  inv[8] = (A[0] * A[4] - A[1] * A[3]) * id;
-  return true;
-}
-
-}  // namespace
 
 PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int n, const Detection* dets,
                                  const int* beacon_of_det, int n_dets, const Beacon* beacons, int n_beacons,
@@ -83,7 +64,7 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
     }
     if (used < 3) return start;
     double Hinv[9];
-    if (!invert3(H, Hinv)) return start;
+    if (!smallmat::inv3_sym(H, Hinv)) return start;
     const double step[3] = {Hinv[0] * g[0] + Hinv[1] * g[1] + Hinv[2] * g[2],
                             Hinv[3] * g[0] + Hinv[4] * g[1] + Hinv[5] * g[2],
                             Hinv[6] * g[0] + Hinv[7] * g[1] + Hinv[8] * g[2]};
@@ -100,7 +81,7 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   // Plausibility: the refined pose must stay within max_shift_sigmas of the start (its covariance).
   double Pinv[9];
   const double e[3] = {x - start.pose.x, y - start.pose.y, wrap_angle(th - start.pose.theta)};
-  if (invert3(start.cov.m, Pinv)) {
+  if (smallmat::inv3_sym(start.cov.m, Pinv)) {
     double d2 = 0.0;
     for (int a = 0; a < 3; ++a)
       for (int bb = 0; bb < 3; ++bb) d2 += e[a] * Pinv[3 * a + bb] * e[bb];
@@ -111,7 +92,7 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   // covariance at the final pose: H from the last linearisation (one step before the end) is within
   // the tolerance of the solution, so it is used as is
   double Hinv[9];
-  if (!invert3(H, Hinv)) return start;
+  if (!smallmat::inv3_sym(H, Hinv)) return start;
   for (int i = 0; i < 9; ++i) out.cov.m[i] = Hinv[i];
   // symmetrise; a normal matrix that is not positive definite (grazing rays of two beacons) keeps the start
   for (int a = 0; a < 3; ++a)
