@@ -142,7 +142,7 @@ def main(argv=None) -> None:
     per_call = (time.perf_counter() - t0) / m
 
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, single core")
-    print(f"EKF step = predict_arcs + gated joint update with 4 range-bearing beacons")
+    print("EKF step = predict_arcs + gated joint update with 4 range-bearing beacons")
     print(f"  C++ batch (run_arcs, {args.steps} steps):   {best_cpp * 1e6:8.3f} us/step")
     print(f"  numpy     ({args.numpy_steps} steps):        {best_np * 1e6:8.3f} us/step")
     print(f"  ratio numpy / C++:                      {best_np / best_cpp:8.1f} x")

@@ -17,7 +17,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # single core: no BLAS helpe
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
-import math
 import platform
 import time
 
@@ -26,7 +25,7 @@ import numpy as np
 from beaconloc import _core
 from beaconloc.maps import Box, load_map
 from beaconloc.sensors import lidar_preset
-from beaconloc.simulator import World, compose, reference_cast_rays
+from beaconloc.simulator import World, reference_cast_rays
 
 
 def bench_scene(seed: int = 0):

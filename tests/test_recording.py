@@ -1,6 +1,7 @@
 """Recordings: write -> read round trips in every container, topic selection, bad input."""
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -352,7 +353,17 @@ def test_arbitrary_ranges_round_trip(tmp_path_factory, ranges, stamp):
 
 
 # -- real data: a Hokuyo recording of Eurobot beacons (read from the shared folder, never copied) -------
-SKOLTECH = __import__("pathlib").Path("/work/shared/data/skoltech-eurobot-2018/laser_scans1.npy")
+def _skoltech_file():
+    """shared/data beside (or above) the repository: the CI clone has its own copy of shared/ beside it."""
+    root = Path(__file__).resolve().parent.parent
+    for anc in [root, *root.parents]:
+        f = anc / "shared" / "data" / "skoltech-eurobot-2018" / "laser_scans1.npy"
+        if f.is_file():
+            return f
+    return root.parent / "shared" / "data" / "skoltech-eurobot-2018" / "laser_scans1.npy"
+
+
+SKOLTECH = _skoltech_file()
 
 
 @pytest.mark.skipif(not SKOLTECH.is_file(), reason=f"real-data fixture {SKOLTECH} not present")

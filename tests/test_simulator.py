@@ -9,7 +9,7 @@ from beaconloc.maps import Box, Cylinder, load_map, map_from_dict
 from beaconloc.robot import DiffDriveRobot
 from beaconloc.scenarios import (ODOM_COLUMNS, PathFollow, figure_eight, path_from_csv, random_waypoints, run,
                                  static_poses)
-from beaconloc.sensors import LidarModel, RangeNoise, lidar_preset
+from beaconloc.sensors import RangeNoise, lidar_preset
 from beaconloc.simulator import (CLUTTER_TAG, NO_HIT_TAG, WALL_TAG, World, compose, reference_cast_rays,
                                  simulate_scan)
 

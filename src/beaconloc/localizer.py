@@ -14,7 +14,7 @@ solved by weighted Gauss-Newton with its covariance:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Iterable, Iterator, Optional
 
 import numpy as np

@@ -32,7 +32,7 @@ from typing import Union
 import numpy as np
 
 from beaconloc.maps import Field, Map
-from beaconloc.robot import DiffDriveRobot, Trajectory, wrap
+from beaconloc.robot import DiffDriveRobot, Trajectory
 from beaconloc.scan import Scan
 from beaconloc.sensors import LidarModel
 from beaconloc.simulator import World, as_rows, compose, measure

@@ -18,7 +18,7 @@ Batch forms take a leading problem axis P and loop in C++.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Optional
 
 import numpy as np
 

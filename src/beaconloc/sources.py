@@ -9,8 +9,6 @@ increment), else 1 cm constant.
 """
 from __future__ import annotations
 
-import itertools
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Optional

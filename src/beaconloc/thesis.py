@@ -47,23 +47,6 @@ def thesis_lidar(noise: RangeNoise | None = None):
     return lid if noise is None else lid.with_(noise=noise)
 
 
-def thesis_reference_dir() -> Path | None:
-    """``shared/reference`` beside the checkout, when present (the thesis tables as CSV)."""
-    for base in (Path.cwd(), *Path(__file__).resolve().parents):
-        cand = base / "shared" / "reference"
-        if (cand / "thesis_table_4_5.csv").is_file():
-            return cand
-        cand = base.parent / "shared" / "reference"
-        if (cand / "thesis_table_4_5.csv").is_file():
-            return cand
-    return None
-
-
-def _read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def load_thesis_tables() -> tuple[list[dict], list[dict]]:
     """(Table 4.5 rows, Tables 4.1-4.4 rows) from the packaged copy of the thesis's numbers."""
     base = resources.files("beaconloc") / "data" / "thesis"
