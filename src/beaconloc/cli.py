@@ -296,7 +296,13 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
            out: Optional[Path] = typer.Option(None, "--out", help="POSES.csv to write (one row per answered sweep)."),
            max_packets: Optional[int] = typer.Option(None, "--max-packets", help="Stop after N packets (good or bad)."),
            timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a packet."),
-           status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+           status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr."),
+           tracker: str = typer.Option("auto", "--tracker", help="auto: the EKF fed by the wheel encoders when the "
+                                       "packet format carries them, else single scans; ekf; none."),
+           clock: str = typer.Option("receive", "--clock", help="Sweep stamps: receive (host clock at arrival, "
+                                     "minus one scan period) or sweeps (packet count x scan period: a simulator "
+                                     "running faster or slower than real time)."),
+           odom_error: float = typer.Option(0.01, "--odom-error", help="EKF: systematic odometry error share.")):
     """UDP bridge to SimTwo: localize each sweep packet and reply `x y theta status n_beacons`."""
     from beaconloc.live import parse_host_port, run_simtwo, simtwo_lidar
     from beaconloc.localizer import LocalizerSettings
@@ -313,7 +319,8 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
         res = run_simtwo(map_name, model, pf, parse_host_port(listen, "--listen"),
                          parse_host_port(reply, "--reply") if reply else None,
                          parse_triplet(initial_pose, "--initial-pose"), out, max_packets, timeout,
-                         LocalizerSettings(range_sigma=range_sigma), status=status)
+                         LocalizerSettings(range_sigma=range_sigma), status=status, tracker_mode=tracker,
+                         clock=clock, odom_error=odom_error)
     except OSError as e:
         _fail(f"--listen {listen}: {e}")
     except ValueError as e:

@@ -58,6 +58,73 @@ def _cov_ok(cov) -> bool:
     return bool(np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-12 * max(1.0, float(np.abs(c).max())))
 
 
+class EncoderOdometry:
+    """Cumulative wheel encoder counts of a differential drive -> T_odom_base, one sample at a time.
+
+    ``counts[left]``, ``counts[right]``: encoder counts (ticks) of the left and right wheels; the arcs
+    d_l, d_r = (delta counts) * 2 pi r / ticks_per_rev of the nominal ``robot`` (``beaconloc.ekf.DiffDrive``)
+    move the pose by the midpoint rule (``beaconloc.robot.integrate_arcs``). ``counter_bits`` (e.g. 16):
+    counters that wrap at 2^bits; a jump of more than half the range is taken as a wrap."""
+
+    def __init__(self, robot=None, left: int = 0, right: int = 1, counter_bits: Optional[int] = None):
+        from beaconloc.ekf import DiffDrive
+
+        self.robot = robot or DiffDrive()
+        self.left, self.right = int(left), int(right)
+        self.counter_bits = counter_bits
+        self.last = None
+        self.pose = np.zeros(3)
+
+    def _delta(self, now: float, before: float) -> float:
+        d = now - before
+        if self.counter_bits:
+            span = float(2 ** self.counter_bits)
+            d = (d + span / 2) % span - span / 2
+        return d
+
+    def update(self, counts) -> Optional[np.ndarray]:
+        """The odometry pose after these counts, or None when they are unusable (too few, not finite)."""
+        from beaconloc.robot import integrate_arcs
+
+        c = np.asarray(counts, float).reshape(-1)
+        if c.size <= max(self.left, self.right) or not np.isfinite(c[[self.left, self.right]]).all():
+            return None
+        now = (float(c[self.left]), float(c[self.right]))
+        if self.last is not None:
+            dl = self._delta(now[0], self.last[0]) * self.robot.tick_left
+            dr = self._delta(now[1], self.last[1]) * self.robot.tick_right
+            self.pose = integrate_arcs(self.pose, [dl], [dr], self.robot.wheel_base)[-1]
+        self.last = now
+        return self.pose.copy()
+
+
+class LiveTracker:
+    """The EKF tracker (``beaconloc.tracker.Tracker``) fed one scan at a time, with the wheel encoder
+    counts that came with it (``EncoderOdometry``) or, without them, its constant-velocity model.
+    The counts are taken as read at the end of the sweep (``stamp + scan_period``)."""
+
+    def __init__(self, beacon_map, lidar: LidarModel, settings: Optional[LocalizerSettings] = None,
+                 initial_pose=None, encoders: Optional[EncoderOdometry] = None, systematic: float = 0.01):
+        from beaconloc.tracker import OdometryTrack, Tracker, TrackerSettings
+
+        self.encoders = encoders or EncoderOdometry()
+        self.track = OdometryTrack(np.zeros((0, 6)))
+        ts = TrackerSettings(localizer=settings or LocalizerSettings(), systematic=systematic)
+        self.tracker = Tracker(beacon_map, lidar, ts, odometry=self.track, initial_pose=initial_pose)
+        self.period = float(lidar.scan_period)
+
+    def __call__(self, scan: Scan, fix: Optional[Fix], odometry) -> Fix:
+        if odometry is not None:
+            pose = self.encoders.update(odometry)
+            if pose is not None and (len(self.track) == 0 or scan.stamp + self.period >= self.track.t[-1]):
+                self.track.append(scan.stamp + self.period, *pose)
+        row = self.tracker.step(scan)
+        ok = row.status != "no_fix"
+        return Fix(row.stamp, row.pose if ok else np.full(3, np.nan), row.cov if ok else np.full((3, 3), np.nan),
+                   row.status, int(row.n_beacons), int(row.n_hypotheses), int(row.n_detections),
+                   "tracker", None, np.zeros(0, int))
+
+
 class LiveLocalizer:
     """A stream of scans -> fixes; each ``ok`` fix (or the initial pose) is the prior of the next scan.
 
@@ -75,9 +142,12 @@ class LiveLocalizer:
         self.bad_covariance = 0  # fixes dropped because their covariance was not finite / PSD
 
     def step(self, scan: Scan, odometry: Optional[np.ndarray] = None) -> Fix:
-        fix = self.localizer.localize(scan, self.prior, self.prior_cov)
-        if self.tracker is not None:
-            fix = self.tracker(scan, fix, odometry)
+        if isinstance(self.tracker, LiveTracker):   # the EKF does its own detection and association
+            fix = self.tracker(scan, None, odometry)
+        else:
+            fix = self.localizer.localize(scan, self.prior, self.prior_cov)
+            if self.tracker is not None:
+                fix = self.tracker(scan, fix, odometry)
         if fix.has_pose and not _cov_ok(fix.cov):
             # a pose whose covariance is not a covariance cannot be trusted (nor gate the next scan)
             self.bad_covariance += 1
@@ -209,8 +279,16 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
                initial_pose=None, out: Optional[Path] = None, max_packets: Optional[int] = None,
                timeout: Optional[float] = None, settings: Optional[LocalizerSettings] = None,
                tracker: Optional[Tracker] = None, status: bool = True,
-               on_ready: Optional[Callable[[Tuple[str, int]], None]] = None) -> SimtwoResult:
-    """Serve the SimTwo bridge with the real localizer (see the module docstring)."""
+               on_ready: Optional[Callable[[Tuple[str, int]], None]] = None, tracker_mode: str = "none",
+               clock: str = "receive", odom_error: float = 0.01,
+               encoders: Optional[EncoderOdometry] = None) -> SimtwoResult:
+    """Serve the SimTwo bridge with the real localizer (see the module docstring).
+
+    ``tracker_mode``: ``none`` (single scans, the previous fix as prior), ``ekf`` (``LiveTracker``: the
+    EKF with the packets' wheel encoders when they carry them, else its constant-velocity model) or
+    ``auto`` (ekf when the packet format has an encoder line). ``clock``: ``receive`` stamps a sweep
+    with the host clock at arrival minus one scan period (the sweep was measured before it was sent);
+    ``sweeps`` with packet count x scan period (a simulator not running in real time, replays)."""
     from rich.text import Text
 
     from beaconloc.simtwo import SimTwoBridge, packet_format
@@ -222,7 +300,26 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
     m = load_map(map_name)
     model = lidar or simtwo_lidar()
     pf = packet_format(fmt, n_rays=model.n_rays) if isinstance(fmt, str) else fmt
+    if tracker_mode not in ("none", "ekf", "auto"):
+        raise ValueError(f"--tracker: expected none, ekf or auto, got {tracker_mode!r}")
+    if clock not in ("receive", "sweeps"):
+        raise ValueError(f"--clock: expected receive or sweeps, got {clock!r}")
+    if not (odom_error >= 0):
+        raise ValueError(f"--odom-error must be >= 0, got {odom_error}")
+    use_ekf = tracker is None and (tracker_mode == "ekf" or (tracker_mode == "auto" and "encoders" in pf.fields))
+    if use_ekf:
+        tracker = LiveTracker(m, model, settings, initial_pose, encoders, systematic=odom_error)
     live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker)
+    period = float(model.scan_period)
+    if clock == "sweeps":
+        n_sweeps = [0]
+
+        def bridge_clock() -> float:
+            n_sweeps[0] += 1
+            return (n_sweeps[0] - 1) * period
+    else:
+        def bridge_clock() -> float:
+            return time.time() - period
     plog = PoseLog(out, with_truth="truth" in pf.fields) if out is not None else None
 
     def localize(scan, encoders, truth):
@@ -237,7 +334,7 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
             plog.write(fix, truth)
         return _fix_reply(fix)
 
-    bridge = SimTwoBridge(localize, fmt=pf, model=model, listen=listen, reply_to=reply_to)
+    bridge = SimTwoBridge(localize, fmt=pf, model=model, listen=listen, reply_to=reply_to, clock=bridge_clock)
     con = _console()
     addr = bridge.address
     con.print(f"SimTwo bridge: {pf.name} packets of {model.n_rays} rays on {addr[0]}:{addr[1]}, map {m.name}, "
@@ -414,7 +511,9 @@ def simulated_sweeps(n: int, map_name: str = DEFAULT_MAP, lidar: Optional[LidarM
                      seconds: Optional[float] = None, seed: int = 0, with_encoders: bool = False):
     """``n`` sweeps of a robot driving a figure eight in the map's field, simulated by
     ``beaconloc.scenarios.run`` with the LiDAR's noise: a list of ``simtwo.Sweep`` (ranges in SimTwo's
-    ray order, NaN = no return, ``truth`` = T_map_base at the sweep's stamp) and the (n, 4) truth."""
+    ray order, NaN = no return, ``truth`` = T_map_base at the sweep's stamp) and the (n, 4) truth.
+    ``with_encoders``: each sweep carries the cumulative wheel encoder counts ``[left, right, 0, 0]``
+    (realistic odometry errors) read at the end of the sweep, as a SimTwo script sends them."""
     from beaconloc.scenarios import run
     from beaconloc.simtwo import Sweep
     from beaconloc.simulator import World
@@ -422,7 +521,10 @@ def simulated_sweeps(n: int, map_name: str = DEFAULT_MAP, lidar: Optional[LidarM
     model = lidar or simtwo_lidar()
     m = load_map(map_name)
     secs = seconds if seconds is not None else (n + 1) * model.scan_period
-    sim = run(World.from_map(m), model, seconds=secs, seed=seed)
+    from beaconloc.robot import DiffDriveRobot
+    from beaconloc.simulate import REALISTIC_ODOMETRY
+
+    sim = run(World.from_map(m), model, DiffDriveRobot(errors=REALISTIC_ODOMETRY), seconds=secs, seed=seed)
     if len(sim.scans) < n:
         raise ValueError(f"simulated {len(sim.scans)} sweeps, asked for {n}")
     out = []
@@ -430,6 +532,10 @@ def simulated_sweeps(n: int, map_name: str = DEFAULT_MAP, lidar: Optional[LidarM
         r = np.asarray(sim.scans[k].ranges, float).copy()
         r[~np.isfinite(r) | (r <= 0)] = np.nan
         truth = tuple(float(v) for v in sim.truth[k, 1:4])
-        enc = np.zeros(4) if with_encoders else None
+        enc = None
+        if with_encoders:
+            t_end = sim.truth[k, 0] + model.scan_period
+            enc = np.array([np.interp(t_end, sim.odometry[:, 0], sim.odometry[:, 1]),
+                            np.interp(t_end, sim.odometry[:, 0], sim.odometry[:, 2]), 0.0, 0.0]).round()
         out.append(Sweep(r, enc, truth))
     return out, sim.truth[:n]

@@ -294,6 +294,45 @@ class OdometryTrack:
             self.poses = p
         self.n_jumps = 0
         self._cols = None
+        self._cap = 0   # > 0 once append() keeps growable column buffers
+
+    def append(self, stamp: float, x: float, y: float, theta: float) -> bool:
+        """Add one pose sample T_odom_base at ``stamp`` (live odometry: encoders integrated by the
+        caller). Same rules as the constructor: a non-finite sample is dropped (False), a stamp before
+        the last is a ValueError, an equal stamp replaces the last sample; the heading is unwrapped."""
+        if self.velocity_input:
+            raise ValueError("append() takes pose samples; this track was built from (stamp, v, omega)")
+        vals = (float(stamp), float(x), float(y), float(theta))
+        if not all(math.isfinite(v) for v in vals):
+            self.n_dropped += 1
+            return False
+        n = int(self.t.size)
+        if n and vals[0] < self.t[-1]:
+            raise ValueError(f"odometry stamp {vals[0]!r} is before the last one {self.t[-1]!r}: samples must be in order")
+        if self._cap == 0:  # move to growable buffers, amortised O(1) per sample
+            self._cap = max(64, 2 * n)
+            self._bt = np.empty(self._cap)
+            self._bc = [np.empty(self._cap) for _ in range(3)]
+            self._bt[:n] = self.t
+            for k in range(3):
+                self._bc[k][:n] = self.poses[:, k] if n else []
+        th = vals[3]
+        if n:
+            last = self._bc[2][n - 1]
+            th = last + math.remainder(th - last, 2 * math.pi)
+        if n and vals[0] == self.t[-1]:
+            n -= 1                       # the last of a run of equal stamps is kept
+        elif n == self._cap:
+            self._cap *= 2
+            self._bt = np.resize(self._bt, self._cap)
+            self._bc = [np.resize(c, self._cap) for c in self._bc]
+        self._bt[n] = vals[0]
+        self._bc[0][n], self._bc[1][n], self._bc[2][n] = vals[1], vals[2], th
+        n += 1
+        self.t = self._bt[:n]
+        self._cols = [c[:n] for c in self._bc]
+        self.poses = None  # after append() the samples live in the column buffers (pose_at reads them)
+        return True
 
     def __len__(self) -> int:
         return int(self.t.size)
