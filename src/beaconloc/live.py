@@ -1,15 +1,16 @@
 """Live localization: the bodies of ``beaconloc simtwo`` (UDP bridge) and ``beaconloc x4`` (serial LiDAR).
 
 Both run the single-scan :class:`beaconloc.localizer.Localizer` on each sweep with the previous ``ok``
-fix as the prior (its covariance grown by the settings' motion uncertainty), write one POSES.csv row
+fix as the prior (its covariance grown by the settings' motion uncertainty) - or, for SimTwo packets
+that carry wheel encoder counts (``--tracker auto``), the EKF tracker (:class:`LiveTracker`) - write one POSES.csv row
 per sweep (``beaconloc.formats.PosesWriter``, DESIGN.md's columns plus ``n_hypotheses,n_detections``
 and, when the packets carry ground truth, ``x_true,y_true,theta_true``) and show a rich status line
 on stderr.
 
-:class:`LiveLocalizer` holds that state. Fusing wheel encoders with an EKF is not done here yet: a
-tracker plugs in as ``tracker(scan, fix, odometry) -> Fix`` (called after each single-scan fix with
-the packet's encoder counts or None; the fix it returns is the one written, replied and used as the
-next prior).
+:class:`LiveLocalizer` holds that state. Its ``tracker`` hook is ``tracker(scan, fix, odometry) -> Fix``
+(called after each single-scan fix with the packet's encoder counts or None; the fix it returns is the
+one written, replied and used as the next prior); a :class:`LiveTracker` replaces the single-scan step
+altogether: the EKF with :class:`EncoderOdometry` integrating the counts.
 
 ``run_simtwo`` serves UDP (``beaconloc.simtwo.SimTwoBridge``) until Ctrl-C, ``max_packets`` packets
 (good or malformed) or ``timeout`` seconds without a packet.  The reply is
