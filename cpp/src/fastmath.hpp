@@ -11,6 +11,8 @@
 #pragma once
 #include <cmath>
 
+#include "beaconloc/types.hpp"
+
 namespace beaconloc {
 namespace fastmath {
 
@@ -70,6 +72,15 @@ inline double atan2_fast(double y, double x) {
   double a = ay <= ax ? atan_unit(ay / ax) : kPio2 - atan_unit(ax / ay);
   if (x < 0) a = kPi - a;
   return y < 0 || (y == 0.0 && std::signbit(y)) ? -a : a;
+}
+
+
+/// wrap_angle without fmod for the common case |a| < 3 pi.
+inline double wrap_fast(double a) {
+  if (a > kPi) a -= 2.0 * kPi;
+  else if (a <= -kPi) a += 2.0 * kPi;
+  if (a > kPi || a <= -kPi) a = wrap_angle(a);
+  return a;
 }
 
 }  // namespace fastmath

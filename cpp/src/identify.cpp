@@ -11,15 +11,10 @@
 namespace beaconloc {
 namespace {
 
+using fastmath::wrap_fast;
+
 bool finite(double v) { return std::isfinite(v); }
 
-/// wrap_angle without fmod for the common case |a| < 3 pi.
-inline double wrap_fast(double a) {
-  if (a > kPi) a -= 2.0 * kPi;
-  else if (a <= -kPi) a += 2.0 * kPi;
-  if (a > kPi || a <= -kPi) a = wrap_angle(a);
-  return a;
-}
 
 /// An observation prepared for identification.
 struct ObsInfo {

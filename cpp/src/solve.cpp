@@ -10,6 +10,8 @@
 namespace beaconloc {
 namespace {
 
+using fastmath::wrap_fast;
+
 using fastmath::atan2_fast;
 using fastmath::sincos_fast;
 
@@ -27,13 +29,6 @@ struct Prep {
 
 bool finite(double v) { return std::isfinite(v); }
 
-/// wrap_angle without fmod for the common case |a| < 3 pi.
-inline double wrap_fast(double a) {
-  if (a > kPi) a -= 2.0 * kPi;
-  else if (a <= -kPi) a += 2.0 * kPi;
-  if (a > kPi || a <= -kPi) a = wrap_angle(a);
-  return a;
-}
 
 /// Angle of the vector (x, y) of length r, given ir = 1/r: for the small angles of converging
 /// residuals (x > 0, |y| / r < 1/8) the series of asin(y / r) to the 15th power (truncation below
