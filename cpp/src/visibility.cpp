@@ -65,7 +65,10 @@ std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const Lid
     const int dof = 2 * h.n_matched - 3;
     // cost far beyond its chi-square: a forced match (loose: detection covariances of far beacons with
     // few points can be optimistic by a factor of a few in variance)
-    if (dof >= 1 && h.estimate.cost > std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof)) continue;
+    // (two matches only: with three or more the pair distances already cross-check each other, and a
+    // moving robot's skewed scan inflates the cost of the right answer far beyond its chi-square)
+    if (h.n_matched <= 2 && dof >= 1 && h.estimate.cost > std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof))
+      continue;
     int hidden = 0;
     h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden);
     // two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as

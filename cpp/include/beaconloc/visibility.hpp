@@ -26,7 +26,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, cons
                        const RangeNoise& noise, int* n_hidden = nullptr);
 
 /// Re-score hypotheses with count_seen_through (score = n_matched - miss_penalty * missed), drop
-/// those whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)
+/// two-match hypotheses whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)
 /// (loose on purpose: detection covariances of far beacons with few points are optimistic), and return
 /// every hypothesis with the best score and a cost within cost_margin of the best, best first.
 /// A hypothesis resting on two matches is marked weak when a beacon it predicts in view is hidden or
