@@ -94,13 +94,14 @@ def parse_ratio(args, fmt, packets) -> None:
 
 
 
-def _serve_real(fmt, n_packets, initial_pose, out, q):
+def _serve_real(fmt, n_packets, initial_pose, out, q, tracker_mode="none"):
     from beaconloc.live import run_simtwo
 
     logging.getLogger("beaconloc.simtwo").setLevel(logging.ERROR)  # 10,000 rejections are expected
     try:
         r = run_simtwo(fmt=fmt, listen=("127.0.0.1", 0), out=out, max_packets=n_packets, timeout=10.0,
-                       initial_pose=initial_pose, status=False, on_ready=lambda addr: q.put(("ready", addr)))
+                       initial_pose=initial_pose, status=False, on_ready=lambda addr: q.put(("ready", addr)),
+                       tracker_mode=tracker_mode, clock="sweeps")
         q.put(("done", r))
     except BaseException as e:  # report, never hang the benchmark
         q.put(("error", repr(e)))
@@ -110,12 +111,13 @@ class _RealBridge:
     """``run_simtwo`` (the ``beaconloc simtwo`` body) in its own process, as SimTwo would talk to it:
     ``.address`` once serving, ``.result`` (a ``live.SimtwoResult``) after the last packet."""
 
-    def __init__(self, fmt, n_packets: int, initial_pose, out):
+    def __init__(self, fmt, n_packets: int, initial_pose, out, tracker_mode: str = "none"):
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")
         self._q = ctx.Queue()
-        self._proc = ctx.Process(target=_serve_real, args=(fmt, n_packets, initial_pose, out, self._q), daemon=True)
+        self._proc = ctx.Process(target=_serve_real, args=(fmt, n_packets, initial_pose, out, self._q, tracker_mode),
+                                 daemon=True)
         self.result = None
         self.address = None
 
@@ -144,7 +146,7 @@ def main_real(args, fmt) -> int:
 
     n = int(args.seconds * args.rate)
     n_sim = n  # one drive, no jump back to its start
-    sw, truth = simulated_sweeps(n_sim, seed=0)
+    sw, truth = simulated_sweeps(n_sim, seed=0, with_encoders="encoders" in getattr(fmt, "fields", ()))
     packets = [fmt.encode(s) for s in sw]
     print(f"machine: {platform.machine()} {platform.python_implementation()} {platform.python_version()}; "
           f"format {args.format}, {len(packets[0])} bytes/packet; REAL localizer (beaconloc simtwo body) on "
@@ -166,7 +168,9 @@ def main_real(args, fmt) -> int:
     print(f"localizer step alone (360 rays, previous fix as prior): p50 {pct(steps, 50):.3f} ms, "
           f"p99 {pct(steps, 99):.3f} ms")
     tmp = Path(tempfile.mkdtemp(prefix="bench_simtwo_"))
-    with _RealBridge(fmt, n, tuple(truth[0, 1:4]), tmp / "poses.csv") as rb, \
+    print(f"bridge localizer: --tracker {args.tracker} (auto = the EKF when the packets carry encoders), "
+          "--clock sweeps")
+    with _RealBridge(fmt, n, tuple(truth[0, 1:4]), tmp / "poses.csv", args.tracker) as rb, \
             ReplayClient(rb.address, timeout=1.0) as client:
         t = time.perf_counter()
         res = client.replay([packets[i % n_sim] for i in range(n)], rate_hz=args.rate)
@@ -218,6 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--malformed", type=int, default=10000)
     ap.add_argument("--bad-per-good", type=int, default=10)
     ap.add_argument("--callback", default=None, help="module:function localizer (default: a fake)")
+    ap.add_argument("--tracker", default="auto", choices=["auto", "ekf", "none"],
+                    help="--real: the bridge's localizer mode (auto: the EKF with the packets' encoders)")
     ap.add_argument("--real", action="store_true", help="the real localizer (beaconloc simtwo) on simulated "
                     "sweeps of a moving robot")
     args = ap.parse_args(argv)

@@ -109,7 +109,6 @@ from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import Map
 from beaconloc.scan import Scan
 from beaconloc.sensors import LidarModel
-from beaconloc.solvers import observation_array
 
 __all__ = ["TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
            "odometry_from_ticks", "odometry_from_csv", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
@@ -392,7 +391,9 @@ def scan_observations(det: Detections) -> np.ndarray:
     """Observation rows (k, 5) from detections (laser frame)."""
     if len(det) == 0:
         return np.zeros((0, 5))
-    return observation_array(det.range, det.bearing, det.cov)
+    # the compiled detector's covariances are symmetric by construction: no need to re-validate them
+    c = det.cov
+    return np.column_stack([det.range, det.bearing, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
 
 
 class Tracker:
@@ -415,6 +416,7 @@ class Tracker:
         # settings (noise override, intensity gate) exactly as `--tracker none` does.
         self.localizer = Localizer(map, lidar, s.localizer, detector=s.detector, identify=s.identify)
         self.detector_config = self.localizer.detector_config
+        self._core_detector = self.detector_config.to_core()
         self.identify_config = self.localizer.identify_config
         self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
         self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
@@ -467,10 +469,14 @@ class Tracker:
                 th = float(h.ekf.pose[2])
                 h.ekf.predict_arcs(dl, dr, b)
                 if s.systematic > 0 or gap:
+                    # q = G diag(qd, qth) G^T with G = [[cos a, -d/2 sin a], [sin a, d/2 cos a], [0, 1]]
                     a = th + half
-                    G = np.array([[math.cos(a), -0.5 * d * math.sin(a)], [math.sin(a), 0.5 * d * math.cos(a)],
-                                  [0.0, 1.0]])
-                    q = G @ np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2]) @ G.T
+                    ca, sa = math.cos(a), math.sin(a)
+                    qd, qth = (s.systematic * d) ** 2, (s.systematic * dth) ** 2
+                    g01, g11 = -0.5 * d * sa, 0.5 * d * ca
+                    q = np.array([[ca * ca * qd + g01 * g01 * qth, ca * sa * qd + g01 * g11 * qth, g01 * qth],
+                                  [ca * sa * qd + g01 * g11 * qth, sa * sa * qd + g11 * g11 * qth, g11 * qth],
+                                  [g01 * qth, g11 * qth, qth]])
                     if gap:
                         q += np.diag([s.random_walk_position ** 2 * dt] * 2 + [s.random_walk_heading ** 2 * dt])
                     h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
@@ -489,17 +495,18 @@ class Tracker:
                                                  np.ascontiguousarray(times, dtype=float))
         return None
 
-    def _refit(self, scan: Scan, z, a, times, det: Detections, j: int) -> Optional[np.ndarray]:
+    def _refit(self, scan: Scan, z, rel_rays: np.ndarray, det: Detections, j: int) -> Optional[np.ndarray]:
         """Detection j refitted on its own rays deskewed into the stamp laser frame (one (5,) row), or
-        None when the deskewed run is not a clean single detection."""
+        None when the deskewed run is not a clean single detection. ``rel_rays`` (n, 3): every ray's
+        base pose relative to the base at the stamp (``_ray_poses`` of the scan's ray times)."""
         n = scan.n_rays
         f, l = int(det.first_ray[j]), int(det.last_ray[j])
         k = np.arange(f, f + (l - f) % n + 1)
         idx = k % n
         inc = scan.angle_increment
         ang = scan.angle_min + inc * k                       # unwrapped across the seam
-        rel = self._ray_poses(scan, times[idx])
-        if rel is None or not np.all(np.isfinite(rel)):
+        rel = np.ascontiguousarray(rel_rays[idx])
+        if not np.all(np.isfinite(rel)):
             return None
         rz, ra = deskew_scan_poses(z[idx], ang, rel, self.T_base_laser)
         bad = ~np.isfinite(ra)
@@ -514,7 +521,9 @@ class Tracker:
         ii = None  # the rays' intensities, for an intensity-gated detector
         if scan.intensities.size == n:
             ii = np.concatenate([[0.0], scan.intensities[idx], [0.0]])
-        d2 = detect(rr, angles=aa, intensities=ii, config=self.detector_config, full_circle=False)
+        # the compiled detector directly: the arrays are built here, shaped and finite-checked
+        d2 = Detections._from_core(_core.detect_beacons(np.ascontiguousarray(rr), np.ascontiguousarray(aa), ii,
+                                                        None, False, self._core_detector))
         if len(d2) != 1:
             return None
         row = scan_observations(d2)[0]
@@ -545,8 +554,9 @@ class Tracker:
         z = scan.normalized_ranges()
         moved, _ = deskew_observations(obs, self.T_base_laser, poses=rel)
         obs = moved.copy()
-        for j in range(len(det)):
-            row = self._refit(scan, z, None, times, det, j)
+        rel_rays = self._ray_poses(scan, times)       # every ray's pose once, not per beacon
+        for j in range(len(det) if rel_rays is not None else 0):
+            row = self._refit(scan, z, rel_rays, det, j)
             if row is not None:
                 obs[j] = row
         # The motion between the stamp and a detection's time has the errors of the prediction model:
