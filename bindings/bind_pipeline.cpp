@@ -125,6 +125,55 @@ void bind_pipeline(nb::module_& m) {
           "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
           "n_hypotheses, cost, detections (columns), beacon_of_detection (beacon index or -1).")
       .def(
+          "global_hypotheses",
+          [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {
+            const int n = self.config.lidar.n_rays;
+            check_shape(ranges, "ranges", {n});
+            const double* inten = nullptr;
+            InArray inten_arr;
+            if (!intensities.is_none()) {
+              inten_arr = nb::cast<InArray>(intensities);
+              check_shape(inten_arr, "intensities", {n});
+              inten = inten_arr.data();
+            }
+            check_shape(obs, "observations", {-1, 5});
+            std::vector<Observation> o(obs.shape(0));
+            for (size_t i = 0; i < o.size(); ++i) {
+              const double* r = obs.data() + 5 * i;
+              o[i].range = r[0];
+              o[i].bearing = r[1];
+              o[i].var_range = r[2];
+              o[i].cov_range_bearing = r[3];
+              o[i].var_bearing = r[4];
+            }
+            std::vector<Hypothesis> hyps;
+            {
+              nb::gil_scoped_release release;
+              hyps = global_hypotheses(ranges.data(), inten, o.data(), static_cast<int>(o.size()), self.config,
+                                       self.ws);
+            }
+            nb::list out;
+            for (const Hypothesis& h : hyps) {
+              nb::dict d;
+              std::vector<double> pose = {h.estimate.pose.x, h.estimate.pose.y, h.estimate.pose.theta};
+              std::vector<double> cov(h.estimate.cov.m, h.estimate.cov.m + 9);
+              std::vector<int> assign(h.beacon_of_obs);
+              const size_t k = assign.size();
+              d["pose"] = to_numpy(std::move(pose), {3});
+              d["cov"] = to_numpy(std::move(cov), {3, 3});
+              d["beacon_of_obs"] = to_numpy(std::move(assign), {k});
+              d["n_matched"] = h.n_matched;
+              d["n_missed"] = h.n_missed;
+              d["cost"] = h.estimate.cost;
+              d["weak"] = h.weak;
+              out.append(d);
+            }
+            return out;
+          },
+          nb::arg("ranges"), nb::arg("observations"), nb::arg("intensities") = nb::none(),
+          "Global hypotheses of given observations (N, 5) [range, bearing, var_range, cov_rb, var_bearing]\n"
+          "of a scan, re-scored with the scan's own ranges; a list of dicts, best first.")
+      .def(
           "localize_batch",
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities) {
             const int n = self.config.lidar.n_rays;

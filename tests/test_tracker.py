@@ -211,7 +211,9 @@ def test_deskew_reduces_the_error_of_fast_turning_scans():
     for d in (True, False):
         rows = list(track_recording(s.scans, odo6(s), m, x4, TrackerSettings(deskew=d), initial_pose=s.truth[0, 1:]))
         e, eth = errors(rows[3:], s.truth[3:, 1:])
-        out[d] = (np.sqrt(np.mean(e ** 2)), np.sqrt(np.mean(eth ** 2)))
+        # a smeared scan that no pose explains any more is no fix: an infinite error for the comparison
+        out[d] = tuple(float(np.sqrt(np.mean(x ** 2))) if np.isfinite(x).all() else math.inf for x in (e, eth))
+    assert np.isfinite(out[True]).all()
     assert out[True][0] < 0.5 * out[False][0]
     assert out[True][1] < 0.5 * out[False][1]
 

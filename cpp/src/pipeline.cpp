@@ -83,6 +83,11 @@ void check_config(const LocalizerConfig& c) {
 
 /// The identification's config in the pipeline: every distinct hypothesis, re-scored afterwards with
 /// the negative information of the scan (visibility.hpp).
+// The intensity a beacon's rays must reach, when the detector gates on intensity (0: no gate).
+double intensity_gate(const LocalizerConfig& c) {
+  return std::max(c.detector.min_intensity, c.detector.min_ray_intensity);
+}
+
 IdentifyConfig identify_all(const LocalizerConfig& c) {
   IdentifyConfig all = c.identify;
   all.report_all = true;
@@ -130,7 +135,8 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
       std::vector<int> matched;
       for (size_t d = 0; d < ws.detections.size(); ++d) matched.push_back(ws.beacon_of_detection[d]);
       const int missed = count_seen_through(est.pose, c.lidar, ws.ranges.data(), c.beacons.data(),
-                                            static_cast<int>(c.beacons.size()), matched, c.detector.noise);
+                                            static_cast<int>(c.beacons.size()), matched, c.detector.noise, nullptr,
+                                            intensities, intensity_gate(c));
       if (est.n_used <= 2 && missed > 0) est.ok = false;
     }
     if (est.ok) {
@@ -158,7 +164,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   }
   hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
                           static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
-                          c.identify.cost_margin);
+                          c.identify.cost_margin, intensities, intensity_gate(c));
   if (have_prior_fix && (hyps.empty() || hyps[0].n_matched <= fix.n_beacons)) {
     ws.beacon_of_detection = prior_assoc;  // the prior's association explains as much as any other
     return fix;
@@ -206,6 +212,21 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
   check_config(c);
   return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
+}
+
+std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
+                                          const Observation* obs, int n_obs, const LocalizerConfig& c,
+                                          PipelineWorkspace& ws) {
+  check_config(c);
+  if (n_obs < c.min_beacons) return {};
+  const int n = c.lidar.n_rays;
+  ws.ranges.resize(n);
+  normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
+  std::vector<Hypothesis> hyps = identify_global(obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
+                                                 c.lidar.T_base_laser, identify_all(c));
+  return select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
+                          static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
+                          c.identify.cost_margin, intensities, intensity_gate(c));
 }
 
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,

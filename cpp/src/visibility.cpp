@@ -8,7 +8,9 @@
 namespace beaconloc {
 
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
-                       int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden) {
+                       int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden,
+                       const double* intensities, double min_intensity) {
+  const bool gate = intensities != nullptr && min_intensity > 0.0;
   const Pose2 T_laser_map = (T_map_base * g.T_base_laser).inverse();
   const bool full = g.full_circle();
   const double inc = g.angle_increment;
@@ -46,7 +48,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
       const double z = ranges[k];
       if (!std::isfinite(z)) continue;
       if (z < r - R - tol) blocked = true;
-      else if (z <= r + R + tol) present = true;
+      else if (z <= r + R + tol && (!gate || intensities[k] >= min_intensity)) present = true;
     }
     if (any && !blocked && !present) ++missed;
     if (any && (blocked || present)) ++hidden;
@@ -57,20 +59,22 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
 
 std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar, const double* ranges,
                                          const Beacon* beacons, int n_beacons, const RangeNoise& noise,
-                                         double miss_penalty, double cost_margin) {
+                                         double miss_penalty, double cost_margin, const double* intensities,
+                                         double min_intensity) {
   std::vector<Hypothesis> kept;
   kept.reserve(hyps.size());
   for (Hypothesis& h : hyps) {
     if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
     const int dof = 2 * h.n_matched - 3;
-    // cost far beyond its chi-square: a forced match (loose: detection covariances of far beacons with
-    // few points can be optimistic by a factor of a few in variance)
-    // (two matches only: with three or more the pair distances already cross-check each other, and a
-    // moving robot's skewed scan inflates the cost of the right answer far beyond its chi-square)
+    // two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
+    // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
+    // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
+    // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
     if (h.n_matched <= 2 && dof >= 1 && h.estimate.cost > std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof))
       continue;
     int hidden = 0;
-    h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden);
+    h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
+                                    intensities, min_intensity);
     // two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as
     // well, so the fix is weak unless nothing else in the scan could be a beacon and no beacon is hidden
     int unexplained = 0;

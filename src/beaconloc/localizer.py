@@ -181,6 +181,29 @@ class Localizer:
                    detections=Detections._from_core(d["detections"]),
                    beacon_of_detection=np.asarray(d["beacon_of_detection"], int))
 
+    def global_hypotheses(self, scan: Scan, observations) -> list:
+        """Global identification of ``observations`` (N, 5) rows [range, bearing, var_range,
+        cov_range_bearing, var_bearing] seen in ``scan`` (e.g. its detections after deskew), re-scored
+        with the scan's own negative information; :class:`beaconloc.identify.Hypothesis` list, best
+        first (empty: none). Every hypothesis returned is equally good."""
+        from beaconloc.identify import Hypothesis
+
+        self._check_scan(scan)
+        obs = np.ascontiguousarray(np.asarray(observations, float).reshape(-1, 5))
+        ids = self.map.beacon_ids
+        out = []
+        inten = None
+        if scan.intensities.size == scan.n_rays:
+            inten = np.ascontiguousarray(scan.intensities, float)
+        for h in self._core.global_hypotheses(np.ascontiguousarray(scan.ranges, float), obs, inten):
+            b = np.asarray(h["beacon_of_obs"], int)
+            out.append(Hypothesis(pose=np.asarray(h["pose"], float), cov=np.asarray(h["cov"], float),
+                                  cost=float(h["cost"]), beacon_of_obs=b,
+                                  beacon_ids=np.where(b >= 0, ids[np.maximum(b, 0)], -1),
+                                  n_matched=int(h["n_matched"]), n_missed=int(h["n_missed"]),
+                                  score=float(h["n_matched"] - h["n_missed"])))
+        return out
+
     def localize_batch(self, ranges, intensities=None) -> dict:
         """Many scans (N, n_rays), each with no prior: dict of pose (N,3), cov (N,3,3), status (N,) str,
         n_beacons, n_hypotheses, n_detections."""

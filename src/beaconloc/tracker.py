@@ -577,10 +577,20 @@ class Tracker:
         obs[:, 2] += n * var_t
         return det, obs
 
-    def _global(self, obs: np.ndarray, prior: Optional[_Hyp] = None) -> list[_Hyp]:
+    def _global(self, obs: np.ndarray, scan: Scan, prior: Optional[_Hyp] = None) -> list[_Hyp]:
+        """Hypotheses of the scan's (deskewed) observations that two kinds of negative information both
+        accept: the identification's own (a beacon predicted in clear view but not detected counts
+        against a pose) and the scan's (``Localizer.global_hypotheses``: a pose that predicts a beacon
+        where the scan sees through is dropped, one hidden behind something closer is not held
+        against it). The first alone trusts the map to be free of occluders, the second alone lets a
+        cluttered field hide every beacon a wrong pose predicts; none in common: no fix this scan."""
         if len(obs) < 2:
             return []
-        hyps = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
+        by_map = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
+        by_scan = self.localizer.global_hypotheses(scan, obs)
+        hyps = [h for h in by_map
+                if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
+                       and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
         floor = np.diag(np.asarray(self.settings.min_cov, float))
         out = [_Hyp(self._new_ekf(h.pose, h.cov + floor), n_used=h.n_matched)
                for h in hyps[: self.settings.max_hypotheses]]
@@ -637,7 +647,7 @@ class Tracker:
         det, obs = self.detect(scan)
         events = []
         if not self.hyps:
-            self.hyps = self._global(obs)
+            self.hyps = self._global(obs, scan)
             if self.hyps:
                 events.append("init" if not self._started else "relocalized")
                 self._started = True
@@ -670,13 +680,13 @@ class Tracker:
         if len(self.hyps) == 1 and keep and keep[0].fails == 1 and n >= 3:
             # the first failing scan of the only hypothesis: relocalize at once when the scan alone
             # identifies a single pose from >= 3 beacons (strong evidence the robot was moved)
-            new = self._global(obs)
+            new = self._global(obs, scan)
             if len(new) == 1 and new[0].n_used >= 3:
                 self.hyps = new
                 events.append("relocalized")
                 return self._row(stamp, events, len(det), fresh=True)
         if not keep:
-            new = self._global(obs)
+            new = self._global(obs, scan)
             self.hyps = new
             events.append("relocalized" if new else "lost")
             return self._row(stamp, events, len(det), fresh=True)
@@ -692,7 +702,7 @@ class Tracker:
         self.hyps = merged
         best = self.hyps[0]
         if self._position_std(best) > s.max_position_std and n >= 2:
-            new = self._global(obs, prior=best if len(self.hyps) == 1 else None)
+            new = self._global(obs, scan, prior=best if len(self.hyps) == 1 else None)
             if new:
                 self.hyps = new
                 events.append("relocalized")

@@ -70,6 +70,13 @@ struct PipelineWorkspace {
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& config,
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws);
 
+/// Global identification of given observations of a scan (e.g. its detections after deskew), with the
+/// negative information of the scan's own ranges (visibility.hpp): every hypothesis with the best
+/// score, best first (empty: none); intensities may be null. The tracker relocalizes with it.
+std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
+                                          const Observation* obs, int n_obs, const LocalizerConfig& config,
+                                          PipelineWorkspace& ws);
+
 /// Many scans (n_scans x lidar.n_rays, row-major), each on its own with no prior.
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans,
                     const LocalizerConfig& config, ScanFix* out);

@@ -6,7 +6,9 @@
 // range_min + R < r - R and r + R < range_max and phi lies inside the fan. The rays within its
 // angular half-width asin(R / r) (the central ones, shrunk by half a ray) then tell:
 //   occluded  some ray returns closer than r - R - tol: something (clutter, a person) hides it;
-//   present   some ray returns within tol of the beacon's surface: it is there but was not detected;
+//   present   some ray returns within tol of the beacon's surface: it is there but was not detected
+//             (with an intensity gate, only a ray at least as bright as the gate counts: a dull
+//             return where a retro-reflective beacon should be is not the beacon);
 //   missed    every ray shows no return or a return beyond r + R + tol: the scan sees through the
 //             place where the beacon should stand - evidence against the hypothesis.
 // tol = max(3 sigma(r), 2 cm).
@@ -23,7 +25,8 @@ namespace beaconloc {
 /// receives the number of beacons in clear view that are occluded or present but not detected.
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, const double* ranges,
                        const Beacon* beacons, int n_beacons, const std::vector<int>& beacon_of_obs,
-                       const RangeNoise& noise, int* n_hidden = nullptr);
+                       const RangeNoise& noise, int* n_hidden = nullptr, const double* intensities = nullptr,
+                       double min_intensity = 0.0);
 
 /// Re-score hypotheses with count_seen_through (score = n_matched - miss_penalty * missed), drop
 /// two-match hypotheses whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)
@@ -33,6 +36,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, cons
 /// a detection is left unexplained (a clutter object at the right distance would fit as well).
 std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar,
                                          const double* ranges, const Beacon* beacons, int n_beacons,
-                                         const RangeNoise& noise, double miss_penalty, double cost_margin);
+                                         const RangeNoise& noise, double miss_penalty, double cost_margin,
+                                         const double* intensities = nullptr, double min_intensity = 0.0);
 
 }  // namespace beaconloc
