@@ -11,3 +11,5 @@
 #include "beaconloc/associate.hpp"
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/pipeline.hpp"
+#include "beaconloc/refine.hpp"
+#include "beaconloc/visibility.hpp"
