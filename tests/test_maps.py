@@ -54,3 +54,13 @@ def test_field_contains():
     f = load_map("robot-at-factory-lite").field
     assert f.contains(0.0, 0.0) and not f.contains(0.9, 0.0)
     assert f.contains(0.86, 0.0, margin=0.02)
+
+
+def test_field_contains_scalar_matches_vector():
+    import numpy as np
+
+    f = load_map("eurobot-2018-orange").field
+    P = np.random.default_rng(0).uniform(-0.5, 3.5, (2000, 2))
+    for margin in (0.0, 0.05, 0.4):
+        vec = f.contains(P[:, 0], P[:, 1], margin=margin)
+        assert [bool(f.contains(x, y, margin=margin)) for x, y in P] == vec.tolist()

@@ -81,6 +81,8 @@ class Field:
 
     def contains(self, x, y, margin: float = 0.0) -> np.ndarray:
         """True where (x, y) lies inside the polygon grown by ``margin`` metres (even-odd rule)."""
+        if np.ndim(x) == 0 and np.ndim(y) == 0:
+            return np.bool_(self._contains_point(float(x), float(y), float(margin)))
         x = np.asarray(x, float)
         y = np.asarray(y, float)
         poly = self.polygon
@@ -96,6 +98,25 @@ class Field:
         if margin > 0:
             inside |= self.distance_to_border(x, y) <= margin
         return inside
+
+    def _contains_point(self, x: float, y: float, margin: float) -> bool:
+        """Scalar form of :meth:`contains` (a tracker asks once per hypothesis and scan)."""
+        poly = self.polygon.tolist()
+        inside = False
+        n = len(poly)
+        for i in range(n):
+            (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
+            if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+                inside = not inside
+        if inside or margin <= 0:
+            return inside
+        for i in range(n):
+            (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
+            ex, ey = bx - ax, by - ay
+            t = min(max(((x - ax) * ex + (y - ay) * ey) / max(ex * ex + ey * ey, 1e-300), 0.0), 1.0)
+            if math.hypot(x - ax - t * ex, y - ay - t * ey) <= margin:
+                return True
+        return False
 
     def distance_to_border(self, x, y) -> np.ndarray:
         x = np.asarray(x, float)
