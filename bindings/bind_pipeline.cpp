@@ -51,6 +51,15 @@ struct ScanLocalizer {
   PipelineWorkspace ws;
 };
 
+// An optional intensities array of the given shape: its data, or null for None (ValueError on a bad shape).
+// `holder` keeps the array alive while the pointer is used.
+const double* optional_intensities(const nb::object& intensities, std::initializer_list<long> shape, InArray& holder) {
+  if (intensities.is_none()) return nullptr;
+  holder = nb::cast<InArray>(intensities);
+  check_shape(holder, "intensities", shape);
+  return holder.data();
+}
+
 nb::dict fix_dict(const ScanFix& f) {
   nb::dict d;
   d["x"] = f.estimate.pose.x;
@@ -87,13 +96,8 @@ void bind_pipeline(nb::module_& m) {
              nb::object prior_cov) {
             const int n = self.config.lidar.n_rays;
             check_shape(ranges, "ranges", {n});
-            const double* inten = nullptr;
             InArray inten_arr;
-            if (!intensities.is_none()) {
-              inten_arr = nb::cast<InArray>(intensities);
-              check_shape(inten_arr, "intensities", {n});
-              inten = inten_arr.data();
-            }
+            const double* inten = optional_intensities(intensities, {n}, inten_arr);
             Pose2 p;
             Cov3 P;
             const Pose2* pp = nullptr;
@@ -129,13 +133,8 @@ void bind_pipeline(nb::module_& m) {
           [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {
             const int n = self.config.lidar.n_rays;
             check_shape(ranges, "ranges", {n});
-            const double* inten = nullptr;
             InArray inten_arr;
-            if (!intensities.is_none()) {
-              inten_arr = nb::cast<InArray>(intensities);
-              check_shape(inten_arr, "intensities", {n});
-              inten = inten_arr.data();
-            }
+            const double* inten = optional_intensities(intensities, {n}, inten_arr);
             check_shape(obs, "observations", {-1, 5});
             std::vector<Observation> o(obs.shape(0));
             for (size_t i = 0; i < o.size(); ++i) {
@@ -179,13 +178,8 @@ void bind_pipeline(nb::module_& m) {
             const int n = self.config.lidar.n_rays;
             check_shape(ranges, "ranges", {-1, n});
             const size_t N = ranges.shape(0);
-            const double* inten = nullptr;
             InArray inten_arr;
-            if (!intensities.is_none()) {
-              inten_arr = nb::cast<InArray>(intensities);
-              check_shape(inten_arr, "intensities", {static_cast<long>(N), n});
-              inten = inten_arr.data();
-            }
+            const double* inten = optional_intensities(intensities, {static_cast<long>(N), n}, inten_arr);
             std::vector<ScanFix> fixes(N);
             {
               nb::gil_scoped_release release;
