@@ -47,15 +47,17 @@ def make_scans(n_scans: int, seed: int = 0):
     return model, a, noisy
 
 
-def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.0):
-    """The same steps in plain numpy (vectorised inside a run; Python loop over runs and iterations)."""
+def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.0, full=False):
+    """The same steps in plain numpy (vectorised inside a run; Python loop over runs and iterations).
+    Beacon centres (k, 2) in the laser frame; with ``full`` also their covariances (k, 2, 2) and each
+    one's ray indices (what the pipeline baseline of bench_pipeline needs)."""
     z = z_raw.astype(np.float64, copy=True)
     with np.errstate(invalid="ignore"):
         z[~np.isfinite(z) | (z <= 0) | (z < range_min) | (z > range_max) | (z >= 65.5325)] = np.nan
     n = z.size
     idx = np.flatnonzero(~np.isnan(z))
     if idx.size == 0:
-        return np.zeros((0, 2))
+        return (np.zeros((0, 2)), np.zeros((0, 2, 2)), []) if full else np.zeros((0, 2))
     zi = z[idx]
     sig = np.maximum(cfg.noise.sigma(zi), cfg.min_sigma)
     dz = np.abs(np.diff(zi))
@@ -72,7 +74,7 @@ def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.
             runs = [np.r_[runs[-1], runs[0]]] + runs[1:-1]
     R, tol = cfg.radius, cfg.width_tolerance
     spacing = abs(angles[-1] - angles[0]) / (n - 1)
-    out = []
+    out, covs, rays = [], [], []
     for k in runs:
         if k.size < cfg.min_points:
             continue
@@ -132,8 +134,12 @@ def numpy_detect(z_raw, angles, cfg: DetectorConfig, range_min=0.0, range_max=6.
         d = (math.atan2(c[1], c[0]) - angles[first] + math.pi) % (2 * math.pi) - math.pi
         if d < -0.5 * W - spacing or d > span + 0.5 * W + spacing:
             continue
-        np.linalg.inv(H)  # the covariance, as the compiled detector computes it
+        _, H, _ = pass_(c)  # the covariance at the solution, as the compiled detector computes it
+        covs.append(np.linalg.inv(H))
         out.append(c)
+        rays.append(idx[k])
+    if full:
+        return np.array(out).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2), rays
     return np.array(out).reshape(-1, 2)
 
 

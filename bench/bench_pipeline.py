@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from beaconloc.detect import DetectorConfig
+from bench.bench_detect import numpy_detect
 from beaconloc.localizer import Localizer
 from beaconloc.maps import Box, Cylinder, load_map
 from beaconloc.sensors import lidar_preset
@@ -61,85 +62,8 @@ def make_scans(n_scans: int, seed: int = 0):
 
 def np_detect(z, angles, cfg: DetectorConfig):
     """Beacon centres (k, 2), their covariances (k, 2, 2) in the laser frame and each one's ray indices,
-    from normalised ranges z."""
-    n = z.size
-    idx = np.flatnonzero(~np.isnan(z))
-    if idx.size == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2, 2)), []
-    zi = z[idx]
-    sig = np.maximum(cfg.noise.sigma(zi), cfg.min_sigma)
-    dz = np.abs(np.diff(zi))
-    thr = cfg.max_jump + cfg.jump_sigmas * np.sqrt(sig[1:] ** 2 + sig[:-1] ** 2)
-    brk = (np.diff(idx) - 1 > cfg.max_gap) | (dz > thr)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    ends = np.r_[starts[1:], idx.size]
-    runs = [np.arange(s, e) for s, e in zip(starts, ends)]
-    if len(runs) >= 2:
-        gap = (n - 1 - idx[runs[-1][-1]]) + idx[runs[0][0]]
-        jt = cfg.max_jump + cfg.jump_sigmas * math.hypot(sig[runs[-1][-1]], sig[runs[0][0]])
-        if gap <= cfg.max_gap and abs(zi[runs[-1][-1]] - zi[runs[0][0]]) <= jt:
-            runs = [np.r_[runs[-1], runs[0]]] + runs[1:-1]
-    R, tol = cfg.radius, cfg.width_tolerance
-    spacing = abs(angles[-1] - angles[0]) / (n - 1)
-    cs, covs, rays = [], [], []
-    for k in runs:
-        if k.size < cfg.min_points:
-            continue
-        th = np.unwrap(angles[idx[k]])
-        span = abs(th[-1] - th[0])
-        if span > (1 + tol) * 2 * math.asin(min(1.0, R / (zi[k].min() + R))) + 2 * spacing:
-            continue
-        ux, uy, zk, w = np.cos(th), np.sin(th), zi[k], 1.0 / sig[k] ** 2
-
-        def pass_(c):
-            a = ux * c[0] + uy * c[1]
-            disc = a * a - c @ c + R * R
-            hit = disc > 0
-            s = np.sqrt(np.where(hit, disc, 0.0))
-            inv = np.where(hit, 1.0 / np.maximum(s, 0.05 * R), 0.0)
-            J = np.stack([ux - (a * ux - c[0]) * inv, uy - (a * uy - c[1]) * inv], 1)
-            e = zk - (a - s)
-            JW = J * w[:, None]
-            return float(w @ (e * e)), JW.T @ J, JW.T @ e
-
-        v = np.array([ux.sum(), uy.sum()]) / math.hypot(ux.sum(), uy.sum())
-        pv = float(np.mean(zk * (ux * v[0] + uy * v[1])))
-        q = pv * pv - float(np.mean(zk * zk)) + R * R
-        c = (pv + math.sqrt(q)) * v if q >= 0 else np.array([(zk * ux).mean(), (zk * uy).mean()]) + R * v
-        chi, H, b = pass_(c)
-        for _ in range(cfg.max_iterations):
-            step = np.linalg.solve(H, b)
-            if step @ b < 1e-6:
-                c = c + step
-                break
-            for _h in range(8):
-                chi2, H2, b2 = pass_(c + step)
-                if chi2 <= chi * (1 + 1e-12) + 1e-300:
-                    c, chi, H, b = c + step, chi2, H2, b2
-                    break
-                step = step * 0.5
-            else:
-                break
-            if math.hypot(*step) < 1e-9:
-                break
-        dof = max(k.size - 2, 1)
-        h = 2 / (9 * dof)
-        if chi > dof * (1 - h + cfg.max_residual * math.sqrt(h)) ** 3:
-            continue
-        r = math.hypot(*c)
-        if r <= R:
-            continue
-        W = 2 * math.asin(R / r)
-        first, last, zmin = idx[k[0]], idx[k[-1]], zk.min()
-        occluded = any(not np.isnan(z[j % n]) and z[j % n] < zmin for j in (first - 1, last + 1))
-        if span > (1 + tol) * W + spacing or (not occluded and span < (1 - tol) * W - 2 * spacing):
-            continue
-        # covariance: the information at the solution, with the curvature term of near-grazing rays
-        _, H, _ = pass_(c)
-        cs.append(c)
-        covs.append(np.linalg.inv(H))
-        rays.append(idx[k])
-    return np.array(cs).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2), rays
+    from normalised ranges z: bench_detect's plain-numpy detector."""
+    return numpy_detect(z, angles, cfg, range_max=np.inf, full=True)
 
 
 def np_gn(q, Sq, B, X, iters=6):
