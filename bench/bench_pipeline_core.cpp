@@ -266,12 +266,13 @@ int main(int argc, char** argv) {
       dth = std::max(dth, std::fabs(wrap_angle(p[2] - q.theta - (twin ? kPi : 0.0))));
       for (int i = 0; i < 9; ++i) {
         const double sign = (twin && (i == 2 || i == 5 || i == 6 || i == 7)) ? -1.0 : 1.0;  // x-theta, y-theta
-        if (c[i] != 0) dcov = std::max(dcov, std::fabs(c[i] - sign * x.estimate.cov.m[i]) / std::fabs(c[i]));
+        const double scale = std::sqrt(std::fabs(c[4 * (i / 3)] * c[4 * (i % 3)]));  // sqrt(c_ii c_jj)
+        if (scale > 0) dcov = std::max(dcov, std::fabs(c[i] - sign * x.estimate.cov.m[i]) / scale);
       }
     }
     std::fclose(f);
     std::printf("compare with %s: %d scans differ in status/counts, %d ambiguous ones (> 2 hypotheses) report another\n"
-                "  equally good hypothesis first; the others: max |dpos| %.2e m, |dtheta| %.2e rad, relative |dcov| %.2e\n",
+                "  equally good hypothesis first; the others: max |dpos| %.2e m, |dtheta| %.2e rad, |dcov_ij| / sqrt(cov_ii cov_jj) %.2e\n",
                 compare, mism, reordered, dpos, dth, dcov);
   }
   return 0;

@@ -25,7 +25,9 @@ constexpr double kGrazingFloor = 0.05;
 /// Gauss-Newton stops when the step is shorter than kStepTol (m) or its predicted chi2 decrease
 /// is below kDecrementTol.
 constexpr double kStepTol = 1e-9;
-constexpr double kDecrementTol = 1e-6;
+constexpr double kDecrementTol = 1e-4;
+/// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
+constexpr double kNewtonZone = 1.0;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -216,7 +218,11 @@ class Detector {
       return false;
     }
     // Gather the run's returns.
-    pz_.clear(); pux_.clear(); puy_.clear(); pw_.clear(); pidx_.clear();
+    // (into buffers of n rays sized once: no allocation, no capacity checks per point)
+    if (static_cast<int>(pz_.size()) < n_) {
+      pz_.resize(n_); pux_.resize(n_); puy_.resize(n_); pw_.resize(n_); pv_.resize(n_); pidx_.resize(n_);
+    }
+    m_ = 0;
     double isum = 0.0;
     // sigma's exponential term relative to the run's first range: exp(k z) = exp(k z0) exp(k (z - z0)),
     // the second factor by its series (the ranges of one run are close); libm's exp once per run
@@ -234,12 +240,18 @@ class Detector {
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
-      pz_.push_back(zi);
-      pux_.push_back(cos_ ? cos_[i] : std::cos(ang_[i]));
-      puy_.push_back(sin_ ? sin_[i] : std::sin(ang_[i]));
+      const int k = m_++;
+      pz_[k] = zi;
+      if (cos_) {
+        pux_[k] = cos_[i];
+        puy_[k] = sin_[i];
+      } else {
+        fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
+      }
       const double s = sigma_run(zi);
-      pw_.push_back(1.0 / (s * s));
-      pidx_.push_back(i);
+      pv_[k] = s * s;
+      pw_[k] = 1.0 / pv_[k];
+      pidx_[k] = i;
       if (inten) isum += inten[i];
     };
     if (run.wrapped) {
@@ -248,13 +260,13 @@ class Detector {
     } else {
       for (int i = run.first; i <= run.last; ++i) take(i);
     }
-    const int m = static_cast<int>(pz_.size());
+    const int m = m_;
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
 
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0.0;
     if (R > 0.0) {
-      if (!fit_circle(R, cx, cy, H00, H01, H11, rms)) return false;
+      if (!fit_circle(R, chi2_gate(dof(m), cfg_.max_residual), cx, cy, H00, H01, H11, rms)) return false;
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
@@ -320,13 +332,20 @@ class Detector {
     return std::isfinite(vr) && std::isfinite(vp) && std::isfinite(crp) && std::isfinite(t);
   }
 
-  /// chi2 at c, with the Gauss-Newton normal equations H = J^T W J, b = J^T W e.
-  double pass(double R, double cx, double cy, double& H00, double& H01, double& H11, double& b0,
-              double& b1, double floor_fraction = kGrazingFloor) const {
-    const double R2 = R * R, c2 = cx * cx + cy * cy, floor = floor_fraction * R;
-    double chi = 0.0;
-    H00 = H01 = H11 = b0 = b1 = 0.0;
-    const int m = static_cast<int>(pz_.size());
+  /// The normal equations of one pass over the run's rays at a centre c: chi2, the Gauss-Newton
+  /// matrix H = J^T W J, the gradient b = J^T W e (e_k = z_k - rho_k), and the curvature part of the
+  /// exact Hessian: d^2 rho_k / dc^2 = R^2 / s_k^3 v_k v_k^T (v_k = (-u_ky, u_kx) across ray k,
+  /// s_k = sqrt(disc_k)), so that Newton's matrix is H - C with C = sum_k w_k e_k R^2 / s_k^3 v_k v_k^T
+  /// (rays that miss the circle are linear in c; grazing rays with s_k below the floor are left out).
+  struct Normal {
+    double chi, H00, H01, H11, b0, b1, C00, C01, C11;
+  };
+
+  Normal pass(double R, double cx, double cy) const {
+    const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
+    Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
+    const int m = m_;
+    const double *pux = pux_.data(), *puy = puy_.data(), *pz = pz_.data(), *pw = pw_.data();
     int k = 0;
 #if defined(__SSE2__)
     // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
@@ -335,36 +354,38 @@ class Detector {
       const __m128d vcx = _mm_set1_pd(cx), vcy = _mm_set1_pd(cy), vc2 = _mm_set1_pd(c2), vR2 = _mm_set1_pd(R2);
       const __m128d vfloor = _mm_set1_pd(floor), zero = _mm_setzero_pd(), one = _mm_set1_pd(1.0);
       __m128d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero;
+      __m128d c00 = zero, c01 = zero, c11 = zero;
       for (; k + 1 < m; k += 2) {
-        const __m128d ux = _mm_loadu_pd(&pux_[k]), uy = _mm_loadu_pd(&puy_[k]);
+        const __m128d ux = _mm_loadu_pd(pux + k), uy = _mm_loadu_pd(puy + k);
         const __m128d a = _mm_add_pd(_mm_mul_pd(ux, vcx), _mm_mul_pd(uy, vcy));
         const __m128d disc = _mm_add_pd(_mm_sub_pd(_mm_mul_pd(a, a), vc2), vR2);
         const __m128d hit = _mm_cmpgt_pd(disc, zero);
         const __m128d sq = _mm_sqrt_pd(_mm_and_pd(hit, disc));
         const __m128d inv = _mm_and_pd(hit, _mm_div_pd(one, _mm_max_pd(sq, vfloor)));
+        const __m128d curved = _mm_and_pd(hit, _mm_cmpgt_pd(sq, vfloor));
         const __m128d rho = _mm_sub_pd(a, sq);
         const __m128d gx = _mm_sub_pd(ux, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, ux), vcx), inv));
         const __m128d gy = _mm_sub_pd(uy, _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(a, uy), vcy), inv));
-        const __m128d e = _mm_sub_pd(_mm_loadu_pd(&pz_[k]), rho), w = _mm_loadu_pd(&pw_[k]);
-        schi = _mm_add_pd(schi, _mm_mul_pd(_mm_mul_pd(w, e), e));
+        const __m128d e = _mm_sub_pd(_mm_loadu_pd(pz + k), rho), w = _mm_loadu_pd(pw + k);
+        const __m128d we = _mm_mul_pd(w, e);
+        schi = _mm_add_pd(schi, _mm_mul_pd(we, e));
         const __m128d wgx = _mm_mul_pd(w, gx), wgy = _mm_mul_pd(w, gy);
         s00 = _mm_add_pd(s00, _mm_mul_pd(wgx, gx));
         s01 = _mm_add_pd(s01, _mm_mul_pd(wgx, gy));
         s11 = _mm_add_pd(s11, _mm_mul_pd(wgy, gy));
         sb0 = _mm_add_pd(sb0, _mm_mul_pd(wgx, e));
         sb1 = _mm_add_pd(sb1, _mm_mul_pd(wgy, e));
+        const __m128d t = _mm_and_pd(curved, _mm_mul_pd(_mm_mul_pd(we, vR2), _mm_mul_pd(inv, _mm_mul_pd(inv, inv))));
+        c00 = _mm_add_pd(c00, _mm_mul_pd(t, _mm_mul_pd(uy, uy)));
+        c01 = _mm_sub_pd(c01, _mm_mul_pd(t, _mm_mul_pd(ux, uy)));
+        c11 = _mm_add_pd(c11, _mm_mul_pd(t, _mm_mul_pd(ux, ux)));
       }
       auto hsum = [](__m128d v) { return _mm_cvtsd_f64(v) + _mm_cvtsd_f64(_mm_unpackhi_pd(v, v)); };
-      chi = hsum(schi);
-      H00 = hsum(s00);
-      H01 = hsum(s01);
-      H11 = hsum(s11);
-      b0 = hsum(sb0);
-      b1 = hsum(sb1);
+      N = {hsum(schi), hsum(s00), hsum(s01), hsum(s11), hsum(sb0), hsum(sb1), hsum(c00), hsum(c01), hsum(c11)};
     }
 #endif
     for (; k < m; ++k) {
-      const double ux = pux_[k], uy = puy_[k];
+      const double ux = pux[k], uy = puy[k];
       const double a = ux * cx + uy * cy;
       const double disc = a * a - c2 + R2;
       // Branch-free (hits and misses alternate unpredictably at a run's edges): a ray that misses
@@ -375,15 +396,19 @@ class Detector {
       const double rho = a - s;
       const double gx = ux - (a * ux - cx) * inv;
       const double gy = uy - (a * uy - cy) * inv;
-      const double e = pz_[k] - rho, w = pw_[k];
-      chi += w * e * e;
-      H00 += w * gx * gx;
-      H01 += w * gx * gy;
-      H11 += w * gy * gy;
-      b0 += w * gx * e;
-      b1 += w * gy * e;
+      const double e = pz[k] - rho, w = pw[k];
+      N.chi += w * e * e;
+      N.H00 += w * gx * gx;
+      N.H01 += w * gx * gy;
+      N.H11 += w * gy * gy;
+      N.b0 += w * gx * e;
+      N.b1 += w * gy * e;
+      const double t = (hit && s > floor) ? w * e * R2 * inv * inv * inv : 0.0;
+      N.C00 += t * uy * uy;
+      N.C01 -= t * ux * uy;
+      N.C11 += t * ux * ux;
     }
-    return chi;
+    return N;
   }
 
   /// Information H = J^T W_eff J for Sigma_c. A ray's range is a curved function of the centre's
@@ -391,36 +416,37 @@ class Detector {
   /// variance across the beam, the linearisation error adds 0.5 (R^2 sigma_h^2 / s^3)^2 to the ray's
   /// variance (second-order term of a Gaussian); solved for sigma_h by a few fixed-point passes.
   void covariance_info(double R, double cx, double cy, double& H00, double& H01, double& H11) const {
+    // H00, H01, H11 come in as the plain J^T W J (var_h = 0, the fit's last pass); one pass with the
+    // curvature term at the resulting sigma_h, then sigma_h once more from it (the fixed point
+    // changes little after the first pass).
     const double R2 = R * R, c2 = cx * cx + cy * cy, rr = std::sqrt(c2);
     const double vx = -cy / rr, vy = cx / rr;  // across the beam
-    const int m = static_cast<int>(pz_.size());
-    double var_h = 0.0;
-    for (int rep = 0; rep < 2; ++rep) {
-      H00 = H01 = H11 = 0.0;
-      for (int k = 0; k < m; ++k) {
-        const double ux = pux_[k], uy = puy_[k];
-        const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
-        double gx = ux, gy = uy, w = pw_[k];
-        if (disc > 0.0) {
-          const double sq = std::max(std::sqrt(disc), kGrazingFloor * R);
-          gx = ux - (a * ux - cx) / sq;
-          gy = uy - (a * uy - cy) / sq;
-          const double curv = R2 * var_h / (sq * sq * sq);
-          w = 1.0 / (1.0 / pw_[k] + 0.5 * curv * curv);
-        }
-        H00 += w * gx * gx;
-        H01 += w * gx * gy;
-        H11 += w * gy * gy;
+    const int m = m_;
+    double det = H00 * H11 - H01 * H01;
+    if (!(det > 0.0)) return;
+    const double var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
+    H00 = H01 = H11 = 0.0;
+    for (int k = 0; k < m; ++k) {
+      const double ux = pux_[k], uy = puy_[k];
+      const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
+      double gx = ux, gy = uy, w = pw_[k];
+      if (disc > 0.0) {
+        const double sq = std::max(std::sqrt(disc), kGrazingFloor * R), iq = 1.0 / sq;
+        gx = ux - (a * ux - cx) * iq;
+        gy = uy - (a * uy - cy) * iq;
+        const double curv = R2 * var_h * iq * iq * iq;
+        w = 1.0 / (pv_[k] + 0.5 * curv * curv);
       }
-      const double det = H00 * H11 - H01 * H01;
-      if (!(det > 0.0)) return;
-      var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
+      H00 += w * gx * gx;
+      H01 += w * gx * gy;
+      H11 += w * gy * gy;
     }
   }
 
-  bool fit_circle(double R, double& cx, double& cy, double& H00, double& H01, double& H11,
+  /// The known-radius fit from c0; false when it fails or its chi2 cannot get below `gate`.
+  bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
                   double& rms) const {
-    const int m = static_cast<int>(pz_.size());
+    const int m = m_;
     double px = 0, py = 0, mx = 0, my = 0;
     for (int k = 0; k < m; ++k) {
       px += pz_[k] * pux_[k];
@@ -450,42 +476,74 @@ class Detector {
       cx = px / m + R * vx;
       cy = py / m + R * vy;
     }
-    double b0, b1;
-    double chi = pass(R, cx, cy, H00, H01, H11, b0, b1);
+    // Newton's method (the exact Hessian H - C while it is positive definite: quadratic convergence
+    // also for the noisy, curved problem of a few rays on a small circle), Gauss-Newton's H otherwise,
+    // backtracking by halving when chi2 grows.
+    Normal N = pass(R, cx, cy);
     for (int it = 0; it < cfg_.max_iterations; ++it) {
-      const double det = H00 * H11 - H01 * H01;
-      if (!(det > 0.0)) return false;
-      double sx = (H11 * b0 - H01 * b1) / det, sy = (H00 * b1 - H01 * b0) / det;
-      // Gauss-Newton is linear-rate with noisy data: stop once the step's predicted chi2 decrease
-      // (step^T H step = step . b) is statistically nil (the step is < 1e-3 of the centre's sigma).
-      if (sx * b0 + sy * b1 < kDecrementTol) {
-        cx += sx;
-        cy += sy;
-        break;
-      }
-      bool accepted = false;
-      for (int halve = 0; halve < 8; ++halve) {
-        double T00, T01, T11, t0, t1;
-        const double chi_try = pass(R, cx + sx, cy + sy, T00, T01, T11, t0, t1);
-        if (chi_try <= chi * (1.0 + 1e-12) + 1e-300) {
-          cx += sx; cy += sy; chi = chi_try;
-          H00 = T00; H01 = T01; H11 = T11; b0 = t0; b1 = t1;
-          accepted = true;
-          break;
+      bool accepted = false, small = false;
+      // Near the optimum (the Gauss-Newton step's predicted decrease below kNewtonZone: within about a
+      // standard deviation) first Newton's step, when H - C is positive definite; Gauss-Newton's
+      // otherwise, and after a Newton step that no halving makes downhill (the rays' hit / miss
+      // switches make chi2 only piecewise smooth). Far from it, Newton's curvature term can jump to
+      // another basin of a flat chi2 (few rays, far beacon).
+      const double gdet = N.H00 * N.H11 - N.H01 * N.H01;
+      const double gx = (N.H11 * N.b0 - N.H01 * N.b1) / gdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) / gdet;
+      const double gdec = gx * N.b0 + gy * N.b1;
+      const bool near = gdet > 0.0 && gdec < kNewtonZone;
+      // Near the optimum chi2 can drop by about the predicted decrease at most: a run whose chi2 stays
+      // above the residual gate even so is no beacon of this radius (clutter), rejected now instead of
+      // after converging.
+      if (near && N.chi - 4.0 * gdec > 1.5 * gate) return false;
+      for (int kind = near ? 0 : 1; kind < 2 && !accepted; ++kind) {
+        double A00 = N.H00, A01 = N.H01, A11 = N.H11;
+        if (kind == 0) {
+          A00 -= N.C00;
+          A01 -= N.C01;
+          A11 -= N.C11;
+          if (!(A00 > 0.0 && A00 * A11 - A01 * A01 > 1e-12 * A00 * A11)) continue;
         }
-        sx *= 0.5; sy *= 0.5;
+        const double det = A00 * A11 - A01 * A01;
+        if (!(det > 0.0)) return false;
+        double sx = (A11 * N.b0 - A01 * N.b1) / det, sy = (A00 * N.b1 - A01 * N.b0) / det;
+        // stop once the step's predicted chi2 decrease (step^T A step = step . b) is statistically nil
+        if (sx * N.b0 + sy * N.b1 < kDecrementTol) {
+          cx += sx;
+          cy += sy;
+          return finish(R, cx, cy, N, H00, H01, H11, rms);
+        }
+        for (int halve = 0; halve < 8; ++halve) {
+          const Normal T = pass(R, cx + sx, cy + sy);
+          if (T.chi <= N.chi * (1.0 + 1e-12) + 1e-300) {
+            cx += sx; cy += sy;
+            N = T;
+            accepted = true;
+            small = sx * sx + sy * sy < kStepTol * kStepTol;
+            break;
+          }
+          sx *= 0.5; sy *= 0.5;
+        }
       }
-      if (!accepted || sx * sx + sy * sy < kStepTol * kStepTol) break;
+      if (!accepted || small) break;
     }
+    return finish(R, cx, cy, N, H00, H01, H11, rms);
+  }
+
+  /// The fit's end at the centre c with its chi2: the information for Sigma_c and the rms residual.
+  bool finish(double R, double cx, double cy, const Normal& N, double& H00, double& H01, double& H11,
+              double& rms) const {
+    H00 = N.H00;
+    H01 = N.H01;
+    H11 = N.H11;
     covariance_info(R, cx, cy, H00, H01, H11);
-    rms = std::sqrt(chi / dof(m));
+    rms = std::sqrt(N.chi / dof(m_));
     return std::isfinite(cx) && std::isfinite(cy) && std::isfinite(rms);
   }
 
   /// Radius 0: the weighted mean point; along-ray variance from the ranges, across-ray variance
   /// (r d)^2 / 12 from where the reflector's edges fall between rays (d = ray spacing).
   void mean_point(double& cx, double& cy, double& H00, double& H01, double& H11) const {
-    const int m = static_cast<int>(pz_.size());
+    const int m = m_;
     double W = 0, sx = 0, sy = 0, A00 = 0, A01 = 0, A11 = 0;
     for (int k = 0; k < m; ++k) {
       const double w = pw_[k];
@@ -521,8 +579,9 @@ class Detector {
   double spacing_ = 0.0;
   std::vector<Run> runs_;
   std::vector<double> gated_;  // ranges with dim rays removed (min_ray_intensity)
-  std::vector<double> pz_, pux_, puy_, pw_;
+  std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
   std::vector<int> pidx_;
+  int m_ = 0;
 };
 
 }  // namespace

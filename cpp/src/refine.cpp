@@ -1,8 +1,10 @@
 #include "beaconloc/refine.hpp"
 
 #include <cmath>
+#include <vector>
 
 #include "beaconloc/ekf.hpp"
+#include "fastmath.hpp"
 #include "small_mat.hpp"
 
 namespace beaconloc {
@@ -14,54 +16,81 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
                                  const PoseEstimate& start, const RayRefineOptions& opt, bool* refined) {
   if (refined) *refined = false;
   if (!start.ok || n <= 0) return start;
+  // The rays of the associated detections, gathered once: laser-frame direction, range, weight.
+  // (sigma_k depends on z_k only, the direction on a_k only: neither changes between iterations.)
+  struct Ray {
+    double ux, uy, z, w;
+    int beacon;
+  };
+  thread_local std::vector<Ray> rays;
+  rays.clear();
+  for (int d = 0; d < n_dets; ++d) {
+    const int j = beacon_of_det[d];
+    if (j < 0 || j >= n_beacons) continue;
+    const int first = dets[d].first_ray, last = dets[d].last_ray;
+    if (first < 0 || first >= n || last < 0 || last >= n) continue;
+    const int count = first <= last ? last - first + 1 : (n - first) + last + 1;
+    for (int q = 0, k = first; q < count; ++q, k = (k + 1 == n) ? 0 : k + 1) {
+      const double z = ranges[k];
+      if (!std::isfinite(z) || z <= 0.0) continue;
+      Ray r;
+      fastmath::sincos_fast(angles[k], &r.uy, &r.ux);
+      const double sig = std::fmax(noise.sigma(z), min_sigma);
+      r.z = z;
+      r.w = 1.0 / (sig * sig);
+      r.beacon = j;
+      rays.push_back(r);
+    }
+  }
+  if (rays.size() < 3) return start;
   double x = start.pose.x, y = start.pose.y, th = start.pose.theta;
-  const double mx = T_base_laser.x, my = T_base_laser.y, myaw = T_base_laser.theta;
-  double H[9], g[3], cost = 0.0;
+  const double mx = T_base_laser.x, my = T_base_laser.y;
+  double cm, sm;
+  fastmath::sincos_fast(T_base_laser.theta, &sm, &cm);
+  double H[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0}, g[3] = {0, 0, 0}, cost = 0.0;
   int used = 0;
   bool converged = false;
   for (int it = 0; it < opt.max_iterations; ++it) {
-    for (int i = 0; i < 9; ++i) H[i] = 0.0;
-    g[0] = g[1] = g[2] = 0.0;
+    double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0;
     cost = 0.0;
     used = 0;
-    const double c = std::cos(th), s = std::sin(th);
+    double c, s;
+    fastmath::sincos_fast(th, &s, &c);
     const double ox = x + c * mx - s * my, oy = y + s * mx + c * my;
     const double dox = -s * mx - c * my, doy = c * mx - s * my;  // d o / d theta
-    for (int d = 0; d < n_dets; ++d) {
-      const int j = beacon_of_det[d];
-      if (j < 0 || j >= n_beacons) continue;
-      const Beacon& b = beacons[j];
-      const double R2 = b.radius * b.radius;
-      const int first = dets[d].first_ray, last = dets[d].last_ray;
-      const int count = first <= last ? last - first + 1 : (n - first) + last + 1;
-      for (int q = 0; q < count; ++q) {
-        const int k = (first + q) % n;
-        const double z = ranges[k];
-        if (!std::isfinite(z) || z <= 0.0) continue;
-        const double phi = th + myaw + angles[k];
-        const double ux = std::cos(phi), uy = std::sin(phi);
-        const double dx = b.x - ox, dy = b.y - oy;
-        const double sd = ux * dx + uy * dy;
-        const double disc = sd * sd - (dx * dx + dy * dy) + R2;
-        if (!(disc > 0.0) || sd <= 0.0) continue;
-        const double w = std::sqrt(disc);
-        const double rho = sd - w;
-        // d rho / d o = -u - (d - s u) / w ; d rho / d phi = (u_perp . d)(1 - s / w)
-        const double jx = -ux - (dx - sd * ux) / w;
-        const double jy = -uy - (dy - sd * uy) / w;
-        const double jphi = (-uy * dx + ux * dy) * (1.0 - sd / w);
-        const double J[3] = {jx, jy, jx * dox + jy * doy + jphi};
-        const double sig = std::fmax(noise.sigma(z), min_sigma);
-        const double wgt = 1.0 / (sig * sig);
-        const double r = z - rho;
-        for (int a = 0; a < 3; ++a) {
-          g[a] += wgt * J[a] * r;
-          for (int bb = 0; bb < 3; ++bb) H[3 * a + bb] += wgt * J[a] * J[bb];
-        }
-        cost += wgt * r * r;
-        ++used;
-      }
+    const double cl = c * cm - s * sm, sl = s * cm + c * sm;      // heading of the laser: theta + m_yaw
+    for (const Ray& ray : rays) {
+      const Beacon& b = beacons[ray.beacon];
+      const double ux = cl * ray.ux - sl * ray.uy, uy = sl * ray.ux + cl * ray.uy;
+      const double dx = b.x - ox, dy = b.y - oy;
+      const double sd = ux * dx + uy * dy;
+      const double disc = sd * sd - (dx * dx + dy * dy) + b.radius * b.radius;
+      if (!(disc > 0.0) || sd <= 0.0) continue;
+      const double w = std::sqrt(disc), iw = 1.0 / w;
+      const double rho = sd - w;
+      // d rho / d o = -u - (d - s u) / w ; d rho / d phi = (u_perp . d)(1 - s / w)
+      const double jx = -ux - (dx - sd * ux) * iw;
+      const double jy = -uy - (dy - sd * uy) * iw;
+      const double jphi = (-uy * dx + ux * dy) * (1.0 - sd * iw);
+      const double j2 = jx * dox + jy * doy + jphi;
+      const double wgt = ray.w, r = ray.z - rho;
+      const double wx = wgt * jx, wy = wgt * jy, wt = wgt * j2;
+      g0 += wx * r;
+      g1 += wy * r;
+      g2 += wt * r;
+      h00 += wx * jx;
+      h01 += wx * jy;
+      h02 += wx * j2;
+      h11 += wy * jy;
+      h12 += wy * j2;
+      h22 += wt * j2;
+      cost += wgt * r * r;
+      ++used;
     }
+    H[0] = h00; H[1] = h01; H[2] = h02;
+    H[3] = h01; H[4] = h11; H[5] = h12;
+    H[6] = h02; H[7] = h12; H[8] = h22;
+    g[0] = g0; g[1] = g1; g[2] = g2;
     if (used < 3) return start;
     double Hinv[9];
     if (!smallmat::inv3_sym(H, Hinv)) return start;
@@ -72,7 +101,11 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
     x += step[0];
     y += step[1];
     th = wrap_angle(th + step[2]);
-    if (std::fabs(step[0]) < opt.tolerance && std::fabs(step[1]) < opt.tolerance && std::fabs(step[2]) < opt.tolerance) {
+    // the step's squared Mahalanobis length step^T H step = step . g: below step_chi2 the rest of the
+    // way to the optimum is a negligible fraction of the estimate's own uncertainty
+    const double q = step[0] * g[0] + step[1] * g[1] + step[2] * g[2];
+    if ((std::fabs(step[0]) < opt.tolerance && std::fabs(step[1]) < opt.tolerance && std::fabs(step[2]) < opt.tolerance) ||
+        q < opt.step_chi2) {
       converged = true;
       break;
     }

@@ -18,7 +18,9 @@ namespace beaconloc {
 
 struct RayRefineOptions {
   int max_iterations = 6;
-  double tolerance = 1e-9;   ///< m / rad: stop when every step component is below this
+  double tolerance = 1e-9;   ///< m / rad: stop when every step component is below this,
+  double step_chi2 = 1e-6;   ///< ... or when the step's squared Mahalanobis length step^T H step is below
+                             ///< this (the step is 1e-3 of a standard deviation)
   double max_shift_sigmas = 4.0;  ///< reject the refinement if it moves the pose further than this
                                   ///< (Mahalanobis, under the start's covariance)
 };
