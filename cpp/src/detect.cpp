@@ -246,7 +246,8 @@ class Detector {
         pux_[k] = cos_[i];
         puy_[k] = sin_[i];
       } else {
-        fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
+        pux_[k] = std::cos(ang_[i]);  // as the engine's table: batch and single calls agree bit for bit
+        puy_[k] = std::sin(ang_[i]);
       }
       const double s = sigma_run(zi);
       pv_[k] = s * s;
@@ -507,9 +508,12 @@ class Detector {
         if (!(det > 0.0)) return false;
         double sx = (A11 * N.b0 - A01 * N.b1) / det, sy = (A00 * N.b1 - A01 * N.b0) / det;
         // stop once the step's predicted chi2 decrease (step^T A step = step . b) is statistically nil
-        if (sx * N.b0 + sy * N.b1 < kDecrementTol) {
+        const double dec = sx * N.b0 + sy * N.b1;
+        if (dec < kDecrementTol) {
+          // the last step taken without another pass: chi2 at its end by the quadratic model
           cx += sx;
           cy += sy;
+          N.chi = std::max(N.chi - dec, 0.0);
           return finish(R, cx, cy, N, H00, H01, H11, rms);
         }
         for (int halve = 0; halve < 8; ++halve) {

@@ -81,15 +81,17 @@ class Identifier {
     if (rb.size() < 2) return none;
     n_rb_ = static_cast<int>(rb.size());
 
-    std::vector<std::vector<int>>& tried = tried_;  // loose assignments already refined (few: a linear search)
+    // loose assignments already refined, n_obs entries each (few: a linear search)
+    std::vector<int>& tried = tried_;
     tried.clear();
+    const size_t stride = static_cast<size_t>(n_obs_);
     std::vector<Hypothesis> found;
     int best_matched = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
         const int d = rb[i], e = rb[j];
         const ObsInfo &A = info_[d], &B = info_[e];
-        const double ux0 = B.qx - A.qx, uy0 = B.qy - A.qy, delta = std::hypot(ux0, uy0);
+        const double ux0 = B.qx - A.qx, uy0 = B.qy - A.qy, delta = std::sqrt(ux0 * ux0 + uy0 * uy0);
         if (!(delta > 1e-9)) continue;
         const double ux = ux0 / delta, uy = uy0 / delta;
         const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
@@ -100,6 +102,11 @@ class Identifier {
         for (; it != pairs_.end() && it->dist <= hi; ++it)
           for (int flip = 0; flip < 2; ++flip) {
             const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
+            // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
+            // so this fix would only find that hypothesis again
+            bool known = false;
+            for (const Hypothesis& f : found) known = known || (f.beacon_of_obs[d] == m && f.beacon_of_obs[e] == n);
+            if (known) continue;
             Pose2 T_map_laser;
             double c, s;
             if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser, c, s)) continue;
@@ -113,8 +120,11 @@ class Identifier {
             std::vector<int>& a0 = a0_;
             loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
             if (k < need) continue;
-            if (std::find(tried.begin(), tried.end(), a0) != tried.end()) continue;
-            tried.push_back(a0);
+            bool seen = false;
+            for (size_t t = 0; t < tried.size() && !seen; t += stride)
+              seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
+            if (seen) continue;
+            tried.insert(tried.end(), a0.begin(), a0.end());
             Hypothesis h;
             if (!refine(T_map_laser * T_lb_, a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
@@ -304,7 +314,9 @@ class Identifier {
     return solve_pose(o.data(), b.data(), static_cast<int>(o.size()), T_bl_, &X0, cfg_.solve);
   }
 
-  bool refine(const Pose2& X0, std::vector<int> of_obs, Hypothesis& h) const {
+  bool refine(const Pose2& X0, const std::vector<int>& start, Hypothesis& h) const {
+    std::vector<int>& of_obs = cur_;
+    of_obs = start;
     PoseEstimate est;
     Pose2 X = X0;
     int k = 0;
@@ -324,7 +336,7 @@ class Identifier {
     }
     if (!in_field(est.pose)) return false;
     h.estimate = est;
-    h.beacon_of_obs = std::move(of_obs);
+    h.beacon_of_obs = of_obs;
     h.n_matched = 0;
     for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
     if (h.n_matched < cfg_.min_matched) return false;
@@ -384,7 +396,8 @@ class Identifier {
     for (Hypothesis& h : found) {
       bool dup = false;
       for (const Hypothesis& k : kept) {
-        const double dd = std::hypot(h.estimate.pose.x - k.estimate.pose.x, h.estimate.pose.y - k.estimate.pose.y);
+        const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
+        const double dd = std::sqrt(ex * ex + ey * ey);
         const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
         if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
           dup = true;
@@ -415,12 +428,12 @@ class Identifier {
   // scratch reused across the hypotheses of one call (no allocation per two-point fix once warm)
   mutable std::vector<Candidate> scratch_;
   mutable std::vector<char> used_;
-  mutable std::vector<int> a0_, next_;
+  mutable std::vector<int> a0_, next_, cur_;
   mutable std::vector<Observation> solve_obs_;
   mutable std::vector<Vec2> solve_b_;
   mutable std::vector<double> vis_r_, vis_phi_;
   std::vector<int> rb_;
-  std::vector<std::vector<int>> tried_;
+  std::vector<int> tried_;
   std::vector<double> xs_;
 };
 

@@ -226,32 +226,39 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
   return out;
 }
 
-/// Closed form (2-D Kabsch) on prepared observations that have both range and bearing.
+/// Closed form (weighted 2-D Kabsch) on prepared observations that have both range and bearing.
+/// Weight of observation i: w_i = 1 / (var_r + r^2 var_b), the inverse of the mean variance of its
+/// laser-frame centre over two axes (var_r = 1 / wrr, var_b = 1 / wbb: the correlation is left out),
+/// so that a far beacon's loose centre pulls the start less than a near one's.
 bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
-  double sqx = 0, sqy = 0, sbx = 0, sby = 0;
+  double sqx = 0, sqy = 0, sbx = 0, sby = 0, W = 0;
   int m = 0;
   for (int i = 0; i < n; ++i) {
     if (!(p[i].has_r && p[i].has_b)) continue;
-    sqx += p[i].r * p[i].mc;
-    sqy += p[i].r * p[i].ms;
-    sbx += p[i].bx;
-    sby += p[i].by;
+    const double w = 1.0 / (1.0 / p[i].wrr + p[i].r * p[i].r / p[i].wbb);
+    if (!(w > 0.0 && w < 1e300)) return false;
+    W += w;
+    sqx += w * p[i].r * p[i].mc;
+    sqy += w * p[i].r * p[i].ms;
+    sbx += w * p[i].bx;
+    sby += w * p[i].by;
     ++m;
   }
   if (m < 2) return false;
-  const double im = 1.0 / m, mqx = sqx * im, mqy = sqy * im, mbx = sbx * im, mby = sby * im;
+  const double iW = 1.0 / W, mqx = sqx * iW, mqy = sqy * iW, mbx = sbx * iW, mby = sby * iW;
   double sdot = 0, scross = 0, nq = 0, nb = 0;
   for (int i = 0; i < n; ++i) {
     if (!(p[i].has_r && p[i].has_b)) continue;
+    const double w = 1.0 / (1.0 / p[i].wrr + p[i].r * p[i].r / p[i].wbb);
     const double qx = p[i].r * p[i].mc - mqx, qy = p[i].r * p[i].ms - mqy;
     const double bx = p[i].bx - mbx, by = p[i].by - mby;
-    sdot += qx * bx + qy * by;
-    scross += qx * by - qy * bx;
-    nq += qx * qx + qy * qy;
-    nb += bx * bx + by * by;
+    sdot += w * (qx * bx + qy * by);
+    scross += w * (qx * by - qy * bx);
+    nq += w * (qx * qx + qy * qy);
+    nb += w * (bx * bx + by * by);
   }
   const double h = std::sqrt(sdot * sdot + scross * scross);
-  if (!(nq > 1e-12) || !(nb > 1e-12) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
+  if (!(nq > 1e-12 * W) || !(nb > 1e-12 * W) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
   const double c = sdot / h, s = scross / h;
   X = M.base(mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), atan2_fast(scross, sdot), c, s);
   return finite(X.x) && finite(X.y) && finite(X.theta);

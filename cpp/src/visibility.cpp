@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "beaconloc/ekf.hpp"
+#include "fastmath.hpp"
 
 namespace beaconloc {
 
@@ -15,13 +16,15 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   const bool full = g.full_circle();
   const double inc = g.angle_increment;
   int missed = 0, hidden = 0;
+  double c, s;
+  fastmath::sincos_fast(T_laser_map.theta, &s, &c);
   for (int j = 0; j < n_beacons; ++j) {
     if (std::find(beacon_of_obs.begin(), beacon_of_obs.end(), j) != beacon_of_obs.end()) continue;
-    const Vec2 p = T_laser_map.apply({beacons[j].x, beacons[j].y});
+    const Vec2 p{T_laser_map.x + c * beacons[j].x - s * beacons[j].y, T_laser_map.y + s * beacons[j].x + c * beacons[j].y};
     const double R = beacons[j].radius;
-    const double r = std::hypot(p.x, p.y);
+    const double r = std::sqrt(p.x * p.x + p.y * p.y);
     if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
-    const double phi = std::atan2(p.y, p.x);
+    const double phi = fastmath::atan2_fast(p.y, p.x);
     const double tol = std::max(3.0 * noise.sigma(r), 0.02);
     const double half = std::asin(std::min(1.0, R / r)) - 0.5 * std::fabs(inc);
     // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
@@ -70,7 +73,10 @@ std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const Lid
     // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
     // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
     // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
-    if (h.n_matched <= 2 && dof >= 1 && h.estimate.cost > std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof))
+    // (n_matched = 2: dof = 1, the quantile computed once)
+    static const double forced_2 = std::max(chi2_quantile_upper(1, 1e-9), 16.0);
+    if (h.n_matched <= 2 && dof >= 1 &&
+        h.estimate.cost > (dof == 1 ? forced_2 : std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof)))
       continue;
     int hidden = 0;
     h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
