@@ -26,6 +26,7 @@ struct ObsInfo {
 struct MapPair {
   double dist;
   int m, n;
+  double ux, uy;  // unit vector from beacon m to beacon n
 };
 
 struct Candidate {
@@ -109,7 +110,8 @@ class Identifier {
             if (known) continue;
             Pose2 T_map_laser;
             double c, s;
-            if (!two_point_pose(A, B, b_[m], b_[n], T_map_laser, c, s)) continue;
+            const double sgn = flip ? -1.0 : 1.0;
+            if (!two_point_pose(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s)) continue;
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
             if (cfg_.field.size() >= 3 &&
                 !inside_polygon(cfg_.field, {T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y},
@@ -174,7 +176,10 @@ class Identifier {
     pairs_.reserve(static_cast<size_t>(n_b_) * (n_b_ - 1) / 2);
     for (int m = 0; m < n_b_; ++m)
       for (int n = m + 1; n < n_b_; ++n)
-        pairs_.push_back({std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y), m, n});
+      {
+        const double dx = b_[n].x - b_[m].x, dy = b_[n].y - b_[m].y, d = std::hypot(dx, dy);
+        pairs_.push_back({d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0});
+      }
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
 
@@ -201,14 +206,16 @@ class Identifier {
     }
   }
 
-  /// T_map_laser mapping q_A -> b_m, q_B -> b_n (rotation from the directions, translation from the means).
-  /// c, s = cos, sin of T.theta.
-  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, const Beacon& bm, const Beacon& bn, Pose2& T,
-                             double& c, double& s) {
-    const double th = fastmath::atan2_fast(bn.y - bm.y, bn.x - bm.x) - fastmath::atan2_fast(B.qy - A.qy, B.qx - A.qx);
-    fastmath::sincos_fast(th, &s, &c);
+  /// T_map_laser mapping q_A -> b_m, q_B -> b_n: the rotation that turns the unit vector (qux, quy)
+  /// from q_A to q_B into (bux, buy) from b_m to b_n (c = dot, s = cross product: no trigonometry),
+  /// the translation from the midpoints. c, s = cos, sin of T.theta.
+  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
+                             const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
+    c = qux * bux + quy * buy;
+    s = qux * buy - quy * bux;
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
-    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), wrap_angle(th)};
+    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy),
+         fastmath::atan2_fast(s, c)};
     return finite(T.x) && finite(T.y) && finite(T.theta);
   }
 

@@ -9,7 +9,6 @@
 
 namespace beaconloc {
 
-
 PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int n, const Detection* dets,
                                  const int* beacon_of_det, int n_dets, const Beacon* beacons, int n_beacons,
                                  const Pose2& T_base_laser, const RangeNoise& noise, double min_sigma,
@@ -26,7 +25,7 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   rays.clear();
   for (int d = 0; d < n_dets; ++d) {
     const int j = beacon_of_det[d];
-    if (j < 0 || j >= n_beacons) continue;
+    if (j < 0 || j >= n_beacons || !(beacons[j].radius > 0.0)) continue;  // no ray model for radius 0
     const int first = dets[d].first_ray, last = dets[d].last_ray;
     if (first < 0 || first >= n || last < 0 || last >= n) continue;
     const int count = first <= last ? last - first + 1 : (n - first) + last + 1;
@@ -47,16 +46,13 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   const double mx = T_base_laser.x, my = T_base_laser.y;
   double cm, sm;
   fastmath::sincos_fast(T_base_laser.theta, &sm, &cm);
-  double H[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0}, g[3] = {0, 0, 0}, cost = 0.0;
-  int used = 0;
-  bool converged = false;
-  for (int it = 0; it < opt.max_iterations; ++it) {
-    double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0;
-    cost = 0.0;
-    used = 0;
+  // Normal equations at a pose: H = J^T W J, g = J^T W r, cost = r^T W r over the rays.
+  auto linearize = [&](double x0, double y0, double th0, double* H, double* g, double& cost) {
+    double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0, f = 0;
+    int used = 0;
     double c, s;
-    fastmath::sincos_fast(th, &s, &c);
-    const double ox = x + c * mx - s * my, oy = y + s * mx + c * my;
+    fastmath::sincos_fast(th0, &s, &c);
+    const double ox = x0 + c * mx - s * my, oy = y0 + s * mx + c * my;
     const double dox = -s * mx - c * my, doy = c * mx - s * my;  // d o / d theta
     const double cl = c * cm - s * sm, sl = s * cm + c * sm;      // heading of the laser: theta + m_yaw
     for (const Ray& ray : rays) {
@@ -65,7 +61,7 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
       const double dx = b.x - ox, dy = b.y - oy;
       const double sd = ux * dx + uy * dy;
       const double disc = sd * sd - (dx * dx + dy * dy) + b.radius * b.radius;
-      if (!(disc > 0.0) || sd <= 0.0) continue;
+      if (!(disc > 0.0) || sd <= 0.0) continue;  // misses the circle at this pose, or the beacon is behind
       const double w = std::sqrt(disc), iw = 1.0 / w;
       const double rho = sd - w;
       // d rho / d o = -u - (d - s u) / w ; d rho / d phi = (u_perp . d)(1 - s / w)
@@ -84,33 +80,61 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
       h11 += wy * jy;
       h12 += wy * j2;
       h22 += wt * j2;
-      cost += wgt * r * r;
+      f += wgt * r * r;
       ++used;
     }
     H[0] = h00; H[1] = h01; H[2] = h02;
     H[3] = h01; H[4] = h11; H[5] = h12;
     H[6] = h02; H[7] = h12; H[8] = h22;
     g[0] = g0; g[1] = g1; g[2] = g2;
-    if (used < 3) return start;
+    cost = f;
+    return used;
+  };
+  // Gauss-Newton with backtracking: a step that raises the cost is halved from the last accepted
+  // pose (grazing rays make the cost strongly curved, and rays come and go at the edges: a full step
+  // can overshoot and oscillate). Out of iterations, the last accepted pose is the answer.
+  double H[9], g[3], cost = 0.0;
+  double xa = x, ya = y, tha = th, cost_a = 0.0, Ha[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+  double step[3] = {0, 0, 0};
+  bool converged = false, have = false;
+  int halvings = 0;
+  for (int it = 0; it < opt.max_iterations; ++it) {
+    if (linearize(x, y, th, H, g, cost) < 3) return start;
+    if (have && !(cost <= cost_a * (1.0 + 1e-12) + 1e-300)) {
+      if (++halvings > 8) break;
+      for (double& v : step) v *= 0.5;
+      x = xa + step[0];
+      y = ya + step[1];
+      th = wrap_angle(tha + step[2]);
+      continue;
+    }
+    have = true;
+    xa = x; ya = y; tha = th; cost_a = cost;
+    for (int i = 0; i < 9; ++i) Ha[i] = H[i];
+    halvings = 0;
     double Hinv[9];
     if (!smallmat::inv3_sym(H, Hinv)) return start;
-    const double step[3] = {Hinv[0] * g[0] + Hinv[1] * g[1] + Hinv[2] * g[2],
-                            Hinv[3] * g[0] + Hinv[4] * g[1] + Hinv[5] * g[2],
-                            Hinv[6] * g[0] + Hinv[7] * g[1] + Hinv[8] * g[2]};
+    for (int a = 0; a < 3; ++a) step[a] = Hinv[3 * a] * g[0] + Hinv[3 * a + 1] * g[1] + Hinv[3 * a + 2] * g[2];
     if (!std::isfinite(step[0]) || !std::isfinite(step[1]) || !std::isfinite(step[2])) return start;
-    x += step[0];
-    y += step[1];
-    th = wrap_angle(th + step[2]);
     // the step's squared Mahalanobis length step^T H step = step . g: below step_chi2 the rest of the
     // way to the optimum is a negligible fraction of the estimate's own uncertainty
     const double q = step[0] * g[0] + step[1] * g[1] + step[2] * g[2];
+    x = xa + step[0];
+    y = ya + step[1];
+    th = wrap_angle(tha + step[2]);
     if ((std::fabs(step[0]) < opt.tolerance && std::fabs(step[1]) < opt.tolerance && std::fabs(step[2]) < opt.tolerance) ||
         q < opt.step_chi2) {
       converged = true;
+      cost = std::max(cost_a - q, 0.0);  // at the final step's end, by the quadratic model
       break;
     }
   }
-  (void)converged;
+  if (!have) return start;
+  if (!converged) {
+    // out of iterations: the last pose whose cost was evaluated and accepted
+    x = xa; y = ya; th = tha; cost = cost_a;
+  }
+  for (int i = 0; i < 9; ++i) H[i] = Ha[i];
   // Plausibility: the refined pose must stay within max_shift_sigmas of the start (its covariance).
   double Pinv[9];
   const double e[3] = {x - start.pose.x, y - start.pose.y, wrap_angle(th - start.pose.theta)};

@@ -8,8 +8,11 @@
 //   phi_k = theta + m_yaw + a_k,  u_k = (cos phi_k, sin phi_k)
 //   d = c_j - o,  s = u_k . d,  w = sqrt(s^2 - |d|^2 + R_j^2)
 //   rho_k = s - w                               predicted range (near intersection)
-// Gauss-Newton on sum_k (z_k - rho_k)^2 / sigma_k^2; rays that miss the circle at the current pose
-// (s^2 - |d|^2 + R^2 <= 0) are left out of that iteration. Covariance (J^T W J)^-1 at the solution.
+// Gauss-Newton with backtracking (a step that raises the cost is halved) on
+// sum_k (z_k - rho_k)^2 / sigma_k^2; rays that miss the circle at the current pose
+// (s^2 - |d|^2 + R^2 <= 0) are left out of that iteration (scoring them against their closest
+// approach instead, as the detector does, came out 4 % worse in position RMSE on the pipeline
+// benchmark's scans), as are radius-0 beacons. Covariance (J^T W J)^-1 at the solution.
 #pragma once
 #include "beaconloc/detect.hpp"
 #include "beaconloc/types.hpp"
@@ -19,8 +22,8 @@ namespace beaconloc {
 struct RayRefineOptions {
   int max_iterations = 6;
   double tolerance = 1e-9;   ///< m / rad: stop when every step component is below this,
-  double step_chi2 = 1e-6;   ///< ... or when the step's squared Mahalanobis length step^T H step is below
-                             ///< this (the step is 1e-3 of a standard deviation)
+  double step_chi2 = 1e-4;   ///< ... or when the step's squared Mahalanobis length step^T H step is below
+                             ///< this (the step is 1e-2 of a standard deviation)
   double max_shift_sigmas = 4.0;  ///< reject the refinement if it moves the pose further than this
                                   ///< (Mahalanobis, under the start's covariance)
 };
