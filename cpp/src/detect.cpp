@@ -218,9 +218,11 @@ class Detector {
       return false;
     }
     // Gather the run's returns.
-    // (into buffers of n rays sized once: no allocation, no capacity checks per point)
-    if (static_cast<int>(pz_.size()) < n_) {
-      pz_.resize(n_); pux_.resize(n_); puy_.resize(n_); pw_.resize(n_); pv_.resize(n_); pidx_.resize(n_);
+    // (into buffers grown to the longest run so far: no allocation, no capacity checks per point)
+    const int span_rays = run.wrapped ? (n_ - run.first) + run.last + 1 : run.last - run.first + 1;
+    if (static_cast<int>(pz_.size()) < span_rays) {
+      const size_t k = static_cast<size_t>(std::max(span_rays, 32));
+      pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
     m_ = 0;
     double isum = 0.0;

@@ -13,6 +13,9 @@ namespace {
 
 using fastmath::wrap_fast;
 
+/// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
+constexpr int kLinearSearchMax = 12;
+
 bool finite(double v) { return std::isfinite(v); }
 
 
@@ -195,7 +198,7 @@ class Identifier {
   /// Calls f(m) for every beacon m with |b_m - p| <= R (and some just outside: the caller gates).
   template <class F>
   void near(double px, double py, double R, F&& f) const {
-    if (!(R < 1e300) || !finite(px) || !finite(py)) {
+    if (n_b_ <= kLinearSearchMax || !(R < 1e300) || !finite(px) || !finite(py)) {  // few: a linear scan
       for (int m = 0; m < n_b_; ++m) f(m);
       return;
     }
