@@ -197,6 +197,71 @@ void bind_ekf(nb::module_& m) {
           "landmark are padding). Returns (poses (K,3), covs (K,3,3), nis (K,M), status (K,M), predict_ok (K,)).");
 
   m.def(
+      "predict_track",
+      [](nb::list ekfs, In1 t, In1 x, In1 y, In1 th, double t0, double t1, double wheel_base, double k_left,
+         double k_right, double var_floor, double systematic, double q_p, double q_th, double max_gap,
+         double max_speed, double max_omega) {
+        const size_t mm = t.shape(0);
+        need(x.shape(0) == mm && y.shape(0) == mm && th.shape(0) == mm, "t, x, y and theta must have the same length");
+        need(mm >= 2, "the odometry track needs at least two samples");
+        std::vector<Ekf*> filters;
+        for (nb::handle h : ekfs) filters.push_back(&nb::cast<Ekf&>(h));
+        SegmentModel md;
+        md.wheel_base = wheel_base;
+        md.wheel = {k_left, k_right, var_floor};
+        md.systematic = systematic;
+        md.random_walk_position = q_p;
+        md.random_walk_heading = q_th;
+        md.max_gap = max_gap;
+        md.max_speed = max_speed;
+        md.max_omega = max_omega;
+        std::vector<OdometrySegment> seg;
+        int jumps = 0;
+        {
+          nb::gil_scoped_release release;
+          odometry_segments(t.data(), x.data(), y.data(), th.data(), static_cast<int>(mm), t0, t1, seg);
+          for (size_t i = 0; i < filters.size(); ++i) {
+            const int j = predict_segments(*filters[i], seg.data(), static_cast<int>(seg.size()), md);
+            if (i == 0) jumps = j;
+          }
+        }
+        return nb::make_tuple(jumps, static_cast<int>(seg.size()));
+      },
+      nb::arg("ekfs"), nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("t0"), nb::arg("t1"),
+      nb::arg("wheel_base"), nb::arg("k_left"), nb::arg("k_right"), nb::arg("var_floor"), nb::arg("systematic"),
+      nb::arg("random_walk_position"), nb::arg("random_walk_heading"), nb::arg("max_gap"), nb::arg("max_speed"),
+      nb::arg("max_omega"),
+      "The tracker's odometry prediction of every Ekf in `ekfs` from t0 to t1 along the pose track (ekf.hpp "
+      "odometry_segments + predict_segments). Returns (jumps, segments): the segments not applied as jumps "
+      "(counted once, not per filter) and the number of segments.");
+  m.def(
+      "odometry_segments",
+      [](In1 t, In1 x, In1 y, In1 th, double t0, double t1) {
+        const size_t mm = t.shape(0);
+        need(x.shape(0) == mm && y.shape(0) == mm && th.shape(0) == mm, "t, x, y and theta must have the same length");
+        need(mm >= 2, "the odometry track needs at least two samples");
+        std::vector<OdometrySegment> seg;
+        odometry_segments(t.data(), x.data(), y.data(), th.data(), static_cast<int>(mm), t0, t1, seg);
+        Out<double> o = make_out<double>({seg.size(), 5}, 0.0);
+        for (size_t i = 0; i < seg.size(); ++i) {
+          double* r = o.data + 5 * i;
+          r[0] = seg[i].dt;
+          r[1] = seg[i].dx;
+          r[2] = seg[i].dy;
+          r[3] = seg[i].dtheta;
+          r[4] = seg[i].spacing;
+        }
+        return o.array;
+      },
+      nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("t0"), nb::arg("t1"),
+      "The odometry segments between t0 and t1: (K, 5) rows (dt, dx, dy, dtheta, spacing).");
+  m.def(
+      "add_random_walk",
+      [](Ekf& e, double q_p, double q_th, double dt) { add_random_walk(e, q_p, q_th, dt); }, nb::arg("ekf"),
+      nb::arg("random_walk_position"), nb::arg("random_walk_heading"), nb::arg("dt"),
+      "P <- P + diag(q_p^2 dt, q_p^2 dt, q_th^2 dt).");
+
+  m.def(
       "associate_gated",
       [](In2 obs, In2 beacons, In1 pose, In2 cov, In1 mount, double gate, long max_nodes, int max_passes) {
         const std::vector<Observation> o = obs_rows(obs);

@@ -11,6 +11,7 @@ void bind_solve(nb::module_& m);
 void bind_identify(nb::module_& m);
 void bind_ekf(nb::module_& m);
 void bind_pipeline(nb::module_& m);
+void bind_deskew(nb::module_& m);
 
 NB_MODULE(_core, m) {
   m.doc() = "beaconloc compiled core (C++17)";
@@ -23,4 +24,5 @@ NB_MODULE(_core, m) {
   bind_identify(m);
   bind_ekf(m);
   bind_pipeline(m);
+  bind_deskew(m);
 }

@@ -7,6 +7,7 @@
 #include <limits>
 #include <stdexcept>
 
+#include "beaconloc/deskew.hpp"
 #include "small_mat.hpp"
 
 namespace beaconloc {
@@ -368,6 +369,97 @@ int Ekf::update(const Observation* obs, const Vec2* landmarks, int n, const Pose
   x_ = xn;
   std::copy(P, P + 9, P_.m);
   return n_used;
+}
+
+// ----------------------------------------------------------------------------- the tracker's prediction
+
+void odometry_segments(const double* t, const double* x, const double* y, const double* th, int m, double t0,
+                       double t1, std::vector<OdometrySegment>& out) {
+  if (m < 2 || !t || !x || !y || !th) throw std::invalid_argument("odometry_segments: need >= 2 odometry samples");
+  // knots: t0, the samples with t0 < t_j <= t1, t1; a knot not after its predecessor is dropped
+  const int i0 = static_cast<int>(std::upper_bound(t, t + m, t0) - t);
+  const int i1 = static_cast<int>(std::upper_bound(t, t + m, t1) - t);
+  std::vector<double> raw;
+  raw.reserve(static_cast<size_t>(std::max(i1 - i0, 0)) + 2);
+  raw.push_back(t0);
+  for (int j = i0; j < i1; ++j) raw.push_back(t[j]);
+  raw.push_back(t1);
+  std::vector<double> knots;
+  knots.reserve(raw.size());
+  for (size_t i = 0; i < raw.size(); ++i)
+    if (i == 0 || raw[i] - raw[i - 1] > 0) knots.push_back(raw[i]);
+  if (knots.size() < 2) return;
+  std::vector<Pose2> P(knots.size());
+  interpolate_pose_track(t, x, y, th, m, knots.data(), static_cast<int>(knots.size()), P.data());
+  for (size_t i = 0; i + 1 < knots.size(); ++i) {
+    const Pose2& a = P[i];
+    const Pose2& b = P[i + 1];
+    const double c = std::cos(a.theta), s = std::sin(a.theta);
+    const double dx = b.x - a.x, dy = b.y - a.y;
+    OdometrySegment seg;
+    seg.dt = knots[i + 1] - knots[i];
+    seg.dx = c * dx + s * dy;
+    seg.dy = -s * dx + c * dy;
+    seg.dtheta = b.theta - a.theta;
+    const double mid = 0.5 * (knots[i] + knots[i + 1]);
+    int j = static_cast<int>(std::upper_bound(t, t + m, mid) - t);
+    j = std::min(std::max(j, 1), m - 1);
+    seg.spacing = t[j] - t[j - 1];
+    out.push_back(seg);
+  }
+}
+
+void add_random_walk(Ekf& ekf, double random_walk_position, double random_walk_heading, double dt) {
+  Cov3 P = ekf.cov();
+  const double qp = random_walk_position * random_walk_position * dt;
+  P.m[0] += qp;
+  P.m[4] += qp;
+  P.m[8] += random_walk_heading * random_walk_heading * dt;
+  ekf.reset(ekf.pose(), P);
+}
+
+int predict_segments(Ekf& ekf, const OdometrySegment* segments, int k, const SegmentModel& md) {
+  if (k < 0 || (k > 0 && !segments)) throw std::invalid_argument("predict_segments: bad segment buffer");
+  const double vals[] = {md.systematic, md.random_walk_position, md.random_walk_heading};
+  for (double v : vals)
+    if (!(std::isfinite(v) && v >= 0)) throw std::invalid_argument("predict_segments: noise must be finite and >= 0");
+  const double b = md.wheel_base, s = md.systematic;
+  int jumps = 0;
+  for (int i = 0; i < k; ++i) {
+    const OdometrySegment& g = segments[i];
+    const bool gap = g.spacing > md.max_gap;
+    const double chord = std::hypot(g.dx, g.dy);
+    if (chord / g.dt > md.max_speed || std::fabs(g.dtheta) / g.dt > md.max_omega) {
+      ++jumps;
+      add_random_walk(ekf, md.random_walk_position, md.random_walk_heading, g.dt);
+      continue;
+    }
+    const double sgn = g.dx < 0 ? -1.0 : 1.0;
+    const double half = 0.5 * g.dtheta;
+    const double d = sgn * chord * (std::fabs(half) > 1e-9 ? half / std::sin(half) : 1.0);
+    const double dl = d - 0.5 * g.dtheta * b, dr = d + 0.5 * g.dtheta * b;
+    const double th = ekf.pose().theta;
+    ekf.predict_arcs(dl, dr, b, md.wheel);  // false (non-finite arcs): the state is not moved
+    if (s > 0 || gap) {
+      const double a = th + half;
+      const double ca = std::cos(a), sa = std::sin(a);
+      const double qd = (s * d) * (s * d), qth = (s * g.dtheta) * (s * g.dtheta);
+      const double g01 = -0.5 * d * sa, g11 = 0.5 * d * ca;
+      double q[9] = {ca * ca * qd + g01 * g01 * qth, ca * sa * qd + g01 * g11 * qth, g01 * qth,
+                     ca * sa * qd + g01 * g11 * qth, sa * sa * qd + g11 * g11 * qth, g11 * qth,
+                     g01 * qth,                      g11 * qth,                      qth};
+      if (gap) {
+        const double qp = md.random_walk_position * md.random_walk_position * g.dt;
+        q[0] += qp;
+        q[4] += qp;
+        q[8] += md.random_walk_heading * md.random_walk_heading * g.dt;
+      }
+      Cov3 P = ekf.cov();
+      for (int e = 0; e < 9; ++e) P.m[e] += q[e];
+      ekf.reset(ekf.pose(), P);
+    }
+  }
+  return jumps;
 }
 
 }  // namespace beaconloc

@@ -176,6 +176,11 @@ class Ekf:
         self._ekf = _core.Ekf(as_pose(pose), as_cov(cov))
 
     @property
+    def core(self):
+        """The compiled ``_core.Ekf`` (for batch calls such as ``_core.predict_track``)."""
+        return self._ekf
+
+    @property
     def pose(self) -> np.ndarray:
         """(3,) T_map_base = (x, y, theta), theta in (-pi, pi]."""
         return self._ekf.pose

@@ -101,7 +101,6 @@ import numpy as np
 
 from beaconloc import _core
 from beaconloc.associate import associate
-from beaconloc.deskew import deskew_observations, deskew_scan_poses
 from beaconloc.detect import DetectorConfig, Detections, detect
 from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose, predict_observations
 from beaconloc.identify import IdentifyConfig, identify_global
@@ -343,11 +342,16 @@ class OdometryTrack:
     def covers(self, t0: float, t1: float) -> bool:
         return len(self) >= 2 and self.t[0] <= t0 and t1 <= self.t[-1]
 
+    def columns(self) -> list:
+        """The samples' x, y, theta (theta unwrapped) as three contiguous (M,) arrays."""
+        if self._cols is None:     # contiguous columns: np.interp would copy a strided column per call
+            self._cols = [np.ascontiguousarray(self.poses[:, k]) for k in range(3)]
+        return self._cols
+
     def pose_at(self, t) -> np.ndarray:
         """Interpolated T_odom_base at times t (held at the ends), heading unwrapped."""
         t = np.asarray(t, float)
-        if self._cols is None:     # contiguous columns: np.interp would copy a strided column per call
-            self._cols = [np.ascontiguousarray(self.poses[:, k]) for k in range(3)]
+        self.columns()
         if t.size == 0:
             return np.zeros(t.shape + (3,))
         lo, hi = np.searchsorted(self.t, [np.nanmin(t), np.nanmax(t)])
@@ -356,25 +360,20 @@ class OdometryTrack:
 
     def segments(self, t0: float, t1: float):
         """The increments between t0 and t1: a list of (dt, delta (3,), spacing) over the odometry samples
-        inside; spacing = the time between the two odometry samples that bracket the segment."""
-        i0, i1 = np.searchsorted(self.t, [t0, t1], side="right")
-        knots = np.concatenate([[t0], self.t[i0:i1], [t1]])
-        knots = knots[np.concatenate([[True], np.diff(knots) > 0])]
-        if knots.size < 2:
-            return []
-        P = self.pose_at(knots)
-        rel = _relative(P[:-1], P[1:])
-        mid = 0.5 * (knots[:-1] + knots[1:])
-        j = np.clip(np.searchsorted(self.t, mid, side="right"), 1, self.t.size - 1)
-        spacing = self.t[j] - self.t[j - 1]          # the odometry samples' spacing around each segment
-        return list(zip(np.diff(knots), rel, spacing))
+        inside; spacing = the time between the two odometry samples that bracket the segment (knots: t0, the
+        samples in (t0, t1], t1; C++ beaconloc::odometry_segments, which the tracker's prediction runs on)."""
+        if len(self) < 2:
+            raise ValueError("odometry segments need at least two odometry samples")
+        seg = _core.odometry_segments(self.t, *self.columns(), float(t0), float(t1))
+        return [(r[0], r[1:4], r[4]) for r in seg]
 
     def relative_poses(self, stamp: float, times) -> np.ndarray:
-        """T_odom_base(stamp)^-1 T_odom_base(t) for each t (n, 3), held at the ends of the span."""
-        s = self.pose_at(np.array([stamp]))[0]
-        rel = _relative(s[None], self.pose_at(np.asarray(times, float)))
-        rel[:, 2] = _wrap(rel[:, 2])
-        return np.ascontiguousarray(rel)
+        """T_odom_base(stamp)^-1 T_odom_base(t) for each t (n, 3), held at the ends of the span (heading
+        difference wrapped to [-pi, pi); C++ beaconloc::relative_pose_track)."""
+        if len(self) < 1:
+            raise ValueError("relative poses need at least one odometry sample")
+        q = np.ascontiguousarray(np.asarray(times, dtype=np.float64).reshape(-1))
+        return _core.relative_pose_track(self.t, *self.columns(), float(stamp), q)
 
 
 # ------------------------------------------------------------------------------------------------ tracker
@@ -433,9 +432,7 @@ class Tracker:
 
     def _random_walk(self, h: _Hyp, dt: float) -> None:
         s = self.settings
-        q = np.diag([s.random_walk_position ** 2 * dt, s.random_walk_position ** 2 * dt,
-                     s.random_walk_heading ** 2 * dt])
-        h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
+        _core.add_random_walk(h.ekf.core, s.random_walk_position, s.random_walk_heading, float(dt))
 
     def _predict(self, t1: float) -> None:
         if self.t is None:
@@ -452,34 +449,13 @@ class Tracker:
                     h.ekf.predict_velocity(self._velocity[0], self._velocity[1], t1 - t0)
                 self._random_walk(h, t1 - t0)
             return
-        b = s.robot.wheel_base
-        for dt, (dx, dy, dth), spacing in od.segments(t0, t1):
-            gap = spacing > s.max_odom_gap
-            chord = math.hypot(dx, dy)
-            if chord / dt > s.max_speed or abs(dth) / dt > s.max_omega:
-                od.n_jumps += 1
-                for h in self.hyps:
-                    self._random_walk(h, dt)
-                continue
-            sgn = -1.0 if dx < 0 else 1.0
-            half = 0.5 * dth
-            d = sgn * chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0)
-            dl, dr = d - 0.5 * dth * b, d + 0.5 * dth * b
-            for h in self.hyps:
-                th = float(h.ekf.pose[2])
-                h.ekf.predict_arcs(dl, dr, b)
-                if s.systematic > 0 or gap:
-                    # q = G diag(qd, qth) G^T with G = [[cos a, -d/2 sin a], [sin a, d/2 cos a], [0, 1]]
-                    a = th + half
-                    ca, sa = math.cos(a), math.sin(a)
-                    qd, qth = (s.systematic * d) ** 2, (s.systematic * dth) ** 2
-                    g01, g11 = -0.5 * d * sa, 0.5 * d * ca
-                    q = np.array([[ca * ca * qd + g01 * g01 * qth, ca * sa * qd + g01 * g11 * qth, g01 * qth],
-                                  [ca * sa * qd + g01 * g11 * qth, sa * sa * qd + g11 * g11 * qth, g11 * qth],
-                                  [g01 * qth, g11 * qth, qth]])
-                    if gap:
-                        q += np.diag([s.random_walk_position ** 2 * dt] * 2 + [s.random_walk_heading ** 2 * dt])
-                    h.ekf.reset(h.ekf.pose, h.ekf.cov + q)
+        # every segment x hypothesis in C++ (beaconloc::predict_segments): wheel arcs, Q_sys, gaps, jumps
+        nz = s.odometry_noise
+        jumps, _ = _core.predict_track([h.ekf.core for h in self.hyps], od.t, *od.columns(), float(t0), float(t1),
+                                       s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, s.systematic,
+                                       s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
+                                       s.max_speed, s.max_omega)
+        od.n_jumps += int(jumps)
 
     def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
         """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
@@ -495,40 +471,22 @@ class Tracker:
                                                  np.ascontiguousarray(times, dtype=float))
         return None
 
-    def _refit(self, scan: Scan, z, rel_rays: np.ndarray, det: Detections, j: int) -> Optional[np.ndarray]:
-        """Detection j refitted on its own rays deskewed into the stamp laser frame (one (5,) row), or
-        None when the deskewed run is not a clean single detection. ``rel_rays`` (n, 3): every ray's
-        base pose relative to the base at the stamp (``_ray_poses`` of the scan's ray times)."""
-        n = scan.n_rays
-        f, l = int(det.first_ray[j]), int(det.last_ray[j])
-        k = np.arange(f, f + (l - f) % n + 1)
-        idx = k % n
-        inc = scan.angle_increment
-        ang = scan.angle_min + inc * k                       # unwrapped across the seam
-        rel = np.ascontiguousarray(rel_rays[idx])
-        if not np.all(np.isfinite(rel)):
-            return None
-        rz, ra = deskew_scan_poses(z[idx], ang, rel, self.T_base_laser)
-        bad = ~np.isfinite(ra)
-        ra = ra.copy()
-        ra[bad] = ang[bad] + rel[bad, 2]                     # no return: the rotation alone
-        ra = ang[0] + np.unwrap(ra - ang[0])
-        step = np.diff(ra)
-        if step.size and not (np.all(step > 0) if inc > 0 else np.all(step < 0)):
-            return None
-        rr = np.concatenate([[np.nan], rz, [np.nan]])
-        aa = np.concatenate([[ra[0] - inc], ra, [ra[-1] + inc]])
-        ii = None  # the rays' intensities, for an intensity-gated detector
-        if scan.intensities.size == n:
-            ii = np.concatenate([[0.0], scan.intensities[idx], [0.0]])
-        # the compiled detector directly: the arrays are built here, shaped and finite-checked
-        d2 = Detections._from_core(_core.detect_beacons(np.ascontiguousarray(rr), np.ascontiguousarray(aa), ii,
-                                                        None, False, self._core_detector))
-        if len(d2) != 1:
-            return None
-        row = scan_observations(d2)[0]
-        row[1] = float(_wrap(row[1]))
-        return row
+    def _refit(self, scan: Scan, z, rel_rays: np.ndarray, det: Detections, j=None) -> np.ndarray:
+        """Detections refitted on their own rays deskewed into the stamp laser frame: rows (k, 5) and ok (k,)
+        bool (False: the deskewed run is not a clean single detection, keep the fallback). ``rel_rays`` (n, 3):
+        every ray's base pose relative to the base at the stamp (``_ray_poses`` of the scan's ray times);
+        ``j``: only that detection (rows (1, 5)). The compiled ``beaconloc::refit_deskewed`` per detection:
+        the run's rays deskewed (``deskew_scan_poses``), their angles unwrapped about the first and checked
+        monotonic, padded with a no-return ray on each side and detected again (exactly one detection)."""
+        first = np.ascontiguousarray(det.first_ray, dtype=np.int32)
+        last = np.ascontiguousarray(det.last_ray, dtype=np.int32)
+        if j is not None:
+            first, last = first[j:j + 1], last[j:j + 1]
+        ii = scan.intensities if scan.intensities.size == scan.n_rays else None  # for an intensity-gated detector
+        rows, ok = _core.refit_deskewed(z, ii, float(scan.angle_min), float(scan.angle_increment),
+                                        np.ascontiguousarray(rel_rays, dtype=np.float64), self.T_base_laser,
+                                        self._core_detector, first, last)
+        return rows, ok.astype(bool)
 
     def detect(self, scan: Scan):
         """Detections of a scan and their observation rows (k, 5) in the laser frame at the stamp.
@@ -551,14 +509,11 @@ class Tracker:
         if rel is None:
             return det, obs
         times = scan.time_increment * np.arange(scan.n_rays)
-        z = scan.normalized_ranges()
-        moved, _ = deskew_observations(obs, self.T_base_laser, poses=rel)
-        obs = moved.copy()
+        obs, _ = _core.deskew_observations(obs, rel, self.T_base_laser)   # shapes checked above
         rel_rays = self._ray_poses(scan, times)       # every ray's pose once, not per beacon
-        for j in range(len(det) if rel_rays is not None else 0):
-            row = self._refit(scan, z, rel_rays, det, j)
-            if row is not None:
-                obs[j] = row
+        if rel_rays is not None:
+            rows, ok = self._refit(scan, scan.normalized_ranges(), rel_rays, det)
+            obs[ok] = rows[ok]
         # The motion between the stamp and a detection's time has the errors of the prediction model:
         # wheel slip (k |d_l|, k |d_r|) and the systematic share s. With var_th = (k_l |d_l| + k_r |d_r|)
         # / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4 + (s |t|)^2: var_bearing += var_th +
@@ -611,8 +566,11 @@ class Tracker:
         return out
 
     def _position_std(self, h: _Hyp) -> float:
-        c = h.ekf.cov[:2, :2]
-        return float(math.sqrt(max(np.linalg.eigvalsh(0.5 * (c + c.T))[-1], 0.0)))
+        """sqrt of the largest eigenvalue of the 2x2 position covariance (closed form)."""
+        c = h.ekf.cov
+        a, d, b = float(c[0, 0]), float(c[1, 1]), 0.5 * (float(c[0, 1]) + float(c[1, 0]))
+        lam = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+        return math.sqrt(max(lam, 0.0))
 
     def _n_missed(self, h: _Hyp, seen) -> int:
         """Beacons the hypothesis predicts in clear view (range within [range_min, min(range_max,

@@ -11,6 +11,7 @@
 //   output (r'_i, a'_i) = (|p_stamp|, atan2(p_stamp))         (a non-uniform fan; a'_i is wrapped to (-pi, pi])
 // A NaN (or non-finite, or negative) range gives NaN out; a non-finite per-ray pose gives NaN out.
 #pragma once
+#include "beaconloc/detect.hpp"
 #include "beaconloc/types.hpp"
 
 namespace beaconloc {
@@ -36,5 +37,49 @@ void deskew_scan(const double* ranges, const double* angles, const double* times
 /// becomes 0. Returns false (obs untouched) for range-only or bearing-only observations (their point is
 /// not known) and for non-finite input.
 bool deskew_observation(Observation* obs, const Pose2& T_basestamp_baseobs, const Pose2& T_base_laser);
+
+}  // namespace beaconloc
+
+// ---------------------------------------------------------------------------------------------------
+// The tracker's per-scan deskew (beaconloc.tracker.Tracker.detect): odometry pose track and per-beacon refit.
+//
+// Symbols
+//   t_j, T_odom_base(t_j) = (x_j, y_j, th_j)   odometry samples, t_j strictly increasing, th_j unwrapped
+//   T_odom_base(t)     linear interpolation of each component (numpy.interp semantics: held at the ends,
+//                      an exact sample returned as is)
+//   T_s(t)             = T_odom_base(stamp)^-1 T_odom_base(t): the base at t relative to the base at the stamp
+//   wrap_half_open(a)  = (a + pi) mod 2 pi - pi with a floored modulo: in [-pi, pi) (numpy's/Python's wrap)
+// ---------------------------------------------------------------------------------------------------
+
+namespace beaconloc {
+
+/// (a + pi) mod 2 pi - pi with the modulo taking the divisor's sign (Python / numpy float %): [-pi, pi).
+double wrap_half_open(double a);
+
+/// T_odom_base(q) for each of the n query times q[i] (numpy.interp per component over the m samples,
+/// held at the ends; a NaN query gives a NaN pose). m >= 1; throws std::invalid_argument when m < 1.
+void interpolate_pose_track(const double* t, const double* x, const double* y, const double* th, int m,
+                            const double* q, int n, Pose2* out);
+
+/// T_s(stamp + ...) for n absolute times[i]: T_odom_base(stamp)^-1 T_odom_base(times[i]) with the heading
+/// difference wrapped by wrap_half_open (held at the ends of the track, as interpolate_pose_track).
+void relative_pose_track(const double* t, const double* x, const double* y, const double* th, int m, double stamp,
+                         const double* times, int n, Pose2* out);
+
+/// Refit one detected beacon on its own rays deskewed into the laser frame at the stamp.
+/// The run is rays first_ray .. last_ray (first_ray > last_ray: it wraps the seam of a full circle),
+/// unwrapped index k = first_ray + 0 .. (last_ray - first_ray) mod n, ray index k mod n, angle
+/// angle_min + angle_increment k. Its rays are moved by deskew_scan_poses with T_basestamp_baseray[k mod n]
+/// (every pose must be finite); a ray without a return keeps its (moved) angle; the moved angles are
+/// unwrapped about the first (numpy.unwrap) and must stay strictly monotonic in the fan's direction; the run,
+/// padded with one no-return ray on each side (angles one increment beyond its ends, intensity 0), is
+/// detected again with detect_beacons (full_circle false, intensities when given); exactly one detection
+/// must come out. ranges: the scan's n normalised ranges; intensities: n or nullptr.
+/// Returns true and fills *out (range, bearing wrapped by wrap_half_open, the 2x2 covariance; time_offset 0)
+/// or false when the run is not a clean single detection (non-finite pose, non-monotonic, 0 or >= 2
+/// detections). Throws std::invalid_argument on bad arguments (as detect_beacons, and for rays out of range).
+bool refit_deskewed(const double* ranges, const double* intensities, int n, double angle_min,
+                    double angle_increment, const Pose2* T_basestamp_baseray, const Pose2& T_base_laser,
+                    const DetectorConfig& config, int first_ray, int last_ray, Observation* out);
 
 }  // namespace beaconloc

@@ -155,4 +155,54 @@ class Ekf {
 /// True when P is finite, symmetric (to 1e-9 relative) and positive semi-definite.
 bool is_valid_covariance(const Cov3& P);
 
+// ---------------------------------------------------------------------------------------------------
+// The tracker's odometry prediction (beaconloc.tracker.Tracker._predict; its module docstring has the model).
+//
+// Symbols
+//   segment            the stretch between consecutive knots t0, the odometry samples strictly inside
+//                      (t0, t1], and t1; dt its duration, delta = T_odom_base(a)^-1 T_odom_base(b) =
+//                      (dx, dy, dtheta) its increment (heading not wrapped), spacing the time between the
+//                      two odometry samples that bracket its midpoint
+//   chord, d, dtheta   chord = |(dx, dy)|, d = sign(dx) chord (dtheta / 2) / sin(dtheta / 2): the arc length
+//   d_l, d_r           d -/+ dtheta b / 2, the wheel arcs fed to Ekf::predict_arcs (Q_wheel)
+//   Q_sys              G diag((s d)^2, (s dtheta)^2) G^T, G = [[cos a, -d/2 sin a], [sin a, d/2 cos a], [0, 1]],
+//                      a = theta (before the step) + dtheta / 2, s = systematic
+//   random walk        diag(q_p^2 dt, q_p^2 dt, q_th^2 dt)
+//   jump               chord / dt > max_speed or |dtheta| / dt > max_omega: not applied, random walk instead
+//   gap                spacing > max_gap: the random walk of dt is added to Q_sys
+// ---------------------------------------------------------------------------------------------------
+
+/// One odometry segment (see above).
+struct OdometrySegment {
+  double dt = 0.0;
+  double dx = 0.0, dy = 0.0, dtheta = 0.0;
+  double spacing = 0.0;
+};
+
+/// The process-noise and sanity model of the tracker's prediction (beaconloc.tracker.TrackerSettings).
+struct SegmentModel {
+  double wheel_base = 0.186;     ///< b (m)
+  OdometryNoise wheel{};         ///< Q_wheel
+  double systematic = 0.01;      ///< s
+  double random_walk_position = 0.1;  ///< q_p (m / sqrt(s))
+  double random_walk_heading = 0.3;   ///< q_th (rad / sqrt(s))
+  double max_gap = 0.5;          ///< s
+  double max_speed = 3.0;        ///< m/s
+  double max_omega = 20.0;       ///< rad/s
+};
+
+/// The segments between t0 and t1 (t0 < t1) of the pose track t_j, (x_j, y_j, th_j) (m >= 2 samples, t_j
+/// strictly increasing, th_j unwrapped; interpolated as interpolate_pose_track in deskew.hpp). Appends to out.
+void odometry_segments(const double* t, const double* x, const double* y, const double* th, int m, double t0,
+                       double t1, std::vector<OdometrySegment>& out);
+
+/// Predict through k segments (see above). Returns the number of jumps. The state is moved by
+/// Ekf::predict_arcs and grown by Q_sys (+ the gap's random walk) through Ekf::reset (so it stays a
+/// valid covariance or std::invalid_argument is thrown); throws std::invalid_argument for a non-positive
+/// wheel base or a negative / non-finite noise parameter.
+int predict_segments(Ekf& ekf, const OdometrySegment* segments, int k, const SegmentModel& model);
+
+/// P <- P + diag(q_p^2 dt, q_p^2 dt, q_th^2 dt) (through Ekf::reset).
+void add_random_walk(Ekf& ekf, double random_walk_position, double random_walk_heading, double dt);
+
 }  // namespace beaconloc

@@ -1,0 +1,126 @@
+// Bindings of the tracker's per-scan deskew (deskew.hpp): the odometry pose track relative to a stamp and the
+// per-beacon refit on deskewed rays, looped in C++ over a scan's detections. numpy in and out (float64,
+// C-contiguous; beaconloc.tracker / beaconloc.deskew check shapes first, and these check them again).
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/tuple.h>
+
+#include <cmath>
+#include <cstdint>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "beaconloc/deskew.hpp"
+#include "beaconloc/detect.hpp"
+
+namespace nb = nanobind;
+using namespace beaconloc;
+
+namespace {
+using In1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using In2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using InI = nb::ndarray<const std::int32_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+void need(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument(what);
+}
+
+template <class T>
+nb::ndarray<nb::numpy, T> owned(std::vector<T>&& v, std::initializer_list<size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(v));
+  if (heap->empty()) heap->resize(1);
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
+}
+
+/// The four columns of a pose track, checked: (t, x, y, th), all of length m >= 1.
+int track_size(const In1& t, const In1& x, const In1& y, const In1& th) {
+  const size_t m = t.shape(0);
+  need(m >= 1, "the pose track needs at least one sample");
+  need(x.shape(0) == m && y.shape(0) == m && th.shape(0) == m, "t, x, y and theta must have the same length");
+  return static_cast<int>(m);
+}
+
+nb::ndarray<nb::numpy, double> poses_array(const std::vector<Pose2>& P) {
+  std::vector<double> out(3 * P.size());
+  for (size_t i = 0; i < P.size(); ++i) {
+    out[3 * i] = P[i].x;
+    out[3 * i + 1] = P[i].y;
+    out[3 * i + 2] = P[i].theta;
+  }
+  return owned(std::move(out), {P.size(), 3});
+}
+}  // namespace
+
+void bind_deskew(nb::module_& m) {
+  m.def("wrap_half_open", &wrap_half_open, nb::arg("a"), "(a + pi) mod 2 pi - pi, floored modulo: [-pi, pi).");
+
+  m.def(
+      "relative_pose_track",
+      [](In1 t, In1 x, In1 y, In1 th, double stamp, In1 times) {
+        const int mm = track_size(t, x, y, th);
+        const size_t n = times.shape(0);
+        std::vector<Pose2> P(n);
+        relative_pose_track(t.data(), x.data(), y.data(), th.data(), mm, stamp, times.data(), static_cast<int>(n),
+                            P.data());
+        return poses_array(P);
+      },
+      nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("stamp"), nb::arg("times"),
+      "T_odom_base(stamp)^-1 T_odom_base(times[i]) (n, 3) from a linearly interpolated pose track (held at its ends).");
+
+  m.def(
+      "interpolate_pose_track",
+      [](In1 t, In1 x, In1 y, In1 th, In1 q) {
+        const int mm = track_size(t, x, y, th);
+        const size_t n = q.shape(0);
+        std::vector<Pose2> P(n);
+        interpolate_pose_track(t.data(), x.data(), y.data(), th.data(), mm, q.data(), static_cast<int>(n), P.data());
+        return poses_array(P);
+      },
+      nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("q"),
+      "T_odom_base(q[i]) (n, 3): numpy.interp of each component, held at the ends.");
+
+  m.def(
+      "refit_deskewed",
+      [](In1 ranges, std::optional<In1> intensities, double angle_min, double angle_increment, In2 rel_rays,
+         In1 mount, const DetectorConfig& config, InI first_ray, InI last_ray) {
+        const size_t n = ranges.shape(0);
+        need(n >= 1, "ranges must not be empty");
+        if (intensities) need(intensities->shape(0) == n, "intensities must have one value per ray");
+        need(rel_rays.shape(0) == n && rel_rays.shape(1) == 3, "rel_rays must have shape (n_rays, 3)");
+        need(mount.shape(0) == 3, "T_base_laser must have shape (3,)");
+        const size_t k = first_ray.shape(0);
+        need(last_ray.shape(0) == k, "first_ray and last_ray must have the same length");
+        need(std::isfinite(angle_min) && std::isfinite(angle_increment) && angle_increment != 0,
+             "angle_min and angle_increment must be finite, the increment non-zero");
+        const Pose2 l{mount(0), mount(1), mount(2)};
+        std::vector<double> rows(5 * k, 0.0);
+        std::vector<std::uint8_t> ok(k, 0);
+        {
+          nb::gil_scoped_release release;
+          std::vector<Pose2> T(n);
+          for (size_t i = 0; i < n; ++i) T[i] = {rel_rays(i, 0), rel_rays(i, 1), rel_rays(i, 2)};
+          for (size_t j = 0; j < k; ++j) {
+            Observation o;
+            if (refit_deskewed(ranges.data(), intensities ? intensities->data() : nullptr, static_cast<int>(n),
+                               angle_min, angle_increment, T.data(), l, config, first_ray(j), last_ray(j), &o)) {
+              ok[j] = 1;
+              double* r = rows.data() + 5 * j;
+              r[0] = o.range;
+              r[1] = o.bearing;
+              r[2] = o.var_range;
+              r[3] = o.cov_range_bearing;
+              r[4] = o.var_bearing;
+            }
+          }
+        }
+        return nb::make_tuple(owned(std::move(rows), {k, 5}), owned(std::move(ok), {k}));
+      },
+      nb::arg("ranges"), nb::arg("intensities").none(), nb::arg("angle_min"), nb::arg("angle_increment"),
+      nb::arg("rel_rays"), nb::arg("T_base_laser"), nb::arg("config"), nb::arg("first_ray"), nb::arg("last_ray"),
+      "Each detection (first_ray[j], last_ray[j]) refitted on its rays deskewed into the stamp laser frame "
+      "(deskew.hpp refit_deskewed). Returns (rows (k, 5), ok (k,) uint8: 1 = refitted, 0 = use the fallback).");
+}
