@@ -53,10 +53,26 @@ Tracker = Callable[[Scan, Fix, Optional[np.ndarray]], Fix]
 
 
 def _cov_ok(cov) -> bool:
+    """A 3x3 covariance: finite, symmetric (numpy.allclose(c, c.T, rtol=1e-9, atol=1e-15)) and positive
+    semi-definite (smallest eigenvalue >= -1e-12 max(1, max |c_ij|)). Scalar fast path: a symmetrised
+    matrix whose leading minors are all > 0 is positive definite; otherwise the eigenvalues decide."""
     c = np.asarray(cov, float)
-    if c.shape != (3, 3) or not np.isfinite(c).all() or not np.allclose(c, c.T, rtol=1e-9, atol=1e-15):
+    if c.shape != (3, 3):
         return False
-    return bool(np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-12 * max(1.0, float(np.abs(c).max())))
+    v = c.ravel().tolist()
+    if not all(math.isfinite(e) for e in v):
+        return False
+    for i, j in ((1, 3), (2, 6), (5, 7)):      # (0, 1), (0, 2), (1, 2) against their mirror
+        a, b = v[i], v[j]
+        if not (abs(a - b) <= 1e-15 + 1e-9 * abs(b) and abs(b - a) <= 1e-15 + 1e-9 * abs(a)):
+            return False
+    s00, s11, s22 = v[0], v[4], v[8]
+    s01, s02, s12 = 0.5 * (v[1] + v[3]), 0.5 * (v[2] + v[6]), 0.5 * (v[5] + v[7])
+    m2 = s00 * s11 - s01 * s01
+    m3 = s00 * (s11 * s22 - s12 * s12) - s01 * (s01 * s22 - s12 * s02) + s02 * (s01 * s12 - s11 * s02)
+    if s00 > 0 and m2 > 0 and m3 > 0:
+        return True
+    return bool(np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-12 * max(1.0, max(abs(e) for e in v)))
 
 
 class EncoderOdometry:
@@ -85,16 +101,22 @@ class EncoderOdometry:
 
     def update(self, counts) -> Optional[np.ndarray]:
         """The odometry pose after these counts, or None when they are unusable (too few, not finite)."""
-        from beaconloc.robot import integrate_arcs
-
         c = np.asarray(counts, float).reshape(-1)
-        if c.size <= max(self.left, self.right) or not np.isfinite(c[[self.left, self.right]]).all():
+        if c.size <= max(self.left, self.right):
             return None
         now = (float(c[self.left]), float(c[self.right]))
+        if not (math.isfinite(now[0]) and math.isfinite(now[1])):
+            return None
         if self.last is not None:
             dl = self._delta(now[0], self.last[0]) * self.robot.tick_left
             dr = self._delta(now[1], self.last[1]) * self.robot.tick_right
-            self.pose = integrate_arcs(self.pose, [dl], [dr], self.robot.wheel_base)[-1]
+            # one step of beaconloc.robot.integrate_arcs (midpoint rule), in scalars
+            x0, y0, th0 = (float(v) for v in self.pose)
+            d, dth = 0.5 * (dl + dr), (dr - dl) / self.robot.wheel_base
+            mid = th0 + 0.5 * dth
+            w = (th0 + dth + math.pi) % (2 * math.pi)      # robot.wrap: (-pi, pi]
+            w = (w + 2 * math.pi if w <= 0.0 else w) - math.pi
+            self.pose = np.array([x0 + d * math.cos(mid), y0 + d * math.sin(mid), w])
         self.last = now
         return self.pose.copy()
 

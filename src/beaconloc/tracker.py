@@ -101,8 +101,8 @@ import numpy as np
 
 from beaconloc import _core
 from beaconloc.associate import associate
-from beaconloc.detect import DetectorConfig, Detections, detect
-from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose, predict_observations
+from beaconloc.detect import DetectorConfig, Detections
+from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
 from beaconloc.identify import IdentifyConfig, identify_global
 from beaconloc.localizer import Localizer, LocalizerSettings
 from beaconloc.maps import Map
@@ -422,6 +422,7 @@ class Tracker:
         self.hyps: list[_Hyp] = []
         self.t: Optional[float] = None
         self._started = False
+        self._fan_cache = None         # ((angle_min, increment, time_increment, n), angles, times)
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -456,6 +457,15 @@ class Tracker:
                                        s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
                                        s.max_speed, s.max_omega)
         od.n_jumps += int(jumps)
+
+    def _fan(self, scan: Scan):
+        """The scan's ray angles and ray times after the stamp (n,), cached for a fan seen before."""
+        key = (float(scan.angle_min), float(scan.angle_increment), float(scan.time_increment), scan.n_rays)
+        if self._fan_cache is None or self._fan_cache[0] != key:
+            k = np.arange(scan.n_rays)
+            self._fan_cache = (key, np.ascontiguousarray(scan.angle_min + scan.angle_increment * k),
+                               np.ascontiguousarray(scan.time_increment * k))
+        return self._fan_cache[1], self._fan_cache[2]
 
     def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
         """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
@@ -501,18 +511,22 @@ class Tracker:
         and run segmentation needs the rays in order; runs are found on the raw scan (the motion over a
         beacon's few rays does not split or merge runs), then fitted on deskewed rays.
         The deskewed rows get the odometry's own error over their time offset (module docstring)."""
-        det = detect(scan, config=self.detector_config, full_circle=self.lidar.full_circle)
+        # beaconloc.detect.detect(scan, ...) with the scan normalised once and the fan cached
+        z = scan.normalized_ranges()
+        angles, times = self._fan(scan)
+        ii = np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size else None
+        det = Detections._from_core(_core.detect_beacons(z, angles, ii, times if scan.time_increment else None,
+                                                         bool(self.lidar.full_circle), self._core_detector))
         obs = scan_observations(det)
         if not len(obs):
             return det, obs
         rel = self._ray_poses(scan, det.time_offset)
         if rel is None:
             return det, obs
-        times = scan.time_increment * np.arange(scan.n_rays)
-        obs, _ = _core.deskew_observations(obs, rel, self.T_base_laser)   # shapes checked above
+        obs, _ = _core.deskew_observations(obs, rel, self.T_base_laser)   # (k, 5) and (k, 3): shapes known
         rel_rays = self._ray_poses(scan, times)       # every ray's pose once, not per beacon
         if rel_rays is not None:
-            rows, ok = self._refit(scan, scan.normalized_ranges(), rel_rays, det)
+            rows, ok = self._refit(scan, z, rel_rays, det)
             obs[ok] = rows[ok]
         # The motion between the stamp and a detection's time has the errors of the prediction model:
         # wheel slip (k |d_l|, k |d_r|) and the systematic share s. With var_th = (k_l |d_l| + k_r |d_r|)
@@ -575,7 +589,7 @@ class Tracker:
     def _n_missed(self, h: _Hyp, seen) -> int:
         """Beacons the hypothesis predicts in clear view (range within [range_min, min(range_max,
         visible_range)], inside the fan) that no detection was used for (negative information)."""
-        pr, _ = predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)
+        pr, _ = _core.predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)  # all finite, shaped
         r, b = pr[:, 0], pr[:, 1]
         vis = (r >= self.lidar.range_min + 0.05) & (r <= min(self.lidar.range_max, self.settings.visible_range))
         if not self.lidar.full_circle:
