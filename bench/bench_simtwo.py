@@ -69,7 +69,9 @@ def malformed(rng, good: bytes, binary: bool) -> bytes:
             b[int(rng.integers(0, 3))] ^= 0x20
         else:
             start = b.index(b"\n") + 1  # the ranges follow the header line in every text preset
-            b[int(rng.integers(start, min(start + 1500, len(b))))] = ord("#")
+            end = b.find(b"\n", start)    # inside the ranges line: a '#' in a lenient header/trailer is accepted
+            end = len(b) if end < 0 else end
+            b[int(rng.integers(start, min(start + 1500, end)))] = ord("#")
         return bytes(b)
     return bytes(b) + (b"\0" if binary else b"\n1")
 
@@ -92,6 +94,162 @@ def parse_ratio(args, fmt, packets) -> None:
         print(f"parse: {1e6 * t_ours:.1f} us/packet validated vs {1e6 * t_plain:.1f} us plain numpy "
               f"(ratio plain/ours = {t_plain / t_ours:.2f}x)")
 
+
+
+# ---------------------------------------------------------------------------------------------------
+# Plain-numpy twins of the EKF tracker's per-scan steps that now run in C++ (the tracker's code before they
+# moved): the baseline of the ratio printed by --real, and the reference of tests/test_tracker_core.py.
+# ---------------------------------------------------------------------------------------------------
+
+def _np_wrap(a):
+    return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _np_relative(a, b):
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, b[..., 2] - a[..., 2]], axis=-1)
+
+
+def numpy_pose_at(t_samples, cols, t):
+    t = np.asarray(t, float)
+    return np.stack([np.interp(t, t_samples, c) for c in cols], axis=-1)
+
+
+def numpy_relative_poses(t_samples, cols, stamp, times):
+    """T_odom_base(stamp)^-1 T_odom_base(t) (n, 3): np.interp per column, heading wrapped."""
+    s = numpy_pose_at(t_samples, cols, np.array([stamp]))[0]
+    rel = _np_relative(s[None], numpy_pose_at(t_samples, cols, np.asarray(times, float)))
+    rel[:, 2] = _np_wrap(rel[:, 2])
+    return np.ascontiguousarray(rel)
+
+
+def numpy_segments(t_samples, cols, t0, t1):
+    """(dt, delta (3,), spacing) per odometry segment between t0 and t1."""
+    i0, i1 = np.searchsorted(t_samples, [t0, t1], side="right")
+    knots = np.concatenate([[t0], t_samples[i0:i1], [t1]])
+    knots = knots[np.concatenate([[True], np.diff(knots) > 0])]
+    if knots.size < 2:
+        return []
+    P = numpy_pose_at(t_samples, cols, knots)
+    rel = _np_relative(P[:-1], P[1:])
+    mid = 0.5 * (knots[:-1] + knots[1:])
+    j = np.clip(np.searchsorted(t_samples, mid, side="right"), 1, t_samples.size - 1)
+    return list(zip(np.diff(knots), rel, t_samples[j] - t_samples[j - 1]))
+
+
+def numpy_predict(ekfs, segments, s):
+    """The tracker's odometry prediction of each beaconloc.ekf.Ekf (settings s); returns the jumps."""
+    import math
+
+    b, jumps = s.robot.wheel_base, 0
+    rw = np.diag([s.random_walk_position ** 2, s.random_walk_position ** 2, s.random_walk_heading ** 2])
+    for dt, (dx, dy, dth), spacing in segments:
+        gap = spacing > s.max_odom_gap
+        chord = math.hypot(dx, dy)
+        if chord / dt > s.max_speed or abs(dth) / dt > s.max_omega:
+            jumps += 1
+            for e in ekfs:
+                e.reset(e.pose, e.cov + rw * dt)
+            continue
+        sgn = -1.0 if dx < 0 else 1.0
+        half = 0.5 * dth
+        d = sgn * chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0)
+        dl, dr = d - 0.5 * dth * b, d + 0.5 * dth * b
+        for e in ekfs:
+            th = float(e.pose[2])
+            e.predict_arcs(dl, dr, b)
+            if s.systematic > 0 or gap:
+                a = th + half
+                ca, sa = math.cos(a), math.sin(a)
+                qd, qth = (s.systematic * d) ** 2, (s.systematic * dth) ** 2
+                g01, g11 = -0.5 * d * sa, 0.5 * d * ca
+                q = np.array([[ca * ca * qd + g01 * g01 * qth, ca * sa * qd + g01 * g11 * qth, g01 * qth],
+                              [ca * sa * qd + g01 * g11 * qth, sa * sa * qd + g11 * g11 * qth, g11 * qth],
+                              [g01 * qth, g11 * qth, qth]])
+                if gap:
+                    q += rw * dt
+                e.reset(e.pose, e.cov + q)
+    return jumps
+
+
+def numpy_refit(scan, z, rel_rays, first_ray, last_ray, T_base_laser, core_detector):
+    """One detection refitted on its rays deskewed into the stamp laser frame, or None (numpy around the
+    compiled single-run detector)."""
+    from beaconloc import _core
+    from beaconloc.deskew import deskew_scan_poses
+    from beaconloc.detect import Detections
+
+    n = scan.n_rays
+    f, l = int(first_ray), int(last_ray)
+    k = np.arange(f, f + (l - f) % n + 1)
+    idx = k % n
+    inc = scan.angle_increment
+    ang = scan.angle_min + inc * k
+    rel = np.ascontiguousarray(rel_rays[idx])
+    if not np.all(np.isfinite(rel)):
+        return None
+    rz, ra = deskew_scan_poses(z[idx], ang, rel, T_base_laser)
+    bad = ~np.isfinite(ra)
+    ra = ra.copy()
+    ra[bad] = ang[bad] + rel[bad, 2]
+    ra = ang[0] + np.unwrap(ra - ang[0])
+    step = np.diff(ra)
+    if step.size and not (np.all(step > 0) if inc > 0 else np.all(step < 0)):
+        return None
+    rr = np.concatenate([[np.nan], rz, [np.nan]])
+    aa = np.concatenate([[ra[0] - inc], ra, [ra[-1] + inc]])
+    ii = np.concatenate([[0.0], scan.intensities[idx], [0.0]]) if scan.intensities.size == n else None
+    d2 = Detections._from_core(_core.detect_beacons(np.ascontiguousarray(rr), np.ascontiguousarray(aa), ii,
+                                                    None, False, core_detector))
+    if len(d2) != 1:
+        return None
+    c = d2.cov[0]
+    return np.array([d2.range[0], float(_np_wrap(d2.bearing[0])), c[0, 0], c[0, 1], c[1, 1]])
+
+
+def tracker_steps_ratio(sw, model, truth, n_scans: int = 300) -> None:
+    """The EKF tracker's scan step alone (LiveTracker with the packets' encoders, in this process), and its
+    deskew + prediction pieces in C++ against their plain-numpy twins on the same scans, same run."""
+    from beaconloc.live import LiveTracker
+    from beaconloc.maps import load_map
+
+    n_scans = min(n_scans, len(sw))
+    lt = LiveTracker(load_map("robot-at-factory-lite"), model, None, tuple(truth[0, 1:4]))
+    tr, period = lt.tracker, float(model.scan_period)
+    steps, t_cpp, t_np = [], [], []
+    for k in range(n_scans):
+        scan = sw[k].to_scan(model, k * period)
+        t = time.perf_counter()
+        lt(scan, None, sw[k].encoders)
+        steps.append(time.perf_counter() - t)
+        # the per-scan pieces that moved to C++, timed on this scan after the step
+        od = tr.odometry
+        if len(od) < 2 or not od.covers(scan.stamp, scan.stamp + model.time_increment * scan.n_rays):
+            continue
+        z = scan.normalized_ranges()
+        _, times = tr._fan(scan)
+        det, _ = tr.detect(scan)
+        t0, t1 = scan.stamp - period, scan.stamp
+        ekfs_c = [tr._new_ekf(h.ekf.pose, h.ekf.cov) for h in tr.hyps]
+        ekfs_n = [tr._new_ekf(h.ekf.pose, h.ekf.cov) for h in tr.hyps]
+        t = time.perf_counter()
+        rel_rays = od.relative_poses(scan.stamp, scan.stamp + times)
+        tr._refit(scan, z, rel_rays, det)
+        tr._predict_odometry(ekfs_c, t0, t1)
+        t_cpp.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        rel_np = numpy_relative_poses(od.t, od.columns(), scan.stamp, scan.stamp + times)
+        for j in range(len(det)):
+            numpy_refit(scan, z, rel_np, det.first_ray[j], det.last_ray[j], tr.T_base_laser, tr._core_detector)
+        numpy_predict(ekfs_n, numpy_segments(od.t, od.columns(), t0, t1), tr.settings)
+        t_np.append(time.perf_counter() - t)
+    print(f"EKF tracker step alone (LiveTracker, encoders, 360 rays): p50 {pct(steps, 50):.3f} ms, "
+          f"p99 {pct(steps, 99):.3f} ms")
+    if t_cpp:
+        print(f"  its deskew refit + ray poses + odometry prediction: {1e3 * np.median(t_cpp):.3f} ms/scan compiled vs "
+              f"{1e3 * np.median(t_np):.3f} ms plain numpy (median, {len(t_cpp)} scans; ratio numpy/compiled = "
+              f"{np.median(t_np) / np.median(t_cpp):.1f}x)")
 
 
 def _serve_real(fmt, n_packets, initial_pose, out, q, tracker_mode="none"):
@@ -167,6 +325,8 @@ def main_real(args, fmt) -> int:
         steps.append(time.perf_counter() - t)
     print(f"localizer step alone (360 rays, previous fix as prior): p50 {pct(steps, 50):.3f} ms, "
           f"p99 {pct(steps, 99):.3f} ms")
+    if "encoders" in getattr(fmt, "fields", ()) and args.tracker != "none":
+        tracker_steps_ratio(sw, model, truth)
     tmp = Path(tempfile.mkdtemp(prefix="bench_simtwo_"))
     print(f"bridge localizer: --tracker {args.tracker} (auto = the EKF when the packets carry encoders), "
           "--clock sweeps")

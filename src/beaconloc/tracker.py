@@ -439,7 +439,7 @@ class Tracker:
         if self.t is None:
             self.t = t1
             return
-        t0, s = self.t, self.settings
+        t0 = self.t
         self.t = t1
         if t1 <= t0 or not self.hyps:
             return
@@ -450,13 +450,19 @@ class Tracker:
                     h.ekf.predict_velocity(self._velocity[0], self._velocity[1], t1 - t0)
                 self._random_walk(h, t1 - t0)
             return
-        # every segment x hypothesis in C++ (beaconloc::predict_segments): wheel arcs, Q_sys, gaps, jumps
+        od.n_jumps += self._predict_odometry([h.ekf for h in self.hyps], t0, t1)
+
+    def _predict_odometry(self, ekfs, t0: float, t1: float) -> int:
+        """Predict each Ekf from t0 to t1 along the odometry's segments (module docstring: wheel arcs,
+        Q_sys, gaps, jumps), all segments x filters in C++ (beaconloc::predict_segments). Returns the
+        number of segments not applied as jumps."""
+        s, od = self.settings, self.odometry
         nz = s.odometry_noise
-        jumps, _ = _core.predict_track([h.ekf.core for h in self.hyps], od.t, *od.columns(), float(t0), float(t1),
+        jumps, _ = _core.predict_track([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
                                        s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, s.systematic,
                                        s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
                                        s.max_speed, s.max_omega)
-        od.n_jumps += int(jumps)
+        return int(jumps)
 
     def _fan(self, scan: Scan):
         """The scan's ray angles and ray times after the stamp (n,), cached for a fan seen before."""
