@@ -364,3 +364,59 @@ TEST(Ekf, MonteCarloNeesConsistent) {
   EXPECT_GE(inside, static_cast<int>(0.85 * steps)) << "band [" << lo << ", " << hi << "]";
   EXPECT_LT(max_err, 0.08);
 }
+
+// ------------------------------------------------------------------ the tracker's odometry prediction
+
+TEST(PredictSegments, SegmentsHandComputed) {
+  // straight along +x at 1 m/s, samples every second; a turn of 0.2 rad between t = 1 and 2
+  const double t[] = {0.0, 1.0, 2.0, 3.0}, x[] = {0.0, 1.0, 2.0, 3.0}, y[] = {0, 0, 0, 0}, th[] = {0.0, 0.0, 0.2, 0.2};
+  std::vector<OdometrySegment> seg;
+  odometry_segments(t, x, y, th, 4, 0.5, 2.0, seg);
+  ASSERT_EQ(seg.size(), 2u);  // knots 0.5, 1, 2 (t1 on a sample: no empty segment)
+  EXPECT_DOUBLE_EQ(seg[0].dt, 0.5);
+  EXPECT_DOUBLE_EQ(seg[0].dx, 0.5);
+  EXPECT_DOUBLE_EQ(seg[0].dy, 0.0);
+  EXPECT_DOUBLE_EQ(seg[0].dtheta, 0.0);
+  EXPECT_DOUBLE_EQ(seg[0].spacing, 1.0);
+  EXPECT_DOUBLE_EQ(seg[1].dt, 1.0);
+  EXPECT_DOUBLE_EQ(seg[1].dx, 1.0);
+  EXPECT_DOUBLE_EQ(seg[1].dtheta, 0.2);
+  seg.clear();
+  odometry_segments(t, x, y, th, 4, 2.0, 2.0, seg);
+  EXPECT_TRUE(seg.empty());
+  EXPECT_THROW(odometry_segments(t, x, y, th, 1, 0.0, 1.0, seg), std::invalid_argument);
+}
+
+TEST(PredictSegments, SystematicNoiseJumpAndGapHandComputed) {
+  SegmentModel md;
+  md.wheel = {1e-4, 1e-4, 0.0};
+  md.systematic = 0.01;
+  const Cov3 P0 = diag3(1e-4, 1e-4, 1e-3);
+  // a straight metre facing +y: d = 1, dtheta = 0, a = pi/2 -> Q_sys = diag(0, (s d)^2, 0) (G's first column
+  // is (cos a, sin a, 0) = (0, 1, 0), the turn term is 0)
+  Ekf e(Pose2{0.0, 0.0, 0.5 * kPi}, P0), ref(Pose2{0.0, 0.0, 0.5 * kPi}, P0);
+  const OdometrySegment straight{1.0, 1.0, 0.0, 0.0, 0.1};  // samples 0.1 s apart: no gap
+  EXPECT_EQ(predict_segments(e, &straight, 1, md), 0);
+  ref.predict_arcs(1.0, 1.0, md.wheel_base, md.wheel);
+  EXPECT_NEAR(e.pose().x, ref.pose().x, 1e-15);
+  EXPECT_NEAR(e.pose().y, 1.0, 1e-15);
+  EXPECT_NEAR(e.cov()(1, 1), ref.cov()(1, 1) + 1e-4, 1e-15);
+  EXPECT_NEAR(e.cov()(0, 0), ref.cov()(0, 0), 1e-15);
+  EXPECT_NEAR(e.cov()(2, 2), ref.cov()(2, 2), 1e-15);
+  // a jump (5 m in 1 s > max_speed): pose unchanged, only the random walk of dt
+  Ekf j(Pose2{0.0, 0.0, 0.0}, P0);
+  const OdometrySegment jump{1.0, 5.0, 0.0, 0.0, 1.0};
+  EXPECT_EQ(predict_segments(j, &jump, 1, md), 1);
+  EXPECT_EQ(j.pose().x, 0.0);
+  EXPECT_NEAR(j.cov()(0, 0), 1e-4 + 0.01, 1e-15);
+  EXPECT_NEAR(j.cov()(2, 2), 1e-3 + 0.09, 1e-15);
+  // a gap (samples 2 s apart > max_gap) adds the random walk of the segment's dt on top
+  Ekf g(Pose2{0.0, 0.0, 0.5 * kPi}, P0);
+  const OdometrySegment gap{0.5, 1.0, 0.0, 0.0, 2.0};
+  EXPECT_EQ(predict_segments(g, &gap, 1, md), 0);
+  EXPECT_NEAR(g.cov()(0, 0), ref.cov()(0, 0) + 0.01 * 0.5, 1e-15);
+  EXPECT_NEAR(g.cov()(1, 1), ref.cov()(1, 1) + 1e-4 + 0.01 * 0.5, 1e-15);
+  EXPECT_NEAR(g.cov()(2, 2), ref.cov()(2, 2) + 0.09 * 0.5, 1e-15);
+  md.systematic = -1.0;
+  EXPECT_THROW(predict_segments(g, &gap, 1, md), std::invalid_argument);
+}
