@@ -63,7 +63,10 @@ Life of the tracker
                   (stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
                   and the beacon refitted on them (beaconloc.deskew; :meth:`Tracker.detect` says why per
                   beacon and not the whole scan before detection); on by default (``deskew=None`` or
-                  True) with odometry, or with the tracked velocity without it.
+                  True) with odometry, or with the tracked velocity without it. The per-scan work runs
+                  in C++: the rays' poses (beaconloc::relative_pose_track), the refit of every beacon
+                  (beaconloc::refit_deskewed) and the prediction over the odometry segments
+                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py.
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
 n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with

@@ -70,7 +70,8 @@ void relative_pose_track(const double* t, const double* x, const double* y, cons
 /// The run is rays first_ray .. last_ray (first_ray > last_ray: it wraps the seam of a full circle),
 /// unwrapped index k = first_ray + 0 .. (last_ray - first_ray) mod n, ray index k mod n, angle
 /// angle_min + angle_increment k. Its rays are moved by deskew_scan_poses with T_basestamp_baseray[k mod n]
-/// (every pose must be finite); a ray without a return keeps its (moved) angle; the moved angles are
+/// (every pose must be finite); a ray without a return keeps its own, unmoved angle (as deskew_scan_poses
+/// leaves it); the angles are
 /// unwrapped about the first (numpy.unwrap) and must stay strictly monotonic in the fan's direction; the run,
 /// padded with one no-return ray on each side (angles one increment beyond its ends, intensity 0), is
 /// detected again with detect_beacons (full_circle false, intensities when given); exactly one detection
