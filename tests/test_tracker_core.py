@@ -12,11 +12,13 @@ from beaconloc import _core
 from beaconloc.ekf import Ekf
 from beaconloc.live import EncoderOdometry, LiveTracker, _cov_ok, simtwo_lidar, simulated_sweeps
 from beaconloc.maps import load_map
+from beaconloc.scan import Scan
 from beaconloc.robot import integrate_arcs
 from beaconloc.tracker import OdometryTrack, Tracker, TrackerSettings
 
 RECT = load_map("robot-at-factory-lite")
 MODEL = simtwo_lidar()
+FULL360 = simtwo_lidar(angle_increment=2 * math.pi / 360)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def test_refit_matches_numpy_on_a_drive(drive):
     assert n_checked > 100 and n_ok > 0.8 * n_checked
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(st.integers(0, 39), st.floats(-0.3, 0.3), st.floats(-3.0, 3.0), st.floats(-0.05, 0.05),
        st.integers(0, 2 ** 31 - 1), st.booleans())
 def test_refit_matches_numpy_under_arbitrary_motion(drive, k, v, omega, jitter, seed, to_seam):
@@ -69,8 +71,11 @@ def test_refit_matches_numpy_under_arbitrary_motion(drive, k, v, omega, jitter, 
     sweep turned so that a beacon straddles the seam (to_seam): the compiled refit and the numpy twin agree
     on accept/reject and on the rows."""
     sw, _ = drive
-    scan = sw[k].to_scan(MODEL, 0.0)
-    tr = Tracker(RECT, MODEL, TrackerSettings())
+    # the simtwo fan's last ray points where its first does (2 pi / 359): a seam run holds that direction
+    # twice; a true 360-ray fan (2 pi / 360) wraps cleanly
+    model = FULL360 if to_seam else MODEL
+    scan = Scan.from_model(model, 0.0, sw[k].ranges)
+    tr = Tracker(RECT, model, TrackerSettings())
     if to_seam:
         d0, _ = tr.detect(scan)
         if len(d0):
@@ -226,3 +231,28 @@ def test_compiled_steps_reject_bad_input():
         _core.refit_deskewed(z, None, -math.pi, 0.0, rel, tr.T_base_laser, tr._core_detector, one, one)
     rows, ok = _core.refit_deskewed(z, None, -math.pi, 0.0175, rel, tr.T_base_laser, tr._core_detector, one, one)
     assert rows.shape == (1, 5) and not ok[0]          # no returns: no beacon, the fallback stays
+
+
+def test_refit_across_the_seam_without_motion_is_the_raw_fit(drive):
+    """A beacon turned onto the seam of a true 360-ray fan (first_ray > last_ray), no motion: the refit is
+    accepted, equals the numpy twin, and gives the raw detection's range and bearing."""
+    sw, _ = drive
+    tr = Tracker(RECT, FULL360, TrackerSettings())
+    n_seam = 0
+    for k in range(0, 40, 4):
+        scan = Scan.from_model(FULL360, 0.0, sw[k].ranges)
+        d0, _ = tr.detect(scan)
+        mid = (int(d0.first_ray[0]) + int(d0.last_ray[0])) // 2
+        scan.ranges = np.roll(scan.ranges, -mid)
+        det, _ = tr.detect(scan)
+        z = scan.normalized_ranges()
+        rel = np.zeros((scan.n_rays, 3))
+        rows, ok = tr._refit(scan, z, rel, det)
+        for j in np.nonzero(det.first_ray > det.last_ray)[0]:
+            ref = numpy_refit(scan, z, rel, det.first_ray[j], det.last_ray[j], tr.T_base_laser, tr._core_detector)
+            assert ok[j] and ref is not None
+            _same_row(rows[j], ref)
+            assert rows[j, 0] == pytest.approx(det.range[j], abs=1e-9)
+            assert abs(math.remainder(rows[j, 1] - det.bearing[j], 2 * math.pi)) < 1e-9
+            n_seam += 1
+    assert n_seam >= 8
