@@ -501,7 +501,8 @@ class Tracker:
         last = np.ascontiguousarray(det.last_ray, dtype=np.int32)
         if j is not None:
             first, last = first[j:j + 1], last[j:j + 1]
-        ii = scan.intensities if scan.intensities.size == scan.n_rays else None  # for an intensity-gated detector
+        ii = (np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size == scan.n_rays
+              else None)  # for an intensity-gated detector
         rows, ok = _core.refit_deskewed(z, ii, float(scan.angle_min), float(scan.angle_increment),
                                         np.ascontiguousarray(rel_rays, dtype=np.float64), self.T_base_laser,
                                         self._core_detector, first, last)
