@@ -233,15 +233,24 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
 bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
   double sqx = 0, sqy = 0, sbx = 0, sby = 0, W = 0;
   int m = 0;
+  double w_stack[kMaxStack];
+  std::vector<double> w_heap;
+  double* w = w_stack;
+  if (n > kMaxStack) {
+    w_heap.resize(static_cast<size_t>(n));
+    w = w_heap.data();
+  }
   for (int i = 0; i < n; ++i) {
+    w[i] = 0.0;
     if (!(p[i].has_r && p[i].has_b)) continue;
-    const double w = 1.0 / (1.0 / p[i].wrr + p[i].r * p[i].r / p[i].wbb);
-    if (!(w > 0.0 && w < 1e300)) return false;
-    W += w;
-    sqx += w * p[i].r * p[i].mc;
-    sqy += w * p[i].r * p[i].ms;
-    sbx += w * p[i].bx;
-    sby += w * p[i].by;
+    const double wi = p[i].wrr * p[i].wbb / (p[i].wbb + p[i].r * p[i].r * p[i].wrr);  // 1 / (1/wrr + r^2/wbb)
+    if (!(wi > 0.0 && wi < 1e300)) return false;
+    w[i] = wi;
+    W += wi;
+    sqx += wi * p[i].r * p[i].mc;
+    sqy += wi * p[i].r * p[i].ms;
+    sbx += wi * p[i].bx;
+    sby += wi * p[i].by;
     ++m;
   }
   if (m < 2) return false;
@@ -249,13 +258,12 @@ bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
   double sdot = 0, scross = 0, nq = 0, nb = 0;
   for (int i = 0; i < n; ++i) {
     if (!(p[i].has_r && p[i].has_b)) continue;
-    const double w = 1.0 / (1.0 / p[i].wrr + p[i].r * p[i].r / p[i].wbb);
     const double qx = p[i].r * p[i].mc - mqx, qy = p[i].r * p[i].ms - mqy;
     const double bx = p[i].bx - mbx, by = p[i].by - mby;
-    sdot += w * (qx * bx + qy * by);
-    scross += w * (qx * by - qy * bx);
-    nq += w * (qx * qx + qy * qy);
-    nb += w * (bx * bx + by * by);
+    sdot += w[i] * (qx * bx + qy * by);
+    scross += w[i] * (qx * by - qy * bx);
+    nq += w[i] * (qx * qx + qy * qy);
+    nb += w[i] * (bx * bx + by * by);
   }
   const double h = std::sqrt(sdot * sdot + scross * scross);
   if (!(nq > 1e-12 * W) || !(nb > 1e-12 * W) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
