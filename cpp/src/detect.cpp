@@ -26,9 +26,6 @@ constexpr double kGrazingFloor = 0.05;
 /// is below kDecrementTol.
 constexpr double kStepTol = 1e-9;
 constexpr double kDecrementTol = 1e-4;
-/// A Newton step (quadratic convergence: what remains after it is of the order of its square) ends
-/// the fit once its predicted decrease is below this.
-constexpr double kNewtonDecrementTol = 1e-2;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
 constexpr double kNewtonZone = 1.0;
 
@@ -514,7 +511,7 @@ class Detector {
         double sx = (A11 * N.b0 - A01 * N.b1) / det, sy = (A00 * N.b1 - A01 * N.b0) / det;
         // stop once the step's predicted chi2 decrease (step^T A step = step . b) is statistically nil
         const double dec = sx * N.b0 + sy * N.b1;
-        if (dec < (kind == 0 ? kNewtonDecrementTol : kDecrementTol)) {
+        if (dec < kDecrementTol) {
           // the last step taken without another pass: chi2 at its end by the quadratic model
           cx += sx;
           cy += sy;

@@ -198,8 +198,13 @@ class Identifier {
   /// Calls f(m) for every beacon m with |b_m - p| <= R (and some just outside: the caller gates).
   template <class F>
   void near(double px, double py, double R, F&& f) const {
-    if (n_b_ <= kLinearSearchMax || !(R < 1e300) || !finite(px) || !finite(py)) {  // few: a linear scan
+    if (!(R < 1e300) || !finite(px) || !finite(py)) {
       for (int m = 0; m < n_b_; ++m) f(m);
+      return;
+    }
+    if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p
+      for (int m = 0; m < n_b_; ++m)
+        if (std::fabs(b_[m].x - px) <= R && std::fabs(b_[m].y - py) <= R) f(m);
       return;
     }
     auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
@@ -453,15 +458,20 @@ bool inside_polygon(const std::vector<Vec2>& poly, const Vec2& p, double margin)
   const size_t n = poly.size();
   if (n < 3 || !finite(p.x) || !finite(p.y)) return false;
   bool inside = false;
+  double x0 = poly[0].x, x1 = x0, y0 = poly[0].y, y1 = y0;  // bounding box
   for (size_t i = 0, j = n - 1; i < n; j = i++) {
     const Vec2 &a = poly[j], &b = poly[i];
+    x0 = std::min(x0, b.x); x1 = std::max(x1, b.x); y0 = std::min(y0, b.y); y1 = std::max(y1, b.y);
     if ((b.y > p.y) != (a.y > p.y)) {
-      const double xc = b.x + (p.y - b.y) * (a.x - b.x) / (a.y - b.y);
-      if (p.x < xc) inside = !inside;
+      // p.x < the edge's x at p.y, without the division: the sign of (a.y - b.y) flips the comparison
+      const double lhs = (p.x - b.x) * (a.y - b.y), rhs = (p.y - b.y) * (a.x - b.x);
+      if (a.y > b.y ? lhs < rhs : lhs > rhs) inside = !inside;
     }
   }
   if (inside) return true;
   if (!(margin >= 0.0)) return false;  // a distance is never below a negative margin
+  // farther than the margin from the bounding box: farther from the polygon too
+  if (p.x < x0 - margin || p.x > x1 + margin || p.y < y0 - margin || p.y > y1 + margin) return false;
   double d2min = std::numeric_limits<double>::infinity();  // squared distance to the border
   for (size_t i = 0, j = n - 1; i < n; j = i++) {
     const Vec2 &a = poly[j], &b = poly[i];
