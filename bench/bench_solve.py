@@ -52,14 +52,19 @@ def make_problems(P, rng):
     return X, r, phi, cov
 
 
-def numpy_closed_form(r, phi, b):
+def numpy_closed_form(r, phi, b, var):
+    """Weighted 2-D Kabsch as the C++ start: weight 1 / (var_r + r^2 var_b) per observation."""
     q = np.stack([r * np.cos(phi), r * np.sin(phi)], -1)
-    qm, bm = q.mean(1), b.mean(0)
-    qc, bc = q - qm[:, None], b[None] - bm
-    th = np.arctan2(np.sum(qc[..., 0] * bc[..., 1] - qc[..., 1] * bc[..., 0], 1), np.sum(np.sum(qc * bc, -1), 1))
+    w = 1.0 / (var[..., 0] + r * r * var[..., 1])
+    W = w.sum(1)
+    qm = (w[..., None] * q).sum(1) / W[:, None]
+    bm = (w[..., None] * b[None]).sum(1) / W[:, None]
+    qc, bc = q - qm[:, None], b[None] - bm[:, None]
+    th = np.arctan2(np.sum(w * (qc[..., 0] * bc[..., 1] - qc[..., 1] * bc[..., 0]), 1),
+                    np.sum(w * np.sum(qc * bc, -1), 1))
     c, s = np.cos(th), np.sin(th)
-    tx = bm[0] - (c * qm[:, 0] - s * qm[:, 1])
-    ty = bm[1] - (s * qm[:, 0] + c * qm[:, 1])
+    tx = bm[:, 0] - (c * qm[:, 0] - s * qm[:, 1])
+    ty = bm[:, 1] - (s * qm[:, 0] + c * qm[:, 1])
     # T_map_base = T_map_laser * T_base_laser^-1
     cm, sm = math.cos(MOUNT[2]), math.sin(MOUNT[2])
     ix, iy = -cm * MOUNT[0] - sm * MOUNT[1], sm * MOUNT[0] - cm * MOUNT[1]
@@ -127,12 +132,12 @@ def main(argv=None):
     assert ok.all(), "C++ solver failed on benchmark problems"
     n_it = int(np.median(iters))
     # the numpy version does the same work: closed form + the C++ median iteration count
-    Xn, covn = numpy_gn(r, phi, cov, RECT, numpy_closed_form(r, phi, RECT), n_it)
+    Xn, covn = numpy_gn(r, phi, cov, RECT, numpy_closed_form(r, phi, RECT, cov), n_it)
     dpos = np.max(np.hypot(*(Xn[:, :2] - res[0][:, :2]).T))
     rows = []
 
     t_cpp = best_of(lambda: _core.solve_pose_batch(obs, RECT, MOUNT, None, 30, 1e-9))
-    t_np = best_of(lambda: numpy_gn(r, phi, cov, RECT, numpy_closed_form(r, phi, RECT), n_it), 3)
+    t_np = best_of(lambda: numpy_gn(r, phi, cov, RECT, numpy_closed_form(r, phi, RECT, cov), n_it), 3)
     rows.append(("GN 4 beacons + cov, closed-form start", t_cpp, t_np, f"median {n_it} it, max |dpos| {dpos:.1e} m"))
 
     res_i = _core.solve_pose_batch(obs, RECT, MOUNT, init, 30, 1e-9)
@@ -164,7 +169,7 @@ def main(argv=None):
 
     def np_single():
         for k in range(S):
-            numpy_gn(r1[k], p1[k], c1[k], RECT, numpy_closed_form(r1[k], p1[k], RECT), n_it)
+            numpy_gn(r1[k], p1[k], c1[k], RECT, numpy_closed_form(r1[k], p1[k], RECT, c1[k]), n_it)
 
     t_cpp = best_of(cpp_single, 3) * P / S
     t_np = best_of(np_single, 3) * P / S
