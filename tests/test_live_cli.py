@@ -427,3 +427,24 @@ def test_encoder_odometry_integrates_and_unwraps():
     p = enc.update([(65000 + 1000) % 65536, (65000 + 1000) % 65536])
     assert np.allclose(p, [1000 * robot.tick_left, 0.0, 0.0])
     assert enc.update([float("nan"), 3]) is None and enc.update([1]) is None
+
+
+def test_ekf_without_encoders_keeps_the_track():
+    """The thesis packets carry no encoders: the EKF runs on its tracked velocity, which also deskews
+    the sweeps. That velocity comes from differences of poses of skewed sweeps; unsmoothed, the loop
+    (velocity -> deskew -> pose -> velocity) oscillated until the track was lost (about sweep 98 of this
+    drive) and fell to the rectangle's twins. Smoothed, every sweep stays a single hypothesis."""
+    from beaconloc.live import LiveTracker
+    from beaconloc.localizer import Localizer
+    from beaconloc.maps import load_map
+
+    sweeps, truth = simulated_sweeps(150, seed=0)
+    model, m = simtwo_lidar(), load_map("robot-at-factory-lite")
+    tracker = LiveTracker(m, model, None, truth[0, 1:4], None)
+    live = LiveLocalizer(Localizer(m, model, None), truth[0, 1:4], tracker)
+    fixes = [live.step(s.to_scan(model, k * model.scan_period), None) for k, s in enumerate(sweeps)]
+    assert [f.status for f in fixes] == ["ok"] * len(fixes)
+    err = np.array([math.hypot(f.pose[0] - t[1], f.pose[1] - t[2]) for f, t in zip(fixes, truth)])
+    assert np.median(err) < 0.01 and err[10:].max() < 0.05
+    v, _ = tracker.tracker._velocity
+    assert abs(v - 0.25) < 0.05   # the figure eight is driven at 0.25 m/s

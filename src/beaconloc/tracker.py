@@ -145,6 +145,7 @@ class TrackerSettings:
     max_odom_gap: float = 0.5
     max_speed: float = 3.0
     max_omega: float = 20.0
+    velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
     localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as `--tracker none`)
     detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
@@ -155,7 +156,7 @@ class TrackerSettings:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
-        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega"):
+        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau"):
             v = float(getattr(self, name))
             if math.isnan(v) or v <= 0:
                 raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
@@ -709,8 +710,15 @@ class Tracker:
             if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
                 dt = stamp - self._last_ok[0]
                 rel = _relative(self._last_ok[1], p)
-                self._velocity = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt),
-                                  float(_wrap(rel[2]) / dt))
+                v = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt), float(_wrap(rel[2]) / dt))
+                if self._velocity is not None:
+                    # exponential smoothing over velocity_tau: the difference of two noisy poses is a noisy
+                    # velocity, and it deskews the next scan, whose pose gives the next difference: unsmoothed,
+                    # that loop amplifies the noise into an oscillation (v and omega alternating scan by scan)
+                    a = 1.0 - math.exp(-dt / self.settings.velocity_tau)
+                    v = (self._velocity[0] + a * (v[0] - self._velocity[0]),
+                         self._velocity[1] + a * (v[1] - self._velocity[1]))
+                self._velocity = v
             self._last_ok = (stamp, p.copy())
         else:
             self._last_ok, self._velocity = None, None
