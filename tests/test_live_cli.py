@@ -448,3 +448,38 @@ def test_ekf_without_encoders_keeps_the_track():
     assert np.median(err) < 0.01 and err[10:].max() < 0.05
     v, _ = tracker.tracker._velocity
     assert abs(v - 0.25) < 0.05   # the figure eight is driven at 0.25 m/s
+
+
+def test_bridge_encoder_geometry_and_channels(tmp_path):
+    """Another robot's encoders: counts at twice the resolution, sent as channels 2 and 3 of the encoder
+    line. Declared (ticks_per_rev 7680, channels 2,3) the EKF matches the thesis robot's run on the
+    original counts; declared wrong (the defaults) the odometry is twice too long and the fixes worse."""
+    from beaconloc.ekf import DiffDrive
+    from beaconloc.live import EncoderOdometry
+
+    sweeps, truth = simulated_sweeps(40, seed=2, with_encoders=True)
+    moved = [Sweep(s.ranges, np.array([7.0, -3.0, 2 * s.encoders[0], 2 * s.encoders[1]]), s.truth) for s in sweeps]
+    fmt = packet_format("lines", fields=("header", "ranges", "encoders", "truth"))
+
+    def run(packets, encoders):
+        replies = []
+        with _Serve(fmt=fmt, max_packets=len(packets), initial_pose=tuple(truth[0, 1:4]), tracker_mode="auto",
+                    clock="sweeps", encoders=encoders) as srv, ReplayClient(srv.address, timeout=3.0) as c:
+            for s in packets:
+                replies.append(c.request(fmt.encode(s))[0])
+        return np.array([_pos_err(r, s.truth) if r.status == "ok" else np.inf for r, s in zip(replies, packets)])
+
+    base = run(sweeps, None)
+    declared = run(moved, EncoderOdometry(DiffDrive(ticks_per_rev=7680), left=2, right=3))
+    np.testing.assert_allclose(declared, base, atol=1e-9)
+    wrong = run(moved, EncoderOdometry(DiffDrive(), left=2, right=3))
+    assert np.median(wrong) > 2 * np.median(base)
+
+
+def test_simtwo_command_rejects_bad_encoder_options():
+    for args, what in ((["--encoder-channels", "1,1"], "--encoder-channels"), (["--encoder-channels", "a"], "--encoder-channels"),
+                       (["--wheel-base", "0"], "--wheel-base"), (["--ticks-per-rev", "0"], "--ticks-per-rev"),
+                       (["--counter-bits", "0"], "--counter-bits")):
+        r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "simtwo", "--timeout", "1", *args],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and what in r.stderr, (args, r.stderr)

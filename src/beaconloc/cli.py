@@ -4,6 +4,7 @@ Progress bars and logs go to stderr; tables and results to stdout.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -302,13 +303,37 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
            clock: str = typer.Option("receive", "--clock", help="Sweep stamps: receive (host clock at arrival, "
                                      "minus one scan period) or sweeps (packet count x scan period: a simulator "
                                      "running faster or slower than real time)."),
-           odom_error: float = typer.Option(0.01, "--odom-error", help="EKF: systematic odometry error share.")):
+           odom_error: float = typer.Option(0.01, "--odom-error", help="EKF: systematic odometry error share."),
+           wheel_radius: float = typer.Option(0.06884 / 2, "--wheel-radius", help="Encoders: wheel radius (m; "
+                                              "default the thesis AGV's)."),
+           wheel_base: float = typer.Option(0.186, "--wheel-base", help="Encoders: distance between the wheels (m)."),
+           ticks_per_rev: int = typer.Option(3840, "--ticks-per-rev", help="Encoders: counts per wheel turn."),
+           encoder_channels: str = typer.Option("0,1", "--encoder-channels", help="Encoders: LEFT,RIGHT positions "
+                                                "of the two wheels' counts in the encoder line (from 0)."),
+           counter_bits: Optional[int] = typer.Option(None, "--counter-bits", help="Encoders: counters wrap at "
+                                                      "2^BITS (default: they do not wrap).")):
     """UDP bridge to SimTwo: localize each sweep packet and reply `x y theta status n_beacons`."""
-    from beaconloc.live import parse_host_port, run_simtwo, simtwo_lidar
+    from beaconloc.ekf import DiffDrive
+    from beaconloc.live import EncoderOdometry, parse_host_port, run_simtwo, simtwo_lidar
     from beaconloc.localizer import LocalizerSettings
     from beaconloc.simtwo import TEXT_FIELDS, packet_format
 
     try:
+        try:
+            channels = [int(v) for v in encoder_channels.split(",")]
+        except ValueError:
+            channels = []
+        if len(channels) != 2 or min(channels) < 0 or channels[0] == channels[1]:
+            _fail(f"--encoder-channels: expected LEFT,RIGHT as two different indices >= 0, got {encoder_channels!r}")
+        if counter_bits is not None and not 1 <= counter_bits <= 64:
+            _fail(f"--counter-bits: expected 1..64, got {counter_bits}")
+        for name, v in (("--wheel-radius", wheel_radius), ("--wheel-base", wheel_base)):
+            if not (math.isfinite(v) and v > 0):
+                _fail(f"{name}: expected a length > 0 (m), got {v}")
+        if ticks_per_rev < 1:
+            _fail(f"--ticks-per-rev: expected a count >= 1, got {ticks_per_rev}")
+        encoders = EncoderOdometry(DiffDrive(wheel_radius, wheel_radius, wheel_base, ticks_per_rev),
+                                   channels[0], channels[1], counter_bits)
         model = simtwo_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"), rays, angle_min, angle_increment)
         kw = {}
         if fields is not None:
@@ -320,7 +345,7 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
                          parse_host_port(reply, "--reply") if reply else None,
                          parse_triplet(initial_pose, "--initial-pose"), out, max_packets, timeout,
                          LocalizerSettings(range_sigma=range_sigma), status=status, tracker_mode=tracker,
-                         clock=clock, odom_error=odom_error)
+                         clock=clock, odom_error=odom_error, encoders=encoders)
     except OSError as e:
         _fail(f"--listen {listen}: {e}")
     except ValueError as e:

@@ -132,7 +132,9 @@ class LiveTracker:
 
         self.encoders = encoders or EncoderOdometry()
         self.track = OdometryTrack(np.zeros((0, 6)))
-        ts = TrackerSettings(localizer=settings or LocalizerSettings(), systematic=systematic)
+        # the EKF's motion model on the same wheel geometry as the encoder odometry
+        ts = TrackerSettings(localizer=settings or LocalizerSettings(), systematic=systematic,
+                             robot=self.encoders.robot)
         self.tracker = Tracker(beacon_map, lidar, ts, odometry=self.track, initial_pose=initial_pose)
         self.period = float(lidar.scan_period)
 
