@@ -222,6 +222,25 @@ int main(int argc, char** argv) {
   std::printf("%-44s %9.1f ns/call (%d problems)\n", "solve_pose 4 beacons + cov, no initial", t_solve, n_solve);
   std::printf("%-44s %9.1f ns/call\n", "total_triangulate", t_total);
   std::printf("%-44s %9.1f ns/scan\n", "localize_batch (full pipeline, no prior)", t_pipe);
+  // The tracking case: the true pose as the prior (5 cm, 0.1 rad), one localize_scan call per scan.
+  Cov3 P{};
+  P.m[0] = P.m[4] = 0.05 * 0.05;
+  P.m[8] = 0.1 * 0.1;
+  std::vector<ScanFix> prior_fixes(n_scans);
+  PipelineWorkspace pws;
+  const double t_prior = median_ns(n_scans, R, [&] {
+    for (int k = 0; k < n_scans; ++k)
+      prior_fixes[k] = localize_scan(&ranges[static_cast<size_t>(k) * n], nullptr, cfg, &poses[k], &P, pws);
+    sink = sink + prior_fixes[0].estimate.pose.x;
+  });
+  int p_ok = 0, p_good = 0;
+  for (int k = 0; k < n_scans; ++k) {
+    p_ok += prior_fixes[k].status == FixStatus::ok;
+    const Pose2& q = prior_fixes[k].estimate.pose;
+    p_good += prior_fixes[k].status == FixStatus::ok && std::hypot(q.x - poses[k].x, q.y - poses[k].y) < 0.05;
+  }
+  std::printf("%-44s %9.1f ns/scan (%d ok, %d within 5 cm)\n", "localize_scan with a prior (tracking)", t_prior, p_ok,
+              p_good);
 
   if (save) {
     FILE* f = std::fopen(save, "w");

@@ -147,6 +147,9 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
       // Every detection explained: done. Otherwise the prior may be stale (the robot turned fast, or
       // was moved): the global identification below is asked whether it explains more.
       if (est.n_used >= static_cast<int>(ws.detections.size())) return fix;
+      // Nor can it when the prior's fix uses every beacon of the map: a global hypothesis matches each
+      // beacon at most once, and only one that explains more beacons would replace this fix.
+      if (est.n_used >= static_cast<int>(c.beacons.size())) return fix;
       prior_assoc = ws.beacon_of_detection;
       have_prior_fix = true;
     }
