@@ -222,15 +222,27 @@ int main(int argc, char** argv) {
   std::printf("%-44s %9.1f ns/call (%d problems)\n", "solve_pose 4 beacons + cov, no initial", t_solve, n_solve);
   std::printf("%-44s %9.1f ns/call\n", "total_triangulate", t_total);
   std::printf("%-44s %9.1f ns/scan\n", "localize_batch (full pipeline, no prior)", t_pipe);
-  // The tracking case: the true pose as the prior (5 cm, 0.1 rad), one localize_scan call per scan.
+  // One call per scan, as a robot's scans come: ScanPipeline (engines kept) against localize_scan.
+  ScanPipeline pipe(cfg);
+  PipelineWorkspace pws;
+  const double t_one = median_ns(n_scans, R, [&] {
+    for (int k = 0; k < n_scans; ++k)
+      sink = sink + localize_scan(&ranges[static_cast<size_t>(k) * n], nullptr, cfg, nullptr, nullptr, pws).estimate.pose.x;
+  });
+  const double t_pipe_one = median_ns(n_scans, R, [&] {
+    for (int k = 0; k < n_scans; ++k)
+      sink = sink + pipe.localize(&ranges[static_cast<size_t>(k) * n], nullptr, nullptr, nullptr).estimate.pose.x;
+  });
+  std::printf("%-44s %9.1f ns/scan\n", "localize_scan, no prior, one call per scan", t_one);
+  std::printf("%-44s %9.1f ns/scan\n", "ScanPipeline::localize, no prior, one call", t_pipe_one);
+  // The tracking case: the true pose as the prior (5 cm, 0.1 rad), one ScanPipeline call per scan.
   Cov3 P{};
   P.m[0] = P.m[4] = 0.05 * 0.05;
   P.m[8] = 0.1 * 0.1;
   std::vector<ScanFix> prior_fixes(n_scans);
-  PipelineWorkspace pws;
   const double t_prior = median_ns(n_scans, R, [&] {
     for (int k = 0; k < n_scans; ++k)
-      prior_fixes[k] = localize_scan(&ranges[static_cast<size_t>(k) * n], nullptr, cfg, &poses[k], &P, pws);
+      prior_fixes[k] = pipe.localize(&ranges[static_cast<size_t>(k) * n], nullptr, &poses[k], &P);
     sink = sink + prior_fixes[0].estimate.pose.x;
   });
   int p_ok = 0, p_good = 0;
@@ -239,7 +251,7 @@ int main(int argc, char** argv) {
     const Pose2& q = prior_fixes[k].estimate.pose;
     p_good += prior_fixes[k].status == FixStatus::ok && std::hypot(q.x - poses[k].x, q.y - poses[k].y) < 0.05;
   }
-  std::printf("%-44s %9.1f ns/scan (%d ok, %d within 5 cm)\n", "localize_scan with a prior (tracking)", t_prior, p_ok,
+  std::printf("%-44s %9.1f ns/scan (%d ok, %d within 5 cm)\n", "ScanPipeline::localize with a prior (tracking)", t_prior, p_ok,
               p_good);
 
   if (save) {

@@ -46,9 +46,10 @@ LocalizerConfig make_config(const nb::dict& lidar, const DetectorConfig& detecto
   return c;
 }
 
+// The pipeline with its configuration and engines, kept across calls (beaconloc::ScanPipeline).
 struct ScanLocalizer {
-  LocalizerConfig config;
-  PipelineWorkspace ws;
+  ScanPipeline pipeline;
+  const LocalizerConfig& config() const { return pipeline.config(); }
 };
 
 // An optional intensities array of the given shape: its data, or null for None (ValueError on a bad shape).
@@ -84,7 +85,7 @@ void bind_pipeline(nb::module_& m) {
       .def("__init__",
            [](ScanLocalizer* self, const nb::dict& lidar, const DetectorConfig& detector, const nb::dict& identify,
               const InArray& beacons, double prior_gate_chi2, int min_beacons) {
-             new (self) ScanLocalizer{make_config(lidar, detector, identify, beacons, prior_gate_chi2, min_beacons), {}};
+             new (self) ScanLocalizer{ScanPipeline(make_config(lidar, detector, identify, beacons, prior_gate_chi2, min_beacons))};
            },
            nb::arg("lidar"), nb::arg("detector"), nb::arg("identify"), nb::arg("beacons"),
            nb::arg("prior_gate_chi2") = 13.82, nb::arg("min_beacons") = 2,
@@ -94,7 +95,7 @@ void bind_pipeline(nb::module_& m) {
           "localize",
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
              nb::object prior_cov) {
-            const int n = self.config.lidar.n_rays;
+            const int n = self.config().lidar.n_rays;
             check_shape(ranges, "ranges", {n});
             InArray inten_arr;
             const double* inten = optional_intensities(intensities, {n}, inten_arr);
@@ -115,12 +116,13 @@ void bind_pipeline(nb::module_& m) {
             ScanFix f;
             {
               nb::gil_scoped_release release;
-              f = localize_scan(ranges.data(), inten, self.config, pp, PP, self.ws);
+              f = self.pipeline.localize(ranges.data(), inten, pp, PP);
             }
             nb::dict d = fix_dict(f);
-            d["detections"] = detection_columns(self.ws.detections, nullptr);
-            std::vector<int> assoc(self.ws.beacon_of_detection);
-            d["beacon_of_detection"] = to_numpy(std::move(assoc), {self.ws.beacon_of_detection.size()});
+            const PipelineWorkspace& ws = self.pipeline.workspace();
+            d["detections"] = detection_columns(ws.detections, nullptr);
+            std::vector<int> assoc(ws.beacon_of_detection);
+            d["beacon_of_detection"] = to_numpy(std::move(assoc), {ws.beacon_of_detection.size()});
             return d;
           },
           nb::arg("ranges"), nb::arg("intensities") = nb::none(), nb::arg("prior") = nb::none(),
@@ -131,7 +133,7 @@ void bind_pipeline(nb::module_& m) {
       .def(
           "global_hypotheses",
           [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {
-            const int n = self.config.lidar.n_rays;
+            const int n = self.config().lidar.n_rays;
             check_shape(ranges, "ranges", {n});
             InArray inten_arr;
             const double* inten = optional_intensities(intensities, {n}, inten_arr);
@@ -148,8 +150,7 @@ void bind_pipeline(nb::module_& m) {
             std::vector<Hypothesis> hyps;
             {
               nb::gil_scoped_release release;
-              hyps = global_hypotheses(ranges.data(), inten, o.data(), static_cast<int>(o.size()), self.config,
-                                       self.ws);
+              hyps = self.pipeline.global_hypotheses(ranges.data(), inten, o.data(), static_cast<int>(o.size()));
             }
             nb::list out;
             for (const Hypothesis& h : hyps) {
@@ -175,7 +176,7 @@ void bind_pipeline(nb::module_& m) {
       .def(
           "localize_batch",
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities) {
-            const int n = self.config.lidar.n_rays;
+            const int n = self.config().lidar.n_rays;
             check_shape(ranges, "ranges", {-1, n});
             const size_t N = ranges.shape(0);
             InArray inten_arr;
@@ -183,7 +184,7 @@ void bind_pipeline(nb::module_& m) {
             std::vector<ScanFix> fixes(N);
             {
               nb::gil_scoped_release release;
-              localize_batch(ranges.data(), inten, static_cast<int>(N), self.config, fixes.data());
+              localize_batch(ranges.data(), inten, static_cast<int>(N), self.config(), fixes.data());
             }
             std::vector<double> pose(3 * N), cov(9 * N);
             std::vector<int> status(N), nb_(N), nh(N), nd(N);

@@ -248,8 +248,8 @@ class Detector {
         pux_[k] = cos_[i];
         puy_[k] = sin_[i];
       } else {
-        pux_[k] = std::cos(ang_[i]);  // as the engine's table: batch and single calls agree bit for bit
-        puy_[k] = std::sin(ang_[i]);
+        // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
+        fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
       }
       const double s = sigma_run(zi);
       pv_[k] = s * s;
@@ -616,7 +616,11 @@ struct DetectorEngine::Impl {
         det(config, angles, n, full_circle, cosv.data(), sinv.data()) {}
   static std::vector<double> tabulate(const double* a, int n, bool cosine) {
     std::vector<double> v(static_cast<size_t>(std::max(n, 0)));
-    for (int i = 0; i < n; ++i) v[i] = cosine ? std::cos(a[i]) : std::sin(a[i]);
+    for (int i = 0; i < n; ++i) {
+      double sv, cv;
+      fastmath::sincos_fast(a[i], &sv, &cv);
+      v[i] = cosine ? cv : sv;
+    }
     return v;
   }
 };
@@ -634,6 +638,8 @@ void DetectorEngine::detect(const double* ranges, const double* intensities, con
   if (impl_->cosv.empty()) return;
   if (impl_->det.config().min_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  if (impl_->det.config().min_ray_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_ray_intensity > 0 needs intensities");
   impl_->det.detect(ranges, intensities, times, 0, out, nullptr);
 }
 
@@ -667,8 +673,7 @@ void detect_batch(const double* ranges, int n_scans, int n, const double* angles
     throw std::invalid_argument("detect_batch: min_ray_intensity > 0 needs intensities");
   std::vector<double> cosv(n), sinv(n), z(n);
   for (int i = 0; i < n; ++i) {
-    cosv[i] = std::cos(angles[i]);
-    sinv[i] = std::sin(angles[i]);
+    fastmath::sincos_fast(angles[i], &sinv[i], &cosv[i]);
   }
   Detector det(config, angles, n, full_circle, cosv.data(), sinv.data());
   for (int s = 0; s < n_scans; ++s) {

@@ -217,20 +217,68 @@ ScanFix localize_scan(const double* ranges_raw, const double* intensities, const
   return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
 }
 
-std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
-                                          const Observation* obs, int n_obs, const LocalizerConfig& c,
-                                          PipelineWorkspace& ws) {
-  check_config(c);
+namespace {
+
+std::vector<Hypothesis> global_one(const double* ranges_raw, const double* intensities, const Observation* obs,
+                                   int n_obs, const LocalizerConfig& c, PipelineWorkspace& ws,
+                                   detail::IdentifyEngine* ident) {
   if (n_obs < c.min_beacons) return {};
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
-  std::vector<Hypothesis> hyps = identify_global(obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
-                                                 c.lidar.T_base_laser, identify_all(c));
+  std::vector<Hypothesis> hyps =
+      ident ? ident->identify(obs, n_obs)
+            : identify_global(obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
+                              identify_all(c));
   return select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
                           static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                           c.identify.cost_margin, intensities, intensity_gate(c));
 }
+
+}  // namespace
+
+std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
+                                          const Observation* obs, int n_obs, const LocalizerConfig& c,
+                                          PipelineWorkspace& ws) {
+  check_config(c);
+  return global_one(ranges_raw, intensities, obs, n_obs, c, ws, nullptr);
+}
+
+struct ScanPipeline::Impl {
+  LocalizerConfig c;         // the engines keep references into c, all and ws.angles: Impl never moves
+  IdentifyConfig all;
+  PipelineWorkspace ws;
+  std::unique_ptr<detail::DetectorEngine> engine;
+  std::unique_ptr<detail::IdentifyEngine> ident;
+  explicit Impl(const LocalizerConfig& config) : c(config) {
+    check_config(c);
+    all = identify_all(c);
+    prepare_angles(c.lidar, ws.angles);
+    engine = std::make_unique<detail::DetectorEngine>(c.detector, ws.angles.data(), c.lidar.n_rays,
+                                                      c.lidar.full_circle());
+    ident = std::make_unique<detail::IdentifyEngine>(c.beacons.data(), static_cast<int>(c.beacons.size()),
+                                                     c.lidar.T_base_laser, all);
+  }
+};
+
+ScanPipeline::ScanPipeline(const LocalizerConfig& config) : impl_(std::make_unique<Impl>(config)) {}
+ScanPipeline::~ScanPipeline() = default;
+ScanPipeline::ScanPipeline(ScanPipeline&&) noexcept = default;
+ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
+
+ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
+  Impl& m = *impl_;
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engine.get(), m.ident.get());
+}
+
+std::vector<Hypothesis> ScanPipeline::global_hypotheses(const double* ranges_raw, const double* intensities,
+                                                        const Observation* obs, int n_obs) {
+  Impl& m = *impl_;
+  return global_one(ranges_raw, intensities, obs, n_obs, m.c, m.ws, m.ident.get());
+}
+
+const LocalizerConfig& ScanPipeline::config() const { return impl_->c; }
+const PipelineWorkspace& ScanPipeline::workspace() const { return impl_->ws; }
 
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,
                     ScanFix* out) {

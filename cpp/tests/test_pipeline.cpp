@@ -129,3 +129,68 @@ TEST(Pipeline, BadScansGiveNoFix) {
   one.beacons.resize(1);
   EXPECT_THROW(localize_scan(good.data(), nullptr, one, nullptr, nullptr, ws), std::invalid_argument);
 }
+
+TEST(Pipeline, ScanPipelineEqualsLocalizeScanOverASequence) {
+  // A noisy drive (the asymmetric map and the rectangle), each scan's previous ok fix as the prior, as a
+  // tracking user calls it, and every scan once more without a prior: the kept engines give the same fixes, detections,
+  // associations and global hypotheses as the per-call functions, bit for bit.
+  for (const auto* beacons : {&kAsym5, &kRectangle}) {
+    LocalizerConfig c = config_for(*beacons);
+    c.lidar.T_base_laser = {0.05, 0.0, 0.3};
+    ScanPipeline pipe(c);
+    PipelineWorkspace ws;
+    Pose2 prior{0.5, 0.0, 0.0};  // the known start, as the thesis's runs have it
+    Cov3 P{};
+    P.m[0] = P.m[4] = 0.05 * 0.05;
+    P.m[8] = 0.2 * 0.2;
+    int n_ok = 0;
+    for (int k = 0; k < 30; ++k) {
+      const Pose2 truth{0.5 * std::cos(0.1 * k), 0.3 * std::sin(0.2 * k), 0.15 * k};
+      const auto ranges = scan_from(*beacons, truth, c, 0.002, 100 + k);
+      const ScanFix a = localize_scan(ranges.data(), nullptr, c, &prior, &P, ws);
+      const ScanFix b = pipe.localize(ranges.data(), nullptr, &prior, &P);
+      ASSERT_EQ(a.status, b.status) << k;
+      EXPECT_EQ(a.n_beacons, b.n_beacons);
+      EXPECT_EQ(a.n_hypotheses, b.n_hypotheses);
+      EXPECT_EQ(a.estimate.pose.x, b.estimate.pose.x);
+      EXPECT_EQ(a.estimate.pose.y, b.estimate.pose.y);
+      EXPECT_EQ(a.estimate.pose.theta, b.estimate.pose.theta);
+      for (int i = 0; i < 9; ++i) EXPECT_EQ(a.estimate.cov.m[i], b.estimate.cov.m[i]);
+      ASSERT_EQ(ws.detections.size(), pipe.workspace().detections.size());
+      EXPECT_EQ(ws.beacon_of_detection, pipe.workspace().beacon_of_detection);
+      const auto ha = global_hypotheses(ranges.data(), nullptr, ws.observations.data(),
+                                        static_cast<int>(ws.observations.size()), c, ws);
+      const auto hb = pipe.global_hypotheses(ranges.data(), nullptr, ws.observations.data(),
+                                             static_cast<int>(ws.observations.size()));
+      ASSERT_EQ(ha.size(), hb.size());
+      for (size_t h = 0; h < ha.size(); ++h) {
+        EXPECT_EQ(ha[h].estimate.pose.x, hb[h].estimate.pose.x);
+        EXPECT_EQ(ha[h].beacon_of_obs, hb[h].beacon_of_obs);
+      }
+      if (a.status == FixStatus::ok) {
+        ++n_ok;
+        prior = a.estimate.pose;
+        P = a.estimate.cov;
+        P.m[0] += 0.05 * 0.05;
+        P.m[4] += 0.05 * 0.05;
+        P.m[8] += 0.2 * 0.2;
+      }
+      // without a prior the rectangle is ambiguous: the pipeline's global answer, the same from both
+      const ScanFix ga = localize_scan(ranges.data(), nullptr, c, nullptr, nullptr, ws);
+      const ScanFix gb = pipe.localize(ranges.data(), nullptr, nullptr, nullptr);
+      EXPECT_EQ(ga.status, gb.status);
+      EXPECT_EQ(ga.estimate.pose.x, gb.estimate.pose.x);
+      if (beacons == &kRectangle && ga.n_beacons >= 3) EXPECT_EQ(ga.status, FixStatus::ambiguous);
+    }
+    EXPECT_GE(n_ok, 25);  // the prior carried along the drive
+  }
+}
+
+TEST(Pipeline, ScanPipelineRejectsABadConfig) {
+  LocalizerConfig c = config_for(kRectangle);
+  c.beacons.resize(1);
+  EXPECT_THROW(ScanPipeline{c}, std::invalid_argument);
+  c = config_for(kRectangle);
+  c.detector.radius = -1.0;
+  EXPECT_THROW(ScanPipeline{c}, std::invalid_argument);
+}

@@ -19,6 +19,7 @@
 //               view is hidden, or a detection is unexplained) is ambiguous, n_hypotheses >= 2
 //   refine      the pose is finally refined on every ray of the associated beacons (refine.hpp)
 #pragma once
+#include <memory>
 #include <vector>
 
 #include "beaconloc/associate.hpp"
@@ -80,5 +81,33 @@ std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double
 /// Many scans (n_scans x lidar.n_rays, row-major), each on its own with no prior.
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans,
                     const LocalizerConfig& config, ScanFix* out);
+
+/// The pipeline of one configuration kept across scans, for a stream of single calls (a robot's scans
+/// one by one, with the previous fix as prior): the per-fan work of detection (checks, cos / sin of
+/// every ray, buffers) and the map's tables of identification are done once, in the constructor, as
+/// localize_batch does for a batch. localize() and global_hypotheses() give what localize_scan() and
+/// the free global_hypotheses() give on the same configuration. Not copyable; not thread-safe (one
+/// pipeline per thread).
+class ScanPipeline {
+ public:
+  /// Copies the configuration; throws std::invalid_argument as localize_scan does on a bad one.
+  explicit ScanPipeline(const LocalizerConfig& config);
+  ~ScanPipeline();
+  ScanPipeline(ScanPipeline&&) noexcept;
+  ScanPipeline& operator=(ScanPipeline&&) noexcept;
+  ScanPipeline(const ScanPipeline&) = delete;
+  ScanPipeline& operator=(const ScanPipeline&) = delete;
+
+  ScanFix localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P);
+  std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
+                                            const Observation* obs, int n_obs);
+  const LocalizerConfig& config() const;
+  /// The last scan's detections and their beacon indices (as localize_scan leaves them).
+  const PipelineWorkspace& workspace() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 }  // namespace beaconloc
