@@ -22,8 +22,8 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 /// sqrt(discriminant) of a grazing ray is floored at kGrazingFloor * R in the Jacobian (no division
 /// by ~0 at the tangent).
 constexpr double kGrazingFloor = 0.05;
-/// Gauss-Newton stops when the step is shorter than kStepTol (m) or its predicted chi2 decrease
-/// is below kDecrementTol.
+/// The fit stops when the step is shorter than kStepTol (m) or its predicted chi2 decrease is below
+/// kDecrementTol (the step is then under 1e-2 of the centre's sigma).
 constexpr double kStepTol = 1e-9;
 constexpr double kDecrementTol = 1e-4;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
@@ -417,11 +417,10 @@ class Detector {
   /// Information H = J^T W_eff J for Sigma_c. A ray's range is a curved function of the centre's
   /// offset h across it: d^2 rho / dh^2 = R^2 / s^3, s = sqrt(disc). With sigma_h^2 the centre's
   /// variance across the beam, the linearisation error adds 0.5 (R^2 sigma_h^2 / s^3)^2 to the ray's
-  /// variance (second-order term of a Gaussian); solved for sigma_h by a few fixed-point passes.
+  /// variance (second-order term of a Gaussian); sigma_h from the plain information, then one pass.
   void covariance_info(double R, double cx, double cy, double& H00, double& H01, double& H11) const {
-    // H00, H01, H11 come in as the plain J^T W J (var_h = 0, the fit's last pass); one pass with the
-    // curvature term at the resulting sigma_h, then sigma_h once more from it (the fixed point
-    // changes little after the first pass).
+    // H00, H01, H11 come in as the plain J^T W J (var_h = 0, the fit's last pass): sigma_h from it,
+    // then one pass with the curvature term at that sigma_h.
     const double R2 = R * R, c2 = cx * cx + cy * cy, rr = std::sqrt(c2);
     const double vx = -cy / rr, vy = cx / rr;  // across the beam
     const int m = m_;

@@ -24,9 +24,14 @@
 // 1-deg rays): Sigma_c matches the spread along the beam within ~10 %; across it within ~20 % up to
 // 1 m, and it underestimates by up to ~30 % at 1.5 m and ~50 % at 2 m (2-3 points), depending on
 // where the rays fall on the beacon.
-// Gauss-Newton starts from c0 = t v (v the mean ray direction, t the far root of
-// mean_k |p_k - t v|^2 = R^2), backtracks by halving when chi2 grows, and stops once the step's
-// predicted chi2 decrease is below 1e-6 (a step under 1e-3 of the centre's sigma).
+// The fit starts from c0 = t v (v the mean ray direction, t the far root of
+// mean_k |p_k - t v|^2 = R^2) with Gauss-Newton steps; once the Gauss-Newton step predicts a chi2
+// decrease below 1 (within about a sigma of the optimum) it takes Newton steps on the exact Hessian
+// H - sum_k w_k e_k R^2 / s_k^3 v_k v_k^T (v_k across ray k) while that is positive definite
+// (quadratic convergence), backtracks by halving when chi2 grows, and stops once the step's predicted
+// chi2 decrease is below 1e-4 (a step under 1e-2 of the centre's sigma; the step is taken). Near the
+// optimum a run whose chi2 minus four times the predicted decrease still exceeds 1.5 times the
+// residual gate is rejected without converging (clutter of another shape).
 #pragma once
 #include <vector>
 

@@ -28,7 +28,8 @@ struct SolveOptions {
   int max_iterations = 30;         ///< Gauss-Newton / Levenberg-Marquardt iterations
   double tolerance = 1e-9;         ///< converged when |dx|, |dy| (m) and |dtheta| (rad) are all below this,
   double step_chi2 = 1e-4;         ///< ... or when the step's squared Mahalanobis length d^T (J^T W J) d is below this
-                                   ///< (the step is 1e-3 of a standard deviation: the rest is numerically irrelevant)
+                                   ///< (the step, which is taken, is 1e-2 of a standard deviation; Gauss-Newton's
+                                   ///< quadratic convergence on these small-residual problems leaves about its square)
   double lambda_initial = 0.0;     ///< initial LM damping (0 = pure Gauss-Newton until a step increases the cost)
 };
 
