@@ -99,8 +99,10 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   bool converged = false, have = false;
   int halvings = 0;
   for (int it = 0; it < opt.max_iterations; ++it) {
-    if (linearize(x, y, th, H, g, cost) < 3) return start;
-    if (have && !(cost <= cost_a * (1.0 + 1e-12) + 1e-300)) {
+    const int used = linearize(x, y, th, H, g, cost);
+    if (used < 3 && !have) return start;
+    // a trial pose that raises the cost, or leaves fewer than 3 rays on their beacons, is halved back
+    if (have && (used < 3 || !(cost <= cost_a * (1.0 + 1e-12) + 1e-300))) {
       if (++halvings > 8) break;
       for (double& v : step) v *= 0.5;
       x = xa + step[0];
