@@ -607,21 +607,20 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
 
 namespace detail {
 
-struct DetectorEngine::Impl {
+/// cos / sin of every ray angle, by the function the single-call path uses per point (so that batch,
+/// engine and single calls agree bit for bit).
+struct FanTable {
   std::vector<double> cosv, sinv;
+  FanTable(const double* angles, int n) : cosv(static_cast<size_t>(std::max(n, 0))), sinv(cosv.size()) {
+    for (int i = 0; i < n; ++i) fastmath::sincos_fast(angles[i], &sinv[i], &cosv[i]);
+  }
+};
+
+struct DetectorEngine::Impl {
+  FanTable fan;
   Detector det;
   Impl(const DetectorConfig& config, const double* angles, int n, bool full_circle)
-      : cosv(tabulate(angles, n, true)), sinv(tabulate(angles, n, false)),
-        det(config, angles, n, full_circle, cosv.data(), sinv.data()) {}
-  static std::vector<double> tabulate(const double* a, int n, bool cosine) {
-    std::vector<double> v(static_cast<size_t>(std::max(n, 0)));
-    for (int i = 0; i < n; ++i) {
-      double sv, cv;
-      fastmath::sincos_fast(a[i], &sv, &cv);
-      v[i] = cosine ? cv : sv;
-    }
-    return v;
-  }
+      : fan(angles, n), det(config, angles, n, full_circle, fan.cosv.data(), fan.sinv.data()) {}
 };
 
 DetectorEngine::DetectorEngine(const DetectorConfig& config, const double* angles, int n, bool full_circle) {
@@ -634,7 +633,7 @@ DetectorEngine::~DetectorEngine() = default;
 void DetectorEngine::detect(const double* ranges, const double* intensities, const double* times,
                             std::vector<Detection>& out) {
   out.clear();
-  if (impl_->cosv.empty()) return;
+  if (impl_->fan.cosv.empty()) return;
   if (impl_->det.config().min_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
   if (impl_->det.config().min_ray_intensity > 0.0 && !intensities)
@@ -670,11 +669,9 @@ void detect_batch(const double* ranges, int n_scans, int n, const double* angles
     throw std::invalid_argument("detect_batch: min_intensity > 0 needs intensities");
   if (config.min_ray_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_batch: min_ray_intensity > 0 needs intensities");
-  std::vector<double> cosv(n), sinv(n), z(n);
-  for (int i = 0; i < n; ++i) {
-    fastmath::sincos_fast(angles[i], &sinv[i], &cosv[i]);
-  }
-  Detector det(config, angles, n, full_circle, cosv.data(), sinv.data());
+  const detail::FanTable fan(angles, n);
+  std::vector<double> z(n);
+  Detector det(config, angles, n, full_circle, fan.cosv.data(), fan.sinv.data());
   for (int s = 0; s < n_scans; ++s) {
     const size_t off = static_cast<size_t>(s) * static_cast<size_t>(n);
     normalize_ranges(ranges + off, n, range_min, range_max, z.data());

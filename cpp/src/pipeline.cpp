@@ -283,20 +283,12 @@ const PipelineWorkspace& ScanPipeline::workspace() const { return impl_->ws; }
 void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, const LocalizerConfig& c,
                     ScanFix* out) {
   if (n_scans <= 0) return;
-  check_config(c);
-  PipelineWorkspace ws;
-  prepare_angles(c.lidar, ws.angles);
-  // The per-fan work of detection (checks, cos / sin of every ray) and the map's tables of the
-  // identification once for the whole batch.
-  detail::DetectorEngine engine(c.detector, ws.angles.data(), c.lidar.n_rays, c.lidar.full_circle());
-  const IdentifyConfig all = identify_all(c);
-  detail::IdentifyEngine ident(c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+  // the per-fan work of detection and the map's identification tables once for the whole batch
+  ScanPipeline pipe(c);
   const int n = c.lidar.n_rays;
-  for (int k = 0; k < n_scans; ++k) {
-    out[k] = localize_one(ranges_raw + static_cast<size_t>(k) * n,
-                          intensities ? intensities + static_cast<size_t>(k) * n : nullptr, c, nullptr, nullptr, ws,
-                          &engine, &ident);
-  }
+  for (int k = 0; k < n_scans; ++k)
+    out[k] = pipe.localize(ranges_raw + static_cast<size_t>(k) * n,
+                           intensities ? intensities + static_cast<size_t>(k) * n : nullptr, nullptr, nullptr);
 }
 
 }  // namespace beaconloc

@@ -68,16 +68,13 @@ std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const Lid
   kept.reserve(hyps.size());
   for (Hypothesis& h : hyps) {
     if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
-    const int dof = 2 * h.n_matched - 3;
     // two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
     // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
     // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
     // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
-    // (n_matched = 2: dof = 1, the quantile computed once)
+    // Two matches: dof = 2 * 2 - 3 = 1, so the bound is one number (computed once).
     static const double forced_2 = std::max(chi2_quantile_upper(1, 1e-9), 16.0);
-    if (h.n_matched <= 2 && dof >= 1 &&
-        h.estimate.cost > (dof == 1 ? forced_2 : std::max(chi2_quantile_upper(dof, 1e-9), 16.0 * dof)))
-      continue;
+    if (h.n_matched == 2 && h.estimate.cost > forced_2) continue;
     int hidden = 0;
     h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
                                     intensities, min_intensity);
