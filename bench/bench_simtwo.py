@@ -76,6 +76,22 @@ def malformed(rng, good: bytes, binary: bool) -> bytes:
     return bytes(b) + (b"\0" if binary else b"\n1")
 
 
+def interleave(client, packets, args, rng):
+    """``args.malformed`` malformed packets, ``args.bad_per_good`` before each good one (cycling through
+    ``packets``), every good one waiting for its reply: (good sent, malformed sent, replies, seconds)."""
+    n_good = n_bad = answered = 0
+    t = time.perf_counter()
+    while n_bad < args.malformed:
+        good = packets[n_good % len(packets)]
+        for _ in range(min(args.bad_per_good, args.malformed - n_bad)):
+            client.send(malformed(rng, good, args.format == "binary"))
+            n_bad += 1
+        rep, _ = client.request(good)
+        n_good += 1
+        answered += rep is not None
+    return n_good, n_bad, answered, time.perf_counter() - t
+
+
 def parse_ratio(args, fmt, packets) -> None:
     """The parse step against a plain numpy parser of the same packets."""
     if args.format != "binary":
@@ -354,17 +370,7 @@ def main_real(args, fmt) -> int:
     n_good = -(-args.malformed // args.bad_per_good)
     with _RealBridge(fmt, n_good + args.malformed, tuple(truth[0, 1:4]), tmp / "poses_bad.csv") as rb, \
             ReplayClient(rb.address, timeout=2.0) as client:
-        n_bad = answered = sent_good = 0
-        t = time.perf_counter()
-        while n_bad < args.malformed:
-            good = packets[sent_good % n_sim]
-            for _ in range(min(args.bad_per_good, args.malformed - n_bad)):
-                client.send(malformed(rng, good, args.format == "binary"))
-                n_bad += 1
-            rep, _ = client.request(good)
-            sent_good += 1
-            answered += rep is not None
-        dt = time.perf_counter() - t
+        sent_good, n_bad, answered, dt = interleave(client, packets, args, rng)
     c = rb.result.counters
     ok = answered == sent_good and c["rejected"] == n_bad and c["packets"] == sent_good + n_bad
     print(f"robustness: {n_bad} malformed interleaved with {sent_good} good in {dt:.1f} s: "
@@ -415,17 +421,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(1)
     with SimTwoBridge(cb, fmt=fmt, listen=("127.0.0.1", 0)) as bridge, \
             ReplayClient(bridge.address, timeout=2.0) as client:
-        n_good = n_bad = answered = 0
-        t = time.perf_counter()
-        while n_bad < args.malformed:
-            good = packets[n_good % len(packets)]
-            for _ in range(min(args.bad_per_good, args.malformed - n_bad)):
-                client.send(malformed(rng, good, args.format == "binary"))
-                n_bad += 1
-            rep, _ = client.request(good)
-            n_good += 1
-            answered += rep is not None
-        dt = time.perf_counter() - t
+        n_good, n_bad, answered, dt = interleave(client, packets, args, rng)
         bridge.stop()  # counters are final once the loop has ended
         c = bridge.counters
         ok = answered == n_good and c.rejected == n_bad and c.packets == n_good + n_bad
