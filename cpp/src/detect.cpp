@@ -12,6 +12,13 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
+// AVX2 + FMA pass with runtime dispatch: GCC / Clang on x86-64 (the shipped build has no -march flags).
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define BEACONLOC_DETECT_AVX2 1
+#include <immintrin.h>
+#else
+#define BEACONLOC_DETECT_AVX2 0
+#endif
 
 namespace beaconloc {
 
@@ -28,6 +35,8 @@ constexpr double kStepTol = 1e-9;
 constexpr double kDecrementTol = 1e-4;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
 constexpr double kNewtonZone = 1.0;
+/// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
+constexpr int kPad = 4;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -105,6 +114,69 @@ inline double wrap_fast(double a) {
 
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
+
+/// The normal equations of one pass over the run's rays at a centre c: chi2, the Gauss-Newton
+/// matrix H = J^T W J, the gradient b = J^T W e (e_k = z_k - rho_k), and the curvature part of the
+/// exact Hessian: d^2 rho_k / dc^2 = R^2 / s_k^3 v_k v_k^T (v_k = (-u_ky, u_kx) across ray k,
+/// s_k = sqrt(disc_k)), so that Newton's matrix is H - C with C = sum_k w_k e_k R^2 / s_k^3 v_k v_k^T
+/// (rays that miss the circle are linear in c; grazing rays with s_k below the floor are left out).
+struct Normal {
+  double chi, H00, H01, H11, b0, b1, C00, C01, C11;
+};
+
+#if BEACONLOC_DETECT_AVX2
+/// The CPU runs AVX2 and FMA (checked once): pass() then takes four rays at a time.
+const bool g_have_avx2_fma = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+
+/// The four lane sums of a, b, c, d as one vector (a's sum in lane 0).
+__attribute__((target("avx2,fma"))) inline __m256d hsum4(const __m256d& a, const __m256d& b, const __m256d& c,
+                                                        const __m256d& d) {
+  const __m256d ab = _mm256_hadd_pd(a, b), cd = _mm256_hadd_pd(c, d);  // a01 b01 a23 b23, c01 d01 c23 d23
+  return _mm256_add_pd(_mm256_permute2f128_pd(ab, cd, 0x20), _mm256_permute2f128_pd(ab, cd, 0x31));
+}
+
+/// Detector::pass on four rays at a time (AVX2 + FMA; m a multiple of 4): the same terms as the scalar
+/// pass, with fused multiply-adds (results differ from the SSE2 / scalar pass by rounding only).
+__attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const double* puy, const double* pz,
+                                                    const double* pw, int m, double R, double cx, double cy) {
+  const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
+  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
+                vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(floor), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0);
+  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
+          c11 = zero;
+  for (int k = 0; k < m; k += 4) {
+    const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k);
+    const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
+    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
+    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
+    const __m256d rho = _mm256_sub_pd(a, sq);
+    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), inv, ux);
+    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), inv, uy);
+    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(pz + k), rho), w = _mm256_loadu_pd(pw + k);
+    const __m256d we = _mm256_mul_pd(w, e);
+    schi = _mm256_fmadd_pd(we, e, schi);
+    const __m256d wgx = _mm256_mul_pd(w, gx), wgy = _mm256_mul_pd(w, gy);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(wgy, gy, s11);
+    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
+    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
+    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
+    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(uy, uy), c00);
+    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(ux, uy), c01);
+    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(ux, ux), c11);
+  }
+  alignas(32) double out[12];
+  _mm256_store_pd(out, hsum4(schi, s00, s01, s11));
+  _mm256_store_pd(out + 4, hsum4(sb0, sb1, c00, c01));
+  _mm256_store_pd(out + 8, hsum4(c11, zero, zero, zero));
+  return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
+}
+#endif
 
 class Detector {
  public:
@@ -220,8 +292,8 @@ class Detector {
     // Gather the run's returns.
     // (into buffers grown to the longest run so far: no allocation, no capacity checks per point)
     const int span_rays = run.wrapped ? (n_ - run.first) + run.last + 1 : run.last - run.first + 1;
-    if (static_cast<int>(pz_.size()) < span_rays) {
-      const size_t k = static_cast<size_t>(std::max(span_rays, 32));
+    if (static_cast<int>(pz_.size()) < span_rays + kPad) {
+      const size_t k = static_cast<size_t>(std::max(span_rays + kPad, 32));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
     m_ = 0;
@@ -264,6 +336,7 @@ class Detector {
       for (int i = run.first; i <= run.last; ++i) take(i);
     }
     const int m = m_;
+    pad_points();
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
 
@@ -335,19 +408,29 @@ class Detector {
     return std::isfinite(vr) && std::isfinite(vp) && std::isfinite(crp) && std::isfinite(t);
   }
 
-  /// The normal equations of one pass over the run's rays at a centre c: chi2, the Gauss-Newton
-  /// matrix H = J^T W J, the gradient b = J^T W e (e_k = z_k - rho_k), and the curvature part of the
-  /// exact Hessian: d^2 rho_k / dc^2 = R^2 / s_k^3 v_k v_k^T (v_k = (-u_ky, u_kx) across ray k,
-  /// s_k = sqrt(disc_k)), so that Newton's matrix is H - C with C = sum_k w_k e_k R^2 / s_k^3 v_k v_k^T
-  /// (rays that miss the circle are linear in c; grazing rays with s_k below the floor are left out).
-  struct Normal {
-    double chi, H00, H01, H11, b0, b1, C00, C01, C11;
-  };
+  /// The run's returns padded to a multiple of kPad with copies of the last one at weight 0 (they add
+  /// exact zeros to every sum), so that the vector passes need no scalar tail.
+  void pad_points() {
+    m_pad_ = m_;
+    if (m_ == 0) return;
+    const int last = m_ - 1;
+    while (m_pad_ % kPad != 0) {
+      pz_[m_pad_] = pz_[last];
+      pux_[m_pad_] = pux_[last];
+      puy_[m_pad_] = puy_[last];
+      pw_[m_pad_] = 0.0;
+      pv_[m_pad_] = pv_[last];
+      ++m_pad_;
+    }
+  }
 
   Normal pass(double R, double cx, double cy) const {
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
+#endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
-    const int m = m_;
+    const int m = m_pad_;
     const double *pux = pux_.data(), *puy = puy_.data(), *pz = pz_.data(), *pw = pw_.data();
     int k = 0;
 #if defined(__SSE2__)
@@ -587,6 +670,7 @@ class Detector {
   std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
   std::vector<int> pidx_;
   int m_ = 0;
+  int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
 };
 
 }  // namespace
