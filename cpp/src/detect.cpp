@@ -176,6 +176,36 @@ __attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const do
   _mm256_store_pd(out + 8, hsum4(c11, zero, zero, zero));
   return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
 }
+
+/// run_weights' loop four ranges at a time while every |k (z - z0)| <= 1/4 (the series' range; e0 =
+/// exp_scale exp(k z0) finite, non-zero); returns how many of the m ranges it did (a multiple of 4).
+__attribute__((target("avx2,fma"))) int run_weights_avx2(const double* pz, int m, const RangeNoise& nz, double z0,
+                                                         double e0, double min_sigma, double* pv, double* pw) {
+  const __m256d c0 = _mm256_set1_pd(nz.constant), c1 = _mm256_set1_pd(nz.proportional),
+                rate = _mm256_set1_pd(nz.exp_rate), vz0 = _mm256_set1_pd(z0), ve0 = _mm256_set1_pd(e0),
+                lo = _mm256_set1_pd(min_sigma), one = _mm256_set1_pd(1.0), quarter = _mm256_set1_pd(0.25),
+                absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  int k = 0;
+  for (; k + 4 <= m; k += 4) {
+    const __m256d z = _mm256_loadu_pd(pz + k);
+    const __m256d d = _mm256_mul_pd(rate, _mm256_sub_pd(z, vz0));
+    if (_mm256_movemask_pd(_mm256_cmp_pd(_mm256_and_pd(d, absmask), quarter, _CMP_LE_OQ)) != 0xF) break;
+    // exp_near0 (Estrin's scheme, the same grouping)
+    const __m256d d2 = _mm256_mul_pd(d, d), d4 = _mm256_mul_pd(d2, d2), d8 = _mm256_mul_pd(d4, d4);
+    const __m256d p01 = _mm256_add_pd(one, d), p23 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 6), _mm256_set1_pd(0.5)),
+                  p45 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 120), _mm256_set1_pd(1.0 / 24)), p67 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 5040), _mm256_set1_pd(1.0 / 720)),
+                  p89 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 362880), _mm256_set1_pd(1.0 / 40320)),
+                  pab = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 39916800), _mm256_set1_pd(1.0 / 3628800)),
+                  pcd = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 6227020800.0), _mm256_set1_pd(1.0 / 479001600));
+    const __m256d ex = _mm256_add_pd(_mm256_add_pd(_mm256_fmadd_pd(d2, p23, p01), _mm256_mul_pd(d4, _mm256_fmadd_pd(d2, p67, p45))),
+                                     _mm256_mul_pd(d8, _mm256_fmadd_pd(d4, pcd, _mm256_fmadd_pd(d2, pab, p89))));
+    const __m256d sg = _mm256_max_pd(_mm256_fmadd_pd(ve0, ex, _mm256_fmadd_pd(c1, z, c0)), lo);
+    const __m256d v = _mm256_mul_pd(sg, sg);
+    _mm256_storeu_pd(pv + k, v);
+    _mm256_storeu_pd(pw + k, _mm256_div_pd(one, v));
+  }
+  return k;
+}
 #endif
 
 class Detector {
@@ -296,26 +326,15 @@ class Detector {
       const size_t k = static_cast<size_t>(std::max(span_rays + kPad, 32));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
+    // The returns (range, index, direction), then sigma and the weights for all of them.
     m_ = 0;
     double isum = 0.0;
-    // sigma's exponential term relative to the run's first range: exp(k z) = exp(k z0) exp(k (z - z0)),
-    // the second factor by its series (the ranges of one run are close); libm's exp once per run
-    const RangeNoise& nz = cfg_.noise;
-    const double z0 = run.zmin, e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
-    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
-    auto sigma_run = [&](double zi) {
-      double s = nz.constant + nz.proportional * zi;
-      if (nz.exp_scale != 0.0) {
-        const double d = nz.exp_rate * (zi - z0);
-        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
-      }
-      return std::max(s, cfg_.min_sigma);
-    };
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
       const int k = m_++;
       pz_[k] = zi;
+      pidx_[k] = i;
       if (cos_) {
         pux_[k] = cos_[i];
         puy_[k] = sin_[i];
@@ -323,10 +342,6 @@ class Detector {
         // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
         fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
       }
-      const double s = sigma_run(zi);
-      pv_[k] = s * s;
-      pw_[k] = 1.0 / pv_[k];
-      pidx_[k] = i;
       if (inten) isum += inten[i];
     };
     if (run.wrapped) {
@@ -335,6 +350,7 @@ class Detector {
     } else {
       for (int i = run.first; i <= run.last; ++i) take(i);
     }
+    run_weights(run.zmin);
     const int m = m_;
     pad_points();
     const double mean_int = inten ? isum / m : 0.0;
@@ -406,6 +422,31 @@ class Detector {
     d.quality = coverage / (1.0 + excess * excess);
     d.occluded = occluded;
     return std::isfinite(vr) && std::isfinite(vp) && std::isfinite(crp) && std::isfinite(t);
+  }
+
+  /// pv_ = sigma(z)^2 and pw_ = 1 / pv_ of the run's m_ returns. sigma's exponential term relative to
+  /// the run's nearest range z0: exp(k z) = exp(k z0) exp(k (z - z0)), the second factor by its series
+  /// (the ranges of one run are close; libm's exp once per run, and for a range with |k (z - z0)| > 1/4).
+  void run_weights(double z0) {
+    const RangeNoise& nz = cfg_.noise;
+    const int m = m_;
+    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
+    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
+    int k = 0;
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
+#endif
+    for (; k < m; ++k) {
+      const double zi = pz_[k];
+      double s = nz.constant + nz.proportional * zi;
+      if (nz.exp_scale != 0.0) {
+        const double d = nz.exp_rate * (zi - z0);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
+      }
+      s = std::max(s, cfg_.min_sigma);
+      pv_[k] = s * s;
+      pw_[k] = 1.0 / pv_[k];
+    }
   }
 
   /// The run's returns padded to a multiple of kPad with copies of the last one at weight 0 (they add
@@ -532,25 +573,21 @@ class Detector {
   bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
                   double& rms) const {
     const int m = m_;
-    double px = 0, py = 0, mx = 0, my = 0;
+    // one loop: sum p_k, sum u_k and sum |p_k|^2 = sum z_k^2 (unit directions)
+    double px = 0, py = 0, mx = 0, my = 0, pp = 0;
     for (int k = 0; k < m; ++k) {
       px += pz_[k] * pux_[k];
       py += pz_[k] * puy_[k];
       mx += pux_[k];
       my += puy_[k];
+      pp += pz_[k] * pz_[k];
     }
     const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
     // c0 = t v, v = mean direction, t the far root of mean_k |p_k - t v|^2 = R^2 (the centre behind
     // the points at the right depth); fallback mean point + R v.
     const double vx = mx / mn, vy = my / mn;
-    double pv = 0.0, pp = 0.0;
-    for (int k = 0; k < m; ++k) {
-      const double x = pz_[k] * pux_[k], y = pz_[k] * puy_[k];
-      pv += x * vx + y * vy;
-      pp += x * x + y * y;
-    }
-    pv /= m;
+    const double pv = (px * vx + py * vy) / m;
     pp /= m;
     const double q = pv * pv - pp + R * R;
     if (q >= 0.0) {
@@ -573,7 +610,8 @@ class Detector {
       // switches make chi2 only piecewise smooth). Far from it, Newton's curvature term can jump to
       // another basin of a flat chi2 (few rays, far beacon).
       const double gdet = N.H00 * N.H11 - N.H01 * N.H01;
-      const double gx = (N.H11 * N.b0 - N.H01 * N.b1) / gdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) / gdet;
+      const double igdet = 1.0 / gdet;
+      const double gx = (N.H11 * N.b0 - N.H01 * N.b1) * igdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) * igdet;
       const double gdec = gx * N.b0 + gy * N.b1;
       const bool near = gdet > 0.0 && gdec < kNewtonZone;
       // Near the optimum chi2 can drop by about the predicted decrease at most: a run whose chi2 stays
@@ -581,16 +619,17 @@ class Detector {
       // after converging.
       if (near && N.chi - 4.0 * gdec > 1.5 * gate) return false;
       for (int kind = near ? 0 : 1; kind < 2 && !accepted; ++kind) {
-        double A00 = N.H00, A01 = N.H01, A11 = N.H11;
+        double sx = gx, sy = gy;  // Gauss-Newton's step, solved above
         if (kind == 0) {
-          A00 -= N.C00;
-          A01 -= N.C01;
-          A11 -= N.C11;
-          if (!(A00 > 0.0 && A00 * A11 - A01 * A01 > 1e-12 * A00 * A11)) continue;
+          const double A00 = N.H00 - N.C00, A01 = N.H01 - N.C01, A11 = N.H11 - N.C11;
+          const double det = A00 * A11 - A01 * A01;
+          if (!(A00 > 0.0 && det > 1e-12 * A00 * A11)) continue;
+          const double idet = 1.0 / det;
+          sx = (A11 * N.b0 - A01 * N.b1) * idet;
+          sy = (A00 * N.b1 - A01 * N.b0) * idet;
+        } else if (!(gdet > 0.0)) {
+          return false;
         }
-        const double det = A00 * A11 - A01 * A01;
-        if (!(det > 0.0)) return false;
-        double sx = (A11 * N.b0 - A01 * N.b1) / det, sy = (A00 * N.b1 - A01 * N.b0) / det;
         // stop once the step's predicted chi2 decrease (step^T A step = step . b) is statistically nil
         const double dec = sx * N.b0 + sy * N.b1;
         if (dec < kDecrementTol) {
