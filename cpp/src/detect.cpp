@@ -617,7 +617,8 @@ class Detector {
       // Near the optimum chi2 can drop by about the predicted decrease at most: a run whose chi2 stays
       // above the residual gate even so is no beacon of this radius (clutter), rejected now instead of
       // after converging.
-      if (near && N.chi - 4.0 * gdec > 1.5 * gate) return false;
+      // Farther out (from the third iteration on) the same with a wider margin.
+      if (near ? N.chi - 4.0 * gdec > 1.5 * gate : (it >= 2 && N.chi - 8.0 * gdec > 2.0 * gate)) return false;
       for (int kind = near ? 0 : 1; kind < 2 && !accepted; ++kind) {
         double sx = gx, sy = gy;  // Gauss-Newton's step, solved above
         if (kind == 0) {
