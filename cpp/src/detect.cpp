@@ -177,6 +177,39 @@ __attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const do
   return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
 }
 
+/// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
+__attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
+                                                         const double* pw, int m, double R, double cx, double cy,
+                                                         double var_h, double& H00, double& H01, double& H11) {
+  const double R2 = R * R, c2 = cx * cx + cy * cy;
+  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
+                vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5), kcurv = _mm256_set1_pd(R2 * var_h);
+  __m256d s00 = zero, s01 = zero, s11 = zero;
+  for (int k = 0; k < m; k += 4) {
+    const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k), w0 = _mm256_loadu_pd(pw + k);
+    const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d iq = _mm256_div_pd(one, _mm256_max_pd(_mm256_sqrt_pd(_mm256_and_pd(hit, disc)), vfloor));
+    const __m256d gx = _mm256_blendv_pd(ux, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), iq, ux), hit);
+    const __m256d gy = _mm256_blendv_pd(uy, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), iq, uy), hit);
+    const __m256d curv = _mm256_mul_pd(kcurv, _mm256_mul_pd(iq, _mm256_mul_pd(iq, iq)));
+    const __m256d wc = _mm256_div_pd(one, _mm256_fmadd_pd(_mm256_mul_pd(half, curv), curv, _mm256_loadu_pd(pv + k)));
+    // a real ray that hits: the curvature-inflated weight; one that misses: its weight; padding: 0
+    const __m256d w = _mm256_and_pd(_mm256_blendv_pd(w0, wc, hit), _mm256_cmp_pd(w0, zero, _CMP_GT_OQ));
+    const __m256d wgx = _mm256_mul_pd(w, gx);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(_mm256_mul_pd(w, gy), gy, s11);
+  }
+  alignas(32) double out[4];
+  _mm256_store_pd(out, hsum4(s00, s01, s11, zero));
+  H00 = out[0];
+  H01 = out[1];
+  H11 = out[2];
+}
+
 /// run_weights' loop four ranges at a time while every |k (z - z0)| <= 1/4 (the series' range; e0 =
 /// exp_scale exp(k z0) finite, non-zero); returns how many of the m ranges it did (a multiple of 4).
 __attribute__((target("avx2,fma"))) int run_weights_avx2(const double* pz, int m, const RangeNoise& nz, double z0,
@@ -552,7 +585,14 @@ class Detector {
     if (!(det > 0.0)) return;
     const double var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
     H00 = H01 = H11 = 0.0;
-    for (int k = 0; k < m; ++k) {
+    int k = 0;
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma) {
+      covariance_avx2(pux_.data(), puy_.data(), pv_.data(), pw_.data(), m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      k = m;
+    }
+#endif
+    for (; k < m; ++k) {
       const double ux = pux_[k], uy = puy_[k];
       const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
       double gx = ux, gy = uy, w = pw_[k];
