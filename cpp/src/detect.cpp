@@ -210,6 +210,18 @@ __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, cons
   H11 = out[2];
 }
 
+/// normalize_ranges four at a time; returns how many it did (n rounded down to 4).
+__attribute__((target("avx2,fma"))) int normalize_avx2(const double* in, int n, double lo, double hi, double* out) {
+  const __m256d vlo = _mm256_set1_pd(lo), vhi = _mm256_set1_pd(hi), nan = _mm256_set1_pd(kNaN);
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const __m256d r = _mm256_loadu_pd(in + i);
+    const __m256d ok = _mm256_and_pd(_mm256_cmp_pd(r, vlo, _CMP_GE_OQ), _mm256_cmp_pd(r, vhi, _CMP_LE_OQ));
+    _mm256_storeu_pd(out + i, _mm256_blendv_pd(nan, r, ok));
+  }
+  return i;
+}
+
 /// run_weights' loop four ranges at a time while every |k (z - z0)| <= 1/4 (the series' range; e0 =
 /// exp_scale exp(k z0) finite, non-zero); returns how many of the m ranges it did (a multiple of 4).
 __attribute__((target("avx2,fma"))) int run_weights_avx2(const double* pz, int m, const RangeNoise& nz, double z0,
@@ -763,7 +775,11 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
   if (!(lo > 0.0)) lo = std::numeric_limits<double>::denorm_min();
   double hi = std::nextafter(kHokuyoErrorMin, 0.0);
   if (std::isfinite(range_max) && range_max > 0.0) hi = std::min(hi, range_max);
-  for (int i = 0; i < n; ++i) {
+  int i = 0;
+#if BEACONLOC_DETECT_AVX2
+  if (g_have_avx2_fma) i = normalize_avx2(in, n, lo, hi, out);
+#endif
+  for (; i < n; ++i) {
     const double r = in[i];
     out[i] = (r >= lo && r <= hi) ? r : kNaN;
   }
