@@ -12,6 +12,13 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
+// AVX2 + FMA pass with runtime dispatch: GCC / Clang on x86-64 (the shipped build has no -march flags).
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define BEACONLOC_DETECT_AVX2 1
+#include <immintrin.h>
+#else
+#define BEACONLOC_DETECT_AVX2 0
+#endif
 
 namespace beaconloc {
 
@@ -28,6 +35,8 @@ constexpr double kStepTol = 1e-9;
 constexpr double kDecrementTol = 1e-4;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
 constexpr double kNewtonZone = 1.0;
+/// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
+constexpr int kPad = 4;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -105,6 +114,144 @@ inline double wrap_fast(double a) {
 
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
+
+/// The normal equations of one pass over the run's rays at a centre c: chi2, the Gauss-Newton
+/// matrix H = J^T W J, the gradient b = J^T W e (e_k = z_k - rho_k), and the curvature part of the
+/// exact Hessian: d^2 rho_k / dc^2 = R^2 / s_k^3 v_k v_k^T (v_k = (-u_ky, u_kx) across ray k,
+/// s_k = sqrt(disc_k)), so that Newton's matrix is H - C with C = sum_k w_k e_k R^2 / s_k^3 v_k v_k^T
+/// (rays that miss the circle are linear in c; grazing rays with s_k below the floor are left out).
+struct Normal {
+  double chi, H00, H01, H11, b0, b1, C00, C01, C11;
+};
+
+#if BEACONLOC_DETECT_AVX2
+/// The CPU runs AVX2 and FMA (checked once): pass() then takes four rays at a time.
+const bool g_have_avx2_fma = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+
+/// The four lane sums of a, b, c, d as one vector (a's sum in lane 0).
+__attribute__((target("avx2,fma"))) inline __m256d hsum4(const __m256d& a, const __m256d& b, const __m256d& c,
+                                                        const __m256d& d) {
+  const __m256d ab = _mm256_hadd_pd(a, b), cd = _mm256_hadd_pd(c, d);  // a01 b01 a23 b23, c01 d01 c23 d23
+  return _mm256_add_pd(_mm256_permute2f128_pd(ab, cd, 0x20), _mm256_permute2f128_pd(ab, cd, 0x31));
+}
+
+/// Detector::pass on four rays at a time (AVX2 + FMA; m a multiple of 4): the same terms as the scalar
+/// pass, with fused multiply-adds (results differ from the SSE2 / scalar pass by rounding only).
+__attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const double* puy, const double* pz,
+                                                    const double* pw, int m, double R, double cx, double cy) {
+  const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
+  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
+                vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(floor), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0);
+  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
+          c11 = zero;
+  for (int k = 0; k < m; k += 4) {
+    const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k);
+    const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
+    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
+    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
+    const __m256d rho = _mm256_sub_pd(a, sq);
+    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), inv, ux);
+    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), inv, uy);
+    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(pz + k), rho), w = _mm256_loadu_pd(pw + k);
+    const __m256d we = _mm256_mul_pd(w, e);
+    schi = _mm256_fmadd_pd(we, e, schi);
+    const __m256d wgx = _mm256_mul_pd(w, gx), wgy = _mm256_mul_pd(w, gy);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(wgy, gy, s11);
+    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
+    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
+    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
+    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(uy, uy), c00);
+    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(ux, uy), c01);
+    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(ux, ux), c11);
+  }
+  alignas(32) double out[12];
+  _mm256_store_pd(out, hsum4(schi, s00, s01, s11));
+  _mm256_store_pd(out + 4, hsum4(sb0, sb1, c00, c01));
+  _mm256_store_pd(out + 8, hsum4(c11, zero, zero, zero));
+  return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
+}
+
+/// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
+__attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
+                                                         const double* pw, int m, double R, double cx, double cy,
+                                                         double var_h, double& H00, double& H01, double& H11) {
+  const double R2 = R * R, c2 = cx * cx + cy * cy;
+  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
+                vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5), kcurv = _mm256_set1_pd(R2 * var_h);
+  __m256d s00 = zero, s01 = zero, s11 = zero;
+  for (int k = 0; k < m; k += 4) {
+    const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k), w0 = _mm256_loadu_pd(pw + k);
+    const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d iq = _mm256_div_pd(one, _mm256_max_pd(_mm256_sqrt_pd(_mm256_and_pd(hit, disc)), vfloor));
+    const __m256d gx = _mm256_blendv_pd(ux, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), iq, ux), hit);
+    const __m256d gy = _mm256_blendv_pd(uy, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), iq, uy), hit);
+    const __m256d curv = _mm256_mul_pd(kcurv, _mm256_mul_pd(iq, _mm256_mul_pd(iq, iq)));
+    const __m256d wc = _mm256_div_pd(one, _mm256_fmadd_pd(_mm256_mul_pd(half, curv), curv, _mm256_loadu_pd(pv + k)));
+    // a real ray that hits: the curvature-inflated weight; one that misses: its weight; padding: 0
+    const __m256d w = _mm256_and_pd(_mm256_blendv_pd(w0, wc, hit), _mm256_cmp_pd(w0, zero, _CMP_GT_OQ));
+    const __m256d wgx = _mm256_mul_pd(w, gx);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(_mm256_mul_pd(w, gy), gy, s11);
+  }
+  alignas(32) double out[4];
+  _mm256_store_pd(out, hsum4(s00, s01, s11, zero));
+  H00 = out[0];
+  H01 = out[1];
+  H11 = out[2];
+}
+
+/// normalize_ranges four at a time; returns how many it did (n rounded down to 4).
+__attribute__((target("avx2,fma"))) int normalize_avx2(const double* in, int n, double lo, double hi, double* out) {
+  const __m256d vlo = _mm256_set1_pd(lo), vhi = _mm256_set1_pd(hi), nan = _mm256_set1_pd(kNaN);
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const __m256d r = _mm256_loadu_pd(in + i);
+    const __m256d ok = _mm256_and_pd(_mm256_cmp_pd(r, vlo, _CMP_GE_OQ), _mm256_cmp_pd(r, vhi, _CMP_LE_OQ));
+    _mm256_storeu_pd(out + i, _mm256_blendv_pd(nan, r, ok));
+  }
+  return i;
+}
+
+/// run_weights' loop four ranges at a time while every |k (z - z0)| <= 1/4 (the series' range; e0 =
+/// exp_scale exp(k z0) finite, non-zero); returns how many of the m ranges it did (a multiple of 4).
+__attribute__((target("avx2,fma"))) int run_weights_avx2(const double* pz, int m, const RangeNoise& nz, double z0,
+                                                         double e0, double min_sigma, double* pv, double* pw) {
+  const __m256d c0 = _mm256_set1_pd(nz.constant), c1 = _mm256_set1_pd(nz.proportional),
+                rate = _mm256_set1_pd(nz.exp_rate), vz0 = _mm256_set1_pd(z0), ve0 = _mm256_set1_pd(e0),
+                lo = _mm256_set1_pd(min_sigma), one = _mm256_set1_pd(1.0), quarter = _mm256_set1_pd(0.25),
+                absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  int k = 0;
+  for (; k + 4 <= m; k += 4) {
+    const __m256d z = _mm256_loadu_pd(pz + k);
+    const __m256d d = _mm256_mul_pd(rate, _mm256_sub_pd(z, vz0));
+    if (_mm256_movemask_pd(_mm256_cmp_pd(_mm256_and_pd(d, absmask), quarter, _CMP_LE_OQ)) != 0xF) break;
+    // exp_near0 (Estrin's scheme, the same grouping)
+    const __m256d d2 = _mm256_mul_pd(d, d), d4 = _mm256_mul_pd(d2, d2), d8 = _mm256_mul_pd(d4, d4);
+    const __m256d p01 = _mm256_add_pd(one, d), p23 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 6), _mm256_set1_pd(0.5)),
+                  p45 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 120), _mm256_set1_pd(1.0 / 24)), p67 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 5040), _mm256_set1_pd(1.0 / 720)),
+                  p89 = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 362880), _mm256_set1_pd(1.0 / 40320)),
+                  pab = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 39916800), _mm256_set1_pd(1.0 / 3628800)),
+                  pcd = _mm256_fmadd_pd(d, _mm256_set1_pd(1.0 / 6227020800.0), _mm256_set1_pd(1.0 / 479001600));
+    const __m256d ex = _mm256_add_pd(_mm256_add_pd(_mm256_fmadd_pd(d2, p23, p01), _mm256_mul_pd(d4, _mm256_fmadd_pd(d2, p67, p45))),
+                                     _mm256_mul_pd(d8, _mm256_fmadd_pd(d4, pcd, _mm256_fmadd_pd(d2, pab, p89))));
+    const __m256d sg = _mm256_max_pd(_mm256_fmadd_pd(ve0, ex, _mm256_fmadd_pd(c1, z, c0)), lo);
+    const __m256d v = _mm256_mul_pd(sg, sg);
+    _mm256_storeu_pd(pv + k, v);
+    _mm256_storeu_pd(pw + k, _mm256_div_pd(one, v));
+  }
+  return k;
+}
+#endif
 
 class Detector {
  public:
@@ -220,30 +367,19 @@ class Detector {
     // Gather the run's returns.
     // (into buffers grown to the longest run so far: no allocation, no capacity checks per point)
     const int span_rays = run.wrapped ? (n_ - run.first) + run.last + 1 : run.last - run.first + 1;
-    if (static_cast<int>(pz_.size()) < span_rays) {
-      const size_t k = static_cast<size_t>(std::max(span_rays, 32));
+    if (static_cast<int>(pz_.size()) < span_rays + kPad) {
+      const size_t k = static_cast<size_t>(std::max(span_rays + kPad, 32));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
+    // The returns (range, index, direction), then sigma and the weights for all of them.
     m_ = 0;
     double isum = 0.0;
-    // sigma's exponential term relative to the run's first range: exp(k z) = exp(k z0) exp(k (z - z0)),
-    // the second factor by its series (the ranges of one run are close); libm's exp once per run
-    const RangeNoise& nz = cfg_.noise;
-    const double z0 = run.zmin, e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
-    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
-    auto sigma_run = [&](double zi) {
-      double s = nz.constant + nz.proportional * zi;
-      if (nz.exp_scale != 0.0) {
-        const double d = nz.exp_rate * (zi - z0);
-        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
-      }
-      return std::max(s, cfg_.min_sigma);
-    };
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
       const int k = m_++;
       pz_[k] = zi;
+      pidx_[k] = i;
       if (cos_) {
         pux_[k] = cos_[i];
         puy_[k] = sin_[i];
@@ -251,10 +387,6 @@ class Detector {
         // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
         fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
       }
-      const double s = sigma_run(zi);
-      pv_[k] = s * s;
-      pw_[k] = 1.0 / pv_[k];
-      pidx_[k] = i;
       if (inten) isum += inten[i];
     };
     if (run.wrapped) {
@@ -263,7 +395,9 @@ class Detector {
     } else {
       for (int i = run.first; i <= run.last; ++i) take(i);
     }
+    run_weights(run.zmin);
     const int m = m_;
+    pad_points();
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
 
@@ -335,19 +469,54 @@ class Detector {
     return std::isfinite(vr) && std::isfinite(vp) && std::isfinite(crp) && std::isfinite(t);
   }
 
-  /// The normal equations of one pass over the run's rays at a centre c: chi2, the Gauss-Newton
-  /// matrix H = J^T W J, the gradient b = J^T W e (e_k = z_k - rho_k), and the curvature part of the
-  /// exact Hessian: d^2 rho_k / dc^2 = R^2 / s_k^3 v_k v_k^T (v_k = (-u_ky, u_kx) across ray k,
-  /// s_k = sqrt(disc_k)), so that Newton's matrix is H - C with C = sum_k w_k e_k R^2 / s_k^3 v_k v_k^T
-  /// (rays that miss the circle are linear in c; grazing rays with s_k below the floor are left out).
-  struct Normal {
-    double chi, H00, H01, H11, b0, b1, C00, C01, C11;
-  };
+  /// pv_ = sigma(z)^2 and pw_ = 1 / pv_ of the run's m_ returns. sigma's exponential term relative to
+  /// the run's nearest range z0: exp(k z) = exp(k z0) exp(k (z - z0)), the second factor by its series
+  /// (the ranges of one run are close; libm's exp once per run, and for a range with |k (z - z0)| > 1/4).
+  void run_weights(double z0) {
+    const RangeNoise& nz = cfg_.noise;
+    const int m = m_;
+    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
+    const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
+    int k = 0;
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
+#endif
+    for (; k < m; ++k) {
+      const double zi = pz_[k];
+      double s = nz.constant + nz.proportional * zi;
+      if (nz.exp_scale != 0.0) {
+        const double d = nz.exp_rate * (zi - z0);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
+      }
+      s = std::max(s, cfg_.min_sigma);
+      pv_[k] = s * s;
+      pw_[k] = 1.0 / pv_[k];
+    }
+  }
+
+  /// The run's returns padded to a multiple of kPad with copies of the last one at weight 0 (they add
+  /// exact zeros to every sum), so that the vector passes need no scalar tail.
+  void pad_points() {
+    m_pad_ = m_;
+    if (m_ == 0) return;
+    const int last = m_ - 1;
+    while (m_pad_ % kPad != 0) {
+      pz_[m_pad_] = pz_[last];
+      pux_[m_pad_] = pux_[last];
+      puy_[m_pad_] = puy_[last];
+      pw_[m_pad_] = 0.0;
+      pv_[m_pad_] = pv_[last];
+      ++m_pad_;
+    }
+  }
 
   Normal pass(double R, double cx, double cy) const {
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
+#endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
-    const int m = m_;
+    const int m = m_pad_;
     const double *pux = pux_.data(), *puy = puy_.data(), *pz = pz_.data(), *pw = pw_.data();
     int k = 0;
 #if defined(__SSE2__)
@@ -428,7 +597,14 @@ class Detector {
     if (!(det > 0.0)) return;
     const double var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
     H00 = H01 = H11 = 0.0;
-    for (int k = 0; k < m; ++k) {
+    int k = 0;
+#if BEACONLOC_DETECT_AVX2
+    if (g_have_avx2_fma) {
+      covariance_avx2(pux_.data(), puy_.data(), pv_.data(), pw_.data(), m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      k = m;
+    }
+#endif
+    for (; k < m; ++k) {
       const double ux = pux_[k], uy = puy_[k];
       const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
       double gx = ux, gy = uy, w = pw_[k];
@@ -449,25 +625,21 @@ class Detector {
   bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
                   double& rms) const {
     const int m = m_;
-    double px = 0, py = 0, mx = 0, my = 0;
+    // one loop: sum p_k, sum u_k and sum |p_k|^2 = sum z_k^2 (unit directions)
+    double px = 0, py = 0, mx = 0, my = 0, pp = 0;
     for (int k = 0; k < m; ++k) {
       px += pz_[k] * pux_[k];
       py += pz_[k] * puy_[k];
       mx += pux_[k];
       my += puy_[k];
+      pp += pz_[k] * pz_[k];
     }
     const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
     // c0 = t v, v = mean direction, t the far root of mean_k |p_k - t v|^2 = R^2 (the centre behind
     // the points at the right depth); fallback mean point + R v.
     const double vx = mx / mn, vy = my / mn;
-    double pv = 0.0, pp = 0.0;
-    for (int k = 0; k < m; ++k) {
-      const double x = pz_[k] * pux_[k], y = pz_[k] * puy_[k];
-      pv += x * vx + y * vy;
-      pp += x * x + y * y;
-    }
-    pv /= m;
+    const double pv = (px * vx + py * vy) / m;
     pp /= m;
     const double q = pv * pv - pp + R * R;
     if (q >= 0.0) {
@@ -490,24 +662,27 @@ class Detector {
       // switches make chi2 only piecewise smooth). Far from it, Newton's curvature term can jump to
       // another basin of a flat chi2 (few rays, far beacon).
       const double gdet = N.H00 * N.H11 - N.H01 * N.H01;
-      const double gx = (N.H11 * N.b0 - N.H01 * N.b1) / gdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) / gdet;
+      const double igdet = 1.0 / gdet;
+      const double gx = (N.H11 * N.b0 - N.H01 * N.b1) * igdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) * igdet;
       const double gdec = gx * N.b0 + gy * N.b1;
       const bool near = gdet > 0.0 && gdec < kNewtonZone;
       // Near the optimum chi2 can drop by about the predicted decrease at most: a run whose chi2 stays
       // above the residual gate even so is no beacon of this radius (clutter), rejected now instead of
       // after converging.
-      if (near && N.chi - 4.0 * gdec > 1.5 * gate) return false;
+      // Farther out (from the third iteration on) the same with a wider margin.
+      if (near ? N.chi - 4.0 * gdec > 1.5 * gate : (it >= 2 && N.chi - 8.0 * gdec > 2.0 * gate)) return false;
       for (int kind = near ? 0 : 1; kind < 2 && !accepted; ++kind) {
-        double A00 = N.H00, A01 = N.H01, A11 = N.H11;
+        double sx = gx, sy = gy;  // Gauss-Newton's step, solved above
         if (kind == 0) {
-          A00 -= N.C00;
-          A01 -= N.C01;
-          A11 -= N.C11;
-          if (!(A00 > 0.0 && A00 * A11 - A01 * A01 > 1e-12 * A00 * A11)) continue;
+          const double A00 = N.H00 - N.C00, A01 = N.H01 - N.C01, A11 = N.H11 - N.C11;
+          const double det = A00 * A11 - A01 * A01;
+          if (!(A00 > 0.0 && det > 1e-12 * A00 * A11)) continue;
+          const double idet = 1.0 / det;
+          sx = (A11 * N.b0 - A01 * N.b1) * idet;
+          sy = (A00 * N.b1 - A01 * N.b0) * idet;
+        } else if (!(gdet > 0.0)) {
+          return false;
         }
-        const double det = A00 * A11 - A01 * A01;
-        if (!(det > 0.0)) return false;
-        double sx = (A11 * N.b0 - A01 * N.b1) / det, sy = (A00 * N.b1 - A01 * N.b0) / det;
         // stop once the step's predicted chi2 decrease (step^T A step = step . b) is statistically nil
         const double dec = sx * N.b0 + sy * N.b1;
         if (dec < kDecrementTol) {
@@ -587,6 +762,7 @@ class Detector {
   std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
   std::vector<int> pidx_;
   int m_ = 0;
+  int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
 };
 
 }  // namespace
@@ -599,7 +775,11 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
   if (!(lo > 0.0)) lo = std::numeric_limits<double>::denorm_min();
   double hi = std::nextafter(kHokuyoErrorMin, 0.0);
   if (std::isfinite(range_max) && range_max > 0.0) hi = std::min(hi, range_max);
-  for (int i = 0; i < n; ++i) {
+  int i = 0;
+#if BEACONLOC_DETECT_AVX2
+  if (g_have_avx2_fma) i = normalize_avx2(in, n, lo, hi, out);
+#endif
+  for (; i < n; ++i) {
     const double r = in[i];
     out[i] = (r >= lo && r <= hi) ? r : kNaN;
   }
