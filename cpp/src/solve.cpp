@@ -2,6 +2,7 @@
 #include "beaconloc/solve.hpp"
 
 #include "fastmath.hpp"
+#include "solve_linearize.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -14,35 +15,15 @@ using fastmath::wrap_fast;
 
 using fastmath::atan2_fast;
 using fastmath::sincos_fast;
+using solve_detail::LinPoint;
+using solve_detail::Normal;
+using solve_detail::Prep;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr int kMaxStack = 16;  // observations solved without heap allocation
 
-/// One observation prepared for the solver: beacon, measured values and information (inverse cov).
-struct Prep {
-  double bx, by;
-  double r;       // measured range (when has_r)
-  double mc, ms;  // unit vector of the measured bearing (when has_b)
-  double wrr, wrb, wbb;
-  bool has_r, has_b;
-};
-
 bool finite(double v) { return std::isfinite(v); }
 
-
-/// Angle of the vector (x, y) of length r, given ir = 1/r: for the small angles of converging
-/// residuals (x > 0, |y| / r < 1/8) the series of asin(y / r) to the 15th power (truncation below
-/// 1e-17; no division), atan2 otherwise.
-inline double angle_residual(double y, double x, double ir) {
-  const double z = y * ir;
-  if (x > 0.0 && std::fabs(z) < 0.125) {
-    const double z2 = z * z, z4 = z2 * z2, z8 = z4 * z4;
-    const double p = ((1.0 / 6 + z2 * (3.0 / 40)) + z4 * (5.0 / 112 + z2 * (35.0 / 1152))) +
-                     z8 * ((63.0 / 2816 + z2 * (231.0 / 13312)) + z4 * (143.0 / 10240));  // Estrin's scheme
-    return z + z * z2 * p;
-  }
-  return atan2_fast(y, x);
-}
 
 /// The sensor mounting T_base_laser with its trigonometry evaluated once.
 struct Mount {
@@ -88,70 +69,34 @@ int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
   return 1;
 }
 
-/// Symmetric 3x3 (upper triangle h00 h01 h02 h11 h12 h22) and gradient.
-struct Normal {
-  double h[6];
-  double g[3];
-  double cost;
-};
-
-/// Linearize at X = (x, y, th). Returns false when a beacon coincides with the sensor.
-bool linearize(const Prep* p, int n, double x, double y, double th, double lx, double ly, double clt,
-               double slt, Normal& N) {
-  double c, s;
-  sincos_fast(th, &s, &c);
-  const double tx = x + c * lx - s * ly, ty = y + s * lx + c * ly;
-  const double ex = -s * lx - c * ly, ey = c * lx - s * ly;  // dt/dtheta
-  const double cL = c * clt - s * slt, sL = s * clt + c * slt;  // theta_L = theta + ltheta
-  double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0, cost = 0;
-  for (int i = 0; i < n; ++i) {
-    const Prep& o = p[i];
-    const double dx = o.bx - tx, dy = o.by - ty;
-    const double r2 = dx * dx + dy * dy;
-    if (!(r2 > 1e-18)) return false;
-    // Branch-free: both rows are always formed; a missing component has zero weight (prepare).
-    const double ir = 1.0 / std::sqrt(r2), ir2 = ir * ir, r = r2 * ir;
-    const double er = o.r - r;
-    const double a0 = -dx * ir, a1 = -dy * ir, a2 = -(dx * ex + dy * ey) * ir;
-    const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
-    const double eb = angle_residual(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms, ir);
-    const double b0 = dy * ir2, b1 = -dx * ir2, b2 = (dy * ex - dx * ey) * ir2 - 1.0;
-    // W e and W J: u = wrr er + wrb eb, v = wrb er + wbb eb
-    const double u = o.wrr * er + o.wrb * eb, v = o.wrb * er + o.wbb * eb;
-    cost += er * u + eb * v;
-    g0 += a0 * u + b0 * v;
-    g1 += a1 * u + b1 * v;
-    g2 += a2 * u + b2 * v;
-    // H += wrr a a^T + wrb (a b^T + b a^T) + wbb b b^T
-    const double p0 = o.wrr * a0 + o.wrb * b0, p1 = o.wrr * a1 + o.wrb * b1, p2 = o.wrr * a2 + o.wrb * b2;
-    const double q0 = o.wrb * a0 + o.wbb * b0, q1 = o.wrb * a1 + o.wbb * b1, q2 = o.wrb * a2 + o.wbb * b2;
-    h00 += a0 * p0 + b0 * q0;
-    h01 += a0 * p1 + b0 * q1;
-    h02 += a0 * p2 + b0 * q2;
-    h11 += a1 * p1 + b1 * q1;
-    h12 += a1 * p2 + b1 * q2;
-    h22 += a2 * p2 + b2 * q2;
-  }
-  N.h[0] = h00; N.h[1] = h01; N.h[2] = h02; N.h[3] = h11; N.h[4] = h12; N.h[5] = h22;
-  N.g[0] = g0; N.g[1] = g1; N.g[2] = g2;
-  N.cost = cost;
-  return true;
-}
-
 /// Solve (H + lambda diag H) d = g with the adjugate (one division); false when (numerically)
 /// singular: det / (h00 h11 h22) (1 for a diagonal matrix, 0 for a singular one) below 1e-11.
-bool solve3(const double* h, const double* g, double lambda, double* d) {
+/// adj (upper triangle of the adjugate, as h) and id = 1 / det are left for the covariance: with
+/// lambda = 0, adj * id is the inverse of H.
+bool solve3(const double* h, const double* g, double lambda, double* d, double* adj, double& id) {
   const double a = h[0] * (1 + lambda), b = h[1], c = h[2], e = h[3] * (1 + lambda), f = h[4], k = h[5] * (1 + lambda);
   if (!(a > 0 && e > 0 && k > 0)) return false;
   const double c00 = e * k - f * f, c01 = c * f - b * k, c02 = b * f - c * e;
   const double c11 = a * k - c * c, c12 = b * c - a * f, c22 = a * e - b * b;
   const double det = a * c00 + b * c01 + c * c02;
   if (!(det > 1e-11 * a * e * k)) return false;
-  const double id = 1.0 / det;
+  id = 1.0 / det;
   d[0] = (c00 * g[0] + c01 * g[1] + c02 * g[2]) * id;
   d[1] = (c01 * g[0] + c11 * g[1] + c12 * g[2]) * id;
   d[2] = (c02 * g[0] + c12 * g[1] + c22 * g[2]) * id;
+  adj[0] = c00; adj[1] = c01; adj[2] = c02; adj[3] = c11; adj[4] = c12; adj[5] = c22;
   return finite(d[0]) && finite(d[1]) && finite(d[2]);
+}
+
+/// cov = adj * id (adj the upper triangle of a symmetric 3x3); false when an entry is not finite.
+bool scaled3(const double* adj, double id, Cov3& cov) {
+  if (!(id > 0.0)) return false;  // det overflowed
+  cov.m[0] = adj[0] * id; cov.m[1] = adj[1] * id; cov.m[2] = adj[2] * id;
+  cov.m[3] = cov.m[1]; cov.m[4] = adj[3] * id; cov.m[5] = adj[4] * id;
+  cov.m[6] = cov.m[2]; cov.m[7] = cov.m[5]; cov.m[8] = adj[5] * id;
+  for (double v : cov.m)
+    if (!finite(v)) return false;
+  return true;
 }
 
 /// Inverse of the symmetric 3x3 h (upper triangle) into cov; false when singular.
@@ -170,44 +115,60 @@ bool inverse3(const double* h, Cov3& cov) {
   return true;
 }
 
-/// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
-PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2 X, const SolveOptions& opts) {
+/// A failed solve (ok = false) with its bookkeeping.
+PoseEstimate failed(int n_used, int iterations) {
   PoseEstimate out;
-  out.n_used = n;
-  const Mount M(T_base_laser);
-  const double lx = M.lx, ly = M.ly, clt = M.clt, slt = M.slt;
-  if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return out;
-  Normal N, Nprev{};
+  out.n_used = n_used;
+  out.iterations = iterations;
+  return out;
+}
+
+/// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
+/// Two normal-equation buffers: the current linearization and the last accepted one (swapped, not copied).
+PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const SolveOptions& opts) {
+  if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return failed(n, 0);
+  Normal buf[2];
+  int cur = 0;                   // buf[cur] receives the next linearization, buf[cur ^ 1] is the last accepted
+  const Normal* N = &buf[0];     // the normal equations of the step just taken
+  double adj[6], id = 0.0;       // their adjugate and 1 / det (solve3)
+  double lambda_used = 0.0;      // the damping of that step
   Pose2 Xprev = X;
   double lambda = opts.lambda_initial;
   const int max_it = std::max(1, opts.max_iterations);
   bool converged = false;
   int it = 0;
   for (; it < max_it; ++it) {
-    if (!linearize(p, n, X.x, X.y, X.theta, lx, ly, clt, slt, N) || !finite(N.cost)) {
-      if (it == 0) return out;
-      N.cost = std::numeric_limits<double>::infinity();
+    Normal& Nc = buf[cur];
+    double c, s;
+    sincos_fast(X.theta, &s, &c);
+    const LinPoint L = solve_detail::lin_point(X.x, X.y, c, s, M.lx, M.ly, M.clt, M.slt);
+    if (!solve_detail::linearize(p, n, L, Nc) || !finite(Nc.cost)) {
+      if (it == 0) return failed(n, 0);
+      Nc.cost = std::numeric_limits<double>::infinity();
     }
-    if (it > 0 && !(N.cost <= Nprev.cost * (1.0 + 1e-12) + 1e-300)) {
+    const Normal& Np = buf[cur ^ 1];
+    if (it > 0 && !(Nc.cost <= Np.cost * (1.0 + 1e-12) + 1e-300)) {
       // the last step increased the cost: go back and damp
       X = Xprev;
-      N = Nprev;
+      N = &Np;
       lambda = std::max(lambda * 10.0, 1e-4);
       if (lambda > 1e8) break;
     } else {
       lambda *= 0.1;
       if (lambda < 1e-12) lambda = 0.0;
-      Nprev = N;
+      N = &Nc;
       Xprev = X;
+      cur ^= 1;
     }
     double d[3];
-    if (!solve3(N.h, N.g, lambda, d)) return out;
+    if (!solve3(N->h, N->g, lambda, d, adj, id)) return failed(n, 0);
+    lambda_used = lambda;
     X.x += d[0];
     X.y += d[1];
     X.theta = wrap_fast(X.theta + d[2]);
     // converged: every component below the absolute tolerance, or the step is a negligible
     // fraction of the estimate's own uncertainty (d^T H d, a squared Mahalanobis length)
-    const double* h = N.h;
+    const double* h = N->h;
     const double q = d[0] * (h[0] * d[0] + 2 * h[1] * d[1] + 2 * h[2] * d[2]) + d[1] * (h[3] * d[1] + 2 * h[4] * d[2]) +
                      h[5] * d[2] * d[2];
     if ((std::fabs(d[0]) < opts.tolerance && std::fabs(d[1]) < opts.tolerance && std::fabs(d[2]) < opts.tolerance) ||
@@ -217,12 +178,18 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
       break;
     }
   }
-  out.iterations = it;
-  if (!converged) return out;
-  if (!inverse3(N.h, out.cov)) return out;
+  if (!converged) return failed(n, it);
+  // cov = H^-1 at the last linearization: the undamped solve's adjugate when the last step had no damping
+  Cov3 cov;
+  if (lambda_used == 0.0 ? !scaled3(adj, id, cov) : !inverse3(N->h, cov)) return failed(n, it);
+  // every field written here (no zero-filling of the whole struct first)
+  PoseEstimate out;
   out.pose = X;
-  out.cost = N.cost;
-  out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N.cost);
+  out.cov = cov;
+  out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N->cost);
+  out.n_used = n;
+  out.iterations = it;
+  out.cost = N->cost;
   return out;
 }
 
@@ -524,36 +491,36 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
 
 PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
                         const Pose2* initial, const SolveOptions& opts) {
-  PoseEstimate out;
-  if (!obs || !b || n < 1) return out;
-  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  if (!obs || !b || n < 1) return {};
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return {};
   PrepBuf buf(n);
   const int m = prepare_all(obs, b, n, 0, buf.data);
-  if (m < 2) return out;
+  if (m < 2) return {};
   int n_rb = 0, n_r = 0, n_b = 0;
   for (int i = 0; i < m; ++i) {
     n_r += buf.data[i].has_r;
     n_b += buf.data[i].has_b;
     n_rb += buf.data[i].has_r && buf.data[i].has_b;
   }
-  if (n_b == 0 || n_r + n_b < 3) return out;  // heading unobservable / fewer scalars than unknowns
+  if (n_b == 0 || n_r + n_b < 3) return {};  // heading unobservable / fewer scalars than unknowns
+  const Mount M(T_base_laser);
   Pose2 X;
   if (initial) {
     X = *initial;
   } else if (n_rb >= 2) {
-    if (!closed_form_prepared(buf.data, m, Mount(T_base_laser), X)) return out;
+    if (!closed_form_prepared(buf.data, m, M, X)) return {};
   } else if (n_b >= 3 && total_start(obs, b, n, T_base_laser, X)) {
   } else if (n_r >= 3) {
     const PositionEstimate tri = trilaterate(obs, b, n);
-    if (!tri.ok) return out;
+    if (!tri.ok) return {};
     int k = 0;
     while (!finite(obs[k].bearing)) ++k;
     const double thL = std::atan2(b[k].y - tri.p.y, b[k].x - tri.p.x) - obs[k].bearing;
     X = base_from_laser({tri.p.x, tri.p.y, wrap_angle(thL)}, T_base_laser);
   } else {
-    return out;
+    return {};
   }
-  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+  return gauss_newton(buf.data, m, M, X, opts);
 }
 
 PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
@@ -570,7 +537,7 @@ PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const 
   } else if (!total_start(obs, b, n, T_base_laser, X)) {
     return out;
   }
-  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+  return gauss_newton(buf.data, m, Mount(T_base_laser), X, opts);
 }
 
 Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_laser,
@@ -594,13 +561,15 @@ Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_la
   }
   if (m < 1) return out;
   Normal N;
-  if (!linearize(buf.data, m, T_map_base.x, T_map_base.y, T_map_base.theta, T_base_laser.x, T_base_laser.y,
-                 std::cos(T_base_laser.theta), std::sin(T_base_laser.theta), N))
-    return out;
+  double c, s;
+  sincos_fast(T_map_base.theta, &s, &c);
+  const LinPoint L = solve_detail::lin_point(T_map_base.x, T_map_base.y, c, s, T_base_laser.x, T_base_laser.y,
+                                             std::cos(T_base_laser.theta), std::sin(T_base_laser.theta));
+  if (!solve_detail::linearize(buf.data, m, L, N)) return out;
   // relative singularity check before inverting
-  double d[3];
+  double d[3], adj[6], id;
   const double zero[3] = {0, 0, 0};
-  if (!solve3(N.h, zero, 0.0, d)) return out;
+  if (!solve3(N.h, zero, 0.0, d, adj, id)) return out;
   out.ok = inverse3(N.h, out.cov);
   return out;
 }
