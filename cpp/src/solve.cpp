@@ -30,8 +30,13 @@ struct Mount {
   double lx, ly, lt, clt, slt;
   explicit Mount(const Pose2& T) : lx(T.x), ly(T.y), lt(T.theta) { sincos_fast(T.theta, &slt, &clt); }
   /// T_map_base = T_map_laser * T_base_laser^-1, given T_map_laser's heading cosine/sine.
-  Pose2 base(double tx, double ty, double thL, double cL, double sL) const {
+  /// cs (optional) receives (cos, sin) of its heading.
+  Pose2 base(double tx, double ty, double thL, double cL, double sL, double* cs = nullptr) const {
     const double cb = cL * clt + sL * slt, sb = sL * clt - cL * slt;  // R(thL - lt)
+    if (cs) {
+      cs[0] = cb;
+      cs[1] = sb;
+    }
     return {tx - (cb * lx - sb * ly), ty - (sb * lx + cb * ly), wrap_fast(thL - lt)};
   }
 };
@@ -125,7 +130,9 @@ PoseEstimate failed(int n_used, int iterations) {
 
 /// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
 /// Two normal-equation buffers: the current linearization and the last accepted one (swapped, not copied).
-PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const SolveOptions& opts) {
+/// cs0 (optional): (cos, sin) of X0.theta, already known from the start's solver.
+PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const SolveOptions& opts,
+                          const double* cs0 = nullptr) {
   if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return failed(n, 0);
   Normal buf[2];
   int cur = 0;                   // buf[cur] receives the next linearization, buf[cur ^ 1] is the last accepted
@@ -140,7 +147,12 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
   for (; it < max_it; ++it) {
     Normal& Nc = buf[cur];
     double c, s;
-    sincos_fast(X.theta, &s, &c);
+    if (it == 0 && cs0) {
+      c = cs0[0];
+      s = cs0[1];
+    } else {
+      sincos_fast(X.theta, &s, &c);
+    }
     const LinPoint L = solve_detail::lin_point(X.x, X.y, c, s, M.lx, M.ly, M.clt, M.slt);
     if (!solve_detail::linearize(p, n, L, Nc) || !finite(Nc.cost)) {
       if (it == 0) return failed(n, 0);
@@ -197,45 +209,44 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
 /// Weight of observation i: w_i = 1 / (var_r + r^2 var_b), the inverse of the mean variance of its
 /// laser-frame centre over two axes (var_r = 1 / wrr, var_b = 1 / wbb: the correlation is left out),
 /// so that a far beacon's loose centre pulls the start less than a near one's.
-bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
-  double sqx = 0, sqy = 0, sbx = 0, sby = 0, W = 0;
+/// One pass: the weighted moments are taken about the first such observation's q and b (for
+/// conditioning) and centred at the end. cs (optional) receives (cos, sin) of X.theta.
+bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X, double* cs = nullptr) {
+  int i0 = 0;
+  while (i0 < n && !(p[i0].has_r && p[i0].has_b)) ++i0;
+  if (i0 == n) return false;
+  const double ox = p[i0].r * p[i0].mc, oy = p[i0].r * p[i0].ms, obx = p[i0].bx, oby = p[i0].by;
+  double W = 0, sqx = 0, sqy = 0, sbx = 0, sby = 0, sdot = 0, scross = 0, sqq = 0, sbb = 0;
   int m = 0;
-  double w_stack[kMaxStack];
-  std::vector<double> w_heap;
-  double* w = w_stack;
-  if (n > kMaxStack) {
-    w_heap.resize(static_cast<size_t>(n));
-    w = w_heap.data();
-  }
-  for (int i = 0; i < n; ++i) {
-    w[i] = 0.0;
-    if (!(p[i].has_r && p[i].has_b)) continue;
-    const double wi = p[i].wrr * p[i].wbb / (p[i].wbb + p[i].r * p[i].r * p[i].wrr);  // 1 / (1/wrr + r^2/wbb)
+  for (int i = i0; i < n; ++i) {
+    const Prep& o = p[i];
+    if (!(o.has_r && o.has_b)) continue;
+    const double wi = o.wrr * o.wbb / (o.wbb + o.r * o.r * o.wrr);  // 1 / (1/wrr + r^2/wbb)
     if (!(wi > 0.0 && wi < 1e300)) return false;
-    w[i] = wi;
+    const double qx = o.r * o.mc - ox, qy = o.r * o.ms - oy, bx = o.bx - obx, by = o.by - oby;
+    const double wqx = wi * qx, wqy = wi * qy;
     W += wi;
-    sqx += wi * p[i].r * p[i].mc;
-    sqy += wi * p[i].r * p[i].ms;
-    sbx += wi * p[i].bx;
-    sby += wi * p[i].by;
+    sqx += wqx;
+    sqy += wqy;
+    sbx += wi * bx;
+    sby += wi * by;
+    sdot += wqx * bx + wqy * by;
+    scross += wqx * by - wqy * bx;
+    sqq += wqx * qx + wqy * qy;
+    sbb += wi * (bx * bx + by * by);
     ++m;
   }
   if (m < 2) return false;
   const double iW = 1.0 / W, mqx = sqx * iW, mqy = sqy * iW, mbx = sbx * iW, mby = sby * iW;
-  double sdot = 0, scross = 0, nq = 0, nb = 0;
-  for (int i = 0; i < n; ++i) {
-    if (!(p[i].has_r && p[i].has_b)) continue;
-    const double qx = p[i].r * p[i].mc - mqx, qy = p[i].r * p[i].ms - mqy;
-    const double bx = p[i].bx - mbx, by = p[i].by - mby;
-    sdot += w[i] * (qx * bx + qy * by);
-    scross += w[i] * (qx * by - qy * bx);
-    nq += w[i] * (qx * qx + qy * qy);
-    nb += w[i] * (bx * bx + by * by);
-  }
+  // centred moments: sum w (q - mq) . (b - mb) = sum w q . b - W mq . mb, etc.
+  sdot -= sqx * mbx + sqy * mby;
+  scross -= sqx * mby - sqy * mbx;
+  const double nq = sqq - (sqx * mqx + sqy * mqy), nb = sbb - (sbx * mbx + sby * mby);
   const double h = std::sqrt(sdot * sdot + scross * scross);
   if (!(nq > 1e-12 * W) || !(nb > 1e-12 * W) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
   const double c = sdot / h, s = scross / h;
-  X = M.base(mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), atan2_fast(scross, sdot), c, s);
+  const double qx = ox + mqx, qy = oy + mqy;
+  X = M.base(obx + mbx - (c * qx - s * qy), oby + mby - (s * qx + c * qy), atan2_fast(scross, sdot), c, s, cs);
   return finite(X.x) && finite(X.y) && finite(X.theta);
 }
 
@@ -505,10 +516,13 @@ PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose
   if (n_b == 0 || n_r + n_b < 3) return {};  // heading unobservable / fewer scalars than unknowns
   const Mount M(T_base_laser);
   Pose2 X;
+  double cs[2];
+  const double* cs0 = nullptr;
   if (initial) {
     X = *initial;
   } else if (n_rb >= 2) {
-    if (!closed_form_prepared(buf.data, m, M, X)) return {};
+    if (!closed_form_prepared(buf.data, m, M, X, cs)) return {};
+    cs0 = cs;
   } else if (n_b >= 3 && total_start(obs, b, n, T_base_laser, X)) {
   } else if (n_r >= 3) {
     const PositionEstimate tri = trilaterate(obs, b, n);
@@ -520,7 +534,7 @@ PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose
   } else {
     return {};
   }
-  return gauss_newton(buf.data, m, M, X, opts);
+  return gauss_newton(buf.data, m, M, X, opts, cs0);
 }
 
 PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,

@@ -20,6 +20,9 @@
 #if defined(__SSE2__) || defined(_M_X64)
 #include <emmintrin.h>
 #define BEACONLOC_SOLVE_SSE2 1
+#if defined(__GNUC__)
+#include <immintrin.h>
+#endif
 #endif
 
 #include "fastmath.hpp"
@@ -213,8 +216,128 @@ inline bool linearize_sse2(const Prep* p, int n, const LinPoint& L, Normal& N) {
 }
 #endif
 
-/// The solvers' linearization: SSE2 where available, else scalar.
+#if defined(BEACONLOC_SOLVE_SSE2) && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+#define BEACONLOC_SOLVE_AVX2 1
+/// Two adjacent fields (a, b) of four observations (pointers q0..q3 to their a) -> (a0 a1 a2 a3), (b0 b1 b2 b3).
+__attribute__((target("avx2,fma"))) inline void load_fields4(const double* q0, const double* q1, const double* q2,
+                                                             const double* q3, __m256d& a, __m256d& b) {
+  const __m256d A = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(q0)), _mm_loadu_pd(q2), 1);
+  const __m256d B = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(q1)), _mm_loadu_pd(q3), 1);
+  a = _mm256_unpacklo_pd(A, B);
+  b = _mm256_unpackhi_pd(A, B);
+}
+/// (sum of a's lanes, sum of b's lanes).
+__attribute__((target("avx2,fma"))) inline __m128d hsum4_pair(__m256d a, __m256d b) {
+  const __m256d h = _mm256_hadd_pd(a, b);  // (a0+a1, b0+b1, a2+a3, b2+b3)
+  return _mm_add_pd(_mm256_castpd256_pd128(h), _mm256_extractf128_pd(h, 1));
+}
+
+/// AVX2 + FMA linearization (runtime dispatch, see linearize): four observations per pass; a last
+/// pass with fewer than four repeats the last observation in the spare lanes with zero weight
+/// (their terms are exactly zero). A lane whose bearing residual is outside the series' range gets
+/// atan2 (scalar). Products are fused (FMA): the terms differ from the scalar ones by rounding only.
+__attribute__((target("avx2,fma"))) inline bool linearize_avx2(const Prep* p, int n, const LinPoint& L, Normal& N) {
+  const __m256d tx = _mm256_set1_pd(L.tx), ty = _mm256_set1_pd(L.ty), ex = _mm256_set1_pd(L.ex),
+                ey = _mm256_set1_pd(L.ey);
+  const __m256d cL = _mm256_set1_pd(L.cL), sL = _mm256_set1_pd(L.sL);
+  const __m256d sign = _mm256_set1_pd(-0.0), one = _mm256_set1_pd(1.0), zero = _mm256_setzero_pd();
+  __m256d h00 = zero, h01 = zero, h02 = zero, h11 = zero, h12 = zero, h22 = zero, g0 = zero, g1 = zero, g2 = zero,
+          cost = zero;
+  for (int i = 0; i < n; i += 4) {
+    const int last = n - 1;
+    const Prep& P0 = p[i];
+    const Prep& P1 = p[i + 1 < last ? i + 1 : last];
+    const Prep& P2 = p[i + 2 < last ? i + 2 : last];
+    const Prep& P3 = p[i + 3 < last ? i + 3 : last];
+    __m256d bx, by, mr, mc, ms, wrr, wrb, wbb;
+    load_fields4(&P0.bx, &P1.bx, &P2.bx, &P3.bx, bx, by);
+    load_fields4(&P0.r, &P1.r, &P2.r, &P3.r, mr, mc);
+    load_fields4(&P0.ms, &P1.ms, &P2.ms, &P3.ms, ms, wrr);
+    load_fields4(&P0.wrb, &P1.wrb, &P2.wrb, &P3.wrb, wrb, wbb);
+    if (i + 4 > n) {  // spare lanes: zero weight
+      const __m256d lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+      const __m256d real = _mm256_cmp_pd(lane, _mm256_set1_pd(double(n - i)), _CMP_LT_OQ);
+      wrr = _mm256_and_pd(wrr, real);
+      wrb = _mm256_and_pd(wrb, real);
+      wbb = _mm256_and_pd(wbb, real);
+    }
+    const __m256d dx = _mm256_sub_pd(bx, tx), dy = _mm256_sub_pd(by, ty);
+    const __m256d r2 = _mm256_fmadd_pd(dx, dx, _mm256_mul_pd(dy, dy));
+    if (_mm256_movemask_pd(_mm256_cmp_pd(r2, _mm256_set1_pd(1e-18), _CMP_GT_OQ)) != 15) return false;
+    const __m256d ir = _mm256_div_pd(one, _mm256_sqrt_pd(r2)), ir2 = _mm256_mul_pd(ir, ir), r = _mm256_mul_pd(r2, ir);
+    const __m256d er = _mm256_sub_pd(mr, r);
+    const __m256d a0 = _mm256_xor_pd(_mm256_mul_pd(dx, ir), sign), a1 = _mm256_xor_pd(_mm256_mul_pd(dy, ir), sign);
+    const __m256d a2 = _mm256_xor_pd(_mm256_mul_pd(_mm256_fmadd_pd(dx, ex, _mm256_mul_pd(dy, ey)), ir), sign);
+    const __m256d dlx = _mm256_fmadd_pd(cL, dx, _mm256_mul_pd(sL, dy));
+    const __m256d dly = _mm256_fmsub_pd(cL, dy, _mm256_mul_pd(sL, dx));
+    const __m256d ay = _mm256_fmsub_pd(dlx, ms, _mm256_mul_pd(dly, mc));
+    const __m256d ax = _mm256_fmadd_pd(dlx, mc, _mm256_mul_pd(dly, ms));
+    // angle_residual on all lanes
+    const __m256d z = _mm256_mul_pd(ay, ir), z2 = _mm256_mul_pd(z, z), z4 = _mm256_mul_pd(z2, z2),
+                  z8 = _mm256_mul_pd(z4, z4);
+    const __m256d pa = _mm256_fmadd_pd(z2, _mm256_set1_pd(3.0 / 40), _mm256_set1_pd(1.0 / 6));
+    const __m256d pb = _mm256_fmadd_pd(z2, _mm256_set1_pd(35.0 / 1152), _mm256_set1_pd(5.0 / 112));
+    const __m256d pc = _mm256_fmadd_pd(z2, _mm256_set1_pd(231.0 / 13312), _mm256_set1_pd(63.0 / 2816));
+    const __m256d pd = _mm256_fmadd_pd(z4, _mm256_set1_pd(143.0 / 10240), pc);
+    const __m256d poly = _mm256_fmadd_pd(z8, pd, _mm256_fmadd_pd(z4, pb, pa));
+    __m256d eb = _mm256_fmadd_pd(_mm256_mul_pd(z, z2), poly, z);
+    const __m256d in_range = _mm256_and_pd(_mm256_cmp_pd(ax, zero, _CMP_GT_OQ),
+                                           _mm256_cmp_pd(_mm256_andnot_pd(sign, z), _mm256_set1_pd(0.125), _CMP_LT_OQ));
+    const int lanes = _mm256_movemask_pd(in_range);
+    if (lanes != 15) {
+      alignas(32) double e4[4], y4[4], x4[4];
+      _mm256_store_pd(e4, eb);
+      _mm256_store_pd(y4, ay);
+      _mm256_store_pd(x4, ax);
+      for (int k = 0; k < 4; ++k)
+        if (!(lanes & (1 << k))) e4[k] = fastmath::atan2_fast(y4[k], x4[k]);
+      eb = _mm256_load_pd(e4);
+    }
+    const __m256d b0 = _mm256_mul_pd(dy, ir2), b1 = _mm256_xor_pd(_mm256_mul_pd(dx, ir2), sign);
+    const __m256d b2 = _mm256_fmsub_pd(_mm256_fmsub_pd(dy, ex, _mm256_mul_pd(dx, ey)), ir2, one);
+    const __m256d u = _mm256_fmadd_pd(wrr, er, _mm256_mul_pd(wrb, eb));
+    const __m256d v = _mm256_fmadd_pd(wrb, er, _mm256_mul_pd(wbb, eb));
+    cost = _mm256_fmadd_pd(er, u, _mm256_fmadd_pd(eb, v, cost));
+    g0 = _mm256_fmadd_pd(a0, u, _mm256_fmadd_pd(b0, v, g0));
+    g1 = _mm256_fmadd_pd(a1, u, _mm256_fmadd_pd(b1, v, g1));
+    g2 = _mm256_fmadd_pd(a2, u, _mm256_fmadd_pd(b2, v, g2));
+    const __m256d p0 = _mm256_fmadd_pd(wrr, a0, _mm256_mul_pd(wrb, b0));
+    const __m256d p1 = _mm256_fmadd_pd(wrr, a1, _mm256_mul_pd(wrb, b1));
+    const __m256d p2 = _mm256_fmadd_pd(wrr, a2, _mm256_mul_pd(wrb, b2));
+    const __m256d q0 = _mm256_fmadd_pd(wrb, a0, _mm256_mul_pd(wbb, b0));
+    const __m256d q1 = _mm256_fmadd_pd(wrb, a1, _mm256_mul_pd(wbb, b1));
+    const __m256d q2 = _mm256_fmadd_pd(wrb, a2, _mm256_mul_pd(wbb, b2));
+    h00 = _mm256_fmadd_pd(a0, p0, _mm256_fmadd_pd(b0, q0, h00));
+    h01 = _mm256_fmadd_pd(a0, p1, _mm256_fmadd_pd(b0, q1, h01));
+    h02 = _mm256_fmadd_pd(a0, p2, _mm256_fmadd_pd(b0, q2, h02));
+    h11 = _mm256_fmadd_pd(a1, p1, _mm256_fmadd_pd(b1, q1, h11));
+    h12 = _mm256_fmadd_pd(a1, p2, _mm256_fmadd_pd(b1, q2, h12));
+    h22 = _mm256_fmadd_pd(a2, p2, _mm256_fmadd_pd(b2, q2, h22));
+  }
+  // horizontal sums stored 16 bytes at a time (as in linearize_sse2)
+  _mm_storeu_pd(N.h, hsum4_pair(h00, h01));
+  _mm_storeu_pd(N.h + 2, hsum4_pair(h02, h11));
+  _mm_storeu_pd(N.h + 4, hsum4_pair(h12, h22));
+  _mm_storeu_pd(N.g, hsum4_pair(g0, g1));
+  const __m128d s4 = hsum4_pair(g2, cost);
+  _mm_store_sd(&N.g[2], s4);
+  _mm_storeh_pd(&N.cost, s4);
+  return true;
+}
+
+/// Whether this CPU runs linearize_avx2 (checked once).
+inline bool cpu_has_avx2_fma() {
+  static const bool yes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return yes;
+}
+#endif
+
+/// The solvers' linearization: AVX2 + FMA when this CPU has them (runtime dispatch), else SSE2 where
+/// available (x86-64), else scalar.
 inline bool linearize(const Prep* p, int n, const LinPoint& L, Normal& N) {
+#ifdef BEACONLOC_SOLVE_AVX2
+  if (cpu_has_avx2_fma()) return linearize_avx2(p, n, L, N);
+#endif
 #ifdef BEACONLOC_SOLVE_SSE2
   return linearize_sse2(p, n, L, N);
 #else
