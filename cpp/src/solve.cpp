@@ -144,15 +144,16 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
   const int max_it = std::max(1, opts.max_iterations);
   bool converged = false;
   int it = 0;
+  double c, s;  // (cos, sin) X.theta: updated by rotation with each step (below)
+  if (cs0) {
+    c = cs0[0];
+    s = cs0[1];
+  } else {
+    sincos_fast(X.theta, &s, &c);
+  }
+  double cprev = c, sprev = s;
   for (; it < max_it; ++it) {
     Normal& Nc = buf[cur];
-    double c, s;
-    if (it == 0 && cs0) {
-      c = cs0[0];
-      s = cs0[1];
-    } else {
-      sincos_fast(X.theta, &s, &c);
-    }
     const LinPoint L = solve_detail::lin_point(X.x, X.y, c, s, M.lx, M.ly, M.clt, M.slt);
     if (!solve_detail::linearize(p, n, L, Nc) || !finite(Nc.cost)) {
       if (it == 0) return failed(n, 0);
@@ -162,6 +163,8 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
     if (it > 0 && !(Nc.cost <= Np.cost * (1.0 + 1e-12) + 1e-300)) {
       // the last step increased the cost: go back and damp
       X = Xprev;
+      c = cprev;
+      s = sprev;
       N = &Np;
       lambda = std::max(lambda * 10.0, 1e-4);
       if (lambda > 1e8) break;
@@ -170,6 +173,8 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
       if (lambda < 1e-12) lambda = 0.0;
       N = &Nc;
       Xprev = X;
+      cprev = c;
+      sprev = s;
       cur ^= 1;
     }
     double d[3];
@@ -188,6 +193,19 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
       converged = true;
       ++it;
       break;
+    }
+    // (cos, sin) of the new heading: the old ones turned by d[2] (series of sin and cos to d^7 and
+    // d^8: truncation below 1e-19 for |d[2]| < 1/32; no range reduction), else from X.theta
+    const double t = d[2];
+    if (std::fabs(t) < 0.03125) {
+      const double t2 = t * t;
+      const double sd = t - t * t2 * ((1.0 / 6) - t2 * ((1.0 / 120) - t2 * (1.0 / 5040)));
+      const double cd = 1.0 - t2 * (0.5 - t2 * ((1.0 / 24) - t2 * ((1.0 / 720) - t2 * (1.0 / 40320))));
+      const double cn = c * cd - s * sd, sn = s * cd + c * sd;
+      c = cn;
+      s = sn;
+    } else {
+      sincos_fast(X.theta, &s, &c);
     }
   }
   if (!converged) return failed(n, it);
