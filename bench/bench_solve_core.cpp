@@ -2,7 +2,10 @@
 //   g++ -std=c++17 -O3 -Icpp/include bench/bench_solve_core.cpp cpp/src/solve.cpp -o /tmp/bench_solve_core
 //   /tmp/bench_solve_core
 // Problems: Robot@Factory Lite rectangle (4 beacons), random poses in the field, sigma_r = 5 mm,
-// sigma_phi = 3 mrad, laser mounted at (0.15, 0, 0) unless stated.
+// sigma_phi = 3 mrad, laser mounted at (0.15, 0, 0) unless stated. The 2-5 beacon rows (the sizes the
+// identification solves, with an initial pose) take the first n of the rectangle + (0.35, 0.65).
+// Last, the linearization kernels of the solver's private header (cpp/src/solve_linearize.hpp)
+// alone: scalar, SSE2 and AVX2 + FMA (when the CPU has it), ns per linearization of n observations.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -11,6 +14,7 @@
 #include <random>
 #include <vector>
 
+#include "../cpp/src/solve_linearize.hpp"
 #include "beaconloc/solve.hpp"
 
 using namespace beaconloc;
@@ -27,13 +31,13 @@ static double best_ns(int P, const std::function<void(int)>& f) {
 }
 
 int main() {
-  const Vec2 b[4] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
+  const Vec2 b[5] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}, {0.35, 0.65}};
   const Pose2 T_bl{0.15, 0.0, 0.0};
   const int P = 2000;
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> ux(-0.8, 0.8), uy(-0.55, 0.55), ut(-kPi, kPi);
   std::normal_distribution<double> n01;
-  std::vector<Observation> obs(4 * P);
+  std::vector<Observation> obs(4 * P), obs5(5 * P);
   std::vector<Pose2> truth(P), init(P);
   for (int k = 0; k < P; ++k) {
     truth[k] = {ux(rng), uy(rng), ut(rng)};
@@ -42,6 +46,14 @@ int main() {
     for (int i = 0; i < 4; ++i) {
       const Vec2 p = T_map_laser.inverse().apply(b[i]);
       Observation& o = obs[4 * k + i];
+      o.range = std::hypot(p.x, p.y) + 0.005 * n01(rng);
+      o.bearing = std::atan2(p.y, p.x) + 0.003 * n01(rng);
+      o.var_range = 0.005 * 0.005;
+      o.var_bearing = 0.003 * 0.003;
+    }
+    for (int i = 0; i < 5; ++i) {
+      const Vec2 p = T_map_laser.inverse().apply(b[i]);
+      Observation& o = obs5[5 * k + i];
       o.range = std::hypot(p.x, p.y) + 0.005 * n01(rng);
       o.bearing = std::atan2(p.y, p.x) + 0.003 * n01(rng);
       o.var_range = 0.005 * 0.005;
@@ -65,8 +77,51 @@ int main() {
                   sink = sink + total_triangulate(a, b, mount).T_map_base.x;
                 }));
   }
+  for (int n = 2; n <= 5; ++n) {
+    char label[64];
+    std::snprintf(label, sizeof label, "solve_pose, %d beacons + cov, from initial pose", n);
+    std::printf("%-52s %8.1f ns\n", label,
+                best_ns(P, [&](int k) { sink = sink + solve_pose(&obs5[5 * k], b, n, T_bl, &init[k]).pose.x; }));
+  }
   const double sr[4] = {0.005, 0.005, 0.005, 0.005}, sp[4] = {0.003, 0.003, 0.003, 0.003};
   std::printf("%-52s %8.1f ns\n", "crlb, 4 beacons",
               best_ns(P, [&](int k) { sink = sink + crlb(truth[k], b, 4, T_bl, sr, sp).cov.m[0]; }));
+  // The linearization kernels alone, at the truth (what Gauss-Newton's last iterations see).
+  {
+    using namespace solve_detail;
+    std::vector<Prep> prep(5 * P);
+    std::vector<LinPoint> lp(P);
+    for (int k = 0; k < P; ++k) {
+      for (int i = 0; i < 5; ++i) {
+        const Observation& o = obs5[5 * k + i];
+        Prep& q = prep[5 * k + i];
+        q = Prep{b[i].x, b[i].y, o.range, std::cos(o.bearing), std::sin(o.bearing), 1 / o.var_range, 0.0,
+                 1 / o.var_bearing, true, true};
+      }
+      lp[k] = lin_point(truth[k].x, truth[k].y, std::cos(truth[k].theta), std::sin(truth[k].theta), T_bl.x, T_bl.y,
+                        std::cos(T_bl.theta), std::sin(T_bl.theta));
+    }
+    Normal N;
+    for (int n = 2; n <= 5; ++n) {
+      std::printf("linearize %d observations: scalar %5.1f ns", n, best_ns(P, [&](int k) {
+                    linearize_scalar(&prep[5 * k], n, lp[k], N);
+                    sink = sink + N.cost;
+                  }));
+#ifdef BEACONLOC_SOLVE_SSE2
+      std::printf(", SSE2 %5.1f ns", best_ns(P, [&](int k) {
+                    linearize_sse2(&prep[5 * k], n, lp[k], N);
+                    sink = sink + N.cost;
+                  }));
+#endif
+#ifdef BEACONLOC_SOLVE_AVX2
+      if (cpu_has_avx2_fma())
+        std::printf(", AVX2+FMA %5.1f ns", best_ns(P, [&](int k) {
+                      linearize_avx2(&prep[5 * k], n, lp[k], N);
+                      sink = sink + N.cost;
+                    }));
+#endif
+      std::printf("\n");
+    }
+  }
   return 0;
 }
