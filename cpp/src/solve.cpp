@@ -19,6 +19,12 @@ using solve_detail::LinPoint;
 using solve_detail::Normal;
 using solve_detail::Prep;
 
+#if defined(__GNUC__)
+#define BEACONLOC_SOLVE_INLINE inline __attribute__((always_inline))
+#else
+#define BEACONLOC_SOLVE_INLINE inline
+#endif
+
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr int kMaxStack = 16;  // observations solved without heap allocation
 
@@ -78,7 +84,9 @@ int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
 /// singular: det / (h00 h11 h22) (1 for a diagonal matrix, 0 for a singular one) below 1e-11.
 /// adj (upper triangle of the adjugate, as h) and id = 1 / det are left for the covariance: with
 /// lambda = 0, adj * id is the inverse of H.
-bool solve3(const double* h, const double* g, double lambda, double* d, double* adj, double& id) {
+/// Inlined (forced with GCC and Clang) so that d stays in registers: an out-of-line call stores it one
+/// double at a time and the caller's wider reloads cannot be forwarded from those stores.
+BEACONLOC_SOLVE_INLINE bool solve3(const double* h, const double* g, double lambda, double* d, double* adj, double& id) {
   const double a = h[0] * (1 + lambda), b = h[1], c = h[2], e = h[3] * (1 + lambda), f = h[4], k = h[5] * (1 + lambda);
   if (!(a > 0 && e > 0 && k > 0)) return false;
   const double c00 = e * k - f * f, c01 = c * f - b * k, c02 = b * f - c * e;
@@ -93,14 +101,15 @@ bool solve3(const double* h, const double* g, double lambda, double* d, double* 
   return finite(d[0]) && finite(d[1]) && finite(d[2]);
 }
 
-/// cov = adj * id (adj the upper triangle of a symmetric 3x3); false when an entry is not finite.
-bool scaled3(const double* adj, double id, Cov3& cov) {
-  if (!(id > 0.0)) return false;  // det overflowed
-  cov.m[0] = adj[0] * id; cov.m[1] = adj[1] * id; cov.m[2] = adj[2] * id;
-  cov.m[3] = cov.m[1]; cov.m[4] = adj[3] * id; cov.m[5] = adj[4] * id;
-  cov.m[6] = cov.m[2]; cov.m[7] = cov.m[5]; cov.m[8] = adj[5] * id;
-  for (double v : cov.m)
-    if (!finite(v)) return false;
+/// Adjugate (upper triangle, as h) and id = 1 / det of the symmetric 3x3 h; false when det is not
+/// positive and finite (the test of inverse3).
+BEACONLOC_SOLVE_INLINE bool adjugate3(const double* h, double* adj, double& id) {
+  const double a = h[0], b = h[1], c = h[2], d = h[3], e = h[4], f = h[5];
+  adj[0] = d * f - e * e; adj[1] = c * e - b * f; adj[2] = b * e - c * d;
+  adj[3] = a * f - c * c; adj[4] = b * c - a * e; adj[5] = a * d - b * b;
+  const double det = a * adj[0] + b * adj[1] + c * adj[2];
+  if (!(det > 0) || !finite(det)) return false;
+  id = 1.0 / det;
   return true;
 }
 
@@ -209,18 +218,20 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const S
     }
   }
   if (!converged) return failed(n, it);
-  // cov = H^-1 at the last linearization: the undamped solve's adjugate when the last step had no damping
-  Cov3 cov;
-  if (lambda_used == 0.0 ? !scaled3(adj, id, cov) : !inverse3(N->h, cov)) return failed(n, it);
-  // every field written here (no zero-filling of the whole struct first)
-  PoseEstimate out;
-  out.pose = X;
-  out.cov = cov;
-  out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N->cost);
-  out.n_used = n;
-  out.iterations = it;
-  out.cost = N->cost;
-  return out;
+  // cov = H^-1 at the last linearization: the undamped solve's adjugate when the last step had no
+  // damping, else that of H itself (as inverse3)
+  if (lambda_used != 0.0 && !adjugate3(N->h, adj, id)) return failed(n, it);
+  if (!(id > 0.0)) return failed(n, it);  // det overflowed
+  const double v0 = adj[0] * id, v1 = adj[1] * id, v2 = adj[2] * id, v3 = adj[3] * id, v4 = adj[4] * id,
+               v5 = adj[5] * id;
+  if (!(finite(v0) && finite(v1) && finite(v2) && finite(v3) && finite(v4) && finite(v5))) return failed(n, it);
+  // built in place from values in registers: no zero-filled struct, no copy of one through memory
+  return PoseEstimate{X,
+                      Cov3{{v0, v1, v2, v1, v3, v4, v2, v4, v5}},
+                      finite(X.x) && finite(X.y) && finite(X.theta) && finite(N->cost),
+                      n,
+                      it,
+                      N->cost};
 }
 
 /// Closed form (weighted 2-D Kabsch) on prepared observations that have both range and bearing.
