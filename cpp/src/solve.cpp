@@ -1,4 +1,6 @@
 // Pose solvers and Cramer-Rao bound; see solve.hpp for the model and symbols.
+// The Gauss-Newton linearization is in solve_linearize.hpp (scalar, SSE2 and, chosen at run time on
+// CPUs that have it, AVX2 + FMA).
 #include "beaconloc/solve.hpp"
 
 #include "fastmath.hpp"

@@ -10,10 +10,15 @@
 //   H = sum J_i^T W_i J_i, g = sum J_i^T W_i e_i, cost = sum e_i^T W_i e_i
 // The bearing residual is the angle of d_i seen in the laser frame and turned back by the measured
 // bearing (its unit vector (mc, ms) is precomputed), so that no wrap is needed.
-// Two implementations with the same per-observation arithmetic (the sums are only added in another
-// order): a scalar loop (any architecture) and an SSE2 loop over pairs of observations (x86-64, where
-// SSE2 is the baseline; the odd last observation goes through the scalar code). Neither uses FMA, so
-// an observation's terms are bit-identical in both.
+// Three implementations of the same sums (they differ by rounding only), chosen by linearize():
+//   linearize_scalar  any architecture;
+//   linearize_sse2    x86-64 (SSE2 is its baseline): pairs of observations, the odd last one scalar;
+//                     the same per-observation arithmetic as the scalar loop (no FMA), the sums only
+//                     added in another order;
+//   linearize_avx2    AVX2 + FMA, four observations per pass, compiled for that target by a GCC/Clang
+//                     function attribute and chosen at run time (__builtin_cpu_supports, checked once)
+//                     when the CPU has both: the shipped build needs no machine-specific flag and runs
+//                     the SSE2 loop elsewhere. -DBEACONLOC_SOLVE_NO_AVX2 leaves it out.
 #pragma once
 #include <cmath>
 
@@ -216,7 +221,8 @@ inline bool linearize_sse2(const Prep* p, int n, const LinPoint& L, Normal& N) {
 }
 #endif
 
-#if defined(BEACONLOC_SOLVE_SSE2) && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+#if defined(BEACONLOC_SOLVE_SSE2) && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && \
+    !defined(BEACONLOC_SOLVE_NO_AVX2)
 #define BEACONLOC_SOLVE_AVX2 1
 /// Two adjacent fields (a, b) of four observations (pointers q0..q3 to their a) -> (a0 a1 a2 a3), (b0 b1 b2 b3).
 __attribute__((target("avx2,fma"))) inline void load_fields4(const double* q0, const double* q1, const double* q2,
