@@ -4,7 +4,7 @@
 //   t = (x, y) + R(th) (lx, ly)        sensor origin (map frame), e = dt/dth = R'(th) (lx, ly)
 //   (cL, sL) = (cos, sin)(th + lth)    the sensor heading theta_L
 //   d_i = b_i - t, r_i = |d_i|, residuals e_r = range_i - r_i, e_b = wrap(bearing_i - phi_i)
-//   a_i = dr_i/dX, c_i = dphi_i/dX     Jacobian rows (solve.hpp)
+//   a = dr_i/dX, b = dphi_i/dX         Jacobian rows (solve.hpp; a0 a1 a2 and b0 b1 b2 in the code)
 //   W_i = [[wrr, wrb], [wrb, wbb]]      information of observation i (inverse of its 2x2 covariance;
 //                                       a component that is not measured has zero weight)
 //   H = sum J_i^T W_i J_i, g = sum J_i^T W_i e_i, cost = sum e_i^T W_i e_i
