@@ -1,7 +1,10 @@
 // Pose solvers and Cramer-Rao bound; see solve.hpp for the model and symbols.
+// The Gauss-Newton linearization is in solve_linearize.hpp (scalar, SSE2 and, chosen at run time on
+// CPUs that have it, AVX2 + FMA).
 #include "beaconloc/solve.hpp"
 
 #include "fastmath.hpp"
+#include "solve_linearize.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -14,43 +17,34 @@ using fastmath::wrap_fast;
 
 using fastmath::atan2_fast;
 using fastmath::sincos_fast;
+using solve_detail::LinPoint;
+using solve_detail::Normal;
+using solve_detail::Prep;
+
+#if defined(__GNUC__)
+#define BEACONLOC_SOLVE_INLINE inline __attribute__((always_inline))
+#else
+#define BEACONLOC_SOLVE_INLINE inline
+#endif
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr int kMaxStack = 16;  // observations solved without heap allocation
 
-/// One observation prepared for the solver: beacon, measured values and information (inverse cov).
-struct Prep {
-  double bx, by;
-  double r;       // measured range (when has_r)
-  double mc, ms;  // unit vector of the measured bearing (when has_b)
-  double wrr, wrb, wbb;
-  bool has_r, has_b;
-};
-
 bool finite(double v) { return std::isfinite(v); }
 
-
-/// Angle of the vector (x, y) of length r, given ir = 1/r: for the small angles of converging
-/// residuals (x > 0, |y| / r < 1/8) the series of asin(y / r) to the 15th power (truncation below
-/// 1e-17; no division), atan2 otherwise.
-inline double angle_residual(double y, double x, double ir) {
-  const double z = y * ir;
-  if (x > 0.0 && std::fabs(z) < 0.125) {
-    const double z2 = z * z, z4 = z2 * z2, z8 = z4 * z4;
-    const double p = ((1.0 / 6 + z2 * (3.0 / 40)) + z4 * (5.0 / 112 + z2 * (35.0 / 1152))) +
-                     z8 * ((63.0 / 2816 + z2 * (231.0 / 13312)) + z4 * (143.0 / 10240));  // Estrin's scheme
-    return z + z * z2 * p;
-  }
-  return atan2_fast(y, x);
-}
 
 /// The sensor mounting T_base_laser with its trigonometry evaluated once.
 struct Mount {
   double lx, ly, lt, clt, slt;
   explicit Mount(const Pose2& T) : lx(T.x), ly(T.y), lt(T.theta) { sincos_fast(T.theta, &slt, &clt); }
   /// T_map_base = T_map_laser * T_base_laser^-1, given T_map_laser's heading cosine/sine.
-  Pose2 base(double tx, double ty, double thL, double cL, double sL) const {
+  /// cs (optional) receives (cos, sin) of its heading.
+  Pose2 base(double tx, double ty, double thL, double cL, double sL, double* cs = nullptr) const {
     const double cb = cL * clt + sL * slt, sb = sL * clt - cL * slt;  // R(thL - lt)
+    if (cs) {
+      cs[0] = cb;
+      cs[1] = sb;
+    }
     return {tx - (cb * lx - sb * ly), ty - (sb * lx + cb * ly), wrap_fast(thL - lt)};
   }
 };
@@ -88,70 +82,37 @@ int prepare(const Observation& o, const Vec2& b, int mode, Prep& p) {
   return 1;
 }
 
-/// Symmetric 3x3 (upper triangle h00 h01 h02 h11 h12 h22) and gradient.
-struct Normal {
-  double h[6];
-  double g[3];
-  double cost;
-};
-
-/// Linearize at X = (x, y, th). Returns false when a beacon coincides with the sensor.
-bool linearize(const Prep* p, int n, double x, double y, double th, double lx, double ly, double clt,
-               double slt, Normal& N) {
-  double c, s;
-  sincos_fast(th, &s, &c);
-  const double tx = x + c * lx - s * ly, ty = y + s * lx + c * ly;
-  const double ex = -s * lx - c * ly, ey = c * lx - s * ly;  // dt/dtheta
-  const double cL = c * clt - s * slt, sL = s * clt + c * slt;  // theta_L = theta + ltheta
-  double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0, cost = 0;
-  for (int i = 0; i < n; ++i) {
-    const Prep& o = p[i];
-    const double dx = o.bx - tx, dy = o.by - ty;
-    const double r2 = dx * dx + dy * dy;
-    if (!(r2 > 1e-18)) return false;
-    // Branch-free: both rows are always formed; a missing component has zero weight (prepare).
-    const double ir = 1.0 / std::sqrt(r2), ir2 = ir * ir, r = r2 * ir;
-    const double er = o.r - r;
-    const double a0 = -dx * ir, a1 = -dy * ir, a2 = -(dx * ex + dy * ey) * ir;
-    const double dlx = cL * dx + sL * dy, dly = -sL * dx + cL * dy;  // d in the laser frame
-    const double eb = angle_residual(dlx * o.ms - dly * o.mc, dlx * o.mc + dly * o.ms, ir);
-    const double b0 = dy * ir2, b1 = -dx * ir2, b2 = (dy * ex - dx * ey) * ir2 - 1.0;
-    // W e and W J: u = wrr er + wrb eb, v = wrb er + wbb eb
-    const double u = o.wrr * er + o.wrb * eb, v = o.wrb * er + o.wbb * eb;
-    cost += er * u + eb * v;
-    g0 += a0 * u + b0 * v;
-    g1 += a1 * u + b1 * v;
-    g2 += a2 * u + b2 * v;
-    // H += wrr a a^T + wrb (a b^T + b a^T) + wbb b b^T
-    const double p0 = o.wrr * a0 + o.wrb * b0, p1 = o.wrr * a1 + o.wrb * b1, p2 = o.wrr * a2 + o.wrb * b2;
-    const double q0 = o.wrb * a0 + o.wbb * b0, q1 = o.wrb * a1 + o.wbb * b1, q2 = o.wrb * a2 + o.wbb * b2;
-    h00 += a0 * p0 + b0 * q0;
-    h01 += a0 * p1 + b0 * q1;
-    h02 += a0 * p2 + b0 * q2;
-    h11 += a1 * p1 + b1 * q1;
-    h12 += a1 * p2 + b1 * q2;
-    h22 += a2 * p2 + b2 * q2;
-  }
-  N.h[0] = h00; N.h[1] = h01; N.h[2] = h02; N.h[3] = h11; N.h[4] = h12; N.h[5] = h22;
-  N.g[0] = g0; N.g[1] = g1; N.g[2] = g2;
-  N.cost = cost;
-  return true;
-}
-
 /// Solve (H + lambda diag H) d = g with the adjugate (one division); false when (numerically)
 /// singular: det / (h00 h11 h22) (1 for a diagonal matrix, 0 for a singular one) below 1e-11.
-bool solve3(const double* h, const double* g, double lambda, double* d) {
+/// adj (upper triangle of the adjugate, as h) and id = 1 / det are left for the covariance: with
+/// lambda = 0, adj * id is the inverse of H.
+/// Inlined (forced with GCC and Clang) so that d stays in registers: an out-of-line call stores it one
+/// double at a time and the caller's wider reloads cannot be forwarded from those stores.
+BEACONLOC_SOLVE_INLINE bool solve3(const double* h, const double* g, double lambda, double* d, double* adj, double& id) {
   const double a = h[0] * (1 + lambda), b = h[1], c = h[2], e = h[3] * (1 + lambda), f = h[4], k = h[5] * (1 + lambda);
   if (!(a > 0 && e > 0 && k > 0)) return false;
   const double c00 = e * k - f * f, c01 = c * f - b * k, c02 = b * f - c * e;
   const double c11 = a * k - c * c, c12 = b * c - a * f, c22 = a * e - b * b;
   const double det = a * c00 + b * c01 + c * c02;
   if (!(det > 1e-11 * a * e * k)) return false;
-  const double id = 1.0 / det;
+  id = 1.0 / det;
   d[0] = (c00 * g[0] + c01 * g[1] + c02 * g[2]) * id;
   d[1] = (c01 * g[0] + c11 * g[1] + c12 * g[2]) * id;
   d[2] = (c02 * g[0] + c12 * g[1] + c22 * g[2]) * id;
+  adj[0] = c00; adj[1] = c01; adj[2] = c02; adj[3] = c11; adj[4] = c12; adj[5] = c22;
   return finite(d[0]) && finite(d[1]) && finite(d[2]);
+}
+
+/// Adjugate (upper triangle, as h) and id = 1 / det of the symmetric 3x3 h; false when det is not
+/// positive and finite (the test of inverse3).
+BEACONLOC_SOLVE_INLINE bool adjugate3(const double* h, double* adj, double& id) {
+  const double a = h[0], b = h[1], c = h[2], d = h[3], e = h[4], f = h[5];
+  adj[0] = d * f - e * e; adj[1] = c * e - b * f; adj[2] = b * e - c * d;
+  adj[3] = a * f - c * c; adj[4] = b * c - a * e; adj[5] = a * d - b * b;
+  const double det = a * adj[0] + b * adj[1] + c * adj[2];
+  if (!(det > 0) || !finite(det)) return false;
+  id = 1.0 / det;
+  return true;
 }
 
 /// Inverse of the symmetric 3x3 h (upper triangle) into cov; false when singular.
@@ -170,44 +131,72 @@ bool inverse3(const double* h, Cov3& cov) {
   return true;
 }
 
-/// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
-PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2 X, const SolveOptions& opts) {
+/// A failed solve (ok = false) with its bookkeeping.
+PoseEstimate failed(int n_used, int iterations) {
   PoseEstimate out;
-  out.n_used = n;
-  const Mount M(T_base_laser);
-  const double lx = M.lx, ly = M.ly, clt = M.clt, slt = M.slt;
-  if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return out;
-  Normal N, Nprev{};
+  out.n_used = n_used;
+  out.iterations = iterations;
+  return out;
+}
+
+/// Gauss-Newton with lazy Levenberg-Marquardt damping from X0 on prepared observations.
+/// Two normal-equation buffers: the current linearization and the last accepted one (swapped, not copied).
+/// cs0 (optional): (cos, sin) of X0.theta, already known from the start's solver.
+PoseEstimate gauss_newton(const Prep* p, int n, const Mount& M, Pose2 X, const SolveOptions& opts,
+                          const double* cs0 = nullptr) {
+  if (!finite(X.x) || !finite(X.y) || !finite(X.theta)) return failed(n, 0);
+  Normal buf[2];
+  int cur = 0;                   // buf[cur] receives the next linearization, buf[cur ^ 1] is the last accepted
+  const Normal* N = &buf[0];     // the normal equations of the step just taken
+  double adj[6], id = 0.0;       // their adjugate and 1 / det (solve3)
+  double lambda_used = 0.0;      // the damping of that step
   Pose2 Xprev = X;
   double lambda = opts.lambda_initial;
   const int max_it = std::max(1, opts.max_iterations);
   bool converged = false;
   int it = 0;
+  double c, s;  // (cos, sin) X.theta: updated by rotation with each step (below)
+  if (cs0) {
+    c = cs0[0];
+    s = cs0[1];
+  } else {
+    sincos_fast(X.theta, &s, &c);
+  }
+  double cprev = c, sprev = s;
   for (; it < max_it; ++it) {
-    if (!linearize(p, n, X.x, X.y, X.theta, lx, ly, clt, slt, N) || !finite(N.cost)) {
-      if (it == 0) return out;
-      N.cost = std::numeric_limits<double>::infinity();
+    Normal& Nc = buf[cur];
+    const LinPoint L = solve_detail::lin_point(X.x, X.y, c, s, M.lx, M.ly, M.clt, M.slt);
+    if (!solve_detail::linearize(p, n, L, Nc) || !finite(Nc.cost)) {
+      if (it == 0) return failed(n, 0);
+      Nc.cost = std::numeric_limits<double>::infinity();
     }
-    if (it > 0 && !(N.cost <= Nprev.cost * (1.0 + 1e-12) + 1e-300)) {
+    const Normal& Np = buf[cur ^ 1];
+    if (it > 0 && !(Nc.cost <= Np.cost * (1.0 + 1e-12) + 1e-300)) {
       // the last step increased the cost: go back and damp
       X = Xprev;
-      N = Nprev;
+      c = cprev;
+      s = sprev;
+      N = &Np;
       lambda = std::max(lambda * 10.0, 1e-4);
       if (lambda > 1e8) break;
     } else {
       lambda *= 0.1;
       if (lambda < 1e-12) lambda = 0.0;
-      Nprev = N;
+      N = &Nc;
       Xprev = X;
+      cprev = c;
+      sprev = s;
+      cur ^= 1;
     }
     double d[3];
-    if (!solve3(N.h, N.g, lambda, d)) return out;
+    if (!solve3(N->h, N->g, lambda, d, adj, id)) return failed(n, 0);
+    lambda_used = lambda;
     X.x += d[0];
     X.y += d[1];
     X.theta = wrap_fast(X.theta + d[2]);
     // converged: every component below the absolute tolerance, or the step is a negligible
     // fraction of the estimate's own uncertainty (d^T H d, a squared Mahalanobis length)
-    const double* h = N.h;
+    const double* h = N->h;
     const double q = d[0] * (h[0] * d[0] + 2 * h[1] * d[1] + 2 * h[2] * d[2]) + d[1] * (h[3] * d[1] + 2 * h[4] * d[2]) +
                      h[5] * d[2] * d[2];
     if ((std::fabs(d[0]) < opts.tolerance && std::fabs(d[1]) < opts.tolerance && std::fabs(d[2]) < opts.tolerance) ||
@@ -216,59 +205,79 @@ PoseEstimate gauss_newton(const Prep* p, int n, const Pose2& T_base_laser, Pose2
       ++it;
       break;
     }
+    // (cos, sin) of the new heading: the old ones turned by d[2] (series of sin and cos to d^7 and
+    // d^8: truncation below 1e-19 for |d[2]| < 1/32; no range reduction), else from X.theta
+    const double t = d[2];
+    if (std::fabs(t) < 0.03125) {
+      const double t2 = t * t;
+      const double sd = t - t * t2 * ((1.0 / 6) - t2 * ((1.0 / 120) - t2 * (1.0 / 5040)));
+      const double cd = 1.0 - t2 * (0.5 - t2 * ((1.0 / 24) - t2 * ((1.0 / 720) - t2 * (1.0 / 40320))));
+      const double cn = c * cd - s * sd, sn = s * cd + c * sd;
+      c = cn;
+      s = sn;
+    } else {
+      sincos_fast(X.theta, &s, &c);
+    }
   }
-  out.iterations = it;
-  if (!converged) return out;
-  if (!inverse3(N.h, out.cov)) return out;
-  out.pose = X;
-  out.cost = N.cost;
-  out.ok = finite(X.x) && finite(X.y) && finite(X.theta) && finite(N.cost);
-  return out;
+  if (!converged) return failed(n, it);
+  // cov = H^-1 at the last linearization: the undamped solve's adjugate when the last step had no
+  // damping, else that of H itself (as inverse3)
+  if (lambda_used != 0.0 && !adjugate3(N->h, adj, id)) return failed(n, it);
+  if (!(id > 0.0)) return failed(n, it);  // det overflowed
+  const double v0 = adj[0] * id, v1 = adj[1] * id, v2 = adj[2] * id, v3 = adj[3] * id, v4 = adj[4] * id,
+               v5 = adj[5] * id;
+  if (!(finite(v0) && finite(v1) && finite(v2) && finite(v3) && finite(v4) && finite(v5))) return failed(n, it);
+  // built in place from values in registers: no zero-filled struct, no copy of one through memory
+  return PoseEstimate{X,
+                      Cov3{{v0, v1, v2, v1, v3, v4, v2, v4, v5}},
+                      finite(X.x) && finite(X.y) && finite(X.theta) && finite(N->cost),
+                      n,
+                      it,
+                      N->cost};
 }
 
 /// Closed form (weighted 2-D Kabsch) on prepared observations that have both range and bearing.
 /// Weight of observation i: w_i = 1 / (var_r + r^2 var_b), the inverse of the mean variance of its
 /// laser-frame centre over two axes (var_r = 1 / wrr, var_b = 1 / wbb: the correlation is left out),
 /// so that a far beacon's loose centre pulls the start less than a near one's.
-bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X) {
-  double sqx = 0, sqy = 0, sbx = 0, sby = 0, W = 0;
+/// One pass: the weighted moments are taken about the first such observation's q and b (for
+/// conditioning) and centred at the end. cs (optional) receives (cos, sin) of X.theta.
+bool closed_form_prepared(const Prep* p, int n, const Mount& M, Pose2& X, double* cs = nullptr) {
+  int i0 = 0;
+  while (i0 < n && !(p[i0].has_r && p[i0].has_b)) ++i0;
+  if (i0 == n) return false;
+  const double ox = p[i0].r * p[i0].mc, oy = p[i0].r * p[i0].ms, obx = p[i0].bx, oby = p[i0].by;
+  double W = 0, sqx = 0, sqy = 0, sbx = 0, sby = 0, sdot = 0, scross = 0, sqq = 0, sbb = 0;
   int m = 0;
-  double w_stack[kMaxStack];
-  std::vector<double> w_heap;
-  double* w = w_stack;
-  if (n > kMaxStack) {
-    w_heap.resize(static_cast<size_t>(n));
-    w = w_heap.data();
-  }
-  for (int i = 0; i < n; ++i) {
-    w[i] = 0.0;
-    if (!(p[i].has_r && p[i].has_b)) continue;
-    const double wi = p[i].wrr * p[i].wbb / (p[i].wbb + p[i].r * p[i].r * p[i].wrr);  // 1 / (1/wrr + r^2/wbb)
+  for (int i = i0; i < n; ++i) {
+    const Prep& o = p[i];
+    if (!(o.has_r && o.has_b)) continue;
+    const double wi = o.wrr * o.wbb / (o.wbb + o.r * o.r * o.wrr);  // 1 / (1/wrr + r^2/wbb)
     if (!(wi > 0.0 && wi < 1e300)) return false;
-    w[i] = wi;
+    const double qx = o.r * o.mc - ox, qy = o.r * o.ms - oy, bx = o.bx - obx, by = o.by - oby;
+    const double wqx = wi * qx, wqy = wi * qy;
     W += wi;
-    sqx += wi * p[i].r * p[i].mc;
-    sqy += wi * p[i].r * p[i].ms;
-    sbx += wi * p[i].bx;
-    sby += wi * p[i].by;
+    sqx += wqx;
+    sqy += wqy;
+    sbx += wi * bx;
+    sby += wi * by;
+    sdot += wqx * bx + wqy * by;
+    scross += wqx * by - wqy * bx;
+    sqq += wqx * qx + wqy * qy;
+    sbb += wi * (bx * bx + by * by);
     ++m;
   }
   if (m < 2) return false;
   const double iW = 1.0 / W, mqx = sqx * iW, mqy = sqy * iW, mbx = sbx * iW, mby = sby * iW;
-  double sdot = 0, scross = 0, nq = 0, nb = 0;
-  for (int i = 0; i < n; ++i) {
-    if (!(p[i].has_r && p[i].has_b)) continue;
-    const double qx = p[i].r * p[i].mc - mqx, qy = p[i].r * p[i].ms - mqy;
-    const double bx = p[i].bx - mbx, by = p[i].by - mby;
-    sdot += w[i] * (qx * bx + qy * by);
-    scross += w[i] * (qx * by - qy * bx);
-    nq += w[i] * (qx * qx + qy * qy);
-    nb += w[i] * (bx * bx + by * by);
-  }
+  // centred moments: sum w (q - mq) . (b - mb) = sum w q . b - W mq . mb, etc.
+  sdot -= sqx * mbx + sqy * mby;
+  scross -= sqx * mby - sqy * mbx;
+  const double nq = sqq - (sqx * mqx + sqy * mqy), nb = sbb - (sbx * mbx + sby * mby);
   const double h = std::sqrt(sdot * sdot + scross * scross);
   if (!(nq > 1e-12 * W) || !(nb > 1e-12 * W) || !(h > 1e-9 * std::sqrt(nq * nb))) return false;
   const double c = sdot / h, s = scross / h;
-  X = M.base(mbx - (c * mqx - s * mqy), mby - (s * mqx + c * mqy), atan2_fast(scross, sdot), c, s);
+  const double qx = ox + mqx, qy = oy + mqy;
+  X = M.base(obx + mbx - (c * qx - s * qy), oby + mby - (s * qx + c * qy), atan2_fast(scross, sdot), c, s, cs);
   return finite(X.x) && finite(X.y) && finite(X.theta);
 }
 
@@ -524,36 +533,39 @@ TotalResult total_triangulate(const double alpha[3], const Vec2 b[3], const Pose
 
 PoseEstimate solve_pose(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
                         const Pose2* initial, const SolveOptions& opts) {
-  PoseEstimate out;
-  if (!obs || !b || n < 1) return out;
-  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return out;
+  if (!obs || !b || n < 1) return {};
+  if (!finite(T_base_laser.x) || !finite(T_base_laser.y) || !finite(T_base_laser.theta)) return {};
   PrepBuf buf(n);
   const int m = prepare_all(obs, b, n, 0, buf.data);
-  if (m < 2) return out;
+  if (m < 2) return {};
   int n_rb = 0, n_r = 0, n_b = 0;
   for (int i = 0; i < m; ++i) {
     n_r += buf.data[i].has_r;
     n_b += buf.data[i].has_b;
     n_rb += buf.data[i].has_r && buf.data[i].has_b;
   }
-  if (n_b == 0 || n_r + n_b < 3) return out;  // heading unobservable / fewer scalars than unknowns
+  if (n_b == 0 || n_r + n_b < 3) return {};  // heading unobservable / fewer scalars than unknowns
+  const Mount M(T_base_laser);
   Pose2 X;
+  double cs[2];
+  const double* cs0 = nullptr;
   if (initial) {
     X = *initial;
   } else if (n_rb >= 2) {
-    if (!closed_form_prepared(buf.data, m, Mount(T_base_laser), X)) return out;
+    if (!closed_form_prepared(buf.data, m, M, X, cs)) return {};
+    cs0 = cs;
   } else if (n_b >= 3 && total_start(obs, b, n, T_base_laser, X)) {
   } else if (n_r >= 3) {
     const PositionEstimate tri = trilaterate(obs, b, n);
-    if (!tri.ok) return out;
+    if (!tri.ok) return {};
     int k = 0;
     while (!finite(obs[k].bearing)) ++k;
     const double thL = std::atan2(b[k].y - tri.p.y, b[k].x - tri.p.x) - obs[k].bearing;
     X = base_from_laser({tri.p.x, tri.p.y, wrap_angle(thL)}, T_base_laser);
   } else {
-    return out;
+    return {};
   }
-  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+  return gauss_newton(buf.data, m, M, X, opts, cs0);
 }
 
 PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const Pose2& T_base_laser,
@@ -570,7 +582,7 @@ PoseEstimate triangulate_ls(const Observation* obs, const Vec2* b, int n, const 
   } else if (!total_start(obs, b, n, T_base_laser, X)) {
     return out;
   }
-  return gauss_newton(buf.data, m, T_base_laser, X, opts);
+  return gauss_newton(buf.data, m, Mount(T_base_laser), X, opts);
 }
 
 Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_laser,
@@ -594,13 +606,15 @@ Bound crlb(const Pose2& T_map_base, const Vec2* b, int n, const Pose2& T_base_la
   }
   if (m < 1) return out;
   Normal N;
-  if (!linearize(buf.data, m, T_map_base.x, T_map_base.y, T_map_base.theta, T_base_laser.x, T_base_laser.y,
-                 std::cos(T_base_laser.theta), std::sin(T_base_laser.theta), N))
-    return out;
+  double c, s;
+  sincos_fast(T_map_base.theta, &s, &c);
+  const LinPoint L = solve_detail::lin_point(T_map_base.x, T_map_base.y, c, s, T_base_laser.x, T_base_laser.y,
+                                             std::cos(T_base_laser.theta), std::sin(T_base_laser.theta));
+  if (!solve_detail::linearize(buf.data, m, L, N)) return out;
   // relative singularity check before inverting
-  double d[3];
+  double d[3], adj[6], id;
   const double zero[3] = {0, 0, 0};
-  if (!solve3(N.h, zero, 0.0, d)) return out;
+  if (!solve3(N.h, zero, 0.0, d, adj, id)) return out;
   out.ok = inverse3(N.h, out.cov);
   return out;
 }
