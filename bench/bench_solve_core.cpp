@@ -114,7 +114,7 @@ int main() {
                   }));
 #endif
 #ifdef BEACONLOC_SOLVE_AVX2
-      if (cpu_has_avx2_fma())
+      if (detail::cpu_has_avx2_fma())
         std::printf(", AVX2+FMA %5.1f ns", best_ns(P, [&](int k) {
                       linearize_avx2(&prep[5 * k], n, lp[k], N);
                       sink = sink + N.cost;

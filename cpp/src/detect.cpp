@@ -12,12 +12,10 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
-// AVX2 + FMA pass with runtime dispatch: GCC / Clang on x86-64 (the shipped build has no -march flags).
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define BEACONLOC_DETECT_AVX2 1
+// AVX2 + FMA passes with run-time dispatch (simd.hpp).
+#include "simd.hpp"
+#if BEACONLOC_AVX2_PATHS
 #include <immintrin.h>
-#else
-#define BEACONLOC_DETECT_AVX2 0
 #endif
 
 namespace beaconloc {
@@ -124,10 +122,7 @@ struct Normal {
   double chi, H00, H01, H11, b0, b1, C00, C01, C11;
 };
 
-#if BEACONLOC_DETECT_AVX2
-/// The CPU runs AVX2 and FMA (checked once): pass() then takes four rays at a time.
-const bool g_have_avx2_fma = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-
+#if BEACONLOC_AVX2_PATHS
 /// The four lane sums of a, b, c, d as one vector (a's sum in lane 0).
 __attribute__((target("avx2,fma"))) inline __m256d hsum4(const __m256d& a, const __m256d& b, const __m256d& c,
                                                         const __m256d& d) {
@@ -478,8 +473,8 @@ class Detector {
     const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
-#if BEACONLOC_DETECT_AVX2
-    if (g_have_avx2_fma && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
+#if BEACONLOC_AVX2_PATHS
+    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
 #endif
     for (; k < m; ++k) {
       const double zi = pz_[k];
@@ -511,8 +506,8 @@ class Detector {
   }
 
   Normal pass(double R, double cx, double cy) const {
-#if BEACONLOC_DETECT_AVX2
-    if (g_have_avx2_fma) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
+#if BEACONLOC_AVX2_PATHS
+    if (detail::avx2_enabled()) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
 #endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
@@ -598,8 +593,8 @@ class Detector {
     const double var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
     H00 = H01 = H11 = 0.0;
     int k = 0;
-#if BEACONLOC_DETECT_AVX2
-    if (g_have_avx2_fma) {
+#if BEACONLOC_AVX2_PATHS
+    if (detail::avx2_enabled()) {
       covariance_avx2(pux_.data(), puy_.data(), pv_.data(), pw_.data(), m_pad_, R, cx, cy, var_h, H00, H01, H11);
       k = m;
     }
@@ -776,8 +771,8 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
   double hi = std::nextafter(kHokuyoErrorMin, 0.0);
   if (std::isfinite(range_max) && range_max > 0.0) hi = std::min(hi, range_max);
   int i = 0;
-#if BEACONLOC_DETECT_AVX2
-  if (g_have_avx2_fma) i = normalize_avx2(in, n, lo, hi, out);
+#if BEACONLOC_AVX2_PATHS
+  if (detail::avx2_enabled()) i = normalize_avx2(in, n, lo, hi, out);
 #endif
   for (; i < n; ++i) {
     const double r = in[i];

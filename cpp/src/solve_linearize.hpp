@@ -16,11 +16,13 @@
 //                     the same per-observation arithmetic as the scalar loop (no FMA), the sums only
 //                     added in another order;
 //   linearize_avx2    AVX2 + FMA, four observations per pass, compiled for that target by a GCC/Clang
-//                     function attribute and chosen at run time (__builtin_cpu_supports, checked once)
-//                     when the CPU has both: the shipped build needs no machine-specific flag and runs
-//                     the SSE2 loop elsewhere. -DBEACONLOC_SOLVE_NO_AVX2 leaves it out.
+//                     function attribute and chosen at run time when the CPU has both (simd.hpp:
+//                     detail::avx2_enabled()): the shipped build needs no machine-specific flag and runs
+//                     the SSE2 loop elsewhere. -DBEACONLOC_NO_AVX2 leaves it out.
 #pragma once
 #include <cmath>
+
+#include "simd.hpp"
 
 #if defined(__SSE2__) || defined(_M_X64)
 #include <emmintrin.h>
@@ -221,8 +223,7 @@ inline bool linearize_sse2(const Prep* p, int n, const LinPoint& L, Normal& N) {
 }
 #endif
 
-#if defined(BEACONLOC_SOLVE_SSE2) && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && \
-    !defined(BEACONLOC_SOLVE_NO_AVX2)
+#if defined(BEACONLOC_SOLVE_SSE2) && BEACONLOC_AVX2_PATHS
 #define BEACONLOC_SOLVE_AVX2 1
 /// Two adjacent fields (a, b) of four observations (pointers q0..q3 to their a) -> (a0 a1 a2 a3), (b0 b1 b2 b3).
 __attribute__((target("avx2,fma"))) inline void load_fields4(const double* q0, const double* q1, const double* q2,
@@ -331,18 +332,13 @@ __attribute__((target("avx2,fma"))) inline bool linearize_avx2(const Prep* p, in
   return true;
 }
 
-/// Whether this CPU runs linearize_avx2 (checked once).
-inline bool cpu_has_avx2_fma() {
-  static const bool yes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  return yes;
-}
 #endif
 
 /// The solvers' linearization: AVX2 + FMA when this CPU has them (runtime dispatch), else SSE2 where
 /// available (x86-64), else scalar.
 inline bool linearize(const Prep* p, int n, const LinPoint& L, Normal& N) {
 #ifdef BEACONLOC_SOLVE_AVX2
-  if (cpu_has_avx2_fma()) return linearize_avx2(p, n, L, N);
+  if (detail::avx2_enabled()) return linearize_avx2(p, n, L, N);
 #endif
 #ifdef BEACONLOC_SOLVE_SSE2
   return linearize_sse2(p, n, L, N);

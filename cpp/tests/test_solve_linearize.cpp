@@ -102,7 +102,7 @@ void expect_kernels_agree(const Problem& P, double rel) {
   expect_close(ref, got, rel, "sse2");
 #endif
 #ifdef BEACONLOC_SOLVE_AVX2
-  if (solve_detail::cpu_has_avx2_fma()) {
+  if (detail::cpu_has_avx2_fma()) {
     ASSERT_TRUE(solve_detail::linearize_avx2(P.p.data(), n, P.L, got));
     expect_close(ref, got, rel, "avx2");
   }
@@ -208,7 +208,7 @@ TEST(SolveLinearize, BeaconOnTheSensorFailsInEveryPath) {
       EXPECT_FALSE(solve_detail::linearize_sse2(P.p.data(), n, P.L, N)) << n << " " << at;
 #endif
 #ifdef BEACONLOC_SOLVE_AVX2
-      if (solve_detail::cpu_has_avx2_fma()) {
+      if (detail::cpu_has_avx2_fma()) {
         EXPECT_FALSE(solve_detail::linearize_avx2(P.p.data(), n, P.L, N)) << n << " " << at;
       }
 #endif
