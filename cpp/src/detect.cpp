@@ -6,6 +6,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -100,6 +102,21 @@ inline double exp_near0(double d) {
                p67 = 1.0 / 720 + d * (1.0 / 5040), p89 = 1.0 / 40320 + d * (1.0 / 362880),
                pab = 1.0 / 3628800 + d * (1.0 / 39916800), pcd = 1.0 / 479001600 + d * (1.0 / 6227020800.0);
   return (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
+}
+
+/// exp(x): x = k ln 2 + d (Cody-Waite: ln 2 in a 32-bit head and its tail), |d| <= ln(2)/2, exp(d) by
+/// exp_near0's series (truncation 4e-18 relative there) times 2^k from its exponent bits; libm outside
+/// |x| < 700 and for NaN.
+inline double exp_fast(double x) {
+  if (!(std::fabs(x) < 700.0)) return std::exp(x);
+  constexpr double kInvLn2 = 1.4426950408889634074, kLn2Hi = 6.93147180369123816490e-01,
+                   kLn2Lo = 1.90821492927058770002e-10, kShifter = 6755399441055744.0;  // 1.5 * 2^52
+  const double k = (x * kInvLn2 + kShifter) - kShifter;  // nearest integer
+  const double d = (x - k * kLn2Hi) - k * kLn2Lo;
+  const uint64_t bits = static_cast<uint64_t>(static_cast<int64_t>(k) + 1023) << 52;
+  double scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return exp_near0(d) * scale;
 }
 
 /// wrap_angle without fmod for the common case |a| < 3 pi.
@@ -280,7 +297,12 @@ class Detector {
   const DetectorConfig& config() const { return cfg_; }
 
  private:
-  double sigma(double z) const { return std::max(cfg_.noise.sigma(z), cfg_.min_sigma); }
+  double sigma(double z) const {
+    const RangeNoise& nz = cfg_.noise;
+    double s = nz.constant + nz.proportional * z;
+    if (nz.exp_scale != 0.0) s += nz.exp_scale * exp_fast(nz.exp_rate * z);
+    return std::max(s, cfg_.min_sigma);
+  }
 
   bool neighbours(double za, double zb) const {
     const double dz = std::fabs(za - zb);
@@ -470,7 +492,7 @@ class Detector {
   void run_weights(double z0) {
     const RangeNoise& nz = cfg_.noise;
     const int m = m_;
-    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * std::exp(nz.exp_rate * z0) : 0.0;
+    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * exp_fast(nz.exp_rate * z0) : 0.0;
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
@@ -481,7 +503,7 @@ class Detector {
       double s = nz.constant + nz.proportional * zi;
       if (nz.exp_scale != 0.0) {
         const double d = nz.exp_rate * (zi - z0);
-        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * std::exp(nz.exp_rate * zi);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * exp_fast(nz.exp_rate * zi);
       }
       s = std::max(s, cfg_.min_sigma);
       pv_[k] = s * s;
