@@ -3,6 +3,7 @@
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
+#include "associate_into.hpp"
 #include "small_mat.hpp"
 #include "detect_engine.hpp"
 #include "identify_engine.hpp"
@@ -122,9 +123,9 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
   // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
   if (have_prior && (*P)(2, 2) <= c.prior_assoc_max_var_theta) {
-    ws.beacon_of_detection = associate_gated(ws.observations.data(), static_cast<int>(ws.observations.size()),
-                                             c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
-                                             c.lidar.T_base_laser, c.prior_gate_chi2);
+    associate_gated_into(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                         static_cast<int>(c.beacons.size()), *prior, *P, c.lidar.T_base_laser, c.prior_gate_chi2,
+                         ws.beacon_of_detection);
     PoseEstimate est = solve_associated(c, ws, prior);
     if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
     if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
