@@ -1,6 +1,7 @@
 // Global beacon identification; see identify.hpp for the algorithm and symbols.
 #include "beaconloc/identify.hpp"
 
+#include "exact_pose.hpp"
 #include "fastmath.hpp"
 #include "identify_engine.hpp"
 
@@ -73,23 +74,31 @@ class Identifier {
   }
 
   std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
+    std::vector<Hypothesis> out;
+    const int k = run_into(obs, n_obs, out);
+    out.resize(static_cast<size_t>(k));
+    return out;
+  }
+
+  /// The hypotheses run() returns, swapped into out[0 .. return value) (out grows when needed and
+  /// never shrinks: its elements' buffers are reused by the next call).
+  int run_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
     obs_ = obs;
     n_obs_ = n_obs;
-    std::vector<Hypothesis> none;
-    if (!obs_ || n_obs_ < 2 || !map_ok_) return none;
-    if (!prepare_observations()) return none;
+    n_found_ = 0;
+    if (!obs_ || n_obs_ < 2 || !map_ok_) return 0;
+    if (!prepare_observations()) return 0;
     std::vector<int>& rb = rb_;  // observations with range and bearing
     rb.clear();
     for (int d = 0; d < n_obs_; ++d)
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
-    if (rb.size() < 2) return none;
+    if (rb.size() < 2) return 0;
     n_rb_ = static_cast<int>(rb.size());
 
     // loose assignments already refined, n_obs entries each (few: a linear search)
     std::vector<int>& tried = tried_;
     tried.clear();
     const size_t stride = static_cast<size_t>(n_obs_);
-    std::vector<Hypothesis> found;
     int best_matched = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
@@ -109,17 +118,24 @@ class Identifier {
             // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
             // so this fix would only find that hypothesis again
             bool known = false;
-            for (const Hypothesis& f : found) known = known || (f.beacon_of_obs[d] == m && f.beacon_of_obs[e] == n);
+            for (int f = 0; f < n_found_ && !known; ++f) {
+              const std::vector<int>& bo = found_[f].beacon_of_obs;
+              known = bo[d] == m && bo[e] == n;
+            }
             if (known) continue;
             Pose2 T_map_laser;
             double c, s;
             const double sgn = flip ? -1.0 : 1.0;
-            if (!two_point_pose(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s)) continue;
+            // the position first: a fix outside the field needs no heading (atan2)
+            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
+            if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
             if (cfg_.field.size() >= 3 &&
                 !inside_polygon(cfg_.field, {T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y},
                                 cfg_.field_margin))
               continue;
+            T_map_laser.theta = fastmath::atan2_fast(s, c);
+            if (!finite(T_map_laser.theta)) continue;
             int k = 0;
             const int need = std::max(cfg_.min_matched, best_matched - 1);
             std::vector<int>& a0 = a0_;
@@ -130,13 +146,14 @@ class Identifier {
               seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
             if (seen) continue;
             tried.insert(tried.end(), a0.begin(), a0.end());
-            Hypothesis h;
-            if (!refine(T_map_laser * T_lb_, a0, h)) continue;
+            if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
+            Hypothesis& h = found_[n_found_];
+            if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
-            found.push_back(std::move(h));
+            ++n_found_;
           }
       }
-    return select(found);
+    return select(out);
   }
 
  private:
@@ -217,14 +234,13 @@ class Identifier {
   /// T_map_laser mapping q_A -> b_m, q_B -> b_n: the rotation that turns the unit vector (qux, quy)
   /// from q_A to q_B into (bux, buy) from b_m to b_n (c = dot, s = cross product: no trigonometry),
   /// the translation from the midpoints. c, s = cos, sin of T.theta.
-  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
-                             const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
+  /// Its translation only (T.theta is left for the caller: atan2_fast(s, c)).
+  static void two_point_position(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
+                                 const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
     c = qux * bux + quy * buy;
     s = qux * buy - quy * bux;
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
-    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy),
-         fastmath::atan2_fast(s, c)};
-    return finite(T.x) && finite(T.y) && finite(T.theta);
+    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), 0.0};
   }
 
   bool in_field(const Pose2& T_map_base) const {
@@ -272,7 +288,7 @@ class Identifier {
 
   /// Mahalanobis assignment of every observation at T_map_base.
   void strict_gate(const Pose2& T_map_base, int* k, std::vector<int>& of_obs) const {
-    const Pose2 T_map_laser = T_map_base * T_bl_;
+    const Pose2 T_map_laser = exact::compose_exact(T_map_base, T_bl_);
     double cL, sL;
     fastmath::sincos_fast(T_map_laser.theta, &sL, &cL);
     const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
@@ -351,7 +367,8 @@ class Identifier {
     }
     if (!in_field(est.pose)) return false;
     h.estimate = est;
-    h.beacon_of_obs = of_obs;
+    h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
+    h.weak = false;
     h.n_matched = 0;
     for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
     if (h.n_matched < cfg_.min_matched) return false;
@@ -363,7 +380,7 @@ class Identifier {
   /// Beacons predicted in clear view (inside fan and range limits by the margins, not behind a
   /// nearer beacon) that no observation was matched to.
   int count_missed(const Pose2& T_map_base, const std::vector<int>& of_obs) const {
-    const Pose2 T_map_laser = T_map_base * T_bl_;
+    const Pose2 T_map_laser = exact::compose_exact(T_map_base, T_bl_);
     std::vector<char>& matched = used_;
     matched.assign(static_cast<size_t>(n_b_), 0);
     for (int m : of_obs)
@@ -394,39 +411,55 @@ class Identifier {
       for (int k = 0; k < n_b_ && !hidden; ++k) {
         if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
         const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
-        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+        hidden = std::fabs(exact::wrap_exact(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
       }
       if (!hidden) ++missed;
     }
     return missed;
   }
 
-  std::vector<Hypothesis> select(std::vector<Hypothesis>& found) const {
-    std::sort(found.begin(), found.end(), [](const Hypothesis& a, const Hypothesis& b) {
+  /// Sorts found_[0 .. n_found_), merges duplicates and swaps the returned ones into out[0 .. k).
+  int select(std::vector<Hypothesis>& out) {
+    std::sort(found_.begin(), found_.begin() + n_found_, [](const Hypothesis& a, const Hypothesis& b) {
       if (a.score != b.score) return a.score > b.score;
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
-    std::vector<Hypothesis> kept;
-    for (Hypothesis& h : found) {
+    // kept ones compacted to the front, in order (swaps: every element keeps its buffers)
+    int n_kept = 0;
+    for (int i = 0; i < n_found_; ++i) {
+      const Hypothesis& h = found_[i];
       bool dup = false;
-      for (const Hypothesis& k : kept) {
+      for (int j = 0; j < n_kept; ++j) {
+        const Hypothesis& k = found_[j];
         const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
         const double dd = std::sqrt(ex * ex + ey * ey);
-        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
+        const double da = std::fabs(exact::wrap_exact(h.estimate.pose.theta - k.estimate.pose.theta));
         if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
           dup = true;
           break;
         }
       }
-      if (!dup) kept.push_back(std::move(h));
+      if (!dup) {
+        if (i != n_kept) std::swap(found_[n_kept], found_[i]);
+        ++n_kept;
+      }
     }
-    if (cfg_.report_all || kept.empty()) return kept;
-    const double best_score = kept.front().score, best_cost = kept.front().estimate.cost;
-    std::vector<Hypothesis> out;
-    for (Hypothesis& h : kept)
-      if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) out.push_back(std::move(h));
-    return out;
+    int n_out = n_kept;
+    if (!cfg_.report_all && n_kept > 0) {
+      const double best_score = found_[0].score, best_cost = found_[0].estimate.cost;
+      n_out = 0;
+      for (int i = 0; i < n_kept; ++i) {
+        const Hypothesis& h = found_[i];
+        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) {
+          if (i != n_out) std::swap(found_[n_out], found_[i]);
+          ++n_out;
+        }
+      }
+    }
+    if (static_cast<int>(out.size()) < n_out) out.resize(static_cast<size_t>(n_out));
+    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[i]);
+    return n_out;
   }
 
   const Observation* obs_ = nullptr;
@@ -449,6 +482,8 @@ class Identifier {
   mutable std::vector<double> vis_r_, vis_phi_;
   std::vector<int> rb_;
   std::vector<int> tried_;
+  std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
+  int n_found_ = 0;
   std::vector<double> xs_;
 };
 
@@ -497,6 +532,10 @@ IdentifyEngine::IdentifyEngine(const Beacon* beacons, int n_b, const Pose2& T_ba
 IdentifyEngine::~IdentifyEngine() = default;
 
 std::vector<Hypothesis> IdentifyEngine::identify(const Observation* obs, int n_obs) { return impl_->run(obs, n_obs); }
+
+int IdentifyEngine::identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
+  return impl_->run_into(obs, n_obs, out);
+}
 
 }  // namespace detail
 

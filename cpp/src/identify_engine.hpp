@@ -20,6 +20,9 @@ class IdentifyEngine {
 
   /// identify_global(obs, n_obs, beacons, n_b, T_base_laser, config).
   std::vector<Hypothesis> identify(const Observation* obs, int n_obs);
+  /// The same hypotheses in out[0 .. return value), swapped in: out grows when needed and never
+  /// shrinks, so that its elements' buffers serve the next call (no allocation per scan once warm).
+  int identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out);
 
  private:
   class Impl;

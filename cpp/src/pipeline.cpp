@@ -4,7 +4,9 @@
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
 #include "associate_into.hpp"
+#include "exact_pose.hpp"
 #include "small_mat.hpp"
+#include "visibility_pool.hpp"
 #include "detect_engine.hpp"
 #include "identify_engine.hpp"
 
@@ -41,7 +43,7 @@ bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.
 
 // Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
 double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
-  const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
+  const double e[3] = {a.x - b.x, a.y - b.y, exact::wrap_exact(a.theta - b.theta)};
   double S[9], x[3];
   for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
   if (!smallmat::solve3_spd(S, e, x)) return INFINITY;
@@ -97,10 +99,11 @@ IdentifyConfig identify_all(const LocalizerConfig& c) {
 }
 
 /// One scan. `engine` / `ident` (kept across a batch; the detector on ws.angles, the identification
-/// on identify_all(c)) or null: detect_beacons / identify_global per call.
+/// on identify_all(c)) or null: detect_beacons / identify_global per call. `pool`: the hypotheses'
+/// buffers kept with `ident` (required with it).
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
-                     detail::IdentifyEngine* ident) {
+                     detail::IdentifyEngine* ident, std::vector<Hypothesis>* pool) {
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
@@ -119,7 +122,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   if (ws.detections.size() < static_cast<size_t>(c.min_beacons)) return fix;
 
   bool have_prior_fix = false;
-  std::vector<int> prior_assoc;
+  thread_local std::vector<int> prior_assoc;  // (a buffer kept across calls)
   const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
   // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
   if (have_prior && (*P)(2, 2) <= c.prior_assoc_max_var_theta) {
@@ -133,11 +136,9 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     if (est.ok) {
       // the same negative information as for global hypotheses: a pose that predicts beacons where the
       // scan sees through (a skewed scan, a wrong association) is not a fix
-      std::vector<int> matched;
-      for (size_t d = 0; d < ws.detections.size(); ++d) matched.push_back(ws.beacon_of_detection[d]);
       const int missed = count_seen_through(est.pose, c.lidar, ws.ranges.data(), c.beacons.data(),
-                                            static_cast<int>(c.beacons.size()), matched, c.detector.noise, nullptr,
-                                            intensities, intensity_gate(c));
+                                            static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
+                                            c.detector.noise, nullptr, intensities, intensity_gate(c));
       if (est.n_used <= 2 && missed > 0) est.ok = false;
     }
     if (est.ok) {
@@ -151,37 +152,42 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
       // Nor can it when the prior's fix uses every beacon of the map: a global hypothesis matches each
       // beacon at most once, and only one that explains more beacons would replace this fix.
       if (est.n_used >= static_cast<int>(c.beacons.size())) return fix;
-      prior_assoc = ws.beacon_of_detection;
+      prior_assoc.assign(ws.beacon_of_detection.begin(), ws.beacon_of_detection.end());
       have_prior_fix = true;
     }
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
 
-  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp).
-  std::vector<Hypothesis> hyps;
+  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp):
+  // hyps[0 .. n_hyps), in the engine's pool when there is one (its elements' buffers are reused).
+  std::vector<Hypothesis> local;
+  std::vector<Hypothesis>& hyps = ident ? *pool : local;
+  int n_hyps = 0;
   if (ident) {
-    hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()));
+    n_hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()), hyps);
   } else {
     const IdentifyConfig all = identify_all(c);
     hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
                            static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+    n_hyps = static_cast<int>(hyps.size());
   }
-  hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
-                          static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
-                          c.identify.cost_margin, intensities, intensity_gate(c));
-  if (have_prior_fix && (hyps.empty() || hyps[0].n_matched <= fix.n_beacons)) {
-    ws.beacon_of_detection = prior_assoc;  // the prior's association explains as much as any other
+  n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ws.ranges.data(), c.beacons.data(),
+                                 static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
+                                 c.identify.cost_margin, intensities, intensity_gate(c));
+  const size_t n_h = static_cast<size_t>(n_hyps);
+  if (have_prior_fix && (n_hyps == 0 || hyps[0].n_matched <= fix.n_beacons)) {
+    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());  // explains as much as any other
     return fix;
   }
   fix = ScanFix{};
   fix.n_detections = static_cast<int>(ws.detections.size());
-  if (hyps.empty() || !hyps[0].estimate.ok) return fix;
+  if (n_hyps == 0 || !hyps[0].estimate.ok) return fix;
   size_t pick = 0;
   bool resolved_by_prior = false;
-  if ((hyps.size() > 1 || hyps[0].weak) && have_prior) {
+  if ((n_h > 1 || hyps[0].weak) && have_prior) {
     // A prior that the association could not use still tells equally good hypotheses apart.
     int inside = 0;
-    for (size_t h = 0; h < hyps.size(); ++h) {
+    for (size_t h = 0; h < n_h; ++h) {
       if (pose_mahalanobis2(hyps[h].estimate.pose, hyps[h].estimate.cov, *prior, *P) <= kChi2_3dof_999) {
         if (inside++ == 0) pick = h;
       }
@@ -198,8 +204,8 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
     return fix;
   }
-  fix.n_hypotheses = static_cast<int>(hyps.size());
-  fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
+  fix.n_hypotheses = n_hyps;
+  fix.status = (n_h > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
   if (best.weak && !resolved_by_prior) {
     // two beacons with no way to cross-check them: other poses are possible, even if none is listed
     fix.status = FixStatus::ambiguous;
@@ -215,7 +221,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
   check_config(c);
-  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr, nullptr);
 }
 
 namespace {
@@ -251,6 +257,7 @@ struct ScanPipeline::Impl {
   PipelineWorkspace ws;
   std::unique_ptr<detail::DetectorEngine> engine;
   std::unique_ptr<detail::IdentifyEngine> ident;
+  std::vector<Hypothesis> hyps;  // pool of the identification's hypotheses (localize_one)
   explicit Impl(const LocalizerConfig& config) : c(config) {
     check_config(c);
     all = identify_all(c);
@@ -269,7 +276,7 @@ ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
 
 ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
   Impl& m = *impl_;
-  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engine.get(), m.ident.get());
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engine.get(), m.ident.get(), &m.hyps);
 }
 
 std::vector<Hypothesis> ScanPipeline::global_hypotheses(const double* ranges_raw, const double* intensities,

@@ -4,7 +4,9 @@
 #include <cmath>
 
 #include "beaconloc/ekf.hpp"
+#include "exact_pose.hpp"
 #include "fastmath.hpp"
+#include "visibility_pool.hpp"
 
 namespace beaconloc {
 
@@ -12,7 +14,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
                        int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden,
                        const double* intensities, double min_intensity) {
   const bool gate = intensities != nullptr && min_intensity > 0.0;
-  const Pose2 T_laser_map = (T_map_base * g.T_base_laser).inverse();
+  const Pose2 T_laser_map = exact::inverse_exact(exact::compose_exact(T_map_base, g.T_base_laser));
   const bool full = g.full_circle();
   const double inc = g.angle_increment;
   int missed = 0, hidden = 0;
@@ -25,15 +27,17 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
     const double r = std::sqrt(p.x * p.x + p.y * p.y);
     if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
     const double phi = fastmath::atan2_fast(p.y, p.x);
-    const double tol = std::max(3.0 * noise.sigma(r), 0.02);
+    double tol = -1.0;  // max(3 sigma(r), 2 cm), computed at the first ray with a return (exp)
     const double half = std::asin(std::min(1.0, R / r)) - 0.5 * std::fabs(inc);
     // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
     double u = (phi - g.angle_min) / inc;
     if (full) {
       const double n = static_cast<double>(g.n_rays);
       const double period = 2.0 * kPi / std::fabs(inc);
-      u = std::fmod(u, period);
-      if (u < 0) u += period;
+      if (!(u >= 0.0 && u < period)) {  // fmod(u, period) is u itself there
+        u = std::fmod(u, period);
+        if (u < 0) u += period;
+      }
       if (u > n - 0.5) u -= period;  // beyond the last ray: the seam, nearest to ray 0
     }
     const int centre = static_cast<int>(std::lround(u));
@@ -50,6 +54,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
       any = true;
       const double z = ranges[k];
       if (!std::isfinite(z)) continue;
+      if (tol < 0.0) tol = std::max(3.0 * noise.sigma(r), 0.02);
       if (z < r - R - tol) blocked = true;
       else if (z <= r + R + tol && (!gate || intensities[k] >= min_intensity)) present = true;
     }
@@ -60,20 +65,19 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   return missed;
 }
 
-std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar, const double* ranges,
-                                         const Beacon* beacons, int n_beacons, const RangeNoise& noise,
-                                         double miss_penalty, double cost_margin, const double* intensities,
-                                         double min_intensity) {
-  std::vector<Hypothesis> kept;
-  kept.reserve(hyps.size());
-  for (Hypothesis& h : hyps) {
+int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeometry& lidar, const double* ranges,
+                          const Beacon* beacons, int n_beacons, const RangeNoise& noise, double miss_penalty,
+                          double cost_margin, const double* intensities, double min_intensity) {
+  // Two matches: dof = 2 * 2 - 3 = 1, so the bound is one number (computed once).
+  static const double forced_2 = std::max(chi2_quantile_upper(1, 1e-9), 16.0);
+  int n_kept = 0;  // the kept ones compacted to the front in order (swaps keep every element's buffers)
+  for (int i = 0; i < n; ++i) {
+    Hypothesis& h = hyps[i];
     if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
     // two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
     // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
     // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
     // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
-    // Two matches: dof = 2 * 2 - 3 = 1, so the bound is one number (computed once).
-    static const double forced_2 = std::max(chi2_quantile_upper(1, 1e-9), 16.0);
     if (h.n_matched == 2 && h.estimate.cost > forced_2) continue;
     int hidden = 0;
     h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
@@ -86,18 +90,34 @@ std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const Lid
     // the scan sees through as many places where beacons should stand as it has matches: not this pose
     if (2 * h.n_missed >= h.n_matched) continue;
     h.score = h.n_matched - miss_penalty * h.n_missed;
-    kept.push_back(std::move(h));
+    if (i != n_kept) std::swap(hyps[n_kept], hyps[i]);
+    ++n_kept;
   }
-  std::sort(kept.begin(), kept.end(), [](const Hypothesis& a, const Hypothesis& b) {
+  std::sort(hyps.begin(), hyps.begin() + n_kept, [](const Hypothesis& a, const Hypothesis& b) {
     if (a.score != b.score) return a.score > b.score;
     return a.estimate.cost < b.estimate.cost;
   });
-  std::vector<Hypothesis> out;
-  if (kept.empty()) return out;
-  const double best_score = kept.front().score, best_cost = kept.front().estimate.cost;
-  for (Hypothesis& h : kept)
-    if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cost_margin) out.push_back(std::move(h));
-  return out;
+  if (n_kept == 0) return 0;
+  const double best_score = hyps[0].score, best_cost = hyps[0].estimate.cost;
+  int n_out = 0;
+  for (int i = 0; i < n_kept; ++i) {
+    const Hypothesis& h = hyps[i];
+    if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cost_margin) {
+      if (i != n_out) std::swap(hyps[n_out], hyps[i]);
+      ++n_out;
+    }
+  }
+  return n_out;
+}
+
+std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar, const double* ranges,
+                                         const Beacon* beacons, int n_beacons, const RangeNoise& noise,
+                                         double miss_penalty, double cost_margin, const double* intensities,
+                                         double min_intensity) {
+  const int k = select_with_scan_pool(hyps, static_cast<int>(hyps.size()), lidar, ranges, beacons, n_beacons, noise,
+                                      miss_penalty, cost_margin, intensities, min_intensity);
+  hyps.resize(static_cast<size_t>(k));
+  return hyps;
 }
 
 }  // namespace beaconloc
