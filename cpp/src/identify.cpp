@@ -25,6 +25,7 @@ struct ObsInfo {
   bool has_r = false, has_b = false, valid = false;  // valid: at least one usable component
   double qx = 0, qy = 0;                             // laser-frame centre (has_r && has_b)
   double sxx = 0, sxy = 0, syy = 0;                  // its 2x2 covariance
+  double strict_R = 0;                               // strict_gate's search radius (pose independent)
 };
 
 struct MapPair {
@@ -38,23 +39,54 @@ struct Candidate {
   int o, m;
 };
 
+/// Candidate order of the greedy assignment: distance, then observation, then beacon. A strict
+/// total order (an (observation, beacon) pair occurs once and distances are never NaN), so every
+/// correct sort gives the same sequence.
+inline bool cand_less(const Candidate& a, const Candidate& b) {
+  if (a.d2 != b.d2) return a.d2 < b.d2;
+  if (a.o != b.o) return a.o < b.o;
+  return a.m < b.m;
+}
+
 /// Greedy unique assignment from gated candidates (smallest distance first) into of_obs (n_obs);
-/// used: scratch of n_b flags.
+/// used: scratch of n_b flags (maps of more than 64 beacons).
 void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
             std::vector<char>& used) {
-  std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) {
-    if (a.d2 != b.d2) return a.d2 < b.d2;
-    if (a.o != b.o) return a.o < b.o;
-    return a.m < b.m;
-  });
-  of_obs.assign(static_cast<size_t>(n_obs), -1);
-  used.assign(static_cast<size_t>(n_b), 0);
+  const size_t nc = cands.size();
+  Candidate* a = cands.data();
+  if (nc <= 24) {  // a few (the usual case): insertion sort, no call
+    for (size_t i = 1; i < nc; ++i) {
+      const Candidate x = a[i];
+      size_t j = i;
+      for (; j > 0 && cand_less(x, a[j - 1]); --j) a[j] = a[j - 1];
+      a[j] = x;
+    }
+  } else {
+    std::sort(cands.begin(), cands.end(), cand_less);
+  }
+  of_obs.resize(static_cast<size_t>(n_obs));
+  int* of = of_obs.data();
+  for (int d = 0; d < n_obs; ++d) of[d] = -1;
   int k = 0;
-  for (const Candidate& c : cands) {
-    if (of_obs[c.o] >= 0 || used[c.m]) continue;
-    of_obs[c.o] = c.m;
-    used[c.m] = 1;
-    ++k;
+  if (n_b <= 64) {
+    unsigned long long used_mask = 0;
+    for (size_t i = 0; i < nc; ++i) {
+      const Candidate& c = a[i];
+      const unsigned long long bit = 1ULL << c.m;
+      if (of[c.o] >= 0 || (used_mask & bit)) continue;
+      of[c.o] = c.m;
+      used_mask |= bit;
+      ++k;
+    }
+  } else {
+    used.assign(static_cast<size_t>(n_b), 0);
+    for (size_t i = 0; i < nc; ++i) {
+      const Candidate& c = a[i];
+      if (of[c.o] >= 0 || used[c.m]) continue;
+      of[c.o] = c.m;
+      used[c.m] = 1;
+      ++k;
+    }
   }
   *n_matched = k;
 }
@@ -71,6 +103,19 @@ class Identifier {
     build_pair_table();
     build_x_index();
     T_lb_ = T_bl_.inverse();
+    // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
+    fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
+    fx1_ = fy1_ = std::numeric_limits<double>::infinity();
+    if (cfg_.field.size() >= 3 && cfg_.field_margin >= 0.0) {
+      double x0 = cfg_.field[0].x, x1 = x0, y0 = cfg_.field[0].y, y1 = y0;
+      bool ok = true;
+      for (const Vec2& v : cfg_.field) {
+        ok = ok && finite(v.x) && finite(v.y);
+        x0 = std::min(x0, v.x); x1 = std::max(x1, v.x); y0 = std::min(y0, v.y); y1 = std::max(y1, v.y);
+      }
+      const double g = cfg_.field_margin + 1e-6;
+      if (ok) { fx0_ = x0 - g; fx1_ = x1 + g; fy0_ = y0 - g; fy1_ = y1 + g; }
+    }
   }
 
   std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
@@ -130,10 +175,13 @@ class Identifier {
             two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
             if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            if (cfg_.field.size() >= 3 &&
-                !inside_polygon(cfg_.field, {T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y},
-                                cfg_.field_margin))
-              continue;
+            if (cfg_.field.size() >= 3) {
+              const Vec2 p_base{T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y};
+              // clearly outside the field's box grown by the margin (1 um beyond it, far more than
+              // any rounding of inside_polygon): inside_polygon says false, without its loops
+              if (p_base.x < fx0_ || p_base.x > fx1_ || p_base.y < fy0_ || p_base.y > fy1_) continue;
+              if (!inside_polygon(cfg_.field, p_base, cfg_.field_margin)) continue;
+            }
             T_map_laser.theta = fastmath::atan2_fast(s, c);
             if (!finite(T_map_laser.theta)) continue;
             int k = 0;
@@ -186,6 +234,9 @@ class Identifier {
         I.sxx = t00 * g00 + t01 * g01;
         I.sxy = t00 * g10 + t01 * g11;
         I.syy = t10 * g10 + t11 * g11;
+        const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+        const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
+        I.strict_R = 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9;
       }
     }
     return true;
@@ -219,9 +270,14 @@ class Identifier {
       for (int m = 0; m < n_b_; ++m) f(m);
       return;
     }
-    if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p
+    if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p (a mask: no branch per beacon)
+      unsigned mask = 0;
       for (int m = 0; m < n_b_; ++m)
-        if (std::fabs(b_[m].x - px) <= R && std::fabs(b_[m].y - py) <= R) f(m);
+        mask |= static_cast<unsigned>((std::fabs(b_[m].x - px) <= R) & (std::fabs(b_[m].y - py) <= R)) << m;
+      while (mask) {
+        f(__builtin_ctz(mask));
+        mask &= mask - 1;
+      }
       return;
     }
     auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
@@ -273,7 +329,8 @@ class Identifier {
       const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
       const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
       const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
-      near(p.x, p.y, std::sqrt(gate2), [&](int m) {
+      const double R = std::sqrt(gate2);
+      near(p.x, p.y, R, [&](int m) {
         const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
         if (d2 <= gate2) cands.push_back({d2 / gate2, d, m});
       });
@@ -323,8 +380,7 @@ class Identifier {
         // a beacon inside the gate lies within sqrt(gate * trace of the inflated centre covariance)
         // of the observed centre (2x for the linearisation), so only nearby beacons are tried
         const Vec2 p{T_map_laser.x + cL * I.qx - sL * I.qy, T_map_laser.y + sL * I.qx + cL * I.qy};
-        const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
-        near(p.x, p.y, 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9, gate_one);
+        near(p.x, p.y, I.strict_R, gate_one);
       } else {
         for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
@@ -468,6 +524,7 @@ class Identifier {
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
+  double fx0_ = 0, fx1_ = 0, fy0_ = 0, fy1_ = 0;  // prefilter box of the field (see the constructor)
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
