@@ -5,6 +5,8 @@
 #include "beaconloc/visibility.hpp"
 #include "associate_into.hpp"
 #include "exact_pose.hpp"
+#include "fastmath.hpp"
+#include "refine_fan.hpp"
 #include "small_mat.hpp"
 #include "visibility_pool.hpp"
 #include "detect_engine.hpp"
@@ -69,12 +71,26 @@ bool informative_cov(const Cov3& P) {
   return d2 > 0.0 && S[8] < kPi * kPi;
 }
 
-PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est) {
+/// What ScanPipeline keeps across scans for localize_one (every pointer null: per-call work).
+struct Engines {
+  detail::DetectorEngine* detector = nullptr;  ///< on ws.angles
+  detail::IdentifyEngine* ident = nullptr;     ///< on identify_all(c)
+  std::vector<Hypothesis>* pool = nullptr;     ///< the hypotheses' buffers (required with ident)
+  const double* cos_a = nullptr;               ///< cos / sin of ws.angles (sincos_fast), for the refinement
+  const double* sin_a = nullptr;
+};
+
+PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est, const Engines& e) {
   bool refined = false;
-  PoseEstimate out = refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
-                                         ws.beacon_of_detection.data(), static_cast<int>(ws.detections.size()),
-                                         c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
-                                         c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
+  const int n_det = static_cast<int>(ws.detections.size()), n_b = static_cast<int>(c.beacons.size());
+  PoseEstimate out =
+      e.cos_a ? refine_pose_on_rays_fan(ws.ranges.data(), e.cos_a, e.sin_a, c.lidar.n_rays, ws.detections.data(),
+                                        ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b,
+                                        c.lidar.T_base_laser, c.detector.noise, c.detector.min_sigma, est,
+                                        c.ray_refine, &refined)
+              : refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
+                                    ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b, c.lidar.T_base_laser,
+                                    c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
   out.n_used = est.n_used;
   return out;
 }
@@ -98,12 +114,13 @@ IdentifyConfig identify_all(const LocalizerConfig& c) {
   return all;
 }
 
-/// One scan. `engine` / `ident` (kept across a batch; the detector on ws.angles, the identification
-/// on identify_all(c)) or null: detect_beacons / identify_global per call. `pool`: the hypotheses'
-/// buffers kept with `ident` (required with it).
+/// One scan, with the engines kept across scans (see Engines) or, where null, detect_beacons /
+/// identify_global / refine_pose_on_rays per call.
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
-                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
-                     detail::IdentifyEngine* ident, std::vector<Hypothesis>* pool) {
+                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
+  detail::DetectorEngine* engine = eng.detector;
+  detail::IdentifyEngine* ident = eng.ident;
+  std::vector<Hypothesis>* pool = eng.pool;
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
@@ -131,7 +148,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
                          ws.beacon_of_detection);
     PoseEstimate est = solve_associated(c, ws, prior);
     if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
-    if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
+    if (est.ok && c.refine_on_rays) est = refine(c, ws, est, eng);
     if (est.ok && !informative_cov(est.cov)) est.ok = false;
     if (est.ok) {
       // the same negative information as for global hypotheses: a pose that predicts beacons where the
@@ -198,7 +215,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   const Hypothesis& best = hyps[pick];
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
-  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
+  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate, eng) : best.estimate;
   if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
     fix.estimate = PoseEstimate{};
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
@@ -221,7 +238,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
   check_config(c);
-  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr, nullptr);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, Engines{});
 }
 
 namespace {
@@ -258,10 +275,14 @@ struct ScanPipeline::Impl {
   std::unique_ptr<detail::DetectorEngine> engine;
   std::unique_ptr<detail::IdentifyEngine> ident;
   std::vector<Hypothesis> hyps;  // pool of the identification's hypotheses (localize_one)
+  std::vector<double> cos_a, sin_a;  // of ws.angles, for the ray refinement
   explicit Impl(const LocalizerConfig& config) : c(config) {
     check_config(c);
     all = identify_all(c);
     prepare_angles(c.lidar, ws.angles);
+    cos_a.resize(ws.angles.size());
+    sin_a.resize(ws.angles.size());
+    for (size_t k = 0; k < ws.angles.size(); ++k) fastmath::sincos_fast(ws.angles[k], &sin_a[k], &cos_a[k]);
     engine = std::make_unique<detail::DetectorEngine>(c.detector, ws.angles.data(), c.lidar.n_rays,
                                                       c.lidar.full_circle());
     ident = std::make_unique<detail::IdentifyEngine>(c.beacons.data(), static_cast<int>(c.beacons.size()),
@@ -276,7 +297,13 @@ ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
 
 ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
   Impl& m = *impl_;
-  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engine.get(), m.ident.get(), &m.hyps);
+  Engines e;
+  e.detector = m.engine.get();
+  e.ident = m.ident.get();
+  e.pool = &m.hyps;
+  e.cos_a = m.cos_a.data();
+  e.sin_a = m.sin_a.data();
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, e);
 }
 
 std::vector<Hypothesis> ScanPipeline::global_hypotheses(const double* ranges_raw, const double* intensities,

@@ -6,21 +6,26 @@
 #include "beaconloc/ekf.hpp"
 #include "exact_pose.hpp"
 #include "fastmath.hpp"
+#include "refine_fan.hpp"
 #include "small_mat.hpp"
 
 namespace beaconloc {
 
-PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int n, const Detection* dets,
-                                 const int* beacon_of_det, int n_dets, const Beacon* beacons, int n_beacons,
-                                 const Pose2& T_base_laser, const RangeNoise& noise, double min_sigma,
-                                 const PoseEstimate& start, const RayRefineOptions& opt, bool* refined) {
+namespace {
+
+/// refine_pose_on_rays with each ray's direction from cos_a / sin_a (a table, both non-null) or from
+/// sincos_fast(angles[k]) (the tables null): the same values either way.
+PoseEstimate refine_impl(const double* ranges, const double* angles, const double* cos_a, const double* sin_a, int n,
+                         const Detection* dets, const int* beacon_of_det, int n_dets, const Beacon* beacons,
+                         int n_beacons, const Pose2& T_base_laser, const RangeNoise& noise, double min_sigma,
+                         const PoseEstimate& start, const RayRefineOptions& opt, bool* refined) {
   if (refined) *refined = false;
   if (!start.ok || n <= 0) return start;
   // The rays of the associated detections, gathered once: laser-frame direction, range, weight.
   // (sigma_k depends on z_k only, the direction on a_k only: neither changes between iterations.)
   struct Ray {
     double ux, uy, z, w;
-    int beacon;
+    double bx, by, R2;  // its beacon: centre and radius^2
   };
   thread_local std::vector<Ray> rays;
   rays.clear();
@@ -34,11 +39,18 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
       const double z = ranges[k];
       if (!std::isfinite(z) || z <= 0.0) continue;
       Ray r;
-      fastmath::sincos_fast(angles[k], &r.uy, &r.ux);
+      if (cos_a) {
+        r.ux = cos_a[k];
+        r.uy = sin_a[k];
+      } else {
+        fastmath::sincos_fast(angles[k], &r.uy, &r.ux);
+      }
       const double sig = std::fmax(noise.sigma(z), min_sigma);
       r.z = z;
       r.w = 1.0 / (sig * sig);
-      r.beacon = j;
+      r.bx = beacons[j].x;
+      r.by = beacons[j].y;
+      r.R2 = beacons[j].radius * beacons[j].radius;
       rays.push_back(r);
     }
   }
@@ -57,11 +69,10 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
     const double dox = -s * mx - c * my, doy = c * mx - s * my;  // d o / d theta
     const double cl = c * cm - s * sm, sl = s * cm + c * sm;      // heading of the laser: theta + m_yaw
     for (const Ray& ray : rays) {
-      const Beacon& b = beacons[ray.beacon];
       const double ux = cl * ray.ux - sl * ray.uy, uy = sl * ray.ux + cl * ray.uy;
-      const double dx = b.x - ox, dy = b.y - oy;
+      const double dx = ray.bx - ox, dy = ray.by - oy;
       const double sd = ux * dx + uy * dy;
-      const double disc = sd * sd - (dx * dx + dy * dy) + b.radius * b.radius;
+      const double disc = sd * sd - (dx * dx + dy * dy) + ray.R2;
       if (!(disc > 0.0) || sd <= 0.0) continue;  // misses the circle at this pose, or the beacon is behind
       const double w = std::sqrt(disc), iw = 1.0 / w;
       const double rho = sd - w;
@@ -161,6 +172,25 @@ PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int
   out.cost = cost;
   if (refined) *refined = true;
   return out;
+}
+
+}  // namespace
+
+PoseEstimate refine_pose_on_rays(const double* ranges, const double* angles, int n, const Detection* dets,
+                                 const int* beacon_of_det, int n_dets, const Beacon* beacons, int n_beacons,
+                                 const Pose2& T_base_laser, const RangeNoise& noise, double min_sigma,
+                                 const PoseEstimate& start, const RayRefineOptions& opt, bool* refined) {
+  return refine_impl(ranges, angles, nullptr, nullptr, n, dets, beacon_of_det, n_dets, beacons, n_beacons,
+                     T_base_laser, noise, min_sigma, start, opt, refined);
+}
+
+PoseEstimate refine_pose_on_rays_fan(const double* ranges, const double* cos_a, const double* sin_a, int n,
+                                     const Detection* dets, const int* beacon_of_det, int n_dets,
+                                     const Beacon* beacons, int n_beacons, const Pose2& T_base_laser,
+                                     const RangeNoise& noise, double min_sigma, const PoseEstimate& start,
+                                     const RayRefineOptions& opt, bool* refined) {
+  return refine_impl(ranges, nullptr, cos_a, sin_a, n, dets, beacon_of_det, n_dets, beacons, n_beacons, T_base_laser,
+                     noise, min_sigma, start, opt, refined);
 }
 
 }  // namespace beaconloc

@@ -43,12 +43,17 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
     const int centre = static_cast<int>(std::lround(u));
     const int span = half > 0 ? static_cast<int>(std::floor(half / std::fabs(inc))) : 0;
     bool any = false, blocked = false, present = false;
+    const int nr = g.n_rays;
     for (int q = -span; q <= span; ++q) {
       int k = centre + q;
       if (full) {
-        k %= g.n_rays;
-        if (k < 0) k += g.n_rays;
-      } else if (k < 0 || k >= g.n_rays) {
+        if (k >= nr) k -= nr;        // one turn off at most (|q| <= span < n): no division
+        else if (k < 0) k += nr;
+        if (k < 0 || k >= nr) {
+          k %= nr;
+          if (k < 0) k += nr;
+        }
+      } else if (k < 0 || k >= nr) {
         continue;
       }
       any = true;
@@ -57,6 +62,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
       if (tol < 0.0) tol = std::max(3.0 * noise.sigma(r), 0.02);
       if (z < r - R - tol) blocked = true;
       else if (z <= r + R + tol && (!gate || intensities[k] >= min_intensity)) present = true;
+      if (blocked || present) break;  // hidden, not missed: the remaining rays cannot change that
     }
     if (any && !blocked && !present) ++missed;
     if (any && (blocked || present)) ++hidden;
