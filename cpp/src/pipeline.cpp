@@ -188,6 +188,17 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
                            static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
     n_hyps = static_cast<int>(hyps.size());
   }
+  if (have_prior_fix) {
+    // The stale-prior check replaces the prior's fix only by a hypothesis that explains more
+    // detections; the re-scoring below only drops and reorders hypotheses (n_matched unchanged), so
+    // when none explains more, the prior's fix stands whatever the re-scoring would say.
+    int most = 0;
+    for (int h = 0; h < n_hyps; ++h) most = std::max(most, hyps[h].n_matched);
+    if (most <= fix.n_beacons) {
+      ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
+      return fix;
+    }
+  }
   n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ws.ranges.data(), c.beacons.data(),
                                  static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                                  c.identify.cost_margin, intensities, intensity_gate(c));
