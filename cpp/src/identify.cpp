@@ -102,6 +102,12 @@ class Identifier {
     if (!map_ok_) return;
     build_pair_table();
     build_x_index();
+    if (n_b_ <= kLinearSearchMax)
+      for (int m = 0; m < n_b_; ++m)
+        for (int k = 0; k < n_b_; ++k) {
+          const double dx = b_[m].x - b_[k].x, dy = b_[m].y - b_[k].y;
+          map_dist_[m * kLinearSearchMax + k] = std::sqrt(dx * dx + dy * dy);
+        }
     T_lb_ = T_bl_.inverse();
     // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
     fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
@@ -123,6 +129,68 @@ class Identifier {
     const int k = run_into(obs, n_obs, out);
     out.resize(static_cast<size_t>(k));
     return out;
+  }
+
+  /// False only when no hypothesis run() can return matches `n` or more observations. Every match
+  /// (d, m) of a hypothesis passed strict_gate at some pose, which only tries beacons in the box of
+  /// half-width strict_R_d around the observed centre p_d (range+bearing observations); the pose is a
+  /// rigid motion, so two matches (d, m), (e, k) of one hypothesis have
+  ///   | |q_d - q_e| - |b_m - b_k| | <= sqrt(2) (strict_R_d + strict_R_e)   (+ 1 um for rounding).
+  /// A hypothesis with n matches needs n observations and n distinct beacons pairwise consistent in
+  /// this sense: a small search for such a set. true (the caller runs the identification) whenever the
+  /// bound does not apply (an observation without range or bearing, a large map, a search too long).
+  bool can_match(const Observation* obs, int n_obs, int n) {
+    obs_ = obs;
+    n_obs_ = n_obs;
+    n_found_ = 0;
+    if (!obs_ || n_obs_ < 2 || !map_ok_) return false;  // run() returns nothing
+    if (!prepare_observations()) return false;          // run() returns nothing
+    if (n <= cfg_.min_matched) return true;
+    if (n_b_ > kLinearSearchMax || n_obs_ > 16) return true;
+    rb_.clear();
+    for (int d = 0; d < n_obs_; ++d) {
+      const ObsInfo& I = info_[d];
+      if (!I.valid) continue;
+      if (!(I.has_r && I.has_b) || !(I.strict_R < 1e300)) return true;  // gated against every beacon
+      rb_.push_back(d);
+    }
+    const int nr = static_cast<int>(rb_.size());
+    if (nr < n || n_b_ < n) return false;  // fewer observations / beacons than matches
+    // observation-pair distances and tolerances
+    for (int i = 0; i < nr; ++i)
+      for (int j = 0; j < nr; ++j) {
+        const ObsInfo &A = info_[rb_[i]], &B = info_[rb_[j]];
+        const double dx = A.qx - B.qx, dy = A.qy - B.qy;
+        obs_dist_[i * 16 + j] = std::sqrt(dx * dx + dy * dy);
+        obs_tol_[i * 16 + j] = std::sqrt(2.0) * (A.strict_R + B.strict_R) + 1e-6;
+      }
+    clique_nodes_ = 0;
+    clique_give_up_ = false;
+    const bool found = clique(0, 0, n, nr);
+    return found || clique_give_up_;
+  }
+
+  /// Depth-first search for n consistent (observation, beacon) pairs: observations rb_[i..] are
+  /// given a beacon (or none) in turn; chosen so far: depth pairs in pick_obs_ / pick_b_.
+  bool clique(int i, int depth, int n, int nr) {
+    if (depth == n) return true;
+    if (depth + (nr - i) < n) return false;
+    if (++clique_nodes_ > 4000) {
+      clique_give_up_ = true;
+      return true;
+    }
+    for (int m = 0; m < n_b_; ++m) {
+      bool ok = true;
+      for (int t = 0; t < depth && ok; ++t) {
+        const int j = pick_obs_[t], k = pick_b_[t];
+        ok = k != m && std::fabs(obs_dist_[i * 16 + j] - map_dist_[m * kLinearSearchMax + k]) <= obs_tol_[i * 16 + j];
+      }
+      if (!ok) continue;
+      pick_obs_[depth] = i;
+      pick_b_[depth] = m;
+      if (clique(i + 1, depth + 1, n, nr)) return true;
+    }
+    return clique(i + 1, depth, n, nr);  // observation i unmatched
   }
 
   /// The hypotheses run() returns, swapped into out[0 .. return value) (out grows when needed and
@@ -540,6 +608,12 @@ class Identifier {
   std::vector<int> rb_;
   std::vector<int> tried_;
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
+  // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
+  double map_dist_[kLinearSearchMax * kLinearSearchMax] = {};
+  double obs_dist_[16 * 16] = {}, obs_tol_[16 * 16] = {};
+  int pick_obs_[16] = {}, pick_b_[16] = {};
+  long clique_nodes_ = 0;
+  bool clique_give_up_ = false;
   int n_found_ = 0;
   std::vector<double> xs_;
 };
@@ -593,6 +667,8 @@ std::vector<Hypothesis> IdentifyEngine::identify(const Observation* obs, int n_o
 int IdentifyEngine::identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
   return impl_->run_into(obs, n_obs, out);
 }
+
+bool IdentifyEngine::can_match(const Observation* obs, int n_obs, int n) { return impl_->can_match(obs, n_obs, n); }
 
 }  // namespace detail
 

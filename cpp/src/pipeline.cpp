@@ -177,6 +177,13 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 
   // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp):
   // hyps[0 .. n_hyps), in the engine's pool when there is one (its elements' buffers are reused).
+  // The stale-prior check replaces the prior's fix only by a hypothesis that explains more detections:
+  // when no hypothesis can (IdentifyEngine::can_match), the identification is not run.
+  if (have_prior_fix && ident &&
+      !ident->can_match(ws.observations.data(), static_cast<int>(ws.observations.size()), fix.n_beacons + 1)) {
+    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
+    return fix;
+  }
   std::vector<Hypothesis> local;
   std::vector<Hypothesis>& hyps = ident ? *pool : local;
   int n_hyps = 0;

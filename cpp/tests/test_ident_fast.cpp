@@ -154,3 +154,49 @@ TEST(IdentFast, EnginePoolEqualsIdentifyGlobalOverASequence) {
   EXPECT_GE(max_h, 2);  // the sequence does exercise the pool growing and shrinking
   EXPECT_EQ(min_h, 0);
 }
+
+TEST(IdentFast, CanMatchIsANecessaryCondition) {
+  // Random poses on the rectangle and an asymmetric map, with clutter near beacon-like distances:
+  // whenever can_match(n) says no, no hypothesis of the identification matches n observations
+  // (exactness of the stale-prior shortcut); and it does say no for some (it is not vacuous).
+  const std::vector<Beacon> rect = {{1, 0.9, 0.65, 0.05}, {2, -0.9, 0.65, 0.05}, {3, -0.9, -0.65, 0.05},
+                                    {4, 0.9, -0.65, 0.05}};
+  const std::vector<Beacon> asym = {{1, 0.9, 0.65, 0.05}, {2, -0.9, 0.65, 0.05}, {3, -0.9, -0.65, 0.05},
+                                    {4, 0.9, -0.65, 0.05}, {5, 0.35, 0.65, 0.05}};
+  IdentifyConfig cfg;
+  cfg.report_all = true;
+  const Pose2 T_bl{0.02, 0.0, 0.1};
+  std::mt19937 rng(8);
+  std::uniform_real_distribution<double> ux(-0.8, 0.8), uy(-0.55, 0.55), ut(-kPi, kPi);
+  int said_no = 0, said_no_nontrivial = 0, said_yes_and_found = 0;
+  for (const auto* map : {&rect, &asym}) {
+    const int nb = static_cast<int>(map->size());
+    detail::IdentifyEngine engine(map->data(), nb, T_bl, cfg);
+    std::vector<Hypothesis> pool;
+    for (int k = 0; k < 300; ++k) {
+      const Pose2 truth{ux(rng), uy(rng), ut(rng)};
+      std::vector<Vec2> b;
+      for (int i = 0; i < nb; ++i)
+        if ((k >> (i % 4)) & 1 || i == k % nb) b.push_back({(*map)[i].x, (*map)[i].y});
+      std::vector<Observation> obs = beaconloc_test::simulate(truth, T_bl, b, 0.004, 0.004, &rng);
+      for (int c = 0; c < 1 + k % 3; ++c) obs.push_back(beaconloc_test::predict(truth, T_bl, {ux(rng), uy(rng)}, 0.004, 0.004));
+      const int n = static_cast<int>(obs.size());
+      const int got = engine.identify(obs.data(), n, pool);
+      int most = 0;
+      for (int h = 0; h < got; ++h) most = std::max(most, pool[h].n_matched);
+      for (int want = 2; want <= 6; ++want) {
+        const bool may = engine.can_match(obs.data(), n, want);
+        if (!may) {
+          ++said_no;
+          said_no_nontrivial += want <= std::min(n, nb);  // not decided by the counts alone
+          EXPECT_LT(most, want) << k;
+        } else if (most >= want) {
+          ++said_yes_and_found;
+        }
+      }
+    }
+  }
+  EXPECT_GT(said_no, 100);
+  EXPECT_GT(said_no_nontrivial, 50);
+  EXPECT_GT(said_yes_and_found, 100);
+}
