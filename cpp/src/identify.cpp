@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 namespace beaconloc {
@@ -156,41 +157,50 @@ class Identifier {
     }
     const int nr = static_cast<int>(rb_.size());
     if (nr < n || n_b_ < n) return false;  // fewer observations / beacons than matches
-    // observation-pair distances and tolerances
+    // compat_[i][m][j]: the beacons k that observation j may take when observation i takes beacon m
+    // (k != m and the pair distances agree within the tolerance; symmetric in (i, m) <-> (j, k))
     for (int i = 0; i < nr; ++i)
-      for (int j = 0; j < nr; ++j) {
+      for (int j = i + 1; j < nr; ++j) {
         const ObsInfo &A = info_[rb_[i]], &B = info_[rb_[j]];
-        const double dx = A.qx - B.qx, dy = A.qy - B.qy;
-        obs_dist_[i * 16 + j] = std::sqrt(dx * dx + dy * dy);
-        obs_tol_[i * 16 + j] = std::sqrt(2.0) * (A.strict_R + B.strict_R) + 1e-6;
+        const double dx = A.qx - B.qx, dy = A.qy - B.qy, dq = std::sqrt(dx * dx + dy * dy);
+        const double tol = std::sqrt(2.0) * (A.strict_R + B.strict_R) + 1e-6;
+        for (int m = 0; m < n_b_; ++m) compat_[i][m][j] = 0;
+        for (int m = 0; m < n_b_; ++m)
+          for (int k = 0; k < n_b_; ++k) {
+            const bool ok = k != m && std::fabs(dq - map_dist_[m * kLinearSearchMax + k]) <= tol;
+            compat_[i][m][j] |= static_cast<std::uint16_t>(ok) << k;
+          }
       }
+    std::uint16_t allowed[16];
+    const std::uint16_t all = static_cast<std::uint16_t>((1u << n_b_) - 1);
+    for (int i = 0; i < nr; ++i) allowed[i] = all;
     clique_nodes_ = 0;
     clique_give_up_ = false;
-    const bool found = clique(0, 0, n, nr);
+    const bool found = clique(0, 0, n, nr, allowed);
     return found || clique_give_up_;
   }
 
-  /// Depth-first search for n consistent (observation, beacon) pairs: observations rb_[i..] are
-  /// given a beacon (or none) in turn; chosen so far: depth pairs in pick_obs_ / pick_b_.
-  bool clique(int i, int depth, int n, int nr) {
+  /// Depth-first search for n consistent (observation, beacon) pairs: observation i takes one of the
+  /// beacons allowed[i] (consistent with every pair chosen so far, depth of them) or none.
+  bool clique(int i, int depth, int n, int nr, const std::uint16_t* allowed) {
     if (depth == n) return true;
     if (depth + (nr - i) < n) return false;
     if (++clique_nodes_ > 4000) {
       clique_give_up_ = true;
       return true;
     }
-    for (int m = 0; m < n_b_; ++m) {
-      bool ok = true;
-      for (int t = 0; t < depth && ok; ++t) {
-        const int j = pick_obs_[t], k = pick_b_[t];
-        ok = k != m && std::fabs(obs_dist_[i * 16 + j] - map_dist_[m * kLinearSearchMax + k]) <= obs_tol_[i * 16 + j];
+    for (unsigned a = allowed[i]; a; a &= a - 1) {
+      const int m = __builtin_ctz(a);
+      std::uint16_t next[16];
+      int open = 0;  // later observations that can still take a beacon
+      for (int j = i + 1; j < nr; ++j) {
+        next[j] = allowed[j] & compat_[i][m][j];
+        open += next[j] != 0;
       }
-      if (!ok) continue;
-      pick_obs_[depth] = i;
-      pick_b_[depth] = m;
-      if (clique(i + 1, depth + 1, n, nr)) return true;
+      if (depth + 1 + open < n) continue;
+      if (clique(i + 1, depth + 1, n, nr, next)) return true;
     }
-    return clique(i + 1, depth, n, nr);  // observation i unmatched
+    return clique(i + 1, depth, n, nr, allowed);  // observation i unmatched
   }
 
   /// The hypotheses run() returns, swapped into out[0 .. return value) (out grows when needed and
@@ -610,8 +620,7 @@ class Identifier {
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
   double map_dist_[kLinearSearchMax * kLinearSearchMax] = {};
-  double obs_dist_[16 * 16] = {}, obs_tol_[16 * 16] = {};
-  int pick_obs_[16] = {}, pick_b_[16] = {};
+  std::uint16_t compat_[16][kLinearSearchMax][16] = {};
   long clique_nodes_ = 0;
   bool clique_give_up_ = false;
   int n_found_ = 0;
