@@ -1,11 +1,13 @@
 // Global beacon identification; see identify.hpp for the algorithm and symbols.
 #include "beaconloc/identify.hpp"
 
+#include "exact_pose.hpp"
 #include "fastmath.hpp"
 #include "identify_engine.hpp"
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 namespace beaconloc {
@@ -24,6 +26,7 @@ struct ObsInfo {
   bool has_r = false, has_b = false, valid = false;  // valid: at least one usable component
   double qx = 0, qy = 0;                             // laser-frame centre (has_r && has_b)
   double sxx = 0, sxy = 0, syy = 0;                  // its 2x2 covariance
+  double strict_R = 0;                               // strict_gate's search radius (pose independent)
 };
 
 struct MapPair {
@@ -37,23 +40,54 @@ struct Candidate {
   int o, m;
 };
 
+/// Candidate order of the greedy assignment: distance, then observation, then beacon. A strict
+/// total order (an (observation, beacon) pair occurs once and distances are never NaN), so every
+/// correct sort gives the same sequence.
+inline bool cand_less(const Candidate& a, const Candidate& b) {
+  if (a.d2 != b.d2) return a.d2 < b.d2;
+  if (a.o != b.o) return a.o < b.o;
+  return a.m < b.m;
+}
+
 /// Greedy unique assignment from gated candidates (smallest distance first) into of_obs (n_obs);
-/// used: scratch of n_b flags.
+/// used: scratch of n_b flags (maps of more than 64 beacons).
 void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
             std::vector<char>& used) {
-  std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) {
-    if (a.d2 != b.d2) return a.d2 < b.d2;
-    if (a.o != b.o) return a.o < b.o;
-    return a.m < b.m;
-  });
-  of_obs.assign(static_cast<size_t>(n_obs), -1);
-  used.assign(static_cast<size_t>(n_b), 0);
+  const size_t nc = cands.size();
+  Candidate* a = cands.data();
+  if (nc <= 24) {  // a few (the usual case): insertion sort, no call
+    for (size_t i = 1; i < nc; ++i) {
+      const Candidate x = a[i];
+      size_t j = i;
+      for (; j > 0 && cand_less(x, a[j - 1]); --j) a[j] = a[j - 1];
+      a[j] = x;
+    }
+  } else {
+    std::sort(cands.begin(), cands.end(), cand_less);
+  }
+  of_obs.resize(static_cast<size_t>(n_obs));
+  int* of = of_obs.data();
+  for (int d = 0; d < n_obs; ++d) of[d] = -1;
   int k = 0;
-  for (const Candidate& c : cands) {
-    if (of_obs[c.o] >= 0 || used[c.m]) continue;
-    of_obs[c.o] = c.m;
-    used[c.m] = 1;
-    ++k;
+  if (n_b <= 64) {
+    unsigned long long used_mask = 0;
+    for (size_t i = 0; i < nc; ++i) {
+      const Candidate& c = a[i];
+      const unsigned long long bit = 1ULL << c.m;
+      if (of[c.o] >= 0 || (used_mask & bit)) continue;
+      of[c.o] = c.m;
+      used_mask |= bit;
+      ++k;
+    }
+  } else {
+    used.assign(static_cast<size_t>(n_b), 0);
+    for (size_t i = 0; i < nc; ++i) {
+      const Candidate& c = a[i];
+      if (of[c.o] >= 0 || used[c.m]) continue;
+      of[c.o] = c.m;
+      used[c.m] = 1;
+      ++k;
+    }
   }
   *n_matched = k;
 }
@@ -69,27 +103,125 @@ class Identifier {
     if (!map_ok_) return;
     build_pair_table();
     build_x_index();
+    if (n_b_ <= kLinearSearchMax)
+      for (int m = 0; m < n_b_; ++m)
+        for (int k = 0; k < n_b_; ++k) {
+          const double dx = b_[m].x - b_[k].x, dy = b_[m].y - b_[k].y;
+          map_dist_[m * kLinearSearchMax + k] = std::sqrt(dx * dx + dy * dy);
+        }
     T_lb_ = T_bl_.inverse();
+    // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
+    fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
+    fx1_ = fy1_ = std::numeric_limits<double>::infinity();
+    if (cfg_.field.size() >= 3 && cfg_.field_margin >= 0.0) {
+      double x0 = cfg_.field[0].x, x1 = x0, y0 = cfg_.field[0].y, y1 = y0;
+      bool ok = true;
+      for (const Vec2& v : cfg_.field) {
+        ok = ok && finite(v.x) && finite(v.y);
+        x0 = std::min(x0, v.x); x1 = std::max(x1, v.x); y0 = std::min(y0, v.y); y1 = std::max(y1, v.y);
+      }
+      const double g = cfg_.field_margin + 1e-6;
+      if (ok) { fx0_ = x0 - g; fx1_ = x1 + g; fy0_ = y0 - g; fy1_ = y1 + g; }
+    }
   }
 
   std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
+    std::vector<Hypothesis> out;
+    const int k = run_into(obs, n_obs, out);
+    out.resize(static_cast<size_t>(k));
+    return out;
+  }
+
+  /// False only when no hypothesis run() can return matches `n` or more observations. Every match
+  /// (d, m) of a hypothesis passed strict_gate at some pose, which only tries beacons in the box of
+  /// half-width strict_R_d around the observed centre p_d (range+bearing observations); the pose is a
+  /// rigid motion, so two matches (d, m), (e, k) of one hypothesis have
+  ///   | |q_d - q_e| - |b_m - b_k| | <= sqrt(2) (strict_R_d + strict_R_e)   (+ 1 um for rounding).
+  /// A hypothesis with n matches needs n observations and n distinct beacons pairwise consistent in
+  /// this sense: a small search for such a set. true (the caller runs the identification) whenever the
+  /// bound does not apply (an observation without range or bearing, a large map, a search too long).
+  bool can_match(const Observation* obs, int n_obs, int n) {
     obs_ = obs;
     n_obs_ = n_obs;
-    std::vector<Hypothesis> none;
-    if (!obs_ || n_obs_ < 2 || !map_ok_) return none;
-    if (!prepare_observations()) return none;
+    n_found_ = 0;
+    if (!obs_ || n_obs_ < 2 || !map_ok_) return false;  // run() returns nothing
+    if (!prepare_observations()) return false;          // run() returns nothing
+    if (n <= cfg_.min_matched) return true;
+    if (n_b_ > kLinearSearchMax || n_obs_ > 16) return true;
+    rb_.clear();
+    for (int d = 0; d < n_obs_; ++d) {
+      const ObsInfo& I = info_[d];
+      if (!I.valid) continue;
+      if (!(I.has_r && I.has_b) || !(I.strict_R < 1e300)) return true;  // gated against every beacon
+      rb_.push_back(d);
+    }
+    const int nr = static_cast<int>(rb_.size());
+    if (nr < n || n_b_ < n) return false;  // fewer observations / beacons than matches
+    // compat_[i][m][j]: the beacons k that observation j may take when observation i takes beacon m
+    // (k != m and the pair distances agree within the tolerance; symmetric in (i, m) <-> (j, k))
+    for (int i = 0; i < nr; ++i)
+      for (int j = i + 1; j < nr; ++j) {
+        const ObsInfo &A = info_[rb_[i]], &B = info_[rb_[j]];
+        const double dx = A.qx - B.qx, dy = A.qy - B.qy, dq = std::sqrt(dx * dx + dy * dy);
+        const double tol = std::sqrt(2.0) * (A.strict_R + B.strict_R) + 1e-6;
+        for (int m = 0; m < n_b_; ++m) compat_[i][m][j] = 0;
+        for (int m = 0; m < n_b_; ++m)
+          for (int k = 0; k < n_b_; ++k) {
+            const bool ok = k != m && std::fabs(dq - map_dist_[m * kLinearSearchMax + k]) <= tol;
+            compat_[i][m][j] |= static_cast<std::uint16_t>(ok) << k;
+          }
+      }
+    std::uint16_t allowed[16];
+    const std::uint16_t all = static_cast<std::uint16_t>((1u << n_b_) - 1);
+    for (int i = 0; i < nr; ++i) allowed[i] = all;
+    clique_nodes_ = 0;
+    clique_give_up_ = false;
+    const bool found = clique(0, 0, n, nr, allowed);
+    return found || clique_give_up_;
+  }
+
+  /// Depth-first search for n consistent (observation, beacon) pairs: observation i takes one of the
+  /// beacons allowed[i] (consistent with every pair chosen so far, depth of them) or none.
+  bool clique(int i, int depth, int n, int nr, const std::uint16_t* allowed) {
+    if (depth == n) return true;
+    if (depth + (nr - i) < n) return false;
+    if (++clique_nodes_ > 4000) {
+      clique_give_up_ = true;
+      return true;
+    }
+    for (unsigned a = allowed[i]; a; a &= a - 1) {
+      const int m = __builtin_ctz(a);
+      std::uint16_t next[16];
+      int open = 0;  // later observations that can still take a beacon
+      for (int j = i + 1; j < nr; ++j) {
+        next[j] = allowed[j] & compat_[i][m][j];
+        open += next[j] != 0;
+      }
+      if (depth + 1 + open < n) continue;
+      if (clique(i + 1, depth + 1, n, nr, next)) return true;
+    }
+    return clique(i + 1, depth, n, nr, allowed);  // observation i unmatched
+  }
+
+  /// The hypotheses run() returns, swapped into out[0 .. return value) (out grows when needed and
+  /// never shrinks: its elements' buffers are reused by the next call).
+  int run_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
+    obs_ = obs;
+    n_obs_ = n_obs;
+    n_found_ = 0;
+    if (!obs_ || n_obs_ < 2 || !map_ok_) return 0;
+    if (!prepare_observations()) return 0;
     std::vector<int>& rb = rb_;  // observations with range and bearing
     rb.clear();
     for (int d = 0; d < n_obs_; ++d)
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
-    if (rb.size() < 2) return none;
+    if (rb.size() < 2) return 0;
     n_rb_ = static_cast<int>(rb.size());
 
     // loose assignments already refined, n_obs entries each (few: a linear search)
     std::vector<int>& tried = tried_;
     tried.clear();
     const size_t stride = static_cast<size_t>(n_obs_);
-    std::vector<Hypothesis> found;
     int best_matched = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
@@ -109,17 +241,27 @@ class Identifier {
             // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
             // so this fix would only find that hypothesis again
             bool known = false;
-            for (const Hypothesis& f : found) known = known || (f.beacon_of_obs[d] == m && f.beacon_of_obs[e] == n);
+            for (int f = 0; f < n_found_ && !known; ++f) {
+              const std::vector<int>& bo = found_[f].beacon_of_obs;
+              known = bo[d] == m && bo[e] == n;
+            }
             if (known) continue;
             Pose2 T_map_laser;
             double c, s;
             const double sgn = flip ? -1.0 : 1.0;
-            if (!two_point_pose(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s)) continue;
+            // the position first: a fix outside the field needs no heading (atan2)
+            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
+            if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            if (cfg_.field.size() >= 3 &&
-                !inside_polygon(cfg_.field, {T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y},
-                                cfg_.field_margin))
-              continue;
+            if (cfg_.field.size() >= 3) {
+              const Vec2 p_base{T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y};
+              // clearly outside the field's box grown by the margin (1 um beyond it, far more than
+              // any rounding of inside_polygon): inside_polygon says false, without its loops
+              if (p_base.x < fx0_ || p_base.x > fx1_ || p_base.y < fy0_ || p_base.y > fy1_) continue;
+              if (!inside_polygon(cfg_.field, p_base, cfg_.field_margin)) continue;
+            }
+            T_map_laser.theta = fastmath::atan2_fast(s, c);
+            if (!finite(T_map_laser.theta)) continue;
             int k = 0;
             const int need = std::max(cfg_.min_matched, best_matched - 1);
             std::vector<int>& a0 = a0_;
@@ -130,13 +272,14 @@ class Identifier {
               seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
             if (seen) continue;
             tried.insert(tried.end(), a0.begin(), a0.end());
-            Hypothesis h;
-            if (!refine(T_map_laser * T_lb_, a0, h)) continue;
+            if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
+            Hypothesis& h = found_[n_found_];
+            if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
-            found.push_back(std::move(h));
+            ++n_found_;
           }
       }
-    return select(found);
+    return select(out);
   }
 
  private:
@@ -169,6 +312,9 @@ class Identifier {
         I.sxx = t00 * g00 + t01 * g01;
         I.sxy = t00 * g10 + t01 * g11;
         I.syy = t10 * g10 + t11 * g11;
+        const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+        const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
+        I.strict_R = 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9;
       }
     }
     return true;
@@ -202,9 +348,14 @@ class Identifier {
       for (int m = 0; m < n_b_; ++m) f(m);
       return;
     }
-    if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p
+    if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p (a mask: no branch per beacon)
+      unsigned mask = 0;
       for (int m = 0; m < n_b_; ++m)
-        if (std::fabs(b_[m].x - px) <= R && std::fabs(b_[m].y - py) <= R) f(m);
+        mask |= static_cast<unsigned>((std::fabs(b_[m].x - px) <= R) & (std::fabs(b_[m].y - py) <= R)) << m;
+      while (mask) {
+        f(__builtin_ctz(mask));
+        mask &= mask - 1;
+      }
       return;
     }
     auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
@@ -217,14 +368,13 @@ class Identifier {
   /// T_map_laser mapping q_A -> b_m, q_B -> b_n: the rotation that turns the unit vector (qux, quy)
   /// from q_A to q_B into (bux, buy) from b_m to b_n (c = dot, s = cross product: no trigonometry),
   /// the translation from the midpoints. c, s = cos, sin of T.theta.
-  static bool two_point_pose(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
-                             const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
+  /// Its translation only (T.theta is left for the caller: atan2_fast(s, c)).
+  static void two_point_position(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
+                                 const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
     c = qux * bux + quy * buy;
     s = qux * buy - quy * bux;
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
-    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy),
-         fastmath::atan2_fast(s, c)};
-    return finite(T.x) && finite(T.y) && finite(T.theta);
+    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), 0.0};
   }
 
   bool in_field(const Pose2& T_map_base) const {
@@ -257,7 +407,8 @@ class Identifier {
       const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
       const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
       const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
-      near(p.x, p.y, std::sqrt(gate2), [&](int m) {
+      const double R = std::sqrt(gate2);
+      near(p.x, p.y, R, [&](int m) {
         const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
         if (d2 <= gate2) cands.push_back({d2 / gate2, d, m});
       });
@@ -272,7 +423,7 @@ class Identifier {
 
   /// Mahalanobis assignment of every observation at T_map_base.
   void strict_gate(const Pose2& T_map_base, int* k, std::vector<int>& of_obs) const {
-    const Pose2 T_map_laser = T_map_base * T_bl_;
+    const Pose2 T_map_laser = exact::compose_exact(T_map_base, T_bl_);
     double cL, sL;
     fastmath::sincos_fast(T_map_laser.theta, &sL, &cL);
     const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
@@ -307,8 +458,7 @@ class Identifier {
         // a beacon inside the gate lies within sqrt(gate * trace of the inflated centre covariance)
         // of the observed centre (2x for the linearisation), so only nearby beacons are tried
         const Vec2 p{T_map_laser.x + cL * I.qx - sL * I.qy, T_map_laser.y + sL * I.qx + cL * I.qy};
-        const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
-        near(p.x, p.y, 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9, gate_one);
+        near(p.x, p.y, I.strict_R, gate_one);
       } else {
         for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
@@ -351,7 +501,8 @@ class Identifier {
     }
     if (!in_field(est.pose)) return false;
     h.estimate = est;
-    h.beacon_of_obs = of_obs;
+    h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
+    h.weak = false;
     h.n_matched = 0;
     for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
     if (h.n_matched < cfg_.min_matched) return false;
@@ -363,7 +514,7 @@ class Identifier {
   /// Beacons predicted in clear view (inside fan and range limits by the margins, not behind a
   /// nearer beacon) that no observation was matched to.
   int count_missed(const Pose2& T_map_base, const std::vector<int>& of_obs) const {
-    const Pose2 T_map_laser = T_map_base * T_bl_;
+    const Pose2 T_map_laser = exact::compose_exact(T_map_base, T_bl_);
     std::vector<char>& matched = used_;
     matched.assign(static_cast<size_t>(n_b_), 0);
     for (int m : of_obs)
@@ -394,39 +545,55 @@ class Identifier {
       for (int k = 0; k < n_b_ && !hidden; ++k) {
         if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
         const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
-        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+        hidden = std::fabs(exact::wrap_exact(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
       }
       if (!hidden) ++missed;
     }
     return missed;
   }
 
-  std::vector<Hypothesis> select(std::vector<Hypothesis>& found) const {
-    std::sort(found.begin(), found.end(), [](const Hypothesis& a, const Hypothesis& b) {
+  /// Sorts found_[0 .. n_found_), merges duplicates and swaps the returned ones into out[0 .. k).
+  int select(std::vector<Hypothesis>& out) {
+    std::sort(found_.begin(), found_.begin() + n_found_, [](const Hypothesis& a, const Hypothesis& b) {
       if (a.score != b.score) return a.score > b.score;
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
-    std::vector<Hypothesis> kept;
-    for (Hypothesis& h : found) {
+    // kept ones compacted to the front, in order (swaps: every element keeps its buffers)
+    int n_kept = 0;
+    for (int i = 0; i < n_found_; ++i) {
+      const Hypothesis& h = found_[i];
       bool dup = false;
-      for (const Hypothesis& k : kept) {
+      for (int j = 0; j < n_kept; ++j) {
+        const Hypothesis& k = found_[j];
         const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
         const double dd = std::sqrt(ex * ex + ey * ey);
-        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
+        const double da = std::fabs(exact::wrap_exact(h.estimate.pose.theta - k.estimate.pose.theta));
         if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
           dup = true;
           break;
         }
       }
-      if (!dup) kept.push_back(std::move(h));
+      if (!dup) {
+        if (i != n_kept) std::swap(found_[n_kept], found_[i]);
+        ++n_kept;
+      }
     }
-    if (cfg_.report_all || kept.empty()) return kept;
-    const double best_score = kept.front().score, best_cost = kept.front().estimate.cost;
-    std::vector<Hypothesis> out;
-    for (Hypothesis& h : kept)
-      if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) out.push_back(std::move(h));
-    return out;
+    int n_out = n_kept;
+    if (!cfg_.report_all && n_kept > 0) {
+      const double best_score = found_[0].score, best_cost = found_[0].estimate.cost;
+      n_out = 0;
+      for (int i = 0; i < n_kept; ++i) {
+        const Hypothesis& h = found_[i];
+        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) {
+          if (i != n_out) std::swap(found_[n_out], found_[i]);
+          ++n_out;
+        }
+      }
+    }
+    if (static_cast<int>(out.size()) < n_out) out.resize(static_cast<size_t>(n_out));
+    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[i]);
+    return n_out;
   }
 
   const Observation* obs_ = nullptr;
@@ -435,6 +602,7 @@ class Identifier {
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
+  double fx0_ = 0, fx1_ = 0, fy0_ = 0, fy1_ = 0;  // prefilter box of the field (see the constructor)
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
@@ -449,6 +617,13 @@ class Identifier {
   mutable std::vector<double> vis_r_, vis_phi_;
   std::vector<int> rb_;
   std::vector<int> tried_;
+  std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
+  // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
+  double map_dist_[kLinearSearchMax * kLinearSearchMax] = {};
+  std::uint16_t compat_[16][kLinearSearchMax][16] = {};
+  long clique_nodes_ = 0;
+  bool clique_give_up_ = false;
+  int n_found_ = 0;
   std::vector<double> xs_;
 };
 
@@ -497,6 +672,12 @@ IdentifyEngine::IdentifyEngine(const Beacon* beacons, int n_b, const Pose2& T_ba
 IdentifyEngine::~IdentifyEngine() = default;
 
 std::vector<Hypothesis> IdentifyEngine::identify(const Observation* obs, int n_obs) { return impl_->run(obs, n_obs); }
+
+int IdentifyEngine::identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
+  return impl_->run_into(obs, n_obs, out);
+}
+
+bool IdentifyEngine::can_match(const Observation* obs, int n_obs, int n) { return impl_->can_match(obs, n_obs, n); }
 
 }  // namespace detail
 

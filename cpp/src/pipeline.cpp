@@ -3,7 +3,12 @@
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
+#include "associate_into.hpp"
+#include "exact_pose.hpp"
+#include "fastmath.hpp"
+#include "refine_fan.hpp"
 #include "small_mat.hpp"
+#include "visibility_pool.hpp"
 #include "detect_engine.hpp"
 #include "identify_engine.hpp"
 
@@ -40,7 +45,7 @@ bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.
 
 // Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
 double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
-  const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
+  const double e[3] = {a.x - b.x, a.y - b.y, exact::wrap_exact(a.theta - b.theta)};
   double S[9], x[3];
   for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
   if (!smallmat::solve3_spd(S, e, x)) return INFINITY;
@@ -66,12 +71,26 @@ bool informative_cov(const Cov3& P) {
   return d2 > 0.0 && S[8] < kPi * kPi;
 }
 
-PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est) {
+/// What ScanPipeline keeps across scans for localize_one (every pointer null: per-call work).
+struct Engines {
+  detail::DetectorEngine* detector = nullptr;  ///< on ws.angles
+  detail::IdentifyEngine* ident = nullptr;     ///< on identify_all(c)
+  std::vector<Hypothesis>* pool = nullptr;     ///< the hypotheses' buffers (required with ident)
+  const double* cos_a = nullptr;               ///< cos / sin of ws.angles (sincos_fast), for the refinement
+  const double* sin_a = nullptr;
+};
+
+PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est, const Engines& e) {
   bool refined = false;
-  PoseEstimate out = refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
-                                         ws.beacon_of_detection.data(), static_cast<int>(ws.detections.size()),
-                                         c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
-                                         c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
+  const int n_det = static_cast<int>(ws.detections.size()), n_b = static_cast<int>(c.beacons.size());
+  PoseEstimate out =
+      e.cos_a ? refine_pose_on_rays_fan(ws.ranges.data(), e.cos_a, e.sin_a, c.lidar.n_rays, ws.detections.data(),
+                                        ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b,
+                                        c.lidar.T_base_laser, c.detector.noise, c.detector.min_sigma, est,
+                                        c.ray_refine, &refined)
+              : refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
+                                    ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b, c.lidar.T_base_laser,
+                                    c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
   out.n_used = est.n_used;
   return out;
 }
@@ -95,11 +114,13 @@ IdentifyConfig identify_all(const LocalizerConfig& c) {
   return all;
 }
 
-/// One scan. `engine` / `ident` (kept across a batch; the detector on ws.angles, the identification
-/// on identify_all(c)) or null: detect_beacons / identify_global per call.
+/// One scan, with the engines kept across scans (see Engines) or, where null, detect_beacons /
+/// identify_global / refine_pose_on_rays per call.
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
-                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, detail::DetectorEngine* engine,
-                     detail::IdentifyEngine* ident) {
+                     const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
+  detail::DetectorEngine* engine = eng.detector;
+  detail::IdentifyEngine* ident = eng.ident;
+  std::vector<Hypothesis>* pool = eng.pool;
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
@@ -118,25 +139,23 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   if (ws.detections.size() < static_cast<size_t>(c.min_beacons)) return fix;
 
   bool have_prior_fix = false;
-  std::vector<int> prior_assoc;
+  thread_local std::vector<int> prior_assoc;  // (a buffer kept across calls)
   const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
   // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
   if (have_prior && (*P)(2, 2) <= c.prior_assoc_max_var_theta) {
-    ws.beacon_of_detection = associate_gated(ws.observations.data(), static_cast<int>(ws.observations.size()),
-                                             c.beacons.data(), static_cast<int>(c.beacons.size()), *prior, *P,
-                                             c.lidar.T_base_laser, c.prior_gate_chi2);
+    associate_gated_into(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                         static_cast<int>(c.beacons.size()), *prior, *P, c.lidar.T_base_laser, c.prior_gate_chi2,
+                         ws.beacon_of_detection);
     PoseEstimate est = solve_associated(c, ws, prior);
     if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
-    if (est.ok && c.refine_on_rays) est = refine(c, ws, est);
+    if (est.ok && c.refine_on_rays) est = refine(c, ws, est, eng);
     if (est.ok && !informative_cov(est.cov)) est.ok = false;
     if (est.ok) {
       // the same negative information as for global hypotheses: a pose that predicts beacons where the
       // scan sees through (a skewed scan, a wrong association) is not a fix
-      std::vector<int> matched;
-      for (size_t d = 0; d < ws.detections.size(); ++d) matched.push_back(ws.beacon_of_detection[d]);
       const int missed = count_seen_through(est.pose, c.lidar, ws.ranges.data(), c.beacons.data(),
-                                            static_cast<int>(c.beacons.size()), matched, c.detector.noise, nullptr,
-                                            intensities, intensity_gate(c));
+                                            static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
+                                            c.detector.noise, nullptr, intensities, intensity_gate(c));
       if (est.n_used <= 2 && missed > 0) est.ok = false;
     }
     if (est.ok) {
@@ -150,37 +169,60 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
       // Nor can it when the prior's fix uses every beacon of the map: a global hypothesis matches each
       // beacon at most once, and only one that explains more beacons would replace this fix.
       if (est.n_used >= static_cast<int>(c.beacons.size())) return fix;
-      prior_assoc = ws.beacon_of_detection;
+      prior_assoc.assign(ws.beacon_of_detection.begin(), ws.beacon_of_detection.end());
       have_prior_fix = true;
     }
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
 
-  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp).
-  std::vector<Hypothesis> hyps;
+  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp):
+  // hyps[0 .. n_hyps), in the engine's pool when there is one (its elements' buffers are reused).
+  // The stale-prior check replaces the prior's fix only by a hypothesis that explains more detections:
+  // when no hypothesis can (IdentifyEngine::can_match), the identification is not run.
+  if (have_prior_fix && ident &&
+      !ident->can_match(ws.observations.data(), static_cast<int>(ws.observations.size()), fix.n_beacons + 1)) {
+    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
+    return fix;
+  }
+  std::vector<Hypothesis> local;
+  std::vector<Hypothesis>& hyps = ident ? *pool : local;
+  int n_hyps = 0;
   if (ident) {
-    hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()));
+    n_hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()), hyps);
   } else {
     const IdentifyConfig all = identify_all(c);
     hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
                            static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+    n_hyps = static_cast<int>(hyps.size());
   }
-  hyps = select_with_scan(std::move(hyps), c.lidar, ws.ranges.data(), c.beacons.data(),
-                          static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
-                          c.identify.cost_margin, intensities, intensity_gate(c));
-  if (have_prior_fix && (hyps.empty() || hyps[0].n_matched <= fix.n_beacons)) {
-    ws.beacon_of_detection = prior_assoc;  // the prior's association explains as much as any other
+  if (have_prior_fix) {
+    // The stale-prior check replaces the prior's fix only by a hypothesis that explains more
+    // detections; the re-scoring below only drops and reorders hypotheses (n_matched unchanged), so
+    // when none explains more, the prior's fix stands whatever the re-scoring would say.
+    int most = 0;
+    for (int h = 0; h < n_hyps; ++h) most = std::max(most, hyps[h].n_matched);
+    if (most <= fix.n_beacons) {
+      ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
+      return fix;
+    }
+  }
+  n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ws.ranges.data(), c.beacons.data(),
+                                 static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
+                                 c.identify.cost_margin, intensities, intensity_gate(c));
+  const size_t n_h = static_cast<size_t>(n_hyps);
+  if (have_prior_fix && (n_hyps == 0 || hyps[0].n_matched <= fix.n_beacons)) {
+    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());  // explains as much as any other
     return fix;
   }
   fix = ScanFix{};
   fix.n_detections = static_cast<int>(ws.detections.size());
-  if (hyps.empty() || !hyps[0].estimate.ok) return fix;
+  if (n_hyps == 0 || !hyps[0].estimate.ok) return fix;
   size_t pick = 0;
   bool resolved_by_prior = false;
-  if ((hyps.size() > 1 || hyps[0].weak) && have_prior) {
+  if ((n_h > 1 || hyps[0].weak) && have_prior) {
     // A prior that the association could not use still tells equally good hypotheses apart.
     int inside = 0;
-    for (size_t h = 0; h < hyps.size(); ++h) {
+    for (size_t h = 0; h < n_h; ++h) {
       if (pose_mahalanobis2(hyps[h].estimate.pose, hyps[h].estimate.cov, *prior, *P) <= kChi2_3dof_999) {
         if (inside++ == 0) pick = h;
       }
@@ -191,14 +233,14 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   const Hypothesis& best = hyps[pick];
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
-  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate) : best.estimate;
+  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate, eng) : best.estimate;
   if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
     fix.estimate = PoseEstimate{};
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
     return fix;
   }
-  fix.n_hypotheses = static_cast<int>(hyps.size());
-  fix.status = (hyps.size() > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
+  fix.n_hypotheses = n_hyps;
+  fix.status = (n_h > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
   if (best.weak && !resolved_by_prior) {
     // two beacons with no way to cross-check them: other poses are possible, even if none is listed
     fix.status = FixStatus::ambiguous;
@@ -214,7 +256,7 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 ScanFix localize_scan(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                       const Pose2* prior, const Cov3* P, PipelineWorkspace& ws) {
   check_config(c);
-  return localize_one(ranges_raw, intensities, c, prior, P, ws, nullptr, nullptr);
+  return localize_one(ranges_raw, intensities, c, prior, P, ws, Engines{});
 }
 
 namespace {
@@ -250,10 +292,15 @@ struct ScanPipeline::Impl {
   PipelineWorkspace ws;
   std::unique_ptr<detail::DetectorEngine> engine;
   std::unique_ptr<detail::IdentifyEngine> ident;
+  std::vector<Hypothesis> hyps;  // pool of the identification's hypotheses (localize_one)
+  std::vector<double> cos_a, sin_a;  // of ws.angles, for the ray refinement
   explicit Impl(const LocalizerConfig& config) : c(config) {
     check_config(c);
     all = identify_all(c);
     prepare_angles(c.lidar, ws.angles);
+    cos_a.resize(ws.angles.size());
+    sin_a.resize(ws.angles.size());
+    for (size_t k = 0; k < ws.angles.size(); ++k) fastmath::sincos_fast(ws.angles[k], &sin_a[k], &cos_a[k]);
     engine = std::make_unique<detail::DetectorEngine>(c.detector, ws.angles.data(), c.lidar.n_rays,
                                                       c.lidar.full_circle());
     ident = std::make_unique<detail::IdentifyEngine>(c.beacons.data(), static_cast<int>(c.beacons.size()),
@@ -268,7 +315,13 @@ ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
 
 ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
   Impl& m = *impl_;
-  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engine.get(), m.ident.get());
+  Engines e;
+  e.detector = m.engine.get();
+  e.ident = m.ident.get();
+  e.pool = &m.hyps;
+  e.cos_a = m.cos_a.data();
+  e.sin_a = m.sin_a.data();
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, e);
 }
 
 std::vector<Hypothesis> ScanPipeline::global_hypotheses(const double* ranges_raw, const double* intensities,
