@@ -8,7 +8,8 @@
 // uniform headings. Times are medians over repeats of ns per scan of each stage run on its own:
 // normalise, normalise + detect_batch, identify_global (public call, on each scan's detections),
 // solve_pose (4 beacons + covariance, the scans whose 4 beacons were identified), ToTal,
-// localize_batch (the whole pipeline, no prior). Only the public API is used, so the same file
+// localize_batch (the whole pipeline, no prior); ScanPipeline::localize per call, also each scan
+// timed on its own (median and quantiles over the scans of each scan's fastest repeat). Only the public API is used, so the same file
 // builds against older sources too.
 // --save writes every scan's fix (status, pose, covariance) as text; --compare reads such a file and
 // prints the largest pose / covariance differences (the "results unchanged" check of an optimisation):
@@ -235,6 +236,22 @@ int main(int argc, char** argv) {
   });
   std::printf("%-44s %9.1f ns/scan\n", "localize_scan, no prior, one call per scan", t_one);
   std::printf("%-44s %9.1f ns/scan\n", "ScanPipeline::localize, no prior, one call", t_pipe_one);
+  // Per-scan times (the "median per scan"): each scan timed on its own, its fastest of the
+  // repeats (scheduling noise only adds), then the distribution over the scans.
+  {
+    std::vector<double> best(static_cast<size_t>(n_scans), 1e300);
+    for (int r = 0; r < R; ++r)
+      for (int k = 0; k < n_scans; ++k) {
+        const auto t0 = std::chrono::steady_clock::now();
+        sink = sink + pipe.localize(&ranges[static_cast<size_t>(k) * n], nullptr, nullptr, nullptr).estimate.pose.x;
+        const auto t1 = std::chrono::steady_clock::now();
+        best[k] = std::min(best[k], std::chrono::duration<double>(t1 - t0).count() * 1e9);
+      }
+    std::sort(best.begin(), best.end());
+    auto q = [&](double f) { return best[std::min(best.size() - 1, static_cast<size_t>(f * best.size()))]; };
+    std::printf("%-44s %9.1f ns median (p10 %.0f, p90 %.0f, p99 %.0f)\n", "ScanPipeline::localize, per-scan times", q(0.5),
+                q(0.1), q(0.9), q(0.99));
+  }
   // The tracking case: the true pose as the prior (5 cm, 0.1 rad), one ScanPipeline call per scan.
   Cov3 P{};
   P.m[0] = P.m[4] = 0.05 * 0.05;

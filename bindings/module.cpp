@@ -17,6 +17,8 @@ NB_MODULE(_core, m) {
   m.doc() = "beaconloc compiled core (C++17)";
   m.def("version", &beaconloc::version, "Version of the compiled core.");
   m.attr("__version__") = beaconloc::version();
+  m.def("simd_paths", &beaconloc::simd_paths,
+        "Vector code paths in use: 'avx2+fma' or 'portable' (BEACONLOC_SIMD=portable forces the latter).");
   bind_types(m);
   bind_raycast(m);
   bind_detect(m);

@@ -3,8 +3,8 @@
 // a few hot loops (the detector's circle-fit passes, the solvers' linearization) also have AVX2 + FMA
 // versions, compiled by GCC / Clang function attributes and used when the CPU has both. The two paths
 // compute the same sums and differ by rounding only (FMA). BEACONLOC_SIMD=portable in the environment
-// (read once, at load time) keeps to the baseline paths, e.g. for the same bits on every x86-64
-// machine; -DBEACONLOC_NO_AVX2 leaves the AVX2 code out.
+// (read once, at load time) keeps to the baseline paths, e.g. for results that do not depend on the
+// CPU model; -DBEACONLOC_NO_AVX2 leaves the AVX2 code out.
 #pragma once
 #include <atomic>
 

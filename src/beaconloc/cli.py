@@ -16,8 +16,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 
 def _version_callback(value: bool):
     if value:
-        from beaconloc import __version__, core_version
-        typer.echo(f"beaconloc {__version__} (core {core_version()})")
+        from beaconloc import __version__, _core, core_version
+        typer.echo(f"beaconloc {__version__} (core {core_version()}, {_core.simd_paths()})")
         raise typer.Exit()
 
 
