@@ -1,5 +1,5 @@
 // Direct C++ timing of the solvers (no Python): ns per call, best of 15 repeats over 2000 problems.
-//   g++ -std=c++17 -O3 -Icpp/include bench/bench_solve_core.cpp cpp/src/solve.cpp -o /tmp/bench_solve_core
+//   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_solve_core.cpp cpp/src/*.cpp -o /tmp/bench_solve_core
 //   /tmp/bench_solve_core
 // Problems: Robot@Factory Lite rectangle (4 beacons), random poses in the field, sigma_r = 5 mm,
 // sigma_phi = 3 mrad, laser mounted at (0.15, 0, 0) unless stated. The 2-5 beacon rows (the sizes the
@@ -43,22 +43,16 @@ int main() {
     truth[k] = {ux(rng), uy(rng), ut(rng)};
     init[k] = {truth[k].x + 0.02 * n01(rng), truth[k].y + 0.02 * n01(rng), truth[k].theta + 0.02 * n01(rng)};
     const Pose2 T_map_laser = truth[k] * T_bl;
-    for (int i = 0; i < 4; ++i) {
+    // the first 4 beacons into obs, all 5 into obs5 (5 mm, 3 mrad noise)
+    auto observe = [&](int i, Observation& o) {
       const Vec2 p = T_map_laser.inverse().apply(b[i]);
-      Observation& o = obs[4 * k + i];
       o.range = std::hypot(p.x, p.y) + 0.005 * n01(rng);
       o.bearing = std::atan2(p.y, p.x) + 0.003 * n01(rng);
       o.var_range = 0.005 * 0.005;
       o.var_bearing = 0.003 * 0.003;
-    }
-    for (int i = 0; i < 5; ++i) {
-      const Vec2 p = T_map_laser.inverse().apply(b[i]);
-      Observation& o = obs5[5 * k + i];
-      o.range = std::hypot(p.x, p.y) + 0.005 * n01(rng);
-      o.bearing = std::atan2(p.y, p.x) + 0.003 * n01(rng);
-      o.var_range = 0.005 * 0.005;
-      o.var_bearing = 0.003 * 0.003;
-    }
+    };
+    for (int i = 0; i < 4; ++i) observe(i, obs[4 * k + i]);
+    for (int i = 0; i < 5; ++i) observe(i, obs5[5 * k + i]);
   }
   volatile double sink = 0;
   long iters = 0;

@@ -8,6 +8,7 @@
 
 #include "associate_into.hpp"
 #include "exact_pose.hpp"
+#include "pose_prediction.hpp"
 #include "small_mat.hpp"
 
 namespace beaconloc {
@@ -53,35 +54,6 @@ ChiSquareGate& cached_gate(double gate_chi2) {
   return gate;
 }
 
-/// predict_observation (ekf.hpp) for many beacons from one pose: the same expressions and libm calls
-/// (so the same values, bit for bit), with cos / sin of the heading once and wrap_exact for wrap_angle.
-struct PosePrediction {
-  double theta, mount_theta, tx, ty, jx, jy;
-  PosePrediction(const Pose2& T_map_base, const Pose2& T_base_laser)
-      : theta(T_map_base.theta), mount_theta(T_base_laser.theta) {
-    const double c = std::cos(T_map_base.theta), s = std::sin(T_map_base.theta);
-    const double Rlx = c * T_base_laser.x - s * T_base_laser.y;
-    const double Rly = s * T_base_laser.x + c * T_base_laser.y;
-    jx = -Rly;  // d t_laser / d theta
-    jy = Rlx;
-    tx = T_map_base.x + Rlx;
-    ty = T_map_base.y + Rly;
-  }
-  void predict(const Vec2& c_map, PredictedObservation& p) const {
-    const double dx = c_map.x - tx, dy = c_map.y - ty;
-    p.range = std::hypot(dx, dy);
-    const double psi = std::atan2(dy, dx);
-    p.bearing = exact::wrap_exact(psi - theta - mount_theta);
-    const double r = p.range > 0 ? p.range : 1.0;
-    const double cp = dx / r, sp = dy / r;
-    p.H_range[0] = -cp;
-    p.H_range[1] = -sp;
-    p.H_range[2] = -(cp * jx + sp * jy);
-    p.H_bearing[0] = sp / r;
-    p.H_bearing[1] = -cp / r;
-    p.H_bearing[2] = (sp * jx - cp * jy) / r - 1.0;
-  }
-};
 
 /// h^T A h for a symmetric 3x3 A (row-major).
 double quad3(const double A[9], const double h[3]) {
@@ -233,7 +205,7 @@ AssociationResult associate_into(const Observation* obs, int n_obs, const Beacon
 
     // the prediction of a beacon does not depend on the observation: once per beacon and pass, with
     // what the cheap rejection below needs: H_k e and H_k P H_k^T of each component k
-    const PosePrediction pp(x_ref, T_base_laser);
+    const detail::PosePrediction pp(x_ref, T_base_laser);
     for (int j = 0; j < n_b; ++j) {
       const Vec2 c{beacons[j].x, beacons[j].y};
       w.pred_ok[j] = 0;

@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "beaconloc/deskew.hpp"
+#include "pose_prediction.hpp"
 #include "small_mat.hpp"
 
 namespace beaconloc {
@@ -105,23 +106,8 @@ bool kalman_step(const LinearizedObservation& L, double dx[3], double P[9]) {
 }  // namespace
 
 PredictedObservation predict_observation(const Pose2& T_map_base, const Pose2& T_base_laser, const Vec2& c_map) {
-  const double c = std::cos(T_map_base.theta), s = std::sin(T_map_base.theta);
-  const double Rlx = c * T_base_laser.x - s * T_base_laser.y;
-  const double Rly = s * T_base_laser.x + c * T_base_laser.y;
-  const double jx = -Rly, jy = Rlx;  // d t_laser / d theta
-  const double dx = c_map.x - (T_map_base.x + Rlx), dy = c_map.y - (T_map_base.y + Rly);
   PredictedObservation p;
-  p.range = std::hypot(dx, dy);
-  const double psi = std::atan2(dy, dx);
-  p.bearing = wrap_angle(psi - T_map_base.theta - T_base_laser.theta);
-  const double r = p.range > 0 ? p.range : 1.0;
-  const double cp = dx / r, sp = dy / r;
-  p.H_range[0] = -cp;
-  p.H_range[1] = -sp;
-  p.H_range[2] = -(cp * jx + sp * jy);
-  p.H_bearing[0] = sp / r;
-  p.H_bearing[1] = -cp / r;
-  p.H_bearing[2] = (sp * jx - cp * jy) / r - 1.0;
+  detail::PosePrediction(T_map_base, T_base_laser).predict(c_map, p);
   return p;
 }
 
