@@ -17,6 +17,9 @@ using fastmath::wrap_fast;
 
 /// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
 constexpr int kLinearSearchMax = 12;
+/// Layouts with at most this many beacons are searched for symmetries (n^2 candidate motions, n^2
+/// checks each, once per engine).
+constexpr int kMaxSymmetryBeacons = 64;
 
 bool finite(double v) { return std::isfinite(v); }
 
@@ -110,6 +113,7 @@ class Identifier {
           map_dist_[m * kLinearSearchMax + k] = std::sqrt(dx * dx + dy * dy);
         }
     T_lb_ = T_bl_.inverse();
+    find_symmetries();
     // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
     fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
     fx1_ = fy1_ = std::numeric_limits<double>::infinity();
@@ -277,6 +281,7 @@ class Identifier {
             if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
             best_matched = std::max(best_matched, h.n_matched);
             ++n_found_;
+            add_symmetric_images(n_found_ - 1);
           }
       }
     return select(out);
@@ -511,6 +516,95 @@ class Identifier {
     return true;
   }
 
+  /// The rigid motions S (proper: rotation + translation, never a mirror) other than the identity
+  /// that map the beacon layout onto itself, S(b_k) = b_perm[k] with equal radii (within 1e-9 of the
+  /// layout's size): a rectangle has one (the half turn), a square three. With one, every hypothesis X
+  /// has the twin S * X, the same observations matched to the permuted beacons, at the same cost.
+  void find_symmetries() {
+    sym_.clear();
+    if (n_b_ < 2 || n_b_ > kMaxSymmetryBeacons) return;
+    int far = 1;  // the beacon farthest from beacon 0: the best-conditioned pair to map
+    double ext = 0.0;
+    for (int k = 1; k < n_b_; ++k) {
+      const double d = std::hypot(b_[k].x - b_[0].x, b_[k].y - b_[0].y);
+      if (d > ext) { ext = d; far = k; }
+    }
+    if (!(ext > 0.0)) return;
+    const double tol = 1e-9 * ext;
+    const double ux = (b_[far].x - b_[0].x) / ext, uy = (b_[far].y - b_[0].y) / ext;
+    for (int m = 0; m < n_b_; ++m)
+      for (int n = 0; n < n_b_; ++n) {
+        if (m == n || (m == 0 && n == far)) continue;
+        const double vx0 = b_[n].x - b_[m].x, vy0 = b_[n].y - b_[m].y, dn = std::hypot(vx0, vy0);
+        if (!(std::fabs(dn - ext) <= tol)) continue;
+        Symmetry S;
+        S.c = ux * vx0 / dn + uy * vy0 / dn;  // rotation taking (b_far - b_0) onto (b_n - b_m)
+        S.s = ux * vy0 / dn - uy * vx0 / dn;
+        S.tx = b_[m].x - (S.c * b_[0].x - S.s * b_[0].y);
+        S.ty = b_[m].y - (S.s * b_[0].x + S.c * b_[0].y);
+        S.theta = std::atan2(S.s, S.c);
+        S.perm.assign(static_cast<size_t>(n_b_), -1);
+        std::vector<char> taken(static_cast<size_t>(n_b_), 0);
+        bool ok = true;
+        for (int k = 0; k < n_b_ && ok; ++k) {
+          const double qx = S.c * b_[k].x - S.s * b_[k].y + S.tx, qy = S.s * b_[k].x + S.c * b_[k].y + S.ty;
+          int hit = -1;
+          for (int p = 0; p < n_b_ && hit < 0; ++p)
+            if (!taken[p] && std::hypot(qx - b_[p].x, qy - b_[p].y) <= tol &&
+                std::fabs(b_[p].radius - b_[k].radius) <= tol)
+              hit = p;
+          ok = hit >= 0;
+          if (ok) {
+            S.perm[k] = hit;
+            taken[hit] = 1;
+          }
+        }
+        if (ok) sym_.push_back(std::move(S));
+      }
+  }
+
+  /// The images of hypothesis found_[i] under the map's symmetries, appended to found_ (those inside
+  /// the field and not found already): the pose S * X, its covariance turned by S's rotation, the
+  /// observations matched to the permuted beacons; cost, counts and iterations are X's (the problem
+  /// is the same, up to the beacons' names). They would otherwise each be found and refined again.
+  void add_symmetric_images(int i) {
+    for (const Symmetry& S : sym_) {
+      if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
+      const Hypothesis& h = found_[static_cast<size_t>(i)];
+      Hypothesis& t = found_[static_cast<size_t>(n_found_)];
+      const Pose2& X = h.estimate.pose;
+      t.estimate = h.estimate;
+      t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty, wrap_angle(X.theta + S.theta)};
+      if (!in_field(t.estimate.pose)) continue;
+      // cov' = J cov J^T, J = diag(R(S), 1)
+      const double J[9] = {S.c, -S.s, 0.0, S.s, S.c, 0.0, 0.0, 0.0, 1.0};
+      double JC[9];
+      for (int r = 0; r < 3; ++r)
+        for (int q = 0; q < 3; ++q) {
+          double v = 0.0;
+          for (int k = 0; k < 3; ++k) v += J[3 * r + k] * h.estimate.cov.m[3 * k + q];
+          JC[3 * r + q] = v;
+        }
+      for (int r = 0; r < 3; ++r)
+        for (int q = 0; q < 3; ++q) {
+          double v = 0.0;
+          for (int k = 0; k < 3; ++k) v += JC[3 * r + k] * J[3 * q + k];
+          t.estimate.cov.m[3 * r + q] = v;
+        }
+      t.beacon_of_obs.resize(h.beacon_of_obs.size());
+      for (size_t d = 0; d < h.beacon_of_obs.size(); ++d)
+        t.beacon_of_obs[d] = h.beacon_of_obs[d] >= 0 ? S.perm[static_cast<size_t>(h.beacon_of_obs[d])] : -1;
+      bool known = false;
+      for (int f = 0; f < n_found_ && !known; ++f) known = found_[static_cast<size_t>(f)].beacon_of_obs == t.beacon_of_obs;
+      if (known) continue;
+      t.weak = false;
+      t.n_matched = h.n_matched;
+      t.n_missed = cfg_.use_visibility ? count_missed(t.estimate.pose, t.beacon_of_obs) : 0;
+      t.score = t.n_matched - cfg_.miss_penalty * t.n_missed;
+      ++n_found_;
+    }
+  }
+
   /// Beacons predicted in clear view (inside fan and range limits by the margins, not behind a
   /// nearer beacon) that no observation was matched to.
   int count_missed(const Pose2& T_map_base, const std::vector<int>& of_obs) const {
@@ -618,6 +712,12 @@ class Identifier {
   std::vector<int> rb_;
   std::vector<int> tried_;
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
+  /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
+  struct Symmetry {
+    double c = 1, s = 0, tx = 0, ty = 0, theta = 0;
+    std::vector<int> perm;
+  };
+  std::vector<Symmetry> sym_;  // find_symmetries()
   // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
   double map_dist_[kLinearSearchMax * kLinearSearchMax] = {};
   std::uint16_t compat_[16][kLinearSearchMax][16] = {};

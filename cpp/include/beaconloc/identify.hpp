@@ -19,7 +19,10 @@
 // Hypotheses are merged when their poses are within merge_distance / merge_angle (keeping the better),
 // sorted by score (descending) then cost (ascending), and every hypothesis with the best score and
 // cost <= best cost + cost_margin is returned: several = the layout is ambiguous (a rectangle gives 2,
-// a square 4). Map pairs are indexed by distance in a sorted table (binary search) and beacons by x
+// a square 4). A symmetric layout (a rigid motion S maps the beacons onto themselves: the rectangle's
+// half turn, a square's quarter turns) gives every hypothesis X its twins S * X at the same cost:
+// they are derived (pose, covariance turned by S, permuted beacons; kept when inside the field)
+// instead of being found and refined again. Map pairs are indexed by distance in a sorted table (binary search) and beacons by x
 // (strip search for the gates), so large maps work. A two-point fix whose loose gate cannot reach
 // (best n_matched so far - 1) observations is not refined (pruning; exact unless a refinement adds two
 // or more inliers).
