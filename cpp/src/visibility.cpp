@@ -99,9 +99,12 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
     if (i != n_kept) std::swap(hyps[n_kept], hyps[i]);
     ++n_kept;
   }
+  // (ties, e.g. a symmetric layout's twins at exactly the same cost: by the assignment, so that the
+  // order never depends on how the hypotheses came in)
   std::sort(hyps.begin(), hyps.begin() + n_kept, [](const Hypothesis& a, const Hypothesis& b) {
     if (a.score != b.score) return a.score > b.score;
-    return a.estimate.cost < b.estimate.cost;
+    if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
+    return a.beacon_of_obs < b.beacon_of_obs;
   });
   if (n_kept == 0) return 0;
   const double best_score = hyps[0].score, best_cost = hyps[0].estimate.cost;
