@@ -10,6 +10,8 @@
 //     of atan(u) to u^13 (truncation < 1e-19). Polynomials are evaluated by Estrin's scheme.
 #pragma once
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 
 #include "beaconloc/types.hpp"
 
@@ -74,6 +76,33 @@ inline double atan2_fast(double y, double x) {
   return y < 0 || (y == 0.0 && std::signbit(y)) ? -a : a;
 }
 
+
+/// exp(x): x = k ln 2 + d (Cody-Waite: ln 2 in a 32-bit head and its tail), |d| <= ln(2) / 2, exp(d) by
+/// its Taylor series to d^13 (Estrin's scheme; truncation below 4e-18 relative there) times 2^k from its
+/// exponent bits; within 5e-16 relative of libm's exp. libm outside |x| < 700 and for NaN.
+inline double exp_fast(double x) {
+  if (!(std::fabs(x) < 700.0)) return std::exp(x);
+  constexpr double kInvLn2 = 1.4426950408889634074, kLn2Hi = 6.93147180369123816490e-01,
+                   kLn2Lo = 1.90821492927058770002e-10, kShifter = 6755399441055744.0;  // 1.5 * 2^52
+  const double k = (x * kInvLn2 + kShifter) - kShifter;  // nearest integer
+  const double d = (x - k * kLn2Hi) - k * kLn2Lo;
+  const double d2 = d * d, d4 = d2 * d2, d8 = d4 * d4;
+  const double p01 = 1.0 + d, p23 = 0.5 + d * (1.0 / 6), p45 = 1.0 / 24 + d * (1.0 / 120),
+               p67 = 1.0 / 720 + d * (1.0 / 5040), p89 = 1.0 / 40320 + d * (1.0 / 362880),
+               pab = 1.0 / 3628800 + d * (1.0 / 39916800), pcd = 1.0 / 479001600 + d * (1.0 / 6227020800.0);
+  const double e = (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
+  const std::uint64_t bits = static_cast<std::uint64_t>(static_cast<std::int64_t>(k) + 1023) << 52;
+  double scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return e * scale;
+}
+
+/// sigma(r) of a range noise model (RangeNoise::sigma) with exp_fast in place of libm's exp.
+inline double range_sigma_fast(const RangeNoise& n, double r) {
+  double s = n.constant + n.proportional * r;
+  if (n.exp_scale != 0.0) s += n.exp_scale * exp_fast(n.exp_rate * r);
+  return s;
+}
 
 /// wrap_angle without fmod for the common case |a| < 3 pi.
 inline double wrap_fast(double a) {

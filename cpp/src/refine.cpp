@@ -45,7 +45,7 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
       } else {
         fastmath::sincos_fast(angles[k], &r.uy, &r.ux);
       }
-      const double sig = std::fmax(noise.sigma(z), min_sigma);
+      const double sig = std::fmax(fastmath::range_sigma_fast(noise, z), min_sigma);
       r.z = z;
       r.w = 1.0 / (sig * sig);
       r.bx = beacons[j].x;

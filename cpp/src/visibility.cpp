@@ -59,7 +59,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
       any = true;
       const double z = ranges[k];
       if (!std::isfinite(z)) continue;
-      if (tol < 0.0) tol = std::max(3.0 * noise.sigma(r), 0.02);
+      if (tol < 0.0) tol = std::max(3.0 * fastmath::range_sigma_fast(noise, r), 0.02);
       if (z < r - R - tol) blocked = true;
       else if (z <= r + R + tol && (!gate || intensities[k] >= min_intensity)) present = true;
       if (blocked || present) break;  // hidden, not missed: the remaining rays cannot change that
