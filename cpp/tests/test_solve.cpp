@@ -394,6 +394,23 @@ TEST(FastMath, SinCosAndAtan2MatchLibm) {
   EXPECT_TRUE(std::isnan(fastmath::atan2_fast(kNaN, 1.0)));
 }
 
+TEST(FastMath, ExpMatchesLibm) {
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<double> wide(-699.0, 699.0), near(-4.0, 12.0);
+  double worst = 0;
+  for (int k = 0; k < 200000; ++k) {
+    const double x = (k % 2) ? wide(rng) : near(rng);
+    worst = std::max(worst, std::fabs(fastmath::exp_fast(x) - std::exp(x)) / std::exp(x));
+  }
+  EXPECT_LT(worst, 1e-15);
+  EXPECT_EQ(fastmath::exp_fast(0.0), 1.0);
+  EXPECT_DOUBLE_EQ(fastmath::exp_fast(800.0), std::exp(800.0));  // libm beyond the fast range: inf
+  EXPECT_EQ(fastmath::exp_fast(-800.0), 0.0);
+  EXPECT_TRUE(std::isnan(fastmath::exp_fast(kNaN)));
+  const RangeNoise simtwo{0.0, 0.0, 0.001524, 1.3103};
+  for (double r : {0.0, 0.3, 1.7, 6.0}) EXPECT_NEAR(fastmath::range_sigma_fast(simtwo, r), simtwo.sigma(r), 1e-18);
+}
+
 TEST(GaussNewton, ManyBeaconsBeyondTheStackBuffer) {
   std::mt19937 rng(21);
   std::uniform_real_distribution<double> ux(-20, 20);
