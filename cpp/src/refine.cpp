@@ -7,11 +7,85 @@
 #include "exact_pose.hpp"
 #include "fastmath.hpp"
 #include "refine_fan.hpp"
+#include "simd.hpp"
 #include "small_mat.hpp"
+#if BEACONLOC_AVX2_PATHS
+#include <immintrin.h>
+#endif
 
 namespace beaconloc {
 
 namespace {
+
+/// The rays of the refinement in arrays (structure of arrays), padded to a multiple of 4 with rays of
+/// weight 0: ux, uy the laser-frame direction, z the range, w the weight 1 / sigma^2, (bx, by) and
+/// R2 the centre and squared radius of its beacon (map frame).
+struct RaySoA {
+  std::vector<double> ux, uy, z, w, bx, by, R2;
+  int n = 0, n_pad = 0;
+};
+
+#if BEACONLOC_AVX2_PATHS
+/// refine_impl's linearisation four rays at a time (AVX2 + FMA): the same sums in another rounding.
+/// (ox, oy) the laser's position, (dox, doy) its derivative by theta, (cl, sl) cos / sin of the laser's
+/// heading. Returns the rays used (those that hit their beacon in front of the laser).
+__attribute__((target("avx2,fma"))) int linearize_rays_avx2(const RaySoA& R, double ox, double oy, double dox,
+                                                           double doy, double cl, double sl, double* H, double* g,
+                                                           double& cost) {
+  const __m256d vox = _mm256_set1_pd(ox), voy = _mm256_set1_pd(oy), vdox = _mm256_set1_pd(dox),
+                vdoy = _mm256_set1_pd(doy), vcl = _mm256_set1_pd(cl), vsl = _mm256_set1_pd(sl),
+                zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  __m256d h00 = zero, h01 = zero, h02 = zero, h11 = zero, h12 = zero, h22 = zero, g0 = zero, g1 = zero, g2 = zero,
+          f = zero;
+  int used = 0;
+  for (int k = 0; k < R.n_pad; k += 4) {
+    const __m256d rx = _mm256_loadu_pd(&R.ux[k]), ry = _mm256_loadu_pd(&R.uy[k]);
+    const __m256d ux = _mm256_fmsub_pd(vcl, rx, _mm256_mul_pd(vsl, ry)), uy = _mm256_fmadd_pd(vsl, rx, _mm256_mul_pd(vcl, ry));
+    const __m256d dx = _mm256_sub_pd(_mm256_loadu_pd(&R.bx[k]), vox), dy = _mm256_sub_pd(_mm256_loadu_pd(&R.by[k]), voy);
+    const __m256d sd = _mm256_fmadd_pd(uy, dy, _mm256_mul_pd(ux, dx));
+    const __m256d disc =
+        _mm256_add_pd(_mm256_fmsub_pd(sd, sd, _mm256_fmadd_pd(dy, dy, _mm256_mul_pd(dx, dx))), _mm256_loadu_pd(&R.R2[k]));
+    const __m256d w0 = _mm256_loadu_pd(&R.w[k]);
+    // a ray that misses its circle at this pose, has it behind, or pads the arrays: out
+    const __m256d ok = _mm256_and_pd(_mm256_and_pd(_mm256_cmp_pd(disc, zero, _CMP_GT_OQ), _mm256_cmp_pd(sd, zero, _CMP_GT_OQ)),
+                                     _mm256_cmp_pd(w0, zero, _CMP_GT_OQ));
+    const int mask = _mm256_movemask_pd(ok);
+    if (mask == 0) continue;
+    used += __builtin_popcount(static_cast<unsigned>(mask));
+    const __m256d wd = _mm256_sqrt_pd(_mm256_blendv_pd(one, disc, ok)), iw = _mm256_div_pd(one, wd);
+    const __m256d rho = _mm256_sub_pd(sd, wd);
+    const __m256d jx = _mm256_fnmadd_pd(_mm256_fnmadd_pd(sd, ux, dx), iw, _mm256_sub_pd(zero, ux));
+    const __m256d jy = _mm256_fnmadd_pd(_mm256_fnmadd_pd(sd, uy, dy), iw, _mm256_sub_pd(zero, uy));
+    const __m256d jphi = _mm256_mul_pd(_mm256_fmsub_pd(ux, dy, _mm256_mul_pd(uy, dx)), _mm256_fnmadd_pd(sd, iw, one));
+    const __m256d j2 = _mm256_fmadd_pd(jx, vdox, _mm256_fmadd_pd(jy, vdoy, jphi));
+    const __m256d wgt = _mm256_and_pd(w0, ok), r = _mm256_sub_pd(_mm256_loadu_pd(&R.z[k]), rho);
+    const __m256d wx = _mm256_mul_pd(wgt, jx), wy = _mm256_mul_pd(wgt, jy), wt = _mm256_mul_pd(wgt, j2);
+    const __m256d rr = _mm256_and_pd(r, ok);  // (a padded or missing ray's r may be anything: out)
+    g0 = _mm256_fmadd_pd(wx, rr, g0);
+    g1 = _mm256_fmadd_pd(wy, rr, g1);
+    g2 = _mm256_fmadd_pd(wt, rr, g2);
+    h00 = _mm256_fmadd_pd(wx, jx, h00);
+    h01 = _mm256_fmadd_pd(wx, jy, h01);
+    h02 = _mm256_fmadd_pd(wx, j2, h02);
+    h11 = _mm256_fmadd_pd(wy, jy, h11);
+    h12 = _mm256_fmadd_pd(wy, j2, h12);
+    h22 = _mm256_fmadd_pd(wt, j2, h22);
+    f = _mm256_fmadd_pd(_mm256_mul_pd(wgt, rr), rr, f);
+  }
+  alignas(32) double v[10][4];
+  _mm256_store_pd(v[0], h00); _mm256_store_pd(v[1], h01); _mm256_store_pd(v[2], h02); _mm256_store_pd(v[3], h11);
+  _mm256_store_pd(v[4], h12); _mm256_store_pd(v[5], h22); _mm256_store_pd(v[6], g0); _mm256_store_pd(v[7], g1);
+  _mm256_store_pd(v[8], g2); _mm256_store_pd(v[9], f);
+  double t[10];
+  for (int i = 0; i < 10; ++i) t[i] = (v[i][0] + v[i][1]) + (v[i][2] + v[i][3]);
+  H[0] = t[0]; H[1] = t[1]; H[2] = t[2];
+  H[3] = t[1]; H[4] = t[3]; H[5] = t[4];
+  H[6] = t[2]; H[7] = t[4]; H[8] = t[5];
+  g[0] = t[6]; g[1] = t[7]; g[2] = t[8];
+  cost = t[9];
+  return used;
+}
+#endif
 
 /// refine_pose_on_rays with each ray's direction from cos_a / sin_a (a table, both non-null) or from
 /// sincos_fast(angles[k]) (the tables null): the same values either way.
@@ -55,6 +129,21 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
     }
   }
   if (rays.size() < 3) return start;
+#if BEACONLOC_AVX2_PATHS
+  const bool avx2 = detail::avx2_enabled();
+  thread_local RaySoA soa;
+  if (avx2) {
+    soa.n = static_cast<int>(rays.size());
+    soa.n_pad = (soa.n + 3) & ~3;
+    for (std::vector<double>* v : {&soa.ux, &soa.uy, &soa.z, &soa.w, &soa.bx, &soa.by, &soa.R2})
+      v->resize(static_cast<size_t>(soa.n_pad));
+    for (int k = 0; k < soa.n_pad; ++k) {
+      const Ray& r = rays[static_cast<size_t>(std::min(k, soa.n - 1))];  // padding: copies of the last, weight 0
+      soa.ux[k] = r.ux; soa.uy[k] = r.uy; soa.z[k] = r.z; soa.w[k] = k < soa.n ? r.w : 0.0;
+      soa.bx[k] = r.bx; soa.by[k] = r.by; soa.R2[k] = r.R2;
+    }
+  }
+#endif
   double x = start.pose.x, y = start.pose.y, th = start.pose.theta;
   const double mx = T_base_laser.x, my = T_base_laser.y;
   double cm, sm;
@@ -68,6 +157,9 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
     const double ox = x0 + c * mx - s * my, oy = y0 + s * mx + c * my;
     const double dox = -s * mx - c * my, doy = c * mx - s * my;  // d o / d theta
     const double cl = c * cm - s * sm, sl = s * cm + c * sm;      // heading of the laser: theta + m_yaw
+#if BEACONLOC_AVX2_PATHS
+    if (avx2) return linearize_rays_avx2(soa, ox, oy, dox, doy, cl, sl, H, g, cost);
+#endif
     for (const Ray& ray : rays) {
       const double ux = cl * ray.ux - sl * ray.uy, uy = sl * ray.ux + cl * ray.uy;
       const double dx = ray.bx - ox, dy = ray.by - oy;
