@@ -574,23 +574,18 @@ class Identifier {
       Hypothesis& t = found_[static_cast<size_t>(n_found_)];
       const Pose2& X = h.estimate.pose;
       t.estimate = h.estimate;
-      t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty, wrap_angle(X.theta + S.theta)};
+      t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty,
+                         exact::wrap_exact(X.theta + S.theta)};
       if (!in_field(t.estimate.pose)) continue;
-      // cov' = J cov J^T, J = diag(R(S), 1)
-      const double J[9] = {S.c, -S.s, 0.0, S.s, S.c, 0.0, 0.0, 0.0, 1.0};
-      double JC[9];
-      for (int r = 0; r < 3; ++r)
-        for (int q = 0; q < 3; ++q) {
-          double v = 0.0;
-          for (int k = 0; k < 3; ++k) v += J[3 * r + k] * h.estimate.cov.m[3 * k + q];
-          JC[3 * r + q] = v;
-        }
-      for (int r = 0; r < 3; ++r)
-        for (int q = 0; q < 3; ++q) {
-          double v = 0.0;
-          for (int k = 0; k < 3; ++k) v += JC[3 * r + k] * J[3 * q + k];
-          t.estimate.cov.m[3 * r + q] = v;
-        }
+      // cov' = J cov J^T, J = [[c, -s, 0], [s, c, 0], [0, 0, 1]]: the xy block turned, the heading's
+      // covariances with x, y turned as a vector, its variance unchanged
+      const double* C = h.estimate.cov.m;
+      const double c = S.c, sn = S.s;
+      const double axx = c * c * C[0] - 2 * c * sn * C[1] + sn * sn * C[4];
+      const double ayy = sn * sn * C[0] + 2 * c * sn * C[1] + c * c * C[4];
+      const double axy = c * sn * (C[0] - C[4]) + (c * c - sn * sn) * C[1];
+      const double axt = c * C[2] - sn * C[5], ayt = sn * C[2] + c * C[5];
+      t.estimate.cov = Cov3{{axx, axy, axt, axy, ayy, ayt, axt, ayt, C[8]}};
       t.beacon_of_obs.resize(h.beacon_of_obs.size());
       for (size_t d = 0; d < h.beacon_of_obs.size(); ++d)
         t.beacon_of_obs[d] = h.beacon_of_obs[d] >= 0 ? S.perm[static_cast<size_t>(h.beacon_of_obs[d])] : -1;
