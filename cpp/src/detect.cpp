@@ -5,6 +5,7 @@
 #include "fastmath.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -37,6 +38,9 @@ constexpr double kDecrementTol = 1e-4;
 constexpr double kNewtonZone = 1.0;
 /// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
 constexpr int kPad = 4;
+/// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
+/// longer ones on their own, four rays per vector.
+constexpr int kLaneMaxPoints = 8;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -189,6 +193,63 @@ __attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const do
   return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
 }
 
+/// The normal equations (Normal) of four runs at four centres, one run per AVX2 lane:
+///   j = 0..3      the lane (run j of the four)
+///   k < K         the ray index within a run; K = the longest of the four runs' m
+///   ux, uy, z, w  interleaved columns: entry 4 k + j is ray k of run j: u_k (direction), z_k (range),
+///                 w_k = 1 / sigma_k^2; a run shorter than K has rows of weight 0 (finite values)
+///                 after its last ray, which add exact zeros to its sums
+///   cx[j], cy[j]  lane j's centre c
+///   out[i][j]     lane j's sum i in Normal's order (chi, H00, H01, H11, b0, b1, C00, C01, C11)
+/// Per ray the same terms as pass_avx2 (and the scalar pass); a lane sums its rays one after the
+/// other where pass_avx2 adds four partial sums, so the two differ by rounding only. No horizontal
+/// sums: lane j's sums are lane j of the accumulators.
+__attribute__((target("avx2,fma"))) void pass_lanes(const double* ux, const double* uy, const double* z,
+                                                   const double* w, int K, double R, const double* cx,
+                                                   const double* cy, double out[9][4]) {
+  const __m256d vcx = _mm256_loadu_pd(cx), vcy = _mm256_loadu_pd(cy);
+  const __m256d vc2 = _mm256_fmadd_pd(vcx, vcx, _mm256_mul_pd(vcy, vcy));
+  const __m256d vR2 = _mm256_set1_pd(R * R), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0);
+  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
+          c11 = zero;
+  for (int k = 0; k < K; ++k) {
+    const int i = 4 * k;
+    const __m256d vux = _mm256_loadu_pd(ux + i), vuy = _mm256_loadu_pd(uy + i);
+    const __m256d a = _mm256_fmadd_pd(vuy, vcy, _mm256_mul_pd(vux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
+    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
+    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
+    const __m256d rho = _mm256_sub_pd(a, sq);
+    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vux, vcx), inv, vux);
+    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vuy, vcy), inv, vuy);
+    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(z + i), rho), vw = _mm256_loadu_pd(w + i);
+    const __m256d we = _mm256_mul_pd(vw, e);
+    schi = _mm256_fmadd_pd(we, e, schi);
+    const __m256d wgx = _mm256_mul_pd(vw, gx), wgy = _mm256_mul_pd(vw, gy);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(wgy, gy, s11);
+    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
+    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
+    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
+    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(vuy, vuy), c00);
+    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(vux, vuy), c01);
+    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(vux, vux), c11);
+  }
+  _mm256_storeu_pd(out[0], schi);
+  _mm256_storeu_pd(out[1], s00);
+  _mm256_storeu_pd(out[2], s01);
+  _mm256_storeu_pd(out[3], s11);
+  _mm256_storeu_pd(out[4], sb0);
+  _mm256_storeu_pd(out[5], sb1);
+  _mm256_storeu_pd(out[6], c00);
+  _mm256_storeu_pd(out[7], c01);
+  _mm256_storeu_pd(out[8], c11);
+}
+
 /// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
 __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
                                                          const double* pw, int m, double R, double cx, double cy,
@@ -285,6 +346,35 @@ class Detector {
     }
     z = zs;
     segment(z);
+#if BEACONLOC_AVX2_PATHS
+    // AVX2: the circle fits of the scan's candidate runs four at a time (fit_lanes), then their
+    // detections in the runs' order.
+    if (cfg_.radius > 0.0 && detail::avx2_enabled()) {
+      cands_.clear();
+      o_ = 0;
+      for (const Run& run : runs_) {
+        Candidate c;
+        if (!prepare(run, z, inten, c)) continue;
+        c.run = &run;
+        cands_.push_back(c);
+        o_ += m_pad_;  // the next run's points after this one's
+      }
+      fit_lanes();
+      for (const Candidate& c : cands_) {
+        if (!c.ok) continue;
+        o_ = c.off;
+        m_ = c.m;
+        m_pad_ = c.m_pad;
+        Detection d;
+        if (conclude(*c.run, z, times, c.span, c.mean_int, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms, d)) {
+          out.push_back(d);
+          if (scan_index) scan_index->push_back(scan);
+        }
+      }
+      return;
+    }
+#endif
+    o_ = 0;
     for (const Run& run : runs_) {
       Detection d;
       if (evaluate(run, z, inten, times, d)) {
@@ -365,8 +455,18 @@ class Detector {
     return is_return(z[j]) && z[j] < zmin;
   }
 
-  bool evaluate(const Run& run, const double* z, const double* inten, const double* times,
-                Detection& d) {
+  /// A run of the scan through its cheap checks, its returns gathered and weighted at o_ in the
+  /// point pool (m_, m_pad_ set); false when rejected before any fit.
+  struct Candidate {
+    const Run* run = nullptr;
+    int off = 0, m = 0, m_pad = 0;  ///< its points: pool entries off .. off + m_pad - 1 (m real ones)
+    double span = 0.0, mean_int = 0.0;
+    double gate = 0.0;  ///< chi2_gate(dof(m), max_residual)
+    bool ok = false;    ///< the fit's outcome, and its results:
+    double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0;
+  };
+
+  bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
     if (run.count < cfg_.min_points) return false;
     const double R = cfg_.radius;
     const double span = std::fabs(unwrapped(run.last, run) - unwrapped(run.first, run));
@@ -384,8 +484,8 @@ class Detector {
     // Gather the run's returns.
     // (into buffers grown to the longest run so far: no allocation, no capacity checks per point)
     const int span_rays = run.wrapped ? (n_ - run.first) + run.last + 1 : run.last - run.first + 1;
-    if (static_cast<int>(pz_.size()) < span_rays + kPad) {
-      const size_t k = static_cast<size_t>(std::max(span_rays + kPad, 32));
+    if (static_cast<int>(pz_.size()) < o_ + span_rays + kPad) {
+      const size_t k = static_cast<size_t>(std::max({o_ + span_rays + kPad, 32, 2 * static_cast<int>(pz_.size())}));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
     // The returns (range, index, direction), then sigma and the weights for all of them.
@@ -395,14 +495,14 @@ class Detector {
       const double zi = z[i];
       if (!is_return(zi)) return;
       const int k = m_++;
-      pz_[k] = zi;
-      pidx_[k] = i;
+      pz_[o_ + k] = zi;
+      pidx_[o_ + k] = i;
       if (cos_) {
-        pux_[k] = cos_[i];
-        puy_[k] = sin_[i];
+        pux_[o_ + k] = cos_[i];
+        puy_[o_ + k] = sin_[i];
       } else {
         // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
-        fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
+        fastmath::sincos_fast(ang_[i], &puy_[o_ + k], &pux_[o_ + k]);
       }
       if (inten) isum += inten[i];
     };
@@ -417,13 +517,36 @@ class Detector {
     pad_points();
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
+    c.off = o_;
+    c.m = m;
+    c.m_pad = m_pad_;
+    c.span = span;
+    c.mean_int = mean_int;
+    c.gate = R > 0.0 ? chi2_gate(dof(m), cfg_.max_residual) : 0.0;
+    return true;
+  }
 
+  /// One run, start to end: prepare, the fit (circle, or the mean point for radius 0), conclude.
+  bool evaluate(const Run& run, const double* z, const double* inten, const double* times,
+                Detection& d) {
+    Candidate c;
+    if (!prepare(run, z, inten, c)) return false;
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0.0;
-    if (R > 0.0) {
-      if (!fit_circle(R, chi2_gate(dof(m), cfg_.max_residual), cx, cy, H00, H01, H11, rms)) return false;
+    if (cfg_.radius > 0.0) {
+      if (!fit_circle(cfg_.radius, c.gate, cx, cy, H00, H01, H11, rms)) return false;
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
+    return conclude(run, z, times, c.span, c.mean_int, cx, cy, H00, H01, H11, rms, d);
+  }
+
+  /// The checks after the fit (range, residual, width, position along the run) and the detection:
+  /// the run's points at o_ (m_ of them), the fit's centre c and information H.
+  bool conclude(const Run& run, const double* z, const double* times, double span, double mean_int,
+                double cx, double cy, double H00, double H01, double H11, double rms, Detection& d) const {
+    const double R = cfg_.radius;
+    const double tol = cfg_.width_tolerance;
+    const int m = m_;
     const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
     if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
@@ -457,8 +580,8 @@ class Detector {
     if (times) {
       double best = kInf;
       for (int k = 0; k < m; ++k) {
-        const double e = std::fabs(wrap_fast(ang_[pidx_[k]] - phi));
-        if (e < best) { best = e; t = times[pidx_[k]]; }
+        const double e = std::fabs(wrap_fast(ang_[pidx_[o_ + k]] - phi));
+        if (e < best) { best = e; t = times[pidx_[o_ + k]]; }
       }
     }
 
@@ -496,18 +619,18 @@ class Detector {
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
+    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2((pz_.data() + o_), m, nz, z0, e0, cfg_.min_sigma, (pv_.data() + o_), (pw_.data() + o_));
 #endif
     for (; k < m; ++k) {
-      const double zi = pz_[k];
+      const double zi = pz_[o_ + k];
       double s = nz.constant + nz.proportional * zi;
       if (nz.exp_scale != 0.0) {
         const double d = nz.exp_rate * (zi - z0);
         s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * exp_fast(nz.exp_rate * zi);
       }
       s = std::max(s, cfg_.min_sigma);
-      pv_[k] = s * s;
-      pw_[k] = 1.0 / pv_[k];
+      pv_[o_ + k] = s * s;
+      pw_[o_ + k] = 1.0 / pv_[o_ + k];
     }
   }
 
@@ -518,23 +641,23 @@ class Detector {
     if (m_ == 0) return;
     const int last = m_ - 1;
     while (m_pad_ % kPad != 0) {
-      pz_[m_pad_] = pz_[last];
-      pux_[m_pad_] = pux_[last];
-      puy_[m_pad_] = puy_[last];
-      pw_[m_pad_] = 0.0;
-      pv_[m_pad_] = pv_[last];
+      pz_[o_ + m_pad_] = pz_[o_ + last];
+      pux_[o_ + m_pad_] = pux_[o_ + last];
+      puy_[o_ + m_pad_] = puy_[o_ + last];
+      pw_[o_ + m_pad_] = 0.0;
+      pv_[o_ + m_pad_] = pv_[o_ + last];
       ++m_pad_;
     }
   }
 
   Normal pass(double R, double cx, double cy) const {
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled()) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
+    if (detail::avx2_enabled()) return pass_avx2((pux_.data() + o_), (puy_.data() + o_), (pz_.data() + o_), (pw_.data() + o_), m_pad_, R, cx, cy);
 #endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
     const int m = m_pad_;
-    const double *pux = pux_.data(), *puy = puy_.data(), *pz = pz_.data(), *pw = pw_.data();
+    const double *pux = (pux_.data() + o_), *puy = (puy_.data() + o_), *pz = (pz_.data() + o_), *pw = (pw_.data() + o_);
     int k = 0;
 #if defined(__SSE2__)
     // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
@@ -617,20 +740,20 @@ class Detector {
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
     if (detail::avx2_enabled()) {
-      covariance_avx2(pux_.data(), puy_.data(), pv_.data(), pw_.data(), m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      covariance_avx2((pux_.data() + o_), (puy_.data() + o_), (pv_.data() + o_), (pw_.data() + o_), m_pad_, R, cx, cy, var_h, H00, H01, H11);
       k = m;
     }
 #endif
     for (; k < m; ++k) {
-      const double ux = pux_[k], uy = puy_[k];
+      const double ux = pux_[o_ + k], uy = puy_[o_ + k];
       const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
-      double gx = ux, gy = uy, w = pw_[k];
+      double gx = ux, gy = uy, w = pw_[o_ + k];
       if (disc > 0.0) {
         const double sq = std::max(std::sqrt(disc), kGrazingFloor * R), iq = 1.0 / sq;
         gx = ux - (a * ux - cx) * iq;
         gy = uy - (a * uy - cy) * iq;
         const double curv = R2 * var_h * iq * iq * iq;
-        w = 1.0 / (pv_[k] + 0.5 * curv * curv);
+        w = 1.0 / (pv_[o_ + k] + 0.5 * curv * curv);
       }
       H00 += w * gx * gx;
       H01 += w * gx * gy;
@@ -638,18 +761,17 @@ class Detector {
     }
   }
 
-  /// The known-radius fit from c0; false when it fails or its chi2 cannot get below `gate`.
-  bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
-                  double& rms) const {
+  /// The fit's start point c0 of the run at o_; false when the mean ray direction is undefined.
+  bool fit_start(double R, double& cx, double& cy) const {
     const int m = m_;
     // one loop: sum p_k, sum u_k and sum |p_k|^2 = sum z_k^2 (unit directions)
     double px = 0, py = 0, mx = 0, my = 0, pp = 0;
     for (int k = 0; k < m; ++k) {
-      px += pz_[k] * pux_[k];
-      py += pz_[k] * puy_[k];
-      mx += pux_[k];
-      my += puy_[k];
-      pp += pz_[k] * pz_[k];
+      px += pz_[o_ + k] * pux_[o_ + k];
+      py += pz_[o_ + k] * puy_[o_ + k];
+      mx += pux_[o_ + k];
+      my += puy_[o_ + k];
+      pp += pz_[o_ + k] * pz_[o_ + k];
     }
     const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
@@ -667,6 +789,14 @@ class Detector {
       cx = px / m + R * vx;
       cy = py / m + R * vy;
     }
+    return true;
+  }
+
+  /// The known-radius fit from c0; false when it fails or its chi2 cannot get below `gate`.
+  /// (fit_lanes runs the same steps as a state machine, four fits at once.)
+  bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
+                  double& rms) const {
+    if (!fit_start(R, cx, cy)) return false;
     // Newton's method (the exact Hessian H - C while it is positive definite: quadratic convergence
     // also for the noisy, curved problem of a few rays on a small circle), Gauss-Newton's H otherwise,
     // backtracking by halving when chi2 grows.
@@ -737,19 +867,210 @@ class Detector {
     return std::isfinite(cx) && std::isfinite(cy) && std::isfinite(rms);
   }
 
+#if BEACONLOC_AVX2_PATHS
+  /// fit_circle as a state machine, so that four fits share one pass of pass_lanes: a lane fits one
+  /// candidate; after each pass lane_pass runs fit_circle's control (the same decisions and
+  /// arithmetic) up to the lane's next pass or the end of its fit. The phases, by the pass a lane waits for:
+  ///   start  the pass at the start point c0 (fit_start)
+  ///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
+  ///          (kind 1), halved `halve` times so far
+  enum class Phase { start, trial };
+  /// After a lane's control: another pass, or the fit ended (done: the candidate's results are set).
+  enum class Next { pass, done, failed };
+  struct Lane {
+    int cand = -1;                    ///< the candidate being fit (index into cands_); -1: idle
+    Phase phase = Phase::start;
+    double cx = 0, cy = 0;            ///< c: the current centre (c0 in phase start)
+    double sx = 0, sy = 0;            ///< s: the trial step (phase trial)
+    Normal N{};                       ///< the normal equations at c
+    double gx = 0, gy = 0, gdet = 0;  ///< Gauss-Newton's step at c, det H
+    int it = 0, kind = 0, halve = 0;  ///< iteration; step kind; halvings of s
+    int ext = 0;                      ///< rows of the lane's column that may hold a non-zero weight
+  };
+
+  /// The lane's pass is in (T: the normal equations at its pass centre).
+  Next lane_pass(Lane& L, const Normal& T) {
+    Candidate& c = cands_[L.cand];
+    if (L.phase == Phase::start) {
+      L.N = T;
+      L.it = 0;
+      return lane_iteration(L, c);
+    }
+    if (T.chi <= L.N.chi * (1.0 + 1e-12) + 1e-300) {  // the trial step is accepted
+      L.cx += L.sx;
+      L.cy += L.sy;
+      L.N = T;
+      const bool small = L.sx * L.sx + L.sy * L.sy < kStepTol * kStepTol;
+      if (small || ++L.it >= cfg_.max_iterations) return lane_finish(L, c);
+      return lane_iteration(L, c);
+    }
+    L.sx *= 0.5;
+    L.sy *= 0.5;
+    if (++L.halve < 8) return Next::pass;
+    return lane_step(L, c, L.kind + 1);  // no halving made this kind of step downhill
+  }
+
+  /// An iteration's start at c: Gauss-Newton's step, the Newton zone, the early rejection.
+  Next lane_iteration(Lane& L, Candidate& c) {
+    const Normal& N = L.N;
+    const double gdet = N.H00 * N.H11 - N.H01 * N.H01;
+    const double igdet = 1.0 / gdet;
+    const double gx = (N.H11 * N.b0 - N.H01 * N.b1) * igdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) * igdet;
+    const double gdec = gx * N.b0 + gy * N.b1;
+    const bool near = gdet > 0.0 && gdec < kNewtonZone;
+    if (near ? N.chi - 4.0 * gdec > 1.5 * c.gate : (L.it >= 2 && N.chi - 8.0 * gdec > 2.0 * c.gate))
+      return Next::failed;
+    L.gx = gx;
+    L.gy = gy;
+    L.gdet = gdet;
+    return lane_step(L, c, near ? 0 : 1);
+  }
+
+  /// The step of this kind (or the next one that exists) from c: its trial pass, or the fit's end
+  /// when its predicted decrease is below kDecrementTol.
+  Next lane_step(Lane& L, Candidate& c, int kind) {
+    const Normal& N = L.N;
+    for (; kind < 2; ++kind) {
+      double sx = L.gx, sy = L.gy;
+      if (kind == 0) {
+        const double A00 = N.H00 - N.C00, A01 = N.H01 - N.C01, A11 = N.H11 - N.C11;
+        const double det = A00 * A11 - A01 * A01;
+        if (!(A00 > 0.0 && det > 1e-12 * A00 * A11)) continue;
+        const double idet = 1.0 / det;
+        sx = (A11 * N.b0 - A01 * N.b1) * idet;
+        sy = (A00 * N.b1 - A01 * N.b0) * idet;
+      } else if (!(L.gdet > 0.0)) {
+        return Next::failed;
+      }
+      const double dec = sx * N.b0 + sy * N.b1;
+      if (dec < kDecrementTol) {
+        L.cx += sx;
+        L.cy += sy;
+        L.N.chi = std::max(N.chi - dec, 0.0);
+        return lane_finish(L, c);
+      }
+      L.phase = Phase::trial;
+      L.kind = kind;
+      L.halve = 0;
+      L.sx = sx;
+      L.sy = sy;
+      return Next::pass;
+    }
+    return lane_finish(L, c);  // no kind of step went downhill
+  }
+
+  Next lane_finish(Lane& L, Candidate& c) {
+    o_ = c.off;
+    m_ = c.m;
+    m_pad_ = c.m_pad;
+    c.ok = finish(cfg_.radius, L.cx, L.cy, L.N, c.H00, c.H01, c.H11, c.rms);
+    c.cx = L.cx;
+    c.cy = L.cy;
+    return c.ok ? Next::done : Next::failed;
+  }
+
+  /// Candidate c's points into lane j's interleaved column (lux_ ... lw_, entry 4 k + j), the rest
+  /// of the column's non-zero weights cleared.
+  void load_lane(int j, const Candidate& c) {
+    Lane& L = lanes_[j];
+    for (int k = 0; k < c.m; ++k) {
+      const size_t i = 4 * static_cast<size_t>(k) + j, p = static_cast<size_t>(c.off + k);
+      lux_[i] = pux_[p];
+      luy_[i] = puy_[p];
+      lz_[i] = pz_[p];
+      lw_[i] = pw_[p];
+    }
+    for (int k = c.m; k < L.ext; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
+    L.ext = c.m;
+  }
+
+  /// The circle fits of all of cands_, four at a time: one pass of pass_lanes evaluates every busy
+  /// lane's pass, then each lane's control runs; a lane whose fit ended takes the next waiting
+  /// candidate. Candidates wait in order of their number of points (similar lengths share passes).
+  void fit_lanes() {
+    const int nc = static_cast<int>(cands_.size());
+    if (nc == 0) return;
+    const double R = cfg_.radius;
+    order_.clear();
+    int kmax = 0;
+    for (int i = 0; i < nc; ++i) {
+      Candidate& c = cands_[i];
+      if (c.m > kLaneMaxPoints) {  // a long run: its own passes (pass_avx2, 4 rays per vector)
+        o_ = c.off;
+        m_ = c.m;
+        m_pad_ = c.m_pad;
+        c.ok = fit_circle(R, c.gate, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms);
+        continue;
+      }
+      order_.push_back(i);
+      kmax = std::max(kmax, c.m);
+    }
+    const int nq = static_cast<int>(order_.size());
+    if (nq == 0) return;
+    std::stable_sort(order_.begin(), order_.end(), [&](int a, int b) { return cands_[a].m < cands_[b].m; });
+    const size_t rows = 4 * static_cast<size_t>(kmax);
+    if (lw_.size() < rows) {  // grown with zeros: rows never written have weight 0
+      lux_.resize(rows);
+      luy_.resize(rows);
+      lz_.resize(rows);
+      lw_.resize(rows);
+    }
+    int next = 0;
+    auto take = [&](int j) {  // lane j takes the next waiting candidate that has a start point
+      Lane& L = lanes_[j];
+      while (next < nq) {
+        const int ci = order_[next++];
+        Candidate& c = cands_[ci];
+        o_ = c.off;
+        m_ = c.m;
+        m_pad_ = c.m_pad;
+        if (!fit_start(R, L.cx, L.cy)) continue;  // c.ok stays false
+        load_lane(j, c);
+        L.cand = ci;
+        L.phase = Phase::start;
+        return;
+      }
+      L.cand = -1;
+    };
+    for (int j = 0; j < 4; ++j) take(j);
+    alignas(32) double qx[4], qy[4], out[9][4];
+    for (;;) {
+      int K = 0;
+      for (int j = 0; j < 4; ++j) {
+        const Lane& L = lanes_[j];
+        if (L.cand < 0) {
+          qx[j] = qy[j] = 0.0;  // an idle lane: its sums are ignored
+          continue;
+        }
+        K = std::max(K, cands_[L.cand].m);
+        qx[j] = L.phase == Phase::start ? L.cx : L.cx + L.sx;
+        qy[j] = L.phase == Phase::start ? L.cy : L.cy + L.sy;
+      }
+      if (K == 0) break;  // every lane idle: all fits done
+      pass_lanes(lux_.data(), luy_.data(), lz_.data(), lw_.data(), K, R, qx, qy, out);
+      for (int j = 0; j < 4; ++j) {
+        Lane& L = lanes_[j];
+        if (L.cand < 0) continue;
+        const Normal T{out[0][j], out[1][j], out[2][j], out[3][j], out[4][j], out[5][j], out[6][j], out[7][j], out[8][j]};
+        if (lane_pass(L, T) != Next::pass) take(j);
+      }
+    }
+  }
+#endif
+
   /// Radius 0: the weighted mean point; along-ray variance from the ranges, across-ray variance
   /// (r d)^2 / 12 from where the reflector's edges fall between rays (d = ray spacing).
   void mean_point(double& cx, double& cy, double& H00, double& H01, double& H11) const {
     const int m = m_;
     double W = 0, sx = 0, sy = 0, A00 = 0, A01 = 0, A11 = 0;
     for (int k = 0; k < m; ++k) {
-      const double w = pw_[k];
+      const double w = pw_[o_ + k];
       W += w;
-      sx += w * pz_[k] * pux_[k];
-      sy += w * pz_[k] * puy_[k];
-      A00 += w * pux_[k] * pux_[k];
-      A01 += w * pux_[k] * puy_[k];
-      A11 += w * puy_[k] * puy_[k];
+      sx += w * pz_[o_ + k] * pux_[o_ + k];
+      sy += w * pz_[o_ + k] * puy_[o_ + k];
+      A00 += w * pux_[o_ + k] * pux_[o_ + k];
+      A01 += w * pux_[o_ + k] * puy_[o_ + k];
+      A11 += w * puy_[o_ + k] * puy_[o_ + k];
     }
     cx = sx / W;
     cy = sy / W;
@@ -778,8 +1099,15 @@ class Detector {
   std::vector<double> gated_;  // ranges with dim rays removed (min_ray_intensity)
   std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
   std::vector<int> pidx_;
+  int o_ = 0;      // the current run's first entry in those buffers (AVX2: each candidate run of a scan has its own)
   int m_ = 0;
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
+  std::vector<Candidate> cands_;  // the scan's candidate runs (AVX2 path)
+#if BEACONLOC_AVX2_PATHS
+  std::array<Lane, 4> lanes_;
+  std::vector<int> order_;  // fit_lanes' queue
+  std::vector<double> lux_, luy_, lz_, lw_;  // the lanes' interleaved columns (pass_lanes)
+#endif
 };
 
 }  // namespace
