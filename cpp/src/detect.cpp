@@ -5,7 +5,6 @@
 #include "fastmath.hpp"
 
 #include <algorithm>
-#include <array>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -41,6 +40,10 @@ constexpr int kPad = 4;
 /// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
 /// longer ones on their own, four rays per vector.
 constexpr int kLaneMaxPoints = 8;
+/// AVX2: detect_batch's scans go to fit_lanes kLaneScans at a time; a single scan only when
+/// kLaneMinScans is 1 (a scan has ~8 candidate runs: too few to keep four lanes busy).
+constexpr int kLaneScans = 8;
+constexpr int kLaneMinScans = 2;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -337,43 +340,14 @@ class Detector {
 
   void detect(const double* z, const double* inten, const double* times, int scan,
               std::vector<Detection>& out, std::vector<int>* scan_index) {
-    const double* zs = z;
-    if (cfg_.min_ray_intensity > 0.0 && inten) {  // dim rays are not returns
-      gated_.assign(z, z + n_);
-      for (int i = 0; i < n_; ++i)
-        if (!(inten[i] >= cfg_.min_ray_intensity)) gated_[i] = kNaN;
-      zs = gated_.data();
-    }
-    z = zs;
-    segment(z);
 #if BEACONLOC_AVX2_PATHS
-    // AVX2: the circle fits of the scan's candidate runs four at a time (fit_lanes), then their
-    // detections in the runs' order.
-    if (cfg_.radius > 0.0 && detail::avx2_enabled()) {
-      cands_.clear();
-      o_ = 0;
-      for (const Run& run : runs_) {
-        Candidate c;
-        if (!prepare(run, z, inten, c)) continue;
-        c.run = &run;
-        cands_.push_back(c);
-        o_ += m_pad_;  // the next run's points after this one's
-      }
-      fit_lanes();
-      for (const Candidate& c : cands_) {
-        if (!c.ok) continue;
-        o_ = c.off;
-        m_ = c.m;
-        m_pad_ = c.m_pad;
-        Detection d;
-        if (conclude(*c.run, z, times, c.span, c.mean_int, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms, d)) {
-          out.push_back(d);
-          if (scan_index) scan_index->push_back(scan);
-        }
-      }
+    if (use_lanes(1)) {
+      detect_scans(z, 1, inten, times, false, scan, out, scan_index);
       return;
     }
 #endif
+    z = gate(z, inten, 0);
+    segment(z);
     o_ = 0;
     for (const Run& run : runs_) {
       Detection d;
@@ -382,6 +356,67 @@ class Detector {
         if (scan_index) scan_index->push_back(scan);
       }
     }
+  }
+
+#if BEACONLOC_AVX2_PATHS
+  /// fit_lanes pays for `count` scans at a time (AVX2, radius > 0).
+  bool use_lanes(int count) const {
+    return cfg_.radius > 0.0 && detail::avx2_enabled() && count >= kLaneMinScans;
+  }
+
+  /// Several normalised scans (count x n row-major; inten, times likewise, or times shared by all
+  /// when !times_per_scan; nullable): the circle fits of all their candidate runs four at a time
+  /// (fit_lanes), then the detections scan by scan in the runs' order (as detect, scan by scan).
+  void detect_scans(const double* z, int count, const double* inten, const double* times, bool times_per_scan,
+                    int first_scan, std::vector<Detection>& out, std::vector<int>* scan_index) {
+    const size_t n = static_cast<size_t>(n_);
+    if (cfg_.min_ray_intensity > 0.0 && inten && gated_.size() < count * n) gated_.resize(count * n);
+    cands_.clear();
+    o_ = 0;
+    for (int g = 0; g < count; ++g) {
+      const double* inten_g = inten ? inten + g * n : nullptr;
+      const double* zg = gate(z + g * n, inten_g, g);
+      segment(zg);
+      for (const Run& run : runs_) {
+        Candidate c;
+        if (!prepare(run, zg, inten_g, c)) continue;
+        c.run = run;
+        c.scan = g;
+        cands_.push_back(c);
+        o_ += m_pad_;  // the next run's points after this one's
+      }
+    }
+    fit_lanes();
+    for (const Candidate& c : cands_) {
+      if (!c.ok) continue;
+      o_ = c.off;
+      m_ = c.m;
+      m_pad_ = c.m_pad;
+      const double* inten_g = inten ? inten + c.scan * n : nullptr;
+      const double* tg = times ? (times_per_scan ? times + c.scan * n : times) : nullptr;
+      Detection d;
+      if (conclude(c.run, gated(z + c.scan * n, inten_g, c.scan), tg, c.span, c.mean_int, c.cx, c.cy, c.H00, c.H01,
+                   c.H11, c.rms, d)) {
+        out.push_back(d);
+        if (scan_index) scan_index->push_back(first_scan + c.scan);
+      }
+    }
+  }
+#endif
+
+  /// The scan's ranges with dim rays removed when min_ray_intensity asks for it (into row g of
+  /// gated_), else z itself.
+  const double* gate(const double* z, const double* inten, int g) {
+    if (!(cfg_.min_ray_intensity > 0.0 && inten)) return z;
+    const size_t n = static_cast<size_t>(n_);
+    if (gated_.size() < (g + 1) * n) gated_.resize((g + 1) * n);
+    double* out = gated_.data() + g * n;
+    for (int i = 0; i < n_; ++i) out[i] = inten[i] >= cfg_.min_ray_intensity ? z[i] : kNaN;
+    return out;
+  }
+  /// gate's result again (row g of gated_ already filled).
+  const double* gated(const double* z, const double* inten, int g) const {
+    return (cfg_.min_ray_intensity > 0.0 && inten) ? gated_.data() + static_cast<size_t>(g) * n_ : z;
   }
 
   const DetectorConfig& config() const { return cfg_; }
@@ -458,12 +493,15 @@ class Detector {
   /// A run of the scan through its cheap checks, its returns gathered and weighted at o_ in the
   /// point pool (m_, m_pad_ set); false when rejected before any fit.
   struct Candidate {
-    const Run* run = nullptr;
+    Run run;
+    int scan = 0;  ///< its scan (row of detect_scans' input)
     int off = 0, m = 0, m_pad = 0;  ///< its points: pool entries off .. off + m_pad - 1 (m real ones)
     double span = 0.0, mean_int = 0.0;
     double gate = 0.0;  ///< chi2_gate(dof(m), max_residual)
     bool ok = false;    ///< the fit's outcome, and its results:
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0;
+    double chi = 0;     ///< fit_lanes: chi2 at the end (before finish)
+    bool started = false;  ///< fit_lanes: fit_start found c0 (then in cx, cy)
   };
 
   bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
@@ -868,111 +906,133 @@ class Detector {
   }
 
 #if BEACONLOC_AVX2_PATHS
-  /// fit_circle as a state machine, so that four fits share one pass of pass_lanes: a lane fits one
-  /// candidate; after each pass lane_pass runs fit_circle's control (the same decisions and
-  /// arithmetic) up to the lane's next pass or the end of its fit. The phases, by the pass a lane waits for:
+  /// fit_circle as a state machine, so that four fits share each pass (pass_lanes): lane j fits one
+  /// candidate; after a pass its control makes the same decisions with the same arithmetic as
+  /// fit_circle up to its next pass or the end of its fit. The phases, by the pass a lane waits for:
   ///   start  the pass at the start point c0 (fit_start)
   ///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
   ///          (kind 1), halved `halve` times so far
+  /// A round: pass_lanes; accept (per lane: the trial's outcome, halving); steps (all lanes at once,
+  /// branch-free: Gauss-Newton's and Newton's steps at each lane's c, so that the four lanes'
+  /// divisions overlap); decide (per lane starting an iteration: Newton zone, early rejection, the
+  /// step's kind, the stop rule). State in lane-major arrays (index j), like pass_lanes' output.
   enum class Phase { start, trial };
   /// After a lane's control: another pass, or the fit ended (done: the candidate's results are set).
   enum class Next { pass, done, failed };
-  struct Lane {
-    int cand = -1;                    ///< the candidate being fit (index into cands_); -1: idle
-    Phase phase = Phase::start;
-    double cx = 0, cy = 0;            ///< c: the current centre (c0 in phase start)
-    double sx = 0, sy = 0;            ///< s: the trial step (phase trial)
-    Normal N{};                       ///< the normal equations at c
-    double gx = 0, gy = 0, gdet = 0;  ///< Gauss-Newton's step at c, det H
-    int it = 0, kind = 0, halve = 0;  ///< iteration; step kind; halvings of s
-    int ext = 0;                      ///< rows of the lane's column that may hold a non-zero weight
+  struct Lanes {
+    int cand[4] = {-1, -1, -1, -1};  ///< the candidate each lane fits (index into cands_); -1: idle
+    Phase phase[4] = {};
+    int it[4] = {}, kind[4] = {}, halve[4] = {};  ///< iteration; step kind; halvings of s
+    int ext[4] = {};                  ///< rows of the lane's column that may hold a non-zero weight
+    double cx[4] = {}, cy[4] = {};    ///< c: the current centre (c0 in phase start)
+    double sx[4] = {}, sy[4] = {};    ///< s: the trial step (phase trial)
+    double N[9][4] = {};              ///< the normal equations at c, Normal's order (chi, H00, ..., C11)
+    double gx[4] = {}, gy[4] = {};    ///< Gauss-Newton's step H^-1 b at c
+    double gdet[4] = {}, gdec[4] = {};  ///< det H, and the step's predicted decrease g . b
+    double nx[4] = {}, ny[4] = {};    ///< Newton's step (H - C)^-1 b at c, when nok
+    bool nok[4] = {};                 ///< H - C is positive definite (fit_circle's test)
   };
 
-  /// The lane's pass is in (T: the normal equations at its pass centre).
-  Next lane_pass(Lane& L, const Normal& T) {
-    Candidate& c = cands_[L.cand];
-    if (L.phase == Phase::start) {
-      L.N = T;
-      L.it = 0;
-      return lane_iteration(L, c);
+  /// Steps: both steps at every lane's c (idle lanes too: their values are not used).
+  void lane_steps() {
+    Lanes& S = lanes_;
+    for (int j = 0; j < 4; ++j) {
+      const double H00 = S.N[1][j], H01 = S.N[2][j], H11 = S.N[3][j], b0 = S.N[4][j], b1 = S.N[5][j];
+      const double gdet = H00 * H11 - H01 * H01;
+      const double igdet = 1.0 / gdet;
+      const double gx = (H11 * b0 - H01 * b1) * igdet, gy = (H00 * b1 - H01 * b0) * igdet;
+      S.gdet[j] = gdet;
+      S.gx[j] = gx;
+      S.gy[j] = gy;
+      S.gdec[j] = gx * b0 + gy * b1;
+      const double A00 = H00 - S.N[6][j], A01 = H01 - S.N[7][j], A11 = H11 - S.N[8][j];
+      const double det = A00 * A11 - A01 * A01;
+      S.nok[j] = (A00 > 0.0) & (det > 1e-12 * A00 * A11);
+      const double idet = 1.0 / det;
+      S.nx[j] = (A11 * b0 - A01 * b1) * idet;
+      S.ny[j] = (A00 * b1 - A01 * b0) * idet;
     }
-    if (T.chi <= L.N.chi * (1.0 + 1e-12) + 1e-300) {  // the trial step is accepted
-      L.cx += L.sx;
-      L.cy += L.sy;
-      L.N = T;
-      const bool small = L.sx * L.sx + L.sy * L.sy < kStepTol * kStepTol;
-      if (small || ++L.it >= cfg_.max_iterations) return lane_finish(L, c);
-      return lane_iteration(L, c);
-    }
-    L.sx *= 0.5;
-    L.sy *= 0.5;
-    if (++L.halve < 8) return Next::pass;
-    return lane_step(L, c, L.kind + 1);  // no halving made this kind of step downhill
   }
 
-  /// An iteration's start at c: Gauss-Newton's step, the Newton zone, the early rejection.
-  Next lane_iteration(Lane& L, Candidate& c) {
-    const Normal& N = L.N;
-    const double gdet = N.H00 * N.H11 - N.H01 * N.H01;
-    const double igdet = 1.0 / gdet;
-    const double gx = (N.H11 * N.b0 - N.H01 * N.b1) * igdet, gy = (N.H00 * N.b1 - N.H01 * N.b0) * igdet;
-    const double gdec = gx * N.b0 + gy * N.b1;
-    const bool near = gdet > 0.0 && gdec < kNewtonZone;
-    if (near ? N.chi - 4.0 * gdec > 1.5 * c.gate : (L.it >= 2 && N.chi - 8.0 * gdec > 2.0 * c.gate))
-      return Next::failed;
-    L.gx = gx;
-    L.gy = gy;
-    L.gdet = gdet;
-    return lane_step(L, c, near ? 0 : 1);
+  /// Accept: lane j's pass is in (out: pass_lanes' sums). Returns Next::pass with `iterate` set when
+  /// an iteration starts at the (new) centre c, whose normal equations are then in lanes_.N.
+  Next lane_accept(int j, const double (*out)[4], bool& iterate) {
+    Lanes& S = lanes_;
+    iterate = false;
+    if (S.phase[j] == Phase::start || out[0][j] <= S.N[0][j] * (1.0 + 1e-12) + 1e-300) {
+      for (int i = 0; i < 9; ++i) S.N[i][j] = out[i][j];
+      if (S.phase[j] == Phase::start) {
+        S.it[j] = 0;
+      } else {  // the trial step is accepted
+        S.cx[j] += S.sx[j];
+        S.cy[j] += S.sy[j];
+        const bool small = S.sx[j] * S.sx[j] + S.sy[j] * S.sy[j] < kStepTol * kStepTol;
+        if (small || ++S.it[j] >= cfg_.max_iterations) return lane_finish(j);
+      }
+      iterate = true;
+      return Next::pass;
+    }
+    S.sx[j] *= 0.5;
+    S.sy[j] *= 0.5;
+    if (++S.halve[j] < 8) return Next::pass;
+    return lane_step(j, S.kind[j] + 1);  // no halving made this kind of step downhill
+  }
+
+  /// Decide: an iteration's start at c (after lane_steps): the Newton zone, the early rejection.
+  Next lane_iteration(int j) {
+    const Lanes& S = lanes_;
+    const double gate = cands_[S.cand[j]].gate, chi = S.N[0][j], gdec = S.gdec[j];
+    const bool near = S.gdet[j] > 0.0 && gdec < kNewtonZone;
+    if (near ? chi - 4.0 * gdec > 1.5 * gate : (S.it[j] >= 2 && chi - 8.0 * gdec > 2.0 * gate)) return Next::failed;
+    return lane_step(j, near ? 0 : 1);
   }
 
   /// The step of this kind (or the next one that exists) from c: its trial pass, or the fit's end
   /// when its predicted decrease is below kDecrementTol.
-  Next lane_step(Lane& L, Candidate& c, int kind) {
-    const Normal& N = L.N;
+  Next lane_step(int j, int kind) {
+    Lanes& S = lanes_;
     for (; kind < 2; ++kind) {
-      double sx = L.gx, sy = L.gy;
+      double sx = S.gx[j], sy = S.gy[j];
       if (kind == 0) {
-        const double A00 = N.H00 - N.C00, A01 = N.H01 - N.C01, A11 = N.H11 - N.C11;
-        const double det = A00 * A11 - A01 * A01;
-        if (!(A00 > 0.0 && det > 1e-12 * A00 * A11)) continue;
-        const double idet = 1.0 / det;
-        sx = (A11 * N.b0 - A01 * N.b1) * idet;
-        sy = (A00 * N.b1 - A01 * N.b0) * idet;
-      } else if (!(L.gdet > 0.0)) {
+        if (!S.nok[j]) continue;
+        sx = S.nx[j];
+        sy = S.ny[j];
+      } else if (!(S.gdet[j] > 0.0)) {
         return Next::failed;
       }
-      const double dec = sx * N.b0 + sy * N.b1;
+      const double dec = sx * S.N[4][j] + sy * S.N[5][j];
       if (dec < kDecrementTol) {
-        L.cx += sx;
-        L.cy += sy;
-        L.N.chi = std::max(N.chi - dec, 0.0);
-        return lane_finish(L, c);
+        S.cx[j] += sx;
+        S.cy[j] += sy;
+        S.N[0][j] = std::max(S.N[0][j] - dec, 0.0);
+        return lane_finish(j);
       }
-      L.phase = Phase::trial;
-      L.kind = kind;
-      L.halve = 0;
-      L.sx = sx;
-      L.sy = sy;
+      S.phase[j] = Phase::trial;
+      S.kind[j] = kind;
+      S.halve[j] = 0;
+      S.sx[j] = sx;
+      S.sy[j] = sy;
       return Next::pass;
     }
-    return lane_finish(L, c);  // no kind of step went downhill
+    return lane_finish(j);  // no kind of step went downhill
   }
 
-  Next lane_finish(Lane& L, Candidate& c) {
-    o_ = c.off;
-    m_ = c.m;
-    m_pad_ = c.m_pad;
-    c.ok = finish(cfg_.radius, L.cx, L.cy, L.N, c.H00, c.H01, c.H11, c.rms);
-    c.cx = L.cx;
-    c.cy = L.cy;
-    return c.ok ? Next::done : Next::failed;
+  /// The end of lane j's fit at c: its centre, chi2 and H into the candidate.
+  Next lane_finish(int j) {
+    Candidate& c = cands_[lanes_.cand[j]];
+    c.cx = lanes_.cx[j];
+    c.cy = lanes_.cy[j];
+    c.chi = lanes_.N[0][j];
+    c.H00 = lanes_.N[1][j];
+    c.H01 = lanes_.N[2][j];
+    c.H11 = lanes_.N[3][j];
+    c.ok = true;  // finish follows, after all fits (fit_lanes)
+    return Next::done;
   }
 
   /// Candidate c's points into lane j's interleaved column (lux_ ... lw_, entry 4 k + j), the rest
   /// of the column's non-zero weights cleared.
   void load_lane(int j, const Candidate& c) {
-    Lane& L = lanes_[j];
     for (int k = 0; k < c.m; ++k) {
       const size_t i = 4 * static_cast<size_t>(k) + j, p = static_cast<size_t>(c.off + k);
       lux_[i] = pux_[p];
@@ -980,13 +1040,13 @@ class Detector {
       lz_[i] = pz_[p];
       lw_[i] = pw_[p];
     }
-    for (int k = c.m; k < L.ext; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
-    L.ext = c.m;
+    for (int k = c.m; k < lanes_.ext[j]; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
+    lanes_.ext[j] = c.m;
   }
 
-  /// The circle fits of all of cands_, four at a time: one pass of pass_lanes evaluates every busy
-  /// lane's pass, then each lane's control runs; a lane whose fit ended takes the next waiting
-  /// candidate. Candidates wait in order of their number of points (similar lengths share passes).
+  /// The circle fits of cands_, four at a time in rounds (see Lanes); a lane whose fit ended takes
+  /// the next waiting candidate. Candidates wait in order of their number of points (runs of similar
+  /// lengths share passes); runs longer than kLaneMaxPoints are fit on their own (fit_circle).
   void fit_lanes() {
     const int nc = static_cast<int>(cands_.size());
     if (nc == 0) return;
@@ -995,7 +1055,7 @@ class Detector {
     int kmax = 0;
     for (int i = 0; i < nc; ++i) {
       Candidate& c = cands_[i];
-      if (c.m > kLaneMaxPoints) {  // a long run: its own passes (pass_avx2, 4 rays per vector)
+      if (c.m > kLaneMaxPoints) {
         o_ = c.off;
         m_ = c.m;
         m_pad_ = c.m_pad;
@@ -1007,7 +1067,13 @@ class Detector {
     }
     const int nq = static_cast<int>(order_.size());
     if (nq == 0) return;
-    std::stable_sort(order_.begin(), order_.end(), [&](int a, int b) { return cands_[a].m < cands_[b].m; });
+    // the queue by number of points (counting sort)
+    counts_.assign(static_cast<size_t>(kmax) + 2, 0);
+    for (int i : order_) ++counts_[cands_[i].m + 1];
+    for (int m = 1; m <= kmax + 1; ++m) counts_[m] += counts_[m - 1];
+    queue_.resize(order_.size());
+    for (int i : order_) queue_[counts_[cands_[i].m]++] = i;
+    order_.swap(queue_);
     const size_t rows = 4 * static_cast<size_t>(kmax);
     if (lw_.size() < rows) {  // grown with zeros: rows never written have weight 0
       lux_.resize(rows);
@@ -1015,45 +1081,61 @@ class Detector {
       lz_.resize(rows);
       lw_.resize(rows);
     }
+    // the start points, all first (independent loops: their latencies overlap)
+    for (int i : order_) {
+      Candidate& c = cands_[i];
+      o_ = c.off;
+      m_ = c.m;
+      c.started = fit_start(R, c.cx, c.cy);
+    }
+    Lanes& S = lanes_;
     int next = 0;
     auto take = [&](int j) {  // lane j takes the next waiting candidate that has a start point
-      Lane& L = lanes_[j];
       while (next < nq) {
         const int ci = order_[next++];
-        Candidate& c = cands_[ci];
-        o_ = c.off;
-        m_ = c.m;
-        m_pad_ = c.m_pad;
-        if (!fit_start(R, L.cx, L.cy)) continue;  // c.ok stays false
+        const Candidate& c = cands_[ci];
+        if (!c.started) continue;  // c.ok stays false
+        S.cx[j] = c.cx;
+        S.cy[j] = c.cy;
         load_lane(j, c);
-        L.cand = ci;
-        L.phase = Phase::start;
+        S.cand[j] = ci;
+        S.phase[j] = Phase::start;
         return;
       }
-      L.cand = -1;
+      S.cand[j] = -1;
     };
     for (int j = 0; j < 4; ++j) take(j);
     alignas(32) double qx[4], qy[4], out[9][4];
     for (;;) {
       int K = 0;
       for (int j = 0; j < 4; ++j) {
-        const Lane& L = lanes_[j];
-        if (L.cand < 0) {
-          qx[j] = qy[j] = 0.0;  // an idle lane: its sums are ignored
-          continue;
-        }
-        K = std::max(K, cands_[L.cand].m);
-        qx[j] = L.phase == Phase::start ? L.cx : L.cx + L.sx;
-        qy[j] = L.phase == Phase::start ? L.cy : L.cy + L.sy;
+        const bool busy = S.cand[j] >= 0, trial = S.phase[j] == Phase::trial;
+        K = std::max(K, busy ? cands_[S.cand[j]].m : 0);
+        qx[j] = trial ? S.cx[j] + S.sx[j] : S.cx[j];  // idle lanes: any finite centre, sums unused
+        qy[j] = trial ? S.cy[j] + S.sy[j] : S.cy[j];
       }
       if (K == 0) break;  // every lane idle: all fits done
       pass_lanes(lux_.data(), luy_.data(), lz_.data(), lw_.data(), K, R, qx, qy, out);
+      bool iterate[4] = {false, false, false, false}, any = false;
       for (int j = 0; j < 4; ++j) {
-        Lane& L = lanes_[j];
-        if (L.cand < 0) continue;
-        const Normal T{out[0][j], out[1][j], out[2][j], out[3][j], out[4][j], out[5][j], out[6][j], out[7][j], out[8][j]};
-        if (lane_pass(L, T) != Next::pass) take(j);
+        if (S.cand[j] < 0) continue;
+        if (lane_accept(j, out, iterate[j]) != Next::pass) take(j);
+        any = any || iterate[j];
       }
+      if (!any) continue;
+      lane_steps();
+      for (int j = 0; j < 4; ++j)
+        if (iterate[j] && lane_iteration(j) != Next::pass) take(j);
+    }
+    // finish (Sigma_c's information, the rms residual) of the fits that ended well, all last
+    for (int i : order_) {
+      Candidate& c = cands_[i];
+      if (!c.ok) continue;
+      o_ = c.off;
+      m_ = c.m;
+      m_pad_ = c.m_pad;
+      const Normal N{c.chi, c.H00, c.H01, c.H11, 0, 0, 0, 0, 0};
+      c.ok = finish(R, c.cx, c.cy, N, c.H00, c.H01, c.H11, c.rms);
     }
   }
 #endif
@@ -1104,8 +1186,8 @@ class Detector {
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
   std::vector<Candidate> cands_;  // the scan's candidate runs (AVX2 path)
 #if BEACONLOC_AVX2_PATHS
-  std::array<Lane, 4> lanes_;
-  std::vector<int> order_;  // fit_lanes' queue
+  Lanes lanes_;
+  std::vector<int> order_, queue_, counts_;  // fit_lanes' queue (counting sort by m)
   std::vector<double> lux_, luy_, lz_, lw_;  // the lanes' interleaved columns (pass_lanes)
 #endif
 };
@@ -1195,8 +1277,22 @@ void detect_batch(const double* ranges, int n_scans, int n, const double* angles
   if (config.min_ray_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_batch: min_ray_intensity > 0 needs intensities");
   const detail::FanTable fan(angles, n);
-  std::vector<double> z(n);
   Detector det(config, angles, n, full_circle, fan.cosv.data(), fan.sinv.data());
+#if BEACONLOC_AVX2_PATHS
+  if (det.use_lanes(std::min(n_scans, kLaneScans))) {
+    std::vector<double> z(static_cast<size_t>(kLaneScans) * n);
+    for (int s0 = 0; s0 < n_scans; s0 += kLaneScans) {
+      const int count = std::min(kLaneScans, n_scans - s0);
+      const size_t off = static_cast<size_t>(s0) * static_cast<size_t>(n);
+      for (int g = 0; g < count; ++g)
+        normalize_ranges(ranges + off + static_cast<size_t>(g) * n, n, range_min, range_max, z.data() + static_cast<size_t>(g) * n);
+      det.detect_scans(z.data(), count, intensities ? intensities + off : nullptr,
+                       times ? (times_per_scan ? times + off : times) : nullptr, times_per_scan, s0, out, &scan_index);
+    }
+    return;
+  }
+#endif
+  std::vector<double> z(n);
   for (int s = 0; s < n_scans; ++s) {
     const size_t off = static_cast<size_t>(s) * static_cast<size_t>(n);
     normalize_ranges(ranges + off, n, range_min, range_max, z.data());
