@@ -253,6 +253,136 @@ __attribute__((target("avx2,fma"))) void pass_lanes(const double* ux, const doub
   _mm256_storeu_pd(out[8], c11);
 }
 
+/// fit_circle as a state machine over four lanes, so that four fits share each pass (pass_lanes) and
+/// each control step (lanes_round): lane j fits one candidate run. Every quantity below is a
+/// lane-major array (element j: lane j); masks are all-ones / zero doubles. The phases, by the pass a
+/// lane waits for:
+///   start  the pass at the start point c0 (fit_start)
+///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
+///          (kind 1), halved `halve` times so far
+struct LaneState {
+  alignas(32) double trial[4];          ///< mask: phase trial (else start)
+  alignas(32) double cx[4], cy[4];      ///< c: the current centre (c0 in phase start)
+  alignas(32) double sx[4], sy[4];      ///< s: the trial step
+  alignas(32) double N[9][4];           ///< the normal equations at c, Normal's order (chi, H00, ..., C11)
+  alignas(32) double it[4], kind[4], halve[4];  ///< iteration, step kind, halvings of s (small integers)
+  alignas(32) double gate[4];           ///< the candidate's residual gate (chi2_gate)
+  alignas(32) double qx[4], qy[4];      ///< the centre of the lane's next pass
+};
+
+/// lanes_round's outcome per lane: its fit goes on (another pass), ended at a centre (then c and
+/// N's chi, H hold the result), or failed.
+enum LaneEnd { kLaneGoesOn = 0, kLaneDone = 1, kLaneFailed = 2 };
+
+// lanes_round's shorthands
+#define BL_AVX2 __attribute__((target("avx2"))) inline
+BL_AVX2 __m256d ld(const double* p) { return _mm256_load_pd(p); }
+BL_AVX2 __m256d gt(__m256d a, __m256d b) { return _mm256_cmp_pd(a, b, _CMP_GT_OQ); }
+BL_AVX2 __m256d lt(__m256d a, __m256d b) { return _mm256_cmp_pd(a, b, _CMP_LT_OQ); }
+BL_AVX2 __m256d sel(__m256d mask, __m256d yes, __m256d no) { return _mm256_blendv_pd(no, yes, mask); }
+BL_AVX2 __m256d andn(__m256d a, __m256d b) { return _mm256_andnot_pd(b, a); }  // a and not b
+#undef BL_AVX2
+
+/// One control step of the four lanes after their pass (T: pass_lanes' sums at q; busy: bit j set when
+/// lane j fits a candidate), with fit_circle's decisions and arithmetic in vector form (AVX2
+/// without FMA: every operation rounds as fit_circle's scalar one). The step's stages:
+///   accept   the start pass, or a trial that did not raise chi2 (chi_T <= chi (1 + 1e-12) + 1e-300):
+///            c += s, N = T, it += 1 (trial) / 0 (start); the fit ends when the step was small or at
+///            max_iterations, else an iteration starts at c. A trial that raised chi2: s /= 2, and
+///            after 8 halvings the next kind of step (Newton -> Gauss-Newton; after Gauss-Newton: end)
+///   steps    at c: Gauss-Newton's g = H^-1 b (det H, predicted decrease g.b) and Newton's
+///            n = (H - C)^-1 b (usable when H - C is positive definite)
+///   decide   an iteration: near = det H > 0 and g.b < kNewtonZone; the early rejection; Newton's
+///            step when near and usable, else Gauss-Newton's (which needs det H > 0); a step whose
+///            predicted decrease s.b is below kDecrementTol is taken and ends the fit (chi -= s.b),
+///            else it is the next trial
+/// end[j] gets LaneEnd; q the centres of the next passes (c + s).
+__attribute__((target("avx2"))) void lanes_round(LaneState& S, const double (*T)[4], int busy,
+                                                 double max_iterations, int end[4]) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5);
+  const __m256i bit = _mm256_setr_epi64x(1, 2, 4, 8);
+  const __m256d live = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(_mm256_set1_epi64x(busy), bit), bit));
+  // accept
+  const __m256d trial = _mm256_and_pd(ld(S.trial), live), start = andn(live, trial);
+  const __m256d tchi = ld(T[0]);
+  const __m256d downhill = _mm256_cmp_pd(
+      tchi, _mm256_add_pd(_mm256_mul_pd(ld(S.N[0]), _mm256_set1_pd(1.0 + 1e-12)), _mm256_set1_pd(1e-300)), _CMP_LE_OQ);
+  const __m256d took = _mm256_and_pd(trial, downhill);  // a trial step accepted
+  const __m256d acc = _mm256_or_pd(start, took);
+  __m256d N[9];
+  for (int i = 0; i < 9; ++i) N[i] = sel(acc, ld(T[i]), ld(S.N[i]));
+  __m256d sx = ld(S.sx), sy = ld(S.sy);
+  __m256d cx = sel(took, _mm256_add_pd(ld(S.cx), sx), ld(S.cx));
+  __m256d cy = sel(took, _mm256_add_pd(ld(S.cy), sy), ld(S.cy));
+  const __m256d small = lt(_mm256_add_pd(_mm256_mul_pd(sx, sx), _mm256_mul_pd(sy, sy)), _mm256_set1_pd(kStepTol * kStepTol));
+  __m256d it = sel(took, _mm256_add_pd(ld(S.it), one), sel(start, zero, ld(S.it)));
+  const __m256d at_max = _mm256_cmp_pd(it, _mm256_set1_pd(max_iterations), _CMP_GE_OQ);
+  __m256d done = _mm256_and_pd(took, _mm256_or_pd(small, at_max));
+  const __m256d iterate = andn(acc, done);
+  // a trial that raised chi2
+  const __m256d raised = andn(trial, downhill);
+  sx = sel(raised, _mm256_mul_pd(sx, half), sx);
+  sy = sel(raised, _mm256_mul_pd(sy, half), sy);
+  __m256d halve = sel(raised, _mm256_add_pd(ld(S.halve), one), ld(S.halve));
+  const __m256d exhausted = _mm256_and_pd(raised, _mm256_cmp_pd(halve, _mm256_set1_pd(8.0), _CMP_GE_OQ));
+  const __m256d kind = ld(S.kind);
+  const __m256d was_newton = _mm256_cmp_pd(kind, zero, _CMP_EQ_OQ);
+  const __m256d to_gn = _mm256_and_pd(exhausted, was_newton);  // Newton's step failed: Gauss-Newton's
+  done = _mm256_or_pd(done, andn(exhausted, was_newton));      // Gauss-Newton's failed too: the end
+  // steps
+  const __m256d H00 = N[1], H01 = N[2], H11 = N[3], b0 = N[4], b1 = N[5];
+  const __m256d gdet = _mm256_sub_pd(_mm256_mul_pd(H00, H11), _mm256_mul_pd(H01, H01));
+  const __m256d igdet = _mm256_div_pd(one, gdet);
+  const __m256d gx = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(H11, b0), _mm256_mul_pd(H01, b1)), igdet);
+  const __m256d gy = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(H00, b1), _mm256_mul_pd(H01, b0)), igdet);
+  const __m256d gdec = _mm256_add_pd(_mm256_mul_pd(gx, b0), _mm256_mul_pd(gy, b1));
+  const __m256d A00 = _mm256_sub_pd(H00, N[6]), A01 = _mm256_sub_pd(H01, N[7]), A11 = _mm256_sub_pd(H11, N[8]);
+  const __m256d det = _mm256_sub_pd(_mm256_mul_pd(A00, A11), _mm256_mul_pd(A01, A01));
+  const __m256d nok = _mm256_and_pd(gt(A00, zero), gt(det, _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(1e-12), A00), A11)));
+  const __m256d idet = _mm256_div_pd(one, det);
+  const __m256d nx = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(A11, b0), _mm256_mul_pd(A01, b1)), idet);
+  const __m256d ny = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(A00, b1), _mm256_mul_pd(A01, b0)), idet);
+  // decide
+  const __m256d gpos = gt(gdet, zero);
+  const __m256d near = _mm256_and_pd(gpos, lt(gdec, _mm256_set1_pd(kNewtonZone)));
+  const __m256d chi = N[0], gate = ld(S.gate);
+  const __m256d rej_near = gt(_mm256_sub_pd(chi, _mm256_mul_pd(_mm256_set1_pd(4.0), gdec)), _mm256_mul_pd(_mm256_set1_pd(1.5), gate));
+  const __m256d rej_far = _mm256_and_pd(_mm256_cmp_pd(it, _mm256_set1_pd(2.0), _CMP_GE_OQ),
+                                        gt(_mm256_sub_pd(chi, _mm256_mul_pd(_mm256_set1_pd(8.0), gdec)),
+                                           _mm256_mul_pd(_mm256_set1_pd(2.0), gate)));
+  const __m256d rejected = _mm256_and_pd(iterate, sel(near, rej_near, rej_far));
+  const __m256d fresh = andn(iterate, rejected);                  // an iteration that takes a step
+  const __m256d newton = _mm256_and_pd(fresh, _mm256_and_pd(near, nok));
+  const __m256d wants = _mm256_or_pd(fresh, to_gn);                // lanes choosing a step now
+  const __m256d gn = andn(wants, newton);
+  const __m256d failed = _mm256_or_pd(rejected, andn(gn, gpos));  // Gauss-Newton's step needs det H > 0
+  const __m256d stepping = andn(wants, failed);
+  const __m256d tx = sel(newton, nx, gx), ty = sel(newton, ny, gy);
+  const __m256d dec = _mm256_add_pd(_mm256_mul_pd(tx, b0), _mm256_mul_pd(ty, b1));
+  const __m256d stop = _mm256_and_pd(stepping, lt(dec, _mm256_set1_pd(kDecrementTol)));
+  cx = sel(stop, _mm256_add_pd(cx, tx), cx);
+  cy = sel(stop, _mm256_add_pd(cy, ty), cy);
+  N[0] = sel(stop, _mm256_max_pd(zero, _mm256_sub_pd(chi, dec)), chi);  // max(chi - dec, 0) as std::max
+  done = _mm256_or_pd(done, stop);
+  const __m256d next = andn(stepping, stop);  // a new trial step
+  sx = sel(next, tx, sx);
+  sy = sel(next, ty, sy);
+  halve = sel(next, zero, halve);
+  _mm256_store_pd(S.kind, sel(next, sel(newton, zero, one), kind));
+  _mm256_store_pd(S.trial, _mm256_or_pd(trial, next));
+  for (int i = 0; i < 9; ++i) _mm256_store_pd(S.N[i], N[i]);
+  _mm256_store_pd(S.cx, cx);
+  _mm256_store_pd(S.cy, cy);
+  _mm256_store_pd(S.sx, sx);
+  _mm256_store_pd(S.sy, sy);
+  _mm256_store_pd(S.it, it);
+  _mm256_store_pd(S.halve, halve);
+  _mm256_store_pd(S.qx, _mm256_add_pd(cx, sx));
+  _mm256_store_pd(S.qy, _mm256_add_pd(cy, sy));
+  const int md = _mm256_movemask_pd(_mm256_and_pd(done, live)), mf = _mm256_movemask_pd(_mm256_and_pd(failed, live));
+  for (int j = 0; j < 4; ++j) end[j] = (mf >> j & 1) ? kLaneFailed : (md >> j & 1) ? kLaneDone : kLaneGoesOn;
+}
+
 /// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
 __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
                                                          const double* pw, int m, double R, double cx, double cy,
@@ -906,130 +1036,6 @@ class Detector {
   }
 
 #if BEACONLOC_AVX2_PATHS
-  /// fit_circle as a state machine, so that four fits share each pass (pass_lanes): lane j fits one
-  /// candidate; after a pass its control makes the same decisions with the same arithmetic as
-  /// fit_circle up to its next pass or the end of its fit. The phases, by the pass a lane waits for:
-  ///   start  the pass at the start point c0 (fit_start)
-  ///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
-  ///          (kind 1), halved `halve` times so far
-  /// A round: pass_lanes; accept (per lane: the trial's outcome, halving); steps (all lanes at once,
-  /// branch-free: Gauss-Newton's and Newton's steps at each lane's c, so that the four lanes'
-  /// divisions overlap); decide (per lane starting an iteration: Newton zone, early rejection, the
-  /// step's kind, the stop rule). State in lane-major arrays (index j), like pass_lanes' output.
-  enum class Phase { start, trial };
-  /// After a lane's control: another pass, or the fit ended (done: the candidate's results are set).
-  enum class Next { pass, done, failed };
-  struct Lanes {
-    int cand[4] = {-1, -1, -1, -1};  ///< the candidate each lane fits (index into cands_); -1: idle
-    Phase phase[4] = {};
-    int it[4] = {}, kind[4] = {}, halve[4] = {};  ///< iteration; step kind; halvings of s
-    int ext[4] = {};                  ///< rows of the lane's column that may hold a non-zero weight
-    double cx[4] = {}, cy[4] = {};    ///< c: the current centre (c0 in phase start)
-    double sx[4] = {}, sy[4] = {};    ///< s: the trial step (phase trial)
-    double N[9][4] = {};              ///< the normal equations at c, Normal's order (chi, H00, ..., C11)
-    double gx[4] = {}, gy[4] = {};    ///< Gauss-Newton's step H^-1 b at c
-    double gdet[4] = {}, gdec[4] = {};  ///< det H, and the step's predicted decrease g . b
-    double nx[4] = {}, ny[4] = {};    ///< Newton's step (H - C)^-1 b at c, when nok
-    bool nok[4] = {};                 ///< H - C is positive definite (fit_circle's test)
-  };
-
-  /// Steps: both steps at every lane's c (idle lanes too: their values are not used).
-  void lane_steps() {
-    Lanes& S = lanes_;
-    for (int j = 0; j < 4; ++j) {
-      const double H00 = S.N[1][j], H01 = S.N[2][j], H11 = S.N[3][j], b0 = S.N[4][j], b1 = S.N[5][j];
-      const double gdet = H00 * H11 - H01 * H01;
-      const double igdet = 1.0 / gdet;
-      const double gx = (H11 * b0 - H01 * b1) * igdet, gy = (H00 * b1 - H01 * b0) * igdet;
-      S.gdet[j] = gdet;
-      S.gx[j] = gx;
-      S.gy[j] = gy;
-      S.gdec[j] = gx * b0 + gy * b1;
-      const double A00 = H00 - S.N[6][j], A01 = H01 - S.N[7][j], A11 = H11 - S.N[8][j];
-      const double det = A00 * A11 - A01 * A01;
-      S.nok[j] = (A00 > 0.0) & (det > 1e-12 * A00 * A11);
-      const double idet = 1.0 / det;
-      S.nx[j] = (A11 * b0 - A01 * b1) * idet;
-      S.ny[j] = (A00 * b1 - A01 * b0) * idet;
-    }
-  }
-
-  /// Accept: lane j's pass is in (out: pass_lanes' sums). Returns Next::pass with `iterate` set when
-  /// an iteration starts at the (new) centre c, whose normal equations are then in lanes_.N.
-  Next lane_accept(int j, const double (*out)[4], bool& iterate) {
-    Lanes& S = lanes_;
-    iterate = false;
-    if (S.phase[j] == Phase::start || out[0][j] <= S.N[0][j] * (1.0 + 1e-12) + 1e-300) {
-      for (int i = 0; i < 9; ++i) S.N[i][j] = out[i][j];
-      if (S.phase[j] == Phase::start) {
-        S.it[j] = 0;
-      } else {  // the trial step is accepted
-        S.cx[j] += S.sx[j];
-        S.cy[j] += S.sy[j];
-        const bool small = S.sx[j] * S.sx[j] + S.sy[j] * S.sy[j] < kStepTol * kStepTol;
-        if (small || ++S.it[j] >= cfg_.max_iterations) return lane_finish(j);
-      }
-      iterate = true;
-      return Next::pass;
-    }
-    S.sx[j] *= 0.5;
-    S.sy[j] *= 0.5;
-    if (++S.halve[j] < 8) return Next::pass;
-    return lane_step(j, S.kind[j] + 1);  // no halving made this kind of step downhill
-  }
-
-  /// Decide: an iteration's start at c (after lane_steps): the Newton zone, the early rejection.
-  Next lane_iteration(int j) {
-    const Lanes& S = lanes_;
-    const double gate = cands_[S.cand[j]].gate, chi = S.N[0][j], gdec = S.gdec[j];
-    const bool near = S.gdet[j] > 0.0 && gdec < kNewtonZone;
-    if (near ? chi - 4.0 * gdec > 1.5 * gate : (S.it[j] >= 2 && chi - 8.0 * gdec > 2.0 * gate)) return Next::failed;
-    return lane_step(j, near ? 0 : 1);
-  }
-
-  /// The step of this kind (or the next one that exists) from c: its trial pass, or the fit's end
-  /// when its predicted decrease is below kDecrementTol.
-  Next lane_step(int j, int kind) {
-    Lanes& S = lanes_;
-    for (; kind < 2; ++kind) {
-      double sx = S.gx[j], sy = S.gy[j];
-      if (kind == 0) {
-        if (!S.nok[j]) continue;
-        sx = S.nx[j];
-        sy = S.ny[j];
-      } else if (!(S.gdet[j] > 0.0)) {
-        return Next::failed;
-      }
-      const double dec = sx * S.N[4][j] + sy * S.N[5][j];
-      if (dec < kDecrementTol) {
-        S.cx[j] += sx;
-        S.cy[j] += sy;
-        S.N[0][j] = std::max(S.N[0][j] - dec, 0.0);
-        return lane_finish(j);
-      }
-      S.phase[j] = Phase::trial;
-      S.kind[j] = kind;
-      S.halve[j] = 0;
-      S.sx[j] = sx;
-      S.sy[j] = sy;
-      return Next::pass;
-    }
-    return lane_finish(j);  // no kind of step went downhill
-  }
-
-  /// The end of lane j's fit at c: its centre, chi2 and H into the candidate.
-  Next lane_finish(int j) {
-    Candidate& c = cands_[lanes_.cand[j]];
-    c.cx = lanes_.cx[j];
-    c.cy = lanes_.cy[j];
-    c.chi = lanes_.N[0][j];
-    c.H00 = lanes_.N[1][j];
-    c.H01 = lanes_.N[2][j];
-    c.H11 = lanes_.N[3][j];
-    c.ok = true;  // finish follows, after all fits (fit_lanes)
-    return Next::done;
-  }
-
   /// Candidate c's points into lane j's interleaved column (lux_ ... lw_, entry 4 k + j), the rest
   /// of the column's non-zero weights cleared.
   void load_lane(int j, const Candidate& c) {
@@ -1040,11 +1046,11 @@ class Detector {
       lz_[i] = pz_[p];
       lw_[i] = pw_[p];
     }
-    for (int k = c.m; k < lanes_.ext[j]; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
-    lanes_.ext[j] = c.m;
+    for (int k = c.m; k < lane_ext_[j]; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
+    lane_ext_[j] = c.m;
   }
 
-  /// The circle fits of cands_, four at a time in rounds (see Lanes); a lane whose fit ended takes
+  /// The circle fits of cands_, four at a time in rounds (pass_lanes, lanes_round); a lane whose fit ended takes
   /// the next waiting candidate. Candidates wait in order of their number of points (runs of similar
   /// lengths share passes); runs longer than kLaneMaxPoints are fit on their own (fit_circle).
   void fit_lanes() {
@@ -1088,44 +1094,52 @@ class Detector {
       m_ = c.m;
       c.started = fit_start(R, c.cx, c.cy);
     }
-    Lanes& S = lanes_;
+    LaneState& S = lanes_;
+    int cand[4] = {-1, -1, -1, -1};  // the candidate each lane fits (index into cands_); -1: idle
     int next = 0;
     auto take = [&](int j) {  // lane j takes the next waiting candidate that has a start point
       while (next < nq) {
         const int ci = order_[next++];
         const Candidate& c = cands_[ci];
         if (!c.started) continue;  // c.ok stays false
-        S.cx[j] = c.cx;
-        S.cy[j] = c.cy;
+        S.cx[j] = S.qx[j] = c.cx;
+        S.cy[j] = S.qy[j] = c.cy;
+        S.trial[j] = 0.0;  // phase start
+        S.gate[j] = c.gate;
         load_lane(j, c);
-        S.cand[j] = ci;
-        S.phase[j] = Phase::start;
+        cand[j] = ci;
         return;
       }
-      S.cand[j] = -1;
+      cand[j] = -1;
     };
     for (int j = 0; j < 4; ++j) take(j);
-    alignas(32) double qx[4], qy[4], out[9][4];
+    alignas(32) double out[9][4];
+    const double max_it = cfg_.max_iterations;
     for (;;) {
-      int K = 0;
+      int K = 0, busy = 0;
       for (int j = 0; j < 4; ++j) {
-        const bool busy = S.cand[j] >= 0, trial = S.phase[j] == Phase::trial;
-        K = std::max(K, busy ? cands_[S.cand[j]].m : 0);
-        qx[j] = trial ? S.cx[j] + S.sx[j] : S.cx[j];  // idle lanes: any finite centre, sums unused
-        qy[j] = trial ? S.cy[j] + S.sy[j] : S.cy[j];
+        if (cand[j] < 0) continue;
+        K = std::max(K, cands_[cand[j]].m);
+        busy |= 1 << j;
       }
-      if (K == 0) break;  // every lane idle: all fits done
-      pass_lanes(lux_.data(), luy_.data(), lz_.data(), lw_.data(), K, R, qx, qy, out);
-      bool iterate[4] = {false, false, false, false}, any = false;
+      if (busy == 0) break;  // every lane idle: all fits done
+      pass_lanes(lux_.data(), luy_.data(), lz_.data(), lw_.data(), K, R, S.qx, S.qy, out);
+      int end[4];
+      lanes_round(S, out, busy, max_it, end);
       for (int j = 0; j < 4; ++j) {
-        if (S.cand[j] < 0) continue;
-        if (lane_accept(j, out, iterate[j]) != Next::pass) take(j);
-        any = any || iterate[j];
+        if (end[j] == kLaneGoesOn) continue;
+        Candidate& c = cands_[cand[j]];
+        if (end[j] == kLaneDone) {  // its centre, chi2 and H; finish follows
+          c.cx = S.cx[j];
+          c.cy = S.cy[j];
+          c.chi = S.N[0][j];
+          c.H00 = S.N[1][j];
+          c.H01 = S.N[2][j];
+          c.H11 = S.N[3][j];
+          c.ok = true;
+        }
+        take(j);
       }
-      if (!any) continue;
-      lane_steps();
-      for (int j = 0; j < 4; ++j)
-        if (iterate[j] && lane_iteration(j) != Next::pass) take(j);
     }
     // finish (Sigma_c's information, the rms residual) of the fits that ended well, all last
     for (int i : order_) {
@@ -1186,7 +1200,8 @@ class Detector {
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
   std::vector<Candidate> cands_;  // the scan's candidate runs (AVX2 path)
 #if BEACONLOC_AVX2_PATHS
-  Lanes lanes_;
+  LaneState lanes_{};  // fit_lanes' state (lanes_round)
+  int lane_ext_[4] = {0, 0, 0, 0};  // rows of lane j's column that may hold a non-zero weight
   std::vector<int> order_, queue_, counts_;  // fit_lanes' queue (counting sort by m)
   std::vector<double> lux_, luy_, lz_, lw_;  // the lanes' interleaved columns (pass_lanes)
 #endif
