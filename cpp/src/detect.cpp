@@ -44,6 +44,8 @@ constexpr int kLaneMaxPoints = 8;
 /// kLaneMinScans is 1 (a scan has ~8 candidate runs: too few to keep four lanes busy).
 constexpr int kLaneScans = 8;
 constexpr int kLaneMinScans = 2;
+/// fit_lanes' groups of four lanes.
+constexpr int kLaneGroups = 2;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -631,7 +633,7 @@ class Detector {
     bool ok = false;    ///< the fit's outcome, and its results:
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0;
     double chi = 0;     ///< fit_lanes: chi2 at the end (before finish)
-    bool started = false;  ///< fit_lanes: fit_start found c0 (then in cx, cy)
+    bool started = false;  ///< fit_start found c0 (then in cx, cy; from prepare's sums)
   };
 
   bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
@@ -658,7 +660,7 @@ class Detector {
     }
     // The returns (range, index, direction), then sigma and the weights for all of them.
     m_ = 0;
-    double isum = 0.0;
+    double isum = 0.0, spx = 0.0, spy = 0.0, smx = 0.0, smy = 0.0, spp = 0.0;
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
@@ -673,6 +675,13 @@ class Detector {
         fastmath::sincos_fast(ang_[i], &puy_[o_ + k], &pux_[o_ + k]);
       }
       if (inten) isum += inten[i];
+      // fit_start's sums, in its order (so that its loop can be skipped: Candidate::started)
+      const double ux = pux_[o_ + k], uy = puy_[o_ + k];
+      spx += zi * ux;
+      spy += zi * uy;
+      smx += ux;
+      smy += uy;
+      spp += zi * zi;
     };
     if (run.wrapped) {
       for (int i = run.first; i < n_; ++i) take(i);
@@ -691,6 +700,7 @@ class Detector {
     c.span = span;
     c.mean_int = mean_int;
     c.gate = R > 0.0 ? chi2_gate(dof(m), cfg_.max_residual) : 0.0;
+    if (R > 0.0) c.started = start_point(R, m, spx, spy, smx, smy, spp, c.cx, c.cy);
     return true;
   }
 
@@ -941,6 +951,12 @@ class Detector {
       my += puy_[o_ + k];
       pp += pz_[o_ + k] * pz_[o_ + k];
     }
+    return start_point(R, m, px, py, mx, my, pp, cx, cy);
+  }
+
+  /// fit_start from its sums over the m returns: px, py = sum p_k, mx, my = sum u_k, pp = sum z_k^2.
+  static bool start_point(double R, int m, double px, double py, double mx, double my, double pp, double& cx,
+                          double& cy) {
     const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
     // c0 = t v, v = mean direction, t the far root of mean_k |p_k - t v|^2 = R^2 (the centre behind
@@ -1036,22 +1052,32 @@ class Detector {
   }
 
 #if BEACONLOC_AVX2_PATHS
-  /// Candidate c's points into lane j's interleaved column (lux_ ... lw_, entry 4 k + j), the rest
-  /// of the column's non-zero weights cleared.
-  void load_lane(int j, const Candidate& c) {
+  /// Four lanes and their interleaved columns (pass_lanes' ux, uy, z, w: entry 4 k + j is ray k of
+  /// lane j's run).
+  struct LaneGroup {
+    LaneState S{};
+    int cand[4] = {-1, -1, -1, -1};  ///< the candidate each lane fits (index into cands_); -1: idle
+    int ext[4] = {0, 0, 0, 0};       ///< rows of lane j's column that may hold a non-zero weight
+    std::vector<double> ux, uy, z, w;
+  };
+
+  /// Candidate c's points into lane j's column of group L, the rest of the column's non-zero weights
+  /// cleared.
+  void load_lane(LaneGroup& L, int j, const Candidate& c) {
     for (int k = 0; k < c.m; ++k) {
       const size_t i = 4 * static_cast<size_t>(k) + j, p = static_cast<size_t>(c.off + k);
-      lux_[i] = pux_[p];
-      luy_[i] = puy_[p];
-      lz_[i] = pz_[p];
-      lw_[i] = pw_[p];
+      L.ux[i] = pux_[p];
+      L.uy[i] = puy_[p];
+      L.z[i] = pz_[p];
+      L.w[i] = pw_[p];
     }
-    for (int k = c.m; k < lane_ext_[j]; ++k) lw_[4 * static_cast<size_t>(k) + j] = 0.0;
-    lane_ext_[j] = c.m;
+    for (int k = c.m; k < L.ext[j]; ++k) L.w[4 * static_cast<size_t>(k) + j] = 0.0;
+    L.ext[j] = c.m;
   }
 
-  /// The circle fits of cands_, four at a time in rounds (pass_lanes, lanes_round); a lane whose fit ended takes
-  /// the next waiting candidate. Candidates wait in order of their number of points (runs of similar
+  /// The circle fits of cands_, four at a time in rounds (pass_lanes, lanes_round) in each of
+  /// kLaneGroups groups of lanes (one group's pass runs while another's control waits for its
+  /// sums: their latencies overlap); a lane whose fit ended takes the next waiting candidate. Candidates wait in order of their number of points (runs of similar
   /// lengths share passes); runs longer than kLaneMaxPoints are fit on their own (fit_circle).
   void fit_lanes() {
     const int nc = static_cast<int>(cands_.size());
@@ -1081,64 +1107,69 @@ class Detector {
     for (int i : order_) queue_[counts_[cands_[i].m]++] = i;
     order_.swap(queue_);
     const size_t rows = 4 * static_cast<size_t>(kmax);
-    if (lw_.size() < rows) {  // grown with zeros: rows never written have weight 0
-      lux_.resize(rows);
-      luy_.resize(rows);
-      lz_.resize(rows);
-      lw_.resize(rows);
-    }
-    // the start points, all first (independent loops: their latencies overlap)
-    for (int i : order_) {
-      Candidate& c = cands_[i];
-      o_ = c.off;
-      m_ = c.m;
-      c.started = fit_start(R, c.cx, c.cy);
-    }
-    LaneState& S = lanes_;
-    int cand[4] = {-1, -1, -1, -1};  // the candidate each lane fits (index into cands_); -1: idle
+    for (LaneGroup& L : groups_)
+      if (L.w.size() < rows) {  // grown with zeros: rows never written have weight 0
+        L.ux.resize(rows);
+        L.uy.resize(rows);
+        L.z.resize(rows);
+        L.w.resize(rows);
+      }
     int next = 0;
-    auto take = [&](int j) {  // lane j takes the next waiting candidate that has a start point
+    auto take = [&](LaneGroup& L, int j) {  // lane j of L takes the next waiting candidate with a start point
       while (next < nq) {
         const int ci = order_[next++];
         const Candidate& c = cands_[ci];
         if (!c.started) continue;  // c.ok stays false
-        S.cx[j] = S.qx[j] = c.cx;
-        S.cy[j] = S.qy[j] = c.cy;
-        S.trial[j] = 0.0;  // phase start
-        S.gate[j] = c.gate;
-        load_lane(j, c);
-        cand[j] = ci;
+        L.S.cx[j] = L.S.qx[j] = c.cx;
+        L.S.cy[j] = L.S.qy[j] = c.cy;
+        L.S.trial[j] = 0.0;  // phase start
+        L.S.gate[j] = c.gate;
+        load_lane(L, j, c);
+        L.cand[j] = ci;
         return;
       }
-      cand[j] = -1;
+      L.cand[j] = -1;
     };
-    for (int j = 0; j < 4; ++j) take(j);
-    alignas(32) double out[9][4];
+    for (LaneGroup& L : groups_)
+      for (int j = 0; j < 4; ++j) take(L, j);
+    alignas(32) double out[kLaneGroups][9][4];
+    int busy[kLaneGroups];
     const double max_it = cfg_.max_iterations;
     for (;;) {
-      int K = 0, busy = 0;
-      for (int j = 0; j < 4; ++j) {
-        if (cand[j] < 0) continue;
-        K = std::max(K, cands_[cand[j]].m);
-        busy |= 1 << j;
-      }
-      if (busy == 0) break;  // every lane idle: all fits done
-      pass_lanes(lux_.data(), luy_.data(), lz_.data(), lw_.data(), K, R, S.qx, S.qy, out);
-      int end[4];
-      lanes_round(S, out, busy, max_it, end);
-      for (int j = 0; j < 4; ++j) {
-        if (end[j] == kLaneGoesOn) continue;
-        Candidate& c = cands_[cand[j]];
-        if (end[j] == kLaneDone) {  // its centre, chi2 and H; finish follows
-          c.cx = S.cx[j];
-          c.cy = S.cy[j];
-          c.chi = S.N[0][j];
-          c.H00 = S.N[1][j];
-          c.H01 = S.N[2][j];
-          c.H11 = S.N[3][j];
-          c.ok = true;
+      bool any = false;
+      for (int g = 0; g < kLaneGroups; ++g) {  // the passes
+        LaneGroup& L = groups_[g];
+        int K = 0;
+        busy[g] = 0;
+        for (int j = 0; j < 4; ++j) {
+          if (L.cand[j] < 0) continue;
+          K = std::max(K, cands_[L.cand[j]].m);
+          busy[g] |= 1 << j;
         }
-        take(j);
+        if (busy[g] == 0) continue;
+        any = true;
+        pass_lanes(L.ux.data(), L.uy.data(), L.z.data(), L.w.data(), K, R, L.S.qx, L.S.qy, out[g]);
+      }
+      if (!any) break;  // every lane idle: all fits done
+      for (int g = 0; g < kLaneGroups; ++g) {  // the control steps
+        if (busy[g] == 0) continue;
+        LaneGroup& L = groups_[g];
+        int end[4];
+        lanes_round(L.S, out[g], busy[g], max_it, end);
+        for (int j = 0; j < 4; ++j) {
+          if (end[j] == kLaneGoesOn) continue;
+          Candidate& c = cands_[L.cand[j]];
+          if (end[j] == kLaneDone) {  // its centre, chi2 and H; finish follows
+            c.cx = L.S.cx[j];
+            c.cy = L.S.cy[j];
+            c.chi = L.S.N[0][j];
+            c.H00 = L.S.N[1][j];
+            c.H01 = L.S.N[2][j];
+            c.H11 = L.S.N[3][j];
+            c.ok = true;
+          }
+          take(L, j);
+        }
       }
     }
     // finish (Sigma_c's information, the rms residual) of the fits that ended well, all last
@@ -1200,10 +1231,8 @@ class Detector {
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
   std::vector<Candidate> cands_;  // the scan's candidate runs (AVX2 path)
 #if BEACONLOC_AVX2_PATHS
-  LaneState lanes_{};  // fit_lanes' state (lanes_round)
-  int lane_ext_[4] = {0, 0, 0, 0};  // rows of lane j's column that may hold a non-zero weight
+  LaneGroup groups_[kLaneGroups];  // fit_lanes' lanes
   std::vector<int> order_, queue_, counts_;  // fit_lanes' queue (counting sort by m)
-  std::vector<double> lux_, luy_, lz_, lw_;  // the lanes' interleaved columns (pass_lanes)
 #endif
 };
 
