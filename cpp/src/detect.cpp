@@ -39,10 +39,10 @@ constexpr double kNewtonZone = 1.0;
 constexpr int kPad = 4;
 /// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
 /// longer ones on their own, four rays per vector.
-constexpr int kLaneMaxPoints = 8;
+constexpr int kLaneMaxPoints = 64;
 /// AVX2: detect_batch's scans go to fit_lanes kLaneScans at a time; a single scan only when
 /// kLaneMinScans is 1 (a scan has ~8 candidate runs: too few to keep four lanes busy).
-constexpr int kLaneScans = 8;
+constexpr int kLaneScans = 32;
 constexpr int kLaneMinScans = 2;
 /// fit_lanes' groups of four lanes.
 constexpr int kLaneGroups = 2;
@@ -259,7 +259,7 @@ __attribute__((target("avx2,fma"))) void pass_lanes(const double* ux, const doub
 /// each control step (lanes_round): lane j fits one candidate run. Every quantity below is a
 /// lane-major array (element j: lane j); masks are all-ones / zero doubles. The phases, by the pass a
 /// lane waits for:
-///   start  the pass at the start point c0 (fit_start)
+///   start  the pass at the start point c0 (start_point)
 ///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
 ///          (kind 1), halved `halve` times so far
 struct LaneState {
@@ -503,23 +503,25 @@ class Detector {
                     int first_scan, std::vector<Detection>& out, std::vector<int>* scan_index) {
     const size_t n = static_cast<size_t>(n_);
     if (cfg_.min_ray_intensity > 0.0 && inten && gated_.size() < count * n) gated_.resize(count * n);
-    cands_.clear();
+    n_cands_ = 0;
     o_ = 0;
     for (int g = 0; g < count; ++g) {
       const double* inten_g = inten ? inten + g * n : nullptr;
       const double* zg = gate(z + g * n, inten_g, g);
       segment(zg);
       for (const Run& run : runs_) {
-        Candidate c;
+        if (n_cands_ == cands_.size()) cands_.emplace_back();  // slots are reused, not cleared
+        Candidate& c = cands_[n_cands_];
         if (!prepare(run, zg, inten_g, c)) continue;
         c.run = run;
         c.scan = g;
-        cands_.push_back(c);
+        ++n_cands_;
         o_ += m_pad_;  // the next run's points after this one's
       }
     }
     fit_lanes();
-    for (const Candidate& c : cands_) {
+    for (size_t i = 0; i < n_cands_; ++i) {
+      const Candidate& c = cands_[i];
       if (!c.ok) continue;
       o_ = c.off;
       m_ = c.m;
@@ -633,7 +635,7 @@ class Detector {
     bool ok = false;    ///< the fit's outcome, and its results:
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0;
     double chi = 0;     ///< fit_lanes: chi2 at the end (before finish)
-    bool started = false;  ///< fit_start found c0 (then in cx, cy; from prepare's sums)
+    bool started = false;  ///< start_point found c0 (then in cx, cy)
   };
 
   bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
@@ -675,7 +677,7 @@ class Detector {
         fastmath::sincos_fast(ang_[i], &puy_[o_ + k], &pux_[o_ + k]);
       }
       if (inten) isum += inten[i];
-      // fit_start's sums, in its order (so that its loop can be skipped: Candidate::started)
+      // start_point's sums
       const double ux = pux_[o_ + k], uy = puy_[o_ + k];
       spx += zi * ux;
       spy += zi * uy;
@@ -694,6 +696,8 @@ class Detector {
     pad_points();
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
+    c.ok = false;
+    c.started = false;
     c.off = o_;
     c.m = m;
     c.m_pad = m_pad_;
@@ -711,7 +715,9 @@ class Detector {
     if (!prepare(run, z, inten, c)) return false;
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0.0;
     if (cfg_.radius > 0.0) {
-      if (!fit_circle(cfg_.radius, c.gate, cx, cy, H00, H01, H11, rms)) return false;
+      cx = c.cx;  // the start point
+      cy = c.cy;
+      if (!(c.started && fit_circle(cfg_.radius, c.gate, cx, cy, H00, H01, H11, rms))) return false;
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
@@ -939,22 +945,9 @@ class Detector {
     }
   }
 
-  /// The fit's start point c0 of the run at o_; false when the mean ray direction is undefined.
-  bool fit_start(double R, double& cx, double& cy) const {
-    const int m = m_;
-    // one loop: sum p_k, sum u_k and sum |p_k|^2 = sum z_k^2 (unit directions)
-    double px = 0, py = 0, mx = 0, my = 0, pp = 0;
-    for (int k = 0; k < m; ++k) {
-      px += pz_[o_ + k] * pux_[o_ + k];
-      py += pz_[o_ + k] * puy_[o_ + k];
-      mx += pux_[o_ + k];
-      my += puy_[o_ + k];
-      pp += pz_[o_ + k] * pz_[o_ + k];
-    }
-    return start_point(R, m, px, py, mx, my, pp, cx, cy);
-  }
-
-  /// fit_start from its sums over the m returns: px, py = sum p_k, mx, my = sum u_k, pp = sum z_k^2.
+  /// The fit's start point c0 from sums over the run's m returns (prepare's gather loop): px, py =
+  /// sum p_k, mx, my = sum u_k, pp = sum |p_k|^2 = sum z_k^2 (unit directions); false when the mean
+  /// ray direction is undefined.
   static bool start_point(double R, int m, double px, double py, double mx, double my, double pp, double& cx,
                           double& cy) {
     const double mn = std::sqrt(mx * mx + my * my);
@@ -976,11 +969,10 @@ class Detector {
     return true;
   }
 
-  /// The known-radius fit from c0; false when it fails or its chi2 cannot get below `gate`.
-  /// (fit_lanes runs the same steps as a state machine, four fits at once.)
+  /// The known-radius fit from c0 (in cx, cy: start_point); false when it fails or its chi2 cannot
+  /// get below `gate`. (fit_lanes runs the same steps as a state machine, four fits at once.)
   bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
                   double& rms) const {
-    if (!fit_start(R, cx, cy)) return false;
     // Newton's method (the exact Hessian H - C while it is positive definite: quadratic convergence
     // also for the noisy, curved problem of a few rays on a small circle), Gauss-Newton's H otherwise,
     // backtracking by halving when chi2 grows.
@@ -1080,7 +1072,7 @@ class Detector {
   /// sums: their latencies overlap); a lane whose fit ended takes the next waiting candidate. Candidates wait in order of their number of points (runs of similar
   /// lengths share passes); runs longer than kLaneMaxPoints are fit on their own (fit_circle).
   void fit_lanes() {
-    const int nc = static_cast<int>(cands_.size());
+    const int nc = static_cast<int>(n_cands_);
     if (nc == 0) return;
     const double R = cfg_.radius;
     order_.clear();
@@ -1091,7 +1083,7 @@ class Detector {
         o_ = c.off;
         m_ = c.m;
         m_pad_ = c.m_pad;
-        c.ok = fit_circle(R, c.gate, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms);
+        c.ok = c.started && fit_circle(R, c.gate, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms);
         continue;
       }
       order_.push_back(i);
@@ -1229,7 +1221,8 @@ class Detector {
   int o_ = 0;      // the current run's first entry in those buffers (AVX2: each candidate run of a scan has its own)
   int m_ = 0;
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
-  std::vector<Candidate> cands_;  // the scan's candidate runs (AVX2 path)
+  std::vector<Candidate> cands_;  // the scans' candidate runs (AVX2 path): the first n_cands_
+  size_t n_cands_ = 0;
 #if BEACONLOC_AVX2_PATHS
   LaneGroup groups_[kLaneGroups];  // fit_lanes' lanes
   std::vector<int> order_, queue_, counts_;  // fit_lanes' queue (counting sort by m)
