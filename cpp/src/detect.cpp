@@ -1,4 +1,13 @@
 // Beacon detection: see detect.hpp for the model and its symbols.
+//
+// Two ways through the circle fits, with the same decisions and arithmetic (results differ by
+// rounding only):
+//   one run at a time (fit_circle; the portable path, and single scans): each pass over the run's
+//     rays (pass) and each control step waits for the previous one, so a fit is a chain of
+//     latencies (a pass over a beacon's few rays: ~30 ns, of which ~12 ns is arithmetic);
+//   four runs at a time (fit_lanes; AVX2, detect_batch, kLaneScans scans at once): one run per vector
+//     lane, the passes of four runs in one loop (pass_lanes), the control of four fits in one
+//     vector step (lanes_round), two groups of four lanes interleaved.
 #include "beaconloc/detect.hpp"
 
 #include "detect_engine.hpp"
@@ -624,8 +633,8 @@ class Detector {
     return is_return(z[j]) && z[j] < zmin;
   }
 
-  /// A run of the scan through its cheap checks, its returns gathered and weighted at o_ in the
-  /// point pool (m_, m_pad_ set); false when rejected before any fit.
+  /// A run that passed prepare's checks: its points in the pool (pz_ ... pv_, pidx_), what conclude
+  /// needs, and its fit's start and result.
   struct Candidate {
     Run run;
     int scan = 0;  ///< its scan (row of detect_scans' input)
@@ -638,6 +647,9 @@ class Detector {
     bool started = false;  ///< start_point found c0 (then in cx, cy)
   };
 
+  /// A run through its cheap checks (points, span, intensity), its returns gathered and weighted at
+  /// o_ in the point pool (m_, m_pad_ set), and the fit's start point c0 (radius > 0); false when
+  /// rejected before any fit.
   bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
     if (run.count < cfg_.min_points) return false;
     const double R = cfg_.radius;
@@ -803,7 +815,7 @@ class Detector {
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2((pz_.data() + o_), m, nz, z0, e0, cfg_.min_sigma, (pv_.data() + o_), (pw_.data() + o_));
+    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2(pz_.data() + o_, m, nz, z0, e0, cfg_.min_sigma, pv_.data() + o_, pw_.data() + o_);
 #endif
     for (; k < m; ++k) {
       const double zi = pz_[o_ + k];
@@ -836,12 +848,12 @@ class Detector {
 
   Normal pass(double R, double cx, double cy) const {
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled()) return pass_avx2((pux_.data() + o_), (puy_.data() + o_), (pz_.data() + o_), (pw_.data() + o_), m_pad_, R, cx, cy);
+    if (detail::avx2_enabled()) return pass_avx2(pux_.data() + o_, puy_.data() + o_, pz_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy);
 #endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
     const int m = m_pad_;
-    const double *pux = (pux_.data() + o_), *puy = (puy_.data() + o_), *pz = (pz_.data() + o_), *pw = (pw_.data() + o_);
+    const double *pux = pux_.data() + o_, *puy = puy_.data() + o_, *pz = pz_.data() + o_, *pw = pw_.data() + o_;
     int k = 0;
 #if defined(__SSE2__)
     // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
@@ -924,7 +936,7 @@ class Detector {
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
     if (detail::avx2_enabled()) {
-      covariance_avx2((pux_.data() + o_), (puy_.data() + o_), (pv_.data() + o_), (pw_.data() + o_), m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      covariance_avx2(pux_.data() + o_, puy_.data() + o_, pv_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy, var_h, H00, H01, H11);
       k = m;
     }
 #endif
@@ -1067,10 +1079,12 @@ class Detector {
     L.ext[j] = c.m;
   }
 
-  /// The circle fits of cands_, four at a time in rounds (pass_lanes, lanes_round) in each of
+  /// The circle fits of cands_, four at a time in rounds (pass_lanes, then lanes_round) in each of
   /// kLaneGroups groups of lanes (one group's pass runs while another's control waits for its
-  /// sums: their latencies overlap); a lane whose fit ended takes the next waiting candidate. Candidates wait in order of their number of points (runs of similar
-  /// lengths share passes); runs longer than kLaneMaxPoints are fit on their own (fit_circle).
+  /// sums: their latencies overlap); a lane whose fit ended takes the next waiting candidate.
+  /// Candidates wait in order of their number of points (runs of similar lengths share passes);
+  /// runs longer than kLaneMaxPoints are fit on their own (fit_circle). finish (Sigma_c's
+  /// information, rms) comes after all fits.
   void fit_lanes() {
     const int nc = static_cast<int>(n_cands_);
     if (nc == 0) return;
