@@ -1,4 +1,13 @@
 // Beacon detection: see detect.hpp for the model and its symbols.
+//
+// Two ways through the circle fits, with the same decisions and arithmetic (results differ by
+// rounding only):
+//   one run at a time (fit_circle; the portable path, and single scans): each pass over the run's
+//     rays (pass) and each control step waits for the previous one, so a fit is a chain of
+//     latencies (a pass over a beacon's few rays: ~30 ns, of which ~12 ns is arithmetic);
+//   four runs at a time (fit_lanes; AVX2, detect_batch, kLaneScans scans at once): one run per vector
+//     lane, the passes of four runs in one loop (pass_lanes), the control of four fits in one
+//     vector step (lanes_round), two groups of four lanes interleaved.
 #include "beaconloc/detect.hpp"
 
 #include "detect_engine.hpp"
@@ -20,6 +29,13 @@
 #include <immintrin.h>
 #endif
 
+// prepare and conclude inlined into both of their callers (the per-run loop is ~2 % slower otherwise)
+#if defined(__GNUC__) || defined(__clang__)
+#define DETECT_INLINE inline __attribute__((always_inline))
+#else
+#define DETECT_INLINE inline
+#endif
+
 namespace beaconloc {
 
 namespace {
@@ -37,6 +53,15 @@ constexpr double kDecrementTol = 1e-4;
 constexpr double kNewtonZone = 1.0;
 /// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
 constexpr int kPad = 4;
+/// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
+/// longer ones on their own, four rays per vector.
+constexpr int kLaneMaxPoints = 64;
+/// AVX2: detect_batch's scans go to fit_lanes kLaneScans at a time; a single scan only when
+/// kLaneMinScans is 1 (a scan has ~8 candidate runs: too few to keep four lanes busy).
+constexpr int kLaneScans = 32;
+constexpr int kLaneMinScans = 2;
+/// fit_lanes' groups of four lanes.
+constexpr int kLaneGroups = 2;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
@@ -189,6 +214,193 @@ __attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const do
   return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
 }
 
+/// The normal equations (Normal) of four runs at four centres, one run per AVX2 lane:
+///   j = 0..3      the lane (run j of the four)
+///   k < K         the ray index within a run; K = the longest of the four runs' m
+///   ux, uy, z, w  interleaved columns: entry 4 k + j is ray k of run j: u_k (direction), z_k (range),
+///                 w_k = 1 / sigma_k^2; a run shorter than K has rows of weight 0 (finite values)
+///                 after its last ray, which add exact zeros to its sums
+///   cx[j], cy[j]  lane j's centre c
+///   out[i][j]     lane j's sum i in Normal's order (chi, H00, H01, H11, b0, b1, C00, C01, C11)
+/// Per ray the same terms as pass_avx2 (and the scalar pass); a lane sums its rays one after the
+/// other where pass_avx2 adds four partial sums, so the two differ by rounding only. No horizontal
+/// sums: lane j's sums are lane j of the accumulators.
+__attribute__((target("avx2,fma"))) void pass_lanes(const double* ux, const double* uy, const double* z,
+                                                   const double* w, int K, double R, const double* cx,
+                                                   const double* cy, double out[9][4]) {
+  const __m256d vcx = _mm256_loadu_pd(cx), vcy = _mm256_loadu_pd(cy);
+  const __m256d vc2 = _mm256_fmadd_pd(vcx, vcx, _mm256_mul_pd(vcy, vcy));
+  const __m256d vR2 = _mm256_set1_pd(R * R), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
+                one = _mm256_set1_pd(1.0);
+  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
+          c11 = zero;
+  for (int k = 0; k < K; ++k) {
+    const int i = 4 * k;
+    const __m256d vux = _mm256_loadu_pd(ux + i), vuy = _mm256_loadu_pd(uy + i);
+    const __m256d a = _mm256_fmadd_pd(vuy, vcy, _mm256_mul_pd(vux, vcx));
+    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
+    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
+    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
+    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
+    const __m256d rho = _mm256_sub_pd(a, sq);
+    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vux, vcx), inv, vux);
+    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vuy, vcy), inv, vuy);
+    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(z + i), rho), vw = _mm256_loadu_pd(w + i);
+    const __m256d we = _mm256_mul_pd(vw, e);
+    schi = _mm256_fmadd_pd(we, e, schi);
+    const __m256d wgx = _mm256_mul_pd(vw, gx), wgy = _mm256_mul_pd(vw, gy);
+    s00 = _mm256_fmadd_pd(wgx, gx, s00);
+    s01 = _mm256_fmadd_pd(wgx, gy, s01);
+    s11 = _mm256_fmadd_pd(wgy, gy, s11);
+    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
+    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
+    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
+    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(vuy, vuy), c00);
+    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(vux, vuy), c01);
+    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(vux, vux), c11);
+  }
+  _mm256_storeu_pd(out[0], schi);
+  _mm256_storeu_pd(out[1], s00);
+  _mm256_storeu_pd(out[2], s01);
+  _mm256_storeu_pd(out[3], s11);
+  _mm256_storeu_pd(out[4], sb0);
+  _mm256_storeu_pd(out[5], sb1);
+  _mm256_storeu_pd(out[6], c00);
+  _mm256_storeu_pd(out[7], c01);
+  _mm256_storeu_pd(out[8], c11);
+}
+
+/// fit_circle as a state machine over four lanes, so that four fits share each pass (pass_lanes) and
+/// each control step (lanes_round): lane j fits one candidate run. Every quantity below is a
+/// lane-major array (element j: lane j); masks are all-ones / zero doubles. The phases, by the pass a
+/// lane waits for:
+///   start  the pass at the start point c0 (start_point)
+///   trial  the pass at the trial centre c + s: s Newton's step (kind 0) or Gauss-Newton's
+///          (kind 1), halved `halve` times so far
+struct LaneState {
+  alignas(32) double trial[4];          ///< mask: phase trial (else start)
+  alignas(32) double cx[4], cy[4];      ///< c: the current centre (c0 in phase start)
+  alignas(32) double sx[4], sy[4];      ///< s: the trial step
+  alignas(32) double N[9][4];           ///< the normal equations at c, Normal's order (chi, H00, ..., C11)
+  alignas(32) double it[4], kind[4], halve[4];  ///< iteration, step kind, halvings of s (small integers)
+  alignas(32) double gate[4];           ///< the candidate's residual gate (chi2_gate)
+  alignas(32) double qx[4], qy[4];      ///< the centre of the lane's next pass
+};
+
+/// lanes_round's outcome per lane: its fit goes on (another pass), ended at a centre (then c and
+/// N's chi, H hold the result), or failed.
+enum LaneEnd { kLaneGoesOn = 0, kLaneDone = 1, kLaneFailed = 2 };
+
+// lanes_round's shorthands
+#define BL_AVX2 __attribute__((target("avx2"))) inline
+BL_AVX2 __m256d ld(const double* p) { return _mm256_load_pd(p); }
+BL_AVX2 __m256d gt(__m256d a, __m256d b) { return _mm256_cmp_pd(a, b, _CMP_GT_OQ); }
+BL_AVX2 __m256d lt(__m256d a, __m256d b) { return _mm256_cmp_pd(a, b, _CMP_LT_OQ); }
+BL_AVX2 __m256d sel(__m256d mask, __m256d yes, __m256d no) { return _mm256_blendv_pd(no, yes, mask); }
+BL_AVX2 __m256d andn(__m256d a, __m256d b) { return _mm256_andnot_pd(b, a); }  // a and not b
+#undef BL_AVX2
+
+/// One control step of the four lanes after their pass (T: pass_lanes' sums at q; busy: bit j set when
+/// lane j fits a candidate), with fit_circle's decisions and arithmetic in vector form (AVX2
+/// without FMA: every operation rounds as fit_circle's scalar one). The step's stages:
+///   accept   the start pass, or a trial that did not raise chi2 (chi_T <= chi (1 + 1e-12) + 1e-300):
+///            c += s, N = T, it += 1 (trial) / 0 (start); the fit ends when the step was small or at
+///            max_iterations, else an iteration starts at c. A trial that raised chi2: s /= 2, and
+///            after 8 halvings the next kind of step (Newton -> Gauss-Newton; after Gauss-Newton: end)
+///   steps    at c: Gauss-Newton's g = H^-1 b (det H, predicted decrease g.b) and Newton's
+///            n = (H - C)^-1 b (usable when H - C is positive definite)
+///   decide   an iteration: near = det H > 0 and g.b < kNewtonZone; the early rejection; Newton's
+///            step when near and usable, else Gauss-Newton's (which needs det H > 0); a step whose
+///            predicted decrease s.b is below kDecrementTol is taken and ends the fit (chi -= s.b),
+///            else it is the next trial
+/// end[j] gets LaneEnd; q the centres of the next passes (c + s).
+__attribute__((target("avx2"))) void lanes_round(LaneState& S, const double (*T)[4], int busy,
+                                                 double max_iterations, int end[4]) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5);
+  const __m256i bit = _mm256_setr_epi64x(1, 2, 4, 8);
+  const __m256d live = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(_mm256_set1_epi64x(busy), bit), bit));
+  // accept
+  const __m256d trial = _mm256_and_pd(ld(S.trial), live), start = andn(live, trial);
+  const __m256d tchi = ld(T[0]);
+  const __m256d downhill = _mm256_cmp_pd(
+      tchi, _mm256_add_pd(_mm256_mul_pd(ld(S.N[0]), _mm256_set1_pd(1.0 + 1e-12)), _mm256_set1_pd(1e-300)), _CMP_LE_OQ);
+  const __m256d took = _mm256_and_pd(trial, downhill);  // a trial step accepted
+  const __m256d acc = _mm256_or_pd(start, took);
+  __m256d N[9];
+  for (int i = 0; i < 9; ++i) N[i] = sel(acc, ld(T[i]), ld(S.N[i]));
+  __m256d sx = ld(S.sx), sy = ld(S.sy);
+  __m256d cx = sel(took, _mm256_add_pd(ld(S.cx), sx), ld(S.cx));
+  __m256d cy = sel(took, _mm256_add_pd(ld(S.cy), sy), ld(S.cy));
+  const __m256d small = lt(_mm256_add_pd(_mm256_mul_pd(sx, sx), _mm256_mul_pd(sy, sy)), _mm256_set1_pd(kStepTol * kStepTol));
+  __m256d it = sel(took, _mm256_add_pd(ld(S.it), one), sel(start, zero, ld(S.it)));
+  const __m256d at_max = _mm256_cmp_pd(it, _mm256_set1_pd(max_iterations), _CMP_GE_OQ);
+  __m256d done = _mm256_and_pd(took, _mm256_or_pd(small, at_max));
+  const __m256d iterate = andn(acc, done);
+  // a trial that raised chi2
+  const __m256d raised = andn(trial, downhill);
+  sx = sel(raised, _mm256_mul_pd(sx, half), sx);
+  sy = sel(raised, _mm256_mul_pd(sy, half), sy);
+  __m256d halve = sel(raised, _mm256_add_pd(ld(S.halve), one), ld(S.halve));
+  const __m256d exhausted = _mm256_and_pd(raised, _mm256_cmp_pd(halve, _mm256_set1_pd(8.0), _CMP_GE_OQ));
+  const __m256d kind = ld(S.kind);
+  const __m256d was_newton = _mm256_cmp_pd(kind, zero, _CMP_EQ_OQ);
+  const __m256d to_gn = _mm256_and_pd(exhausted, was_newton);  // Newton's step failed: Gauss-Newton's
+  done = _mm256_or_pd(done, andn(exhausted, was_newton));      // Gauss-Newton's failed too: the end
+  // steps
+  const __m256d H00 = N[1], H01 = N[2], H11 = N[3], b0 = N[4], b1 = N[5];
+  const __m256d gdet = _mm256_sub_pd(_mm256_mul_pd(H00, H11), _mm256_mul_pd(H01, H01));
+  const __m256d igdet = _mm256_div_pd(one, gdet);
+  const __m256d gx = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(H11, b0), _mm256_mul_pd(H01, b1)), igdet);
+  const __m256d gy = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(H00, b1), _mm256_mul_pd(H01, b0)), igdet);
+  const __m256d gdec = _mm256_add_pd(_mm256_mul_pd(gx, b0), _mm256_mul_pd(gy, b1));
+  const __m256d A00 = _mm256_sub_pd(H00, N[6]), A01 = _mm256_sub_pd(H01, N[7]), A11 = _mm256_sub_pd(H11, N[8]);
+  const __m256d det = _mm256_sub_pd(_mm256_mul_pd(A00, A11), _mm256_mul_pd(A01, A01));
+  const __m256d nok = _mm256_and_pd(gt(A00, zero), gt(det, _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(1e-12), A00), A11)));
+  const __m256d idet = _mm256_div_pd(one, det);
+  const __m256d nx = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(A11, b0), _mm256_mul_pd(A01, b1)), idet);
+  const __m256d ny = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(A00, b1), _mm256_mul_pd(A01, b0)), idet);
+  // decide
+  const __m256d gpos = gt(gdet, zero);
+  const __m256d near = _mm256_and_pd(gpos, lt(gdec, _mm256_set1_pd(kNewtonZone)));
+  const __m256d chi = N[0], gate = ld(S.gate);
+  const __m256d rej_near = gt(_mm256_sub_pd(chi, _mm256_mul_pd(_mm256_set1_pd(4.0), gdec)), _mm256_mul_pd(_mm256_set1_pd(1.5), gate));
+  const __m256d rej_far = _mm256_and_pd(_mm256_cmp_pd(it, _mm256_set1_pd(2.0), _CMP_GE_OQ),
+                                        gt(_mm256_sub_pd(chi, _mm256_mul_pd(_mm256_set1_pd(8.0), gdec)),
+                                           _mm256_mul_pd(_mm256_set1_pd(2.0), gate)));
+  const __m256d rejected = _mm256_and_pd(iterate, sel(near, rej_near, rej_far));
+  const __m256d fresh = andn(iterate, rejected);                  // an iteration that takes a step
+  const __m256d newton = _mm256_and_pd(fresh, _mm256_and_pd(near, nok));
+  const __m256d wants = _mm256_or_pd(fresh, to_gn);                // lanes choosing a step now
+  const __m256d gn = andn(wants, newton);
+  const __m256d failed = _mm256_or_pd(rejected, andn(gn, gpos));  // Gauss-Newton's step needs det H > 0
+  const __m256d stepping = andn(wants, failed);
+  const __m256d tx = sel(newton, nx, gx), ty = sel(newton, ny, gy);
+  const __m256d dec = _mm256_add_pd(_mm256_mul_pd(tx, b0), _mm256_mul_pd(ty, b1));
+  const __m256d stop = _mm256_and_pd(stepping, lt(dec, _mm256_set1_pd(kDecrementTol)));
+  cx = sel(stop, _mm256_add_pd(cx, tx), cx);
+  cy = sel(stop, _mm256_add_pd(cy, ty), cy);
+  N[0] = sel(stop, _mm256_max_pd(zero, _mm256_sub_pd(chi, dec)), chi);  // max(chi - dec, 0) as std::max
+  done = _mm256_or_pd(done, stop);
+  const __m256d next = andn(stepping, stop);  // a new trial step
+  sx = sel(next, tx, sx);
+  sy = sel(next, ty, sy);
+  halve = sel(next, zero, halve);
+  _mm256_store_pd(S.kind, sel(next, sel(newton, zero, one), kind));
+  _mm256_store_pd(S.trial, _mm256_or_pd(trial, next));
+  for (int i = 0; i < 9; ++i) _mm256_store_pd(S.N[i], N[i]);
+  _mm256_store_pd(S.cx, cx);
+  _mm256_store_pd(S.cy, cy);
+  _mm256_store_pd(S.sx, sx);
+  _mm256_store_pd(S.sy, sy);
+  _mm256_store_pd(S.it, it);
+  _mm256_store_pd(S.halve, halve);
+  _mm256_store_pd(S.qx, _mm256_add_pd(cx, sx));
+  _mm256_store_pd(S.qy, _mm256_add_pd(cy, sy));
+  const int md = _mm256_movemask_pd(_mm256_and_pd(done, live)), mf = _mm256_movemask_pd(_mm256_and_pd(failed, live));
+  for (int j = 0; j < 4; ++j) end[j] = (mf >> j & 1) ? kLaneFailed : (md >> j & 1) ? kLaneDone : kLaneGoesOn;
+}
+
 /// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
 __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
                                                          const double* pw, int m, double R, double cx, double cy,
@@ -276,15 +488,15 @@ class Detector {
 
   void detect(const double* z, const double* inten, const double* times, int scan,
               std::vector<Detection>& out, std::vector<int>* scan_index) {
-    const double* zs = z;
-    if (cfg_.min_ray_intensity > 0.0 && inten) {  // dim rays are not returns
-      gated_.assign(z, z + n_);
-      for (int i = 0; i < n_; ++i)
-        if (!(inten[i] >= cfg_.min_ray_intensity)) gated_[i] = kNaN;
-      zs = gated_.data();
+#if BEACONLOC_AVX2_PATHS
+    if (use_lanes(1)) {
+      detect_scans(z, 1, inten, times, false, scan, out, scan_index);
+      return;
     }
-    z = zs;
+#endif
+    z = gate(z, inten, 0);
     segment(z);
+    o_ = 0;
     for (const Run& run : runs_) {
       Detection d;
       if (evaluate(run, z, inten, times, d)) {
@@ -292,6 +504,69 @@ class Detector {
         if (scan_index) scan_index->push_back(scan);
       }
     }
+  }
+
+#if BEACONLOC_AVX2_PATHS
+  /// fit_lanes pays for `count` scans at a time (AVX2, radius > 0).
+  bool use_lanes(int count) const {
+    return cfg_.radius > 0.0 && detail::avx2_enabled() && count >= kLaneMinScans;
+  }
+
+  /// Several normalised scans (count x n row-major; inten, times likewise, or times shared by all
+  /// when !times_per_scan; nullable): the circle fits of all their candidate runs four at a time
+  /// (fit_lanes), then the detections scan by scan in the runs' order (as detect, scan by scan).
+  void detect_scans(const double* z, int count, const double* inten, const double* times, bool times_per_scan,
+                    int first_scan, std::vector<Detection>& out, std::vector<int>* scan_index) {
+    const size_t n = static_cast<size_t>(n_);
+    if (cfg_.min_ray_intensity > 0.0 && inten && gated_.size() < count * n) gated_.resize(count * n);
+    n_cands_ = 0;
+    o_ = 0;
+    for (int g = 0; g < count; ++g) {
+      const double* inten_g = inten ? inten + g * n : nullptr;
+      const double* zg = gate(z + g * n, inten_g, g);
+      segment(zg);
+      for (const Run& run : runs_) {
+        if (n_cands_ == cands_.size()) cands_.emplace_back();  // slots are reused, not cleared
+        Candidate& c = cands_[n_cands_];
+        if (!prepare(run, zg, inten_g, c)) continue;
+        c.run = run;
+        c.scan = g;
+        ++n_cands_;
+        o_ += m_pad_;  // the next run's points after this one's
+      }
+    }
+    fit_lanes();
+    for (size_t i = 0; i < n_cands_; ++i) {
+      const Candidate& c = cands_[i];
+      if (!c.ok) continue;
+      o_ = c.off;
+      m_ = c.m;
+      m_pad_ = c.m_pad;
+      const double* inten_g = inten ? inten + c.scan * n : nullptr;
+      const double* tg = times ? (times_per_scan ? times + c.scan * n : times) : nullptr;
+      Detection d;
+      if (conclude(c.run, gated(z + c.scan * n, inten_g, c.scan), tg, c.span, c.mean_int, c.cx, c.cy, c.H00, c.H01,
+                   c.H11, c.rms, d)) {
+        out.push_back(d);
+        if (scan_index) scan_index->push_back(first_scan + c.scan);
+      }
+    }
+  }
+#endif
+
+  /// The scan's ranges with dim rays removed when min_ray_intensity asks for it (into row g of
+  /// gated_), else z itself.
+  const double* gate(const double* z, const double* inten, int g) {
+    if (!(cfg_.min_ray_intensity > 0.0 && inten)) return z;
+    const size_t n = static_cast<size_t>(n_);
+    if (gated_.size() < (g + 1) * n) gated_.resize((g + 1) * n);
+    double* out = gated_.data() + g * n;
+    for (int i = 0; i < n_; ++i) out[i] = inten[i] >= cfg_.min_ray_intensity ? z[i] : kNaN;
+    return out;
+  }
+  /// gate's result again (row g of gated_ already filled).
+  const double* gated(const double* z, const double* inten, int g) const {
+    return (cfg_.min_ray_intensity > 0.0 && inten) ? gated_.data() + static_cast<size_t>(g) * n_ : z;
   }
 
   const DetectorConfig& config() const { return cfg_; }
@@ -365,8 +640,24 @@ class Detector {
     return is_return(z[j]) && z[j] < zmin;
   }
 
-  bool evaluate(const Run& run, const double* z, const double* inten, const double* times,
-                Detection& d) {
+  /// A run that passed prepare's checks: its points in the pool (pz_ ... pv_, pidx_), what conclude
+  /// needs, and its fit's start and result.
+  struct Candidate {
+    Run run;
+    int scan = 0;  ///< its scan (row of detect_scans' input)
+    int off = 0, m = 0, m_pad = 0;  ///< its points: pool entries off .. off + m_pad - 1 (m real ones)
+    double span = 0.0, mean_int = 0.0;
+    double gate = 0.0;  ///< chi2_gate(dof(m), max_residual)
+    bool ok = false;    ///< the fit's outcome, and its results:
+    double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0;
+    double chi = 0;     ///< fit_lanes: chi2 at the end (before finish)
+    bool started = false;  ///< start_point found c0 (then in cx, cy)
+  };
+
+  /// A run through its cheap checks (points, span, intensity), its returns gathered and weighted at
+  /// o_ in the point pool (m_, m_pad_ set), and the fit's start point c0 (radius > 0); false when
+  /// rejected before any fit.
+  DETECT_INLINE bool prepare(const Run& run, const double* z, const double* inten, Candidate& c) {
     if (run.count < cfg_.min_points) return false;
     const double R = cfg_.radius;
     const double span = std::fabs(unwrapped(run.last, run) - unwrapped(run.first, run));
@@ -384,27 +675,34 @@ class Detector {
     // Gather the run's returns.
     // (into buffers grown to the longest run so far: no allocation, no capacity checks per point)
     const int span_rays = run.wrapped ? (n_ - run.first) + run.last + 1 : run.last - run.first + 1;
-    if (static_cast<int>(pz_.size()) < span_rays + kPad) {
-      const size_t k = static_cast<size_t>(std::max(span_rays + kPad, 32));
+    if (static_cast<int>(pz_.size()) < o_ + span_rays + kPad) {
+      const size_t k = static_cast<size_t>(std::max({o_ + span_rays + kPad, 32, 2 * static_cast<int>(pz_.size())}));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
     // The returns (range, index, direction), then sigma and the weights for all of them.
     m_ = 0;
-    double isum = 0.0;
+    double isum = 0.0, spx = 0.0, spy = 0.0, smx = 0.0, smy = 0.0, spp = 0.0;
     auto take = [&](int i) {
       const double zi = z[i];
       if (!is_return(zi)) return;
       const int k = m_++;
-      pz_[k] = zi;
-      pidx_[k] = i;
+      pz_[o_ + k] = zi;
+      pidx_[o_ + k] = i;
       if (cos_) {
-        pux_[k] = cos_[i];
-        puy_[k] = sin_[i];
+        pux_[o_ + k] = cos_[i];
+        puy_[o_ + k] = sin_[i];
       } else {
         // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
-        fastmath::sincos_fast(ang_[i], &puy_[k], &pux_[k]);
+        fastmath::sincos_fast(ang_[i], &puy_[o_ + k], &pux_[o_ + k]);
       }
       if (inten) isum += inten[i];
+      // start_point's sums
+      const double ux = pux_[o_ + k], uy = puy_[o_ + k];
+      spx += zi * ux;
+      spy += zi * uy;
+      smx += ux;
+      smy += uy;
+      spp += zi * zi;
     };
     if (run.wrapped) {
       for (int i = run.first; i < n_; ++i) take(i);
@@ -417,13 +715,41 @@ class Detector {
     pad_points();
     const double mean_int = inten ? isum / m : 0.0;
     if (cfg_.min_intensity > 0.0 && !(mean_int >= cfg_.min_intensity)) return false;
+    c.ok = false;
+    c.started = false;
+    c.off = o_;
+    c.m = m;
+    c.m_pad = m_pad_;
+    c.span = span;
+    c.mean_int = mean_int;
+    c.gate = R > 0.0 ? chi2_gate(dof(m), cfg_.max_residual) : 0.0;
+    if (R > 0.0) c.started = start_point(R, m, spx, spy, smx, smy, spp, c.cx, c.cy);
+    return true;
+  }
 
+  /// One run, start to end: prepare, the fit (circle, or the mean point for radius 0), conclude.
+  bool evaluate(const Run& run, const double* z, const double* inten, const double* times,
+                Detection& d) {
+    Candidate c;
+    if (!prepare(run, z, inten, c)) return false;
     double cx = 0, cy = 0, H00 = 0, H01 = 0, H11 = 0, rms = 0.0;
-    if (R > 0.0) {
-      if (!fit_circle(R, chi2_gate(dof(m), cfg_.max_residual), cx, cy, H00, H01, H11, rms)) return false;
+    if (cfg_.radius > 0.0) {
+      cx = c.cx;  // the start point
+      cy = c.cy;
+      if (!(c.started && fit_circle(cfg_.radius, c.gate, cx, cy, H00, H01, H11, rms))) return false;
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
+    return conclude(run, z, times, c.span, c.mean_int, cx, cy, H00, H01, H11, rms, d);
+  }
+
+  /// The checks after the fit (range, residual, width, position along the run) and the detection:
+  /// the run's points at o_ (m_ of them), the fit's centre c and information H.
+  DETECT_INLINE bool conclude(const Run& run, const double* z, const double* times, double span, double mean_int,
+                              double cx, double cy, double H00, double H01, double H11, double rms, Detection& d) const {
+    const double R = cfg_.radius;
+    const double tol = cfg_.width_tolerance;
+    const int m = m_;
     const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
     if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
@@ -457,8 +783,8 @@ class Detector {
     if (times) {
       double best = kInf;
       for (int k = 0; k < m; ++k) {
-        const double e = std::fabs(wrap_fast(ang_[pidx_[k]] - phi));
-        if (e < best) { best = e; t = times[pidx_[k]]; }
+        const double e = std::fabs(wrap_fast(ang_[pidx_[o_ + k]] - phi));
+        if (e < best) { best = e; t = times[pidx_[o_ + k]]; }
       }
     }
 
@@ -496,18 +822,18 @@ class Detector {
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2(pz_.data(), m, nz, z0, e0, cfg_.min_sigma, pv_.data(), pw_.data());
+    if (detail::avx2_enabled() && e0_ok) k = run_weights_avx2(pz_.data() + o_, m, nz, z0, e0, cfg_.min_sigma, pv_.data() + o_, pw_.data() + o_);
 #endif
     for (; k < m; ++k) {
-      const double zi = pz_[k];
+      const double zi = pz_[o_ + k];
       double s = nz.constant + nz.proportional * zi;
       if (nz.exp_scale != 0.0) {
         const double d = nz.exp_rate * (zi - z0);
         s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * exp_fast(nz.exp_rate * zi);
       }
       s = std::max(s, cfg_.min_sigma);
-      pv_[k] = s * s;
-      pw_[k] = 1.0 / pv_[k];
+      pv_[o_ + k] = s * s;
+      pw_[o_ + k] = 1.0 / pv_[o_ + k];
     }
   }
 
@@ -518,23 +844,23 @@ class Detector {
     if (m_ == 0) return;
     const int last = m_ - 1;
     while (m_pad_ % kPad != 0) {
-      pz_[m_pad_] = pz_[last];
-      pux_[m_pad_] = pux_[last];
-      puy_[m_pad_] = puy_[last];
-      pw_[m_pad_] = 0.0;
-      pv_[m_pad_] = pv_[last];
+      pz_[o_ + m_pad_] = pz_[o_ + last];
+      pux_[o_ + m_pad_] = pux_[o_ + last];
+      puy_[o_ + m_pad_] = puy_[o_ + last];
+      pw_[o_ + m_pad_] = 0.0;
+      pv_[o_ + m_pad_] = pv_[o_ + last];
       ++m_pad_;
     }
   }
 
   Normal pass(double R, double cx, double cy) const {
 #if BEACONLOC_AVX2_PATHS
-    if (detail::avx2_enabled()) return pass_avx2(pux_.data(), puy_.data(), pz_.data(), pw_.data(), m_pad_, R, cx, cy);
+    if (detail::avx2_enabled()) return pass_avx2(pux_.data() + o_, puy_.data() + o_, pz_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy);
 #endif
     const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
     Normal N{0, 0, 0, 0, 0, 0, 0, 0, 0};
     const int m = m_pad_;
-    const double *pux = pux_.data(), *puy = puy_.data(), *pz = pz_.data(), *pw = pw_.data();
+    const double *pux = pux_.data() + o_, *puy = puy_.data() + o_, *pz = pz_.data() + o_, *pw = pw_.data() + o_;
     int k = 0;
 #if defined(__SSE2__)
     // Two rays at a time in SSE2 (the x86-64 baseline): the same operations per ray as the scalar
@@ -617,20 +943,20 @@ class Detector {
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
     if (detail::avx2_enabled()) {
-      covariance_avx2(pux_.data(), puy_.data(), pv_.data(), pw_.data(), m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      covariance_avx2(pux_.data() + o_, puy_.data() + o_, pv_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy, var_h, H00, H01, H11);
       k = m;
     }
 #endif
     for (; k < m; ++k) {
-      const double ux = pux_[k], uy = puy_[k];
+      const double ux = pux_[o_ + k], uy = puy_[o_ + k];
       const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
-      double gx = ux, gy = uy, w = pw_[k];
+      double gx = ux, gy = uy, w = pw_[o_ + k];
       if (disc > 0.0) {
         const double sq = std::max(std::sqrt(disc), kGrazingFloor * R), iq = 1.0 / sq;
         gx = ux - (a * ux - cx) * iq;
         gy = uy - (a * uy - cy) * iq;
         const double curv = R2 * var_h * iq * iq * iq;
-        w = 1.0 / (pv_[k] + 0.5 * curv * curv);
+        w = 1.0 / (pv_[o_ + k] + 0.5 * curv * curv);
       }
       H00 += w * gx * gx;
       H01 += w * gx * gy;
@@ -638,19 +964,11 @@ class Detector {
     }
   }
 
-  /// The known-radius fit from c0; false when it fails or its chi2 cannot get below `gate`.
-  bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
-                  double& rms) const {
-    const int m = m_;
-    // one loop: sum p_k, sum u_k and sum |p_k|^2 = sum z_k^2 (unit directions)
-    double px = 0, py = 0, mx = 0, my = 0, pp = 0;
-    for (int k = 0; k < m; ++k) {
-      px += pz_[k] * pux_[k];
-      py += pz_[k] * puy_[k];
-      mx += pux_[k];
-      my += puy_[k];
-      pp += pz_[k] * pz_[k];
-    }
+  /// The fit's start point c0 from sums over the run's m returns (prepare's gather loop): px, py =
+  /// sum p_k, mx, my = sum u_k, pp = sum |p_k|^2 = sum z_k^2 (unit directions); false when the mean
+  /// ray direction is undefined.
+  static bool start_point(double R, int m, double px, double py, double mx, double my, double pp, double& cx,
+                          double& cy) {
     const double mn = std::sqrt(mx * mx + my * my);
     if (!(mn > 0.0)) return false;
     // c0 = t v, v = mean direction, t the far root of mean_k |p_k - t v|^2 = R^2 (the centre behind
@@ -667,6 +985,13 @@ class Detector {
       cx = px / m + R * vx;
       cy = py / m + R * vy;
     }
+    return true;
+  }
+
+  /// The known-radius fit from c0 (in cx, cy: start_point); false when it fails or its chi2 cannot
+  /// get below `gate`. (fit_lanes runs the same steps as a state machine, four fits at once.)
+  bool fit_circle(double R, double gate, double& cx, double& cy, double& H00, double& H01, double& H11,
+                  double& rms) const {
     // Newton's method (the exact Hessian H - C while it is positive definite: quadratic convergence
     // also for the noisy, curved problem of a few rays on a small circle), Gauss-Newton's H otherwise,
     // backtracking by halving when chi2 grows.
@@ -737,19 +1062,155 @@ class Detector {
     return std::isfinite(cx) && std::isfinite(cy) && std::isfinite(rms);
   }
 
+#if BEACONLOC_AVX2_PATHS
+  /// Four lanes and their interleaved columns (pass_lanes' ux, uy, z, w: entry 4 k + j is ray k of
+  /// lane j's run).
+  struct LaneGroup {
+    LaneState S{};
+    int cand[4] = {-1, -1, -1, -1};  ///< the candidate each lane fits (index into cands_); -1: idle
+    int ext[4] = {0, 0, 0, 0};       ///< rows of lane j's column that may hold a non-zero weight
+    std::vector<double> ux, uy, z, w;
+  };
+
+  /// Candidate c's points into lane j's column of group L, the rest of the column's non-zero weights
+  /// cleared.
+  void load_lane(LaneGroup& L, int j, const Candidate& c) {
+    for (int k = 0; k < c.m; ++k) {
+      const size_t i = 4 * static_cast<size_t>(k) + j, p = static_cast<size_t>(c.off + k);
+      L.ux[i] = pux_[p];
+      L.uy[i] = puy_[p];
+      L.z[i] = pz_[p];
+      L.w[i] = pw_[p];
+    }
+    for (int k = c.m; k < L.ext[j]; ++k) L.w[4 * static_cast<size_t>(k) + j] = 0.0;
+    L.ext[j] = c.m;
+  }
+
+  /// The circle fits of cands_, four at a time in rounds (pass_lanes, then lanes_round) in each of
+  /// kLaneGroups groups of lanes (one group's pass runs while another's control waits for its
+  /// sums: their latencies overlap); a lane whose fit ended takes the next waiting candidate.
+  /// Candidates wait in order of their number of points (runs of similar lengths share passes);
+  /// runs longer than kLaneMaxPoints are fit on their own (fit_circle). finish (Sigma_c's
+  /// information, rms) comes after all fits.
+  void fit_lanes() {
+    const int nc = static_cast<int>(n_cands_);
+    if (nc == 0) return;
+    const double R = cfg_.radius;
+    order_.clear();
+    int kmax = 0;
+    for (int i = 0; i < nc; ++i) {
+      Candidate& c = cands_[i];
+      if (c.m > kLaneMaxPoints) {
+        o_ = c.off;
+        m_ = c.m;
+        m_pad_ = c.m_pad;
+        c.ok = c.started && fit_circle(R, c.gate, c.cx, c.cy, c.H00, c.H01, c.H11, c.rms);
+        continue;
+      }
+      order_.push_back(i);
+      kmax = std::max(kmax, c.m);
+    }
+    const int nq = static_cast<int>(order_.size());
+    if (nq == 0) return;
+    // the queue by number of points (counting sort)
+    counts_.assign(static_cast<size_t>(kmax) + 2, 0);
+    for (int i : order_) ++counts_[cands_[i].m + 1];
+    for (int m = 1; m <= kmax + 1; ++m) counts_[m] += counts_[m - 1];
+    queue_.resize(order_.size());
+    for (int i : order_) queue_[counts_[cands_[i].m]++] = i;
+    order_.swap(queue_);
+    const size_t rows = 4 * static_cast<size_t>(kmax);
+    for (LaneGroup& L : groups_)
+      if (L.w.size() < rows) {  // grown with zeros: rows never written have weight 0
+        L.ux.resize(rows);
+        L.uy.resize(rows);
+        L.z.resize(rows);
+        L.w.resize(rows);
+      }
+    int next = 0;
+    auto take = [&](LaneGroup& L, int j) {  // lane j of L takes the next waiting candidate with a start point
+      while (next < nq) {
+        const int ci = order_[next++];
+        const Candidate& c = cands_[ci];
+        if (!c.started) continue;  // c.ok stays false
+        L.S.cx[j] = L.S.qx[j] = c.cx;
+        L.S.cy[j] = L.S.qy[j] = c.cy;
+        L.S.trial[j] = 0.0;  // phase start
+        L.S.gate[j] = c.gate;
+        load_lane(L, j, c);
+        L.cand[j] = ci;
+        return;
+      }
+      L.cand[j] = -1;
+    };
+    for (LaneGroup& L : groups_)
+      for (int j = 0; j < 4; ++j) take(L, j);
+    alignas(32) double out[kLaneGroups][9][4];
+    int busy[kLaneGroups];
+    const double max_it = cfg_.max_iterations;
+    for (;;) {
+      bool any = false;
+      for (int g = 0; g < kLaneGroups; ++g) {  // the passes
+        LaneGroup& L = groups_[g];
+        int K = 0;
+        busy[g] = 0;
+        for (int j = 0; j < 4; ++j) {
+          if (L.cand[j] < 0) continue;
+          K = std::max(K, cands_[L.cand[j]].m);
+          busy[g] |= 1 << j;
+        }
+        if (busy[g] == 0) continue;
+        any = true;
+        pass_lanes(L.ux.data(), L.uy.data(), L.z.data(), L.w.data(), K, R, L.S.qx, L.S.qy, out[g]);
+      }
+      if (!any) break;  // every lane idle: all fits done
+      for (int g = 0; g < kLaneGroups; ++g) {  // the control steps
+        if (busy[g] == 0) continue;
+        LaneGroup& L = groups_[g];
+        int end[4];
+        lanes_round(L.S, out[g], busy[g], max_it, end);
+        for (int j = 0; j < 4; ++j) {
+          if (end[j] == kLaneGoesOn) continue;
+          Candidate& c = cands_[L.cand[j]];
+          if (end[j] == kLaneDone) {  // its centre, chi2 and H; finish follows
+            c.cx = L.S.cx[j];
+            c.cy = L.S.cy[j];
+            c.chi = L.S.N[0][j];
+            c.H00 = L.S.N[1][j];
+            c.H01 = L.S.N[2][j];
+            c.H11 = L.S.N[3][j];
+            c.ok = true;
+          }
+          take(L, j);
+        }
+      }
+    }
+    // finish (Sigma_c's information, the rms residual) of the fits that ended well, all last
+    for (int i : order_) {
+      Candidate& c = cands_[i];
+      if (!c.ok) continue;
+      o_ = c.off;
+      m_ = c.m;
+      m_pad_ = c.m_pad;
+      const Normal N{c.chi, c.H00, c.H01, c.H11, 0, 0, 0, 0, 0};
+      c.ok = finish(R, c.cx, c.cy, N, c.H00, c.H01, c.H11, c.rms);
+    }
+  }
+#endif
+
   /// Radius 0: the weighted mean point; along-ray variance from the ranges, across-ray variance
   /// (r d)^2 / 12 from where the reflector's edges fall between rays (d = ray spacing).
   void mean_point(double& cx, double& cy, double& H00, double& H01, double& H11) const {
     const int m = m_;
     double W = 0, sx = 0, sy = 0, A00 = 0, A01 = 0, A11 = 0;
     for (int k = 0; k < m; ++k) {
-      const double w = pw_[k];
+      const double w = pw_[o_ + k];
       W += w;
-      sx += w * pz_[k] * pux_[k];
-      sy += w * pz_[k] * puy_[k];
-      A00 += w * pux_[k] * pux_[k];
-      A01 += w * pux_[k] * puy_[k];
-      A11 += w * puy_[k] * puy_[k];
+      sx += w * pz_[o_ + k] * pux_[o_ + k];
+      sy += w * pz_[o_ + k] * puy_[o_ + k];
+      A00 += w * pux_[o_ + k] * pux_[o_ + k];
+      A01 += w * pux_[o_ + k] * puy_[o_ + k];
+      A11 += w * puy_[o_ + k] * puy_[o_ + k];
     }
     cx = sx / W;
     cy = sy / W;
@@ -778,8 +1239,15 @@ class Detector {
   std::vector<double> gated_;  // ranges with dim rays removed (min_ray_intensity)
   std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
   std::vector<int> pidx_;
+  int o_ = 0;      // the current run's first entry in those buffers (AVX2: each candidate run of a scan has its own)
   int m_ = 0;
   int m_pad_ = 0;  // m_ rounded up to kPad (pad_points)
+  std::vector<Candidate> cands_;  // the scans' candidate runs (AVX2 path): the first n_cands_
+  size_t n_cands_ = 0;
+#if BEACONLOC_AVX2_PATHS
+  LaneGroup groups_[kLaneGroups];  // fit_lanes' lanes
+  std::vector<int> order_, queue_, counts_;  // fit_lanes' queue (counting sort by m)
+#endif
 };
 
 }  // namespace
@@ -867,8 +1335,22 @@ void detect_batch(const double* ranges, int n_scans, int n, const double* angles
   if (config.min_ray_intensity > 0.0 && !intensities)
     throw std::invalid_argument("detect_batch: min_ray_intensity > 0 needs intensities");
   const detail::FanTable fan(angles, n);
-  std::vector<double> z(n);
   Detector det(config, angles, n, full_circle, fan.cosv.data(), fan.sinv.data());
+#if BEACONLOC_AVX2_PATHS
+  if (det.use_lanes(std::min(n_scans, kLaneScans))) {
+    std::vector<double> z(static_cast<size_t>(kLaneScans) * n);
+    for (int s0 = 0; s0 < n_scans; s0 += kLaneScans) {
+      const int count = std::min(kLaneScans, n_scans - s0);
+      const size_t off = static_cast<size_t>(s0) * static_cast<size_t>(n);
+      for (int g = 0; g < count; ++g)
+        normalize_ranges(ranges + off + static_cast<size_t>(g) * n, n, range_min, range_max, z.data() + static_cast<size_t>(g) * n);
+      det.detect_scans(z.data(), count, intensities ? intensities + off : nullptr,
+                       times ? (times_per_scan ? times + off : times) : nullptr, times_per_scan, s0, out, &scan_index);
+    }
+    return;
+  }
+#endif
+  std::vector<double> z(n);
   for (int s = 0; s < n_scans; ++s) {
     const size_t off = static_cast<size_t>(s) * static_cast<size_t>(n);
     normalize_ranges(ranges + off, n, range_min, range_max, z.data());
