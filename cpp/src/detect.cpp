@@ -1306,6 +1306,28 @@ void DetectorEngine::detect(const double* ranges, const double* intensities, con
   impl_->det.detect(ranges, intensities, times, 0, out, nullptr);
 }
 
+void DetectorEngine::detect_many(const double* ranges, int count, const double* intensities,
+                                 std::vector<Detection>& out, std::vector<int>& scan_index) {
+  out.clear();
+  scan_index.clear();
+  const int n = static_cast<int>(impl_->fan.cosv.size());
+  if (n == 0 || count <= 0) return;
+  if (impl_->det.config().min_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_intensity > 0 needs intensities");
+  if (impl_->det.config().min_ray_intensity > 0.0 && !intensities)
+    throw std::invalid_argument("detect_beacons: min_ray_intensity > 0 needs intensities");
+#if BEACONLOC_AVX2_PATHS
+  if (impl_->det.use_lanes(count)) {
+    impl_->det.detect_scans(ranges, count, intensities, nullptr, false, 0, out, &scan_index);
+    return;
+  }
+#endif
+  for (int g = 0; g < count; ++g) {
+    const size_t off = static_cast<size_t>(g) * static_cast<size_t>(n);
+    impl_->det.detect(ranges + off, intensities ? intensities + off : nullptr, nullptr, g, out, &scan_index);
+  }
+}
+
 }  // namespace detail
 
 std::vector<Detection> detect_beacons(const double* ranges, const double* angles,

@@ -23,6 +23,13 @@ class DetectorEngine {
   /// (cleared first).
   void detect(const double* ranges, const double* intensities, const double* times, std::vector<Detection>& out);
 
+  /// Detections of `count` normalised scans (count x n row-major; intensities likewise, or null) into
+  /// `out`, scan by scan, each one's scan (0 .. count - 1) in `scan_index` (both cleared first): the same
+  /// detections as detect() on each scan, but with AVX2 the circle fits of all the scans' runs share
+  /// vector lanes (detect_batch's path; about 20 % faster for 32 scans).
+  void detect_many(const double* ranges, int count, const double* intensities, std::vector<Detection>& out,
+                   std::vector<int>& scan_index);
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

@@ -114,13 +114,14 @@ IdentifyConfig identify_all(const LocalizerConfig& c) {
   return all;
 }
 
+ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, const Pose2* prior, const Cov3* P,
+                          PipelineWorkspace& ws, const Engines& eng);
+
 /// One scan, with the engines kept across scans (see Engines) or, where null, detect_beacons /
 /// identify_global / refine_pose_on_rays per call.
 ScanFix localize_one(const double* ranges_raw, const double* intensities, const LocalizerConfig& c,
                      const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
   detail::DetectorEngine* engine = eng.detector;
-  detail::IdentifyEngine* ident = eng.ident;
-  std::vector<Hypothesis>* pool = eng.pool;
   const int n = c.lidar.n_rays;
   ws.ranges.resize(n);
   normalize_ranges(ranges_raw, n, c.lidar.range_min, c.lidar.range_max, ws.ranges.data());
@@ -131,6 +132,14 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
                                    c.lidar.full_circle(), c.detector);
   }
+  return localize_detected(intensities, c, prior, P, ws, eng);
+}
+
+/// The pipeline after detection: ws.ranges (normalised) and ws.detections of the scan are set.
+ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, const Pose2* prior, const Cov3* P,
+                          PipelineWorkspace& ws, const Engines& eng) {
+  detail::IdentifyEngine* ident = eng.ident;
+  std::vector<Hypothesis>* pool = eng.pool;
   ScanFix fix;
   fix.n_detections = static_cast<int>(ws.detections.size());
   ws.observations.resize(ws.detections.size());
@@ -294,6 +303,18 @@ struct ScanPipeline::Impl {
   std::unique_ptr<detail::IdentifyEngine> ident;
   std::vector<Hypothesis> hyps;  // pool of the identification's hypotheses (localize_one)
   std::vector<double> cos_a, sin_a;  // of ws.angles, for the ray refinement
+  std::vector<double> group;         // localize_batch: a group of normalised scans
+  std::vector<Detection> group_dets;  // and their detections, with their scans
+  std::vector<int> group_scan;
+  Engines engines() {
+    Engines e;
+    e.detector = engine.get();
+    e.ident = ident.get();
+    e.pool = &hyps;
+    e.cos_a = cos_a.data();
+    e.sin_a = sin_a.data();
+    return e;
+  }
   explicit Impl(const LocalizerConfig& config) : c(config) {
     check_config(c);
     all = identify_all(c);
@@ -315,13 +336,32 @@ ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
 
 ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
   Impl& m = *impl_;
-  Engines e;
-  e.detector = m.engine.get();
-  e.ident = m.ident.get();
-  e.pool = &m.hyps;
-  e.cos_a = m.cos_a.data();
-  e.sin_a = m.sin_a.data();
-  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, e);
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engines());
+}
+
+void ScanPipeline::localize_batch(const double* ranges_raw, const double* intensities, int n_scans, ScanFix* out) {
+  Impl& m = *impl_;
+  const Engines e = m.engines();
+  const size_t n = static_cast<size_t>(m.c.lidar.n_rays);
+  // groups of kBatchGroup scans: normalised together, detected together (the detector's fits of all
+  // their runs share vector lanes), then each scan's identification and solve as localize() does
+  constexpr int kBatchGroup = 32;
+  m.group.resize(std::min(n_scans, kBatchGroup) * n);
+  for (int s0 = 0; s0 < n_scans; s0 += kBatchGroup) {
+    const int count = std::min(kBatchGroup, n_scans - s0);
+    const double* raw = ranges_raw + static_cast<size_t>(s0) * n;
+    const double* inten = intensities ? intensities + static_cast<size_t>(s0) * n : nullptr;
+    for (int g = 0; g < count; ++g)
+      normalize_ranges(raw + g * n, static_cast<int>(n), m.c.lidar.range_min, m.c.lidar.range_max, m.group.data() + g * n);
+    m.engine->detect_many(m.group.data(), count, inten, m.group_dets, m.group_scan);
+    size_t d = 0;
+    for (int g = 0; g < count; ++g) {
+      m.ws.ranges.assign(m.group.begin() + g * n, m.group.begin() + (g + 1) * n);
+      m.ws.detections.clear();
+      for (; d < m.group_dets.size() && m.group_scan[d] == g; ++d) m.ws.detections.push_back(m.group_dets[d]);
+      out[s0 + g] = localize_detected(inten ? inten + g * n : nullptr, m.c, nullptr, nullptr, m.ws, e);
+    }
+  }
 }
 
 std::vector<Hypothesis> ScanPipeline::global_hypotheses(const double* ranges_raw, const double* intensities,
@@ -338,10 +378,7 @@ void localize_batch(const double* ranges_raw, const double* intensities, int n_s
   if (n_scans <= 0) return;
   // the per-fan work of detection and the map's identification tables once for the whole batch
   ScanPipeline pipe(c);
-  const int n = c.lidar.n_rays;
-  for (int k = 0; k < n_scans; ++k)
-    out[k] = pipe.localize(ranges_raw + static_cast<size_t>(k) * n,
-                           intensities ? intensities + static_cast<size_t>(k) * n : nullptr, nullptr, nullptr);
+  pipe.localize_batch(ranges_raw, intensities, n_scans, out);
 }
 
 }  // namespace beaconloc

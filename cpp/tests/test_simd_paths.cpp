@@ -116,6 +116,29 @@ TEST(SimdPaths, PipelineFixesAgree) {
   EXPECT_GT(with_pose, S.n_scans / 2);
 }
 
+TEST(SimdPaths, BatchOfScansEqualsScanByScan) {
+  // localize_batch detects groups of scans together (their fits share AVX2 lanes): the same fixes as
+  // one ScanPipeline::localize per scan, but for rounding; 75 scans = two full groups and a partial one
+  const Scans S(75, 13);
+  std::vector<ScanFix> batch(S.n_scans);
+  localize_batch(S.ranges.data(), nullptr, S.n_scans, S.cfg, batch.data());
+  ScanPipeline pipe(S.cfg);
+  int with_pose = 0;
+  for (int k = 0; k < S.n_scans; ++k) {
+    const ScanFix one = pipe.localize(&S.ranges[static_cast<size_t>(k) * 360], nullptr, nullptr, nullptr);
+    ASSERT_EQ(batch[k].status, one.status) << "scan " << k;
+    ASSERT_EQ(batch[k].n_detections, one.n_detections) << "scan " << k;
+    ASSERT_EQ(batch[k].n_beacons, one.n_beacons) << "scan " << k;
+    ASSERT_EQ(batch[k].n_hypotheses, one.n_hypotheses) << "scan " << k;
+    if (one.status == FixStatus::no_fix) continue;
+    ++with_pose;
+    const Pose2 &a = batch[k].estimate.pose, &b = one.estimate.pose;
+    const double d = std::min(std::hypot(a.x - b.x, a.y - b.y), std::hypot(a.x + b.x, a.y + b.y));
+    EXPECT_LT(d, 1e-9) << "scan " << k;
+  }
+  EXPECT_GT(with_pose, S.n_scans / 2);
+}
+
 TEST(SimdPaths, SwitchReportsPreviousStateAndNeedsTheCpu) {
   SimdGuard guard;
   detail::set_avx2_enabled(false);
