@@ -1,5 +1,5 @@
 // Direct C++ timing of the single-scan pipeline and its stages (no Python), single core.
-//   g++ -std=c++17 -O3 -Icpp/include bench/bench_pipeline_core.cpp cpp/src/{detect,solve,identify,associate,ekf,pipeline,raycast,refine,visibility}.cpp -o /tmp/bench_pipeline_core
+//   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_pipeline_core.cpp cpp/src/*.cpp -o /tmp/bench_pipeline_core
 //   /tmp/bench_pipeline_core [--scans N] [--repeats K] [--save FILE] [--compare FILE]
 // Scans: the SimTwo preset (360 rays of 360/359 deg, range 0..6 m, sigma(d) = 0.001524 exp(1.3103 d),
 // -1 = no return) cast by the core's ray caster in the Robot@Factory Lite scene: 4 beacons
