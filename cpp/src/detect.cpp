@@ -129,20 +129,6 @@ inline double exp_near0(double d) {
   return (p01 + d2 * p23) + d4 * (p45 + d2 * p67) + d8 * ((p89 + d2 * pab) + d4 * pcd);
 }
 
-/// exp(x): x = k ln 2 + d (Cody-Waite: ln 2 in a 32-bit head and its tail), |d| <= ln(2)/2, exp(d) by
-/// exp_near0's series (truncation 4e-18 relative there) times 2^k from its exponent bits; libm outside
-/// |x| < 700 and for NaN.
-inline double exp_fast(double x) {
-  if (!(std::fabs(x) < 700.0)) return std::exp(x);
-  constexpr double kInvLn2 = 1.4426950408889634074, kLn2Hi = 6.93147180369123816490e-01,
-                   kLn2Lo = 1.90821492927058770002e-10, kShifter = 6755399441055744.0;  // 1.5 * 2^52
-  const double k = (x * kInvLn2 + kShifter) - kShifter;  // nearest integer
-  const double d = (x - k * kLn2Hi) - k * kLn2Lo;
-  const uint64_t bits = static_cast<uint64_t>(static_cast<int64_t>(k) + 1023) << 52;
-  double scale;
-  std::memcpy(&scale, &bits, sizeof scale);
-  return exp_near0(d) * scale;
-}
 
 /// wrap_angle without fmod for the common case |a| < 3 pi.
 inline double wrap_fast(double a) {
@@ -172,45 +158,55 @@ __attribute__((target("avx2,fma"))) inline __m256d hsum4(const __m256d& a, const
   return _mm256_add_pd(_mm256_permute2f128_pd(ab, cd, 0x20), _mm256_permute2f128_pd(ab, cd, 0x31));
 }
 
+/// The sums of one pass (Normal's, in its order) in four lanes.
+struct PassSums {
+  __m256d chi, H00, H01, H11, b0, b1, C00, C01, C11;
+};
+
+/// Four rays' terms of a pass added to S: directions (ux, uy), ranges z, weights w, centre (cx, cy)
+/// per lane with c2 = |c|^2; R2 = R^2, floor = kGrazingFloor R (the scalar pass's terms, with FMA).
+__attribute__((target("avx2,fma"), always_inline)) inline void add_pass_terms(
+    PassSums& S, const __m256d& ux, const __m256d& uy, const __m256d& z, const __m256d& w, const __m256d& cx,
+    const __m256d& cy, const __m256d& c2, const __m256d& R2, const __m256d& floor) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  const __m256d a = _mm256_fmadd_pd(uy, cy, _mm256_mul_pd(ux, cx));
+  const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, c2), R2);
+  const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
+  const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
+  const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, floor)));
+  const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, floor, _CMP_GT_OQ));
+  const __m256d rho = _mm256_sub_pd(a, sq);
+  const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, cx), inv, ux);
+  const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, cy), inv, uy);
+  const __m256d e = _mm256_sub_pd(z, rho);
+  const __m256d we = _mm256_mul_pd(w, e);
+  S.chi = _mm256_fmadd_pd(we, e, S.chi);
+  const __m256d wgx = _mm256_mul_pd(w, gx), wgy = _mm256_mul_pd(w, gy);
+  S.H00 = _mm256_fmadd_pd(wgx, gx, S.H00);
+  S.H01 = _mm256_fmadd_pd(wgx, gy, S.H01);
+  S.H11 = _mm256_fmadd_pd(wgy, gy, S.H11);
+  S.b0 = _mm256_fmadd_pd(wgx, e, S.b0);
+  S.b1 = _mm256_fmadd_pd(wgy, e, S.b1);
+  const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, R2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
+  S.C00 = _mm256_fmadd_pd(t, _mm256_mul_pd(uy, uy), S.C00);
+  S.C01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(ux, uy), S.C01);
+  S.C11 = _mm256_fmadd_pd(t, _mm256_mul_pd(ux, ux), S.C11);
+}
+
 /// Detector::pass on four rays at a time (AVX2 + FMA; m a multiple of 4): the same terms as the scalar
 /// pass, with fused multiply-adds (results differ from the SSE2 / scalar pass by rounding only).
 __attribute__((target("avx2,fma"))) Normal pass_avx2(const double* pux, const double* puy, const double* pz,
                                                     const double* pw, int m, double R, double cx, double cy) {
-  const double R2 = R * R, c2 = cx * cx + cy * cy, floor = kGrazingFloor * R;
-  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
-                vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(floor), zero = _mm256_setzero_pd(),
-                one = _mm256_set1_pd(1.0);
-  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
-          c11 = zero;
-  for (int k = 0; k < m; k += 4) {
-    const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k);
-    const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
-    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
-    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
-    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
-    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
-    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
-    const __m256d rho = _mm256_sub_pd(a, sq);
-    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), inv, ux);
-    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), inv, uy);
-    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(pz + k), rho), w = _mm256_loadu_pd(pw + k);
-    const __m256d we = _mm256_mul_pd(w, e);
-    schi = _mm256_fmadd_pd(we, e, schi);
-    const __m256d wgx = _mm256_mul_pd(w, gx), wgy = _mm256_mul_pd(w, gy);
-    s00 = _mm256_fmadd_pd(wgx, gx, s00);
-    s01 = _mm256_fmadd_pd(wgx, gy, s01);
-    s11 = _mm256_fmadd_pd(wgy, gy, s11);
-    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
-    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
-    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
-    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(uy, uy), c00);
-    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(ux, uy), c01);
-    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(ux, ux), c11);
-  }
+  const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(cx * cx + cy * cy),
+                vR2 = _mm256_set1_pd(R * R), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd();
+  PassSums S{zero, zero, zero, zero, zero, zero, zero, zero, zero};
+  for (int k = 0; k < m; k += 4)
+    add_pass_terms(S, _mm256_loadu_pd(pux + k), _mm256_loadu_pd(puy + k), _mm256_loadu_pd(pz + k),
+                   _mm256_loadu_pd(pw + k), vcx, vcy, vc2, vR2, vfloor);
   alignas(32) double out[12];
-  _mm256_store_pd(out, hsum4(schi, s00, s01, s11));
-  _mm256_store_pd(out + 4, hsum4(sb0, sb1, c00, c01));
-  _mm256_store_pd(out + 8, hsum4(c11, zero, zero, zero));
+  _mm256_store_pd(out, hsum4(S.chi, S.H00, S.H01, S.H11));
+  _mm256_store_pd(out + 4, hsum4(S.b0, S.b1, S.C00, S.C01));
+  _mm256_store_pd(out + 8, hsum4(S.C11, zero, zero, zero));
   return {out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]};
 }
 
@@ -230,45 +226,22 @@ __attribute__((target("avx2,fma"))) void pass_lanes(const double* ux, const doub
                                                    const double* cy, double out[9][4]) {
   const __m256d vcx = _mm256_loadu_pd(cx), vcy = _mm256_loadu_pd(cy);
   const __m256d vc2 = _mm256_fmadd_pd(vcx, vcx, _mm256_mul_pd(vcy, vcy));
-  const __m256d vR2 = _mm256_set1_pd(R * R), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
-                one = _mm256_set1_pd(1.0);
-  __m256d schi = zero, s00 = zero, s01 = zero, s11 = zero, sb0 = zero, sb1 = zero, c00 = zero, c01 = zero,
-          c11 = zero;
+  const __m256d vR2 = _mm256_set1_pd(R * R), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd();
+  PassSums S{zero, zero, zero, zero, zero, zero, zero, zero, zero};
   for (int k = 0; k < K; ++k) {
     const int i = 4 * k;
-    const __m256d vux = _mm256_loadu_pd(ux + i), vuy = _mm256_loadu_pd(uy + i);
-    const __m256d a = _mm256_fmadd_pd(vuy, vcy, _mm256_mul_pd(vux, vcx));
-    const __m256d disc = _mm256_add_pd(_mm256_fmsub_pd(a, a, vc2), vR2);
-    const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
-    const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
-    const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, vfloor)));
-    const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, vfloor, _CMP_GT_OQ));
-    const __m256d rho = _mm256_sub_pd(a, sq);
-    const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vux, vcx), inv, vux);
-    const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, vuy, vcy), inv, vuy);
-    const __m256d e = _mm256_sub_pd(_mm256_loadu_pd(z + i), rho), vw = _mm256_loadu_pd(w + i);
-    const __m256d we = _mm256_mul_pd(vw, e);
-    schi = _mm256_fmadd_pd(we, e, schi);
-    const __m256d wgx = _mm256_mul_pd(vw, gx), wgy = _mm256_mul_pd(vw, gy);
-    s00 = _mm256_fmadd_pd(wgx, gx, s00);
-    s01 = _mm256_fmadd_pd(wgx, gy, s01);
-    s11 = _mm256_fmadd_pd(wgy, gy, s11);
-    sb0 = _mm256_fmadd_pd(wgx, e, sb0);
-    sb1 = _mm256_fmadd_pd(wgy, e, sb1);
-    const __m256d t = _mm256_and_pd(curved, _mm256_mul_pd(_mm256_mul_pd(we, vR2), _mm256_mul_pd(inv, _mm256_mul_pd(inv, inv))));
-    c00 = _mm256_fmadd_pd(t, _mm256_mul_pd(vuy, vuy), c00);
-    c01 = _mm256_fnmadd_pd(t, _mm256_mul_pd(vux, vuy), c01);
-    c11 = _mm256_fmadd_pd(t, _mm256_mul_pd(vux, vux), c11);
+    add_pass_terms(S, _mm256_loadu_pd(ux + i), _mm256_loadu_pd(uy + i), _mm256_loadu_pd(z + i), _mm256_loadu_pd(w + i),
+                   vcx, vcy, vc2, vR2, vfloor);
   }
-  _mm256_storeu_pd(out[0], schi);
-  _mm256_storeu_pd(out[1], s00);
-  _mm256_storeu_pd(out[2], s01);
-  _mm256_storeu_pd(out[3], s11);
-  _mm256_storeu_pd(out[4], sb0);
-  _mm256_storeu_pd(out[5], sb1);
-  _mm256_storeu_pd(out[6], c00);
-  _mm256_storeu_pd(out[7], c01);
-  _mm256_storeu_pd(out[8], c11);
+  _mm256_storeu_pd(out[0], S.chi);
+  _mm256_storeu_pd(out[1], S.H00);
+  _mm256_storeu_pd(out[2], S.H01);
+  _mm256_storeu_pd(out[3], S.H11);
+  _mm256_storeu_pd(out[4], S.b0);
+  _mm256_storeu_pd(out[5], S.b1);
+  _mm256_storeu_pd(out[6], S.C00);
+  _mm256_storeu_pd(out[7], S.C01);
+  _mm256_storeu_pd(out[8], S.C11);
 }
 
 /// fit_circle as a state machine over four lanes, so that four fits share each pass (pass_lanes) and
@@ -575,7 +548,7 @@ class Detector {
   double sigma(double z) const {
     const RangeNoise& nz = cfg_.noise;
     double s = nz.constant + nz.proportional * z;
-    if (nz.exp_scale != 0.0) s += nz.exp_scale * exp_fast(nz.exp_rate * z);
+    if (nz.exp_scale != 0.0) s += nz.exp_scale * fastmath::exp_fast(nz.exp_rate * z);
     return std::max(s, cfg_.min_sigma);
   }
 
@@ -818,7 +791,7 @@ class Detector {
   void run_weights(double z0) {
     const RangeNoise& nz = cfg_.noise;
     const int m = m_;
-    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * exp_fast(nz.exp_rate * z0) : 0.0;
+    const double e0 = nz.exp_scale != 0.0 ? nz.exp_scale * fastmath::exp_fast(nz.exp_rate * z0) : 0.0;
     const bool e0_ok = std::isfinite(e0) && e0 != 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
@@ -829,7 +802,7 @@ class Detector {
       double s = nz.constant + nz.proportional * zi;
       if (nz.exp_scale != 0.0) {
         const double d = nz.exp_rate * (zi - z0);
-        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * exp_fast(nz.exp_rate * zi);
+        s += (e0_ok && std::fabs(d) <= 0.25) ? e0 * exp_near0(d) : nz.exp_scale * fastmath::exp_fast(nz.exp_rate * zi);
       }
       s = std::max(s, cfg_.min_sigma);
       pv_[o_ + k] = s * s;
