@@ -5,7 +5,8 @@
 //   one run at a time (fit_circle; the portable path, and single scans): each pass over the run's
 //     rays (pass) and each control step waits for the previous one, so a fit is a chain of
 //     latencies (a pass over a beacon's few rays: ~30 ns, of which ~12 ns is arithmetic);
-//   four runs at a time (fit_lanes; AVX2, detect_batch, kLaneScans scans at once): one run per vector
+//   four runs at a time (fit_lanes; AVX2, kLaneScans scans at once: detect_batch, and
+//     DetectorEngine::detect_many for localize_batch): one run per vector
 //     lane, the passes of four runs in one loop (pass_lanes), the control of four fits in one
 //     vector step (lanes_round), two groups of four lanes interleaved.
 #include "beaconloc/detect.hpp"
@@ -56,7 +57,8 @@ constexpr int kPad = 4;
 /// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
 /// longer ones on their own, four rays per vector.
 constexpr int kLaneMaxPoints = 64;
-/// AVX2: detect_batch's scans go to fit_lanes kLaneScans at a time; a single scan only when
+/// AVX2: detect_batch's scans go to fit_lanes kLaneScans at a time (detect_many: the caller's group,
+/// localize_batch's 32); a single scan only when
 /// kLaneMinScans is 1 (a scan has ~8 candidate runs: too few to keep four lanes busy).
 constexpr int kLaneScans = 32;
 constexpr int kLaneMinScans = 2;
