@@ -7,7 +7,6 @@
 #include <stdexcept>
 
 #include "associate_into.hpp"
-#include "exact_pose.hpp"
 #include "pose_prediction.hpp"
 #include "small_mat.hpp"
 
@@ -197,7 +196,7 @@ AssociationResult associate_into(const Observation* obs, int n_obs, const Beacon
   bool have_best = false;
   long total_nodes = 0;
   for (int pass = 0; pass < options.max_passes; ++pass) {
-    const double e[3] = {T_map_base.x - x_ref.x, T_map_base.y - x_ref.y, exact::wrap_exact(T_map_base.theta - x_ref.theta)};
+    const double e[3] = {T_map_base.x - x_ref.x, T_map_base.y - x_ref.y, wrap_angle(T_map_base.theta - x_ref.theta)};
     Node root;
     std::copy(Pinv, Pinv + 9, root.Lam);
     for (int r = 0; r < 3; ++r) root.g[r] = Pinv[3 * r] * e[0] + Pinv[3 * r + 1] * e[1] + Pinv[3 * r + 2] * e[2];
@@ -241,7 +240,7 @@ AssociationResult associate_into(const Observation* obs, int n_obs, const Beacon
               if (r * r > lim * (bd.HPH_r + o.var_range)) continue;
             }
             if (has_b) {
-              const double r = exact::wrap_exact(o.bearing - p.bearing) - bd.He_b;
+              const double r = wrap_angle(o.bearing - p.bearing) - bd.He_b;
               if (r * r > lim * (bd.HPH_b + o.var_bearing)) continue;
             }
           }
@@ -254,7 +253,7 @@ AssociationResult associate_into(const Observation* obs, int n_obs, const Beacon
             ++m;
           }
           if (has_b) {
-            L.nu[m] = exact::wrap_exact(o.bearing - p.bearing);
+            L.nu[m] = wrap_angle(o.bearing - p.bearing);
             std::copy(p.H_bearing, p.H_bearing + 3, L.H[m]);
             ++m;
           }
@@ -346,7 +345,7 @@ AssociationResult associate_into(const Observation* obs, int n_obs, const Beacon
     // MAP step of the best hypothesis: delta = Lam^-1 g.
     double delta[3];
     if (!smallmat::solve3_spd(s.best_node.Lam, s.best_node.g, delta)) break;
-    x_ref = {x_ref.x + delta[0], x_ref.y + delta[1], exact::wrap_exact(x_ref.theta + delta[2])};
+    x_ref = {x_ref.x + delta[0], x_ref.y + delta[1], wrap_angle(x_ref.theta + delta[2])};
   }
   best_res.nodes = total_nodes;
   best_res.budget_exhausted = total_nodes >= options.max_nodes || best_res.budget_exhausted;

@@ -132,13 +132,7 @@ inline double exp_near0(double d) {
 }
 
 
-/// wrap_angle without fmod for the common case |a| < 3 pi.
-inline double wrap_fast(double a) {
-  if (a > kPi) a -= 2.0 * kPi;
-  else if (a <= -kPi) a += 2.0 * kPi;
-  if (a > kPi || a <= -kPi) a = wrap_angle(a);
-  return a;
-}
+using fastmath::wrap_fast;
 
 /// Angular width W(r) = 2 asin(R / r) of a cylinder at range r.
 inline double subtended(double R, double r) { return r > R ? 2.0 * std::asin(R / r) : kPi; }
@@ -1280,6 +1274,9 @@ void DetectorEngine::detect(const double* ranges, const double* intensities, con
     throw std::invalid_argument("detect_beacons: min_ray_intensity > 0 needs intensities");
   impl_->det.detect(ranges, intensities, times, 0, out, nullptr);
 }
+
+const double* DetectorEngine::cos_table() const { return impl_->fan.cosv.data(); }
+const double* DetectorEngine::sin_table() const { return impl_->fan.sinv.data(); }
 
 void DetectorEngine::detect_many(const double* ranges, int count, const double* intensities,
                                  std::vector<Detection>& out, std::vector<int>& scan_index) {

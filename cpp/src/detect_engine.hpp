@@ -23,6 +23,10 @@ class DetectorEngine {
   /// (cleared first).
   void detect(const double* ranges, const double* intensities, const double* times, std::vector<Detection>& out);
 
+  /// cos / sin of every ray angle (n each; sincos_fast), for other stages on the same fan.
+  const double* cos_table() const;
+  const double* sin_table() const;
+
   /// Detections of `count` normalised scans (count x n row-major; intensities likewise, or null) into
   /// `out`, scan by scan, each one's scan (0 .. count - 1) in `scan_index` (both cleared first): the same
   /// detections as detect() on each scan, but with AVX2 the circle fits of all the scans' runs share

@@ -575,7 +575,7 @@ class Identifier {
       const Pose2& X = h.estimate.pose;
       t.estimate = h.estimate;
       t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty,
-                         exact::wrap_exact(X.theta + S.theta)};
+                         wrap_angle(X.theta + S.theta)};
       if (!in_field(t.estimate.pose)) continue;
       // cov' = J cov J^T, J = [[c, -s, 0], [s, c, 0], [0, 0, 1]]: the xy block turned, the heading's
       // covariances with x, y turned as a vector, its variance unchanged
@@ -634,7 +634,7 @@ class Identifier {
       for (int k = 0; k < n_b_ && !hidden; ++k) {
         if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
         const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
-        hidden = std::fabs(exact::wrap_exact(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
       }
       if (!hidden) ++missed;
     }
@@ -657,7 +657,7 @@ class Identifier {
         const Hypothesis& k = found_[j];
         const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
         const double dd = std::sqrt(ex * ex + ey * ey);
-        const double da = std::fabs(exact::wrap_exact(h.estimate.pose.theta - k.estimate.pose.theta));
+        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
         if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
           dup = true;
           break;

@@ -4,8 +4,6 @@
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
 #include "associate_into.hpp"
-#include "exact_pose.hpp"
-#include "fastmath.hpp"
 #include "refine_fan.hpp"
 #include "small_mat.hpp"
 #include "visibility_pool.hpp"
@@ -45,7 +43,7 @@ bool finite_pose(const Pose2& p) { return std::isfinite(p.x) && std::isfinite(p.
 
 // Squared Mahalanobis distance of pose a from the prior b under the summed covariance Pa + Pb.
 double pose_mahalanobis2(const Pose2& a, const Cov3& Pa, const Pose2& b, const Cov3& Pb) {
-  const double e[3] = {a.x - b.x, a.y - b.y, exact::wrap_exact(a.theta - b.theta)};
+  const double e[3] = {a.x - b.x, a.y - b.y, wrap_angle(a.theta - b.theta)};
   double S[9], x[3];
   for (int i = 0; i < 9; ++i) S[i] = Pa.m[i] + Pb.m[i];
   if (!smallmat::solve3_spd(S, e, x)) return INFINITY;
@@ -302,7 +300,6 @@ struct ScanPipeline::Impl {
   std::unique_ptr<detail::DetectorEngine> engine;
   std::unique_ptr<detail::IdentifyEngine> ident;
   std::vector<Hypothesis> hyps;  // pool of the identification's hypotheses (localize_one)
-  std::vector<double> cos_a, sin_a;  // of ws.angles, for the ray refinement
   std::vector<double> group;         // localize_batch: a group of normalised scans
   std::vector<Detection> group_dets;  // and their detections, with their scans
   std::vector<int> group_scan;
@@ -311,17 +308,14 @@ struct ScanPipeline::Impl {
     e.detector = engine.get();
     e.ident = ident.get();
     e.pool = &hyps;
-    e.cos_a = cos_a.data();
-    e.sin_a = sin_a.data();
+    e.cos_a = engine->cos_table();  // the detector's table of the fan, for the ray refinement
+    e.sin_a = engine->sin_table();
     return e;
   }
   explicit Impl(const LocalizerConfig& config) : c(config) {
     check_config(c);
     all = identify_all(c);
     prepare_angles(c.lidar, ws.angles);
-    cos_a.resize(ws.angles.size());
-    sin_a.resize(ws.angles.size());
-    for (size_t k = 0; k < ws.angles.size(); ++k) fastmath::sincos_fast(ws.angles[k], &sin_a[k], &cos_a[k]);
     engine = std::make_unique<detail::DetectorEngine>(c.detector, ws.angles.data(), c.lidar.n_rays,
                                                       c.lidar.full_circle());
     ident = std::make_unique<detail::IdentifyEngine>(c.beacons.data(), static_cast<int>(c.beacons.size()),

@@ -5,7 +5,6 @@
 #include <cmath>
 
 #include "beaconloc/ekf.hpp"
-#include "exact_pose.hpp"
 
 namespace beaconloc {
 namespace detail {
@@ -29,7 +28,7 @@ struct PosePrediction {
     const double dx = c_map.x - tx, dy = c_map.y - ty;
     p.range = std::hypot(dx, dy);
     const double psi = std::atan2(dy, dx);
-    p.bearing = exact::wrap_exact(psi - theta - mount_theta);
+    p.bearing = wrap_angle(psi - theta - mount_theta);
     const double r = p.range > 0 ? p.range : 1.0;
     const double cp = dx / r, sp = dy / r;
     p.H_range[0] = -cp;

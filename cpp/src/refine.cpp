@@ -4,7 +4,6 @@
 #include <vector>
 
 #include "beaconloc/ekf.hpp"
-#include "exact_pose.hpp"
 #include "fastmath.hpp"
 #include "refine_fan.hpp"
 #include "simd.hpp"
@@ -211,7 +210,7 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
       for (double& v : step) v *= 0.5;
       x = xa + step[0];
       y = ya + step[1];
-      th = exact::wrap_exact(tha + step[2]);
+      th = wrap_angle(tha + step[2]);
       continue;
     }
     have = true;
@@ -227,7 +226,7 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
     const double q = step[0] * g[0] + step[1] * g[1] + step[2] * g[2];
     x = xa + step[0];
     y = ya + step[1];
-    th = exact::wrap_exact(tha + step[2]);
+    th = wrap_angle(tha + step[2]);
     if ((std::fabs(step[0]) < opt.tolerance && std::fabs(step[1]) < opt.tolerance && std::fabs(step[2]) < opt.tolerance) ||
         q < opt.step_chi2) {
       converged = true;
@@ -243,7 +242,7 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
   for (int i = 0; i < 9; ++i) H[i] = Ha[i];
   // Plausibility: the refined pose must stay within max_shift_sigmas of the start (its covariance).
   double Pinv[9];
-  const double e[3] = {x - start.pose.x, y - start.pose.y, exact::wrap_exact(th - start.pose.theta)};
+  const double e[3] = {x - start.pose.x, y - start.pose.y, wrap_angle(th - start.pose.theta)};
   if (smallmat::inv3_sym(start.cov.m, Pinv)) {
     double d2 = 0.0;
     for (int a = 0; a < 3; ++a)

@@ -1,5 +1,5 @@
 // The fast paths of identification / association / re-scoring give what the plain forms give:
-// wrap_exact and the pose products of exact_pose.hpp against types.hpp, the association's cached
+// wrap_angle against its fmod form, the pose products of exact_pose.hpp against types.hpp, the association's cached
 // chi-square gates across gate values, and the identification engine's hypothesis pool against
 // identify_global on a sequence whose hypothesis counts go up and down.
 #include <gtest/gtest.h>
@@ -29,7 +29,14 @@ bool same_bits(double a, double b) {
 
 }  // namespace
 
-TEST(IdentFast, WrapExactIsWrapAngleBitForBit) {
+/// wrap_angle as it was: fmod on every call.
+double wrap_by_fmod(double a) {
+  a = std::fmod(a + kPi, 2.0 * kPi);
+  if (a <= 0.0) a += 2.0 * kPi;
+  return a - kPi;
+}
+
+TEST(IdentFast, WrapAngleIsTheFmodFormBitForBit) {
   std::mt19937 rng(3);
   std::uniform_real_distribution<double> u(-40.0, 40.0);
   std::vector<double> xs = {0.0,   -0.0,     kPi,      -kPi,     2 * kPi, -2 * kPi, 3 * kPi, -3 * kPi,
@@ -37,7 +44,7 @@ TEST(IdentFast, WrapExactIsWrapAngleBitForBit) {
                             std::nextafter(-kPi, -10.0), std::numeric_limits<double>::infinity(),
                             -std::numeric_limits<double>::infinity(), std::numeric_limits<double>::quiet_NaN()};
   for (int i = 0; i < 20000; ++i) xs.push_back(u(rng));
-  for (double x : xs) EXPECT_TRUE(same_bits(exact::wrap_exact(x), wrap_angle(x))) << x;
+  for (double x : xs) EXPECT_TRUE(same_bits(wrap_angle(x), wrap_by_fmod(x))) << x;
 }
 
 TEST(IdentFast, ExactPoseProductsEqualTheOperators) {

@@ -10,11 +10,13 @@ namespace beaconloc {
 
 constexpr double kPi = 3.14159265358979323846;
 
-/// Wrap an angle to (-pi, pi].
+/// Wrap an angle to (-pi, pi]: fmod(a + pi, 2 pi) shifted back, with the (exact) fmod called only when
+/// a + pi is outside [0, 2 pi), where it would return its argument unchanged.
 inline double wrap_angle(double a) {
-  a = std::fmod(a + kPi, 2.0 * kPi);
-  if (a <= 0.0) a += 2.0 * kPi;
-  return a - kPi;
+  double t = a + kPi;
+  if (!(t >= 0.0 && t < 2.0 * kPi)) t = std::fmod(t, 2.0 * kPi);
+  if (t <= 0.0) t += 2.0 * kPi;
+  return t - kPi;
 }
 
 struct Vec2 {
