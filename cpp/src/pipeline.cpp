@@ -334,6 +334,8 @@ ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensiti
 }
 
 void ScanPipeline::localize_batch(const double* ranges_raw, const double* intensities, int n_scans, ScanFix* out) {
+  if (n_scans <= 0) return;
+  if (!ranges_raw || !out) throw std::invalid_argument("localize_batch: null ranges or output");
   Impl& m = *impl_;
   const Engines e = m.engines();
   const size_t n = static_cast<size_t>(m.c.lidar.n_rays);

@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <random>
+#include <stdexcept>
 #include <vector>
 
 #include "../src/simd.hpp"
@@ -137,6 +138,17 @@ TEST(SimdPaths, BatchOfScansEqualsScanByScan) {
     EXPECT_LT(d, 1e-9) << "scan " << k;
   }
   EXPECT_GT(with_pose, S.n_scans / 2);
+}
+
+TEST(SimdPaths, BatchOfNoScansOrNullBuffers) {
+  const Scans S(2, 14);
+  ScanPipeline pipe(S.cfg);
+  ScanFix fix;
+  pipe.localize_batch(S.ranges.data(), nullptr, 0, &fix);   // nothing to do
+  pipe.localize_batch(S.ranges.data(), nullptr, -3, &fix);
+  EXPECT_EQ(fix.status, FixStatus::no_fix);                  // untouched
+  EXPECT_THROW(pipe.localize_batch(nullptr, nullptr, 2, &fix), std::invalid_argument);
+  EXPECT_THROW(pipe.localize_batch(S.ranges.data(), nullptr, 2, nullptr), std::invalid_argument);
 }
 
 TEST(SimdPaths, SwitchReportsPreviousStateAndNeedsTheCpu) {

@@ -101,7 +101,8 @@ class ScanPipeline {
   ScanFix localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P);
   /// Many scans (n_scans x lidar.n_rays, row-major; intensities likewise or null), each with no prior:
   /// out[k] = localize(scan k) but for rounding (the detector's fits of a group of scans share vector
-  /// lanes); workspace() then holds the last scan's.
+  /// lanes); workspace() then holds the last scan's. n_scans <= 0: nothing; null ranges or out with
+  /// scans to do: std::invalid_argument.
   void localize_batch(const double* ranges_raw, const double* intensities, int n_scans, ScanFix* out);
   std::vector<Hypothesis> global_hypotheses(const double* ranges_raw, const double* intensities,
                                             const Observation* obs, int n_obs);
