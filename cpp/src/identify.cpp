@@ -3,12 +3,16 @@
 
 #include "exact_pose.hpp"
 #include "fastmath.hpp"
+#include "field_test.hpp"
 #include "identify_engine.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace beaconloc {
 namespace {
@@ -16,7 +20,12 @@ namespace {
 using fastmath::wrap_fast;
 
 /// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
-constexpr int kLinearSearchMax = 12;
+constexpr int kLinearSearchMax = 12;  // (even: the box test runs on pairs of beacons)
+/// Maps with at most this many beacons keep the pair loop's "known" test as a bitmask per
+/// observation pair (bit m n_b + n: a hypothesis found pairs d with m and e with n), for scans of at
+/// most kKnownMaxObs observations; otherwise a loop over the hypotheses found.
+constexpr int kKnownMaxBeacons = 8;
+constexpr int kKnownMaxObs = 16;
 /// Layouts with at most this many beacons are searched for symmetries (n^2 candidate motions, n^2
 /// checks each, once per engine).
 constexpr int kMaxSymmetryBeacons = 64;
@@ -112,21 +121,15 @@ class Identifier {
           const double dx = b_[m].x - b_[k].x, dy = b_[m].y - b_[k].y;
           map_dist_[m * kLinearSearchMax + k] = std::sqrt(dx * dx + dy * dy);
         }
+    // beacon centres of a small map side by side (the box test of near() on two at a time); NaN
+    // beyond n_b fails every comparison
+    for (int m = 0; m < kLinearSearchMax; ++m) {
+      sbx_[m] = m < n_b_ ? b_[m].x : std::numeric_limits<double>::quiet_NaN();
+      sby_[m] = m < n_b_ ? b_[m].y : std::numeric_limits<double>::quiet_NaN();
+    }
     T_lb_ = T_bl_.inverse();
     find_symmetries();
-    // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
-    fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
-    fx1_ = fy1_ = std::numeric_limits<double>::infinity();
-    if (cfg_.field.size() >= 3 && cfg_.field_margin >= 0.0) {
-      double x0 = cfg_.field[0].x, x1 = x0, y0 = cfg_.field[0].y, y1 = y0;
-      bool ok = true;
-      for (const Vec2& v : cfg_.field) {
-        ok = ok && finite(v.x) && finite(v.y);
-        x0 = std::min(x0, v.x); x1 = std::max(x1, v.x); y0 = std::min(y0, v.y); y1 = std::max(y1, v.y);
-      }
-      const double g = cfg_.field_margin + 1e-6;
-      if (ok) { fx0_ = x0 - g; fx1_ = x1 + g; fy0_ = y0 - g; fy1_ = y1 + g; }
-    }
+    field_ = detail::FieldTest(cfg_.field, cfg_.field_margin);
   }
 
   std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
@@ -257,12 +260,9 @@ class Identifier {
             two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
             if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            if (cfg_.field.size() >= 3) {
+            if (field_.active()) {
               const Vec2 p_base{T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y};
-              // clearly outside the field's box grown by the margin (1 um beyond it, far more than
-              // any rounding of inside_polygon): inside_polygon says false, without its loops
-              if (p_base.x < fx0_ || p_base.x > fx1_ || p_base.y < fy0_ || p_base.y > fy1_) continue;
-              if (!inside_polygon(cfg_.field, p_base, cfg_.field_margin)) continue;
+              if (!field_.inside(p_base.x, p_base.y)) continue;
             }
             T_map_laser.theta = fastmath::atan2_fast(s, c);
             if (!finite(T_map_laser.theta)) continue;
@@ -355,8 +355,19 @@ class Identifier {
     }
     if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p (a mask: no branch per beacon)
       unsigned mask = 0;
+#if defined(__SSE2__)
+      const __m128d vx = _mm_set1_pd(px), vy = _mm_set1_pd(py), vR = _mm_set1_pd(R);
+      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+      for (int m = 0; m < n_b_; m += 2) {
+        const __m128d ax = _mm_and_pd(_mm_sub_pd(_mm_load_pd(sbx_ + m), vx), abs_mask);
+        const __m128d ay = _mm_and_pd(_mm_sub_pd(_mm_load_pd(sby_ + m), vy), abs_mask);
+        const __m128d in = _mm_and_pd(_mm_cmple_pd(ax, vR), _mm_cmple_pd(ay, vR));
+        mask |= static_cast<unsigned>(_mm_movemask_pd(in)) << m;
+      }
+#else
       for (int m = 0; m < n_b_; ++m)
-        mask |= static_cast<unsigned>((std::fabs(b_[m].x - px) <= R) & (std::fabs(b_[m].y - py) <= R)) << m;
+        mask |= static_cast<unsigned>((std::fabs(sbx_[m] - px) <= R) & (std::fabs(sby_[m] - py) <= R)) << m;
+#endif
       while (mask) {
         f(__builtin_ctz(mask));
         mask &= mask - 1;
@@ -382,9 +393,8 @@ class Identifier {
     T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), 0.0};
   }
 
-  bool in_field(const Pose2& T_map_base) const {
-    return cfg_.field.size() < 3 || inside_polygon(cfg_.field, {T_map_base.x, T_map_base.y}, cfg_.field_margin);
-  }
+  /// inside_polygon(field, base position, field_margin), or true without a field.
+  bool in_field(const Pose2& T_map_base) const { return field_.inside(T_map_base.x, T_map_base.y); }
 
   /// Assignment of the range+bearing observations at a two-point fix, with a position gate that
   /// includes the fix's own uncertainty (rotation error grows with the lever arm from the pair).
@@ -691,7 +701,8 @@ class Identifier {
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
-  double fx0_ = 0, fx1_ = 0, fy0_ = 0, fy1_ = 0;  // prefilter box of the field (see the constructor)
+  detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
+  alignas(16) double sbx_[kLinearSearchMax], sby_[kLinearSearchMax];  // small maps: beacon centres, NaN padded
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;

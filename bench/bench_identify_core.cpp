@@ -1,0 +1,224 @@
+// Direct C++ timing of the global identification as the pipeline runs it (no Python), single core:
+// the IdentifyEngine (map part built once) called on each scan's detections, with the pipeline's config
+// (report_all, no visibility: localize_detected) and with the public default (best set, visibility on).
+//   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_identify_core.cpp cpp/src/*.cpp -o /tmp/bench_identify_core
+//   /tmp/bench_identify_core [--scans N] [--repeats K] [--save FILE] [--compare FILE] [--only VARIANT]
+// (--only: one variant; e.g. valgrind --tool=callgrind --toggle-collect='*IdentifyEngine::identify*'
+//  /tmp/bench_identify_core --scans 300 --repeats 1 --only pipeline counts its instructions)
+// Scans: those of bench_pipeline_core.cpp (SimTwo preset, Robot@Factory Lite scene: 4 beacons of a
+// symmetric rectangle + 10 clutter objects, the same poses and noise), detected with detect_beacons.
+// Variants of the identification config, each timed (median over repeats of ns per call):
+//   pipeline   the rectangular field, report_all, no visibility (what localize_batch calls)
+//   public     the same field, best set, visibility on (identify_global's use in bench_pipeline_core)
+//   lshape     a non-convex (L-shaped) field, report_all
+//   nofield    no field, report_all
+// --save writes every hypothesis of every scan and variant (order, pose, covariance, cost, counts,
+// assignment) as text with 17 digits; --compare reads such a file and counts the lines that differ
+// (the "hypotheses unchanged" check of an optimisation: 0 means bit-identical output).
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <functional>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "../cpp/src/identify_engine.hpp"
+#include "beaconloc/pipeline.hpp"
+#include "beaconloc/raycast.hpp"
+
+using namespace beaconloc;
+
+namespace {
+
+double median_ns(int n_items, int repeats, const std::function<void()>& f) {
+  std::vector<double> t;
+  for (int r = 0; r < repeats; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    f();
+    const auto t1 = std::chrono::steady_clock::now();
+    t.push_back(std::chrono::duration<double>(t1 - t0).count() / n_items * 1e9);
+  }
+  std::sort(t.begin(), t.end());
+  return t[t.size() / 2];
+}
+
+void add_box(Scene& s, double x, double y, double w, double h, double yaw) {
+  const double c = std::cos(yaw), sn = std::sin(yaw), hw = w / 2, hh = h / 2;
+  const double lx[4] = {hw, -hw, -hw, hw}, ly[4] = {hh, hh, -hh, -hh};
+  double px[4], py[4];
+  for (int i = 0; i < 4; ++i) {
+    px[i] = x + c * lx[i] - sn * ly[i];
+    py[i] = y + sn * lx[i] + c * ly[i];
+  }
+  for (int i = 0; i < 4; ++i) s.segments.push_back({px[i], py[i], px[(i + 1) % 4], py[(i + 1) % 4], -2});
+}
+
+void dump(std::ostream& os, const char* variant, int scan, const std::vector<Hypothesis>& h, int n) {
+  char buf[256];
+  std::snprintf(buf, sizeof buf, "%s %d n=%d\n", variant, scan, n);
+  os << buf;
+  for (int i = 0; i < n; ++i) {
+    const PoseEstimate& e = h[i].estimate;
+    std::snprintf(buf, sizeof buf, "  %.17g %.17g %.17g cost %.17g m %d miss %d s %.17g w %d it %d u %d |", e.pose.x,
+                  e.pose.y, e.pose.theta, e.cost, h[i].n_matched, h[i].n_missed, h[i].score, int(h[i].weak),
+                  e.iterations, e.n_used);
+    os << buf;
+    for (double v : e.cov.m) {
+      std::snprintf(buf, sizeof buf, " %.17g", v);
+      os << buf;
+    }
+    os << " |";
+    for (int b : h[i].beacon_of_obs) os << ' ' << b;
+    os << '\n';
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int n_scans = 2000;
+  const char* save = nullptr;
+  const char* compare = nullptr;
+  const char* only = nullptr;
+  int repeats = 9;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) n_scans = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--save") && i + 1 < argc) save = argv[++i];
+    else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
+    else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--only") && i + 1 < argc) only = argv[++i];
+  }
+  // Scene and scans: as bench_pipeline_core.cpp
+  const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
+  Scene scene;
+  for (int i = 0; i < 4; ++i) scene.circles.push_back({B[i][0], B[i][1], 0.05, i});
+  const double cyl[5][3] = {{0.30, -0.30, 0.02}, {-0.45, 0.25, 0.10}, {0.55, 0.35, 0.03}, {-0.60, -0.40, 0.15},
+                            {0.05, 0.45, 0.08}};
+  for (auto& c : cyl) scene.circles.push_back({c[0], c[1], c[2], -2});
+  const double box[5][5] = {{-0.20, -0.35, 0.20, 0.10, 0.0}, {0.40, -0.05, 0.10, 0.30, 0.5},
+                            {-0.70, 0.45, 0.10, 0.10, 0.0}, {0.70, -0.45, 0.15, 0.05, 0.3},
+                            {0.10, 0.10, 0.05, 0.05, 0.8}};
+  for (auto& b : box) add_box(scene, b[0], b[1], b[2], b[3], b[4]);
+  LocalizerConfig cfg;
+  cfg.lidar.n_rays = 360;
+  cfg.lidar.angle_min = -kPi;
+  cfg.lidar.angle_increment = 2 * kPi / 359;
+  cfg.lidar.range_min = 0.0;
+  cfg.lidar.range_max = 6.0;
+  const RangeNoise noise{0.0, 0.0, 0.001524, 1.3103};
+  cfg.detector.radius = 0.05;
+  cfg.detector.noise = noise;
+  cfg.detector.min_points = 2;
+  cfg.detector.max_gap = 1;
+  for (int i = 0; i < 4; ++i) cfg.beacons.push_back({i + 1, B[i][0], B[i][1], 0.05});
+  cfg.identify.field = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.60}, {-0.85, 0.60}};
+  cfg.identify.use_visibility = true;
+  cfg.identify.fan_min = -kPi;
+  cfg.identify.fan_max = kPi + 1e-9;
+  cfg.identify.range_min = 0.0;
+  cfg.identify.range_max = 6.0;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> ux(-0.80, 0.80), uy(-0.55, 0.55), ut(-kPi, kPi);
+  std::normal_distribution<double> n01;
+  std::vector<Pose2> poses;
+  while (static_cast<int>(poses.size()) < n_scans) {
+    const Pose2 p{ux(rng), uy(rng), ut(rng)};
+    bool clear = true;
+    for (auto& c : cyl) clear = clear && std::hypot(p.x - c[0], p.y - c[1]) > c[2] + 0.12;
+    for (auto& b : box) clear = clear && std::hypot(p.x - b[0], p.y - b[1]) > 0.5 * std::hypot(b[2], b[3]) + 0.12;
+    if (clear) poses.push_back(p);
+  }
+  const int n = cfg.lidar.n_rays;
+  std::vector<double> ranges(static_cast<size_t>(n_scans) * n);
+  std::vector<int> tags(ranges.size());
+  const RayFan fan{cfg.lidar.angle_min, cfg.lidar.angle_increment, n};
+  cast_scans(scene, poses.data(), poses.size(), cfg.lidar.T_base_laser, fan, cfg.lidar.range_max, ranges.data(),
+             tags.data());
+  for (double& r : ranges) {
+    if (!(std::isfinite(r) && r > 0)) {
+      r = -1.0;
+      continue;
+    }
+    const double z = std::max(0.0, r + noise.sigma(r) * n01(rng));
+    r = (z > 0 && z <= cfg.lidar.range_max) ? z : -1.0;
+  }
+  std::vector<double> angles(n);
+  for (int i = 0; i < n; ++i) angles[i] = cfg.lidar.ray_angle(i);
+  std::vector<double> z(ranges.size());
+  std::vector<std::vector<Observation>> dets(n_scans);
+  size_t n_det = 0;
+  for (int k = 0; k < n_scans; ++k) {
+    normalize_ranges(&ranges[static_cast<size_t>(k) * n], n, 0.0, 6.0, &z[static_cast<size_t>(k) * n]);
+    for (const Detection& d : detect_beacons(&z[static_cast<size_t>(k) * n], angles.data(), nullptr, nullptr, n,
+                                             true, cfg.detector))
+      dets[k].push_back(d.obs);
+    n_det += dets[k].size();
+  }
+
+  struct Variant {
+    const char* name;
+    IdentifyConfig cfg;
+  };
+  std::vector<Variant> variants(4);
+  variants[0] = {"pipeline", cfg.identify};
+  variants[0].cfg.report_all = true;
+  variants[0].cfg.use_visibility = false;
+  variants[1] = {"public", cfg.identify};
+  variants[2] = {"lshape", variants[0].cfg};
+  variants[2].cfg.field = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.0}, {0.0, 0.0}, {0.0, 0.60}, {-0.85, 0.60}};
+  variants[3] = {"nofield", variants[0].cfg};
+  variants[3].cfg.field.clear();
+
+  std::printf("%d scans, %.2f detections/scan\n", n_scans, double(n_det) / n_scans);
+  std::ostringstream out_text;
+  volatile double sink = 0;
+  const int R = std::max(1, repeats);
+  for (const Variant& v : variants) {
+    if (only && std::strcmp(only, v.name)) continue;
+    detail::IdentifyEngine eng(cfg.beacons.data(), 4, cfg.lidar.T_base_laser, v.cfg);
+    std::vector<Hypothesis> hyps;
+    long n_h = 0;
+    for (int k = 0; k < n_scans; ++k) {
+      const int nh = eng.identify(dets[k].data(), static_cast<int>(dets[k].size()), hyps);
+      n_h += nh;
+      dump(out_text, v.name, k, hyps, nh);
+    }
+    const double t = median_ns(n_scans, R, [&] {
+      for (int k = 0; k < n_scans; ++k) sink = sink + eng.identify(dets[k].data(), static_cast<int>(dets[k].size()), hyps);
+    });
+    std::printf("IdentifyEngine::identify %-10s %8.1f ns/call  (%.2f hypotheses/call)\n", v.name, t,
+                double(n_h) / n_scans);
+  }
+  const std::string text = out_text.str();
+  if (save) {
+    std::ofstream f(save);
+    f << text;
+  }
+  if (compare) {
+    std::ifstream f(compare);
+    if (!f) {
+      std::printf("cannot read %s\n", compare);
+      return 1;
+    }
+    std::istringstream mine(text);
+    std::string a, b;
+    long lines = 0, differ = 0;
+    while (true) {
+      const bool ga = static_cast<bool>(std::getline(f, a)), gb = static_cast<bool>(std::getline(mine, b));
+      if (!ga && !gb) break;
+      ++lines;
+      if (ga != gb || a != b) {
+        if (differ < 5) std::printf("  differs: old [%s]\n           new [%s]\n", a.c_str(), b.c_str());
+        ++differ;
+      }
+    }
+    std::printf("compare with %s: %ld of %ld lines differ\n", compare, differ, lines);
+  }
+  return 0;
+}
