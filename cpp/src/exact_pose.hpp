@@ -4,6 +4,9 @@
 //                          offset, the usual case) the terms c b.x - s b.y are +-0 and cos / sin are not
 //                          needed: the result equals a * b in value (a -0.0 coordinate may come out +0.0).
 //   inverse_exact(p)    == p.inverse() likewise (p.x = p.y = 0: no cos / sin).
+//   wrap_angle_near(a)  == wrap_angle(a) bit for bit, without fmod also for t = a + pi in [2 pi, 4 pi)
+//                          and (-2 pi, 0) (an angle plus a half turn): there fmod(t, 2 pi) is t - 2 pi,
+//                          exact (Sterbenz), and t itself.
 #pragma once
 #include <cmath>
 
@@ -11,6 +14,15 @@
 
 namespace beaconloc {
 namespace exact {
+
+inline double wrap_angle_near(double a) {
+  constexpr double k2Pi = 2.0 * kPi;
+  double t = a + kPi;
+  if (t >= k2Pi && t < 2.0 * k2Pi) t -= k2Pi;
+  else if (!(t > -k2Pi && t < k2Pi)) t = std::fmod(t, k2Pi);
+  if (t <= 0.0) t += k2Pi;
+  return t - kPi;
+}
 
 inline Pose2 compose_exact(const Pose2& a, const Pose2& b) {
   if (b.x == 0.0 && b.y == 0.0) return {a.x + 0.0, a.y + 0.0, wrap_angle(a.theta + b.theta)};

@@ -80,6 +80,11 @@ class FieldTest {
   /// The polygon was found convex (the half-plane test is used).
   bool convex() const { return convex_; }
 
+  /// False when (x, y) is outside the box (so inside() is false); true otherwise, NaN included.
+  bool in_box(double x, double y) const {
+    return !((x < bx0_) | (x > bx1_) | (y < by0_) | (y > by1_));
+  }
+
   /// inside_polygon(poly, {x, y}, margin); true when no field is set.
   bool inside(double x, double y) const {
     if (!active_) return true;

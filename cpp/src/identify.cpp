@@ -63,10 +63,8 @@ inline bool cand_less(const Candidate& a, const Candidate& b) {
 
 /// Greedy unique assignment from gated candidates (smallest distance first) into of_obs (n_obs);
 /// used: scratch of n_b flags (maps of more than 64 beacons).
-void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
+void assign(Candidate* a, size_t nc, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
             std::vector<char>& used) {
-  const size_t nc = cands.size();
-  Candidate* a = cands.data();
   if (nc <= 24) {  // a few (the usual case): insertion sort, no call
     for (size_t i = 1; i < nc; ++i) {
       const Candidate x = a[i];
@@ -75,7 +73,7 @@ void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, s
       a[j] = x;
     }
   } else {
-    std::sort(cands.begin(), cands.end(), cand_less);
+    std::sort(a, a + nc, cand_less);
   }
   of_obs.resize(static_cast<size_t>(n_obs));
   int* of = of_obs.data();
@@ -230,6 +228,17 @@ class Identifier {
     tried.clear();
     const size_t stride = static_cast<size_t>(n_obs_);
     int best_matched = 0;
+    // Pass 1 (no state): every two-point fix of a consistent pair of pairs, in the order of the
+    // search (observation pairs, map pairs by distance, flip), with its position and whether the base
+    // lies in the field's box. Without branches on the fixes' values, the square roots and divisions
+    // of successive observation pairs overlap.
+    std::vector<Fix>& fixes = fixes_;
+    const bool use_field = field_.active();
+    {  // room for every window of every observation pair (both flips)
+      const size_t cap = rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2;
+      if (fixes.size() < cap) fixes.resize(cap);
+    }
+    size_t nf = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
         const int d = rb[i], e = rb[j];
@@ -244,50 +253,83 @@ class Identifier {
                                    [](const MapPair& p, double v) { return p.dist < v; });
         for (; it != pairs_.end() && it->dist <= hi; ++it)
           for (int flip = 0; flip < 2; ++flip) {
-            const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
-            // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
-            // so this fix would only find that hypothesis again
-            bool known = false;
-            for (int f = 0; f < n_found_ && !known; ++f) {
-              const std::vector<int>& bo = found_[f].beacon_of_obs;
-              known = bo[d] == m && bo[e] == n;
-            }
-            if (known) continue;
-            Pose2 T_map_laser;
-            double c, s;
+            Fix f;
+            f.d = d;
+            f.e = e;
+            f.m = flip ? it->n : it->m;
+            f.n = flip ? it->m : it->n;
             const double sgn = flip ? -1.0 : 1.0;
             // the position first: a fix outside the field needs no heading (atan2)
-            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
-            if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
+            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[f.m], b_[f.n], f.T, f.c, f.s);
             // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            if (field_.active()) {
-              const Vec2 p_base{T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y};
-              if (!field_.inside(p_base.x, p_base.y)) continue;
-            }
-            T_map_laser.theta = fastmath::atan2_fast(s, c);
-            if (!finite(T_map_laser.theta)) continue;
-            int k = 0;
-            const int need = std::max(cfg_.min_matched, best_matched - 1);
-            std::vector<int>& a0 = a0_;
-            loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
-            if (k < need) continue;
-            bool seen = false;
-            for (size_t t = 0; t < tried.size() && !seen; t += stride)
-              seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
-            if (seen) continue;
-            tried.insert(tried.end(), a0.begin(), a0.end());
-            if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
-            Hypothesis& h = found_[n_found_];
-            if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
-            best_matched = std::max(best_matched, h.n_matched);
-            ++n_found_;
-            add_symmetric_images(n_found_ - 1);
+            f.bx = f.T.x + f.c * T_lb_.x - f.s * T_lb_.y;
+            f.by = f.T.y + f.s * T_lb_.x + f.c * T_lb_.y;
+            // kept only when the base is in the field's box (no branch on it: overwritten otherwise)
+            fixes[nf] = f;
+            nf += !use_field || field_.in_box(f.bx, f.by);
           }
       }
+    // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
+    known_mask_ = n_b_ <= kKnownMaxBeacons && n_obs_ <= kKnownMaxObs;
+    if (known_mask_) std::fill(known_, known_ + n_obs_ * n_obs_, 0ULL);
+    // Pass 2, in the search's order: the fixes in the field, not known, refined.
+    for (size_t q = 0; q < nf; ++q) {
+      const Fix& f = fixes[q];
+      const int d = f.d, e = f.e, m = f.m, n = f.n;
+      const ObsInfo &A = info_[d], &B = info_[e];
+      // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
+      // so this fix would only find that hypothesis again
+      bool known = false;
+      if (known_mask_) {
+        known = (known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL;
+      } else {
+        for (int g = 0; g < n_found_ && !known; ++g) {
+          const std::vector<int>& bo = found_[g].beacon_of_obs;
+          known = bo[d] == m && bo[e] == n;
+        }
+      }
+      if (known) continue;
+      Pose2 T_map_laser = f.T;
+      const double c = f.c, s = f.s;
+      if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
+      if (use_field && !field_.inside(f.bx, f.by)) continue;
+      T_map_laser.theta = fastmath::atan2_fast(s, c);
+      if (!finite(T_map_laser.theta)) continue;
+      int k = 0;
+      const int need = std::max(cfg_.min_matched, best_matched - 1);
+      std::vector<int>& a0 = a0_;
+      loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
+      if (k < need) continue;
+      bool seen = false;
+      for (size_t t = 0; t < tried.size() && !seen; t += stride)
+        seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
+      if (seen) continue;
+      tried.insert(tried.end(), a0.begin(), a0.end());
+      if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
+      Hypothesis& h = found_[n_found_];
+      if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
+      best_matched = std::max(best_matched, h.n_matched);
+      mark_known(n_found_);
+      ++n_found_;
+      add_symmetric_images(n_found_ - 1);
+    }
     return select(out);
   }
 
  private:
+  /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
+  void mark_known(int i) {
+    if (!known_mask_) return;
+    const int* bo = found_[static_cast<size_t>(i)].beacon_of_obs.data();
+    int ds[kKnownMaxObs], k = 0;  // the matched observations, in order (appended without a branch)
+    for (int d = 0; d < n_obs_; ++d) {
+      ds[k] = d;
+      k += bo[d] >= 0;
+    }
+    for (int a = 0; a < k; ++a)
+      for (int b = a + 1; b < k; ++b) known_[ds[a] * n_obs_ + ds[b]] |= 1ULL << (bo[ds[a]] * n_b_ + bo[ds[b]]);
+  }
+
   bool prepare_observations() {
     info_.assign(static_cast<size_t>(n_obs_), ObsInfo{});
     for (int d = 0; d < n_obs_; ++d) {
@@ -409,8 +451,66 @@ class Identifier {
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
     const double k2 = cfg_.k_sigma * cfg_.k_sigma;
     std::vector<Candidate>& cands = scratch_;
-    cands.clear();
     int possible = n_rb_;  // observations that may still be matched
+#if defined(__SSE2__)
+    if (n_b_ <= kLinearSearchMax) {
+      // small map: every beacon's box test (near()) and gate at once, candidates appended without a
+      // branch per beacon (the same values as the generic path below)
+      const size_t cap = static_cast<size_t>(n_obs_) * static_cast<size_t>(n_b_);
+      if (cands.size() < cap) cands.resize(cap);
+      Candidate* out = cands.data();
+      size_t nc = 0;
+      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+      for (int d = 0; d < n_obs_; ++d) {
+        const ObsInfo& I = info_[d];
+        if (!(I.has_r && I.has_b)) continue;
+        if (possible < need) {
+          *k = 0;
+          return;
+        }
+        const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
+        const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
+        const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
+        const double R = std::sqrt(gate2);
+        unsigned hit = 0;
+        if (!(R < 1e300) || !finite(p.x) || !finite(p.y)) {  // near(): every beacon
+          for (int m = 0; m < n_b_; ++m) {
+            const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
+            hit |= static_cast<unsigned>(d2 <= gate2) << m;
+          }
+        } else {
+          const __m128d vx = _mm_set1_pd(p.x), vy = _mm_set1_pd(p.y), vR = _mm_set1_pd(R), vg = _mm_set1_pd(gate2);
+          for (int m = 0; m < n_b_; m += 2) {
+            const __m128d bx = _mm_load_pd(sbx_ + m), by = _mm_load_pd(sby_ + m);
+            const __m128d box = _mm_and_pd(_mm_cmple_pd(_mm_and_pd(_mm_sub_pd(bx, vx), abs_mask), vR),
+                                           _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(by, vy), abs_mask), vR));
+            const __m128d dx = _mm_sub_pd(vx, bx), dy = _mm_sub_pd(vy, by);
+            const __m128d d2 = _mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy));
+            _mm_store_pd(d2_ + m, d2);
+            hit |= static_cast<unsigned>(_mm_movemask_pd(_mm_and_pd(box, _mm_cmple_pd(d2, vg)))) << m;
+          }
+          for (int m = 0; m < n_b_; ++m) {
+            out[nc] = {d2_[m] / gate2, d, m};
+            nc += (hit >> m) & 1u;
+          }
+          possible -= hit == 0;
+          continue;
+        }
+        for (int m = 0; m < n_b_; ++m) {
+          const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
+          if ((hit >> m) & 1u) out[nc++] = {d2 / gate2, d, m};
+        }
+        possible -= hit == 0;
+      }
+      if (possible < need) {
+        *k = 0;
+        return;
+      }
+      assign(out, nc, n_obs_, n_b_, k, of_obs, used_);
+      return;
+    }
+#endif
+    cands.clear();
     for (int d = 0; d < n_obs_; ++d) {
       const ObsInfo& I = info_[d];
       if (!(I.has_r && I.has_b)) continue;
@@ -433,7 +533,7 @@ class Identifier {
       *k = 0;
       return;
     }
-    assign(cands, n_obs_, n_b_, k, of_obs, used_);
+    assign(cands.data(), cands.size(), n_obs_, n_b_, k, of_obs, used_);
   }
 
   /// Mahalanobis assignment of every observation at T_map_base.
@@ -478,20 +578,25 @@ class Identifier {
         for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
     }
-    assign(cands, n_obs_, n_b_, k, of_obs, used_);
+    assign(cands.data(), cands.size(), n_obs_, n_b_, k, of_obs, used_);
   }
 
   PoseEstimate solve_assigned(const std::vector<int>& of_obs, const Pose2& X0) const {
     std::vector<Observation>& o = solve_obs_;
     std::vector<Vec2>& b = solve_b_;
-    o.clear();
-    b.clear();
-    for (int d = 0; d < n_obs_; ++d)
-      if (of_obs[d] >= 0) {
-        o.push_back(obs_[d]);
-        b.push_back({b_[of_obs[d]].x, b_[of_obs[d]].y});
-      }
-    return solve_pose(o.data(), b.data(), static_cast<int>(o.size()), T_bl_, &X0, cfg_.solve);
+    if (o.size() < static_cast<size_t>(n_obs_)) {
+      o.resize(static_cast<size_t>(n_obs_));
+      b.resize(static_cast<size_t>(n_obs_));
+    }
+    int n = 0;  // the matched observations and their beacons, in order (appended without a branch)
+    for (int d = 0; d < n_obs_; ++d) {
+      const int m = of_obs[d];
+      const Beacon& bm = b_[m >= 0 ? m : 0];
+      o[n] = obs_[d];
+      b[n] = {bm.x, bm.y};
+      n += m >= 0;
+    }
+    return solve_pose(o.data(), b.data(), n, T_bl_, &X0, cfg_.solve);
   }
 
   bool refine(const Pose2& X0, const std::vector<int>& start, Hypothesis& h) const {
@@ -569,7 +674,11 @@ class Identifier {
             taken[hit] = 1;
           }
         }
-        if (ok) sym_.push_back(std::move(S));
+        if (ok) {
+          S.perm1.assign(1, -1);
+          S.perm1.insert(S.perm1.end(), S.perm.begin(), S.perm.end());
+          sym_.push_back(std::move(S));
+        }
       }
   }
 
@@ -585,7 +694,7 @@ class Identifier {
       const Pose2& X = h.estimate.pose;
       t.estimate = h.estimate;
       t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty,
-                         wrap_angle(X.theta + S.theta)};
+                         exact::wrap_angle_near(X.theta + S.theta)};
       if (!in_field(t.estimate.pose)) continue;
       // cov' = J cov J^T, J = [[c, -s, 0], [s, c, 0], [0, 0, 1]]: the xy block turned, the heading's
       // covariances with x, y turned as a vector, its variance unchanged
@@ -598,7 +707,7 @@ class Identifier {
       t.estimate.cov = Cov3{{axx, axy, axt, axy, ayy, ayt, axt, ayt, C[8]}};
       t.beacon_of_obs.resize(h.beacon_of_obs.size());
       for (size_t d = 0; d < h.beacon_of_obs.size(); ++d)
-        t.beacon_of_obs[d] = h.beacon_of_obs[d] >= 0 ? S.perm[static_cast<size_t>(h.beacon_of_obs[d])] : -1;
+        t.beacon_of_obs[d] = S.perm1[static_cast<size_t>(h.beacon_of_obs[d] + 1)];  // -1 stays -1
       bool known = false;
       for (int f = 0; f < n_found_ && !known; ++f) known = found_[static_cast<size_t>(f)].beacon_of_obs == t.beacon_of_obs;
       if (known) continue;
@@ -606,6 +715,7 @@ class Identifier {
       t.n_matched = h.n_matched;
       t.n_missed = cfg_.use_visibility ? count_missed(t.estimate.pose, t.beacon_of_obs) : 0;
       t.score = t.n_matched - cfg_.miss_penalty * t.n_missed;
+      mark_known(n_found_);
       ++n_found_;
     }
   }
@@ -701,8 +811,19 @@ class Identifier {
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
+  /// A two-point fix of the pair loop: observations d, e taken for beacons m, n; T_map_laser's
+  /// position T (theta not set) with c, s = cos, sin of its heading; the base's position (bx, by).
+  struct Fix {
+    Pose2 T;
+    double c, s, bx, by;
+    int d, e, m, n;
+  };
+  std::vector<Fix> fixes_;
+  bool known_mask_ = false;
+  unsigned long long known_[kKnownMaxObs * kKnownMaxObs] = {};
   detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
   alignas(16) double sbx_[kLinearSearchMax], sby_[kLinearSearchMax];  // small maps: beacon centres, NaN padded
+  alignas(16) mutable double d2_[kLinearSearchMax];                   // loose_gate's squared distances
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
@@ -722,6 +843,7 @@ class Identifier {
   struct Symmetry {
     double c = 1, s = 0, tx = 0, ty = 0, theta = 0;
     std::vector<int> perm;
+    std::vector<int> perm1;  // perm1[k + 1] = perm[k], perm1[0] = -1 (an unmatched observation)
   };
   std::vector<Symmetry> sym_;  // find_symmetries()
   // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
