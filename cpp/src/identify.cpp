@@ -26,6 +26,9 @@ constexpr int kLinearSearchMax = 12;  // (even: the box test runs on pairs of be
 /// most kKnownMaxObs observations; otherwise a loop over the hypotheses found.
 constexpr int kKnownMaxBeacons = 8;
 constexpr int kKnownMaxObs = 16;
+/// Pair tables of at most this many map pairs find each window by a mask over the whole table (no
+/// branch per pair) instead of lower_bound.
+constexpr size_t kWindowMaskMax = 28;  // (even: two at a time)
 /// Layouts with at most this many beacons are searched for symmetries (n^2 candidate motions, n^2
 /// checks each, once per engine).
 constexpr int kMaxSymmetryBeacons = 64;
@@ -102,6 +105,16 @@ void assign(Candidate* a, size_t nc, int n_obs, int n_b, int* n_matched, std::ve
   *n_matched = k;
 }
 
+/// a == b for the assignments of one scan (equal sizes, few entries: no memcmp call).
+inline bool same_assignment(const std::vector<int>& a, const std::vector<int>& b) {
+  const size_t n = a.size();
+  if (n != b.size()) return false;
+  const int *x = a.data(), *y = b.data();
+  for (size_t i = 0; i < n; ++i)
+    if (x[i] != y[i]) return false;
+  return true;
+}
+
 class Identifier {
  public:
   /// The map's part (validation, pair table, x index) once; run() then identifies many scans.
@@ -112,6 +125,8 @@ class Identifier {
       if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) map_ok_ = false;
     if (!map_ok_) return;
     build_pair_table();
+    for (size_t k = 0; k < kWindowMaskMax; ++k)
+      pair_dist_[k] = k < pairs_.size() ? pairs_[k].dist : std::numeric_limits<double>::quiet_NaN();
     build_x_index();
     if (n_b_ <= kLinearSearchMax)
       for (int m = 0; m < n_b_; ++m)
@@ -222,6 +237,14 @@ class Identifier {
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
     if (rb.size() < 2) return 0;
     n_rb_ = static_cast<int>(rb.size());
+    {  // the loose gate's per-observation terms, packed in the order of rb
+      const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+      rbq_.resize(rb.size());
+      for (size_t i = 0; i < rb.size(); ++i) {
+        const ObsInfo& I = info_[rb[i]];
+        rbq_[i] = {I.qx, I.qy, (I.sxx + I.syy) + fl2, rb[i]};
+      }
+    }
 
     // loose assignments already refined, n_obs entries each (few: a linear search)
     std::vector<int>& tried = tried_;
@@ -239,36 +262,79 @@ class Identifier {
       if (fixes.size() < cap) fixes.resize(cap);
     }
     size_t nf = 0;
+    // 1a: the observation pairs' unit vectors and distance windows, without a branch on their values
+    // (a pair closer than 1 nm is dropped by not advancing np)
+    {
+      const size_t cap = rb.size() * (rb.size() - 1) / 2;
+      if (opairs_.size() < cap) opairs_.resize(cap);
+    }
+    ObsPair* P = opairs_.data();
+    size_t np = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
         const int d = rb[i], e = rb[j];
         const ObsInfo &A = info_[d], &B = info_[e];
         const double ux0 = B.qx - A.qx, uy0 = B.qy - A.qy, delta = std::sqrt(ux0 * ux0 + uy0 * uy0);
-        if (!(delta > 1e-9)) continue;
         const double ux = ux0 / delta, uy = uy0 / delta;
         const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
         const double sigma = std::sqrt(var + cfg_.sigma_floor * cfg_.sigma_floor);
         const double lo = delta - cfg_.k_sigma * sigma, hi = delta + cfg_.k_sigma * sigma;
-        auto it = std::lower_bound(pairs_.begin(), pairs_.end(), lo,
-                                   [](const MapPair& p, double v) { return p.dist < v; });
-        for (; it != pairs_.end() && it->dist <= hi; ++it)
-          for (int flip = 0; flip < 2; ++flip) {
-            Fix f;
-            f.d = d;
-            f.e = e;
-            f.m = flip ? it->n : it->m;
-            f.n = flip ? it->m : it->n;
-            const double sgn = flip ? -1.0 : 1.0;
-            // the position first: a fix outside the field needs no heading (atan2)
-            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[f.m], b_[f.n], f.T, f.c, f.s);
-            // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            f.bx = f.T.x + f.c * T_lb_.x - f.s * T_lb_.y;
-            f.by = f.T.y + f.s * T_lb_.x + f.c * T_lb_.y;
-            // kept only when the base is in the field's box (no branch on it: overwritten otherwise)
-            fixes[nf] = f;
-            nf += !use_field || field_.in_box(f.bx, f.by);
-          }
+        P[np] = {ux, uy, lo, hi, d, e};
+        np += delta > 1e-9;
       }
+    // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
+    // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
+    const bool mask_windows = pairs_.size() <= kWindowMaskMax;
+    const double lbx = T_lb_.x, lby = T_lb_.y;
+    const bool offset = !(lbx == 0.0 && lby == 0.0);
+    const double* dist = pair_dist_;
+    for (size_t q = 0; q < np; ++q) {
+      const ObsPair& op = P[q];
+      const ObsInfo &A = info_[op.d], &B = info_[op.e];
+      auto add = [&](const MapPair& mp) {
+        for (int flip = 0; flip < 2; ++flip) {
+          Fix& f = fixes[nf];
+          f.d = op.d;
+          f.e = op.e;
+          f.m = flip ? mp.n : mp.m;
+          f.n = flip ? mp.m : mp.n;
+          const double sgn = flip ? -1.0 : 1.0;
+          // the position first: a fix outside the field needs no heading (atan2)
+          two_point_position(A, B, op.ux, op.uy, sgn * mp.ux, sgn * mp.uy, b_[f.m], b_[f.n], f.T, f.c, f.s);
+          // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin (a mounting
+          // without offset: the sensor's position, equal up to the sign of a zero, which no field
+          // test sees)
+          if (offset) {
+            f.bx = f.T.x + f.c * lbx - f.s * lby;
+            f.by = f.T.y + f.s * lbx + f.c * lby;
+          } else {
+            f.bx = f.T.x;
+            f.by = f.T.y;
+          }
+          // kept only when the base is in the field's box (no branch on it: overwritten otherwise)
+          nf += !use_field || field_.in_box(f.bx, f.by);
+        }
+      };
+      if (mask_windows) {
+        const double lo = std::isnan(op.lo) ? -std::numeric_limits<double>::infinity() : op.lo, hi = op.hi;
+        unsigned mask = 0;
+#if defined(__SSE2__)
+        const __m128d vlo = _mm_set1_pd(lo), vhi = _mm_set1_pd(hi);
+        for (size_t k = 0; k < pairs_.size(); k += 2) {  // (NaN padded: never in a window)
+          const __m128d dk = _mm_load_pd(dist + k);
+          mask |= static_cast<unsigned>(_mm_movemask_pd(_mm_and_pd(_mm_cmpge_pd(dk, vlo), _mm_cmple_pd(dk, vhi)))) << k;
+        }
+#else
+        for (size_t k = 0; k < pairs_.size(); ++k)
+          mask |= static_cast<unsigned>((dist[k] >= lo) & (dist[k] <= hi)) << k;
+#endif
+        for (; mask; mask &= mask - 1) add(pairs_[static_cast<size_t>(__builtin_ctz(mask))]);
+      } else {
+        auto it = std::lower_bound(pairs_.begin(), pairs_.end(), op.lo,
+                                   [](const MapPair& p, double v) { return p.dist < v; });
+        for (; it != pairs_.end() && it->dist <= op.hi; ++it) add(*it);
+      }
+    }
     // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
     known_mask_ = n_b_ <= kKnownMaxBeacons && n_obs_ <= kKnownMaxObs;
     if (known_mask_) std::fill(known_, known_ + n_obs_ * n_obs_, 0ULL);
@@ -454,29 +520,30 @@ class Identifier {
     int possible = n_rb_;  // observations that may still be matched
 #if defined(__SSE2__)
     if (n_b_ <= kLinearSearchMax) {
-      // small map: every beacon's box test (near()) and gate at once, candidates appended without a
-      // branch per beacon (the same values as the generic path below)
-      const size_t cap = static_cast<size_t>(n_obs_) * static_cast<size_t>(n_b_);
+      // small map: the range+bearing observations packed (rbq_), every beacon's box test (near())
+      // and squared distance two at a time; the same values as the generic path below
+      const size_t cap = static_cast<size_t>(n_rb_) * static_cast<size_t>(n_b_);
       if (cands.size() < cap) cands.resize(cap);
       Candidate* out = cands.data();
       size_t nc = 0;
       const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
-      for (int d = 0; d < n_obs_; ++d) {
-        const ObsInfo& I = info_[d];
-        if (!(I.has_r && I.has_b)) continue;
+      const RbObs* Q = rbq_.data();
+      for (int i = 0; i < n_rb_; ++i) {
         if (possible < need) {
           *k = 0;
           return;
         }
+        const RbObs& I = Q[i];
         const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
         const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
-        const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
+        const double gate2 = k2 * (I.trf + var_t + L2 * var_th);
         const double R = std::sqrt(gate2);
         unsigned hit = 0;
         if (!(R < 1e300) || !finite(p.x) || !finite(p.y)) {  // near(): every beacon
           for (int m = 0; m < n_b_; ++m) {
-            const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
-            hit |= static_cast<unsigned>(d2 <= gate2) << m;
+            const double dx = p.x - b_[m].x, dy = p.y - b_[m].y;
+            d2_[m] = dx * dx + dy * dy;
+            hit |= static_cast<unsigned>(d2_[m] <= gate2) << m;
           }
         } else {
           const __m128d vx = _mm_set1_pd(p.x), vy = _mm_set1_pd(p.y), vR = _mm_set1_pd(R), vg = _mm_set1_pd(gate2);
@@ -489,18 +556,12 @@ class Identifier {
             _mm_store_pd(d2_ + m, d2);
             hit |= static_cast<unsigned>(_mm_movemask_pd(_mm_and_pd(box, _mm_cmple_pd(d2, vg)))) << m;
           }
-          for (int m = 0; m < n_b_; ++m) {
-            out[nc] = {d2_[m] / gate2, d, m};
-            nc += (hit >> m) & 1u;
-          }
-          possible -= hit == 0;
-          continue;
-        }
-        for (int m = 0; m < n_b_; ++m) {
-          const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
-          if ((hit >> m) & 1u) out[nc++] = {d2 / gate2, d, m};
         }
         possible -= hit == 0;
+        for (; hit; hit &= hit - 1) {
+          const int m = __builtin_ctz(hit);
+          out[nc++] = {d2_[m] / gate2, I.d, m};
+        }
       }
       if (possible < need) {
         *k = 0;
@@ -612,7 +673,7 @@ class Identifier {
       std::vector<int>& next = next_;
       strict_gate(X, &k, next);
       if (k < cfg_.min_matched) return false;
-      if (next == of_obs) break;
+      if (same_assignment(next, of_obs)) break;
       of_obs.swap(next);
       if (round == 3) {
         est = solve_assigned(of_obs, X);
@@ -623,8 +684,7 @@ class Identifier {
     h.estimate = est;
     h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
     h.weak = false;
-    h.n_matched = 0;
-    for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
+    h.n_matched = k;  // the observations the last strict_gate assigned (of_obs is its assignment)
     if (h.n_matched < cfg_.min_matched) return false;
     h.n_missed = cfg_.use_visibility ? count_missed(est.pose, h.beacon_of_obs) : 0;
     h.score = h.n_matched - cfg_.miss_penalty * h.n_missed;
@@ -709,7 +769,8 @@ class Identifier {
       for (size_t d = 0; d < h.beacon_of_obs.size(); ++d)
         t.beacon_of_obs[d] = S.perm1[static_cast<size_t>(h.beacon_of_obs[d] + 1)];  // -1 stays -1
       bool known = false;
-      for (int f = 0; f < n_found_ && !known; ++f) known = found_[static_cast<size_t>(f)].beacon_of_obs == t.beacon_of_obs;
+      for (int f = 0; f < n_found_ && !known; ++f)
+        known = same_assignment(found_[static_cast<size_t>(f)].beacon_of_obs, t.beacon_of_obs);
       if (known) continue;
       t.weak = false;
       t.n_matched = h.n_matched;
@@ -754,7 +815,7 @@ class Identifier {
       for (int k = 0; k < n_b_ && !hidden; ++k) {
         if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
         const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
-        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+        hidden = std::fabs(exact::wrap_angle_near(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
       }
       if (!hidden) ++missed;
     }
@@ -763,47 +824,50 @@ class Identifier {
 
   /// Sorts found_[0 .. n_found_), merges duplicates and swaps the returned ones into out[0 .. k).
   int select(std::vector<Hypothesis>& out) {
-    std::sort(found_.begin(), found_.begin() + n_found_, [](const Hypothesis& a, const Hypothesis& b) {
+    // the order sorted on indices (the same comparisons as sorting the hypotheses, so the same
+    // permutation, without moving them)
+    std::vector<int>& idx = order_;
+    idx.resize(static_cast<size_t>(n_found_));
+    for (int i = 0; i < n_found_; ++i) idx[i] = i;
+    const Hypothesis* F = found_.data();
+    std::sort(idx.begin(), idx.end(), [F](int ia, int ib) {
+      const Hypothesis &a = F[ia], &b = F[ib];
       if (a.score != b.score) return a.score > b.score;
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
-    // kept ones compacted to the front, in order (swaps: every element keeps its buffers)
+    // kept ones compacted to the front of idx, in order
     int n_kept = 0;
     for (int i = 0; i < n_found_; ++i) {
-      const Hypothesis& h = found_[i];
+      const Hypothesis& h = F[idx[i]];
       bool dup = false;
       for (int j = 0; j < n_kept; ++j) {
-        const Hypothesis& k = found_[j];
+        const Hypothesis& k = F[idx[j]];
         const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
         const double dd = std::sqrt(ex * ex + ey * ey);
-        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
-        if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
+        const double da = std::fabs(exact::wrap_angle_near(h.estimate.pose.theta - k.estimate.pose.theta));
+        if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || same_assignment(h.beacon_of_obs, k.beacon_of_obs)) {
           dup = true;
           break;
         }
       }
-      if (!dup) {
-        if (i != n_kept) std::swap(found_[n_kept], found_[i]);
-        ++n_kept;
-      }
+      if (!dup) idx[n_kept++] = idx[i];
     }
     int n_out = n_kept;
     if (!cfg_.report_all && n_kept > 0) {
-      const double best_score = found_[0].score, best_cost = found_[0].estimate.cost;
+      const double best_score = F[idx[0]].score, best_cost = F[idx[0]].estimate.cost;
       n_out = 0;
       for (int i = 0; i < n_kept; ++i) {
-        const Hypothesis& h = found_[i];
-        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) {
-          if (i != n_out) std::swap(found_[n_out], found_[i]);
-          ++n_out;
-        }
+        const Hypothesis& h = F[idx[i]];
+        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) idx[n_out++] = idx[i];
       }
     }
+    // swapped out (every element keeps its buffers; idx holds distinct indices)
     if (static_cast<int>(out.size()) < n_out) out.resize(static_cast<size_t>(n_out));
-    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[i]);
+    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[static_cast<size_t>(idx[i])]);
     return n_out;
   }
+
 
   const Observation* obs_ = nullptr;
   int n_obs_ = 0;
@@ -819,6 +883,14 @@ class Identifier {
     int d, e, m, n;
   };
   std::vector<Fix> fixes_;
+  /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
+  struct ObsPair {
+    double ux, uy, lo, hi;
+    int d, e;
+  };
+  std::vector<ObsPair> opairs_;
+  alignas(16) double pair_dist_[kWindowMaskMax];  // pairs_[k].dist (small tables), NaN padded
+  std::vector<int> order_;  // select(): the hypotheses' order
   bool known_mask_ = false;
   unsigned long long known_[kKnownMaxObs * kKnownMaxObs] = {};
   detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
@@ -837,6 +909,12 @@ class Identifier {
   mutable std::vector<Vec2> solve_b_;
   mutable std::vector<double> vis_r_, vis_phi_;
   std::vector<int> rb_;
+  /// A range+bearing observation for the loose gate: centre q, (sxx + syy) + sigma_floor^2, index.
+  struct RbObs {
+    double qx, qy, trf;
+    int d;
+  };
+  std::vector<RbObs> rbq_;
   std::vector<int> tried_;
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
