@@ -11,6 +11,9 @@
 //            and inside_polygon decides the band in between. tol = 1e-9 (1 + size), size = the
 //            largest |coordinate| of the grown box: far above the rounding of s_k and of
 //            inside_polygon's own tests (a few ulp of size) for the points the box lets through.
+//   rect     (a convex polygon whose edges are all parallel to the axes: an axis-aligned rectangle
+//            [x0, x1] x [y0, y1]) the same two tests, with s_k = x0 - x, x - x1, y0 - y, y - y1, as
+//            comparisons against precomputed thresholds.
 //   generic  (non-convex or degenerate polygons, a NaN / negative / infinite margin) inside_polygon.
 // An empty field (fewer than 3 vertices) is "anywhere": inside() is true, as the identification's
 // "no field" (inside_polygon itself returns false for it; see active()).
@@ -73,12 +76,25 @@ class FieldTest {
     const double size = std::max(std::max(std::fabs(bx0_), std::fabs(bx1_)), std::max(std::fabs(by0_), std::fabs(by1_)));
     tol_ = 1e-9 * (1.0 + size);
     convex_ = true;
+    bool axes = n == 4;
+    for (size_t i = 0; i < n && axes; ++i) {
+      const Vec2 &a = poly[i], &b = poly[(i + 1) % n];
+      axes = a.x == b.x || a.y == b.y;
+    }
+    if (axes) {  // inside by more than tol / farther than margin + tol along an axis
+      rect_ = true;
+      in_x0_ = x0 + tol_; in_x1_ = x1 - tol_; in_y0_ = y0 + tol_; in_y1_ = y1 - tol_;
+      out_x0_ = x0 - (margin + tol_); out_x1_ = x1 + (margin + tol_);
+      out_y0_ = y0 - (margin + tol_); out_y1_ = y1 + (margin + tol_);
+    }
   }
 
   /// A field is set (>= 3 vertices).
   bool active() const { return active_; }
   /// The polygon was found convex (the half-plane test is used).
   bool convex() const { return convex_; }
+  /// ... and an axis-aligned rectangle (the threshold form of the test).
+  bool rect() const { return rect_; }
 
   /// False when (x, y) is outside the box (so inside() is false); true otherwise, NaN included.
   bool in_box(double x, double y) const {
@@ -91,6 +107,11 @@ class FieldTest {
     if (x < bx0_ || x > bx1_ || y < by0_ || y > by1_) return false;  // (a NaN passes: tested below)
     if (!convex_) return inside_polygon(*poly_, {x, y}, margin_);
     if (!(std::isfinite(x) && std::isfinite(y))) return false;
+    if (rect_) {
+      if ((x > in_x0_) & (x < in_x1_) & (y > in_y0_) & (y < in_y1_)) return true;
+      if ((x < out_x0_) | (x > out_x1_) | (y < out_y0_) | (y > out_y1_)) return false;
+      return inside_polygon(*poly_, {x, y}, margin_);
+    }
     double s = -std::numeric_limits<double>::infinity();
     const size_t n = c_.size();
     for (size_t i = 0; i < n; ++i) s = std::max(s, nx_[i] * x + ny_[i] * y - c_[i]);
@@ -102,7 +123,8 @@ class FieldTest {
  private:
   const std::vector<Vec2>* poly_ = nullptr;
   double margin_ = 0.0;
-  bool active_ = false, convex_ = false;
+  bool active_ = false, convex_ = false, rect_ = false;
+  double in_x0_ = 0, in_x1_ = 0, in_y0_ = 0, in_y1_ = 0, out_x0_ = 0, out_x1_ = 0, out_y0_ = 0, out_y1_ = 0;
   double bx0_ = -std::numeric_limits<double>::infinity(), bx1_ = std::numeric_limits<double>::infinity();
   double by0_ = -std::numeric_limits<double>::infinity(), by1_ = std::numeric_limits<double>::infinity();
   double tol_ = 0.0;
