@@ -12,6 +12,10 @@
 //   public     the same field, best set, visibility on (identify_global's use in bench_pipeline_core)
 //   lshape     a non-convex (L-shaped) field, report_all
 //   nofield    no field, report_all
+// Then synthetic maps (dumped, and timed as "synthetic"), for the paths the scans above do not take:
+// square (4 twins), 3 and 5 beacons (asymmetric), 9, 16 and 30 random beacons (generic pair windows,
+// "known" loop, x-strip search), a laser mounted with an offset, convex / L-shaped / no fields,
+// clutter, range-only and bearing-only observations, and both configs (report_all / visibility).
 // --save writes every hypothesis of every scan and variant (order, pose, covariance, cost, counts,
 // assignment) as text with 17 digits; --compare reads such a file and counts the lines that differ
 // (the "hypotheses unchanged" check of an optimisation: 0 means bit-identical output).
@@ -22,6 +26,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <functional>
 #include <random>
 #include <sstream>
@@ -194,6 +199,78 @@ int main(int argc, char** argv) {
     });
     std::printf("IdentifyEngine::identify %-10s %8.1f ns/call  (%.2f hypotheses/call)\n", v.name, t,
                 double(n_h) / n_scans);
+  }
+  // Synthetic maps and observations (range sigma 1 cm, bearing 5 mrad; dropouts, clutter, some
+  // observations with one component only).
+  {
+    std::mt19937 g(11);
+    std::uniform_real_distribution<double> u01(0.0, 1.0);
+    std::normal_distribution<double> nn;
+    const Pose2 T_bl{0.05, -0.02, 0.1};
+    struct Map {
+      const char* name;
+      std::vector<Beacon> b;
+    };
+    std::vector<Map> maps;
+    maps.push_back({"square", {{1, 1.0, 1.0, 0.05}, {2, -1.0, 1.0, 0.05}, {3, -1.0, -1.0, 0.05}, {4, 1.0, -1.0, 0.05}}});
+    maps.push_back({"three", {{1, 1.5, 1.0, 0.05}, {2, -1.5, 0.8, 0.05}, {3, 0.2, -1.0, 0.05}}});
+    maps.push_back({"asym5", {{1, 0.9, 0.65, 0.05}, {2, -0.9, 0.65, 0.05}, {3, -0.9, -0.65, 0.05},
+                              {4, 0.9, -0.65, 0.05}, {5, 0.35, 0.65, 0.05}}});
+    for (int nb : {9, 16, 30}) {
+      Map m{nb == 9 ? "rand9" : nb == 16 ? "rand16" : "rand30", {}};
+      for (int i = 0; i < nb; ++i) m.b.push_back({i + 1, -3.0 + 6.0 * u01(g), -2.0 + 4.0 * u01(g), 0.05});
+      maps.push_back(m);
+    }
+    const std::vector<std::vector<Vec2>> fields = {
+        {{-1.2, -1.0}, {1.2, -1.0}, {1.2, 1.0}, {-1.2, 1.0}},                            // rectangle
+        {{-1.2, -1.0}, {1.2, -1.0}, {1.2, 0.0}, {0.0, 0.0}, {0.0, 1.0}, {-1.2, 1.0}},    // L
+        {{0.0, -1.3}, {1.3, -0.5}, {1.1, 0.9}, {-0.4, 1.2}, {-1.3, 0.2}},               // convex pentagon
+        {}};
+    long n_calls = 0;
+    double t_syn = 0;
+    for (const Map& mp : maps)
+      for (size_t fi = 0; fi < fields.size(); ++fi)
+        for (int vis = 0; vis < 2; ++vis) {
+          IdentifyConfig ic;
+          ic.field = fields[fi];
+          ic.report_all = !vis;
+          ic.use_visibility = vis;
+          ic.range_max = 6.0;
+          const int nb = static_cast<int>(mp.b.size());
+          detail::IdentifyEngine eng(mp.b.data(), nb, T_bl, ic);
+          std::vector<Hypothesis> hyps;
+          for (int k = 0; k < 150; ++k) {
+            const Pose2 X{-1.1 + 2.2 * u01(g), -0.9 + 1.8 * u01(g), -kPi + 2 * kPi * u01(g)};
+            const Pose2 L = X * T_bl;
+            std::vector<Observation> o;
+            auto add = [&](double x, double y, int kind) {
+              const double dx = x - L.x, dy = y - L.y, r = std::hypot(dx, dy);
+              if (r > 6.0 || r < 0.1) return;
+              Observation ob;
+              ob.range = r + 0.01 * nn(g);
+              ob.bearing = wrap_angle(std::atan2(dy, dx) - L.theta + 0.005 * nn(g));
+              ob.var_range = 1e-4;
+              ob.var_bearing = 2.5e-5;
+              if (kind == 1) ob.range = std::numeric_limits<double>::quiet_NaN();
+              if (kind == 2) ob.bearing = std::numeric_limits<double>::quiet_NaN();
+              o.push_back(ob);
+            };
+            for (const Beacon& b : mp.b)
+              if (u01(g) < 0.85) add(b.x, b.y, u01(g) < 0.05 ? 1 + (u01(g) < 0.5) : 0);
+            const int n_clutter = static_cast<int>(4 * u01(g));
+            for (int c = 0; c < n_clutter; ++c) add(-3.0 + 6.0 * u01(g), -2.0 + 4.0 * u01(g), 0);
+            std::shuffle(o.begin(), o.end(), g);
+            const auto t0 = std::chrono::steady_clock::now();
+            const int nh = eng.identify(o.data(), static_cast<int>(o.size()), hyps);
+            t_syn += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+            ++n_calls;
+            char name[64];
+            std::snprintf(name, sizeof name, "%s/f%d/v%d", mp.name, int(fi), vis);
+            dump(out_text, name, k, hyps, nh);
+          }
+        }
+    std::printf("IdentifyEngine::identify %-10s %8.1f ns/call  (%ld calls, once each)\n", "synthetic", t_syn / n_calls * 1e9,
+                n_calls);
   }
   const std::string text = out_text.str();
   if (save) {
