@@ -1,0 +1,155 @@
+// The identification's precomputed field test and angle wrap (field_test.hpp, exact_pose.hpp) give
+// what the plain forms give: FieldTest::inside against inside_polygon on random points (inside, on
+// and near the border, in and around the margin band, far away, NaN) for rectangles (axis-aligned and
+// rotated), a convex pentagon, an L-shaped and a self-intersecting field, degenerate polygons and
+// odd margins; wrap_angle_near against wrap_angle bit for bit.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include "../src/exact_pose.hpp"
+#include "../src/field_test.hpp"
+#include "beaconloc/identify.hpp"
+
+using namespace beaconloc;
+
+namespace {
+
+bool same_bits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
+
+/// Points around the polygon: uniform over its box grown by 3 margins, on the border (vertices and
+/// points along edges), at distances from the border just below / at / above the margin (along the
+/// edge normals and around the corners), far away and non-finite.
+std::vector<Vec2> probe_points(const std::vector<Vec2>& poly, double margin, std::mt19937& rng) {
+  std::vector<Vec2> pts;
+  const double m = std::isfinite(margin) && margin > 0 ? margin : 0.05;
+  double x0 = poly[0].x, x1 = x0, y0 = poly[0].y, y1 = y0;
+  for (const Vec2& v : poly) {
+    x0 = std::min(x0, v.x); x1 = std::max(x1, v.x); y0 = std::min(y0, v.y); y1 = std::max(y1, v.y);
+  }
+  std::uniform_real_distribution<double> ux(x0 - 3 * m, x1 + 3 * m), uy(y0 - 3 * m, y1 + 3 * m), u01(0.0, 1.0);
+  for (int i = 0; i < 4000; ++i) pts.push_back({ux(rng), uy(rng)});
+  const double offsets[] = {0.0, 1e-12, -1e-12, 1e-7, -1e-7, 0.5 * m, m - 1e-9, m, m + 1e-9, m + 2e-6, 2 * m};
+  const size_t n = poly.size();
+  for (size_t i = 0; i < n; ++i) {
+    const Vec2 &a = poly[i], &b = poly[(i + 1) % n];
+    const double ex = b.x - a.x, ey = b.y - a.y, len = std::hypot(ex, ey);
+    if (!(len > 0)) continue;
+    const double nx = ey / len, ny = -ex / len;  // one side's normal (the other: negative offsets)
+    for (int k = 0; k < 40; ++k) {
+      const double t = k < 2 ? double(k) : u01(rng);
+      for (double o : offsets)
+        for (double sgn : {1.0, -1.0}) pts.push_back({a.x + t * ex + sgn * o * nx, a.y + t * ey + sgn * o * ny});
+    }
+    for (int k = 0; k < 16; ++k) {  // around the vertex, at the band's distances
+      const double ang = 2 * kPi * k / 16;
+      for (double o : offsets) pts.push_back({a.x + o * std::cos(ang), a.y + o * std::sin(ang)});
+    }
+  }
+  const double inf = std::numeric_limits<double>::infinity(), nan = std::numeric_limits<double>::quiet_NaN();
+  for (const Vec2& p : {Vec2{1e6, 0.0}, Vec2{-1e300, 1e300}, Vec2{inf, 0.0}, Vec2{0.0, -inf}, Vec2{nan, 0.0},
+                        Vec2{0.0, nan}, Vec2{nan, nan}})
+    pts.push_back(p);
+  return pts;
+}
+
+/// FieldTest(poly, margin).inside == inside_polygon(poly, ., margin) on the probe points; returns how
+/// many were inside (so that a test can check both outcomes occur).
+int check_field(const std::vector<Vec2>& poly, double margin, std::mt19937& rng) {
+  const detail::FieldTest F(poly, margin);
+  int n_in = 0;
+  for (const Vec2& p : probe_points(poly, margin, rng)) {
+    const bool want = inside_polygon(poly, p, margin);
+    EXPECT_EQ(F.inside(p.x, p.y), want) << "p = (" << p.x << ", " << p.y << "), margin " << margin;
+    n_in += want;
+  }
+  return n_in;
+}
+
+std::vector<Vec2> rotated_rect(double cx, double cy, double w, double h, double yaw) {
+  std::vector<Vec2> v;
+  const double c = std::cos(yaw), s = std::sin(yaw);
+  for (const auto& q : {Vec2{w / 2, h / 2}, Vec2{-w / 2, h / 2}, Vec2{-w / 2, -h / 2}, Vec2{w / 2, -h / 2}})
+    v.push_back({cx + c * q.x - s * q.y, cy + s * q.x + c * q.y});
+  return v;
+}
+
+}  // namespace
+
+TEST(IdentPairs, FieldTestEqualsInsidePolygon) {
+  std::mt19937 rng(17);
+  const std::vector<Vec2> rect = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.60}, {-0.85, 0.60}};
+  std::vector<Vec2> rect_cw(rect.rbegin(), rect.rend());  // clockwise, another first vertex
+  const std::vector<Vec2> pentagon = {{0.0, -1.3}, {1.3, -0.5}, {1.1, 0.9}, {-0.4, 1.2}, {-1.3, 0.2}};
+  const std::vector<Vec2> ell = {{-1.2, -1.0}, {1.2, -1.0}, {1.2, 0.0}, {0.0, 0.0}, {0.0, 1.0}, {-1.2, 1.0}};
+  const std::vector<Vec2> star = {{0.0, 1.0}, {0.588, -0.809}, {-0.951, 0.309}, {0.951, 0.309}, {-0.588, -0.809}};
+  const std::vector<Vec2> collinear = {{0.0, 0.0}, {1.0, 0.0}, {2.0, 0.0}, {2.0, 1.0}, {0.0, 1.0}};
+  const std::vector<Vec2> repeated = {{0.0, 0.0}, {1.0, 0.0}, {1.0, 0.0}, {1.0, 1.0}, {0.0, 1.0}};
+  const std::vector<Vec2> far_off = rotated_rect(1e4, -2e4, 3.0, 2.0, 0.0);
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
+  for (double margin : {0.05, 0.0, 0.3, 1e-9, -0.05, nan, inf}) {
+    EXPECT_GT(check_field(rect, margin, rng), 100);
+    check_field(rect_cw, margin, rng);
+    check_field(rotated_rect(0.2, -0.1, 1.7, 1.2, 0.4), margin, rng);
+    check_field(pentagon, margin, rng);
+    check_field(ell, margin, rng);
+    check_field(star, margin, rng);
+    check_field(collinear, margin, rng);
+    check_field(repeated, margin, rng);
+    check_field(far_off, margin, rng);
+  }
+  // which form each field takes (the fast forms are really used where they apply)
+  EXPECT_TRUE(detail::FieldTest(rect, 0.05).rect());
+  EXPECT_TRUE(detail::FieldTest(rect_cw, 0.05).rect());
+  EXPECT_TRUE(detail::FieldTest(rotated_rect(0, 0, 1, 2, 0.4), 0.05).convex());
+  EXPECT_FALSE(detail::FieldTest(rotated_rect(0, 0, 1, 2, 0.4), 0.05).rect());
+  EXPECT_TRUE(detail::FieldTest(pentagon, 0.05).convex());
+  EXPECT_FALSE(detail::FieldTest(ell, 0.05).convex());
+  EXPECT_FALSE(detail::FieldTest(star, 0.05).convex());
+  EXPECT_FALSE(detail::FieldTest(collinear, 0.05).convex());
+  EXPECT_FALSE(detail::FieldTest(rect, nan).convex());
+  EXPECT_FALSE(detail::FieldTest(rect, -0.05).convex());
+  // no field (fewer than 3 vertices): anywhere
+  const detail::FieldTest none(std::vector<Vec2>{}, 0.05);
+  EXPECT_FALSE(none.active());
+  EXPECT_TRUE(none.inside(1e9, -3.0));
+  const std::vector<Vec2> nonfinite = {{0.0, 0.0}, {1.0, 0.0}, {nan, 1.0}};
+  check_field(nonfinite, 0.05, rng);
+}
+
+TEST(IdentPairs, FieldTestInAndOutOfAMarginBandByHand) {
+  // the Robot@Factory field, margin 5 cm: inside, in the band along an edge and round a corner, beyond
+  const std::vector<Vec2> rect = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.60}, {-0.85, 0.60}};
+  const detail::FieldTest F(rect, 0.05);
+  EXPECT_TRUE(F.inside(0.0, 0.0));
+  EXPECT_TRUE(F.inside(0.85, 0.0));            // on the edge
+  EXPECT_TRUE(F.inside(0.899, 0.0));           // 4.9 cm out
+  EXPECT_FALSE(F.inside(0.901, 0.0));          // 5.1 cm out
+  EXPECT_TRUE(F.inside(0.88, 0.63));           // 3 cm, 3 cm off the corner: 4.24 cm
+  EXPECT_FALSE(F.inside(0.89, 0.64));          // 4 cm, 4 cm: 5.66 cm
+  EXPECT_FALSE(F.inside(std::numeric_limits<double>::quiet_NaN(), 0.0));
+}
+
+TEST(IdentPairs, WrapAngleNearIsWrapAngleBitForBit) {
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<double> u(-4 * kPi, 4 * kPi);
+  std::vector<double> xs = {0.0, -0.0, kPi, -kPi, 2 * kPi, -2 * kPi, 3 * kPi, -3 * kPi, 4 * kPi, -4 * kPi,
+                            std::nextafter(kPi, 10.0), std::nextafter(-kPi, -10.0), std::nextafter(3 * kPi, 0.0),
+                            std::nextafter(3 * kPi, 10.0), std::nextafter(-3 * kPi, 0.0), 1e-300, 1e300, -1e300,
+                            std::numeric_limits<double>::infinity(), -std::numeric_limits<double>::infinity(),
+                            std::numeric_limits<double>::quiet_NaN()};
+  for (int i = 0; i < 200000; ++i) xs.push_back(u(rng));
+  // half-turned angles, as the layout symmetries give them
+  std::uniform_real_distribution<double> w(-kPi, kPi);
+  for (int i = 0; i < 50000; ++i) {
+    const double a = w(rng);
+    xs.push_back(a + kPi);
+    xs.push_back(a - kPi);
+    xs.push_back(a - w(rng));
+  }
+  for (double x : xs) EXPECT_TRUE(same_bits(exact::wrap_angle_near(x), wrap_angle(x)) || (std::isnan(x) && std::isnan(wrap_angle(x)) && std::isnan(exact::wrap_angle_near(x)))) << x;
+}
