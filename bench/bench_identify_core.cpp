@@ -202,7 +202,7 @@ int main(int argc, char** argv) {
   }
   // Synthetic maps and observations (range sigma 1 cm, bearing 5 mrad; dropouts, clutter, some
   // observations with one component only).
-  {
+  if (!only || !std::strcmp(only, "synthetic")) {
     std::mt19937 g(11);
     std::uniform_real_distribution<double> u01(0.0, 1.0);
     std::normal_distribution<double> nn;

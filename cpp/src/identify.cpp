@@ -48,6 +48,7 @@ struct MapPair {
   double dist;
   int m, n;
   double ux, uy;  // unit vector from beacon m to beacon n
+  double mx, my;  // their midpoint 0.5 (b_m + b_n)
 };
 
 struct Candidate {
@@ -279,7 +280,7 @@ class Identifier {
         const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
         const double sigma = std::sqrt(var + cfg_.sigma_floor * cfg_.sigma_floor);
         const double lo = delta - cfg_.k_sigma * sigma, hi = delta + cfg_.k_sigma * sigma;
-        P[np] = {ux, uy, lo, hi, d, e};
+        P[np] = {ux, uy, lo, hi, 0.5 * (A.qx + B.qx), 0.5 * (A.qy + B.qy), d, e};
         np += delta > 1e-9;
       }
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
@@ -290,17 +291,23 @@ class Identifier {
     const double* dist = pair_dist_;
     for (size_t q = 0; q < np; ++q) {
       const ObsPair& op = P[q];
-      const ObsInfo &A = info_[op.d], &B = info_[op.e];
+      // The two-point fixes T_map_laser of map pair (m, n) mapping q_d -> b_m, q_e -> b_n and
+      // (flipped) q_d -> b_n, q_e -> b_m: the rotation turns the unit vector u_q from q_d to q_e into
+      // u_b from b_m to b_n (c = u_q . u_b, s = u_q x u_b: no trigonometry), the translation maps the
+      // midpoints, t = mb - R mq (heading atan2(s, c), left for pass 2). The flip negates u_b, so c, s
+      // and K = R mq change sign exactly, and t = mb + K.
       auto add = [&](const MapPair& mp) {
+        const double c = op.ux * mp.ux + op.uy * mp.uy, s = op.ux * mp.uy - op.uy * mp.ux;
+        const double kx = c * op.mqx - s * op.mqy, ky = s * op.mqx + c * op.mqy;
         for (int flip = 0; flip < 2; ++flip) {
           Fix& f = fixes[nf];
           f.d = op.d;
           f.e = op.e;
           f.m = flip ? mp.n : mp.m;
           f.n = flip ? mp.m : mp.n;
-          const double sgn = flip ? -1.0 : 1.0;
-          // the position first: a fix outside the field needs no heading (atan2)
-          two_point_position(A, B, op.ux, op.uy, sgn * mp.ux, sgn * mp.uy, b_[f.m], b_[f.n], f.T, f.c, f.s);
+          f.c = flip ? -c : c;
+          f.s = flip ? -s : s;
+          f.T = flip ? Pose2{mp.mx + kx, mp.my + ky, 0.0} : Pose2{mp.mx - kx, mp.my - ky, 0.0};
           // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin (a mounting
           // without offset: the sensor's position, equal up to the sign of a zero, which no field
           // test sees)
@@ -440,7 +447,8 @@ class Identifier {
       for (int n = m + 1; n < n_b_; ++n)
       {
         const double dx = b_[n].x - b_[m].x, dy = b_[n].y - b_[m].y, d = std::hypot(dx, dy);
-        pairs_.push_back({d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0});
+        pairs_.push_back({d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0, 0.5 * (b_[m].x + b_[n].x),
+                          0.5 * (b_[m].y + b_[n].y)});
       }
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
@@ -487,18 +495,6 @@ class Identifier {
       const int m = by_x_[i];
       if (std::fabs(b_[m].y - py) <= R) f(m);
     }
-  }
-
-  /// T_map_laser mapping q_A -> b_m, q_B -> b_n: the rotation that turns the unit vector (qux, quy)
-  /// from q_A to q_B into (bux, buy) from b_m to b_n (c = dot, s = cross product: no trigonometry),
-  /// the translation from the midpoints. c, s = cos, sin of T.theta.
-  /// Its translation only (T.theta is left for the caller: atan2_fast(s, c)).
-  static void two_point_position(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
-                                 const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
-    c = qux * bux + quy * buy;
-    s = qux * buy - quy * bux;
-    const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
-    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), 0.0};
   }
 
   /// inside_polygon(field, base position, field_margin), or true without a field.
@@ -885,7 +881,7 @@ class Identifier {
   std::vector<Fix> fixes_;
   /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
   struct ObsPair {
-    double ux, uy, lo, hi;
+    double ux, uy, lo, hi, mqx, mqy;  // (mq: the midpoint of q_d and q_e)
     int d, e;
   };
   std::vector<ObsPair> opairs_;
