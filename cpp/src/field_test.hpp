@@ -48,31 +48,33 @@ class FieldTest {
       bx0_ = x0 - g; bx1_ = x1 + g; by0_ = y0 - g; by1_ = y1 + g;
     }
     if (!finite || !(margin >= 0.0)) return;
-    // convex and simple: every turn has the same sign and the turns add up to one full turn
-    double area2 = 0.0, turning = 0.0;
-    int sign = 0;
+    // convex and simple: every turn has the same sign, and the edge direction turns once round (its
+    // x and y components change sign twice each; a star, winding k times, changes them 2k times)
+    double area2 = 0.0;
+    int sign = 0, flips_x = 0, flips_y = 0, last_x = 0, last_y = 0, first_x = 0, first_y = 0;
     for (size_t i = 0; i < n; ++i) {
       const Vec2 &a = poly[i], &b = poly[(i + 1) % n], &c = poly[(i + 2) % n];
       area2 += a.x * b.y - b.x * a.y;
       const double e1x = b.x - a.x, e1y = b.y - a.y, e2x = c.x - b.x, e2y = c.y - b.y;
-      const double cr = e1x * e2y - e1y * e2x, dt = e1x * e2x + e1y * e2y;
+      const double cr = e1x * e2y - e1y * e2x;
       const int sg = cr > 0 ? 1 : (cr < 0 ? -1 : 0);
       if (sg == 0 || (sign != 0 && sg != sign)) return;  // collinear / repeated vertex, or a reflex turn
       sign = sg;
-      turning += std::atan2(cr, dt);
+      const int sx = e1x > 0 ? 1 : (e1x < 0 ? -1 : 0), sy = e1y > 0 ? 1 : (e1y < 0 ? -1 : 0);
+      if (sx != 0) {
+        flips_x += last_x != 0 && sx != last_x;
+        last_x = sx;
+        if (first_x == 0) first_x = sx;
+      }
+      if (sy != 0) {
+        flips_y += last_y != 0 && sy != last_y;
+        last_y = sy;
+        if (first_y == 0) first_y = sy;
+      }
     }
-    if (!(std::fabs(std::fabs(turning) - 2 * kPi) < 1e-6)) return;  // a star: it winds more than once
-    const double orient = area2 > 0 ? 1.0 : -1.0;  // +1: counter-clockwise
-    nx_.resize(n);
-    ny_.resize(n);
-    c_.resize(n);
-    for (size_t i = 0; i < n; ++i) {
-      const Vec2 &a = poly[i], &b = poly[(i + 1) % n];
-      const double ex = b.x - a.x, ey = b.y - a.y, len = std::hypot(ex, ey);
-      nx_[i] = orient * ey / len;  // outward: right of the edge when counter-clockwise
-      ny_[i] = -orient * ex / len;
-      c_[i] = nx_[i] * a.x + ny_[i] * a.y;
-    }
+    flips_x += last_x != first_x;  // (cyclic: the last edge against the first)
+    flips_y += last_y != first_y;
+    if (flips_x > 2 || flips_y > 2) return;
     const double size = std::max(std::max(std::fabs(bx0_), std::fabs(bx1_)), std::max(std::fabs(by0_), std::fabs(by1_)));
     tol_ = 1e-9 * (1.0 + size);
     convex_ = true;
@@ -86,6 +88,17 @@ class FieldTest {
       in_x0_ = x0 + tol_; in_x1_ = x1 - tol_; in_y0_ = y0 + tol_; in_y1_ = y1 - tol_;
       out_x0_ = x0 - (margin + tol_); out_x1_ = x1 + (margin + tol_);
       out_y0_ = y0 - (margin + tol_); out_y1_ = y1 + (margin + tol_);
+      return;
+    }
+    const double orient = area2 > 0 ? 1.0 : -1.0;  // +1: counter-clockwise
+    edges_.resize(n);
+    for (size_t i = 0; i < n; ++i) {
+      const Vec2 &a = poly[i], &b = poly[(i + 1) % n];
+      const double ex = b.x - a.x, ey = b.y - a.y, len = std::hypot(ex, ey);
+      Edge& E = edges_[i];
+      E.nx = orient * ey / len;  // outward: right of the edge when counter-clockwise
+      E.ny = -orient * ex / len;
+      E.c = E.nx * a.x + E.ny * a.y;
     }
   }
 
@@ -113,8 +126,7 @@ class FieldTest {
       return inside_polygon(*poly_, {x, y}, margin_);
     }
     double s = -std::numeric_limits<double>::infinity();
-    const size_t n = c_.size();
-    for (size_t i = 0; i < n; ++i) s = std::max(s, nx_[i] * x + ny_[i] * y - c_[i]);
+    for (const Edge& E : edges_) s = std::max(s, E.nx * x + E.ny * y - E.c);
     if (s < -tol_) return true;
     if (s > margin_ + tol_) return false;
     return inside_polygon(*poly_, {x, y}, margin_);
@@ -128,7 +140,10 @@ class FieldTest {
   double bx0_ = -std::numeric_limits<double>::infinity(), bx1_ = std::numeric_limits<double>::infinity();
   double by0_ = -std::numeric_limits<double>::infinity(), by1_ = std::numeric_limits<double>::infinity();
   double tol_ = 0.0;
-  std::vector<double> nx_, ny_, c_;
+  struct Edge {
+    double nx, ny, c;  // outward unit normal, n . a (a: the edge's first vertex)
+  };
+  std::vector<Edge> edges_;  // (convex, not a rectangle)
 };
 
 }  // namespace detail

@@ -106,6 +106,23 @@ void assign(Candidate* a, size_t nc, int n_obs, int n_b, int* n_matched, std::ve
   *n_matched = k;
 }
 
+/// Scratch room for n elements of a trivial type: N inline (a small scan allocates nothing, also in
+/// identify_global's one-shot Identifier), a vector beyond. Contents are not kept across get() calls
+/// that change between the two.
+template <class T, size_t N>
+class Scratch {
+ public:
+  T* get(size_t n) {
+    if (n <= N) return inline_;
+    if (heap_.size() < n) heap_.resize(n);
+    return heap_.data();
+  }
+
+ private:
+  T inline_[N];
+  std::vector<T> heap_;
+};
+
 /// a == b for the assignments of one scan (equal sizes, few entries: no memcmp call).
 inline bool same_assignment(const std::vector<int>& a, const std::vector<int>& b) {
   const size_t n = a.size();
@@ -240,10 +257,11 @@ class Identifier {
     n_rb_ = static_cast<int>(rb.size());
     {  // the loose gate's per-observation terms, packed in the order of rb
       const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
-      rbq_.resize(rb.size());
+      RbObs* Q = rbq_.get(rb.size());
+      rbq_ptr_ = Q;
       for (size_t i = 0; i < rb.size(); ++i) {
         const ObsInfo& I = info_[rb[i]];
-        rbq_[i] = {I.qx, I.qy, (I.sxx + I.syy) + fl2, rb[i]};
+        Q[i] = {I.qx, I.qy, (I.sxx + I.syy) + fl2, rb[i]};
       }
     }
 
@@ -256,20 +274,13 @@ class Identifier {
     // search (observation pairs, map pairs by distance, flip), with its position and whether the base
     // lies in the field's box. Without branches on the fixes' values, the square roots and divisions
     // of successive observation pairs overlap.
-    std::vector<Fix>& fixes = fixes_;
     const bool use_field = field_.active();
-    {  // room for every window of every observation pair (both flips)
-      const size_t cap = rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2;
-      if (fixes.size() < cap) fixes.resize(cap);
-    }
+    // room for every window of every observation pair (both flips)
+    Fix* fixes = fixes_.get(rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2);
     size_t nf = 0;
     // 1a: the observation pairs' unit vectors and distance windows, without a branch on their values
     // (a pair closer than 1 nm is dropped by not advancing np)
-    {
-      const size_t cap = rb.size() * (rb.size() - 1) / 2;
-      if (opairs_.size() < cap) opairs_.resize(cap);
-    }
-    ObsPair* P = opairs_.data();
+    ObsPair* P = opairs_.get(rb.size() * (rb.size() - 1) / 2);
     size_t np = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
@@ -307,16 +318,17 @@ class Identifier {
           f.n = flip ? mp.m : mp.n;
           f.c = flip ? -c : c;
           f.s = flip ? -s : s;
-          f.T = flip ? Pose2{mp.mx + kx, mp.my + ky, 0.0} : Pose2{mp.mx - kx, mp.my - ky, 0.0};
+          f.tx = flip ? mp.mx + kx : mp.mx - kx;
+          f.ty = flip ? mp.my + ky : mp.my - ky;
           // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin (a mounting
           // without offset: the sensor's position, equal up to the sign of a zero, which no field
           // test sees)
           if (offset) {
-            f.bx = f.T.x + f.c * lbx - f.s * lby;
-            f.by = f.T.y + f.s * lbx + f.c * lby;
+            f.bx = f.tx + f.c * lbx - f.s * lby;
+            f.by = f.ty + f.s * lbx + f.c * lby;
           } else {
-            f.bx = f.T.x;
-            f.by = f.T.y;
+            f.bx = f.tx;
+            f.by = f.ty;
           }
           // kept only when the base is in the field's box (no branch on it: overwritten otherwise)
           nf += !use_field || field_.in_box(f.bx, f.by);
@@ -362,7 +374,7 @@ class Identifier {
         }
       }
       if (known) continue;
-      Pose2 T_map_laser = f.T;
+      Pose2 T_map_laser{f.tx, f.ty, 0.0};
       const double c = f.c, s = f.s;
       if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
       if (use_field && !field_.inside(f.bx, f.by)) continue;
@@ -523,7 +535,7 @@ class Identifier {
       Candidate* out = cands.data();
       size_t nc = 0;
       const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
-      const RbObs* Q = rbq_.data();
+      const RbObs* Q = rbq_ptr_;
       for (int i = 0; i < n_rb_; ++i) {
         if (possible < need) {
           *k = 0;
@@ -822,11 +834,10 @@ class Identifier {
   int select(std::vector<Hypothesis>& out) {
     // the order sorted on indices (the same comparisons as sorting the hypotheses, so the same
     // permutation, without moving them)
-    std::vector<int>& idx = order_;
-    idx.resize(static_cast<size_t>(n_found_));
+    int* idx = order_.get(static_cast<size_t>(n_found_));
     for (int i = 0; i < n_found_; ++i) idx[i] = i;
     const Hypothesis* F = found_.data();
-    std::sort(idx.begin(), idx.end(), [F](int ia, int ib) {
+    std::sort(idx, idx + n_found_, [F](int ia, int ib) {
       const Hypothesis &a = F[ia], &b = F[ib];
       if (a.score != b.score) return a.score > b.score;
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
@@ -874,21 +885,20 @@ class Identifier {
   /// A two-point fix of the pair loop: observations d, e taken for beacons m, n; T_map_laser's
   /// position T (theta not set) with c, s = cos, sin of its heading; the base's position (bx, by).
   struct Fix {
-    Pose2 T;
-    double c, s, bx, by;
+    double tx, ty, c, s, bx, by;
     int d, e, m, n;
   };
-  std::vector<Fix> fixes_;
+  Scratch<Fix, 128> fixes_;
   /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
   struct ObsPair {
     double ux, uy, lo, hi, mqx, mqy;  // (mq: the midpoint of q_d and q_e)
     int d, e;
   };
-  std::vector<ObsPair> opairs_;
+  Scratch<ObsPair, 64> opairs_;
   alignas(16) double pair_dist_[kWindowMaskMax];  // pairs_[k].dist (small tables), NaN padded
-  std::vector<int> order_;  // select(): the hypotheses' order
+  Scratch<int, 64> order_;  // select(): the hypotheses' order
   bool known_mask_ = false;
-  unsigned long long known_[kKnownMaxObs * kKnownMaxObs] = {};
+  unsigned long long known_[kKnownMaxObs * kKnownMaxObs];  // (cleared per call: not initialised here)
   detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
   alignas(16) double sbx_[kLinearSearchMax], sby_[kLinearSearchMax];  // small maps: beacon centres, NaN padded
   alignas(16) mutable double d2_[kLinearSearchMax];                   // loose_gate's squared distances
@@ -910,7 +920,8 @@ class Identifier {
     double qx, qy, trf;
     int d;
   };
-  std::vector<RbObs> rbq_;
+  Scratch<RbObs, 16> rbq_;
+  const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
