@@ -5,8 +5,8 @@
 //                          needed: the result equals a * b in value (a -0.0 coordinate may come out +0.0).
 //   inverse_exact(p)    == p.inverse() likewise (p.x = p.y = 0: no cos / sin).
 //   wrap_angle_near(a)  == wrap_angle(a) bit for bit, without fmod also for t = a + pi in [2 pi, 4 pi)
-//                          and (-2 pi, 0) (an angle plus a half turn): there fmod(t, 2 pi) is t - 2 pi,
-//                          exact (Sterbenz), and t itself.
+//                          and in (-2 pi, 0) (e.g. an angle plus a half turn, a difference of two
+//                          angles): fmod(t, 2 pi) is t - 2 pi there, exact (Sterbenz), and t here.
 #pragma once
 #include <cmath>
 

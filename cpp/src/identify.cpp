@@ -107,8 +107,8 @@ void assign(Candidate* a, size_t nc, int n_obs, int n_b, int* n_matched, std::ve
 }
 
 /// Scratch room for n elements of a trivial type: N inline (a small scan allocates nothing, also in
-/// identify_global's one-shot Identifier), a vector beyond. Contents are not kept across get() calls
-/// that change between the two.
+/// identify_global's one-shot Identifier), a vector beyond. get(n) returns uninitialised room; what
+/// an earlier get() returned is not kept.
 template <class T, size_t N>
 class Scratch {
  public:
