@@ -416,14 +416,16 @@ class Identifier {
   }
 
   bool prepare_observations() {
-    info_.assign(static_cast<size_t>(n_obs_), ObsInfo{});
+    if (info_.size() < static_cast<size_t>(n_obs_)) info_.resize(static_cast<size_t>(n_obs_));
+    const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
     for (int d = 0; d < n_obs_; ++d) {
       const Observation& o = obs_[d];
       ObsInfo& I = info_[d];
       const bool rn = std::isnan(o.range), bn = std::isnan(o.bearing);
-      if ((!rn && (!finite(o.range) || o.range < 0)) || (!bn && !finite(o.bearing))) return false;
-      if (!rn && !(finite(o.var_range) && o.var_range > 0)) return false;
-      if (!bn && !(finite(o.var_bearing) && o.var_bearing > 0)) return false;
+      // (every test evaluated: no branch per condition)
+      const bool range_ok = finite(o.range) & (o.range >= 0) & finite(o.var_range) & (o.var_range > 0);
+      const bool bearing_ok = finite(o.bearing) & finite(o.var_bearing) & (o.var_bearing > 0);
+      if ((!rn && !range_ok) || (!bn && !bearing_ok)) return false;
       I.has_r = !rn;
       I.has_b = !bn;
       I.valid = I.has_r || I.has_b;
@@ -444,13 +446,15 @@ class Identifier {
         I.sxx = t00 * g00 + t01 * g01;
         I.sxy = t00 * g10 + t01 * g11;
         I.syy = t10 * g10 + t11 * g11;
-        const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
         const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
         I.strict_R = 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9;
+      } else {
+        I.qx = I.qy = I.sxx = I.sxy = I.syy = I.strict_R = 0.0;
       }
     }
     return true;
   }
+
 
   void build_pair_table() {
     pairs_.clear();
