@@ -3,12 +3,16 @@
 
 #include "exact_pose.hpp"
 #include "fastmath.hpp"
+#include "field_test.hpp"
 #include "identify_engine.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace beaconloc {
 namespace {
@@ -16,7 +20,15 @@ namespace {
 using fastmath::wrap_fast;
 
 /// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
-constexpr int kLinearSearchMax = 12;
+constexpr int kLinearSearchMax = 12;  // (even: the box test runs on pairs of beacons)
+/// Maps with at most this many beacons keep the pair loop's "known" test as a bitmask per
+/// observation pair (bit m n_b + n: a hypothesis found pairs d with m and e with n), for scans of at
+/// most kKnownMaxObs observations; otherwise a loop over the hypotheses found.
+constexpr int kKnownMaxBeacons = 8;
+constexpr int kKnownMaxObs = 16;
+/// Pair tables of at most this many map pairs find each window by a mask over the whole table (no
+/// branch per pair) instead of lower_bound.
+constexpr size_t kWindowMaskMax = 28;  // (even: two at a time)
 /// Layouts with at most this many beacons are searched for symmetries (n^2 candidate motions, n^2
 /// checks each, once per engine).
 constexpr int kMaxSymmetryBeacons = 64;
@@ -36,6 +48,7 @@ struct MapPair {
   double dist;
   int m, n;
   double ux, uy;  // unit vector from beacon m to beacon n
+  double mx, my;  // their midpoint 0.5 (b_m + b_n)
 };
 
 struct Candidate {
@@ -54,10 +67,8 @@ inline bool cand_less(const Candidate& a, const Candidate& b) {
 
 /// Greedy unique assignment from gated candidates (smallest distance first) into of_obs (n_obs);
 /// used: scratch of n_b flags (maps of more than 64 beacons).
-void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
+void assign(Candidate* a, size_t nc, int n_obs, int n_b, int* n_matched, std::vector<int>& of_obs,
             std::vector<char>& used) {
-  const size_t nc = cands.size();
-  Candidate* a = cands.data();
   if (nc <= 24) {  // a few (the usual case): insertion sort, no call
     for (size_t i = 1; i < nc; ++i) {
       const Candidate x = a[i];
@@ -66,7 +77,7 @@ void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, s
       a[j] = x;
     }
   } else {
-    std::sort(cands.begin(), cands.end(), cand_less);
+    std::sort(a, a + nc, cand_less);
   }
   of_obs.resize(static_cast<size_t>(n_obs));
   int* of = of_obs.data();
@@ -95,6 +106,33 @@ void assign(std::vector<Candidate>& cands, int n_obs, int n_b, int* n_matched, s
   *n_matched = k;
 }
 
+/// Scratch room for n elements of a trivial type: N inline (a small scan allocates nothing, also in
+/// identify_global's one-shot Identifier), a vector beyond. get(n) returns uninitialised room; what
+/// an earlier get() returned is not kept.
+template <class T, size_t N>
+class Scratch {
+ public:
+  T* get(size_t n) {
+    if (n <= N) return inline_;
+    if (heap_.size() < n) heap_.resize(n);
+    return heap_.data();
+  }
+
+ private:
+  T inline_[N];
+  std::vector<T> heap_;
+};
+
+/// a == b for the assignments of one scan (equal sizes, few entries: no memcmp call).
+inline bool same_assignment(const std::vector<int>& a, const std::vector<int>& b) {
+  const size_t n = a.size();
+  if (n != b.size()) return false;
+  const int *x = a.data(), *y = b.data();
+  for (size_t i = 0; i < n; ++i)
+    if (x[i] != y[i]) return false;
+  return true;
+}
+
 class Identifier {
  public:
   /// The map's part (validation, pair table, x index) once; run() then identifies many scans.
@@ -105,6 +143,8 @@ class Identifier {
       if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) map_ok_ = false;
     if (!map_ok_) return;
     build_pair_table();
+    for (size_t k = 0; k < kWindowMaskMax; ++k)
+      pair_dist_[k] = k < pairs_.size() ? pairs_[k].dist : std::numeric_limits<double>::quiet_NaN();
     build_x_index();
     if (n_b_ <= kLinearSearchMax)
       for (int m = 0; m < n_b_; ++m)
@@ -112,21 +152,15 @@ class Identifier {
           const double dx = b_[m].x - b_[k].x, dy = b_[m].y - b_[k].y;
           map_dist_[m * kLinearSearchMax + k] = std::sqrt(dx * dx + dy * dy);
         }
+    // beacon centres of a small map side by side (the box test of near() on two at a time); NaN
+    // beyond n_b fails every comparison
+    for (int m = 0; m < kLinearSearchMax; ++m) {
+      sbx_[m] = m < n_b_ ? b_[m].x : std::numeric_limits<double>::quiet_NaN();
+      sby_[m] = m < n_b_ ? b_[m].y : std::numeric_limits<double>::quiet_NaN();
+    }
     T_lb_ = T_bl_.inverse();
     find_symmetries();
-    // the field's bounding box grown by the margin + 1 um (no prefilter with a NaN / negative margin)
-    fx0_ = fy0_ = -std::numeric_limits<double>::infinity();
-    fx1_ = fy1_ = std::numeric_limits<double>::infinity();
-    if (cfg_.field.size() >= 3 && cfg_.field_margin >= 0.0) {
-      double x0 = cfg_.field[0].x, x1 = x0, y0 = cfg_.field[0].y, y1 = y0;
-      bool ok = true;
-      for (const Vec2& v : cfg_.field) {
-        ok = ok && finite(v.x) && finite(v.y);
-        x0 = std::min(x0, v.x); x1 = std::max(x1, v.x); y0 = std::min(y0, v.y); y1 = std::max(y1, v.y);
-      }
-      const double g = cfg_.field_margin + 1e-6;
-      if (ok) { fx0_ = x0 - g; fx1_ = x1 + g; fy0_ = y0 - g; fy1_ = y1 + g; }
-    }
+    field_ = detail::FieldTest(cfg_.field, cfg_.field_margin);
   }
 
   std::vector<Hypothesis> run(const Observation* obs, int n_obs) {
@@ -221,82 +255,177 @@ class Identifier {
       if (info_[d].has_r && info_[d].has_b) rb.push_back(d);
     if (rb.size() < 2) return 0;
     n_rb_ = static_cast<int>(rb.size());
+    {  // the loose gate's per-observation terms, packed in the order of rb
+      const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
+      RbObs* Q = rbq_.get(rb.size());
+      rbq_ptr_ = Q;
+      for (size_t i = 0; i < rb.size(); ++i) {
+        const ObsInfo& I = info_[rb[i]];
+        Q[i] = {I.qx, I.qy, (I.sxx + I.syy) + fl2, rb[i]};
+      }
+    }
 
     // loose assignments already refined, n_obs entries each (few: a linear search)
     std::vector<int>& tried = tried_;
     tried.clear();
     const size_t stride = static_cast<size_t>(n_obs_);
     int best_matched = 0;
+    // Pass 1 (no state): every two-point fix of a consistent pair of pairs, in the order of the
+    // search (observation pairs, map pairs by distance, flip), with its position and whether the base
+    // lies in the field's box. Without branches on the fixes' values, the square roots and divisions
+    // of successive observation pairs overlap.
+    const bool use_field = field_.active();
+    // room for every window of every observation pair (both flips)
+    Fix* fixes = fixes_.get(rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2);
+    size_t nf = 0;
+    // 1a: the observation pairs' unit vectors and distance windows, without a branch on their values
+    // (a pair closer than 1 nm is dropped by not advancing np)
+    ObsPair* P = opairs_.get(rb.size() * (rb.size() - 1) / 2);
+    size_t np = 0;
     for (size_t i = 0; i < rb.size(); ++i)
       for (size_t j = i + 1; j < rb.size(); ++j) {
         const int d = rb[i], e = rb[j];
         const ObsInfo &A = info_[d], &B = info_[e];
         const double ux0 = B.qx - A.qx, uy0 = B.qy - A.qy, delta = std::sqrt(ux0 * ux0 + uy0 * uy0);
-        if (!(delta > 1e-9)) continue;
         const double ux = ux0 / delta, uy = uy0 / delta;
         const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
         const double sigma = std::sqrt(var + cfg_.sigma_floor * cfg_.sigma_floor);
         const double lo = delta - cfg_.k_sigma * sigma, hi = delta + cfg_.k_sigma * sigma;
-        auto it = std::lower_bound(pairs_.begin(), pairs_.end(), lo,
-                                   [](const MapPair& p, double v) { return p.dist < v; });
-        for (; it != pairs_.end() && it->dist <= hi; ++it)
-          for (int flip = 0; flip < 2; ++flip) {
-            const int m = flip ? it->n : it->m, n = flip ? it->m : it->n;
-            // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
-            // so this fix would only find that hypothesis again
-            bool known = false;
-            for (int f = 0; f < n_found_ && !known; ++f) {
-              const std::vector<int>& bo = found_[f].beacon_of_obs;
-              known = bo[d] == m && bo[e] == n;
-            }
-            if (known) continue;
-            Pose2 T_map_laser;
-            double c, s;
-            const double sgn = flip ? -1.0 : 1.0;
-            // the position first: a fix outside the field needs no heading (atan2)
-            two_point_position(A, B, ux, uy, sgn * it->ux, sgn * it->uy, b_[m], b_[n], T_map_laser, c, s);
-            if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
-            // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin
-            if (cfg_.field.size() >= 3) {
-              const Vec2 p_base{T_map_laser.x + c * T_lb_.x - s * T_lb_.y, T_map_laser.y + s * T_lb_.x + c * T_lb_.y};
-              // clearly outside the field's box grown by the margin (1 um beyond it, far more than
-              // any rounding of inside_polygon): inside_polygon says false, without its loops
-              if (p_base.x < fx0_ || p_base.x > fx1_ || p_base.y < fy0_ || p_base.y > fy1_) continue;
-              if (!inside_polygon(cfg_.field, p_base, cfg_.field_margin)) continue;
-            }
-            T_map_laser.theta = fastmath::atan2_fast(s, c);
-            if (!finite(T_map_laser.theta)) continue;
-            int k = 0;
-            const int need = std::max(cfg_.min_matched, best_matched - 1);
-            std::vector<int>& a0 = a0_;
-            loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
-            if (k < need) continue;
-            bool seen = false;
-            for (size_t t = 0; t < tried.size() && !seen; t += stride)
-              seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
-            if (seen) continue;
-            tried.insert(tried.end(), a0.begin(), a0.end());
-            if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
-            Hypothesis& h = found_[n_found_];
-            if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
-            best_matched = std::max(best_matched, h.n_matched);
-            ++n_found_;
-            add_symmetric_images(n_found_ - 1);
-          }
+        P[np] = {ux, uy, lo, hi, 0.5 * (A.qx + B.qx), 0.5 * (A.qy + B.qy), d, e};
+        np += delta > 1e-9;
       }
+    // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
+    // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
+    const bool mask_windows = pairs_.size() <= kWindowMaskMax;
+    const double lbx = T_lb_.x, lby = T_lb_.y;
+    const bool offset = !(lbx == 0.0 && lby == 0.0);
+    const double* dist = pair_dist_;
+    for (size_t q = 0; q < np; ++q) {
+      const ObsPair& op = P[q];
+      // The two-point fixes T_map_laser of map pair (m, n) mapping q_d -> b_m, q_e -> b_n and
+      // (flipped) q_d -> b_n, q_e -> b_m: the rotation turns the unit vector u_q from q_d to q_e into
+      // u_b from b_m to b_n (c = u_q . u_b, s = u_q x u_b: no trigonometry), the translation maps the
+      // midpoints, t = mb - R mq (heading atan2(s, c), left for pass 2). The flip negates u_b, so c, s
+      // and K = R mq change sign exactly, and t = mb + K.
+      auto add = [&](const MapPair& mp) {
+        const double c = op.ux * mp.ux + op.uy * mp.uy, s = op.ux * mp.uy - op.uy * mp.ux;
+        const double kx = c * op.mqx - s * op.mqy, ky = s * op.mqx + c * op.mqy;
+        for (int flip = 0; flip < 2; ++flip) {
+          Fix& f = fixes[nf];
+          f.d = op.d;
+          f.e = op.e;
+          f.m = flip ? mp.n : mp.m;
+          f.n = flip ? mp.m : mp.n;
+          f.c = flip ? -c : c;
+          f.s = flip ? -s : s;
+          f.tx = flip ? mp.mx + kx : mp.mx - kx;
+          f.ty = flip ? mp.my + ky : mp.my - ky;
+          // the base's position T_map_laser * T_laser_base, with the fix's own cos / sin (a mounting
+          // without offset: the sensor's position, equal up to the sign of a zero, which no field
+          // test sees)
+          if (offset) {
+            f.bx = f.tx + f.c * lbx - f.s * lby;
+            f.by = f.ty + f.s * lbx + f.c * lby;
+          } else {
+            f.bx = f.tx;
+            f.by = f.ty;
+          }
+          // kept only when the base is in the field's box (no branch on it: overwritten otherwise)
+          nf += !use_field || field_.in_box(f.bx, f.by);
+        }
+      };
+      if (mask_windows) {
+        const double lo = std::isnan(op.lo) ? -std::numeric_limits<double>::infinity() : op.lo, hi = op.hi;
+        unsigned mask = 0;
+#if defined(__SSE2__)
+        const __m128d vlo = _mm_set1_pd(lo), vhi = _mm_set1_pd(hi);
+        for (size_t k = 0; k < pairs_.size(); k += 2) {  // (NaN padded: never in a window)
+          const __m128d dk = _mm_load_pd(dist + k);
+          mask |= static_cast<unsigned>(_mm_movemask_pd(_mm_and_pd(_mm_cmpge_pd(dk, vlo), _mm_cmple_pd(dk, vhi)))) << k;
+        }
+#else
+        for (size_t k = 0; k < pairs_.size(); ++k)
+          mask |= static_cast<unsigned>((dist[k] >= lo) & (dist[k] <= hi)) << k;
+#endif
+        for (; mask; mask &= mask - 1) add(pairs_[static_cast<size_t>(__builtin_ctz(mask))]);
+      } else {
+        auto it = std::lower_bound(pairs_.begin(), pairs_.end(), op.lo,
+                                   [](const MapPair& p, double v) { return p.dist < v; });
+        for (; it != pairs_.end() && it->dist <= op.hi; ++it) add(*it);
+      }
+    }
+    // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
+    known_mask_ = n_b_ <= kKnownMaxBeacons && n_obs_ <= kKnownMaxObs;
+    if (known_mask_) std::fill(known_, known_ + n_obs_ * n_obs_, 0ULL);
+    // Pass 2, in the search's order: the fixes in the field, not known, refined.
+    for (size_t q = 0; q < nf; ++q) {
+      const Fix& f = fixes[q];
+      const int d = f.d, e = f.e, m = f.m, n = f.n;
+      const ObsInfo &A = info_[d], &B = info_[e];
+      // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
+      // so this fix would only find that hypothesis again
+      bool known = false;
+      if (known_mask_) {
+        known = (known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL;
+      } else {
+        for (int g = 0; g < n_found_ && !known; ++g) {
+          const std::vector<int>& bo = found_[g].beacon_of_obs;
+          known = bo[d] == m && bo[e] == n;
+        }
+      }
+      if (known) continue;
+      Pose2 T_map_laser{f.tx, f.ty, 0.0};
+      const double c = f.c, s = f.s;
+      if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
+      if (use_field && !field_.inside(f.bx, f.by)) continue;
+      T_map_laser.theta = fastmath::atan2_fast(s, c);
+      if (!finite(T_map_laser.theta)) continue;
+      int k = 0;
+      const int need = std::max(cfg_.min_matched, best_matched - 1);
+      std::vector<int>& a0 = a0_;
+      loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
+      if (k < need) continue;
+      bool seen = false;
+      for (size_t t = 0; t < tried.size() && !seen; t += stride)
+        seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
+      if (seen) continue;
+      tried.insert(tried.end(), a0.begin(), a0.end());
+      if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
+      Hypothesis& h = found_[n_found_];
+      if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
+      best_matched = std::max(best_matched, h.n_matched);
+      mark_known(n_found_);
+      ++n_found_;
+      add_symmetric_images(n_found_ - 1);
+    }
     return select(out);
   }
 
  private:
+  /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
+  void mark_known(int i) {
+    if (!known_mask_) return;
+    const int* bo = found_[static_cast<size_t>(i)].beacon_of_obs.data();
+    int ds[kKnownMaxObs], k = 0;  // the matched observations, in order (appended without a branch)
+    for (int d = 0; d < n_obs_; ++d) {
+      ds[k] = d;
+      k += bo[d] >= 0;
+    }
+    for (int a = 0; a < k; ++a)
+      for (int b = a + 1; b < k; ++b) known_[ds[a] * n_obs_ + ds[b]] |= 1ULL << (bo[ds[a]] * n_b_ + bo[ds[b]]);
+  }
+
   bool prepare_observations() {
-    info_.assign(static_cast<size_t>(n_obs_), ObsInfo{});
+    if (info_.size() < static_cast<size_t>(n_obs_)) info_.resize(static_cast<size_t>(n_obs_));
+    const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
     for (int d = 0; d < n_obs_; ++d) {
       const Observation& o = obs_[d];
       ObsInfo& I = info_[d];
       const bool rn = std::isnan(o.range), bn = std::isnan(o.bearing);
-      if ((!rn && (!finite(o.range) || o.range < 0)) || (!bn && !finite(o.bearing))) return false;
-      if (!rn && !(finite(o.var_range) && o.var_range > 0)) return false;
-      if (!bn && !(finite(o.var_bearing) && o.var_bearing > 0)) return false;
+      // (every test evaluated: no branch per condition)
+      const bool range_ok = finite(o.range) & (o.range >= 0) & finite(o.var_range) & (o.var_range > 0);
+      const bool bearing_ok = finite(o.bearing) & finite(o.var_bearing) & (o.var_bearing > 0);
+      if ((!rn && !range_ok) || (!bn && !bearing_ok)) return false;
       I.has_r = !rn;
       I.has_b = !bn;
       I.valid = I.has_r || I.has_b;
@@ -317,13 +446,15 @@ class Identifier {
         I.sxx = t00 * g00 + t01 * g01;
         I.sxy = t00 * g10 + t01 * g11;
         I.syy = t10 * g10 + t11 * g11;
-        const double fl2 = cfg_.sigma_floor * cfg_.sigma_floor;
         const double tr = o.var_range + 2 * fl2 + o.range * o.range * o.var_bearing;
         I.strict_R = 2.0 * std::sqrt(cfg_.gate_chi2_2dof * tr) + 1e-9;
+      } else {
+        I.qx = I.qy = I.sxx = I.sxy = I.syy = I.strict_R = 0.0;
       }
     }
     return true;
   }
+
 
   void build_pair_table() {
     pairs_.clear();
@@ -332,7 +463,8 @@ class Identifier {
       for (int n = m + 1; n < n_b_; ++n)
       {
         const double dx = b_[n].x - b_[m].x, dy = b_[n].y - b_[m].y, d = std::hypot(dx, dy);
-        pairs_.push_back({d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0});
+        pairs_.push_back({d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0, 0.5 * (b_[m].x + b_[n].x),
+                          0.5 * (b_[m].y + b_[n].y)});
       }
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
@@ -355,8 +487,19 @@ class Identifier {
     }
     if (n_b_ <= kLinearSearchMax) {  // few: a linear scan of the box around p (a mask: no branch per beacon)
       unsigned mask = 0;
+#if defined(__SSE2__)
+      const __m128d vx = _mm_set1_pd(px), vy = _mm_set1_pd(py), vR = _mm_set1_pd(R);
+      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+      for (int m = 0; m < n_b_; m += 2) {
+        const __m128d ax = _mm_and_pd(_mm_sub_pd(_mm_load_pd(sbx_ + m), vx), abs_mask);
+        const __m128d ay = _mm_and_pd(_mm_sub_pd(_mm_load_pd(sby_ + m), vy), abs_mask);
+        const __m128d in = _mm_and_pd(_mm_cmple_pd(ax, vR), _mm_cmple_pd(ay, vR));
+        mask |= static_cast<unsigned>(_mm_movemask_pd(in)) << m;
+      }
+#else
       for (int m = 0; m < n_b_; ++m)
-        mask |= static_cast<unsigned>((std::fabs(b_[m].x - px) <= R) & (std::fabs(b_[m].y - py) <= R)) << m;
+        mask |= static_cast<unsigned>((std::fabs(sbx_[m] - px) <= R) & (std::fabs(sby_[m] - py) <= R)) << m;
+#endif
       while (mask) {
         f(__builtin_ctz(mask));
         mask &= mask - 1;
@@ -370,21 +513,8 @@ class Identifier {
     }
   }
 
-  /// T_map_laser mapping q_A -> b_m, q_B -> b_n: the rotation that turns the unit vector (qux, quy)
-  /// from q_A to q_B into (bux, buy) from b_m to b_n (c = dot, s = cross product: no trigonometry),
-  /// the translation from the midpoints. c, s = cos, sin of T.theta.
-  /// Its translation only (T.theta is left for the caller: atan2_fast(s, c)).
-  static void two_point_position(const ObsInfo& A, const ObsInfo& B, double qux, double quy, double bux, double buy,
-                                 const Beacon& bm, const Beacon& bn, Pose2& T, double& c, double& s) {
-    c = qux * bux + quy * buy;
-    s = qux * buy - quy * bux;
-    const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
-    T = {0.5 * (bm.x + bn.x) - (c * mqx - s * mqy), 0.5 * (bm.y + bn.y) - (s * mqx + c * mqy), 0.0};
-  }
-
-  bool in_field(const Pose2& T_map_base) const {
-    return cfg_.field.size() < 3 || inside_polygon(cfg_.field, {T_map_base.x, T_map_base.y}, cfg_.field_margin);
-  }
+  /// inside_polygon(field, base position, field_margin), or true without a field.
+  bool in_field(const Pose2& T_map_base) const { return field_.inside(T_map_base.x, T_map_base.y); }
 
   /// Assignment of the range+bearing observations at a two-point fix, with a position gate that
   /// includes the fix's own uncertainty (rotation error grows with the lever arm from the pair).
@@ -399,8 +529,61 @@ class Identifier {
     const double mqx = 0.5 * (A.qx + B.qx), mqy = 0.5 * (A.qy + B.qy);
     const double k2 = cfg_.k_sigma * cfg_.k_sigma;
     std::vector<Candidate>& cands = scratch_;
-    cands.clear();
     int possible = n_rb_;  // observations that may still be matched
+#if defined(__SSE2__)
+    if (n_b_ <= kLinearSearchMax) {
+      // small map: the range+bearing observations packed (rbq_), every beacon's box test (near())
+      // and squared distance two at a time; the same values as the generic path below
+      const size_t cap = static_cast<size_t>(n_rb_) * static_cast<size_t>(n_b_);
+      if (cands.size() < cap) cands.resize(cap);
+      Candidate* out = cands.data();
+      size_t nc = 0;
+      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+      const RbObs* Q = rbq_ptr_;
+      for (int i = 0; i < n_rb_; ++i) {
+        if (possible < need) {
+          *k = 0;
+          return;
+        }
+        const RbObs& I = Q[i];
+        const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
+        const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
+        const double gate2 = k2 * (I.trf + var_t + L2 * var_th);
+        const double R = std::sqrt(gate2);
+        unsigned hit = 0;
+        if (!(R < 1e300) || !finite(p.x) || !finite(p.y)) {  // near(): every beacon
+          for (int m = 0; m < n_b_; ++m) {
+            const double dx = p.x - b_[m].x, dy = p.y - b_[m].y;
+            d2_[m] = dx * dx + dy * dy;
+            hit |= static_cast<unsigned>(d2_[m] <= gate2) << m;
+          }
+        } else {
+          const __m128d vx = _mm_set1_pd(p.x), vy = _mm_set1_pd(p.y), vR = _mm_set1_pd(R), vg = _mm_set1_pd(gate2);
+          for (int m = 0; m < n_b_; m += 2) {
+            const __m128d bx = _mm_load_pd(sbx_ + m), by = _mm_load_pd(sby_ + m);
+            const __m128d box = _mm_and_pd(_mm_cmple_pd(_mm_and_pd(_mm_sub_pd(bx, vx), abs_mask), vR),
+                                           _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(by, vy), abs_mask), vR));
+            const __m128d dx = _mm_sub_pd(vx, bx), dy = _mm_sub_pd(vy, by);
+            const __m128d d2 = _mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy));
+            _mm_store_pd(d2_ + m, d2);
+            hit |= static_cast<unsigned>(_mm_movemask_pd(_mm_and_pd(box, _mm_cmple_pd(d2, vg)))) << m;
+          }
+        }
+        possible -= hit == 0;
+        for (; hit; hit &= hit - 1) {
+          const int m = __builtin_ctz(hit);
+          out[nc++] = {d2_[m] / gate2, I.d, m};
+        }
+      }
+      if (possible < need) {
+        *k = 0;
+        return;
+      }
+      assign(out, nc, n_obs_, n_b_, k, of_obs, used_);
+      return;
+    }
+#endif
+    cands.clear();
     for (int d = 0; d < n_obs_; ++d) {
       const ObsInfo& I = info_[d];
       if (!(I.has_r && I.has_b)) continue;
@@ -423,7 +606,7 @@ class Identifier {
       *k = 0;
       return;
     }
-    assign(cands, n_obs_, n_b_, k, of_obs, used_);
+    assign(cands.data(), cands.size(), n_obs_, n_b_, k, of_obs, used_);
   }
 
   /// Mahalanobis assignment of every observation at T_map_base.
@@ -468,20 +651,25 @@ class Identifier {
         for (int m = 0; m < n_b_; ++m) gate_one(m);
       }
     }
-    assign(cands, n_obs_, n_b_, k, of_obs, used_);
+    assign(cands.data(), cands.size(), n_obs_, n_b_, k, of_obs, used_);
   }
 
   PoseEstimate solve_assigned(const std::vector<int>& of_obs, const Pose2& X0) const {
     std::vector<Observation>& o = solve_obs_;
     std::vector<Vec2>& b = solve_b_;
-    o.clear();
-    b.clear();
-    for (int d = 0; d < n_obs_; ++d)
-      if (of_obs[d] >= 0) {
-        o.push_back(obs_[d]);
-        b.push_back({b_[of_obs[d]].x, b_[of_obs[d]].y});
-      }
-    return solve_pose(o.data(), b.data(), static_cast<int>(o.size()), T_bl_, &X0, cfg_.solve);
+    if (o.size() < static_cast<size_t>(n_obs_)) {
+      o.resize(static_cast<size_t>(n_obs_));
+      b.resize(static_cast<size_t>(n_obs_));
+    }
+    int n = 0;  // the matched observations and their beacons, in order (appended without a branch)
+    for (int d = 0; d < n_obs_; ++d) {
+      const int m = of_obs[d];
+      const Beacon& bm = b_[m >= 0 ? m : 0];
+      o[n] = obs_[d];
+      b[n] = {bm.x, bm.y};
+      n += m >= 0;
+    }
+    return solve_pose(o.data(), b.data(), n, T_bl_, &X0, cfg_.solve);
   }
 
   bool refine(const Pose2& X0, const std::vector<int>& start, Hypothesis& h) const {
@@ -497,7 +685,7 @@ class Identifier {
       std::vector<int>& next = next_;
       strict_gate(X, &k, next);
       if (k < cfg_.min_matched) return false;
-      if (next == of_obs) break;
+      if (same_assignment(next, of_obs)) break;
       of_obs.swap(next);
       if (round == 3) {
         est = solve_assigned(of_obs, X);
@@ -508,8 +696,7 @@ class Identifier {
     h.estimate = est;
     h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
     h.weak = false;
-    h.n_matched = 0;
-    for (int m : h.beacon_of_obs) h.n_matched += m >= 0;
+    h.n_matched = k;  // the observations the last strict_gate assigned (of_obs is its assignment)
     if (h.n_matched < cfg_.min_matched) return false;
     h.n_missed = cfg_.use_visibility ? count_missed(est.pose, h.beacon_of_obs) : 0;
     h.score = h.n_matched - cfg_.miss_penalty * h.n_missed;
@@ -559,7 +746,11 @@ class Identifier {
             taken[hit] = 1;
           }
         }
-        if (ok) sym_.push_back(std::move(S));
+        if (ok) {
+          S.perm1.assign(1, -1);
+          S.perm1.insert(S.perm1.end(), S.perm.begin(), S.perm.end());
+          sym_.push_back(std::move(S));
+        }
       }
   }
 
@@ -575,7 +766,7 @@ class Identifier {
       const Pose2& X = h.estimate.pose;
       t.estimate = h.estimate;
       t.estimate.pose = {S.c * X.x - S.s * X.y + S.tx, S.s * X.x + S.c * X.y + S.ty,
-                         wrap_angle(X.theta + S.theta)};
+                         exact::wrap_angle_near(X.theta + S.theta)};
       if (!in_field(t.estimate.pose)) continue;
       // cov' = J cov J^T, J = [[c, -s, 0], [s, c, 0], [0, 0, 1]]: the xy block turned, the heading's
       // covariances with x, y turned as a vector, its variance unchanged
@@ -588,14 +779,16 @@ class Identifier {
       t.estimate.cov = Cov3{{axx, axy, axt, axy, ayy, ayt, axt, ayt, C[8]}};
       t.beacon_of_obs.resize(h.beacon_of_obs.size());
       for (size_t d = 0; d < h.beacon_of_obs.size(); ++d)
-        t.beacon_of_obs[d] = h.beacon_of_obs[d] >= 0 ? S.perm[static_cast<size_t>(h.beacon_of_obs[d])] : -1;
+        t.beacon_of_obs[d] = S.perm1[static_cast<size_t>(h.beacon_of_obs[d] + 1)];  // -1 stays -1
       bool known = false;
-      for (int f = 0; f < n_found_ && !known; ++f) known = found_[static_cast<size_t>(f)].beacon_of_obs == t.beacon_of_obs;
+      for (int f = 0; f < n_found_ && !known; ++f)
+        known = same_assignment(found_[static_cast<size_t>(f)].beacon_of_obs, t.beacon_of_obs);
       if (known) continue;
       t.weak = false;
       t.n_matched = h.n_matched;
       t.n_missed = cfg_.use_visibility ? count_missed(t.estimate.pose, t.beacon_of_obs) : 0;
       t.score = t.n_matched - cfg_.miss_penalty * t.n_missed;
+      mark_known(n_found_);
       ++n_found_;
     }
   }
@@ -634,7 +827,7 @@ class Identifier {
       for (int k = 0; k < n_b_ && !hidden; ++k) {
         if (k == m || r[k] >= r[m] || r[k] <= b_[k].radius) continue;
         const double half = std::asin(std::min(1.0, (b_[k].radius + b_[m].radius) / r[k]));
-        hidden = std::fabs(wrap_angle(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
+        hidden = std::fabs(exact::wrap_angle_near(phi[k] - phi[m])) < half + cfg_.visibility_margin_angle;
       }
       if (!hidden) ++missed;
     }
@@ -643,47 +836,49 @@ class Identifier {
 
   /// Sorts found_[0 .. n_found_), merges duplicates and swaps the returned ones into out[0 .. k).
   int select(std::vector<Hypothesis>& out) {
-    std::sort(found_.begin(), found_.begin() + n_found_, [](const Hypothesis& a, const Hypothesis& b) {
+    // the order sorted on indices (the same comparisons as sorting the hypotheses, so the same
+    // permutation, without moving them)
+    int* idx = order_.get(static_cast<size_t>(n_found_));
+    for (int i = 0; i < n_found_; ++i) idx[i] = i;
+    const Hypothesis* F = found_.data();
+    std::sort(idx, idx + n_found_, [F](int ia, int ib) {
+      const Hypothesis &a = F[ia], &b = F[ib];
       if (a.score != b.score) return a.score > b.score;
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
-    // kept ones compacted to the front, in order (swaps: every element keeps its buffers)
+    // kept ones compacted to the front of idx, in order
     int n_kept = 0;
     for (int i = 0; i < n_found_; ++i) {
-      const Hypothesis& h = found_[i];
+      const Hypothesis& h = F[idx[i]];
       bool dup = false;
       for (int j = 0; j < n_kept; ++j) {
-        const Hypothesis& k = found_[j];
+        const Hypothesis& k = F[idx[j]];
         const double ex = h.estimate.pose.x - k.estimate.pose.x, ey = h.estimate.pose.y - k.estimate.pose.y;
         const double dd = std::sqrt(ex * ex + ey * ey);
-        const double da = std::fabs(wrap_angle(h.estimate.pose.theta - k.estimate.pose.theta));
-        if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || h.beacon_of_obs == k.beacon_of_obs) {
+        const double da = std::fabs(exact::wrap_angle_near(h.estimate.pose.theta - k.estimate.pose.theta));
+        if ((dd < cfg_.merge_distance && da < cfg_.merge_angle) || same_assignment(h.beacon_of_obs, k.beacon_of_obs)) {
           dup = true;
           break;
         }
       }
-      if (!dup) {
-        if (i != n_kept) std::swap(found_[n_kept], found_[i]);
-        ++n_kept;
-      }
+      if (!dup) idx[n_kept++] = idx[i];
     }
     int n_out = n_kept;
     if (!cfg_.report_all && n_kept > 0) {
-      const double best_score = found_[0].score, best_cost = found_[0].estimate.cost;
+      const double best_score = F[idx[0]].score, best_cost = F[idx[0]].estimate.cost;
       n_out = 0;
       for (int i = 0; i < n_kept; ++i) {
-        const Hypothesis& h = found_[i];
-        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) {
-          if (i != n_out) std::swap(found_[n_out], found_[i]);
-          ++n_out;
-        }
+        const Hypothesis& h = F[idx[i]];
+        if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cfg_.cost_margin) idx[n_out++] = idx[i];
       }
     }
+    // swapped out (every element keeps its buffers; idx holds distinct indices)
     if (static_cast<int>(out.size()) < n_out) out.resize(static_cast<size_t>(n_out));
-    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[i]);
+    for (int i = 0; i < n_out; ++i) std::swap(out[i], found_[static_cast<size_t>(idx[i])]);
     return n_out;
   }
+
 
   const Observation* obs_ = nullptr;
   int n_obs_ = 0;
@@ -691,7 +886,26 @@ class Identifier {
   const Beacon* b_;
   int n_b_;
   Pose2 T_bl_, T_lb_;
-  double fx0_ = 0, fx1_ = 0, fy0_ = 0, fy1_ = 0;  // prefilter box of the field (see the constructor)
+  /// A two-point fix of the pair loop: observations d, e taken for beacons m, n; T_map_laser's
+  /// position T (theta not set) with c, s = cos, sin of its heading; the base's position (bx, by).
+  struct Fix {
+    double tx, ty, c, s, bx, by;
+    int d, e, m, n;
+  };
+  Scratch<Fix, 128> fixes_;
+  /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
+  struct ObsPair {
+    double ux, uy, lo, hi, mqx, mqy;  // (mq: the midpoint of q_d and q_e)
+    int d, e;
+  };
+  Scratch<ObsPair, 64> opairs_;
+  alignas(16) double pair_dist_[kWindowMaskMax];  // pairs_[k].dist (small tables), NaN padded
+  Scratch<int, 64> order_;  // select(): the hypotheses' order
+  bool known_mask_ = false;
+  unsigned long long known_[kKnownMaxObs * kKnownMaxObs];  // (cleared per call: not initialised here)
+  detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
+  alignas(16) double sbx_[kLinearSearchMax], sby_[kLinearSearchMax];  // small maps: beacon centres, NaN padded
+  alignas(16) mutable double d2_[kLinearSearchMax];                   // loose_gate's squared distances
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
@@ -705,12 +919,20 @@ class Identifier {
   mutable std::vector<Vec2> solve_b_;
   mutable std::vector<double> vis_r_, vis_phi_;
   std::vector<int> rb_;
+  /// A range+bearing observation for the loose gate: centre q, (sxx + syy) + sigma_floor^2, index.
+  struct RbObs {
+    double qx, qy, trf;
+    int d;
+  };
+  Scratch<RbObs, 16> rbq_;
+  const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
   struct Symmetry {
     double c = 1, s = 0, tx = 0, ty = 0, theta = 0;
     std::vector<int> perm;
+    std::vector<int> perm1;  // perm1[k + 1] = perm[k], perm1[0] = -1 (an unmatched observation)
   };
   std::vector<Symmetry> sym_;  // find_symmetries()
   // can_match(): beacon-pair distances (small maps), observation-pair distances and tolerances, picks
