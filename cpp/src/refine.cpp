@@ -18,7 +18,7 @@ namespace {
 
 /// The rays of the refinement in arrays (structure of arrays), padded to a multiple of 4 with rays of
 /// weight 0: ux, uy the laser-frame direction, z the range, w the weight 1 / sigma^2, (bx, by) and
-/// R2 the centre and squared radius of its beacon (map frame).
+/// R2 the centre and squared radius of its beacon (map frame); the vectors may be longer than n_pad.
 struct RaySoA {
   std::vector<double> ux, uy, z, w, bx, by, R2;
   int n = 0, n_pad = 0;
@@ -96,50 +96,68 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
   if (!start.ok || n <= 0) return start;
   // The rays of the associated detections, gathered once: laser-frame direction, range, weight.
   // (sigma_k depends on z_k only, the direction on a_k only: neither changes between iterations.)
+  // AVX2: straight into the arrays of the vector linearisation (RaySoA), else into Ray structs.
   struct Ray {
     double ux, uy, z, w;
     double bx, by, R2;  // its beacon: centre and radius^2
   };
   thread_local std::vector<Ray> rays;
+#if BEACONLOC_AVX2_PATHS
+  const bool avx2 = detail::avx2_enabled();
+  thread_local RaySoA soa;
+#endif
   rays.clear();
+  int n_rays = 0;
   for (int d = 0; d < n_dets; ++d) {
     const int j = beacon_of_det[d];
     if (j < 0 || j >= n_beacons || !(beacons[j].radius > 0.0)) continue;  // no ray model for radius 0
     const int first = dets[d].first_ray, last = dets[d].last_ray;
     if (first < 0 || first >= n || last < 0 || last >= n) continue;
     const int count = first <= last ? last - first + 1 : (n - first) + last + 1;
+    const double bx = beacons[j].x, by = beacons[j].y, R2 = beacons[j].radius * beacons[j].radius;
+#if BEACONLOC_AVX2_PATHS
+    if (avx2) {
+      // room for this detection's rays and the padding (grown only)
+      const size_t need = static_cast<size_t>(n_rays + count + 4);
+      if (soa.ux.size() < need)
+        for (std::vector<double>* v : {&soa.ux, &soa.uy, &soa.z, &soa.w, &soa.bx, &soa.by, &soa.R2})
+          v->resize(std::max(need, 2 * v->size()));
+    }
+#endif
     for (int q = 0, k = first; q < count; ++q, k = (k + 1 == n) ? 0 : k + 1) {
       const double z = ranges[k];
       if (!std::isfinite(z) || z <= 0.0) continue;
-      Ray r;
+      double ux, uy;
       if (cos_a) {
-        r.ux = cos_a[k];
-        r.uy = sin_a[k];
+        ux = cos_a[k];
+        uy = sin_a[k];
       } else {
-        fastmath::sincos_fast(angles[k], &r.uy, &r.ux);
+        fastmath::sincos_fast(angles[k], &uy, &ux);
       }
       const double sig = std::fmax(fastmath::range_sigma_fast(noise, z), min_sigma);
-      r.z = z;
-      r.w = 1.0 / (sig * sig);
-      r.bx = beacons[j].x;
-      r.by = beacons[j].y;
-      r.R2 = beacons[j].radius * beacons[j].radius;
-      rays.push_back(r);
+      const double w = 1.0 / (sig * sig);
+#if BEACONLOC_AVX2_PATHS
+      if (avx2) {
+        const int i = n_rays;
+        soa.ux[i] = ux; soa.uy[i] = uy; soa.z[i] = z; soa.w[i] = w;
+        soa.bx[i] = bx; soa.by[i] = by; soa.R2[i] = R2;
+        ++n_rays;
+        continue;
+      }
+#endif
+      rays.push_back(Ray{ux, uy, z, w, bx, by, R2});
+      ++n_rays;
     }
   }
-  if (rays.size() < 3) return start;
+  if (n_rays < 3) return start;
 #if BEACONLOC_AVX2_PATHS
-  const bool avx2 = detail::avx2_enabled();
-  thread_local RaySoA soa;
   if (avx2) {
-    soa.n = static_cast<int>(rays.size());
-    soa.n_pad = (soa.n + 3) & ~3;
-    for (std::vector<double>* v : {&soa.ux, &soa.uy, &soa.z, &soa.w, &soa.bx, &soa.by, &soa.R2})
-      v->resize(static_cast<size_t>(soa.n_pad));
-    for (int k = 0; k < soa.n_pad; ++k) {
-      const Ray& r = rays[static_cast<size_t>(std::min(k, soa.n - 1))];  // padding: copies of the last, weight 0
-      soa.ux[k] = r.ux; soa.uy[k] = r.uy; soa.z[k] = r.z; soa.w[k] = k < soa.n ? r.w : 0.0;
-      soa.bx[k] = r.bx; soa.by[k] = r.by; soa.R2[k] = r.R2;
+    soa.n = n_rays;
+    soa.n_pad = (n_rays + 3) & ~3;
+    for (int k = n_rays; k < soa.n_pad; ++k) {  // padding: copies of the last ray at weight 0
+      soa.ux[k] = soa.ux[n_rays - 1]; soa.uy[k] = soa.uy[n_rays - 1]; soa.z[k] = soa.z[n_rays - 1];
+      soa.w[k] = 0.0;
+      soa.bx[k] = soa.bx[n_rays - 1]; soa.by[k] = soa.by[n_rays - 1]; soa.R2[k] = soa.R2[n_rays - 1];
     }
   }
 #endif

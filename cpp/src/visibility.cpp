@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 
 #include "beaconloc/ekf.hpp"
 #include "exact_pose.hpp"
@@ -9,6 +10,19 @@
 #include "visibility_pool.hpp"
 
 namespace beaconloc {
+
+namespace {
+
+/// std::lround(u) without the libm call: the nearest integer, halves away from zero (|u| < 2^31;
+/// t = trunc(u) and u - t are exact).
+inline int round_half_away(double u) {
+  if (!(std::fabs(u) < 2147483647.0)) return static_cast<int>(std::lround(u));
+  const double t = static_cast<double>(static_cast<long long>(u));
+  const double f = u - t;
+  return static_cast<int>(t) + (f >= 0.5 ? 1 : f <= -0.5 ? -1 : 0);
+}
+
+}  // namespace
 
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
                        int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden,
@@ -20,15 +34,25 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   int missed = 0, hidden = 0;
   double c, s;
   fastmath::sincos_fast(T_laser_map.theta, &s, &c);
+  // the matched beacons as a bit mask (maps of up to 64 beacons; larger ones search the list)
+  const bool use_mask = n_beacons <= 64;
+  std::uint64_t matched = 0;
+  if (use_mask)
+    for (int b : beacon_of_obs)
+      if (b >= 0 && b < 64) matched |= std::uint64_t{1} << b;
+  const double ainc = std::fabs(inc);
   for (int j = 0; j < n_beacons; ++j) {
-    if (std::find(beacon_of_obs.begin(), beacon_of_obs.end(), j) != beacon_of_obs.end()) continue;
+    if (use_mask ? ((matched >> j) & 1u) != 0
+                 : std::find(beacon_of_obs.begin(), beacon_of_obs.end(), j) != beacon_of_obs.end())
+      continue;
     const Vec2 p{T_laser_map.x + c * beacons[j].x - s * beacons[j].y, T_laser_map.y + s * beacons[j].x + c * beacons[j].y};
     const double R = beacons[j].radius;
     const double r = std::sqrt(p.x * p.x + p.y * p.y);
     if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
     const double phi = fastmath::atan2_fast(p.y, p.x);
     double tol = -1.0;  // max(3 sigma(r), 2 cm), computed at the first ray with a return (exp)
-    const double half = std::asin(std::min(1.0, R / r)) - 0.5 * std::fabs(inc);
+    // asin(R / r) = atan(R / sqrt(r^2 - R^2)) (r > 2 R here, by the range test above): no libm call
+    const double half = fastmath::atan2_fast(R, std::sqrt((r - R) * (r + R))) - 0.5 * ainc;
     // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
     double u = (phi - g.angle_min) / inc;
     if (full) {
@@ -40,8 +64,8 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
       }
       if (u > n - 0.5) u -= period;  // beyond the last ray: the seam, nearest to ray 0
     }
-    const int centre = static_cast<int>(std::lround(u));
-    const int span = half > 0 ? static_cast<int>(std::floor(half / std::fabs(inc))) : 0;
+    const int centre = round_half_away(u);
+    const int span = half > 0 ? static_cast<int>(half / ainc) : 0;  // (truncation = floor for half > 0)
     bool any = false, blocked = false, present = false;
     const int nr = g.n_rays;
     for (int q = -span; q <= span; ++q) {
