@@ -78,15 +78,16 @@ struct Engines {
   const double* sin_a = nullptr;
 };
 
-PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const PoseEstimate& est, const Engines& e) {
+PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const double* ranges, const PoseEstimate& est,
+                    const Engines& e) {
   bool refined = false;
   const int n_det = static_cast<int>(ws.detections.size()), n_b = static_cast<int>(c.beacons.size());
   PoseEstimate out =
-      e.cos_a ? refine_pose_on_rays_fan(ws.ranges.data(), e.cos_a, e.sin_a, c.lidar.n_rays, ws.detections.data(),
+      e.cos_a ? refine_pose_on_rays_fan(ranges, e.cos_a, e.sin_a, c.lidar.n_rays, ws.detections.data(),
                                         ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b,
                                         c.lidar.T_base_laser, c.detector.noise, c.detector.min_sigma, est,
                                         c.ray_refine, &refined)
-              : refine_pose_on_rays(ws.ranges.data(), ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
+              : refine_pose_on_rays(ranges, ws.angles.data(), c.lidar.n_rays, ws.detections.data(),
                                     ws.beacon_of_detection.data(), n_det, c.beacons.data(), n_b, c.lidar.T_base_laser,
                                     c.detector.noise, c.detector.min_sigma, est, c.ray_refine, &refined);
   out.n_used = est.n_used;
@@ -112,8 +113,8 @@ IdentifyConfig identify_all(const LocalizerConfig& c) {
   return all;
 }
 
-ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, const Pose2* prior, const Cov3* P,
-                          PipelineWorkspace& ws, const Engines& eng);
+ScanFix localize_detected(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                          const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng);
 
 /// One scan, with the engines kept across scans (see Engines) or, where null, detect_beacons /
 /// identify_global / refine_pose_on_rays per call.
@@ -130,12 +131,12 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
     ws.detections = detect_beacons(ws.ranges.data(), ws.angles.data(), intensities, nullptr, n,
                                    c.lidar.full_circle(), c.detector);
   }
-  return localize_detected(intensities, c, prior, P, ws, eng);
+  return localize_detected(ws.ranges.data(), intensities, c, prior, P, ws, eng);
 }
 
-/// The pipeline after detection: ws.ranges (normalised) and ws.detections of the scan are set.
-ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, const Pose2* prior, const Cov3* P,
-                          PipelineWorkspace& ws, const Engines& eng) {
+/// The pipeline after detection: ranges (n_rays, normalised) and ws.detections of the scan are set.
+ScanFix localize_detected(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                          const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
   detail::IdentifyEngine* ident = eng.ident;
   std::vector<Hypothesis>* pool = eng.pool;
   ScanFix fix;
@@ -155,12 +156,12 @@ ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, c
                          ws.beacon_of_detection);
     PoseEstimate est = solve_associated(c, ws, prior);
     if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
-    if (est.ok && c.refine_on_rays) est = refine(c, ws, est, eng);
+    if (est.ok && c.refine_on_rays) est = refine(c, ws, ranges, est, eng);
     if (est.ok && !informative_cov(est.cov)) est.ok = false;
     if (est.ok) {
       // the same negative information as for global hypotheses: a pose that predicts beacons where the
       // scan sees through (a skewed scan, a wrong association) is not a fix
-      const int missed = count_seen_through(est.pose, c.lidar, ws.ranges.data(), c.beacons.data(),
+      const int missed = count_seen_through(est.pose, c.lidar, ranges, c.beacons.data(),
                                             static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
                                             c.detector.noise, nullptr, intensities, intensity_gate(c));
       if (est.n_used <= 2 && missed > 0) est.ok = false;
@@ -213,7 +214,7 @@ ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, c
       return fix;
     }
   }
-  n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ws.ranges.data(), c.beacons.data(),
+  n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ranges, c.beacons.data(),
                                  static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                                  c.identify.cost_margin, intensities, intensity_gate(c));
   const size_t n_h = static_cast<size_t>(n_hyps);
@@ -240,7 +241,7 @@ ScanFix localize_detected(const double* intensities, const LocalizerConfig& c, c
   const Hypothesis& best = hyps[pick];
   for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
     ws.beacon_of_detection[d] = best.beacon_of_obs[d];
-  fix.estimate = c.refine_on_rays ? refine(c, ws, best.estimate, eng) : best.estimate;
+  fix.estimate = c.refine_on_rays ? refine(c, ws, ranges, best.estimate, eng) : best.estimate;
   if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
     fix.estimate = PoseEstimate{};
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
@@ -352,11 +353,13 @@ void ScanPipeline::localize_batch(const double* ranges_raw, const double* intens
     m.engine->detect_many(m.group.data(), count, inten, m.group_dets, m.group_scan);
     size_t d = 0;
     for (int g = 0; g < count; ++g) {
-      m.ws.ranges.assign(m.group.begin() + g * n, m.group.begin() + (g + 1) * n);
       m.ws.detections.clear();
       for (; d < m.group_dets.size() && m.group_scan[d] == g; ++d) m.ws.detections.push_back(m.group_dets[d]);
-      out[s0 + g] = localize_detected(inten ? inten + g * n : nullptr, m.c, nullptr, nullptr, m.ws, e);
+      out[s0 + g] = localize_detected(m.group.data() + g * n, inten ? inten + g * n : nullptr, m.c, nullptr, nullptr,
+                                      m.ws, e);
     }
+    if (s0 + count == n_scans)  // the workspace shows the last scan, as after localize()
+      m.ws.ranges.assign(m.group.begin() + (count - 1) * n, m.group.begin() + count * n);
   }
 }
 
