@@ -5,6 +5,7 @@
 #include <cmath>
 
 #include "beaconloc/ekf.hpp"
+#include "fastmath.hpp"
 
 namespace beaconloc {
 namespace detail {
@@ -26,8 +27,10 @@ struct PosePrediction {
   }
   void predict(const Vec2& c_map, PredictedObservation& p) const {
     const double dx = c_map.x - tx, dy = c_map.y - ty;
-    p.range = std::hypot(dx, dy);
-    const double psi = std::atan2(dy, dx);
+    // sqrt of the squares and atan2_fast, no libm calls (within a few ulp of hypot / atan2); a distance
+    // beyond ~1e154 m comes out inf, which every caller treats as an invalid prediction
+    p.range = std::sqrt(dx * dx + dy * dy);
+    const double psi = fastmath::atan2_fast(dy, dx);
     p.bearing = wrap_angle(psi - theta - mount_theta);
     const double r = p.range > 0 ? p.range : 1.0;
     const double cp = dx / r, sp = dy / r;
