@@ -1,0 +1,190 @@
+// Direct C++ timing of detect_batch (normalise + detect, the batch / AVX2 path) on the scans of
+// bench_pipeline_core.cpp, and a detection-by-detection check that an optimisation changed nothing
+// but rounding. Public API only, so it builds against older sources too.
+//   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_detect_core.cpp cpp/src/*.cpp -o /tmp/bench_detect_core
+//   /tmp/bench_detect_core [--scans N] [--repeats K] [--save FILE] [--compare FILE]
+// Scans: the SimTwo preset in the Robot@Factory Lite scene with 10 clutter objects, generated exactly
+// as bench_pipeline_core does (same seed, same --scans: the same scans). Prints the median over the
+// repeats of ns per scan of detect_batch on all the scans (its scans go 32 at a time to the lanes).
+// --save writes every detection (scan, rays, points, then every value at 17 digits); --compare reads
+// such a file and prints how many scans differ in their detections (count, rays, points, occluded:
+// the accept / reject decisions) and the largest relative difference of the values of the others.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <random>
+#include <vector>
+
+#include "beaconloc/detect.hpp"
+#include "beaconloc/pipeline.hpp"
+#include "beaconloc/raycast.hpp"
+
+using namespace beaconloc;
+
+namespace {
+
+void add_box(Scene& s, double x, double y, double w, double h, double yaw) {
+  const double c = std::cos(yaw), sn = std::sin(yaw), hw = w / 2, hh = h / 2;
+  const double lx[4] = {hw, -hw, -hw, hw}, ly[4] = {hh, hh, -hh, -hh};
+  double px[4], py[4];
+  for (int i = 0; i < 4; ++i) {
+    px[i] = x + c * lx[i] - sn * ly[i];
+    py[i] = y + sn * lx[i] + c * ly[i];
+  }
+  for (int i = 0; i < 4; ++i) s.segments.push_back({px[i], py[i], px[(i + 1) % 4], py[(i + 1) % 4], -2});
+}
+
+constexpr int kValues = 14;
+void values(const Detection& d, double* v) {
+  const double x[kValues] = {d.obs.range, d.obs.bearing, d.obs.var_range, d.obs.cov_range_bearing, d.obs.var_bearing,
+                             d.x, d.y, d.var_x, d.cov_xy, d.var_y, d.rms_residual, d.width, d.quality,
+                             d.obs.time_offset};
+  std::memcpy(v, x, sizeof x);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int n_scans = 2000, repeats = 9;
+  const char* save = nullptr;
+  const char* compare = nullptr;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) n_scans = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--save") && i + 1 < argc) save = argv[++i];
+    else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
+    else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::atoi(argv[++i]);
+  }
+  // Scene and scans: bench_pipeline_core.cpp's, step by step (same random sequence).
+  const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
+  Scene scene;
+  for (int i = 0; i < 4; ++i) scene.circles.push_back({B[i][0], B[i][1], 0.05, i});
+  const double cyl[5][3] = {{0.30, -0.30, 0.02}, {-0.45, 0.25, 0.10}, {0.55, 0.35, 0.03}, {-0.60, -0.40, 0.15},
+                            {0.05, 0.45, 0.08}};
+  for (auto& c : cyl) scene.circles.push_back({c[0], c[1], c[2], -2});
+  const double box[5][5] = {{-0.20, -0.35, 0.20, 0.10, 0.0}, {0.40, -0.05, 0.10, 0.30, 0.5},
+                            {-0.70, 0.45, 0.10, 0.10, 0.0}, {0.70, -0.45, 0.15, 0.05, 0.3},
+                            {0.10, 0.10, 0.05, 0.05, 0.8}};
+  for (auto& b : box) add_box(scene, b[0], b[1], b[2], b[3], b[4]);
+  LocalizerConfig cfg;
+  cfg.lidar.n_rays = 360;
+  cfg.lidar.angle_min = -kPi;
+  cfg.lidar.angle_increment = 2 * kPi / 359;
+  cfg.lidar.range_min = 0.0;
+  cfg.lidar.range_max = 6.0;
+  const RangeNoise noise{0.0, 0.0, 0.001524, 1.3103};
+  cfg.detector.radius = 0.05;
+  cfg.detector.noise = noise;
+  cfg.detector.min_points = 2;
+  cfg.detector.max_gap = 1;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> ux(-0.80, 0.80), uy(-0.55, 0.55), ut(-kPi, kPi);
+  std::normal_distribution<double> n01;
+  std::vector<Pose2> poses;
+  while (static_cast<int>(poses.size()) < n_scans) {
+    const Pose2 p{ux(rng), uy(rng), ut(rng)};
+    bool clear = true;
+    for (auto& c : cyl) clear = clear && std::hypot(p.x - c[0], p.y - c[1]) > c[2] + 0.12;
+    for (auto& b : box) clear = clear && std::hypot(p.x - b[0], p.y - b[1]) > 0.5 * std::hypot(b[2], b[3]) + 0.12;
+    if (clear) poses.push_back(p);
+  }
+  const int n = cfg.lidar.n_rays;
+  std::vector<double> ranges(static_cast<size_t>(n_scans) * n);
+  std::vector<int> tags(ranges.size());
+  const RayFan fan{cfg.lidar.angle_min, cfg.lidar.angle_increment, n};
+  cast_scans(scene, poses.data(), poses.size(), cfg.lidar.T_base_laser, fan, cfg.lidar.range_max, ranges.data(),
+             tags.data());
+  for (double& r : ranges) {
+    if (!(std::isfinite(r) && r > 0)) {
+      r = -1.0;
+      continue;
+    }
+    const double z = std::max(0.0, r + noise.sigma(r) * n01(rng));
+    r = (z > 0 && z <= cfg.lidar.range_max) ? z : -1.0;
+  }
+  std::vector<double> angles(n);
+  for (int i = 0; i < n; ++i) angles[i] = cfg.lidar.ray_angle(i);
+
+  std::vector<Detection> det;
+  std::vector<int> scan;
+  std::vector<double> t;
+  volatile double sink = 0;
+  for (int r = 0; r < std::max(1, repeats); ++r) {
+    det.clear();
+    scan.clear();
+    const auto t0 = std::chrono::steady_clock::now();
+    detect_batch(ranges.data(), n_scans, n, angles.data(), nullptr, nullptr, false, true, 0.0, 6.0, cfg.detector, det,
+                 scan);
+    const auto t1 = std::chrono::steady_clock::now();
+    sink = sink + det.size();
+    t.push_back(std::chrono::duration<double>(t1 - t0).count() / n_scans * 1e9);
+  }
+  std::sort(t.begin(), t.end());
+  std::printf("%d scans, %.3f detections/scan\n", n_scans, double(det.size()) / n_scans);
+  std::printf("%-44s %9.1f ns/scan (median; min %.1f)\n", "normalise + detect_batch", t[t.size() / 2], t[0]);
+
+  if (save) {
+    FILE* f = std::fopen(save, "w");
+    for (size_t i = 0; i < det.size(); ++i) {
+      const Detection& d = det[i];
+      std::fprintf(f, "%d %d %d %d %d", scan[i], d.first_ray, d.last_ray, d.n_points, int(d.occluded));
+      double v[kValues];
+      values(d, v);
+      for (double x : v) std::fprintf(f, " %.17g", x);
+      std::fprintf(f, "\n");
+    }
+    std::fclose(f);
+  }
+  if (compare) {
+    FILE* f = std::fopen(compare, "r");
+    if (!f) {
+      std::printf("cannot read %s\n", compare);
+      return 1;
+    }
+    // per scan: the old detections, then the new ones
+    std::vector<std::vector<std::vector<double>>> old_s(n_scans), new_s(n_scans);
+    for (;;) {
+      int s, a, b, m, o;
+      if (std::fscanf(f, "%d %d %d %d %d", &s, &a, &b, &m, &o) != 5) break;
+      std::vector<double> row{double(a), double(b), double(m), double(o)};
+      for (int k = 0; k < kValues; ++k) {
+        double x = 0;
+        if (std::fscanf(f, "%lf", &x) != 1) x = NAN;
+        row.push_back(x);
+      }
+      if (s >= 0 && s < n_scans) old_s[s].push_back(row);
+    }
+    std::fclose(f);
+    for (size_t i = 0; i < det.size(); ++i) {
+      const Detection& d = det[i];
+      std::vector<double> row{double(d.first_ray), double(d.last_ray), double(d.n_points), double(d.occluded)};
+      double v[kValues];
+      values(d, v);
+      row.insert(row.end(), v, v + kValues);
+      new_s[scan[i]].push_back(row);
+    }
+    int differ = 0, first_differ = -1;
+    double worst = 0;
+    for (int s = 0; s < n_scans; ++s) {
+      bool same = old_s[s].size() == new_s[s].size();
+      for (size_t i = 0; same && i < old_s[s].size(); ++i)
+        for (int k = 0; k < 4; ++k) same = same && old_s[s][i][k] == new_s[s][i][k];
+      if (!same) {
+        if (first_differ < 0) first_differ = s;
+        ++differ;
+        continue;
+      }
+      for (size_t i = 0; i < old_s[s].size(); ++i)
+        for (int k = 4; k < 4 + kValues; ++k) {
+          const double a = old_s[s][i][k], b = new_s[s][i][k];
+          const double scale = std::max(std::fabs(a), std::fabs(b));
+          if (scale > 0) worst = std::max(worst, std::fabs(a - b) / scale);
+        }
+    }
+    std::printf("compare with %s: %d scans differ in their detections (first: %d); the others: max relative "
+                "difference %.2e\n", compare, differ, first_differ, worst);
+  }
+  return 0;
+}
