@@ -8,7 +8,8 @@
 // repeats of ns per scan of detect_batch on all the scans (its scans go 32 at a time to the lanes).
 // --save writes every detection (scan, rays, points, then every value at 17 digits); --compare reads
 // such a file and prints how many scans differ in their detections (count, rays, points, occluded:
-// the accept / reject decisions) and the largest relative difference of the values of the others.
+// the accept / reject decisions) and the largest relative difference of the values of the others (bearing: the wrapped difference in rad;
+// covariances relative to sqrt(var_i var_j)).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -165,8 +166,8 @@ int main(int argc, char** argv) {
       row.insert(row.end(), v, v + kValues);
       new_s[scan[i]].push_back(row);
     }
-    int differ = 0, first_differ = -1;
-    double worst = 0;
+    int differ = 0, first_differ = -1, worst_scan = -1, worst_value = -1;
+    double worst = 0, worst_k[kValues] = {};
     for (int s = 0; s < n_scans; ++s) {
       bool same = old_s[s].size() == new_s[s].size();
       for (size_t i = 0; same && i < old_s[s].size(); ++i)
@@ -177,14 +178,33 @@ int main(int argc, char** argv) {
         continue;
       }
       for (size_t i = 0; i < old_s[s].size(); ++i)
-        for (int k = 4; k < 4 + kValues; ++k) {
-          const double a = old_s[s][i][k], b = new_s[s][i][k];
-          const double scale = std::max(std::fabs(a), std::fabs(b));
-          if (scale > 0) worst = std::max(worst, std::fabs(a - b) / scale);
+        for (int k = 0; k < kValues; ++k) {
+          const double* o = &old_s[s][i][4];
+          const double a = o[k], b = new_s[s][i][4 + k];
+          // relative to the value; bearing: the wrapped difference (rad); a covariance relative to
+          // sqrt(var_i var_j) (a correlation near 0 has no relative precision)
+          double scale = std::max(std::fabs(a), std::fabs(b)), diff = std::fabs(a - b);
+          if (k == 1) {
+            diff = std::fabs(wrap_angle(a - b));
+            scale = 1.0;
+          } else if (k == 3) {
+            scale = std::sqrt(o[2] * o[4]);
+          } else if (k == 8) {
+            scale = std::sqrt(o[7] * o[9]);
+          }
+          if (scale > 0) worst_k[k] = std::max(worst_k[k], diff / scale);
+          if (scale > 0 && diff / scale > worst) {
+            worst = diff / scale;
+            worst_scan = s;
+            worst_value = k;
+          }
         }
     }
     std::printf("compare with %s: %d scans differ in their detections (first: %d); the others: max relative "
-                "difference %.2e\n", compare, differ, first_differ, worst);
+                "difference %.2e (scan %d, value %d)\n", compare, differ, first_differ, worst, worst_scan, worst_value);
+    std::printf("  per value (range bearing var_r cov_rb var_b x y var_x cov_xy var_y rms width quality t):");
+    for (double w : worst_k) std::printf(" %.1e", w);
+    std::printf("\n");
   }
   return 0;
 }
