@@ -67,12 +67,7 @@ constexpr int kLaneGroups = 2;
 
 inline bool is_return(double z) { return z > 0.0 && z < kInf; }  // false for NaN
 
-/// A run of neighbouring returns: rays first..last (through the seam when wrapped).
-struct Run {
-  int first = 0, last = 0, count = 0;
-  double zmin = kInf;
-  bool wrapped = false;
-};
+using Run = detail::ScanRun;
 
 void check_config(const DetectorConfig& c) {
   auto bad = [](const char* what) {
@@ -170,7 +165,8 @@ __attribute__((target("avx2,fma"), always_inline)) inline void add_pass_terms(
   const __m256d hit = _mm256_cmp_pd(disc, zero, _CMP_GT_OQ);
   const __m256d sq = _mm256_sqrt_pd(_mm256_and_pd(hit, disc));
   const __m256d inv = _mm256_and_pd(hit, _mm256_div_pd(one, _mm256_max_pd(sq, floor)));
-  const __m256d curved = _mm256_and_pd(hit, _mm256_cmp_pd(sq, floor, _CMP_GT_OQ));
+  // sq > floor > 0 only for a hit (a miss has sq = sqrt(+0) = 0)
+  const __m256d curved = _mm256_cmp_pd(sq, floor, _CMP_GT_OQ);
   const __m256d rho = _mm256_sub_pd(a, sq);
   const __m256d gx = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, cx), inv, ux);
   const __m256d gy = _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, cy), inv, uy);
@@ -450,7 +446,7 @@ class Detector {
  public:
   Detector(const DetectorConfig& cfg, const double* angles, int n, bool full_circle,
            const double* cosv, const double* sinv)
-      : cfg_(cfg), ang_(angles), cos_(cosv), sin_(sinv), n_(n), full_(full_circle) {
+      : cfg_(cfg), ang_(angles), cos_(cosv), sin_(sinv), n_(n), full_(full_circle), seg_(cfg, n, full_circle) {
     dir_ = check_angles(angles, n);
     spacing_ = n > 1 ? std::fabs(angles[n - 1] - angles[0]) / (n - 1) : 0.0;
   }
@@ -541,58 +537,7 @@ class Detector {
   const DetectorConfig& config() const { return cfg_; }
 
  private:
-  double sigma(double z) const {
-    const RangeNoise& nz = cfg_.noise;
-    double s = nz.constant + nz.proportional * z;
-    if (nz.exp_scale != 0.0) s += nz.exp_scale * fastmath::exp_fast(nz.exp_rate * z);
-    return std::max(s, cfg_.min_sigma);
-  }
-
-  bool neighbours(double za, double zb) const {
-    const double dz = std::fabs(za - zb);
-    if (dz <= cfg_.max_jump) return true;  // fast path: no sigma evaluation
-    const double sa = sigma(za), sb = sigma(zb);
-    return dz <= cfg_.max_jump + cfg_.jump_sigmas * std::sqrt(sa * sa + sb * sb);
-  }
-
-  void segment(const double* z) {
-    runs_.clear();
-    // The current run in locals (registers), not in memory the push_back could alias.
-    int first = 0, last = -1, count = 0;
-    double zmin = kInf, zprev = 0.0;
-    const int max_gap = cfg_.max_gap;
-    const double max_jump = cfg_.max_jump;
-    for (int i = 0; i < n_; ++i) {
-      const double zi = z[i];
-      if (!is_return(zi)) continue;
-      if (last >= 0 && i - last - 1 <= max_gap &&
-          (std::fabs(zi - zprev) <= max_jump || neighbours(zi, zprev))) {
-        ++count;
-        zmin = std::min(zmin, zi);
-      } else {
-        if (last >= 0) runs_.push_back(Run{first, last, count, zmin, false});
-        first = i;
-        count = 1;
-        zmin = zi;
-      }
-      last = i;
-      zprev = zi;
-    }
-    if (last >= 0) runs_.push_back(Run{first, last, count, zmin, false});
-    // The seam: a run ending at the last ray continues into the run starting at ray 0.
-    if (full_ && runs_.size() >= 2) {
-      Run& head = runs_.front();
-      Run& tail = runs_.back();
-      const int gap = (n_ - 1 - tail.last) + head.first;
-      if (gap <= cfg_.max_gap && neighbours(z[tail.last], z[head.first])) {
-        tail.last = head.last;
-        tail.count += head.count;
-        tail.zmin = std::min(tail.zmin, head.zmin);
-        tail.wrapped = true;
-        runs_.erase(runs_.begin());
-      }
-    }
-  }
+  void segment(const double* z) { seg_.run(z, runs_); }
 
   /// Angle of ray i, unwrapped to continue the tail of a wrapped run.
   double unwrapped(int i, const Run& run) const {
@@ -648,37 +593,55 @@ class Detector {
       const size_t k = static_cast<size_t>(std::max({o_ + span_rays + kPad, 32, 2 * static_cast<int>(pz_.size())}));
       pz_.resize(k); pux_.resize(k); puy_.resize(k); pw_.resize(k); pv_.resize(k); pidx_.resize(k);
     }
-    // The returns (range, index, direction), then sigma and the weights for all of them.
-    m_ = 0;
+    // The returns (range, index, direction), then sigma and the weights for all of them: the run's
+    // return bits from the segmentation (no test per ray), into local pointers (no reloads of members
+    // after each store).
+    double *pz = pz_.data() + o_, *pux = pux_.data() + o_, *puy = puy_.data() + o_;
+    int* pidx = pidx_.data() + o_;
+    int k = 0;
     double isum = 0.0, spx = 0.0, spy = 0.0, smx = 0.0, smy = 0.0, spp = 0.0;
+    const double* cosv = cos_;
+    const double* sinv = sin_;
     auto take = [&](int i) {
       const double zi = z[i];
-      if (!is_return(zi)) return;
-      const int k = m_++;
-      pz_[o_ + k] = zi;
-      pidx_[o_ + k] = i;
-      if (cos_) {
-        pux_[o_ + k] = cos_[i];
-        puy_[o_ + k] = sin_[i];
+      pz[k] = zi;
+      pidx[k] = i;
+      double ux, uy;
+      if (cosv) {
+        ux = cosv[i];
+        uy = sinv[i];
       } else {
         // the same function as the engine's and the batch's tables: single and batch calls agree bit for bit
-        fastmath::sincos_fast(ang_[i], &puy_[o_ + k], &pux_[o_ + k]);
+        fastmath::sincos_fast(ang_[i], &uy, &ux);
       }
+      pux[k] = ux;
+      puy[k] = uy;
+      ++k;
       if (inten) isum += inten[i];
       // start_point's sums
-      const double ux = pux_[o_ + k], uy = puy_[o_ + k];
       spx += zi * ux;
       spy += zi * uy;
       smx += ux;
       smy += uy;
       spp += zi * zi;
     };
+    const std::uint64_t* ret = seg_.returns();
+    auto take_range = [&](int a, int b) {  // the returns of rays a..b, in order
+      const int wa = a >> 6, wb = b >> 6;
+      for (int w = wa; w <= wb; ++w) {
+        std::uint64_t bits = ret[w];
+        if (w == wa) bits &= ~std::uint64_t{0} << (a & 63);
+        if (w == wb) bits &= ~std::uint64_t{0} >> (63 - (b & 63));
+        for (; bits; bits &= bits - 1) take((w << 6) + __builtin_ctzll(bits));
+      }
+    };
     if (run.wrapped) {
-      for (int i = run.first; i < n_; ++i) take(i);
-      for (int i = 0; i <= run.last; ++i) take(i);
+      take_range(run.first, n_ - 1);
+      take_range(0, run.last);
     } else {
-      for (int i = run.first; i <= run.last; ++i) take(i);
+      take_range(run.first, run.last);
     }
+    m_ = k;
     run_weights(run.zmin);
     const int m = m_;
     pad_points();
@@ -1204,6 +1167,7 @@ class Detector {
   bool full_;
   int dir_ = 1;
   double spacing_ = 0.0;
+  detail::ScanSegmenter seg_;
   std::vector<Run> runs_;
   std::vector<double> gated_;  // ranges with dim rays removed (min_ray_intensity)
   std::vector<double> pz_, pux_, puy_, pw_, pv_;  // the current run's returns (pv_ = sigma^2): m_ of them
@@ -1240,6 +1204,171 @@ void normalize_ranges(const double* in, int n, double range_min, double range_ma
 }
 
 namespace detail {
+
+namespace {
+
+/// Bits of the segmentation masks (ScanSegmenter): ret bit i = ray i is a return; near bit i = rays i
+/// and i - 1 are returns and |z_i - z_(i-1)| <= max_jump. Every word of the (n + 63) / 64 is written
+/// (bits past n: 0); a word's bits are gathered in registers, then stored.
+void segment_masks(const double* z, int n, double max_jump, std::uint64_t* ret, std::uint64_t* near) {
+  bool prev = false;
+  for (int w = 0; w * 64 < n; ++w) {
+    std::uint64_t r = 0, c = 0;
+    const int end = std::min(n, w * 64 + 64);
+    for (int i = w * 64; i < end; ++i) {
+      const bool ri = is_return(z[i]);
+      const bool ci = ri && prev && std::fabs(z[i] - z[i - 1]) <= max_jump;
+      r |= static_cast<std::uint64_t>(ri) << (i & 63);
+      c |= static_cast<std::uint64_t>(ci) << (i & 63);
+      prev = ri;
+    }
+    ret[w] = r;
+    near[w] = c;
+  }
+}
+
+#if BEACONLOC_AVX2_PATHS
+/// segment_masks_avx2's four rays v (p: the rays before them) into bits shift.. of r (returns) and j
+/// (|v - p| <= max_jump; NaN: not).
+__attribute__((target("avx2"), always_inline)) inline void mask_quad(const __m256d& v, const __m256d& p, int shift,
+                                                                  const __m256d& jump, std::uint64_t& r,
+                                                                  std::uint64_t& j) {
+  const __m256d rv = _mm256_and_pd(_mm256_cmp_pd(v, _mm256_setzero_pd(), _CMP_GT_OQ),
+                                   _mm256_cmp_pd(v, _mm256_set1_pd(kInf), _CMP_LT_OQ));
+  const __m256d d = _mm256_andnot_pd(_mm256_set1_pd(-0.0), _mm256_sub_pd(v, p));
+  r |= static_cast<std::uint64_t>(_mm256_movemask_pd(rv)) << shift;
+  j |= static_cast<std::uint64_t>(_mm256_movemask_pd(_mm256_cmp_pd(d, jump, _CMP_LE_OQ))) << shift;
+}
+
+/// segment_masks four rays per compare (the same comparisons: the same bits); near = returns whose ray
+/// before is a return (the return bits shifted by one) and within max_jump of it.
+__attribute__((target("avx2"))) void segment_masks_avx2(const double* z, int n, double max_jump, std::uint64_t* ret,
+                                                        std::uint64_t* near) {
+  const __m256d jump = _mm256_set1_pd(max_jump);
+  const int words = (n + 63) / 64;
+  std::uint64_t carry = 0;  // the return bit of the ray before the word
+  for (int w = 0; w < words; ++w) {
+    std::uint64_t r = 0, j = 0;
+    const int base = w * 64;
+    int k = 0;
+    if (base == 0 && n >= 4) {  // ray 0: no ray before it (its near bit is 0 whatever j says)
+      mask_quad(_mm256_loadu_pd(z), _mm256_setr_pd(z[0], z[0], z[1], z[2]), 0, jump, r, j);
+      k = 4;
+    }
+    if (k == 0 && base + 64 <= n) {  // a whole word: constant shifts
+#pragma GCC unroll 16
+      for (int q = 0; q < 64; q += 4)
+        mask_quad(_mm256_loadu_pd(z + base + q), _mm256_loadu_pd(z + base + q - 1), q, jump, r, j);
+    } else {
+      const int len = std::min(n - base, 64);
+      for (; k + 4 <= len; k += 4)
+        mask_quad(_mm256_loadu_pd(z + base + k), _mm256_loadu_pd(z + base + k - 1), k, jump, r, j);
+      for (; k < len; ++k) {  // the last n % 4 rays
+        const int i = base + k;
+        r |= static_cast<std::uint64_t>(is_return(z[i])) << k;
+        j |= static_cast<std::uint64_t>(i > 0 && std::fabs(z[i] - z[i - 1]) <= max_jump) << k;
+      }
+    }
+    ret[w] = r;
+    near[w] = r & ((r << 1) | carry) & j;
+    carry = r >> 63;
+  }
+}
+#endif
+
+inline int ctz64(std::uint64_t x) { return __builtin_ctzll(x); }  // x != 0
+}  // namespace
+
+ScanSegmenter::ScanSegmenter(const DetectorConfig& config, int n, bool full_circle)
+    : cfg_(config), n_(std::max(n, 0)), full_(full_circle) {
+  const size_t words = static_cast<size_t>((n_ + 63) / 64);
+  ret_.assign(words, 0);
+  near_.assign(words, 0);
+}
+
+bool ScanSegmenter::neighbours(double za, double zb) const {
+  const double dz = std::fabs(za - zb);
+  if (dz <= cfg_.max_jump) return true;  // fast path: no sigma evaluation
+  const double sa = std::max(fastmath::range_sigma_fast(cfg_.noise, za), cfg_.min_sigma);
+  const double sb = std::max(fastmath::range_sigma_fast(cfg_.noise, zb), cfg_.min_sigma);
+  return dz <= cfg_.max_jump + cfg_.jump_sigmas * std::sqrt(sa * sa + sb * sb);
+}
+
+void ScanSegmenter::join_seam(const double* z, std::vector<ScanRun>& out) const {
+  // The seam: a run ending at the last ray continues into the run starting at ray 0.
+  if (!(full_ && out.size() >= 2)) return;
+  ScanRun& head = out.front();
+  ScanRun& tail = out.back();
+  const int gap = (n_ - 1 - tail.last) + head.first;
+  if (gap <= cfg_.max_gap && neighbours(z[tail.last], z[head.first])) {
+    tail.last = head.last;
+    tail.count += head.count;
+    tail.zmin = std::min(tail.zmin, head.zmin);
+    tail.wrapped = true;
+    out.erase(out.begin());
+  }
+}
+
+void ScanSegmenter::run(const double* z, std::vector<ScanRun>& out) {
+  out.clear();
+  if (n_ == 0) return;
+  const int words = static_cast<int>(ret_.size());
+  std::uint64_t* ret = ret_.data();
+  std::uint64_t* near = near_.data();
+#if BEACONLOC_AVX2_PATHS
+  if (avx2_enabled())
+    segment_masks_avx2(z, n_, cfg_.max_jump, ret, near);
+  else
+#endif
+    segment_masks(z, n_, cfg_.max_jump, ret, near);
+  // Walk the returns (the set bits of ret: no branch on each ray's return test): a return the near
+  // mask leaves unlinked is tested against the previous return by the full rule (gap, sigma).
+  const int max_gap = cfg_.max_gap;
+  int first = -1, last = -1, count = 0;
+  double zmin = kInf, zlast = 0.0;
+  for (int w = 0; w < words; ++w) {
+    const std::uint64_t nw = near[w];
+    for (std::uint64_t b = ret[w]; b; b &= b - 1) {
+      const int bit = ctz64(b), i = (w << 6) + bit;
+      const double zi = z[i];
+      if (!((nw >> bit) & 1) && !(last >= 0 && i - last - 1 <= max_gap && neighbours(zi, zlast))) {
+        if (last >= 0) out.push_back(ScanRun{first, last, count, zmin, false});
+        first = i;
+        count = 0;
+        zmin = zi;
+      }
+      ++count;
+      zmin = std::min(zmin, zi);
+      last = i;
+      zlast = zi;
+    }
+  }
+  if (last >= 0) out.push_back(ScanRun{first, last, count, zmin, false});
+  join_seam(z, out);
+}
+
+void ScanSegmenter::reference(const double* z, std::vector<ScanRun>& out) const {
+  out.clear();
+  int first = 0, last = -1, count = 0;
+  double zmin = kInf, zprev = 0.0;
+  for (int i = 0; i < n_; ++i) {
+    const double zi = z[i];
+    if (!is_return(zi)) continue;
+    if (last >= 0 && i - last - 1 <= cfg_.max_gap && neighbours(zi, zprev)) {
+      ++count;
+      zmin = std::min(zmin, zi);
+    } else {
+      if (last >= 0) out.push_back(ScanRun{first, last, count, zmin, false});
+      first = i;
+      count = 1;
+      zmin = zi;
+    }
+    last = i;
+    zprev = zi;
+  }
+  if (last >= 0) out.push_back(ScanRun{first, last, count, zmin, false});
+  join_seam(z, out);
+}
 
 /// cos / sin of every ray angle, by the function the single-call path uses per point (so that batch,
 /// engine and single calls agree bit for bit).

@@ -2,6 +2,7 @@
 // pipeline's batch does the per-fan work (config and angle checks, cos/sin of every ray, buffers)
 // once instead of per scan. Same results as detect_beacons (detect.hpp) scan by scan.
 #pragma once
+#include <cstdint>
 #include <memory>
 #include <vector>
 
@@ -9,6 +10,41 @@
 
 namespace beaconloc {
 namespace detail {
+
+/// A run of neighbouring returns: rays first..last (through the seam when wrapped: first > last),
+/// `count` returns, zmin the nearest of their ranges.
+struct ScanRun {
+  int first = 0, last = 0, count = 0;
+  double zmin = 0.0;
+  bool wrapped = false;
+};
+
+/// The detector's segmentation of one normalised scan into runs (reference/algorithms.md section 1):
+/// a return is z > 0 and finite (NaN, +-inf, <= 0: none); a return joins the run of the previous
+/// return p when at most max_gap rays lie between them and |z_i - z_p| <= max_jump + jump_sigmas
+/// sqrt(sigma_i^2 + sigma_p^2) (sigma = max(noise.sigma(z), min_sigma), noise's exponential by
+/// fastmath::exp_fast); full_circle: a run ending at the last ray continues into the run starting at
+/// ray 0 under the same rule (the joined run: wrapped, the first run's entry gone).
+/// run() walks run boundaries, not rays: bit masks of the returns and of the returns within max_jump
+/// of the ray just before (4 rays per AVX2 compare, 2 per SSE2 compare, else scalar); the sigma test
+/// and the gap rule only at the returns that mask leaves unlinked. reference() is the ray-by-ray
+/// definition (tests). Both give the same runs, bit for bit.
+class ScanSegmenter {
+ public:
+  ScanSegmenter(const DetectorConfig& config, int n, bool full_circle);
+  void run(const double* z, std::vector<ScanRun>& out);
+  void reference(const double* z, std::vector<ScanRun>& out) const;
+  /// After run(z): bit i (word i / 64, bit i % 64) set when ray i of z is a return.
+  const std::uint64_t* returns() const { return ret_.data(); }
+
+ private:
+  bool neighbours(double za, double zb) const;
+  void join_seam(const double* z, std::vector<ScanRun>& out) const;
+  const DetectorConfig& cfg_;
+  int n_;
+  bool full_;
+  std::vector<std::uint64_t> ret_, near_;  // bit i: ray i is a return / also within max_jump of ray i - 1
+};
 
 class DetectorEngine {
  public:
