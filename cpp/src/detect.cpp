@@ -253,9 +253,6 @@ struct LaneState {
   alignas(32) double qx[4], qy[4];      ///< the centre of the lane's next pass
 };
 
-/// lanes_round's outcome per lane: its fit goes on (another pass), ended at a centre (then c and
-/// N's chi, H hold the result), or failed.
-enum LaneEnd { kLaneGoesOn = 0, kLaneDone = 1, kLaneFailed = 2 };
 
 // lanes_round's shorthands
 #define BL_AVX2 __attribute__((target("avx2"))) inline
@@ -279,9 +276,11 @@ BL_AVX2 __m256d andn(__m256d a, __m256d b) { return _mm256_andnot_pd(b, a); }  /
 ///            step when near and usable, else Gauss-Newton's (which needs det H > 0); a step whose
 ///            predicted decrease s.b is below kDecrementTol is taken and ends the fit (chi -= s.b),
 ///            else it is the next trial
-/// end[j] gets LaneEnd; q the centres of the next passes (c + s).
-__attribute__((target("avx2"))) void lanes_round(LaneState& S, const double (*T)[4], int busy,
-                                                 double max_iterations, int end[4]) {
+/// Returns the lanes whose fit ended: bit j, lane j ended at a centre (then c and N's chi, H hold the
+/// result); bit 4 + j, lane j failed (the others go on with another pass); q the centres of the next
+/// passes (c + s).
+__attribute__((target("avx2"))) int lanes_round(LaneState& S, const double (*T)[4], int busy,
+                                                double max_iterations) {
   const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5);
   const __m256i bit = _mm256_setr_epi64x(1, 2, 4, 8);
   const __m256d live = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(_mm256_set1_epi64x(busy), bit), bit));
@@ -362,8 +361,9 @@ __attribute__((target("avx2"))) void lanes_round(LaneState& S, const double (*T)
   _mm256_store_pd(S.halve, halve);
   _mm256_store_pd(S.qx, _mm256_add_pd(cx, sx));
   _mm256_store_pd(S.qy, _mm256_add_pd(cy, sy));
-  const int md = _mm256_movemask_pd(_mm256_and_pd(done, live)), mf = _mm256_movemask_pd(_mm256_and_pd(failed, live));
-  for (int j = 0; j < 4; ++j) end[j] = (mf >> j & 1) ? kLaneFailed : (md >> j & 1) ? kLaneDone : kLaneGoesOn;
+  const int mf = _mm256_movemask_pd(_mm256_and_pd(failed, live));
+  const int md = _mm256_movemask_pd(_mm256_and_pd(done, live)) & ~mf;
+  return md | mf << 4;
 }
 
 /// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
@@ -509,11 +509,12 @@ class Detector {
       m_pad_ = c.m_pad;
       const double* inten_g = inten ? inten + c.scan * n : nullptr;
       const double* tg = times ? (times_per_scan ? times + c.scan * n : times) : nullptr;
-      Detection d;
-      if (conclude(c.run, gated(z + c.scan * n, inten_g, c.scan), tg, c.span, c.mean_int, c.cx, c.cy, c.H00, c.H01,
-                   c.H11, c.rms, d)) {
-        out.push_back(d);
+      out.emplace_back();  // filled in place (no copy); taken back when rejected
+      if (conclude(c.run, gated(z + c.scan * n, inten_g, c.scan), tg, c.span, c.mean_int, c.gate, c.cx, c.cy, c.H00,
+                   c.H01, c.H11, c.rms, out.back())) {
         if (scan_index) scan_index->push_back(first_scan + c.scan);
+      } else {
+        out.pop_back();
       }
     }
   }
@@ -672,19 +673,21 @@ class Detector {
     } else {
       mean_point(cx, cy, H00, H01, H11);
     }
-    return conclude(run, z, times, c.span, c.mean_int, cx, cy, H00, H01, H11, rms, d);
+    return conclude(run, z, times, c.span, c.mean_int, c.gate, cx, cy, H00, H01, H11, rms, d);
   }
 
   /// The checks after the fit (range, residual, width, position along the run) and the detection:
   /// the run's points at o_ (m_ of them), the fit's centre c and information H.
+  /// gate: the candidate's chi2_gate(dof(m), max_residual) (prepare's).
   DETECT_INLINE bool conclude(const Run& run, const double* z, const double* times, double span, double mean_int,
-                              double cx, double cy, double H00, double H01, double H11, double rms, Detection& d) const {
+                              double gate, double cx, double cy, double H00, double H01, double H11, double rms,
+                              Detection& d) const {
     const double R = cfg_.radius;
     const double tol = cfg_.width_tolerance;
     const int m = m_;
     const double r = std::sqrt(cx * cx + cy * cy);
     if (!(std::isfinite(r) && r > R * (1.0 + 1e-6) && r > 0.0)) return false;
-    if (R > 0.0 && !(rms * rms * dof(m) <= chi2_gate(dof(m), cfg_.max_residual))) return false;
+    if (R > 0.0 && !(rms * rms * dof(m) <= gate)) return false;
     const double phi = fastmath::atan2_fast(cy, cx);
 
     // Width against the fitted range, and the centre must lie in front of the run.
@@ -1001,6 +1004,7 @@ class Detector {
     LaneState S{};
     int cand[4] = {-1, -1, -1, -1};  ///< the candidate each lane fits (index into cands_); -1: idle
     int ext[4] = {0, 0, 0, 0};       ///< rows of lane j's column that may hold a non-zero weight
+    int m[4] = {0, 0, 0, 0};         ///< the points of lane j's candidate (0: idle)
     std::vector<double> ux, uy, z, w;
   };
 
@@ -1071,9 +1075,11 @@ class Detector {
         L.S.gate[j] = c.gate;
         load_lane(L, j, c);
         L.cand[j] = ci;
+        L.m[j] = c.m;  // >= min_points >= 1
         return;
       }
       L.cand[j] = -1;
+      L.m[j] = 0;
     };
     for (LaneGroup& L : groups_)
       for (int j = 0; j < 4; ++j) take(L, j);
@@ -1084,14 +1090,9 @@ class Detector {
       bool any = false;
       for (int g = 0; g < kLaneGroups; ++g) {  // the passes
         LaneGroup& L = groups_[g];
-        int K = 0;
-        busy[g] = 0;
-        for (int j = 0; j < 4; ++j) {
-          if (L.cand[j] < 0) continue;
-          K = std::max(K, cands_[L.cand[j]].m);
-          busy[g] |= 1 << j;
-        }
-        if (busy[g] == 0) continue;
+        const int K = std::max(std::max(L.m[0], L.m[1]), std::max(L.m[2], L.m[3]));
+        busy[g] = (L.m[0] > 0) | (L.m[1] > 0) << 1 | (L.m[2] > 0) << 2 | (L.m[3] > 0) << 3;
+        if (K == 0) continue;
         any = true;
         pass_lanes(L.ux.data(), L.uy.data(), L.z.data(), L.w.data(), K, R, L.S.qx, L.S.qy, out[g]);
       }
@@ -1099,12 +1100,11 @@ class Detector {
       for (int g = 0; g < kLaneGroups; ++g) {  // the control steps
         if (busy[g] == 0) continue;
         LaneGroup& L = groups_[g];
-        int end[4];
-        lanes_round(L.S, out[g], busy[g], max_it, end);
-        for (int j = 0; j < 4; ++j) {
-          if (end[j] == kLaneGoesOn) continue;
+        const int ended = lanes_round(L.S, out[g], busy[g], max_it);
+        for (int e = (ended | ended >> 4) & 15; e; e &= e - 1) {
+          const int j = __builtin_ctz(static_cast<unsigned>(e));
           Candidate& c = cands_[L.cand[j]];
-          if (end[j] == kLaneDone) {  // its centre, chi2 and H; finish follows
+          if (ended >> j & 1) {  // done: its centre, chi2 and H; finish follows
             c.cx = L.S.cx[j];
             c.cy = L.S.cy[j];
             c.chi = L.S.N[0][j];
