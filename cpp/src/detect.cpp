@@ -9,6 +9,9 @@
 //     DetectorEngine::detect_many for localize_batch): one run per vector
 //     lane, the passes of four runs in one loop (pass_lanes), the control of four fits in one
 //     vector step (lanes_round), two groups of four lanes interleaved.
+// Segmentation (ScanSegmenter, detect_engine.hpp) works on bit masks of the returns and of the returns
+// within max_jump of the ray before (AVX2: four rays per compare) and walks only the returns; prepare
+// gathers a run's returns from the same mask.
 #include "beaconloc/detect.hpp"
 
 #include "detect_engine.hpp"
