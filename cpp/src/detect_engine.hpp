@@ -25,10 +25,11 @@ struct ScanRun {
 /// sqrt(sigma_i^2 + sigma_p^2) (sigma = max(noise.sigma(z), min_sigma), noise's exponential by
 /// fastmath::exp_fast); full_circle: a run ending at the last ray continues into the run starting at
 /// ray 0 under the same rule (the joined run: wrapped, the first run's entry gone).
-/// run() walks run boundaries, not rays: bit masks of the returns and of the returns within max_jump
-/// of the ray just before (4 rays per AVX2 compare, 2 per SSE2 compare, else scalar); the sigma test
-/// and the gap rule only at the returns that mask leaves unlinked. reference() is the ray-by-ray
-/// definition (tests). Both give the same runs, bit for bit.
+/// run() tests no ray one by one: bit masks of the returns and of the returns within max_jump of the
+/// ray just before (four rays per compare with AVX2, else a branch-free scalar loop), then a walk over
+/// the set bits of the return mask (the returns only) in which the gap rule and the sigma test come
+/// up only at the returns the second mask leaves unlinked. reference() is the ray-by-ray definition
+/// (tests). Both give the same runs, bit for bit. `config` must outlive the segmenter.
 class ScanSegmenter {
  public:
   ScanSegmenter(const DetectorConfig& config, int n, bool full_circle);
