@@ -35,13 +35,21 @@ void need_1d(const CArray& a, size_t n, const char* what) {
 
 }  // namespace
 
-/// Detections as a dict of numpy columns (shared with the pipeline bindings).
-nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index) {
+/// Detections packed in two numpy buffers (shared with the pipeline bindings; two array objects per
+/// call instead of one per column: the per-scan calls from Python pay per object). With k detections:
+///   floats (17 k,) float64: range, bearing (k each), cov (4 k: var_range, cov_rb, cov_rb, var_bearing
+///     per detection), x, y (k each), cov_xy (4 k: var_x, cov_xy, cov_xy, var_y), rms_residual, width,
+///     mean_intensity, time_offset, quality (k each), in this order;
+///   ints (5 k,) int32: n_points, first_ray, last_ray, occluded (0 / 1), scan_index (k each).
+/// beaconloc.detect.Detections._from_core turns them into its columns (views).
+nb::tuple detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index) {
   const size_t k = dets.size();
-  std::vector<double> range(k), bearing(k), cov(4 * k), x(k), y(k), cov_xy(4 * k), rms(k), width(k),
-      inten(k), t(k), quality(k);
-  std::vector<int> n_points(k), first(k), last(k);
-  std::vector<int> occluded(k);
+  std::vector<double> f(17 * k);
+  std::vector<int> iv(5 * k);
+  double *range = f.data(), *bearing = range + k, *cov = bearing + k, *x = cov + 4 * k, *y = x + k,
+         *cov_xy = y + k, *rms = cov_xy + 4 * k, *width = rms + k, *inten = width + k, *t = inten + k,
+         *quality = t + k;
+  int *n_points = iv.data(), *first = n_points + k, *last = first + k, *occluded = last + k, *scan = occluded + k;
   for (size_t i = 0; i < k; ++i) {
     const Detection& d = dets[i];
     range[i] = d.obs.range;
@@ -63,26 +71,9 @@ nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>*
     first[i] = d.first_ray;
     last[i] = d.last_ray;
     occluded[i] = d.occluded ? 1 : 0;
+    scan[i] = scan_index ? (*scan_index)[i] : 0;
   }
-  nb::dict out;
-  out["range"] = to_numpy(std::move(range), {k});
-  out["bearing"] = to_numpy(std::move(bearing), {k});
-  out["cov"] = to_numpy(std::move(cov), {k, 2, 2});
-  out["x"] = to_numpy(std::move(x), {k});
-  out["y"] = to_numpy(std::move(y), {k});
-  out["cov_xy"] = to_numpy(std::move(cov_xy), {k, 2, 2});
-  out["rms_residual"] = to_numpy(std::move(rms), {k});
-  out["width"] = to_numpy(std::move(width), {k});
-  out["mean_intensity"] = to_numpy(std::move(inten), {k});
-  out["time_offset"] = to_numpy(std::move(t), {k});
-  out["quality"] = to_numpy(std::move(quality), {k});
-  out["n_points"] = to_numpy(std::move(n_points), {k});
-  out["first_ray"] = to_numpy(std::move(first), {k});
-  out["last_ray"] = to_numpy(std::move(last), {k});
-  out["occluded"] = to_numpy(std::move(occluded), {k});
-  std::vector<int> idx = scan_index ? std::move(*scan_index) : std::vector<int>(k, 0);
-  out["scan_index"] = to_numpy(std::move(idx), {k});
-  return out;
+  return nb::make_tuple(to_numpy(std::move(f), {17 * k}), to_numpy(std::move(iv), {5 * k}));
 }
 
 void bind_detect(nb::module_& m) {
@@ -142,7 +133,7 @@ void bind_detect(nb::module_& m) {
       },
       nb::arg("ranges"), nb::arg("angles"), nb::arg("intensities").none(), nb::arg("times").none(),
       nb::arg("full_circle"), nb::arg("config"),
-      "Beacons in one normalised scan -> dict of numpy columns.");
+      "Beacons in one normalised scan -> (floats, ints): the packed columns (detection_columns).");
 
   m.def(
       "detect_batch",
@@ -170,5 +161,5 @@ void bind_detect(nb::module_& m) {
       },
       nb::arg("ranges"), nb::arg("angles"), nb::arg("intensities").none(), nb::arg("times").none(),
       nb::arg("full_circle"), nb::arg("range_min"), nb::arg("range_max"), nb::arg("config"),
-      "Many raw scans of one fan (normalised here) -> dict of numpy columns with scan_index.");
+      "Many raw scans of one fan (normalised here) -> (floats, ints): the packed columns with scan_index.");
 }

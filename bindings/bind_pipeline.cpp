@@ -16,7 +16,7 @@ using namespace beaconloc;
 using namespace beaconloc_bind;
 
 IdentifyConfig identify_config_from(const nb::dict& d);
-nb::dict detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index);
+nb::tuple detection_columns(const std::vector<Detection>& dets, std::vector<int>* scan_index);
 
 namespace {
 
@@ -129,7 +129,7 @@ void bind_pipeline(nb::module_& m) {
           nb::arg("prior_cov") = nb::none(),
           "Localize one scan (raw ranges, any no-return encoding). Returns a dict: x, y, theta, cov (3,3),\n"
           "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
-          "n_hypotheses, cost, detections (columns), beacon_of_detection (beacon index or -1).")
+          "n_hypotheses, cost, detections (packed columns: detection_columns), beacon_of_detection (beacon index or -1).")
       .def(
           "global_hypotheses",
           [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {

@@ -329,3 +329,38 @@ def test_noisy_sensors_found_and_accurate(model, R, r, max_rmse):
                        range_max=model.range_max)
     assert len(det) >= 0.98 * 300 and np.unique(det.scan_index).size == len(det)
     assert math.sqrt(np.mean((det.x - x) ** 2 + (det.y - y) ** 2)) < max_rmse
+
+
+def test_columns_unpacked_into_the_right_fields():
+    """The compiled side packs the columns into two buffers (bindings' detection_columns): every field
+    must come back with its own values, shape and type (checked against each other and the scene)."""
+    a = SIMTWO.angles()
+    beacons = [(*polar(0.6, -1.0), 0.05), (*polar(1.1, 0.5), 0.05), (*polar(1.7, 2.0), 0.05)]
+    z = ray_circles(a, beacons)
+    det = detect(z, a, intensities=np.full(a.size, 7.0), times=SIMTWO.ray_times())
+    k = len(det)
+    assert k == 3
+    for name in ("range", "bearing", "x", "y", "rms_residual", "width", "mean_intensity", "time_offset", "quality"):
+        col = getattr(det, name)
+        assert col.shape == (k,) and col.dtype == np.float64, name
+    for name in ("n_points", "first_ray", "last_ray", "scan_index"):
+        col = getattr(det, name)
+        assert col.shape == (k,) and np.issubdtype(col.dtype, np.integer), name
+    assert det.occluded.dtype == bool and not det.occluded.any()
+    assert det.cov.shape == det.cov_xy.shape == (k, 2, 2)
+    np.testing.assert_allclose(np.hypot(det.x, det.y), det.range, rtol=1e-12)
+    np.testing.assert_allclose(np.arctan2(det.y, det.x), det.bearing, atol=1e-12)
+    order = np.argsort(det.range)
+    np.testing.assert_allclose(det.range[order], [0.6, 1.1, 1.7], atol=1e-6)
+    np.testing.assert_allclose(det.bearing[order], [-1.0, 0.5, 2.0], atol=1e-6)
+    assert np.all(det.cov[:, 0, 1] == det.cov[:, 1, 0]) and np.all(det.cov_xy[:, 0, 1] == det.cov_xy[:, 1, 0])
+    assert np.all(det.cov[:, 0, 0] > 0) and np.all(det.cov[:, 1, 1] > 0) and np.all(det.cov_xy[:, 0, 0] > 0)
+    # the points of a run are its rays: n_points = last - first + 1 (no holes here), rays around the bearing
+    np.testing.assert_array_equal(det.n_points, det.last_ray - det.first_ray + 1)
+    assert np.all(a[det.first_ray] <= det.bearing + 1e-9) and np.all(det.bearing <= a[det.last_ray] + 1e-9)
+    np.testing.assert_allclose(det.mean_intensity, 7.0)
+    assert np.all((det.quality > 0) & (det.quality <= 1)) and np.all(det.width > 0)
+    assert np.all(det.time_offset >= 0) and np.all(det.time_offset < SIMTWO.ray_times()[-1] + 1e-12)
+    np.testing.assert_array_equal(det.scan_index, 0)
+    empty = detect(np.full(a.size, np.nan), a)
+    assert len(empty) == 0 and empty.cov.shape == (0, 2, 2) and empty.occluded.dtype == bool

@@ -147,3 +147,24 @@ def test_sequence_covariances_stay_valid_on_a_moving_robot():
             # skewed scans of a moving robot (no deskew without odometry): centimetres, never the twin
             assert math.hypot(*(fix.pose[:2] - truth[k, 1:3])) < 0.15
     assert n_ok > 25
+
+
+def test_pose_or_nan_checks_the_covariance():
+    """A fix's covariance must be finite and positive semi-definite, else the fix reads as none."""
+    from beaconloc.localizer import _pose_or_nan
+
+    def fix(cov, status=0, pose=(0.1, -0.2, 0.3)):
+        return {"x": pose[0], "y": pose[1], "theta": pose[2], "status": status, "cov": np.asarray(cov, float)}
+
+    good = np.array([[4e-6, 1e-6, 0.0], [1e-6, 3e-6, 2e-7], [0.0, 2e-7, 1e-5]])
+    pose, cov = _pose_or_nan(fix(good))
+    np.testing.assert_array_equal(pose, [0.1, -0.2, 0.3])
+    np.testing.assert_array_equal(cov, good)
+    assert np.isfinite(_pose_or_nan(fix(np.diag([1e-6, 1e-6, 0.0])))[0]).all()  # singular PSD: kept
+    for bad in (np.diag([1e-6, -1e-9, 1e-6]),                                     # a negative variance
+                np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),     # indefinite
+                np.diag([1e-6, np.nan, 1e-6]), np.diag([np.inf, 1e-6, 1e-6])):
+        pose, cov = _pose_or_nan(fix(bad))
+        assert np.isnan(pose).all() and np.isnan(cov).all()
+    assert np.isnan(_pose_or_nan(fix(good, status=2))[0]).all()
+    assert np.isnan(_pose_or_nan(fix(good, pose=(0.0, math.inf, 0.0)))[0]).all()

@@ -129,10 +129,18 @@ class Detections:
     scan_index: np.ndarray
 
     @classmethod
-    def _from_core(cls, d: dict) -> "Detections":
-        cols = {k: np.asarray(d[k]) for k in _COLUMNS}
-        cols["occluded"] = cols["occluded"].astype(bool)
-        return cls(**cols)
+    def _from_core(cls, packed) -> "Detections":
+        """From the compiled side's packed buffers (floats, ints) (bindings' detection_columns): the
+        columns are views of them (occluded a bool copy)."""
+        f, i = packed
+        k = i.size // 5
+        f = np.asarray(f)
+        i = np.asarray(i)
+        return cls(range=f[0:k], bearing=f[k:2 * k], cov=f[2 * k:6 * k].reshape(k, 2, 2), x=f[6 * k:7 * k],
+                   y=f[7 * k:8 * k], cov_xy=f[8 * k:12 * k].reshape(k, 2, 2), rms_residual=f[12 * k:13 * k],
+                   width=f[13 * k:14 * k], n_points=i[0:k], first_ray=i[k:2 * k], last_ray=i[2 * k:3 * k],
+                   mean_intensity=f[14 * k:15 * k], time_offset=f[15 * k:16 * k], quality=f[16 * k:17 * k],
+                   occluded=i[3 * k:4 * k].astype(bool), scan_index=i[4 * k:5 * k])
 
     def __len__(self) -> int:
         return int(self.range.size)

@@ -92,13 +92,32 @@ class Fix:
         return self.status != "no_fix"
 
 
+def _positive_definite(c: list) -> bool:
+    """The symmetrised 3x3 matrix c (9 floats, row-major) has a Cholesky factor (every pivot > 0)."""
+    a00, a01, a02 = c[0], 0.5 * (c[1] + c[3]), 0.5 * (c[2] + c[6])
+    a11, a12, a22 = c[4], 0.5 * (c[5] + c[7]), c[8]
+    if not a00 > 0:
+        return False
+    l10, l20 = a01 / a00, a02 / a00
+    d1 = a11 - l10 * a01
+    if not d1 > 0:
+        return False
+    l21 = (a12 - l20 * a01) / d1
+    return a22 - l20 * a02 - l21 * (a12 - l20 * a01) > 0
+
+
 def _pose_or_nan(d: dict) -> tuple[np.ndarray, np.ndarray]:
-    pose = np.array([d["x"], d["y"], d["theta"]], float)
+    """The fix's pose (3,) and covariance (3, 3), or NaN for both when there is no fix, a value is not
+    finite or the covariance is not positive semi-definite (the compiled side already guarantees it;
+    checked again here, the eigenvalues only when the cheap Cholesky test fails)."""
+    x, y, th = d["x"], d["y"], d["theta"]
     cov = np.asarray(d["cov"], float).reshape(3, 3)
-    if d["status"] == 2 or not np.isfinite(pose).all() or not np.isfinite(cov).all() \
-            or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < 0:
+    c = cov.ravel().tolist()
+    if d["status"] == 2 or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)) \
+            or not all(math.isfinite(v) for v in c) \
+            or not (_positive_definite(c) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() >= 0):
         return np.full(3, np.nan), np.full((3, 3), np.nan)
-    return pose, cov
+    return np.array([x, y, th], float), cov
 
 
 class Localizer:
