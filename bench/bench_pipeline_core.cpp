@@ -1,11 +1,8 @@
 // Direct C++ timing of the single-scan pipeline and its stages (no Python), single core.
 //   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_pipeline_core.cpp cpp/src/*.cpp -o /tmp/bench_pipeline_core
 //   /tmp/bench_pipeline_core [--scans N] [--repeats K] [--save FILE] [--compare FILE]
-// Scans: the SimTwo preset (360 rays of 360/359 deg, range 0..6 m, sigma(d) = 0.001524 exp(1.3103 d),
-// -1 = no return) cast by the core's ray caster in the Robot@Factory Lite scene: 4 beacons
-// (+-0.90, +-0.65), R = 0.05, and 10 clutter objects (5 cylinders of other radii, 5 boxes; the same
-// list as bench/bench_pipeline.py), robot poses uniform over the field (away from the clutter) with
-// uniform headings. Times are medians over repeats of ns per scan of each stage run on its own:
+// Scans: bench_scene.hpp's (the SimTwo preset in the Robot@Factory Lite scene: 4 beacons and 10 clutter
+// objects, the list of bench/bench_pipeline.py; robot poses uniform over the field). Times are medians over repeats of ns per scan of each stage run on its own:
 // normalise, normalise + detect_batch, identify_global (public call, on each scan's detections),
 // solve_pose (4 beacons + covariance, the scans whose 4 beacons were identified), ToTal,
 // localize_batch (the whole pipeline, no prior); ScanPipeline::localize per call, also each scan
@@ -30,35 +27,10 @@
 
 #include "beaconloc/pipeline.hpp"
 #include "beaconloc/raycast.hpp"
+#include "bench_scene.hpp"
 
 using namespace beaconloc;
-
-namespace {
-
-double median_ns(int n_items, int repeats, const std::function<void()>& f) {
-  std::vector<double> t;
-  for (int r = 0; r < repeats; ++r) {
-    const auto t0 = std::chrono::steady_clock::now();
-    f();
-    const auto t1 = std::chrono::steady_clock::now();
-    t.push_back(std::chrono::duration<double>(t1 - t0).count() / n_items * 1e9);
-  }
-  std::sort(t.begin(), t.end());
-  return t[t.size() / 2];
-}
-
-void add_box(Scene& s, double x, double y, double w, double h, double yaw) {
-  const double c = std::cos(yaw), sn = std::sin(yaw), hw = w / 2, hh = h / 2;
-  const double lx[4] = {hw, -hw, -hw, hw}, ly[4] = {hh, hh, -hh, -hh};
-  double px[4], py[4];
-  for (int i = 0; i < 4; ++i) {
-    px[i] = x + c * lx[i] - sn * ly[i];
-    py[i] = y + sn * lx[i] + c * ly[i];
-  }
-  for (int i = 0; i < 4; ++i) s.segments.push_back({px[i], py[i], px[(i + 1) % 4], py[(i + 1) % 4], -2});
-}
-
-}  // namespace
+using bench::median_ns;
 
 int main(int argc, char** argv) {
   int n_scans = 2000;
@@ -71,67 +43,15 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
     else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::atoi(argv[++i]);
   }
-  // Scene (map frame)
-  const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
-  Scene scene;
-  for (int i = 0; i < 4; ++i) scene.circles.push_back({B[i][0], B[i][1], 0.05, i});
-  const double cyl[5][3] = {{0.30, -0.30, 0.02}, {-0.45, 0.25, 0.10}, {0.55, 0.35, 0.03}, {-0.60, -0.40, 0.15},
-                            {0.05, 0.45, 0.08}};
-  for (auto& c : cyl) scene.circles.push_back({c[0], c[1], c[2], -2});
-  const double box[5][5] = {{-0.20, -0.35, 0.20, 0.10, 0.0}, {0.40, -0.05, 0.10, 0.30, 0.5},
-                            {-0.70, 0.45, 0.10, 0.10, 0.0}, {0.70, -0.45, 0.15, 0.05, 0.3},
-                            {0.10, 0.10, 0.05, 0.05, 0.8}};
-  for (auto& b : box) add_box(scene, b[0], b[1], b[2], b[3], b[4]);
-
-  LocalizerConfig cfg;
-  cfg.lidar.n_rays = 360;
-  cfg.lidar.angle_min = -kPi;
-  cfg.lidar.angle_increment = 2 * kPi / 359;
-  cfg.lidar.range_min = 0.0;
-  cfg.lidar.range_max = 6.0;
-  const RangeNoise noise{0.0, 0.0, 0.001524, 1.3103};
-  cfg.detector.radius = 0.05;
-  cfg.detector.noise = noise;
-  cfg.detector.min_points = 2;
-  cfg.detector.max_gap = 1;
-  for (int i = 0; i < 4; ++i) cfg.beacons.push_back({i + 1, B[i][0], B[i][1], 0.05});
-  cfg.identify.field = {{-0.85, -0.60}, {0.85, -0.60}, {0.85, 0.60}, {-0.85, 0.60}};
-  cfg.identify.use_visibility = true;
-  cfg.identify.fan_min = -kPi;
-  cfg.identify.fan_max = kPi + 1e-9;
-  cfg.identify.range_min = 0.0;
-  cfg.identify.range_max = 6.0;
-
-  // Poses and scans
-  std::mt19937 rng(7);
-  std::uniform_real_distribution<double> ux(-0.80, 0.80), uy(-0.55, 0.55), ut(-kPi, kPi);
-  std::normal_distribution<double> n01;
-  std::vector<Pose2> poses;
-  while (static_cast<int>(poses.size()) < n_scans) {
-    const Pose2 p{ux(rng), uy(rng), ut(rng)};
-    bool clear = true;
-    for (auto& c : cyl) clear = clear && std::hypot(p.x - c[0], p.y - c[1]) > c[2] + 0.12;
-    for (auto& b : box) clear = clear && std::hypot(p.x - b[0], p.y - b[1]) > 0.5 * std::hypot(b[2], b[3]) + 0.12;
-    if (clear) poses.push_back(p);
-  }
+  // Scene, configuration, poses and scans (bench_scene.hpp)
+  bench::Scans S = bench::make_scans(n_scans);
+  const LocalizerConfig& cfg = S.cfg;
+  const std::vector<Pose2>& poses = S.poses;
+  const std::vector<double>& ranges = S.ranges;
   const int n = cfg.lidar.n_rays;
-  std::vector<double> ranges(static_cast<size_t>(n_scans) * n);
-  std::vector<int> tags(ranges.size());
-  const RayFan fan{cfg.lidar.angle_min, cfg.lidar.angle_increment, n};
-  cast_scans(scene, poses.data(), poses.size(), cfg.lidar.T_base_laser, fan, cfg.lidar.range_max, ranges.data(),
-             tags.data());
-  for (double& r : ranges) {
-    if (!(std::isfinite(r) && r > 0)) {
-      r = -1.0;
-      continue;
-    }
-    const double z = std::max(0.0, r + noise.sigma(r) * n01(rng));
-    r = (z > 0 && z <= cfg.lidar.range_max) ? z : -1.0;
-  }
 
   // Stage inputs, computed once
-  std::vector<double> angles(n);
-  for (int i = 0; i < n; ++i) angles[i] = cfg.lidar.ray_angle(i);
+  const std::vector<double>& angles = S.angles;
   std::vector<double> z(ranges.size());
   for (int k = 0; k < n_scans; ++k)
     normalize_ranges(&ranges[static_cast<size_t>(k) * n], n, 0.0, 6.0, &z[static_cast<size_t>(k) * n]);
