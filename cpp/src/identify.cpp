@@ -392,7 +392,14 @@ class Identifier {
       tried.insert(tried.end(), a0.begin(), a0.end());
       if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
       Hypothesis& h = found_[n_found_];
-      if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h)) continue;
+      bool field_failed = false;
+      if (!refine(exact::compose_exact(T_map_laser, T_lb_), a0, h, &field_failed)) {
+        // The layout's symmetric images of this loose assignment (S * the fix, beacons permuted) pose
+        // the same problem turned by S: their refinement fails the same way (the solve, the strict
+        // gate), except at the field, which need not be symmetric. They count as tried.
+        if (!field_failed) mark_images_tried(a0, tried);
+        continue;
+      }
       best_matched = std::max(best_matched, h.n_matched);
       mark_known(n_found_);
       ++n_found_;
@@ -402,6 +409,21 @@ class Identifier {
   }
 
  private:
+  /// The images of loose assignment a0 under the layout's symmetries (beacons permuted), appended to
+  /// tried (n_obs_ entries each) unless there already.
+  void mark_images_tried(const std::vector<int>& a0, std::vector<int>& tried) {
+    const size_t stride = static_cast<size_t>(n_obs_);
+    std::vector<int>& img = img_;
+    for (const Symmetry& S : sym_) {
+      img.resize(a0.size());
+      for (size_t d = 0; d < a0.size(); ++d) img[d] = a0[d] >= 0 ? S.perm[static_cast<size_t>(a0[d])] : -1;
+      bool seen = false;
+      for (size_t t = 0; t < tried.size() && !seen; t += stride)
+        seen = std::equal(img.begin(), img.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
+      if (!seen) tried.insert(tried.end(), img.begin(), img.end());
+    }
+  }
+
   /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
   void mark_known(int i) {
     if (!known_mask_) return;
@@ -672,7 +694,10 @@ class Identifier {
     return solve_pose(o.data(), b.data(), n, T_bl_, &X0, cfg_.solve);
   }
 
-  bool refine(const Pose2& X0, const std::vector<int>& start, Hypothesis& h) const {
+  /// The loose assignment `start` refined from X0 into h: solve, strict gate, until the assignment
+  /// stands (4 rounds at most); false when the solve or the gate fails, or the pose is outside the field
+  /// (then *field_failed, when given, is set).
+  bool refine(const Pose2& X0, const std::vector<int>& start, Hypothesis& h, bool* field_failed = nullptr) const {
     std::vector<int>& of_obs = cur_;
     of_obs = start;
     PoseEstimate est;
@@ -692,7 +717,10 @@ class Identifier {
         if (!est.ok) return false;
       }
     }
-    if (!in_field(est.pose)) return false;
+    if (!in_field(est.pose)) {
+      if (field_failed) *field_failed = true;
+      return false;
+    }
     h.estimate = est;
     h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
     h.weak = false;
@@ -915,6 +943,7 @@ class Identifier {
   mutable std::vector<Candidate> scratch_;
   mutable std::vector<char> used_;
   mutable std::vector<int> a0_, next_, cur_;
+  std::vector<int> img_;  // mark_images_tried's image of an assignment
   mutable std::vector<Observation> solve_obs_;
   mutable std::vector<Vec2> solve_b_;
   mutable std::vector<double> vis_r_, vis_phi_;
