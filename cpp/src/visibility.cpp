@@ -51,8 +51,9 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
     if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
     const double phi = fastmath::atan2_fast(p.y, p.x);
     double tol = -1.0;  // max(3 sigma(r), 2 cm), computed at the first ray with a return (exp)
-    // asin(R / r) = atan(R / sqrt(r^2 - R^2)) (r > 2 R here, by the range test above): no libm call
-    const double half = fastmath::atan2_fast(R, std::sqrt((r - R) * (r + R))) - 0.5 * ainc;
+    // asin(min(1, R / r)) = atan(R / sqrt(r^2 - R^2)) for r > R (the range test above leaves r > 2 R
+    // unless range_min < 0), pi / 2 otherwise: no libm call
+    const double half = (r > R ? fastmath::atan2_fast(R, std::sqrt((r - R) * (r + R))) : 0.5 * kPi) - 0.5 * ainc;
     // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
     double u = (phi - g.angle_min) / inc;
     if (full) {
