@@ -1,6 +1,6 @@
 // Bindings of the detect stage: normalize_ranges, DetectorConfig, detect_beacons, detect_batch.
 // Arrays in: float64, C-contiguous (beaconloc.detect converts and checks shapes first).
-// Detections out: a dict of numpy columns (see beaconloc.detect.Detections).
+// Detections out: two packed numpy buffers (detection_columns; beaconloc.detect.Detections._from_core unpacks them).
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/optional.h>
