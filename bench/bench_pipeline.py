@@ -13,7 +13,8 @@ same steps scan by scan: normalise (vectorised), runs + known-radius Gauss-Newto
 two-point fix -> vectorised gate -> pose Gauss-Newton with covariance), and the pose's refinement on
 every ray of the identified beacons (vectorised Gauss-Newton); it leaves out the C++ pipeline's
 re-scoring of the hypotheses with the scan's negative information (visibility.hpp), a small step.
-Prints median us/scan of each and the ratio, plus how often both give the same fix.
+Prints median us/scan of each and the ratio, plus how often both give the same fix, and the cost of one
+``Localizer.localize`` call per scan from Python.
 bench/bench_pipeline_core.cpp times the C++ stages one by one and checks results before/after.
 """
 from __future__ import annotations
@@ -28,6 +29,7 @@ from beaconloc.detect import DetectorConfig
 from bench.bench_detect import numpy_detect
 from beaconloc.localizer import Localizer
 from beaconloc.maps import Box, Cylinder, load_map
+from beaconloc.scan import Scan
 from beaconloc.sensors import lidar_preset
 from beaconloc.simulator import World, simulate_scan
 
@@ -194,6 +196,17 @@ def main(argv=None):
         ts.append((time.perf_counter() - t0) / args.scans)
     t_cpp = float(np.median(ts))
 
+    # One Localizer.localize call per scan (what a Python loop over a live stream pays: the call and
+    # the Fix it returns included), minimum over the repeats of the mean over 300 scans
+    one = [Scan.from_model(lidar, 0.0, scans[i]) for i in range(min(300, args.scans))]
+    to = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        for sc in one:
+            loc.localize(sc)
+        to.append((time.perf_counter() - t0) / len(one))
+    t_one = float(np.min(to))
+
     M = min(args.numpy_scans, args.scans)
     angles = lidar.angles()
     ref = [np_pipeline(scans[i], angles, cfg, lidar, B, (fx0, fx1, fy0, fy1)) for i in range(M)]
@@ -226,6 +239,7 @@ def main(argv=None):
           f"{res['n_detections'].mean():.2f} detections/scan")
     print(f"numpy vs C++: both fixed {both} of {M} scans, same pose (or twin) within 1 cm in {agree}")
     print(f"C++ localize_batch : {t_cpp * 1e6:9.2f} us/scan (median of {args.repeats} runs over {args.scans} scans)")
+    print(f"Localizer.localize : {t_one * 1e6:9.2f} us/scan (one Python call per scan, {len(one)} scans)")
     print(f"numpy pipeline     : {t_np * 1e6:9.2f} us/scan ({M} scans)")
     print(f"ratio numpy / C++  : {t_np / t_cpp:9.0f}x")
 

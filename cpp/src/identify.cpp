@@ -265,10 +265,9 @@ class Identifier {
       }
     }
 
-    // loose assignments already refined, n_obs entries each (few: a linear search)
+    // loose assignments already refined (add_tried)
     std::vector<int>& tried = tried_;
     tried.clear();
-    const size_t stride = static_cast<size_t>(n_obs_);
     int best_matched = 0;
     // Pass 1 (no state): every two-point fix of a consistent pair of pairs, in the order of the
     // search (observation pairs, map pairs by distance, flip), with its position and whether the base
@@ -385,11 +384,7 @@ class Identifier {
       std::vector<int>& a0 = a0_;
       loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
       if (k < need) continue;
-      bool seen = false;
-      for (size_t t = 0; t < tried.size() && !seen; t += stride)
-        seen = std::equal(a0.begin(), a0.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
-      if (seen) continue;
-      tried.insert(tried.end(), a0.begin(), a0.end());
+      if (!add_tried(a0, tried)) continue;
       if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
       Hypothesis& h = found_[n_found_];
       bool field_failed = false;
@@ -412,16 +407,22 @@ class Identifier {
   /// The images of loose assignment a0 under the layout's symmetries (beacons permuted), appended to
   /// tried (n_obs_ entries each) unless there already.
   void mark_images_tried(const std::vector<int>& a0, std::vector<int>& tried) {
-    const size_t stride = static_cast<size_t>(n_obs_);
     std::vector<int>& img = img_;
     for (const Symmetry& S : sym_) {
       img.resize(a0.size());
       for (size_t d = 0; d < a0.size(); ++d) img[d] = a0[d] >= 0 ? S.perm[static_cast<size_t>(a0[d])] : -1;
-      bool seen = false;
-      for (size_t t = 0; t < tried.size() && !seen; t += stride)
-        seen = std::equal(img.begin(), img.end(), tried.begin() + static_cast<std::ptrdiff_t>(t));
-      if (!seen) tried.insert(tried.end(), img.begin(), img.end());
+      add_tried(img, tried);
     }
+  }
+
+  /// Appends loose assignment a (n_obs_ entries) to tried (the assignments refined so far, n_obs_
+  /// entries each; few: a linear search) unless it is there already; false when it was.
+  bool add_tried(const std::vector<int>& a, std::vector<int>& tried) const {
+    const size_t stride = static_cast<size_t>(n_obs_);
+    for (size_t t = 0; t < tried.size(); t += stride)
+      if (std::equal(a.begin(), a.end(), tried.begin() + static_cast<std::ptrdiff_t>(t))) return false;
+    tried.insert(tried.end(), a.begin(), a.end());
+    return true;
   }
 
   /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
