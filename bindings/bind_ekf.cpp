@@ -174,7 +174,8 @@ void bind_ekf(nb::module_& m) {
             std::vector<Observation> o(M);
             std::vector<Vec2> lm(M);
             {
-              nb::gil_scoped_release release;
+              // with the GIL held: the filter's state is shared with every other Python thread, and
+              // its other methods run under the GIL
               for (size_t k = 0; k < K; ++k) {
                 pred_ok.data[k] = e.predict_arcs(arcs(k, 0), arcs(k, 1), b, noise);
                 for (size_t j = 0; j < M; ++j) {
@@ -218,7 +219,7 @@ void bind_ekf(nb::module_& m) {
         std::vector<OdometrySegment> seg;
         int jumps = 0;
         {
-          nb::gil_scoped_release release;
+          // with the GIL held: the filters are Python objects that other threads may use
           odometry_segments(t.data(), x.data(), y.data(), th.data(), static_cast<int>(mm), t0, t1, seg);
           for (size_t i = 0; i < filters.size(); ++i) {
             const int j = predict_segments(*filters[i], seg.data(), static_cast<int>(seg.size()), md);

@@ -5,6 +5,7 @@
 #include <nanobind/stl/string.h>
 
 #include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -47,8 +48,12 @@ LocalizerConfig make_config(const nb::dict& lidar, const DetectorConfig& detecto
 }
 
 // The pipeline with its configuration and engines, kept across calls (beaconloc::ScanPipeline).
+// The pipeline and its working memory, used by one call at a time: the calls run without the GIL, so
+// `mu` keeps two Python threads from sharing the workspace (taken only while the GIL is released, so
+// that a thread waiting for it holds no GIL).
 struct ScanLocalizer {
   ScanPipeline pipeline;
+  std::mutex mu;
   const LocalizerConfig& config() const { return pipeline.config(); }
 };
 
@@ -114,15 +119,20 @@ void bind_pipeline(nb::module_& m) {
               PP = &P;
             }
             ScanFix f;
+            std::vector<Detection> dets;  // this call's, copied out of the workspace under the lock
+            std::vector<int> assoc;
             {
               nb::gil_scoped_release release;
+              std::lock_guard<std::mutex> lock(self.mu);
               f = self.pipeline.localize(ranges.data(), inten, pp, PP);
+              const PipelineWorkspace& ws = self.pipeline.workspace();
+              dets = ws.detections;
+              assoc = ws.beacon_of_detection;
             }
             nb::dict d = fix_dict(f);
-            const PipelineWorkspace& ws = self.pipeline.workspace();
-            d["detections"] = detection_columns(ws.detections, nullptr);
-            std::vector<int> assoc(ws.beacon_of_detection);
-            d["beacon_of_detection"] = to_numpy(std::move(assoc), {ws.beacon_of_detection.size()});
+            d["detections"] = detection_columns(dets, nullptr);
+            const size_t n_assoc = assoc.size();
+            d["beacon_of_detection"] = to_numpy(std::move(assoc), {n_assoc});
             return d;
           },
           nb::arg("ranges"), nb::arg("intensities") = nb::none(), nb::arg("prior") = nb::none(),
@@ -150,6 +160,7 @@ void bind_pipeline(nb::module_& m) {
             std::vector<Hypothesis> hyps;
             {
               nb::gil_scoped_release release;
+              std::lock_guard<std::mutex> lock(self.mu);
               hyps = self.pipeline.global_hypotheses(ranges.data(), inten, o.data(), static_cast<int>(o.size()));
             }
             nb::list out;
