@@ -1,6 +1,6 @@
 // Direct C++ timing of the single-scan pipeline and its stages (no Python), single core.
 //   g++ -std=c++17 -O3 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_pipeline_core.cpp cpp/src/*.cpp -o /tmp/bench_pipeline_core
-//   /tmp/bench_pipeline_core [--scans N] [--repeats K] [--save FILE] [--compare FILE]
+//   /tmp/bench_pipeline_core [--scans N] [--repeats K] [--clutter K] [--save FILE] [--compare FILE]
 // Scans: bench_scene.hpp's (the SimTwo preset in the Robot@Factory Lite scene: 4 beacons and 10 clutter
 // objects, the list of bench/bench_pipeline.py; robot poses uniform over the field). Times are medians over repeats of ns per scan of each stage run on its own:
 // normalise, normalise + detect_batch, identify_global (public call, on each scan's detections),
@@ -36,15 +36,17 @@ int main(int argc, char** argv) {
   int n_scans = 2000;
   const char* save = nullptr;
   const char* compare = nullptr;
+  int n_clutter = 10;  // --clutter K: the scene with the first K clutter objects only (bench_scene.hpp)
   int repeats = 9;  // --repeats 1 (and few --scans) for a run under valgrind --tool=callgrind
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) n_scans = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--save") && i + 1 < argc) save = argv[++i];
     else if (!std::strcmp(argv[i], "--compare") && i + 1 < argc) compare = argv[++i];
     else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--clutter") && i + 1 < argc) n_clutter = std::atoi(argv[++i]);
   }
   // Scene, configuration, poses and scans (bench_scene.hpp)
-  bench::Scans S = bench::make_scans(n_scans);
+  bench::Scans S = bench::make_scans(n_scans, n_clutter);
   const LocalizerConfig& cfg = S.cfg;
   const std::vector<Pose2>& poses = S.poses;
   const std::vector<double>& ranges = S.ranges;
@@ -76,8 +78,8 @@ int main(int argc, char** argv) {
       n_good += std::min(e, e2) < 0.05;
     }
   }
-  std::printf("%d scans, %.2f detections/scan; fixes: %d ok, %d ambiguous, %d no fix; %d within 5 cm (or its twin)\n",
-              n_scans, double(n_det) / n_scans, n_ok, n_amb, n_scans - n_ok - n_amb, n_good);
+  std::printf("%d clutter objects, %d scans, %.2f detections/scan; fixes: %d ok, %d ambiguous, %d no fix; %d within 5 cm (or its twin)\n",
+              std::max(0, std::min(n_clutter, 10)), n_scans, double(n_det) / n_scans, n_ok, n_amb, n_scans - n_ok - n_amb, n_good);
 
   // Solver problems: the true beacons of each scan with a good fix, from the detections associated.
   std::vector<Observation> sobs;

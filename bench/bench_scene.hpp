@@ -55,8 +55,9 @@ inline double median_ns(int n_items, int repeats, const std::function<void()>& f
   return t[t.size() / 2];
 }
 
-/// The benchmark's n_scans scans (seeded).
-inline Scans make_scans(int n_scans) {
+/// The benchmark's n_scans scans (seeded), with the first n_clutter (0..10) of the clutter objects:
+/// the 5 cylinders, then the 5 boxes (10: the benchmark's scene; fewer: a lighter scene, other poses).
+inline Scans make_scans(int n_scans, int n_clutter = 10) {
   using namespace beaconloc;
   Scans out;
   const double B[4][2] = {{0.90, 0.65}, {-0.90, 0.65}, {-0.90, -0.65}, {0.90, -0.65}};
@@ -64,11 +65,13 @@ inline Scans make_scans(int n_scans) {
   for (int i = 0; i < 4; ++i) scene.circles.push_back({B[i][0], B[i][1], 0.05, i});
   const double cyl[5][3] = {{0.30, -0.30, 0.02}, {-0.45, 0.25, 0.10}, {0.55, 0.35, 0.03}, {-0.60, -0.40, 0.15},
                             {0.05, 0.45, 0.08}};
-  for (auto& c : cyl) scene.circles.push_back({c[0], c[1], c[2], -2});
+  n_clutter = std::max(0, std::min(n_clutter, 10));
+  const int n_cyl = std::min(n_clutter, 5), n_box = n_clutter - n_cyl;
+  for (int q = 0; q < n_cyl; ++q) scene.circles.push_back({cyl[q][0], cyl[q][1], cyl[q][2], -2});
   const double box[5][5] = {{-0.20, -0.35, 0.20, 0.10, 0.0}, {0.40, -0.05, 0.10, 0.30, 0.5},
                             {-0.70, 0.45, 0.10, 0.10, 0.0}, {0.70, -0.45, 0.15, 0.05, 0.3},
                             {0.10, 0.10, 0.05, 0.05, 0.8}};
-  for (auto& b : box) add_box(scene, b[0], b[1], b[2], b[3], b[4]);
+  for (int q = 0; q < n_box; ++q) add_box(scene, box[q][0], box[q][1], box[q][2], box[q][3], box[q][4]);
 
   LocalizerConfig& cfg = out.cfg;
   cfg.lidar.n_rays = 360;
@@ -95,8 +98,9 @@ inline Scans make_scans(int n_scans) {
   while (static_cast<int>(out.poses.size()) < n_scans) {
     const Pose2 p{ux(rng), uy(rng), ut(rng)};
     bool clear = true;
-    for (auto& c : cyl) clear = clear && std::hypot(p.x - c[0], p.y - c[1]) > c[2] + 0.12;
-    for (auto& b : box) clear = clear && std::hypot(p.x - b[0], p.y - b[1]) > 0.5 * std::hypot(b[2], b[3]) + 0.12;
+    for (int q = 0; q < n_cyl; ++q) clear = clear && std::hypot(p.x - cyl[q][0], p.y - cyl[q][1]) > cyl[q][2] + 0.12;
+    for (int q = 0; q < n_box; ++q)
+      clear = clear && std::hypot(p.x - box[q][0], p.y - box[q][1]) > 0.5 * std::hypot(box[q][2], box[q][3]) + 0.12;
     if (clear) out.poses.push_back(p);
   }
   const int n = cfg.lidar.n_rays;
