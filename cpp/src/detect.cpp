@@ -55,6 +55,11 @@ constexpr double kStepTol = 1e-9;
 constexpr double kDecrementTol = 1e-4;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
 constexpr double kNewtonZone = 1.0;
+/// A circle fit whose centre's standard deviation (sqrt of the trace of Sigma_c) exceeds this many range
+/// sigmas sigma(zmin) is degenerate (conclude). A proper fit stays below ~sqrt(2) R / (spacing of its
+/// rays across the beam) sigmas (two rays near the beacon's axis): under 20 for the presets' fans;
+/// coincident or grazing rays give 1e3 .. 1e40.
+constexpr double kDegenerateSigmas = 100.0;
 /// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
 constexpr int kPad = 4;
 /// AVX2: runs of up to kLaneMaxPoints returns are fit four at a time, one per lane (fit_lanes);
@@ -711,6 +716,13 @@ class Detector {
     const double det = H00 * H11 - H01 * H01;
     if (!(det > 0.0) || !std::isfinite(det)) return false;
     const double S00 = H11 / det, S01 = -H01 / det, S11 = H00 / det;
+    // A degenerate fit: the rays do not fix the centre (two rays in one direction at the seam of a fan
+    // that overlaps itself, two rays that both graze the circle), so that its covariance is orders of
+    // magnitude beyond what the rays' noise allows. Such a detection would match any beacon.
+    if (R > 0.0) {
+      const double sz = std::max(fastmath::range_sigma_fast(cfg_.noise, run.zmin), cfg_.min_sigma);
+      if (!(S00 + S11 <= kDegenerateSigmas * kDegenerateSigmas * sz * sz)) return false;
+    }
     const double g00 = cx / r, g01 = cy / r, g10 = -cy / (r * r), g11 = cx / (r * r);
     const double vr = g00 * g00 * S00 + 2 * g00 * g01 * S01 + g01 * g01 * S11;
     const double vp = g10 * g10 * S00 + 2 * g10 * g11 * S01 + g11 * g11 * S11;

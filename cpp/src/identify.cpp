@@ -274,8 +274,20 @@ class Identifier {
     // lies in the field's box. Without branches on the fixes' values, the square roots and divisions
     // of successive observation pairs overlap.
     const bool use_field = field_.active();
-    // room for every window of every observation pair (both flips)
-    Fix* fixes = fixes_.get(rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2);
+    // Room for the fixes: every map pair in every observation pair's window (both flips) when that
+    // worst case fits the inline buffer; else grown as the windows fill (room), since the worst case of
+    // a large map and many detections is gigabytes (200 beacons, 35 detections: 24 million fixes)
+    // where the windows hold a few thousand.
+    const size_t worst = rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2;
+    const bool inline_fixes = worst <= kFixInline;
+    Fix* fixes = inline_fixes ? fixes_.get(worst) : fix_heap_.data();
+    size_t fix_cap = inline_fixes ? worst : fix_heap_.size();
+    auto room = [&](size_t need) {  // (the inline case never needs more than `worst`)
+      if (need <= fix_cap) return;
+      fix_heap_.resize(std::max(need, 2 * fix_cap));
+      fixes = fix_heap_.data();
+      fix_cap = fix_heap_.size();
+    };
     size_t nf = 0;
     // 1a: the observation pairs' unit vectors and distance windows, without a branch on their values
     // (a pair closer than 1 nm is dropped by not advancing np)
@@ -346,11 +358,15 @@ class Identifier {
         for (size_t k = 0; k < pairs_.size(); ++k)
           mask |= static_cast<unsigned>((dist[k] >= lo) & (dist[k] <= hi)) << k;
 #endif
+        room(nf + 2 * static_cast<size_t>(__builtin_popcount(mask)));
         for (; mask; mask &= mask - 1) add(pairs_[static_cast<size_t>(__builtin_ctz(mask))]);
       } else {
         auto it = std::lower_bound(pairs_.begin(), pairs_.end(), op.lo,
                                    [](const MapPair& p, double v) { return p.dist < v; });
-        for (; it != pairs_.end() && it->dist <= op.hi; ++it) add(*it);
+        auto end = it;
+        while (end != pairs_.end() && end->dist <= op.hi) ++end;
+        room(nf + 2 * static_cast<size_t>(end - it));
+        for (; it != end; ++it) add(*it);
       }
     }
     // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
@@ -921,7 +937,9 @@ class Identifier {
     double tx, ty, c, s, bx, by;
     int d, e, m, n;
   };
-  Scratch<Fix, 128> fixes_;
+  static constexpr size_t kFixInline = 128;
+  Scratch<Fix, kFixInline> fixes_;
+  std::vector<Fix> fix_heap_;  // run_into's fixes beyond kFixInline (grown, kept across calls)
   /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
   struct ObsPair {
     double ux, uy, lo, hi, mqx, mqy;  // (mq: the midpoint of q_d and q_e)

@@ -53,7 +53,8 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
     double tol = -1.0;  // max(3 sigma(r), 2 cm), computed at the first ray with a return (exp)
     // asin(min(1, R / r)) = atan(R / sqrt(r^2 - R^2)) for r > R (the range test above leaves r > 2 R
     // unless range_min < 0), pi / 2 otherwise: no libm call
-    const double half = (r > R ? fastmath::atan2_fast(R, std::sqrt((r - R) * (r + R))) : 0.5 * kPi) - 0.5 * ainc;
+    const double halfw = r > R ? fastmath::atan2_fast(R, std::sqrt((r - R) * (r + R))) : 0.5 * kPi;
+    const double half = halfw - 0.5 * ainc;
     // rays whose angle lies within [phi - half, phi + half]; at least the nearest ray
     double u = (phi - g.angle_min) / inc;
     if (full) {
@@ -67,6 +68,10 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
     }
     const int centre = round_half_away(u);
     const int span = half > 0 ? static_cast<int>(half / ainc) : 0;  // (truncation = floor for half > 0)
+    // A beacon narrower than the ray spacing may fall between two rays: then no ray passes through it
+    // (the nearest one passes beside it, |u - centre| rays off its centre) and the scan cannot see
+    // through it. (With span > 0 every ray tested is within halfw of phi by construction.)
+    if (span == 0 && std::fabs(u - centre) * ainc > halfw) continue;
     bool any = false, blocked = false, present = false;
     const int nr = g.n_rays;
     for (int q = -span; q <= span; ++q) {

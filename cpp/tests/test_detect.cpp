@@ -242,3 +242,37 @@ TEST(Detect, BatchMatchesSingle) {
   // Beacon at bearing 0 = ray 179.5: its time is that of ray 179 or 180.
   EXPECT_NEAR(single[0].obs.time_offset, 179.5 * 0.2 / 360, 0.6 * 0.2 / 360);
 }
+
+TEST(Detect, DegenerateFitsAreNotDetections) {
+  // SimTwo's fan: 360 rays over 360/359 deg, so ray 359 points where ray 0 does (both at +-pi). Two
+  // returns of that one direction, joined across the seam: the centre is not fixed across the beam (a
+  // covariance of ~1e80 m^2 if it were kept), so it is no detection.
+  DetectorConfig cfg;
+  cfg.noise = {0.0, 0.0, 0.001524, 1.3103};
+  const std::vector<double> angles = simtwo_angles();
+  std::vector<double> z(360, kNan);
+  z[359] = 1.426;
+  z[0] = 1.448;
+  EXPECT_TRUE(detect_beacons(z.data(), angles.data(), nullptr, nullptr, 360, true, cfg).empty());
+  // Two neighbouring returns 5 cm apart in range at 2.8 m (a grazing surface): the only circles of
+  // R = 4 cm through both graze both rays, and their centre is undetermined (~1e11 m^2).
+  cfg.radius = 0.04;
+  std::fill(z.begin(), z.end(), kNan);
+  z[139] = 2.8278;
+  z[140] = 2.7761;
+  EXPECT_TRUE(detect_beacons(z.data(), angles.data(), nullptr, nullptr, 360, true, cfg).empty());
+  // A beacon hit by two rays near its axis is a proper detection (centre sigma a few range sigmas).
+  Scene s;
+  s.angles = angles;
+  const double a = 0.5 * (angles[100] + angles[101]);
+  s.circles = {{2.4 * std::cos(a), 2.4 * std::sin(a), 0.04}};
+  s.cast();
+  int hits = 0;
+  for (double r : s.ranges) hits += !std::isnan(r);
+  ASSERT_EQ(hits, 2);
+  auto dets = detect_beacons(s.ranges.data(), s.angles.data(), nullptr, nullptr, 360, true, cfg);
+  ASSERT_EQ(dets.size(), 1u);
+  EXPECT_NEAR(dets[0].obs.range, 2.4, 1e-3);
+  const double sz = cfg.noise.sigma(2.36);
+  EXPECT_LT(std::sqrt(dets[0].var_x + dets[0].var_y), 20 * sz);
+}

@@ -276,3 +276,30 @@ TEST(Polygon, InsideAndMargin) {
   EXPECT_FALSE(inside_polygon(f, {kNaN, 0}, 1.0));
   EXPECT_FALSE(inside_polygon({}, {0, 0}, 1.0));
 }
+
+TEST(Identify, ManyObservationsOfALargeMap) {
+  // An AGV hall: 300 reflectors in 52 m x 52 m, 45 of them seen at once (a long-range scanner). The
+  // pair search's worst case (every map pair in every observation pair's window) would be 990 x 44,850
+  // x 2 two-point fixes, ~7 GB; the windows hold a few thousand of them. Identified, correct.
+  std::mt19937 rng(31);
+  std::uniform_real_distribution<double> u(0, 52);
+  std::vector<Vec2> bv;
+  for (int i = 0; i < 300; ++i) bv.push_back({u(rng), u(rng)});
+  const auto b = to_beacons(bv);
+  const Pose2 truth{26.0, 25.0, -1.1};
+  std::vector<Vec2> seen;
+  std::vector<int> ids;
+  for (int i = 0; i < 300 && seen.size() < 45; ++i)
+    if (std::hypot(bv[i].x - truth.x, bv[i].y - truth.y) < 20) {
+      seen.push_back(bv[i]);
+      ids.push_back(i);
+    }
+  ASSERT_EQ(seen.size(), 45u);
+  const auto o = simulate(truth, Pose2{}, seen, 0.005, 0.001, &rng);
+  const auto h = run(o, b, Pose2{}, IdentifyConfig{});
+  ASSERT_GE(h.size(), 1u);
+  EXPECT_EQ(h[0].n_matched, 45);
+  EXPECT_LT(pos_err(h[0].estimate.pose, truth), 0.01);
+  EXPECT_LT(ang_err(h[0].estimate.pose, truth), 1e-3);
+  for (size_t i = 0; i < ids.size(); ++i) EXPECT_EQ(h[0].beacon_of_obs[i], ids[i]);
+}

@@ -84,3 +84,24 @@ TEST(Visibility, GlobalHypothesesOfARectangleAndAnAsymmetricLayout) {
     EXPECT_TRUE(truth_found);
   }
 }
+
+TEST(Visibility, ABeaconBetweenTwoRaysIsNotSeenThrough) {
+  // A long-range scanner (0.25 deg) and a reflector of R = 4 cm at 20 m: it subtends 0.23 deg, so it
+  // can fall between two rays. Then no ray passes through it, and free space beyond is no evidence
+  // against the pose; on a ray's axis, that ray must hit it.
+  LidarGeometry g;
+  g.n_rays = 1081;
+  g.angle_min = -2.356194490192345;
+  g.angle_increment = 0.004363323129985824;
+  g.range_min = 0.02;
+  g.range_max = 30.0;
+  const RangeNoise noise{0.01, 0, 0, 0};
+  const std::vector<int> none_matched;
+  auto far = flat_scan(g, 29.0);
+  const double between = g.ray_angle(600) + 0.5 * g.angle_increment, on = g.ray_angle(600);
+  for (double phi : {between, on}) {
+    const std::vector<Beacon> b = {{1, 20.0 * std::cos(phi), 20.0 * std::sin(phi), 0.04}};
+    const int missed = count_seen_through(Pose2{0, 0, 0}, g, far.data(), b.data(), 1, none_matched, noise, nullptr);
+    EXPECT_EQ(missed, phi == on ? 1 : 0) << phi;
+  }
+}

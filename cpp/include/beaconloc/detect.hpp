@@ -31,7 +31,11 @@
 // (quadratic convergence), backtracks by halving when chi2 grows, and stops once the step's predicted
 // chi2 decrease is below 1e-4 (a step under 1e-2 of the centre's sigma; the step is taken). Near the
 // optimum a run whose chi2 minus four times the predicted decrease still exceeds 1.5 times the
-// residual gate is rejected without converging (clutter of another shape).
+// residual gate is rejected without converging (clutter of another shape). A fit whose centre's
+// standard deviation sqrt(tr Sigma_c) exceeds 100 sigma(zmin) is degenerate and rejected: its rays do not
+// fix the centre (two rays of one direction at the seam of a fan that overlaps itself, such as
+// SimTwo's 360 rays over 360/359 deg; two rays that both graze the circle), and such a detection would
+// match any beacon.
 #pragma once
 #include <vector>
 
