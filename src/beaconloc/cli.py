@@ -37,9 +37,11 @@ def demo(out: Path = typer.Option(Path("out/demo"), "--out", help="Folder for th
 
     from beaconloc.demo import print_demo_table, run_demo
 
-    if not seconds > 0:
-        _fail("--seconds must be positive")
+    if not (math.isfinite(seconds) and seconds > 0):
+        _fail(f"--seconds must be a finite positive number, got {seconds}")
     import sys
+
+    _out_folder(out)
 
     result = run_demo(out, seconds=seconds, seed=seed, progress=True)
     print_demo_table(result, Console(width=None if sys.stdout.isatty() else 150))
@@ -66,23 +68,77 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
     try:
         result = _evaluate(poses, truth, max_dt=max_dt)
     except (FormatError, ValueError) as e:
-        err.print(f"[red]error:[/red] {e}", highlight=False)
-        raise typer.Exit(2)
-    out_dir = out if out is not None else poses.parent
-    written = [write_metrics(result, out_dir / "metrics.json"), write_errors_csv(result, out_dir / "errors.csv")]
-    written += write_figures(result, out_dir)
+        _fail(str(e))
+    _check_overlap(result, poses, truth, max_dt)
+    out_dir = _out_folder(out if out is not None else poses.parent)
+    try:
+        written = [write_metrics(result, out_dir / "metrics.json"), write_errors_csv(result, out_dir / "errors.csv")]
+        written += write_figures(result, out_dir)
+    except OSError as e:
+        _fail(_os_error("--out", out_dir, e))
     if json_out:
         typer.echo(_json.dumps(result.to_dict(), indent=2))
     else:
         Console().print(result.format_table())
     err.print("wrote " + ", ".join(str(p) for p in written), highlight=False)
 
-def _fail(message: str, code: int = 2):
-    """Print an error on stderr and exit with ``code``."""
-    from rich.console import Console
+def _check_overlap(result, poses: Path, truth: Path, max_dt: float) -> None:
+    """An evaluation that compares nothing is a mistake (wrong file, another clock), not a result:
+    fail when POSES.csv or TRUTH.csv has no rows, or no row with a pose has truth within max_dt."""
+    import numpy as np
 
-    Console(stderr=True, soft_wrap=True).print(f"[red]error:[/red] {message}", highlight=False)
+    if result.n_rows == 0:
+        _fail(f"{poses}: no rows to evaluate")
+    if result.truth_track.shape[0] == 0:
+        _fail(f"{truth}: no truth rows")
+    has_pose = result.status != "no_fix"
+    if has_pose.any() and not (result.matched & has_pose).any():
+        s, t = result.stamp, result.truth_track[:, 0]
+        _fail(f"no row of {poses} with a pose has a truth stamp within --max-dt {max_dt:g} s: its stamps span "
+              f"{s.min():.6g}..{s.max():.6g} s, those of {truth} {t.min():.6g}..{t.max():.6g} s")
+
+
+def _fail(message: str, code: int = 2):
+    """Print an error on stderr and exit with ``code``. The message is printed as is: ``[x, y]`` in it
+    is text, not rich markup; a multi-line message (a YAML parser's) is joined into one line."""
+    from rich.console import Console
+    from rich.markup import escape
+
+    one_line = " ".join(part.strip() for part in str(message).splitlines() if part.strip())
+    Console(stderr=True, soft_wrap=True).print(f"[red]error:[/red] {escape(one_line)}", highlight=False)
     raise typer.Exit(code)
+
+
+def _os_error(what: str, path, e: OSError) -> str:
+    """'--out PATH: Not a directory' from an OSError met while reading or writing ``path``."""
+    return f"{what} {path}: {e.strerror or e}" + (f" ({e.filename})" if e.filename and str(e.filename) != str(path) else "")
+
+
+def _out_folder(path: Path, what: str = "--out") -> Path:
+    """Create the output folder ``path`` (and its parents) or fail with one line."""
+    if path.exists() and not path.is_dir():
+        _fail(f"{what} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(_os_error(what, path, e))
+    return path
+
+
+def _out_file(path: Path, what: str = "--out") -> Path:
+    """Check that the output file ``path`` can be written (not a folder; its folder creatable)."""
+    if path.is_dir():
+        _fail(f"{what} {path}: is a folder; give the path of a file")
+    _out_folder(path.parent, what)
+    return path
+
+
+def _finite(value: float, what: str, minimum: float | None = None, positive: bool = False) -> float:
+    """Fail unless ``value`` is finite (and > 0 with ``positive``, >= ``minimum`` with a minimum)."""
+    if not math.isfinite(value) or (positive and not value > 0) or (minimum is not None and value < minimum):
+        need = "a finite number" + (" > 0" if positive else "") + (f" >= {minimum:g}" if minimum is not None else "")
+        _fail(f"{what}: expected {need}, got {value}")
+    return value
 
 
 def parse_triplet(text: Optional[str], what: str):
@@ -132,8 +188,14 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
     from beaconloc.robot import OdometryErrors
     from beaconloc.simulate import SimulationSpec, make_lidar, run_spec, write_recording
 
+    from beaconloc.simulate import drive_field
+
     err = Console(stderr=True)
     mount = parse_triplet(laser_mount, "--laser-mount")
+    if clutter < 0:
+        _fail(f"--clutter: expected a count >= 0, got {clutter}")
+    truth_path = truth_csv if truth_csv is not None else out.parent / "TRUTH.csv"
+    _out_file(truth_path, "--truth")
     try:
         m = load_map(map_name)
         model = make_lidar(lidar, mount, noise)
@@ -147,6 +209,10 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
                               speed=speed, walls=walls, clutter=clutter, odometry_errors=errors)
         if out.exists():
             _fail(f"{out}: already exists; choose a new path for the recording")
+        if m.field is None and (scenario in ("figure-eight", "random-waypoints") or clutter):
+            x0, x1, y0, y1 = drive_field(m).bounds
+            err.print(f"{m.source} has no field: driving inside its beacons' bounding box x {x0:g}..{x1:g}, "
+                      f"y {y0:g}..{y1:g} m", highlight=False)
         t0 = time.perf_counter()
         with err.status(f"simulating {seconds:g} s on {m.name} with {model.name}"):
             sim = run_spec(spec)
@@ -156,8 +222,10 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
         t2 = time.perf_counter()
     except (MapError, RecordingError, ValueError) as e:
         _fail(str(e))
-    truth_path = truth_csv if truth_csv is not None else out.parent / "TRUTH.csv"
-    sim.write_truth_csv(truth_path)
+    try:
+        sim.write_truth_csv(truth_path)
+    except OSError as e:
+        _fail(_os_error("--truth", truth_path, e))
     err.print(f"simulated {len(sim.scans)} scans and {len(sim.odometry)} odometry samples in {t1 - t0:.1f} s, "
               f"wrote {out} in {t2 - t1:.1f} s and {truth_path}", highlight=False)
 
@@ -189,7 +257,11 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                               "slipping robot needs more).")):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.localize_job import LocalizeJob, run_localize
+    from beaconloc.recording import RecordingError
 
+    if not (math.isfinite(min_intensity) and min_intensity >= 0):
+        _fail(f"--min-intensity: expected a finite number >= 0 (0 = geometry only), got {min_intensity}")
+    _out_file(out)
     job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                       laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
@@ -198,8 +270,10 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       odom_error=odom_error)
     try:
         summary = run_localize(job)
-    except ValueError as e:  # MapError, SourceError, FormatError, RecordingError-derived messages
+    except (ValueError, RecordingError) as e:  # MapError, SourceError, FormatError; a corrupt message mid-recording
         _fail(str(e))
+    except OSError as e:
+        _fail(f"{e.filename or out}: {e.strerror or e}")
     typer.echo(summary)
 
 
@@ -217,6 +291,7 @@ def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder fo
 
     if trials < 1:
         _fail("--trials must be at least 1")
+    _out_folder(out)
     err = Console(stderr=True)
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("Monte-Carlo over the 8 poses", total=8)
@@ -238,6 +313,10 @@ def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder fo
     err.print("wrote " + ", ".join(str(p) for p in written + [out / "summary.json"]), highlight=False)
 
 
+#: ``beaconloc layout``: largest grid (cells x headings) it evaluates (~1 ms each).
+LAYOUT_MAX_EVALUATIONS = 2_000_000
+
+
 @app.command()
 def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML map file."),
            lidar: str = typer.Option("simtwo", "--lidar", help="LiDAR preset (its fan, range and noise)."),
@@ -253,27 +332,43 @@ def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML m
     from beaconloc.maps import MapError, load_map
     from beaconloc.simulate import make_lidar
 
-    if not step > 0 or headings < 1:
-        _fail("--step must be positive and --headings at least 1")
+    if not (math.isfinite(step) and step > 0) or headings < 1:
+        _fail(f"--step must be a finite positive length and --headings at least 1, got {step} and {headings}")
     try:
         m = load_map(map_name)
         model = make_lidar(lidar, parse_triplet(laser_mount, "--laser-mount"))
+        identify = ambiguity_counter(m, model)
     except (MapError, ValueError) as e:
         _fail(str(e))
+    x0, x1, y0, y1 = m.field.bounds if m.field is not None else m.bounds()
+    where = "its field" if m.field is not None else "its beacons' bounding box (the map has no field)"
+    n_x, n_y = (max(0, math.ceil((hi - lo - step / 2) / step)) for lo, hi in ((x0, x1), (y0, y1)))
+    if n_x == 0 or n_y == 0:
+        _fail(f"{m.source}: {where} x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m holds no grid cell of --step {step:g} m")
+    if n_x * n_y * headings > LAYOUT_MAX_EVALUATIONS:
+        _fail(f"{m.source}: {n_x} x {n_y} cells x {headings} headings over {where} is too many "
+              f"(at most {LAYOUT_MAX_EVALUATIONS:,}); use a larger --step or fewer --headings")
+    _out_folder(out)
     err = Console(stderr=True)
     with err.status("computing the bound over the field"):
-        study = study_layout(m, model, step=step, n_headings=headings, identify=ambiguity_counter(m, model))
-    out.mkdir(parents=True, exist_ok=True)
-    write_layout_csv(study, out / "layout.csv")
-    plot_layout(study, m, out / "layout.png")
+        study = study_layout(m, model, step=step, n_headings=headings, identify=identify)
+    try:
+        write_layout_csv(study, out / "layout.csv")
+        plot_layout(study, m, out / "layout.png")
+    except OSError as e:
+        _fail(_os_error("--out", out, e))
     import numpy as np
 
     inside = study.inside & np.isfinite(study.pos_rmse)
     amb = (study.n_hypotheses > 1) & study.inside
-    typer.echo(f"{m.name} with {model.name}: CRLB position RMSE (worst heading) median "
-               f"{np.median(study.pos_rmse[inside]) * 1000:.2f} mm, max {study.pos_rmse[inside].max() * 1000:.2f} mm; "
-               f"heading median {np.degrees(np.median(study.theta_rmse[inside])):.3f} deg; "
-               f"ambiguous cells {amb.sum()} of {study.inside.sum()}")
+    if inside.any():
+        bound = (f"CRLB position RMSE (worst heading) median {np.median(study.pos_rmse[inside]) * 1000:.2f} mm, "
+                 f"max {study.pos_rmse[inside].max() * 1000:.2f} mm; "
+                 f"heading median {np.degrees(np.median(study.theta_rmse[inside])):.3f} deg")
+    else:
+        bound = ("CRLB: the pose is not observable in any cell (no cell sees enough beacons: out of range, "
+                 "outside the fan or too small to hit)")
+    typer.echo(f"{m.name} with {model.name}: {bound}; ambiguous cells {amb.sum()} of {study.inside.sum()}")
     err.print(f"wrote {out / 'layout.csv'}, {out / 'layout.png'}", highlight=False)
 
 
@@ -318,6 +413,8 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
     from beaconloc.localizer import LocalizerSettings
     from beaconloc.simtwo import TEXT_FIELDS, packet_format
 
+    if out is not None:
+        _out_file(out)
     try:
         try:
             channels = [int(v) for v in encoder_channels.split(",")]
@@ -371,6 +468,12 @@ def x4(port: str = typer.Option(..., "--port", help="Serial device of the YDLIDA
     from beaconloc.live import run_x4
     from beaconloc.localizer import LocalizerSettings
 
+    _finite(angle_offset, "--angle-offset")
+    _finite(idle_timeout, "--idle-timeout", positive=True)
+    if out is not None:
+        _out_file(out)
+    if record is not None:
+        _out_folder(record.parent, "--record")
     try:
         res = run_x4(port, map_name, out, record, parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
                      parse_triplet(initial_pose, "--initial-pose"), max_scans, angle_offset, idle_timeout,

@@ -166,6 +166,9 @@ class Localizer:
 
     # -- one scan ---------------------------------------------------------------------------------
     def _check_scan(self, scan: Scan) -> None:
+        if not isinstance(scan, Scan):
+            raise TypeError(f"scan: expected a beaconloc.scan.Scan, got {type(scan).__name__} "
+                            "(for an array of ranges use Scan.from_model(lidar, stamp, ranges) or localize_batch)")
         if scan.n_rays != self.lidar.n_rays:
             raise ValueError(f"scan at {scan.stamp}: {scan.n_rays} rays, the LiDAR model has {self.lidar.n_rays}")
         if abs(scan.angle_min - self.lidar.angle_min) > 1e-6 or \
@@ -184,12 +187,21 @@ class Localizer:
                 raise ValueError(f"scan at {scan.stamp}: intensity gating asked for, but the scan has no intensities")
             inten = np.ascontiguousarray(scan.intensities, float)
         if prior is not None:
-            prior = np.asarray(prior, float).reshape(3)
+            prior = np.asarray(prior, float)
+            if prior.size != 3:
+                raise ValueError(f"prior: expected 3 values (x, y, theta), got shape {prior.shape}")
+            prior = prior.reshape(3)
             if not np.isfinite(prior).all():
                 raise ValueError(f"prior pose must be finite, got {prior}")
-            prior_cov = self.initial_prior_cov() if prior_cov is None else np.asarray(prior_cov, float).reshape(3, 3)
+            prior_cov = self.initial_prior_cov() if prior_cov is None else np.asarray(prior_cov, float)
+            if prior_cov.shape != (3, 3):
+                raise ValueError(f"prior_cov: expected shape (3, 3), got {prior_cov.shape}")
             if not np.isfinite(prior_cov).all():
                 raise ValueError("prior covariance must be finite")
+            if not np.allclose(prior_cov, prior_cov.T, rtol=1e-9, atol=1e-12) or not (
+                    _positive_definite(prior_cov.ravel().tolist())
+                    or np.linalg.eigvalsh(0.5 * (prior_cov + prior_cov.T)).min() >= 0):
+                raise ValueError(f"prior covariance must be symmetric positive semi-definite, got {prior_cov.tolist()}")
             prior_cov = np.ascontiguousarray(prior_cov)
         d = self._core.localize(ranges, inten, prior, prior_cov)
         pose, cov = _pose_or_nan(d)
@@ -208,7 +220,21 @@ class Localizer:
         from beaconloc.identify import Hypothesis
 
         self._check_scan(scan)
-        obs = np.ascontiguousarray(np.asarray(observations, float).reshape(-1, 5))
+        obs = np.asarray(observations, float)
+        if obs.ndim == 1 and obs.size == 5:
+            obs = obs[None]
+        if obs.ndim != 2 or obs.shape[1] != 5:
+            raise ValueError(f"observations: expected shape (N, 5) [range, bearing, var_range, cov_range_bearing, "
+                             f"var_bearing], got {obs.shape}")
+        if not np.isfinite(obs).all():
+            raise ValueError("observations: every value must be finite")
+        r, vr, crb, vb = obs[:, 0], obs[:, 2], obs[:, 3], obs[:, 4]
+        bad = ~((r > 0) & (vr > 0) & (vb > 0) & (vr * vb - crb * crb > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"observations[{i}]: need range > 0 and a positive definite (range, bearing) "
+                             f"covariance, got {obs[i].tolist()}")
+        obs = np.ascontiguousarray(obs)
         ids = self.map.beacon_ids
         out = []
         inten = None

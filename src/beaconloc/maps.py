@@ -17,6 +17,8 @@ A map file::
 from __future__ import annotations
 
 import math
+import numbers
+import re
 from dataclasses import dataclass, field as dc_field
 from importlib import resources
 from pathlib import Path
@@ -203,7 +205,12 @@ def _field_from(raw: Any, src: str) -> Field:
             if not isinstance(p, (list, tuple)) or len(p) != 2:
                 raise MapError(f"{src}: field[{i}]: expected [x, y], got {p!r}")
             pts.append([_num(p[0], f"field[{i}][0]", src), _num(p[1], f"field[{i}][1]", src)])
-        return Field(np.array(pts, float))
+        poly = np.array(pts, float)
+        area = 0.5 * float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
+        if not abs(area) > 0:
+            raise MapError(f"{src}: field: the polygon encloses no area (its vertices are on a line, repeated or "
+                           "it crosses itself into cancelling halves)")
+        return Field(poly)
     raise MapError(f"{src}: field: expected {{x_min, x_max, y_min, y_max}} or a list of [x, y], got {raw!r}")
 
 
@@ -230,6 +237,25 @@ def _object_from(raw: Any, i: int, src: str):
     raise MapError(f"{src}: {where}.type: expected 'cylinder' or 'box', got {kind!r}")
 
 
+#: Largest beacon id magnitude (ids travel as 32-bit integers and exactly through float64).
+MAX_BEACON_ID = 2**31 - 1
+
+
+def _check_apart(beacons: list, src: str) -> None:
+    """Two beacons may not overlap: centres at least r_i + r_j apart, and never the same point."""
+    if len(beacons) < 2:
+        return
+    xy = np.array([[b.x, b.y] for b in beacons], float)
+    r = np.array([b.radius for b in beacons], float)
+    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
+    bad = (d < r[:, None] + r[None, :]) | (d == 0)
+    np.fill_diagonal(bad, False)
+    if bad.any():
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        raise MapError(f"{src}: beacons[{j}]: overlaps beacons[{i}] (ids {beacons[j].id} and {beacons[i].id}: "
+                       f"centres {d[i, j]:.4g} m apart, radii {r[i]:g} + {r[j]:g} m)")
+
+
 def map_from_dict(data: Any, source: str = "<memory>") -> Map:
     """Validate a parsed map document; every error names ``source`` and the offending field."""
     src = source
@@ -249,8 +275,11 @@ def map_from_dict(data: Any, source: str = "<memory>") -> Map:
             if k not in b:
                 raise MapError(f"{src}: {where}.{k}: missing")
         bid = b["id"]
-        if isinstance(bid, bool) or not isinstance(bid, int):
+        if isinstance(bid, bool) or not isinstance(bid, numbers.Integral):
             raise MapError(f"{src}: {where}.id: expected an integer, got {bid!r}")
+        bid = int(bid)
+        if not -MAX_BEACON_ID <= bid <= MAX_BEACON_ID:
+            raise MapError(f"{src}: {where}.id: expected an integer in -{MAX_BEACON_ID}..{MAX_BEACON_ID}, got {bid}")
         if bid in seen:
             raise MapError(f"{src}: {where}.id: duplicate id {bid} (also beacons[{seen[bid]}])")
         seen[bid] = i
@@ -258,6 +287,7 @@ def map_from_dict(data: Any, source: str = "<memory>") -> Map:
         if radius < 0:
             raise MapError(f"{src}: {where}.radius: must be >= 0, got {radius}")
         beacons.append(Beacon(bid, _num(b["x"], f"{where}.x", src), _num(b["y"], f"{where}.y", src), radius))
+    _check_apart(beacons, src)
     fld = _field_from(data["field"], src) if data.get("field") is not None else None
     walls = np.zeros((0, 4))
     if data.get("walls") is not None:
@@ -278,6 +308,17 @@ def map_from_dict(data: Any, source: str = "<memory>") -> Map:
     return Map(tuple(beacons), str(name), fld, walls, objects, source)
 
 
+class _MapLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that also reads YAML 1.2 floats without a dot (``1e-3``, ``-2E+1``), which YAML 1.1
+    (PyYAML) would otherwise load as strings and the map would reject as 'expected a number'."""
+
+
+_MapLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
 def load_map(name_or_path: str | Path) -> Map:
     """Load a built-in map by name (see ``BUILTIN_MAPS``) or a YAML map file by path."""
     text_name = str(name_or_path)
@@ -291,7 +332,12 @@ def load_map(name_or_path: str | Path) -> Map:
     if not path.is_file():
         raise MapError(f"{text_name}: no such map file")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_MapLoader)
+    except UnicodeDecodeError as e:
+        raise MapError(f"{text_name}: not a YAML map file: not UTF-8 text (byte {e.object[e.start]:#04x} at "
+                       f"offset {e.start})") from None
     except yaml.YAMLError as e:
-        raise MapError(f"{text_name}: not valid YAML: {e}") from None
+        raise MapError(f"{text_name}: not valid YAML: {' '.join(str(e).split())}") from None
+    except OSError as e:
+        raise MapError(f"{text_name}: cannot read: {e.strerror or e}") from None
     return map_from_dict(data, text_name)

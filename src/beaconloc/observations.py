@@ -438,6 +438,8 @@ def run_observations(job) -> str:
         kw["bearing_sigma"] = job.bearing_sigma
     settings = ObservationSettings(**kw)
     epochs = read_observations(job.source)
+    if not epochs:
+        raise ValueError(f"{job.source}: no observation rows (only the header)")
     loc = ObservationLocalizer(m, settings)
     for e in epochs:  # ids and sigmas checked before anything is written
         loc.beacon_index(e)

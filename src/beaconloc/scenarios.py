@@ -134,7 +134,9 @@ def _field_of(f) -> Field:
         return f.field
     if isinstance(f, Field):
         return f
-    if len(f) == 4:
+    if f is None:
+        raise ValueError("field: none given (the map has no field; see beaconloc.simulate.drive_field)")
+    if np.ndim(f) == 1 and len(f) == 4:
         return Field.rectangle(*map(float, f))
     raise TypeError("field: expected a maps.Field, a maps.Map or (x_min, x_max, y_min, y_max)")
 
@@ -188,24 +190,29 @@ def path_from_csv(path: Union[str, Path], speed: float = 0.25, closed: bool = Fa
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"{p}: no such path file")
-    with p.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        cols = [c.strip() for c in (reader.fieldnames or [])]
-        if "x" not in cols or "y" not in cols:
-            raise ValueError(f"{p}: expected a header with columns x and y, got {cols}")
-        reader.fieldnames = cols
-        pts = []
-        for line, row in enumerate(reader, start=2):
-            try:
-                x, y = float(row["x"]), float(row["y"])
-            except (TypeError, ValueError):
-                raise ValueError(f"{p}:{line}: x and y must be numbers, got {row.get('x')!r}, {row.get('y')!r}") \
-                    from None
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise ValueError(f"{p}:{line}: x and y must be finite")
-            pts.append((x, y))
+    try:
+        with p.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            cols = [c.strip() for c in (reader.fieldnames or [])]
+            if "x" not in cols or "y" not in cols:
+                raise ValueError(f"{p}: expected a header with columns x and y, got {cols}")
+            reader.fieldnames = cols
+            pts = []
+            for line, row in enumerate(reader, start=2):
+                try:
+                    x, y = float(row["x"]), float(row["y"])
+                except (TypeError, ValueError):
+                    raise ValueError(f"{p}:{line}: x and y must be numbers, got {row.get('x')!r}, {row.get('y')!r}") \
+                        from None
+                if not (math.isfinite(x) and math.isfinite(y)):
+                    raise ValueError(f"{p}:{line}: x and y must be finite")
+                pts.append((x, y))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{p}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
     if len(pts) < 2:
         raise ValueError(f"{p}: a path needs at least 2 points, got {len(pts)}")
+    if not np.hypot(*np.diff(np.array(pts), axis=0).T).sum() > 0:
+        raise ValueError(f"{p}: the path has zero length (all its points are the same)")
     return PathFollow(np.array(pts), closed=closed, speed=speed, lookahead=lookahead)
 
 

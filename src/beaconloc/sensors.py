@@ -57,7 +57,13 @@ class RangeNoise:
                    "proportional": "proportional"}.get(key.strip())
             if key is None:
                 raise ValueError(f"unknown noise term in {text!r}: expected none, simtwo, const:S, prop:K")
-            kw[key] = float(val)
+            try:
+                v = float(val)
+            except ValueError:
+                v = math.nan
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"noise {text!r}: {part.strip()!r}: expected a finite number >= 0 after the ':'")
+            kw[key] = v
         return cls(**kw)
 
 

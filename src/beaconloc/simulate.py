@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beaconloc.maps import Box, Cylinder, Map, load_map
+from beaconloc.maps import Box, Cylinder, Field, Map, load_map
 from beaconloc.recording import DEFAULT_GROUND_TRUTH_TOPIC, DEFAULT_ODOM_TOPIC, DEFAULT_SCAN_TOPIC, RecordingWriter
 from beaconloc.robot import DiffDriveRobot, OdometryErrors
 from beaconloc.scenarios import SimRun, figure_eight, path_from_csv, random_waypoints, run, static_poses
@@ -29,23 +29,40 @@ REALISTIC_ODOMETRY = OdometryErrors(k_left=2.5e-5, k_right=2.5e-5, radius_scale_
                                     wheel_base_scale=1.01)
 
 
-def random_clutter(m: Map, n: int, seed: int, keep_clear=()) -> list:
-    """``n`` clutter objects inside the map's field: cylinders whose radius differs from every beacon
-    radius by at least 2 cm, and boxes; none closer than 0.25 m to a point of ``keep_clear`` or 0.15 m
-    to a beacon."""
-    if n <= 0:
+def drive_field(m: Map) -> Field:
+    """Where the simulated robot may drive: the map's field; for a map without one, the bounding box
+    of its beacon centres shrunk by the largest beacon radius (beacons stand around the field, and
+    ``beaconloc layout`` studies the same box). A map without a field whose beacons span no area (one
+    beacon, or all on a line) is an error naming the map."""
+    if m.field is not None:
+        return m.field
+    xy, r = m.beacon_xy, float(m.beacon_radii.max())
+    x0, y0 = xy.min(axis=0) + r
+    x1, y1 = xy.max(axis=0) - r
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"{m.source}: the map has no field and its {len(xy)} beacon(s) span no area to drive "
+                         "in; add a field: {x_min, x_max, y_min, y_max} to the map")
+    return Field.rectangle(float(x0), float(x1), float(y0), float(y1))
+
+
+def random_clutter(m: Map, n: int, seed: int, keep_clear=(), field: Field | None = None) -> list:
+    """``n`` clutter objects inside ``field`` (default: :func:`drive_field` of the map): cylinders whose
+    radius differs from every beacon radius by at least 2 cm, and boxes; none closer than 0.25 m to a
+    point of ``keep_clear`` or 0.15 m to a beacon."""
+    if n < 0:
+        raise ValueError(f"clutter: expected a count >= 0, got {n}")
+    if n == 0:
         return []
-    if m.field is None:
-        raise ValueError("random clutter needs a map with a field")
+    fld = field if field is not None else drive_field(m)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
-    x0, x1, y0, y1 = m.field.bounds
+    x0, x1, y0, y1 = fld.bounds
     radii = m.beacon_radii
     clear = np.asarray(list(keep_clear), float).reshape(-1, 2)
     out, tries = [], 0
     while len(out) < n and tries < 1000 * n:
         tries += 1
         x, y = rng.uniform(x0 + 0.1, x1 - 0.1), rng.uniform(y0 + 0.1, y1 - 0.1)
-        if not m.field.contains(x, y):
+        if not fld.contains(x, y):
             continue
         if len(clear) and np.hypot(clear[:, 0] - x, clear[:, 1] - y).min() < 0.25:
             continue
@@ -81,10 +98,11 @@ class SimulationSpec:
 
 def run_spec(spec: SimulationSpec) -> SimRun:
     m = spec.map
+    fld = drive_field(m) if spec.scenario in ("figure-eight", "random-waypoints") or spec.clutter else m.field
     if spec.scenario == "figure-eight":
-        scenario = figure_eight(m.field, speed=spec.speed)
+        scenario = figure_eight(fld, speed=spec.speed)
     elif spec.scenario == "random-waypoints":
-        scenario = random_waypoints(m.field, seed=spec.seed, speed=spec.speed)
+        scenario = random_waypoints(fld, seed=spec.seed, speed=spec.speed)
     elif spec.scenario == "path":
         if spec.path_csv is None:
             raise ValueError("scenario 'path' needs --path CSV")
@@ -98,7 +116,7 @@ def run_spec(spec: SimulationSpec) -> SimRun:
     keep = getattr(scenario, "path", None)
     if keep is None:
         keep = spec.poses[:, :2] if spec.poses is not None else np.zeros((0, 2))
-    clutter = random_clutter(m, spec.clutter, spec.seed, keep_clear=keep)
+    clutter = random_clutter(m, spec.clutter, spec.seed, keep_clear=keep, field=fld)
     world = World.from_map(m, include_walls=spec.walls, clutter=clutter)
     robot = DiffDriveRobot(errors=spec.odometry_errors)
     return run(world, spec.lidar, robot, scenario, seconds=spec.seconds, seed=spec.seed, odom_rate=spec.odom_rate)
@@ -125,5 +143,5 @@ def make_lidar(preset: str, laser_mount=None, noise: str | None = None) -> Lidar
     return lidar
 
 
-__all__ = ["SimulationSpec", "run_spec", "write_recording", "make_lidar", "random_clutter", "REALISTIC_ODOMETRY",
+__all__ = ["SimulationSpec", "run_spec", "drive_field", "write_recording", "make_lidar", "random_clutter", "REALISTIC_ODOMETRY",
            "SCENARIOS", "load_map"]
