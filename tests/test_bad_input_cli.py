@@ -81,6 +81,7 @@ def d(tmp_path_factory) -> Path:
     (root / "folder").mkdir()
     (root / "same_point_path.csv").write_text("x,y\n0.1,0.1\n0.1,0.1\n")
     (root / "obs_header_only.csv").write_text("stamp,beacon,range,bearing\n")
+    (root / "obs_one_epoch.csv").write_text("stamp,beacon,range,bearing\n0,1,1.0,0.1\n0,2,1.2,-0.5\n0,3,1.1,2.0\n")
     sim = run_spec(SimulationSpec(map=load_map("robot-at-factory-lite"), lidar=make_lidar("simtwo"), seconds=1.0))
     write_recording(sim, root / "rec")
     sim.write_truth_csv(root / "TRUTH.csv")
@@ -152,6 +153,10 @@ CASES = {
     "localize-out-under-a-file": (["localize", "{d}/rec", "--map", M, "--out", "{d}/file.txt/p.csv"], "--out"),
     "localize-min-intensity-negative": (["localize", "{d}/rec", "--map", M, "--out", "{d}/p.csv",
                                          "--min-intensity", "-1"], "--min-intensity"),
+    "localize-initial-pose-outside-the-field": (["localize", "{d}/rec", "--map", M, "--out", "{d}/p.csv",
+                                                 "--initial-pose", "500,300,0"], "outside the field"),
+    "localize-observations-initial-pose-outside": (["localize", "{d}/obs_one_epoch.csv", "--map", M, "--out",
+                                                    "{d}/p.csv", "--initial-pose", "-20,0,0"], "outside the field"),
     "localize-observations-without-rows": (["localize", "{d}/obs_header_only.csv", "--map", M, "--out",
                                             "{d}/p.csv"], "no observation rows"),
     # evaluate
@@ -172,6 +177,10 @@ CASES = {
                                 "{d}/folder"], "--out"),
     "x4-idle-timeout-zero": (["x4", "--port", "loop://", "--idle-timeout", "0", "--no-status"], "--idle-timeout"),
     "x4-angle-offset-nan": (["x4", "--port", "loop://", "--angle-offset", "nan", "--no-status"], "--angle-offset"),
+    "x4-initial-pose-outside-the-field": (["x4", "--port", "loop://", "--no-status", "--initial-pose", "500,0,0"],
+                                          "outside the field"),
+    "simtwo-initial-pose-outside-the-field": (["simtwo", "--listen", "127.0.0.1:0", "--timeout", "0.1", "--no-status",
+                                               "--initial-pose", "0,-300,0"], "outside the field"),
     "x4-out-is-a-folder": (["x4", "--port", "loop://", "--no-status", "--out", "{d}/folder"], "--out"),
 }
 

@@ -37,6 +37,7 @@ from typing import Callable, Optional, Tuple
 import numpy as np
 
 from beaconloc.formats import PosesWriter
+from beaconloc.localize_job import check_initial_pose
 from beaconloc.localizer import Fix, Localizer, LocalizerSettings
 from beaconloc.maps import load_map
 from beaconloc.scan import Scan
@@ -323,6 +324,7 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
     if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
         raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
     m = load_map(map_name)
+    check_initial_pose(m, initial_pose)
     model = lidar or simtwo_lidar()
     pf = packet_format(fmt, n_rays=model.n_rays) if isinstance(fmt, str) else fmt
     if tracker_mode not in ("none", "ekf", "auto"):
@@ -465,6 +467,7 @@ def run_x4(port: str, map_name: str = DEFAULT_MAP, out: Optional[Path] = None, r
     if max_scans is not None and max_scans < 1:
         raise ValueError(f"--max-scans must be at least 1, got {max_scans}")
     m = load_map(map_name)
+    check_initial_pose(m, initial_pose)
     model = lidar_preset("ydlidar-x4").with_(T_base_laser=tuple(float(v) for v in laser_mount))
     live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker)
     con = _console()

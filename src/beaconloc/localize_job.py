@@ -73,6 +73,18 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
                          for k, v in asdict(tsettings).items()}}
 
 
+def check_initial_pose(m, pose, what: str = "--initial-pose") -> None:
+    """An initial pose outside the map's field (grown by 5 cm) contradicts the map (often: millimetres
+    given for metres); a ValueError naming both, instead of a prior the localizer silently drops."""
+    if pose is None or m.field is None:
+        return
+    x, y = float(pose[0]), float(pose[1])
+    if not m.field.contains(x, y, margin=0.05):
+        x0, x1, y0, y1 = m.field.bounds
+        raise ValueError(f"{what}: ({x:g}, {y:g}) is outside the field of map {m.name!r} "
+                         f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m); positions are in metres")
+
+
 def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
@@ -83,6 +95,7 @@ def run_localize(job: LocalizeJob) -> str:
         return run_observations(job)
     group = map_group_names(job.map_name)  # e.g. eurobot-2018: the robot is on one of these maps
     m = load_map(group[0] if group else job.map_name)
+    check_initial_pose(m, job.initial_pose)
     try:
         src = open_source(job.source, job.scan_topic, job.scan_period)
     except RecordingError as e:

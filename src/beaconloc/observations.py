@@ -430,7 +430,10 @@ def run_observations(job) -> str:
     """The ``localize`` job for an observations CSV (``job``: a ``localize_job.LocalizeJob``)."""
     if job.tracker not in ("none", "ekf"):
         raise ValueError(f"--tracker: expected none or ekf, got {job.tracker!r}")
+    from beaconloc.localize_job import check_initial_pose
+
     m = load_map(job.map_name)
+    check_initial_pose(m, job.initial_pose)
     kw = {}
     if job.range_sigma is not None:
         kw["range_sigma"] = job.range_sigma
