@@ -81,6 +81,8 @@ def d(tmp_path_factory) -> Path:
     (root / "folder").mkdir()
     (root / "same_point_path.csv").write_text("x,y\n0.1,0.1\n0.1,0.1\n")
     (root / "obs_header_only.csv").write_text("stamp,beacon,range,bearing\n")
+    (root / "odom_header_only.csv").write_text("stamp,v,omega\n")
+    (root / "odom_later.csv").write_text("stamp,v,omega\n50,0,0\n51,0.1,0\n")
     (root / "obs_one_epoch.csv").write_text("stamp,beacon,range,bearing\n0,1,1.0,0.1\n0,2,1.2,-0.5\n0,3,1.1,2.0\n")
     sim = run_spec(SimulationSpec(map=load_map("robot-at-factory-lite"), lidar=make_lidar("simtwo"), seconds=1.0))
     write_recording(sim, root / "rec")
@@ -157,6 +159,14 @@ CASES = {
                                                  "--initial-pose", "500,300,0"], "outside the field"),
     "localize-observations-initial-pose-outside": (["localize", "{d}/obs_one_epoch.csv", "--map", M, "--out",
                                                     "{d}/p.csv", "--initial-pose", "-20,0,0"], "outside the field"),
+    "localize-ekf-odometry-without-rows": (["localize", "{d}/rec", "--map", M, "--out", "{d}/p.csv", "--tracker",
+                                            "ekf", "--odom", "{d}/odom_header_only.csv"], "no odometry rows"),
+    "localize-observations-odometry-without-rows": (["localize", "{d}/obs_one_epoch.csv", "--map", M, "--out",
+                                                     "{d}/p.csv", "--tracker", "ekf", "--odom",
+                                                     "{d}/odom_header_only.csv"], "odom_header_only.csv: no odometry"),
+    "localize-observations-odometry-of-another-time": (["localize", "{d}/obs_one_epoch.csv", "--map", M, "--out",
+                                                        "{d}/p.csv", "--tracker", "ekf", "--odom",
+                                                        "{d}/odom_later.csv"], "outside the measurements'"),
     "localize-observations-without-rows": (["localize", "{d}/obs_header_only.csv", "--map", M, "--out",
                                             "{d}/p.csv"], "no observation rows"),
     # evaluate

@@ -53,6 +53,7 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
 
     if job.odom_csv is not None:
         odometry = odometry_from_csv(job.odom_csv)
+        check_odometry_span(job.odom_csv, odometry[:, 0], src.first.stamp)
     else:
         try:
             odometry = src.odometry(job.odom_topic)
@@ -83,6 +84,23 @@ def check_initial_pose(m, pose, what: str = "--initial-pose") -> None:
         x0, x1, y0, y1 = m.field.bounds
         raise ValueError(f"{what}: ({x:g}, {y:g}) is outside the field of map {m.name!r} "
                          f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m); positions are in metres")
+
+
+def check_odometry_span(path, odom_stamps, first: float, last: float | None = None) -> None:
+    """An ``--odom`` CSV that cannot drive the tracker over the measurements ``first``..``last`` is a
+    ValueError naming the file, instead of a track silently run without it: no rows; a log of several
+    rows that ends before the first measurement; rows that all start after the last measurement
+    (another clock, another drive). ``last`` None: not known yet. (One row before the measurements
+    is a velocity held from its stamp on: valid.)"""
+    import numpy as np
+
+    t = np.asarray(odom_stamps, float).reshape(-1)
+    if t.size == 0:
+        raise ValueError(f"{path}: no odometry rows (only the header)")
+    if (t.size > 1 and t[-1] < first) or (last is not None and t[0] > last):
+        span = f"{first:.6g}" + (f"..{last:.6g}" if last is not None else " onwards")
+        raise ValueError(f"{path}: its stamps span {t[0]:.6g}..{t[-1]:.6g} s, outside the measurements' "
+                         f"{span} s (another clock or another drive?)")
 
 
 def run_localize(job: LocalizeJob) -> str:

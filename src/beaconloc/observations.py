@@ -430,7 +430,7 @@ def run_observations(job) -> str:
     """The ``localize`` job for an observations CSV (``job``: a ``localize_job.LocalizeJob``)."""
     if job.tracker not in ("none", "ekf"):
         raise ValueError(f"--tracker: expected none or ekf, got {job.tracker!r}")
-    from beaconloc.localize_job import check_initial_pose
+    from beaconloc.localize_job import check_initial_pose, check_odometry_span
 
     m = load_map(job.map_name)
     check_initial_pose(m, job.initial_pose)
@@ -450,7 +450,9 @@ def run_observations(job) -> str:
     if job.tracker == "ekf":
         if job.odom_csv is None:
             raise ValueError("--tracker ekf on an observations CSV needs --odom ODOM.csv (stamp,v,omega)")
-        tracker = ObservationTracker(loc, read_odometry_csv(job.odom_csv), job.initial_pose)
+        odometry = read_odometry_csv(job.odom_csv)
+        check_odometry_span(job.odom_csv, odometry["stamp"], epochs[0].stamp, epochs[-1].stamp)
+        tracker = ObservationTracker(loc, odometry, job.initial_pose)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     modes = {k: 0 for k in MODES}
     job.out.parent.mkdir(parents=True, exist_ok=True)
