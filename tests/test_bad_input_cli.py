@@ -7,6 +7,7 @@ that folder.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from pathlib import Path
@@ -86,6 +87,10 @@ def d(tmp_path_factory) -> Path:
     (root / "obs_one_epoch.csv").write_text("stamp,beacon,range,bearing\n0,1,1.0,0.1\n0,2,1.2,-0.5\n0,3,1.1,2.0\n")
     sim = run_spec(SimulationSpec(map=load_map("robot-at-factory-lite"), lidar=make_lidar("simtwo"), seconds=1.0))
     write_recording(sim, root / "rec")
+    write_recording(dataclasses.replace(sim, scans=[dataclasses.replace(sc, angle_increment=0.0) for sc in sim.scans]),
+                    root / "rec_increment_0")
+    write_recording(dataclasses.replace(sim, scans=[dataclasses.replace(sc, ranges=sc.ranges[:1]) for sc in sim.scans]),
+                    root / "rec_one_ray")
     sim.write_truth_csv(root / "TRUTH.csv")
     _mid_recording_corruption(root / "rec")
     r = runner.invoke(app, ["localize", str(root / "rec"), "--map", "robot-at-factory-lite", "--out",
@@ -151,6 +156,10 @@ CASES = {
     # localize
     "localize-corrupt-message-mid-recording": (["localize", "{d}/corrupt.mcap", "--map", M, "--out", "{d}/p.csv"],
                                                "cannot read topic '/scan'"),
+    "localize-scans-with-angle-increment-0": (["localize", "{d}/rec_increment_0", "--map", M, "--out", "{d}/p.csv"],
+                                               "non-zero increment"),
+    "localize-scans-of-one-ray": (["localize", "{d}/rec_one_ray", "--map", M, "--out", "{d}/p.csv"],
+                                  "needs at least 3"),
     "localize-out-is-a-folder": (["localize", "{d}/rec", "--map", M, "--out", "{d}/folder"], "is a folder"),
     "localize-out-under-a-file": (["localize", "{d}/rec", "--map", M, "--out", "{d}/file.txt/p.csv"], "--out"),
     "localize-min-intensity-negative": (["localize", "{d}/rec", "--map", M, "--out", "{d}/p.csv",

@@ -297,7 +297,19 @@ class Localizer:
 
 def lidar_from_scan(scan: Scan, laser_mount=(0.0, 0.0, 0.0), noise: RangeNoise | None = None,
                     name: str = "recording") -> LidarModel:
-    """A LiDAR model from a scan's own geometry (a LaserScan carries it), with a mounting and noise."""
+    """A LiDAR model from a scan's own geometry (a LaserScan carries it), with a mounting and noise.
+    A geometry no fan can have (fewer than 3 rays, an angle increment of 0 or not finite, range_max
+    <= range_min) is a ValueError naming the scan."""
+    where = f"scan at {scan.stamp}" + (f" (frame {scan.frame_id!r})" if getattr(scan, "frame_id", "") else "")
+    if scan.n_rays < 3:
+        raise ValueError(f"{where}: {scan.n_rays} rays; a LaserScan needs at least 3 to localize from")
+    if not (math.isfinite(scan.angle_min) and math.isfinite(scan.angle_increment) and scan.angle_increment != 0):
+        raise ValueError(f"{where}: angle_min {scan.angle_min!r} and angle_increment {scan.angle_increment!r}: "
+                         "expected finite angles and a non-zero increment")
+    if not math.isfinite(scan.range_min) or math.isnan(scan.range_max) or \
+            (scan.range_max > 0 and scan.range_max <= scan.range_min):
+        raise ValueError(f"{where}: range_min {scan.range_min!r}, range_max {scan.range_max!r}: expected "
+                         "a finite range_min below range_max")
     period = scan.scan_time if scan.scan_time > 0 else scan.time_increment * scan.n_rays
     return LidarModel(name, scan.n_rays, float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
                       float(scan.range_max) if scan.range_max > 0 else math.inf, float(period) if period > 0 else 0.1,
