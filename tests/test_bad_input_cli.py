@@ -367,3 +367,18 @@ def test_load_map_arbitrary_bytes(tmp_path, data):
         load_map(p)
     except MapError as e:
         assert str(e).startswith(f"{p}: ") and "\n" not in str(e)
+
+
+@pytest.mark.parametrize("change,match", [
+    ({"n_rays": 1}, "n_rays must be an integer >= 3"),
+    ({"angle_increment": 0.0}, "non-zero increment"),            # was a ZeroDivisionError
+    ({"angle_increment": math.nan}, "non-zero increment"),       # was 'cannot convert float NaN to integer'
+    ({"range_min": 5.0, "range_max": 1.0}, "range_min below range_max"),
+    ({"T_base_laser": (math.nan, 0.0, 0.0)}, "T_base_laser"),    # was accepted: every pose NaN-shifted
+])
+def test_localizer_rejects_impossible_lidars(change, match):
+    from beaconloc.localizer import Localizer
+    from beaconloc.sensors import lidar_preset
+
+    with pytest.raises(ValueError, match=match):
+        Localizer(load_map(M), lidar_preset("simtwo").with_(**change))

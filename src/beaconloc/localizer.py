@@ -120,11 +120,30 @@ def _pose_or_nan(d: dict) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x, y, th], float), cov
 
 
+def _check_lidar(lidar: LidarModel) -> None:
+    """A ValueError naming the field for a LiDAR model no scan can come from (checked before the
+    compiled side divides by the increment or casts NaN to a ray count)."""
+    if not isinstance(lidar, LidarModel):
+        raise TypeError(f"lidar: expected a beaconloc.sensors.LidarModel, got {type(lidar).__name__}")
+    if int(lidar.n_rays) != lidar.n_rays or lidar.n_rays < 3:
+        raise ValueError(f"lidar {lidar.name!r}: n_rays must be an integer >= 3, got {lidar.n_rays!r}")
+    if not (math.isfinite(lidar.angle_min) and math.isfinite(lidar.angle_increment) and lidar.angle_increment != 0):
+        raise ValueError(f"lidar {lidar.name!r}: angle_min {lidar.angle_min!r}, angle_increment "
+                         f"{lidar.angle_increment!r}: expected finite angles and a non-zero increment")
+    if not math.isfinite(lidar.range_min) or not lidar.range_max > lidar.range_min:
+        raise ValueError(f"lidar {lidar.name!r}: range_min {lidar.range_min!r}, range_max {lidar.range_max!r}: "
+                         "expected a finite range_min below range_max (inf allowed)")
+    mount = tuple(lidar.T_base_laser)
+    if len(mount) != 3 or not all(math.isfinite(float(v)) for v in mount):
+        raise ValueError(f"lidar {lidar.name!r}: T_base_laser must be three finite numbers (x, y, yaw), got {mount!r}")
+
+
 class Localizer:
     """Single-scan localizer for one map and one LiDAR (its geometry, mounting and noise)."""
 
     def __init__(self, beacon_map: Map, lidar: LidarModel, settings: LocalizerSettings | None = None,
                  detector: DetectorConfig | None = None, identify: IdentifyConfig | None = None):
+        _check_lidar(lidar)
         self.map = beacon_map
         self.settings = settings or LocalizerSettings()
         if self.settings.range_sigma is not None:
