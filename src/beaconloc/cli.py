@@ -262,6 +262,9 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
     if not (math.isfinite(min_intensity) and min_intensity >= 0):
         _fail(f"--min-intensity: expected a finite number >= 0 (0 = geometry only), got {min_intensity}")
     _out_file(out)
+    for name, p in (("SOURCE", source), ("--odom", odom_csv), ("--map", Path(map_name))):
+        if p is not None and p.exists() and out.resolve() == p.resolve():
+            _fail(f"--out {out} is the {name} file: writing POSES.csv there would overwrite it")
     job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                       laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
