@@ -82,6 +82,7 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
         Console().print(result.format_table())
     err.print("wrote " + ", ".join(str(p) for p in written), highlight=False)
 
+
 def _check_overlap(result, poses: Path, truth: Path, max_dt: float) -> None:
     """An evaluation that compares nothing is a mistake (wrong file, another clock), not a result:
     fail when POSES.csv or TRUTH.csv has no rows, or no row with a pose has truth within max_dt."""
@@ -186,9 +187,7 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
     from beaconloc.maps import MapError, load_map
     from beaconloc.recording import RecordingError
     from beaconloc.robot import OdometryErrors
-    from beaconloc.simulate import SimulationSpec, make_lidar, run_spec, write_recording
-
-    from beaconloc.simulate import drive_field
+    from beaconloc.simulate import SimulationSpec, drive_field, make_lidar, run_spec, write_recording
 
     err = Console(stderr=True)
     mount = parse_triplet(laser_mount, "--laser-mount")
