@@ -120,11 +120,30 @@ def _pose_or_nan(d: dict) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x, y, th], float), cov
 
 
+def _check_lidar(lidar: LidarModel) -> None:
+    """A ValueError naming the field for a LiDAR model no scan can come from (checked before the
+    compiled side divides by the increment or casts NaN to a ray count)."""
+    if not isinstance(lidar, LidarModel):
+        raise TypeError(f"lidar: expected a beaconloc.sensors.LidarModel, got {type(lidar).__name__}")
+    if int(lidar.n_rays) != lidar.n_rays or lidar.n_rays < 3:
+        raise ValueError(f"lidar {lidar.name!r}: n_rays must be an integer >= 3, got {lidar.n_rays!r}")
+    if not (math.isfinite(lidar.angle_min) and math.isfinite(lidar.angle_increment) and lidar.angle_increment != 0):
+        raise ValueError(f"lidar {lidar.name!r}: angle_min {lidar.angle_min!r}, angle_increment "
+                         f"{lidar.angle_increment!r}: expected finite angles and a non-zero increment")
+    if not math.isfinite(lidar.range_min) or not lidar.range_max > lidar.range_min:
+        raise ValueError(f"lidar {lidar.name!r}: range_min {lidar.range_min!r}, range_max {lidar.range_max!r}: "
+                         "expected a finite range_min below range_max (inf allowed)")
+    mount = tuple(lidar.T_base_laser)
+    if len(mount) != 3 or not all(math.isfinite(float(v)) for v in mount):
+        raise ValueError(f"lidar {lidar.name!r}: T_base_laser must be three finite numbers (x, y, yaw), got {mount!r}")
+
+
 class Localizer:
     """Single-scan localizer for one map and one LiDAR (its geometry, mounting and noise)."""
 
     def __init__(self, beacon_map: Map, lidar: LidarModel, settings: LocalizerSettings | None = None,
                  detector: DetectorConfig | None = None, identify: IdentifyConfig | None = None):
+        _check_lidar(lidar)
         self.map = beacon_map
         self.settings = settings or LocalizerSettings()
         if self.settings.range_sigma is not None:
@@ -166,6 +185,9 @@ class Localizer:
 
     # -- one scan ---------------------------------------------------------------------------------
     def _check_scan(self, scan: Scan) -> None:
+        if not isinstance(scan, Scan):
+            raise TypeError(f"scan: expected a beaconloc.scan.Scan, got {type(scan).__name__} "
+                            "(for an array of ranges use Scan.from_model(lidar, stamp, ranges) or localize_batch)")
         if scan.n_rays != self.lidar.n_rays:
             raise ValueError(f"scan at {scan.stamp}: {scan.n_rays} rays, the LiDAR model has {self.lidar.n_rays}")
         if abs(scan.angle_min - self.lidar.angle_min) > 1e-6 or \
@@ -184,12 +206,21 @@ class Localizer:
                 raise ValueError(f"scan at {scan.stamp}: intensity gating asked for, but the scan has no intensities")
             inten = np.ascontiguousarray(scan.intensities, float)
         if prior is not None:
-            prior = np.asarray(prior, float).reshape(3)
+            prior = np.asarray(prior, float)
+            if prior.size != 3:
+                raise ValueError(f"prior: expected 3 values (x, y, theta), got shape {prior.shape}")
+            prior = prior.reshape(3)
             if not np.isfinite(prior).all():
                 raise ValueError(f"prior pose must be finite, got {prior}")
-            prior_cov = self.initial_prior_cov() if prior_cov is None else np.asarray(prior_cov, float).reshape(3, 3)
+            prior_cov = self.initial_prior_cov() if prior_cov is None else np.asarray(prior_cov, float)
+            if prior_cov.shape != (3, 3):
+                raise ValueError(f"prior_cov: expected shape (3, 3), got {prior_cov.shape}")
             if not np.isfinite(prior_cov).all():
                 raise ValueError("prior covariance must be finite")
+            if not np.allclose(prior_cov, prior_cov.T, rtol=1e-9, atol=1e-12) or not (
+                    _positive_definite(prior_cov.ravel().tolist())
+                    or np.linalg.eigvalsh(0.5 * (prior_cov + prior_cov.T)).min() >= 0):
+                raise ValueError(f"prior covariance must be symmetric positive semi-definite, got {prior_cov.tolist()}")
             prior_cov = np.ascontiguousarray(prior_cov)
         d = self._core.localize(ranges, inten, prior, prior_cov)
         pose, cov = _pose_or_nan(d)
@@ -208,7 +239,21 @@ class Localizer:
         from beaconloc.identify import Hypothesis
 
         self._check_scan(scan)
-        obs = np.ascontiguousarray(np.asarray(observations, float).reshape(-1, 5))
+        obs = np.asarray(observations, float)
+        if obs.ndim == 1 and obs.size == 5:
+            obs = obs[None]
+        if obs.ndim != 2 or obs.shape[1] != 5:
+            raise ValueError(f"observations: expected shape (N, 5) [range, bearing, var_range, cov_range_bearing, "
+                             f"var_bearing], got {obs.shape}")
+        if not np.isfinite(obs).all():
+            raise ValueError("observations: every value must be finite")
+        r, vr, crb, vb = obs[:, 0], obs[:, 2], obs[:, 3], obs[:, 4]
+        bad = ~((r > 0) & (vr > 0) & (vb > 0) & (vr * vb - crb * crb > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"observations[{i}]: need range > 0 and a positive definite (range, bearing) "
+                             f"covariance, got {obs[i].tolist()}")
+        obs = np.ascontiguousarray(obs)
         ids = self.map.beacon_ids
         out = []
         inten = None
@@ -271,7 +316,19 @@ class Localizer:
 
 def lidar_from_scan(scan: Scan, laser_mount=(0.0, 0.0, 0.0), noise: RangeNoise | None = None,
                     name: str = "recording") -> LidarModel:
-    """A LiDAR model from a scan's own geometry (a LaserScan carries it), with a mounting and noise."""
+    """A LiDAR model from a scan's own geometry (a LaserScan carries it), with a mounting and noise.
+    A geometry no fan can have (fewer than 3 rays, an angle increment of 0 or not finite, range_max
+    <= range_min) is a ValueError naming the scan."""
+    where = f"scan at {scan.stamp}" + (f" (frame {scan.frame_id!r})" if getattr(scan, "frame_id", "") else "")
+    if scan.n_rays < 3:
+        raise ValueError(f"{where}: {scan.n_rays} rays; a LaserScan needs at least 3 to localize from")
+    if not (math.isfinite(scan.angle_min) and math.isfinite(scan.angle_increment) and scan.angle_increment != 0):
+        raise ValueError(f"{where}: angle_min {scan.angle_min!r} and angle_increment {scan.angle_increment!r}: "
+                         "expected finite angles and a non-zero increment")
+    if not math.isfinite(scan.range_min) or math.isnan(scan.range_max) or \
+            (scan.range_max > 0 and scan.range_max <= scan.range_min):
+        raise ValueError(f"{where}: range_min {scan.range_min!r}, range_max {scan.range_max!r}: expected "
+                         "a finite range_min below range_max")
     period = scan.scan_time if scan.scan_time > 0 else scan.time_increment * scan.n_rays
     return LidarModel(name, scan.n_rays, float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
                       float(scan.range_max) if scan.range_max > 0 else math.inf, float(period) if period > 0 else 0.1,
