@@ -386,3 +386,15 @@ def test_localizer_rejects_impossible_lidars(change, match):
 
     with pytest.raises(ValueError, match=match):
         Localizer(load_map(M), lidar_preset("simtwo").with_(**change))
+
+
+def test_initial_pose_at_the_field_edge_is_used_far_outside_is_an_error():
+    from beaconloc.localize_job import INITIAL_POSE_MARGIN, check_initial_pose
+
+    m = load_map("robot-at-factory-lite")
+    x0, x1, y0, y1 = m.field.bounds
+    check_initial_pose(m, (x1 + 0.8 * INITIAL_POSE_MARGIN, 0.5 * (y0 + y1), 0.0))  # typed by hand at the edge
+    with pytest.raises(ValueError, match="outside the field"):
+        check_initial_pose(m, (x1 + 1.2 * INITIAL_POSE_MARGIN, 0.5 * (y0 + y1), 0.0))
+    with pytest.raises(ValueError, match="outside the field"):
+        check_initial_pose(m, (900.0, 650.0, 0.0))  # millimetres for metres

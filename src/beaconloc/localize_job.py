@@ -74,13 +74,18 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
                          for k, v in asdict(tsettings).items()}}
 
 
+#: m: how far outside the map's field an --initial-pose may lie (check_initial_pose).
+INITIAL_POSE_MARGIN = 0.5
+
+
 def check_initial_pose(m, pose, what: str = "--initial-pose") -> None:
-    """An initial pose outside the map's field (grown by 5 cm) contradicts the map (often: millimetres
-    given for metres); a ValueError naming both, instead of a prior the localizer silently drops."""
+    """An initial pose more than INITIAL_POSE_MARGIN outside the map's field contradicts the map (often:
+    millimetres given for metres, or another map's frame): a ValueError naming both. (Within the
+    margin: a start pose typed by hand at the field's edge is used.)"""
     if pose is None or m.field is None:
         return
     x, y = float(pose[0]), float(pose[1])
-    if not m.field.contains(x, y, margin=0.05):
+    if not m.field.contains(x, y, margin=INITIAL_POSE_MARGIN):
         x0, x1, y0, y1 = m.field.bounds
         raise ValueError(f"{what}: ({x:g}, {y:g}) is outside the field of map {m.name!r} "
                          f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m); positions are in metres")
