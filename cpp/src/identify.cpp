@@ -302,9 +302,15 @@ class Identifier {
         const double var = ux * ux * (A.sxx + B.sxx) + 2 * ux * uy * (A.sxy + B.sxy) + uy * uy * (A.syy + B.syy);
         const double sigma = std::sqrt(var + cfg_.sigma_floor * cfg_.sigma_floor);
         const double lo = delta - cfg_.k_sigma * sigma, hi = delta + cfg_.k_sigma * sigma;
-        P[np] = {ux, uy, lo, hi, 0.5 * (A.qx + B.qx), 0.5 * (A.qy + B.qy), d, e};
+        P[np] = {ux, uy, lo, hi, 0.5 * (A.qx + B.qx), 0.5 * (A.qy + B.qy), delta, d, e};
         np += delta > 1e-9;
       }
+    // A large map: the observation pairs with the longest baselines first. Their two-point fixes are the
+    // most precise (tight loose gates, few chance matches), so the right hypothesis tends to come first
+    // and its match count raises `need`, which cuts the loose gates of the other fixes short (200
+    // beacons, 24 detections: 10,000 refinements of chance matches before, for the same hypotheses).
+    if (n_b_ > kLinearSearchMax && np > 1)
+      std::stable_sort(P, P + np, [](const ObsPair& a, const ObsPair& b) { return a.len > b.len; });
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
     // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
     const bool mask_windows = pairs_.size() <= kWindowMaskMax;
@@ -372,10 +378,30 @@ class Identifier {
     // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
     known_mask_ = n_b_ <= kKnownMaxBeacons && n_obs_ <= kKnownMaxObs;
     if (known_mask_) std::fill(known_, known_ + n_obs_ * n_obs_, 0ULL);
+    // A large map's early end (its pairs in the order of their baselines, longest first): a hypothesis
+    // is found from the seed of its longest baseline. So once the search reaches observation pair P[qp],
+    // a hypothesis still to come matches a set of observations all within len(P[qp]) of each other: at
+    // most 1 + max_d left[d] of them (left[d]: the pairs of observation d not passed yet), plus the
+    // observations without a position. Below `need` nothing still to come could be kept.
+    const bool early_end = n_b_ > kLinearSearchMax;
+    size_t qp = 0;
+    int* left = left_.get(static_cast<size_t>(n_obs_));
+    if (early_end)
+      for (int d = 0; d < n_obs_; ++d) left[d] = n_rb_ - 1;
     // Pass 2, in the search's order: the fixes in the field, not known, refined.
     for (size_t q = 0; q < nf; ++q) {
       const Fix& f = fixes[q];
       const int d = f.d, e = f.e, m = f.m, n = f.n;
+      if (early_end && qp < np && !(P[qp].d == d && P[qp].e == e)) {
+        while (qp < np && !(P[qp].d == d && P[qp].e == e)) {
+          --left[P[qp].d];
+          --left[P[qp].e];
+          ++qp;
+        }
+        int most = 0;
+        for (int i = 0; i < n_rb_; ++i) most = std::max(most, left[rb[static_cast<size_t>(i)]]);
+        if (1 + most + (n_obs_ - n_rb_) < std::max(cfg_.min_matched, best_matched - 1)) break;
+      }
       const ObsInfo &A = info_[d], &B = info_[e];
       // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
       // so this fix would only find that hypothesis again
@@ -943,6 +969,7 @@ class Identifier {
   /// An observation pair of the pair loop: unit vector q_e - q_d (laser frame), distance window.
   struct ObsPair {
     double ux, uy, lo, hi, mqx, mqy;  // (mq: the midpoint of q_d and q_e)
+    double len;                       // |q_e - q_d| (> 1e-9, not NaN)
     int d, e;
   };
   Scratch<ObsPair, 64> opairs_;
@@ -975,6 +1002,7 @@ class Identifier {
   Scratch<RbObs, 16> rbq_;
   const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
+  Scratch<int, 64> left_;  // run_into's early end: pairs left per observation
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
   struct Symmetry {

@@ -1,0 +1,90 @@
+"""Global identification in a large hall of reflectors (the AGV case): right, honest, and how fast?
+
+A square hall of side 3 sqrt(N) m with N reflectors (R = 4 cm) at random positions (about one per 9 m^2),
+its field the whole square, and a long-range scanner (``--lidar``, default the Hokuyo preset: 1081 rays
+of 0.25 deg, 30 m). Robot poses uniform over the hall (at least 0.3 m from every reflector) with
+uniform headings; one noisy scan each, no prior. A result is correct / ambiguous / wrong / no_fix as
+in ``eval_identification`` (5 cm, 3 deg). Times are wall-clock per ``Localizer.localize`` call (one
+core; the Python call included), median, 99th percentile and maximum over the scans.
+
+    python -m evaluations.eval_large_map [--beacons 20,50,100,200] [--scans 100] [--lidar hokuyo-270] [--seed 0]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections import Counter
+
+import numpy as np
+
+from beaconloc.localizer import Localizer
+from beaconloc.maps import Map, map_from_dict
+from beaconloc.sensors import lidar_preset
+from beaconloc.simulator import World, simulate_scan
+
+from evaluations.eval_identification import classify
+
+RADIUS = 0.04
+
+
+def hall(n_beacons: int, seed: int) -> Map:
+    """N reflectors uniform in a square of side 3 sqrt(N) m (at least 2 R + 5 cm apart)."""
+    side = 3.0 * math.sqrt(n_beacons)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, n_beacons]))
+    xy: list = []
+    while len(xy) < n_beacons:
+        p = rng.uniform(0.0, side, 2)
+        if all(math.hypot(p[0] - q[0], p[1] - q[1]) > 2 * RADIUS + 0.05 for q in xy):
+            xy.append(p)
+    return map_from_dict({"name": f"hall-{n_beacons}",
+                          "beacons": [{"id": i + 1, "x": float(x), "y": float(y), "radius": RADIUS}
+                                      for i, (x, y) in enumerate(xy)],
+                          "field": [[0, 0], [side, 0], [side, side], [0, side]]})
+
+
+def run(n_beacons: int, n_scans: int, lidar_name: str, seed: int) -> dict:
+    m = hall(n_beacons, seed)
+    lid = lidar_preset(lidar_name)
+    world, loc = World.from_map(m), Localizer(m, lid)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, n_beacons, 1]))
+    side = float(m.field.bounds[1])
+    counts: Counter = Counter()
+    times, n_det = [], []
+    while len(times) < n_scans:
+        pose = np.array([rng.uniform(0.5, side - 0.5), rng.uniform(0.5, side - 0.5), rng.uniform(-math.pi, math.pi)])
+        if np.hypot(*(m.beacon_xy - pose[:2]).T).min() < 0.3:
+            continue
+        scan = simulate_scan(world, lid, pose, rng=rng)[0]
+        t0 = time.perf_counter()
+        fix = loc.localize(scan)
+        times.append(time.perf_counter() - t0)
+        counts[classify(fix, pose)] += 1
+        n_det.append(fix.n_detections)
+    t = np.asarray(times) * 1e3
+    return dict(beacons=n_beacons, side=side, scans=n_scans, detections=float(np.mean(n_det)), counts=counts,
+                median_ms=float(np.median(t)), p99_ms=float(np.quantile(t, 0.99)), max_ms=float(t.max()))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--beacons", default="20,50,100,200", help="comma-separated hall sizes (reflectors)")
+    ap.add_argument("--scans", type=int, default=100)
+    ap.add_argument("--lidar", default="hokuyo-270")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    print(f"{'beacons':>7} {'hall':>8} {'scans':>5} {'det/scan':>8} {'correct':>7} {'ambig':>5} {'wrong':>5} "
+          f"{'no_fix':>6} {'median':>8} {'p99':>8} {'max':>8}")
+    wrong = 0
+    for nb in (int(v) for v in a.beacons.split(",")):
+        r = run(nb, a.scans, a.lidar, a.seed)
+        c = r["counts"]
+        wrong += c["wrong"]
+        print(f"{nb:>7} {r['side']:>6.1f} m {r['scans']:>5} {r['detections']:>8.1f} {c['correct']:>7} "
+              f"{c['ambiguous']:>5} {c['wrong']:>5} {c['no_fix']:>6} {r['median_ms']:>6.2f}ms {r['p99_ms']:>6.1f}ms "
+              f"{r['max_ms']:>6.1f}ms")
+    return 1 if wrong else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
