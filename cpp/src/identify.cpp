@@ -306,9 +306,9 @@ class Identifier {
         np += delta > 1e-9;
       }
     // A large map: the observation pairs with the longest baselines first. Their two-point fixes are the
-    // most precise (tight loose gates, few chance matches), so the right hypothesis tends to come first
-    // and its match count raises `need`, which cuts the loose gates of the other fixes short (200
-    // beacons, 24 detections: 10,000 refinements of chance matches before, for the same hypotheses).
+    // most precise (tight loose gates, few chance matches), so the right hypothesis tends to come first,
+    // and pass 2 can end early (early_end below): 200 beacons and 24 detections took 10,000 refinements
+    // of chance matches before, 0.6 s, for the same hypotheses.
     if (n_b_ > kLinearSearchMax && np > 1)
       std::stable_sort(P, P + np, [](const ObsPair& a, const ObsPair& b) { return a.len > b.len; });
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
