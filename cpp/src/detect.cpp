@@ -56,9 +56,9 @@ constexpr double kDecrementTol = 1e-4;
 /// Newton steps once the Gauss-Newton step predicts a chi2 decrease below this (fit_circle).
 constexpr double kNewtonZone = 1.0;
 /// A circle fit whose centre's standard deviation (sqrt of the trace of Sigma_c) exceeds this many range
-/// sigmas sigma(zmin) is degenerate (conclude). A proper fit stays below ~sqrt(2) R / (spacing of its
-/// rays across the beam) sigmas (two rays near the beacon's axis): under 20 for the presets' fans;
-/// coincident or grazing rays give 1e3 .. 1e40.
+/// sigmas sigma(zmin) is degenerate (conclude). A proper fit of two rays near the beacon's axis has about
+/// sqrt(2) R / (their spacing across the beam) sigmas; in the pipeline benchmark's 8,900 detections the
+/// most is 25 (clutter; 12 for a beacon), while coincident or grazing rays give 1e3 .. 1e40.
 constexpr double kDegenerateSigmas = 100.0;
 /// A run's returns are padded with zero-weight copies to a multiple of kPad (the widest vector pass).
 constexpr int kPad = 4;
