@@ -243,7 +243,10 @@ class Identifier {
 
   /// The hypotheses run() returns, swapped into out[0 .. return value) (out grows when needed and
   /// never shrinks: its elements' buffers are reused by the next call).
-  int run_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
+  /// min_matched > config's: only hypotheses matching at least that many observations are searched for
+  /// (the pipeline's stale-prior check, which wants more than the prior's fix explains).
+  int run_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out, int min_matched = 0) {
+    min_matched_ = std::max(cfg_.min_matched, min_matched);
     obs_ = obs;
     n_obs_ = n_obs;
     n_found_ = 0;
@@ -400,7 +403,7 @@ class Identifier {
         }
         int most = 0;
         for (int i = 0; i < n_rb_; ++i) most = std::max(most, left[rb[static_cast<size_t>(i)]]);
-        if (1 + most + (n_obs_ - n_rb_) < std::max(cfg_.min_matched, best_matched - 1)) break;
+        if (1 + most + (n_obs_ - n_rb_) < std::max(min_matched_, best_matched - 1)) break;
       }
       const ObsInfo &A = info_[d], &B = info_[e];
       // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
@@ -422,7 +425,7 @@ class Identifier {
       T_map_laser.theta = fastmath::atan2_fast(s, c);
       if (!finite(T_map_laser.theta)) continue;
       int k = 0;
-      const int need = std::max(cfg_.min_matched, best_matched - 1);
+      const int need = std::max(min_matched_, best_matched - 1);
       std::vector<int>& a0 = a0_;
       loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
       if (k < need) continue;
@@ -752,7 +755,7 @@ class Identifier {
       X = est.pose;
       std::vector<int>& next = next_;
       strict_gate(X, &k, next);
-      if (k < cfg_.min_matched) return false;
+      if (k < min_matched_) return false;
       if (same_assignment(next, of_obs)) break;
       of_obs.swap(next);
       if (round == 3) {
@@ -768,7 +771,7 @@ class Identifier {
     h.beacon_of_obs.assign(of_obs.begin(), of_obs.end());
     h.weak = false;
     h.n_matched = k;  // the observations the last strict_gate assigned (of_obs is its assignment)
-    if (h.n_matched < cfg_.min_matched) return false;
+    if (h.n_matched < min_matched_) return false;
     h.n_missed = cfg_.use_visibility ? count_missed(est.pose, h.beacon_of_obs) : 0;
     h.score = h.n_matched - cfg_.miss_penalty * h.n_missed;
     return true;
@@ -1002,6 +1005,7 @@ class Identifier {
   Scratch<RbObs, 16> rbq_;
   const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
+  int min_matched_ = 2;     // run_into's: max(config's min_matched, the call's)
   Scratch<int, 64> left_;  // run_into's early end: pairs left per observation
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
@@ -1066,8 +1070,8 @@ IdentifyEngine::~IdentifyEngine() = default;
 
 std::vector<Hypothesis> IdentifyEngine::identify(const Observation* obs, int n_obs) { return impl_->run(obs, n_obs); }
 
-int IdentifyEngine::identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out) {
-  return impl_->run_into(obs, n_obs, out);
+int IdentifyEngine::identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out, int min_matched) {
+  return impl_->run_into(obs, n_obs, out, min_matched);
 }
 
 bool IdentifyEngine::can_match(const Observation* obs, int n_obs, int n) { return impl_->can_match(obs, n_obs, n); }

@@ -22,7 +22,8 @@ class IdentifyEngine {
   std::vector<Hypothesis> identify(const Observation* obs, int n_obs);
   /// The same hypotheses in out[0 .. return value), swapped in: out grows when needed and never
   /// shrinks, so that its elements' buffers serve the next call (no allocation per scan once warm).
-  int identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out);
+  /// min_matched above the config's: those of identify_global with config.min_matched raised to it.
+  int identify(const Observation* obs, int n_obs, std::vector<Hypothesis>& out, int min_matched = 0);
   /// False only when no hypothesis identify() returns can match n or more observations (a necessary
   /// condition from the strict gate's search box and the pair distances; see identify.cpp). Cheap
   /// next to identify(): the pipeline's stale-prior check asks it first.

@@ -147,6 +147,7 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
   if (ws.detections.size() < static_cast<size_t>(c.min_beacons)) return fix;
 
   bool have_prior_fix = false;
+  double prior_score = 0.0;  // the prior's fix scored as a hypothesis: n_used - miss_penalty * seen through
   thread_local std::vector<int> prior_assoc;  // (a buffer kept across calls)
   const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
   // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
@@ -165,6 +166,7 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
                                             static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
                                             c.detector.noise, nullptr, intensities, intensity_gate(c));
       if (est.n_used <= 2 && missed > 0) est.ok = false;
+      prior_score = est.n_used - c.identify.miss_penalty * missed;
     }
     if (est.ok) {
       fix.estimate = est;
@@ -192,13 +194,17 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
     ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
     return fix;
   }
+  // With the prior's fix, only hypotheses that explain more detections are searched for (min_matched):
+  // fewer could not replace it.
   std::vector<Hypothesis> local;
   std::vector<Hypothesis>& hyps = ident ? *pool : local;
   int n_hyps = 0;
+  const int min_matched = have_prior_fix ? fix.n_beacons + 1 : 0;
   if (ident) {
-    n_hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()), hyps);
+    n_hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()), hyps, min_matched);
   } else {
-    const IdentifyConfig all = identify_all(c);
+    IdentifyConfig all = identify_all(c);
+    all.min_matched = std::max(all.min_matched, min_matched);
     hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
                            static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
     n_hyps = static_cast<int>(hyps.size());
@@ -218,7 +224,11 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
                                  static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
                                  c.identify.cost_margin, intensities, intensity_gate(c));
   const size_t n_h = static_cast<size_t>(n_hyps);
-  if (have_prior_fix && (n_hyps == 0 || hyps[0].n_matched <= fix.n_beacons)) {
+  // The prior's fix stands unless the best global hypothesis explains more detections and also scores
+  // better (misses counted). At an equal score it stands: a pose that explains one clutter object more
+  // but predicts a beacon where the scan sees through is no better (tests/test_cli_jobs.py: such a
+  // replacement put an ok row 1.4 m off).
+  if (have_prior_fix && (n_hyps == 0 || hyps[0].n_matched <= fix.n_beacons || !(hyps[0].score > prior_score))) {
     ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());  // explains as much as any other
     return fix;
   }

@@ -194,3 +194,50 @@ TEST(Pipeline, ScanPipelineRejectsABadConfig) {
   c.detector.radius = -1.0;
   EXPECT_THROW(ScanPipeline{c}, std::invalid_argument);
 }
+
+TEST(Pipeline, AStalePriorIsReplacedButClutterDoesNotReplaceAGoodOne) {
+  // Asymmetric five beacons; the prior is the rectangle's half-turned twin of the truth: the four
+  // corner beacons gate at the twin (it explains 4 of the 5 detections), and the global identification
+  // finds the pose that explains all 5, which replaces it.
+  LocalizerConfig c = config_for(kAsym5);
+  const Pose2 truth{0.25, -0.15, 0.7};
+  const Pose2 twin{-truth.x, -truth.y, wrap_angle(truth.theta + kPi)};
+  Cov3 P;
+  P(0, 0) = P(1, 1) = 0.01;
+  P(2, 2) = 0.01;
+  const auto ranges = scan_from(kAsym5, truth, c, 0.001, 3);
+  {  // the premise: on the rectangle alone that prior is a fix of its own (4 beacons, at the twin)
+    ScanPipeline rect(config_for(kRectangle));
+    const ScanFix t = rect.localize(scan_from(kRectangle, truth, c, 0.001, 3).data(), nullptr, &twin, &P);
+    ASSERT_EQ(t.status, FixStatus::ok);
+    EXPECT_EQ(t.source, FixSource::prior);
+    EXPECT_LT(std::hypot(t.estimate.pose.x - twin.x, t.estimate.pose.y - twin.y), 0.01);
+  }
+  for (bool engines : {false, true}) {
+    PipelineWorkspace ws;
+    ScanPipeline pipe(c);
+    const ScanFix f = engines ? pipe.localize(ranges.data(), nullptr, &twin, &P)
+                              : localize_scan(ranges.data(), nullptr, c, &twin, &P, ws);
+    ASSERT_EQ(f.status, FixStatus::ok) << engines;
+    EXPECT_EQ(f.source, FixSource::global) << engines;
+    EXPECT_EQ(f.n_beacons, 5) << engines;
+    EXPECT_LT(std::hypot(f.estimate.pose.x - truth.x, f.estimate.pose.y - truth.y), 0.01) << engines;
+  }
+  // The true pose as the prior, and a clutter cylinder of the beacons' radius in the field: the prior's
+  // fix (5 beacons, the clutter unexplained) stands; no global pose explains 6.
+  Scene scene;
+  for (size_t i = 0; i < kAsym5.size(); ++i) scene.circles.push_back({kAsym5[i].x, kAsym5[i].y, 0.05, int(i)});
+  scene.circles.push_back({-0.3, 0.35, 0.05, -2});
+  std::vector<double> r(c.lidar.n_rays);
+  std::vector<int> tags(c.lidar.n_rays);
+  cast_scan(scene, truth * c.lidar.T_base_laser, RayFan{c.lidar.angle_min, c.lidar.angle_increment, c.lidar.n_rays},
+            c.lidar.range_max, r.data(), tags.data());
+  for (double& v : r) v = std::isfinite(v) ? v : -1.0;
+  ScanPipeline pipe(c);
+  const ScanFix g = pipe.localize(r.data(), nullptr, &truth, &P);
+  ASSERT_EQ(g.status, FixStatus::ok);
+  EXPECT_EQ(g.n_detections, 6);
+  EXPECT_EQ(g.source, FixSource::prior);
+  EXPECT_EQ(g.n_beacons, 5);
+  EXPECT_LT(std::hypot(g.estimate.pose.x - truth.x, g.estimate.pose.y - truth.y), 1e-6);
+}

@@ -6,8 +6,10 @@
 //   prior       optional T_map_base with covariance P (an --initial-pose, or the previous fix):
 //               detections are associated to beacons jointly inside a chi-square gate (associate.hpp);
 //               with >= 2 associated, the pose is solved from them and the status is ok - unless some
-//               detections stay unexplained and the global identification explains more of them
-//               (a stale prior), when the global result below is used; a prior fix that the scan sees
+//               detections stay unexplained and the global identification explains more of them and
+//               scores better (score = matched - miss_penalty * seen through, both scored alike; a
+//               stale prior), when the global result below is used (only hypotheses explaining more
+//               than the prior's fix are searched for); a prior fix that the scan sees
 //               through (a two-beacon fix predicting a beacon where the scan sees through, visibility.hpp)
 //               is no fix either; a prior with heading std > pi/4 only picks among hypotheses
 //   global      otherwise (no prior, or the prior did not explain >= 2 detections): identification
