@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from beaconloc.cli import app
@@ -31,6 +32,27 @@ def test_simulate_localize_evaluate(tmp_path):
     # a moving robot without deskew: the rows it vouches for (ok) are off by centimetres at worst
     assert metrics["by_status"]["ok"]["position_m"]["max"] < 0.1
     assert metrics["status_counts"]["ok"] >= 10
+
+
+@pytest.mark.parametrize("seed", [1, 3, 4])
+def test_moving_robot_with_clutter_never_gets_a_confident_twin(tmp_path, seed):
+    # A 10 s drive with clutter, single scans with the previous fix as the prior (--tracker none). The
+    # moving robot's skew can hide the true pose from the identification while the rectangle's
+    # half-turned twin fits three beacons: such a pose, far outside the prior and explaining only part of
+    # the scan, is ambiguous, never ok (each of these seeds had ok rows 1.4 m off before).
+    rec = tmp_path / "rec"
+    r = runner.invoke(app, ["simulate", "--map", "robot-at-factory-lite-asym5", "--out", str(rec), "--seconds", "10",
+                            "--clutter", "3", "--seed", str(seed)])
+    assert r.exit_code == 0, r.output
+    poses = tmp_path / "POSES.csv"
+    r = runner.invoke(app, ["localize", str(rec), "--map", "robot-at-factory-lite-asym5", "--out", str(poses)])
+    assert r.exit_code == 0, r.output
+    p = read_poses(poses)
+    truth = np.loadtxt(tmp_path / "TRUTH.csv", delimiter=",", skiprows=1)
+    ok = np.asarray(p["status"]) == "ok"
+    err = np.hypot(p["x"] - truth[:, 1], p["y"] - truth[:, 2])
+    assert ok.sum() >= 35
+    assert err[ok].max() < 0.1, (np.asarray(p["stamp"])[ok][err[ok] > 0.1], err[ok].max())
 
 
 def test_localize_bad_inputs(tmp_path):

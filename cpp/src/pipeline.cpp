@@ -264,6 +264,16 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
     fix.status = FixStatus::ambiguous;
     fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
   }
+  if (have_prior_fix && fix.status == FixStatus::ok && best.n_matched < static_cast<int>(ws.detections.size()) &&
+      !(pose_mahalanobis2(fix.estimate.pose, fix.estimate.cov, *prior, *P) <= kChi2_3dof_999)) {
+    // The prior's fix explained part of the scan, and a global pose far outside the prior explains more
+    // but still not all of it: the robot was moved, or the scan is distorted (a moving robot's skew can
+    // hide the true pose from the identification while a symmetric twin fits three beacons). One scan
+    // cannot tell: ambiguous, so that it is not the next scan's prior. (A pose that explains every
+    // detection replaces the prior's fix as ok: a robot moved to where the scan fits entirely.)
+    fix.status = FixStatus::ambiguous;
+    fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
+  }
   fix.source = FixSource::global;
   fix.n_beacons = best.n_matched;
   return fix;

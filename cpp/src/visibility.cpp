@@ -22,6 +22,18 @@ inline int round_half_away(double u) {
   return static_cast<int>(t) + (f >= 0.5 ? 1 : f <= -0.5 ? -1 : 0);
 }
 
+/// chi2_quantile_upper(dof, 1e-3), tabulated up to 128 degrees of freedom (the quantile is iterative).
+double fit_bound(int dof) {
+  struct Table {
+    double q[129];
+    Table() {
+      for (int k = 1; k <= 128; ++k) q[k] = chi2_quantile_upper(k, 1e-3);
+    }
+  };
+  static const Table t;
+  return dof <= 128 ? t.q[dof] : chi2_quantile_upper(dof, 1e-3);
+}
+
 }  // namespace
 
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
@@ -138,10 +150,17 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   });
   if (n_kept == 0) return 0;
   const double best_score = hyps[0].score, best_cost = hyps[0].estimate.cost;
+  // The cost margin tells equally scored hypotheses apart only when the best one fits its measurements
+  // (its cost within the 99.9 % chi-square quantile of 2 n_matched - 3 degrees of freedom). Beyond it
+  // (a moving robot's skewed scan, a clutter object taken for a beacon) the costs say more about the
+  // distortion than about the pose: the right pose can cost 2031 where its half-turned twin costs 135.
+  // Then every hypothesis of the best score is equally good (ambiguous), never a confident pick.
+  const int best_dof = std::max(1, 2 * hyps[0].n_matched - 3);
+  const bool best_fits = best_cost <= fit_bound(best_dof);
   int n_out = 0;
   for (int i = 0; i < n_kept; ++i) {
     const Hypothesis& h = hyps[i];
-    if (h.score >= best_score - 1e-9 && h.estimate.cost <= best_cost + cost_margin) {
+    if (h.score >= best_score - 1e-9 && (!best_fits || h.estimate.cost <= best_cost + cost_margin)) {
       if (i != n_out) std::swap(hyps[n_out], hyps[i]);
       ++n_out;
     }
