@@ -31,7 +31,10 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, cons
 /// Re-score hypotheses with count_seen_through (score = n_matched - miss_penalty * missed), drop
 /// two-match hypotheses whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)
 /// (loose on purpose: detection covariances of far beacons with few points are optimistic), and return
-/// every hypothesis with the best score and a cost within cost_margin of the best, best first.
+/// every hypothesis with the best score and a cost within cost_margin of the best, best first - or,
+/// when the best one's cost exceeds the chi-square quantile of 2 n_matched - 3 dof at 1e-3 (it does not
+/// fit its own measurements: a skewed or distorted scan), every hypothesis with the best score.
+/// A beacon narrower than the ray spacing that falls between two rays is not in clear view.
 /// A hypothesis resting on two matches is marked weak when a beacon it predicts in view is hidden or
 /// a detection is left unexplained (a clutter object at the right distance would fit as well).
 std::vector<Hypothesis> select_with_scan(std::vector<Hypothesis> hyps, const LidarGeometry& lidar,
