@@ -1,0 +1,69 @@
+"""Single scans of a moving robot with clutter (``localize --tracker none``): never a confident wrong pose?
+
+Drives of ``--seconds`` on the five-beacon layout (figure eight, the simtwo LiDAR, ``--clutter`` random
+objects in the field), one per seed; every scan localized on its own with the previous ``ok`` fix as
+its prior (``Localizer.localize_sequence``), no deskew: the moving robot's scans are skewed. A row is
+  correct    status ok and within 10 cm of the truth,
+  wrong      status ok and farther (a confident wrong pose, typically the rectangle's half-turned twin),
+  ambiguous, no_fix.
+The static-scan evaluation (``eval_identification``) cannot see skew; this one can.
+
+    python -m evaluations.eval_moving_drives [--seeds 1-8] [--clutter 3,6] [--seconds 10] [--map NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from collections import Counter
+
+import numpy as np
+
+from beaconloc.localizer import Localizer
+from beaconloc.maps import load_map
+from beaconloc.simulate import SimulationSpec, make_lidar, run_spec
+
+
+def run(map_name: str, seed: int, n_clutter: int, seconds: float) -> Counter:
+    m = load_map(map_name)
+    sim = run_spec(SimulationSpec(map=m, lidar=make_lidar("simtwo"), seconds=seconds, seed=seed, clutter=n_clutter))
+    loc = Localizer(m, sim.lidar)
+    truth = {round(float(t[0]), 6): t for t in sim.truth}
+    counts: Counter = Counter()
+    for fix in loc.localize_sequence(sim.scans):
+        if fix.status != "ok":
+            counts[fix.status] += 1
+            continue
+        t = truth[round(float(fix.stamp), 6)]
+        counts["correct" if math.hypot(fix.pose[0] - t[1], fix.pose[1] - t[2]) <= 0.10 else "wrong"] += 1
+    return counts
+
+
+def _seeds(text: str) -> list:
+    if "-" in text:
+        a, b = (int(v) for v in text.split("-"))
+        return list(range(a, b + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1-8")
+    ap.add_argument("--clutter", default="3,6")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--map", default="robot-at-factory-lite-asym5")
+    a = ap.parse_args(argv)
+    total: Counter = Counter()
+    print(f"{'seed':>4} {'clutter':>7} {'correct':>7} {'wrong':>5} {'ambiguous':>9} {'no_fix':>6}")
+    for c in (int(v) for v in a.clutter.split(",")):
+        for s in _seeds(a.seeds):
+            k = run(a.map, s, c, a.seconds)
+            total.update(k)
+            print(f"{s:>4} {c:>7} {k['correct']:>7} {k['wrong']:>5} {k['ambiguous']:>9} {k['no_fix']:>6}")
+    n_ok = total["correct"] + total["wrong"]
+    print(f"all: {sum(total.values())} scans, ok {n_ok} (wrong {total['wrong']}), ambiguous {total['ambiguous']}, "
+          f"no_fix {total['no_fix']}")
+    return 1 if total["wrong"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
