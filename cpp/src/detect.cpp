@@ -114,6 +114,11 @@ int check_angles(const double* a, int n) {
   return dir;
 }
 
+/// sigma_k = max(noise.sigma(z), min_sigma) of a ray at range z (detect.hpp; exponential by exp_fast).
+inline double ray_sigma(const DetectorConfig& c, double z) {
+  return std::max(fastmath::range_sigma_fast(c.noise, z), c.min_sigma);
+}
+
 /// Degrees of freedom of a circle fit to m points (at least 1).
 inline int dof(int m) { return std::max(m - 2, 1); }
 
@@ -720,7 +725,7 @@ class Detector {
     // that overlaps itself, two rays that both graze the circle), so that its covariance is orders of
     // magnitude beyond what the rays' noise allows. Such a detection would match any beacon.
     if (R > 0.0) {
-      const double sz = std::max(fastmath::range_sigma_fast(cfg_.noise, run.zmin), cfg_.min_sigma);
+      const double sz = ray_sigma(cfg_, run.zmin);
       if (!(S00 + S11 <= kDegenerateSigmas * kDegenerateSigmas * sz * sz)) return false;
     }
     const double g00 = cx / r, g01 = cy / r, g10 = -cy / (r * r), g11 = cx / (r * r);
@@ -1304,8 +1309,7 @@ ScanSegmenter::ScanSegmenter(const DetectorConfig& config, int n, bool full_circ
 bool ScanSegmenter::neighbours(double za, double zb) const {
   const double dz = std::fabs(za - zb);
   if (dz <= cfg_.max_jump) return true;  // fast path: no sigma evaluation
-  const double sa = std::max(fastmath::range_sigma_fast(cfg_.noise, za), cfg_.min_sigma);
-  const double sb = std::max(fastmath::range_sigma_fast(cfg_.noise, zb), cfg_.min_sigma);
+  const double sa = ray_sigma(cfg_, za), sb = ray_sigma(cfg_, zb);
   return dz <= cfg_.max_jump + cfg_.jump_sigmas * std::sqrt(sa * sa + sb * sb);
 }
 

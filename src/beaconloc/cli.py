@@ -330,7 +330,8 @@ def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML m
     global identification is ambiguous."""
     from rich.console import Console
 
-    from beaconloc.layout import ambiguity_counter, plot_layout, study_layout, write_layout_csv
+    from beaconloc.layout import (ambiguity_counter, grid_shape, plot_layout, study_bounds, study_layout,
+                                  write_layout_csv)
     from beaconloc.maps import MapError, load_map
     from beaconloc.simulate import make_lidar
 
@@ -342,9 +343,9 @@ def layout(map_name: str = typer.Argument(..., help="Built-in map name or YAML m
         identify = ambiguity_counter(m, model)
     except (MapError, ValueError) as e:
         _fail(str(e))
-    x0, x1, y0, y1 = m.field.bounds if m.field is not None else m.bounds()
+    x0, x1, y0, y1 = study_bounds(m)
     where = "its field" if m.field is not None else "its beacons' bounding box (the map has no field)"
-    n_x, n_y = (max(0, math.ceil((hi - lo - step / 2) / step)) for lo, hi in ((x0, x1), (y0, y1)))
+    n_x, n_y = grid_shape(m, step)
     if n_x == 0 or n_y == 0:
         _fail(f"{m.source}: {where} x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m holds no grid cell of --step {step:g} m")
     if n_x * n_y * headings > LAYOUT_MAX_EVALUATIONS:

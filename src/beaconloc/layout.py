@@ -9,6 +9,7 @@ the detections: a symmetric layout), the cell is flagged with the number of hypo
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,14 +31,23 @@ class LayoutStudy:
     inside: np.ndarray        # (ny, nx) cell centre inside the field
 
 
+def study_bounds(m: Map) -> tuple:
+    """(x0, x1, y0, y1) the study covers: the map's field, else its beacons' bounding box."""
+    return m.field.bounds if m.field is not None else m.bounds()
+
+
+def grid_shape(m: Map, step: float) -> tuple:
+    """(n_x, n_y): the cell centres x0 + step/2, x0 + 3 step/2, ... below x1 (and in y) that
+    study_layout evaluates, counted without building the grid (np.arange's length)."""
+    x0, x1, y0, y1 = study_bounds(m)
+    return tuple(max(0, math.ceil((hi - lo - step / 2) / step)) for lo, hi in ((x0, x1), (y0, y1)))
+
+
 def study_layout(m: Map, lidar: LidarModel, step: float = 0.05, n_headings: int = 8,
                  identify=None) -> LayoutStudy:
     """Grid study of ``m`` seen by ``lidar``. ``identify(pose) -> number of hypotheses`` (optional)
     flags ambiguous cells."""
-    if m.field is not None:
-        x0, x1, y0, y1 = m.field.bounds
-    else:
-        x0, x1, y0, y1 = m.bounds()
+    x0, x1, y0, y1 = study_bounds(m)
     xs = np.arange(x0 + step / 2, x1, step)
     ys = np.arange(y0 + step / 2, y1, step)
     heads = np.arange(n_headings) * 2 * np.pi / n_headings
