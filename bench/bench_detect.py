@@ -1,6 +1,6 @@
 """Benchmark: normalise + detect on SimTwo-like 360-ray scans with 4 beacons and clutter.
 
-Compares the compiled batch (``beaconloc.detect.detect_batch``, loop in C++) with a plain-numpy
+Compares the compiled batch (``beaconloc.pipeline.detect.detect_batch``, loop in C++) with a plain-numpy
 implementation of the same steps (normalise, runs, seam join, width pre-check, known-radius
 Gauss-Newton fit, residual / width gates) measured in the same run, single core.
 
@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from beaconloc.detect import DetectorConfig, detect, detect_batch
-from beaconloc.sensors import lidar_preset
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.detect import DetectorConfig, detect, detect_batch
 
 
 def make_scans(n_scans: int, seed: int = 0):

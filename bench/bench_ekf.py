@@ -17,7 +17,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # sin
 
 import numpy as np
 
-from beaconloc.ekf import DiffDrive, Ekf, OdometryNoise
+from beaconloc.pipeline.ekf import DiffDrive, Ekf, OdometryNoise
 
 BEACONS = np.array([[-0.9, -0.65], [0.9, -0.65], [0.9, 0.65], [-0.9, 0.65]])
 MOUNT = np.array([0.05, 0.0, 0.0])

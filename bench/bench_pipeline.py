@@ -3,11 +3,11 @@ on simulated SimTwo scans, compiled batch against a plain-numpy implementation o
 
     python -m bench.bench_pipeline [--scans N] [--numpy-scans M]
 
-Scans: ``beaconloc.simulator`` (World.from_map('robot-at-factory-lite') with 10 clutter objects: 5
+Scans: ``beaconloc.sim.simulator`` (World.from_map('robot-at-factory-lite') with 10 clutter objects: 5
 maps.Cylinder of other radii, 5 maps.Box), the ``simtwo`` LiDAR preset with its range noise and -1 for
 no return, robot poses uniform over the field (clear of the clutter) with uniform headings.
 The compiled side is ``ScanLocalizer.localize_batch`` (``beaconloc::localize_batch``: one call, loop in
-C++, single core) configured as the CLI does (``beaconloc.localizer.Localizer``). The numpy side does the
+C++, single core) configured as the CLI does (``beaconloc.pipeline.localizer.Localizer``). The numpy side does the
 same steps scan by scan: normalise (vectorised), runs + known-radius Gauss-Newton circle fit
 (vectorised inside a run), global identification (every observation pair x consistent map pair ->
 two-point fix -> vectorised gate -> pose Gauss-Newton with covariance), and the pose's refinement on
@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from beaconloc.detect import DetectorConfig
+from beaconloc.model.maps import Box, Cylinder, load_map
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.detect import DetectorConfig
+from beaconloc.pipeline.localizer import Localizer
+from beaconloc.sim.simulator import World, simulate_scan
 from bench.bench_detect import numpy_detect
-from beaconloc.localizer import Localizer
-from beaconloc.maps import Box, Cylinder, load_map
-from beaconloc.scan import Scan
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulator import World, simulate_scan
 
 CLUTTER = [Cylinder(0.30, -0.30, 0.02), Cylinder(-0.45, 0.25, 0.10), Cylinder(0.55, 0.35, 0.03),
            Cylinder(-0.60, -0.40, 0.15), Cylinder(0.05, 0.45, 0.08),

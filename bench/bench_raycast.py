@@ -23,9 +23,9 @@ import time
 import numpy as np
 
 from beaconloc import _core
-from beaconloc.maps import Box, load_map
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulator import World, reference_cast_rays
+from beaconloc.model.maps import Box, load_map
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.sim.simulator import World, reference_cast_rays
 
 
 def bench_scene(seed: int = 0):
@@ -96,8 +96,8 @@ def main(argv=None):
           f"same tags {np.mean(t_fast[:m].reshape(-1) == t_np):.4%}")
 
     if not a.no_hour:
-        from beaconloc.robot import DiffDriveRobot
-        from beaconloc.scenarios import figure_eight, run
+        from beaconloc.sim.robot import DiffDriveRobot
+        from beaconloc.sim.scenarios import figure_eight, run
         m_raf = load_map("robot-at-factory-lite")
         world = World.from_map(m_raf)
         lid = lidar.with_(scan_period=0.1)

@@ -3,7 +3,7 @@
     python -m bench.bench_recording [--scans N] [--rays R]
 
 Writes N LaserScans (R rays) + N Odometry + N ground-truth messages with
-:class:`beaconloc.recording.RecordingWriter` (MCAP), reads the scans and odometry back, and prints
+:class:`beaconloc.io.recording.RecordingWriter` (MCAP), reads the scans and odometry back, and prints
 messages per second. Baseline, measured in the same run on the first N/10 scans: the plain rosbags
 recipe that looks up the message classes in the typestore for every message and serialises with
 ``typestore.serialize_cdr`` (what a first implementation typically does). Single process, one core.
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from beaconloc.recording import RecordingWriter, open_recording
-from beaconloc.scan import Scan
+from beaconloc.io.recording import RecordingWriter, open_recording
+from beaconloc.model.scan import Scan
 
 
 def _inputs(n: int, rays: int):

@@ -8,23 +8,29 @@ Latency is measured at the bridge from ``recvfrom`` returning to ``sendto`` retu
 reply-out), and also as the client's round trip.  ``--callback`` plugs a real localizer
 (``localize(scan, encoders, truth) -> PoseReply``); the default is a fake one that does a little
 numpy work on the scan.  ``--real`` runs the ``beaconloc simtwo`` command body itself
-(``beaconloc.live.run_simtwo``: the real localizer with the previous fix as prior, POSES.csv written
+(``beaconloc.live.run.run_simtwo``: the real localizer with the previous fix as prior, POSES.csv written
 to a temporary folder) on sweeps of a robot driving a figure eight, simulated by
-``beaconloc.live.simulated_sweeps`` (the thesis's LiDAR and noise on the Robot@Factory Lite map), and
+``beaconloc.live.run.simulated_sweeps`` (the thesis's LiDAR and noise on the Robot@Factory Lite map), and
 also reports the position error of the replies against the packets' ground truth.  The parse step is also timed against a plain numpy parser of the same
 packet (``np.array(line.split(','), float)``, no validation), in the same run.
 """
 from __future__ import annotations
 
 import argparse
-import logging
 import importlib
+import logging
 import platform
 import time
 
 import numpy as np
 
-from beaconloc.simtwo import PoseReply, ReplayClient, SimTwoBridge, Sweep, packet_format
+from beaconloc.live.simtwo import (
+    PoseReply,
+    ReplayClient,
+    SimTwoBridge,
+    Sweep,
+    packet_format,
+)
 
 
 def fake_localize(scan, encoders, truth):
@@ -155,7 +161,7 @@ def numpy_segments(t_samples, cols, t0, t1):
 
 
 def numpy_predict(ekfs, segments, s):
-    """The tracker's odometry prediction of each beaconloc.ekf.Ekf (settings s); returns the jumps."""
+    """The tracker's odometry prediction of each beaconloc.pipeline.ekf.Ekf (settings s); returns the jumps."""
     import math
 
     b, jumps = s.robot.wheel_base, 0
@@ -193,8 +199,8 @@ def numpy_refit(scan, z, rel_rays, first_ray, last_ray, T_base_laser, core_detec
     """One detection refitted on its rays deskewed into the stamp laser frame, or None (numpy around the
     compiled single-run detector)."""
     from beaconloc import _core
-    from beaconloc.deskew import deskew_scan_poses
-    from beaconloc.detect import Detections
+    from beaconloc.pipeline.deskew import deskew_scan_poses
+    from beaconloc.pipeline.detect import Detections
 
     n = scan.n_rays
     f, l = int(first_ray), int(last_ray)
@@ -227,8 +233,8 @@ def numpy_refit(scan, z, rel_rays, first_ray, last_ray, T_base_laser, core_detec
 def tracker_steps_ratio(sw, model, truth, n_scans: int = 300) -> None:
     """The EKF tracker's scan step alone (LiveTracker with the packets' encoders, in this process), and its
     deskew + prediction pieces in C++ against their plain-numpy twins on the same scans, same run."""
-    from beaconloc.live import LiveTracker
-    from beaconloc.maps import load_map
+    from beaconloc.live.run import LiveTracker
+    from beaconloc.model.maps import load_map
 
     n_scans = min(n_scans, len(sw))
     lt = LiveTracker(load_map("robot-at-factory-lite"), model, None, tuple(truth[0, 1:4]))
@@ -269,9 +275,9 @@ def tracker_steps_ratio(sw, model, truth, n_scans: int = 300) -> None:
 
 
 def _serve_real(fmt, n_packets, initial_pose, out, q, tracker_mode="none"):
-    from beaconloc.live import run_simtwo
+    from beaconloc.live.run import run_simtwo
 
-    logging.getLogger("beaconloc.simtwo").setLevel(logging.ERROR)  # 10,000 rejections are expected
+    logging.getLogger("beaconloc.live.simtwo").setLevel(logging.ERROR)  # 10,000 rejections are expected
     try:
         r = run_simtwo(fmt=fmt, listen=("127.0.0.1", 0), out=out, max_packets=n_packets, timeout=10.0,
                        initial_pose=initial_pose, status=False, on_ready=lambda addr: q.put(("ready", addr)),
@@ -316,7 +322,7 @@ def main_real(args, fmt) -> int:
     import tempfile
     from pathlib import Path
 
-    from beaconloc.live import simulated_sweeps
+    from beaconloc.live.run import simulated_sweeps
 
     n = int(args.seconds * args.rate)
     n_sim = n  # one drive, no jump back to its start
@@ -327,9 +333,9 @@ def main_real(args, fmt) -> int:
           f"{n_sim} simulated sweeps of a moving robot")
     parse_ratio(args, fmt, packets)
     # the localizer step alone, in this process (what the bridge adds on top is parse + UDP + the log)
-    from beaconloc.live import LiveLocalizer, simtwo_lidar
-    from beaconloc.localizer import Localizer
-    from beaconloc.maps import load_map
+    from beaconloc.live.run import LiveLocalizer, simtwo_lidar
+    from beaconloc.model.maps import load_map
+    from beaconloc.pipeline.localizer import Localizer
 
     model = simtwo_lidar()
     ll = LiveLocalizer(Localizer(load_map("robot-at-factory-lite"), model), tuple(truth[0, 1:4]))

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from beaconloc import _core
-from beaconloc.solvers import observation_array
+from beaconloc.pipeline.solvers import observation_array
 
 RECT = np.array([[0.90, 0.65], [-0.90, 0.65], [-0.90, -0.65], [0.90, -0.65]])
 MOUNT = np.array([0.15, 0.0, 0.0])
@@ -197,7 +197,7 @@ def main(argv=None):
 
 def bench_identify():
     """identify_global timing (ms per call; no numpy baseline: informational) on random maps."""
-    from beaconloc.identify import identify_global
+    from beaconloc.pipeline.identify import identify_global
     rng = np.random.default_rng(1)
     print(f"\n{'identify_global (no prior pose)':42s} {'ms/call':>12s}  result")
     for M, n_seen, n_clutter in [(5, 5, 0), (120, 8, 3), (400, 15, 5)]:

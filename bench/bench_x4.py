@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from beaconloc.x4 import PACKET_SYNC, X4Parser, revolution_to_scan, synth_stream
+from beaconloc.live.x4 import PACKET_SYNC, X4Parser, revolution_to_scan, synth_stream
 
 
 def baseline_decode(stream: bytes) -> int:

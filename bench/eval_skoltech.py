@@ -30,12 +30,17 @@ from pathlib import Path
 
 import numpy as np
 
-from beaconloc.localizer import Localizer, LocalizerSettings
-from beaconloc.maps import load_map
-from beaconloc.sides import MAP_GROUPS, MapGroupLocalizer
-from beaconloc.sensors import RangeNoise
-from beaconloc.skoltech import DEFAULT_FRAME_PERIOD, DEFAULT_REVOLUTION_PERIOD, RANGE_SIGMA, load_skoltech
-from beaconloc.sources import lidar_for
+from beaconloc.io.skoltech import (
+    DEFAULT_FRAME_PERIOD,
+    DEFAULT_REVOLUTION_PERIOD,
+    RANGE_SIGMA,
+    load_skoltech,
+)
+from beaconloc.io.sources import lidar_for
+from beaconloc.model.maps import load_map
+from beaconloc.model.sensors import RangeNoise
+from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
+from beaconloc.pipeline.sides import MAP_GROUPS, MapGroupLocalizer
 
 T_BASE_LASER = (0.0, 0.06, math.pi / 2)
 STILL = slice(0, 45)
@@ -96,10 +101,10 @@ def deskewed_poses(fixes, scans, beacon_map, frame_period: float, revolution_per
     scan's first beam; with the body turning at ``omega_k = wrap(theta_{k+1} - theta_{k-1}) / (2 T)``
     (T = ``frame_period``, theta from the fixes themselves; one-sided at the ends, v = 0: the robot
     spins in place) each detection is moved into the laser frame at the stamp
-    (:func:`beaconloc.deskew.deskew_observations`) and the pose re-solved on the same association.
+    (:func:`beaconloc.pipeline.deskew.deskew_observations`) and the pose re-solved on the same association.
     Returns (N, 3) poses (NaN where the fix had none)."""
-    from beaconloc.deskew import deskew_observations
-    from beaconloc.solvers import solve_pose
+    from beaconloc.pipeline.deskew import deskew_observations
+    from beaconloc.pipeline.solvers import solve_pose
 
     n = len(fixes)
     th = np.array([f.pose[2] for f in fixes])
@@ -260,14 +265,14 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
 
 
 def ekf_runs(data: Path, r: dict, min_intensity: float, range_sigma: float | None, scan_period: float) -> dict | None:
-    """The EKF tracker (:func:`beaconloc.tracker.track_recording`, the engine of ``--tracker ekf``) on the
+    """The EKF tracker (:func:`beaconloc.pipeline.tracker.track_recording`, the engine of ``--tracker ekf``) on the
     recording, three ways: wheel odometry with the tracker's default systematic share (0.01), wheel
     odometry with the share estimated from this recording, ``s_hat = rms(dtheta_odo - dtheta_scan) /
     rms(dtheta_scan)`` over the spin's frame pairs (the odometry is ~25 % short in rotation and jittery), and
     no odometry (constant velocity of the last fixes, random-walk heading 3 rad/sqrt(s) for a robot
     spinning at ~3 rad/s). None when the tracker is not installed."""
     try:
-        from beaconloc.tracker import TrackerSettings, track_recording
+        from beaconloc.pipeline.tracker import TrackerSettings, track_recording
     except ImportError:
         return None
     rec = load_skoltech(data / "laser_scans1.npy", frame_period=scan_period)
@@ -301,8 +306,8 @@ def ekf_runs(data: Path, r: dict, min_intensity: float, range_sigma: float | Non
 
 def format_ekf(e: dict | None) -> str:
     if e is None:
-        return "EKF: beaconloc.tracker is not installed; the spin figures above are single-scan"
-    lines = [f"EKF tracker (beaconloc.tracker.track_recording), odometry error share estimated s_hat = {e['s_hat']:.2f}:"]
+        return "EKF: beaconloc.pipeline.tracker is not installed; the spin figures above are single-scan"
+    lines = [f"EKF tracker (beaconloc.pipeline.tracker.track_recording), odometry error share estimated s_hat = {e['s_hat']:.2f}:"]
     for name, v in e["runs"].items():
         lines.append(f"  {name:38s} {v['counts']}, relocalized {v['relocalized']}; still std x "
                      f"{1e3 * v['still_std'][0]:.2f} mm, y {1e3 * v['still_std'][1]:.2f} mm, theta "
@@ -460,7 +465,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="folder for frames.csv and the figures")
     ap.add_argument("--data", default=None, help="folder with laser_scans1.npy and odom_coords1.npy")
     ap.add_argument("--min-intensity", type=float, default=3500.0)
-    ap.add_argument("--range-sigma", type=float, default=None, help="range noise (m); default: beaconloc.skoltech.RANGE_SIGMA")
+    ap.add_argument("--range-sigma", type=float, default=None, help="range noise (m); default: beaconloc.io.skoltech.RANGE_SIGMA")
     ap.add_argument("--scan-period", type=float, default=DEFAULT_FRAME_PERIOD, help="time between frames (s)")
     a = ap.parse_args(argv)
     data = find_data(a.data)

@@ -1,6 +1,6 @@
-"""Tracking evaluations of the EKF tracker (beaconloc.tracker), each against its target:
+"""Tracking evaluations of the EKF tracker (beaconloc.pipeline.tracker), each against its target:
 
-  demo      the demo drive (beaconloc.demo, 60 s): EKF position and heading RMSE <= 0.8 x single scan
+  demo      the demo drive (beaconloc.jobs.demo, 60 s): EKF position and heading RMSE <= 0.8 x single scan
   hour      a one-hour simulated drive at 10 Hz (simtwo fan, demo path, realistic odometry): no
             divergence (max position error <= 5 x its RMSE), resident memory flat over the run
   deskew    0.5 m/s while turning at 2 rad/s with the ydlidar-x4 preset (7 Hz): single-scan error
@@ -28,17 +28,17 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np
 
-from beaconloc.demo import demo_path, odometry6, run_demo, simulate_demo
-from beaconloc.ekf import OdometryNoise, chi2_gate
-from beaconloc.identify import identify_global
-from beaconloc.maps import load_map
-from beaconloc.robot import DiffDriveRobot, Trajectory, wrap
-from beaconloc.scan import Scan
-from beaconloc.scenarios import PathFollow, drive, figure_eight, odometry_table, run
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulate import REALISTIC_ODOMETRY
-from beaconloc.simulator import World, compose, measure
-from beaconloc.tracker import Tracker, TrackerSettings, track_recording
+from beaconloc.jobs.demo import demo_path, odometry6, run_demo, simulate_demo
+from beaconloc.model.maps import load_map
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.ekf import OdometryNoise, chi2_gate
+from beaconloc.pipeline.identify import identify_global
+from beaconloc.pipeline.tracker import Tracker, TrackerSettings, track_recording
+from beaconloc.sim.robot import DiffDriveRobot, Trajectory, wrap
+from beaconloc.sim.scenarios import PathFollow, drive, figure_eight, odometry_table, run
+from beaconloc.sim.simulate import REALISTIC_ODOMETRY
+from beaconloc.sim.simulator import World, compose, measure
 
 
 def _rss_mb() -> float:
@@ -172,7 +172,7 @@ def _constant_twist_trajectory(robot, v, omega, seconds, start, rng, rate=100.0)
     z = rng.standard_normal((n, 2))
     dl += np.sqrt(err.k_left * np.abs(dl)) * z[:, 0]
     dr += np.sqrt(err.k_right * np.abs(dr)) * z[:, 1]
-    from beaconloc.robot import arc_poses
+    from beaconloc.sim.robot import arc_poses
     poses = np.empty((n + 1, 3))
     poses[0] = start
     for k in range(n):
@@ -230,7 +230,7 @@ def _deskew_case(errors, seconds, seed=5):
 
 def eval_deskew(quick: bool) -> bool:
     seconds = 5.0 if quick else 20.0
-    from beaconloc.robot import OdometryErrors
+    from beaconloc.sim.robot import OdometryErrors
     ok = True
     for label, errors in (("exact odometry (no slip, no scale errors)", OdometryErrors()),
                           ("realistic odometry (simulate.REALISTIC_ODOMETRY)", REALISTIC_ODOMETRY)):

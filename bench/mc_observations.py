@@ -1,5 +1,5 @@
 """Monte-Carlo accuracy of range-only / bearing-only / range+bearing localization from observations
-(``beaconloc.observations``) against the bound, and range-only tracking with the EKF.
+(``beaconloc.pipeline.observations``) against the bound, and range-only tracking with the EKF.
 
     python -m bench.mc_observations [--trials 1000] [--seed 0]
 
@@ -17,11 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from beaconloc import solvers
-from beaconloc.formats import Epoch, read_poses, write_observations, write_odometry_csv
-from beaconloc.localize_job import LocalizeJob, run_localize
-from beaconloc.maps import load_map
-from beaconloc.observations import ObservationLocalizer, ObservationSettings
+from beaconloc.io.formats import (
+    Epoch,
+    read_poses,
+    write_observations,
+    write_odometry_csv,
+)
+from beaconloc.jobs.localize import LocalizeJob, run_localize
+from beaconloc.model.maps import load_map
+from beaconloc.pipeline import solvers
+from beaconloc.pipeline.observations import ObservationLocalizer, ObservationSettings
 
 
 def measure(pose, xy, rng, sr, sb):
@@ -55,9 +60,9 @@ def main(argv=None) -> int:
             bound, name = solvers.crlb(pose, m.beacon_xy, sigma_range=sr, sigma_bearing=sb).position_rmse, "CRLB"
         print(f"{label:14s} position RMSE {1e3 * rmse:6.2f} mm, {name} {1e3 * bound:6.2f} mm, ratio {rmse / bound:.3f}")
 
-    from beaconloc.scenarios import run
-    from beaconloc.sensors import lidar_preset
-    from beaconloc.simulator import World
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.sim.scenarios import run
+    from beaconloc.sim.simulator import World
 
     sim = run(World.from_map(m), lidar_preset("simtwo").with_(scan_period=0.1), seconds=12.0, seed=args.seed)
     tmp = Path(tempfile.mkdtemp(prefix="mc_obs_"))

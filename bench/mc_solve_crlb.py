@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from beaconloc import solvers
+from beaconloc.pipeline import solvers
 
 RECT = np.array([[0.90, 0.65], [-0.90, 0.65], [-0.90, -0.65], [0.90, -0.65]])
 ASYM5 = np.vstack([RECT, [[0.35, 0.65]]])

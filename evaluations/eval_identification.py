@@ -19,11 +19,11 @@ from collections import Counter
 
 import numpy as np
 
-from beaconloc.localizer import Localizer
-from beaconloc.maps import Box, Cylinder, load_map
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulate import random_clutter
-from beaconloc.simulator import World, simulate_scan
+from beaconloc.model.maps import Box, Cylinder, load_map
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.localizer import Localizer
+from beaconloc.sim.simulate import random_clutter
+from beaconloc.sim.simulator import World, simulate_scan
 
 
 def classify(fix, pose) -> str:

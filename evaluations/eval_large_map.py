@@ -18,11 +18,10 @@ from collections import Counter
 
 import numpy as np
 
-from beaconloc.localizer import Localizer
-from beaconloc.maps import Map, map_from_dict
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulator import World, simulate_scan
-
+from beaconloc.model.maps import Map, map_from_dict
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.localizer import Localizer
+from beaconloc.sim.simulator import World, simulate_scan
 from evaluations.eval_identification import classify
 
 RADIUS = 0.04

@@ -16,11 +16,9 @@ import argparse
 import math
 from collections import Counter
 
-import numpy as np
-
-from beaconloc.localizer import Localizer
-from beaconloc.maps import load_map
-from beaconloc.simulate import SimulationSpec, make_lidar, run_spec
+from beaconloc.model.maps import load_map
+from beaconloc.pipeline.localizer import Localizer
+from beaconloc.sim.simulate import SimulationSpec, make_lidar, run_spec
 
 
 def run(map_name: str, seed: int, n_clutter: int, seconds: float) -> Counter:

@@ -12,7 +12,13 @@ import time
 
 import numpy as np
 
-from beaconloc.x4 import MAX_PACKET_LEN, X4Parser, encode_packet, revolution_to_scan, synth_stream
+from beaconloc.live.x4 import (
+    MAX_PACKET_LEN,
+    X4Parser,
+    encode_packet,
+    revolution_to_scan,
+    synth_stream,
+)
 
 MAX_REV = 4096
 

@@ -1,11 +1,12 @@
-"""Tests of beaconloc.associate: gated joint (JCBB) association with a prior pose."""
+"""Tests of beaconloc.pipeline.associate: gated joint (JCBB) association with a prior pose."""
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.associate import associate
-from beaconloc.ekf import make_observations, predict_observations
-from beaconloc.maps import Beacon
+from beaconloc.model.maps import Beacon
+from beaconloc.pipeline.associate import associate
+from beaconloc.pipeline.ekf import make_observations, predict_observations
 
 RECT = np.array([[-0.9, -0.65], [0.9, -0.65], [0.9, 0.65], [-0.9, 0.65]])
 

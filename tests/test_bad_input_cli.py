@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from beaconloc.cli import app
-from beaconloc.maps import MapError, load_map, map_from_dict
+from beaconloc.jobs.cli import app
+from beaconloc.model.maps import MapError, load_map, map_from_dict
 
 runner = CliRunner()
 
@@ -47,11 +48,11 @@ MAPS = {
 def _mid_recording_corruption(rec: Path) -> Path:
     """A copy of the recording's .mcap whose second or later LaserScan has a ranges length of 2^32 - 1:
     it opens (the first scan reads) but a later message cannot be decoded."""
-    from beaconloc.sources import open_source
+    from beaconloc.io.sources import read_recording
 
     mcap = next(rec.glob("*.mcap"))
     data = mcap.read_bytes()
-    n_rays = open_source(rec).first.n_rays
+    n_rays = read_recording(rec).first.n_rays
     marks = [i for i in range(len(data) - 4) if data[i:i + 4] == struct.pack("<I", n_rays)]
     out = rec.parent / "corrupt.mcap"
     for i in marks:
@@ -59,7 +60,7 @@ def _mid_recording_corruption(rec: Path) -> Path:
         b[i:i + 4] = b"\xff\xff\xff\xff"
         out.write_bytes(bytes(b))
         try:
-            src = open_source(out)
+            src = read_recording(out)
         except ValueError:
             continue
         try:
@@ -71,7 +72,12 @@ def _mid_recording_corruption(rec: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def d(tmp_path_factory) -> Path:
-    from beaconloc.simulate import SimulationSpec, make_lidar, run_spec, write_recording
+    from beaconloc.sim.simulate import (
+        SimulationSpec,
+        make_lidar,
+        run_spec,
+        write_recording,
+    )
 
     root = tmp_path_factory.mktemp("bad")
     for name, text in MAPS.items():
@@ -250,9 +256,9 @@ def test_map_numbers_with_an_exponent_and_no_dot(d):
 
 @pytest.fixture(scope="module")
 def loc_and_scan():
-    from beaconloc.localizer import Localizer
-    from beaconloc.sensors import lidar_preset
-    from beaconloc.simulator import World, simulate_scan
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.pipeline.localizer import Localizer
+    from beaconloc.sim.simulator import World, simulate_scan
 
     m, lidar = load_map(M), lidar_preset("simtwo")
     scan = simulate_scan(World.from_map(m), lidar, np.array([0.2, 0.1, 0.5]), rng=np.random.default_rng(0))[0]
@@ -261,7 +267,7 @@ def loc_and_scan():
 
 def test_localize_rejects_what_is_not_a_scan(loc_and_scan):
     loc, scan = loc_and_scan
-    with pytest.raises(TypeError, match="expected a beaconloc.scan.Scan"):
+    with pytest.raises(TypeError, match="expected a beaconloc.model.scan.Scan"):
         loc.localize(scan.ranges)
 
 
@@ -327,9 +333,9 @@ def test_map_from_dict_geometry():
 
 
 def test_scenarios_without_a_field():
-    from beaconloc.scenarios import figure_eight
-    from beaconloc.sensors import RangeNoise
-    from beaconloc.simulate import drive_field
+    from beaconloc.model.sensors import RangeNoise
+    from beaconloc.sim.scenarios import figure_eight
+    from beaconloc.sim.simulate import drive_field
 
     with pytest.raises(ValueError, match="field: none given"):
         figure_eight(None)
@@ -381,15 +387,15 @@ def test_load_map_arbitrary_bytes(tmp_path, data):
     ({"T_base_laser": (math.nan, 0.0, 0.0)}, "T_base_laser"),    # was accepted: every pose NaN-shifted
 ])
 def test_localizer_rejects_impossible_lidars(change, match):
-    from beaconloc.localizer import Localizer
-    from beaconloc.sensors import lidar_preset
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.pipeline.localizer import Localizer
 
     with pytest.raises(ValueError, match=match):
         Localizer(load_map(M), lidar_preset("simtwo").with_(**change))
 
 
 def test_initial_pose_at_the_field_edge_is_used_far_outside_is_an_error():
-    from beaconloc.localize_job import INITIAL_POSE_MARGIN, check_initial_pose
+    from beaconloc.model.maps import INITIAL_POSE_MARGIN, check_initial_pose
 
     m = load_map("robot-at-factory-lite")
     x0, x1, y0, y1 = m.field.bounds

@@ -5,7 +5,7 @@ from beaconloc import _core
 
 
 def test_version_proves_core_loads():
-    out = subprocess.run([sys.executable, "-m", "beaconloc.cli", "--version"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "--version"], capture_output=True,
                          text=True, check=True).stdout
     assert out.startswith("beaconloc ") and f"core {_core.version()}" in out
     assert _core.simd_paths() in out
@@ -20,10 +20,10 @@ def test_simd_portable_from_the_environment():
     code = "\n".join([
         "import json, math, numpy as np",
         "from beaconloc import _core",
-        "from beaconloc.localizer import Localizer",
-        "from beaconloc.maps import Cylinder, load_map",
-        "from beaconloc.sensors import lidar_preset",
-        "from beaconloc.simulator import World, simulate_scan",
+        "from beaconloc.pipeline.localizer import Localizer",
+        "from beaconloc.model.maps import Cylinder, load_map",
+        "from beaconloc.model.sensors import lidar_preset",
+        "from beaconloc.sim.simulator import World, simulate_scan",
         "m, lidar = load_map('robot-at-factory-lite'), lidar_preset('simtwo')",
         "world = World.from_map(m, clutter=[Cylinder(0.3, -0.3, 0.03), Cylinder(-0.45, 0.25, 0.08)])",
         "rng = np.random.default_rng(3)",

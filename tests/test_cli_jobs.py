@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from beaconloc.cli import app
-from beaconloc.formats import read_poses
+from beaconloc.io.formats import read_poses
+from beaconloc.jobs.cli import app
 
 runner = CliRunner()
 

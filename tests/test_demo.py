@@ -5,9 +5,9 @@ import math
 import numpy as np
 from rich.console import Console
 
-from beaconloc.demo import demo_path, print_demo_table, run_demo
-from beaconloc.formats import read_poses, read_truth
-from beaconloc.maps import load_map
+from beaconloc.io.formats import read_poses, read_truth
+from beaconloc.jobs.demo import demo_path, print_demo_table, run_demo
+from beaconloc.model.maps import load_map
 
 
 def test_demo_short_drive(tmp_path):

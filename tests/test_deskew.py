@@ -1,13 +1,19 @@
-"""Tests of beaconloc.deskew: a static scene scanned by a moving robot, deskewed, equals the scan from
+"""Tests of beaconloc.pipeline.deskew: a static scene scanned by a moving robot, deskewed, equals the scan from
 the stamp pose (the per-ray poses are simulated analytically here, the ray casting in numpy)."""
 import math
 
 import numpy as np
 import pytest
 
-from beaconloc.deskew import (constant_velocity_pose, deskew, deskew_observations, deskew_scan,
-                              deskew_scan_poses, relative_poses)
-from beaconloc.scan import Scan
+from beaconloc.model.scan import Scan
+from beaconloc.pipeline.deskew import (
+    constant_velocity_pose,
+    deskew,
+    deskew_observations,
+    deskew_scan,
+    deskew_scan_poses,
+    relative_poses,
+)
 
 CIRCLES = np.array([[1.0, 0.5, 0.25], [-0.8, -0.4, 0.15], [0.2, 1.1, 0.1]])  # x, y, radius
 

@@ -7,10 +7,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from beaconloc.detect import DetectorConfig, detect, detect_batch, normalize_ranges
-from beaconloc.scan import Scan
-from beaconloc.scan import normalize_ranges as np_normalize
-from beaconloc.sensors import RangeNoise, lidar_preset
+from beaconloc.model.scan import Scan
+from beaconloc.model.scan import normalize_ranges as np_normalize
+from beaconloc.model.sensors import RangeNoise, lidar_preset
+from beaconloc.pipeline.detect import (
+    DetectorConfig,
+    detect,
+    detect_batch,
+    normalize_ranges,
+)
 
 SIMTWO = lidar_preset("simtwo")
 YDLIDAR = lidar_preset("ydlidar-x4")

@@ -1,13 +1,27 @@
-"""Tests of beaconloc.ekf: odometry prediction, gated joint update, consistency, boundary checks."""
+"""Tests of beaconloc.pipeline.ekf: odometry prediction, gated joint update, consistency, boundary checks."""
 import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from bench.bench_ekf import make_sequence, numpy_predict_arcs, numpy_update, BEACONS, MOUNT
-from beaconloc.ekf import (DiffDrive, Ekf, ObsStatus, OdometryNoise, chi2_gate, make_observations,
-                           predict_observations)
+from beaconloc.pipeline.ekf import (
+    DiffDrive,
+    Ekf,
+    ObsStatus,
+    OdometryNoise,
+    chi2_gate,
+    make_observations,
+    predict_observations,
+)
+from bench.bench_ekf import (
+    BEACONS,
+    MOUNT,
+    make_sequence,
+    numpy_predict_arcs,
+    numpy_update,
+)
 
 
 def test_predict_ticks_hand_computed():

@@ -6,9 +6,16 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from beaconloc.cli import app
-from beaconloc.evaluate import CHI2_3DOF_95, ErrorStats, evaluate, truth_at, wrap_angle, write_figures
-from beaconloc.formats import PosesWriter, write_truth
+from beaconloc.io.formats import PosesWriter, write_truth
+from beaconloc.jobs.cli import app
+from beaconloc.jobs.evaluate import (
+    CHI2_3DOF_95,
+    ErrorStats,
+    evaluate,
+    truth_at,
+    wrap_angle,
+    write_figures,
+)
 
 
 def poses(rows):

@@ -3,11 +3,23 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from beaconloc.formats import (POSES_COLUMNS, Epoch, FormatError, PosesWriter, read_observations,
-                               read_odometry_csv, read_poses, read_truth, write_observations,
-                               write_odometry_csv, write_poses, write_truth)
+from beaconloc.io.formats import (
+    POSES_COLUMNS,
+    Epoch,
+    FormatError,
+    PosesWriter,
+    read_observations,
+    read_odometry_csv,
+    read_poses,
+    read_truth,
+    write_observations,
+    write_odometry_csv,
+    write_poses,
+    write_truth,
+)
 
 HS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 finite = st.floats(-1e6, 1e6, allow_nan=False)

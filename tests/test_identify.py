@@ -2,13 +2,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from beaconloc.identify import IdentifyConfig, identify_global
-from beaconloc.maps import load_map
-from beaconloc.sensors import LidarModel
-from beaconloc.solvers import observation_array
+from beaconloc.model.maps import load_map
+from beaconloc.model.sensors import LidarModel
+from beaconloc.pipeline.identify import IdentifyConfig, identify_global
+from beaconloc.pipeline.solvers import observation_array
 from tests._sim import ASYM5, ang_diff, simulate
 
 

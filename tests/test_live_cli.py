@@ -10,13 +10,21 @@ import threading
 import numpy as np
 import pytest
 
-from beaconloc.formats import read_poses, write_truth
-from beaconloc.live import (LiveLocalizer, PoseLog, parse_host_port, run_simtwo, run_x4, simtwo_lidar,
-                            simulated_sweeps)
-from beaconloc.localize_job import LocalizeJob, run_localize
-from beaconloc.simtwo import PoseReply, ReplayClient, Sweep, packet_format
-from beaconloc.simulator import World, simulate_scan
-from beaconloc.thesis import THESIS_T_BASE_LASER, thesis_lidar
+from beaconloc.io.formats import read_poses, write_truth
+from beaconloc.jobs.localize import LocalizeJob, run_localize
+from beaconloc.jobs.thesis import thesis_lidar
+from beaconloc.live.run import (
+    LiveLocalizer,
+    PoseLog,
+    parse_host_port,
+    run_simtwo,
+    run_x4,
+    simtwo_lidar,
+    simulated_sweeps,
+)
+from beaconloc.live.simtwo import PoseReply, ReplayClient, Sweep, packet_format
+from beaconloc.model.sensors import THESIS_T_BASE_LASER
+from beaconloc.sim.simulator import World, simulate_scan
 
 serial = pytest.importorskip("serial")
 
@@ -113,7 +121,7 @@ def test_bridge_localizes_a_moving_robot_logs_truth_and_counts_bad_packets(tmp_p
     fixed = rows["status"] == "ok"
     np.testing.assert_allclose(rows["x"][fixed], [r.x for r in replies if r.status == "ok"], atol=1e-6)
     # evaluate reads the log: truth from the packets' own columns
-    from beaconloc.evaluate import evaluate
+    from beaconloc.jobs.evaluate import evaluate
 
     write_truth(tmp_path / "TRUTH.csv", np.column_stack([rows["stamp"], rows["x_true"], rows["y_true"],
                                                          rows["theta_true"]]))
@@ -188,7 +196,7 @@ def _free_port() -> int:
 def test_simtwo_command_line(tmp_path):
     port = _free_port()
     out = tmp_path / "POSES.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "beaconloc.cli", "simtwo", "--listen", f"127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, "-m", "beaconloc.jobs.cli", "simtwo", "--listen", f"127.0.0.1:{port}",
                              "--out", str(out), "--max-packets", "3", "--timeout", "20", "--no-status",
                              "--initial-pose", "0,0,0.9"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -215,16 +223,16 @@ def test_simtwo_command_line(tmp_path):
 
 
 def test_simtwo_command_rejects_bad_options():
-    r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "simtwo", "--listen", "nowhere", "--timeout", "1"],
+    r = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "simtwo", "--listen", "nowhere", "--timeout", "1"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "HOST:PORT" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "simtwo", "--laser-mount", "1,2", "--timeout", "1"],
+    r = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "simtwo", "--laser-mount", "1,2", "--timeout", "1"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "--laser-mount" in r.stderr
 
 
 def test_pose_log_keeps_stamps_monotonic(tmp_path):
-    from beaconloc.localizer import Fix
+    from beaconloc.pipeline.localizer import Fix
 
     log = PoseLog(tmp_path / "p.csv")
     f = Fix(10.0, np.array([0.1, 0.2, 0.3]), np.eye(3) * 1e-4, "ok", 3, 1, 3, "prior")
@@ -242,7 +250,7 @@ X4_TRUTH = (0.3, -0.2, 0.8)
 
 
 def _x4_stream(corrupt: bool):
-    from beaconloc.x4 import synth_world_stream
+    from beaconloc.live.x4 import synth_world_stream
 
     world = World.from_map(ASYM5)
     _, packets = synth_world_stream(world, X4_TRUTH, 4, noise_mm=2.0, seed=1)
@@ -263,7 +271,7 @@ def _x4_stream(corrupt: bool):
 
 
 def test_x4_live_on_a_pty_writes_poses_and_a_replayable_recording(tmp_path):
-    from beaconloc.x4 import X4Emulator
+    from beaconloc.live.x4 import X4Emulator
 
     stream, n_bad = _x4_stream(corrupt=True)
     assert n_bad > 0
@@ -298,13 +306,13 @@ def test_x4_live_on_a_pty_writes_poses_and_a_replayable_recording(tmp_path):
 
 
 def test_x4_command_line_on_a_pty(tmp_path):
-    from beaconloc.x4 import X4Emulator
+    from beaconloc.live.x4 import X4Emulator
 
     stream, _ = _x4_stream(corrupt=False)
     master, slave = os.openpty()
     emu = X4Emulator(master, stream, power_on_info=False).start()
     try:
-        r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "x4", "--port", os.ttyname(slave), "--map", ASYM5,
+        r = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "x4", "--port", os.ttyname(slave), "--map", ASYM5,
                             "--out", str(tmp_path / "p.csv"), "--max-scans", "3", "--no-status"],
                            capture_output=True, text=True, timeout=60)
     finally:
@@ -317,7 +325,7 @@ def test_x4_command_line_on_a_pty(tmp_path):
 
 
 def test_x4_missing_device_is_a_clear_error(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "x4", "--port", str(tmp_path / "ttyNOPE"),
+    r = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "x4", "--port", str(tmp_path / "ttyNOPE"),
                         "--max-scans", "1"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "ttyNOPE" in r.stderr
     with pytest.raises(ValueError, match="max-scans"):
@@ -325,8 +333,8 @@ def test_x4_missing_device_is_a_clear_error(tmp_path):
 
 
 def test_live_localizer_uses_the_previous_fix_as_prior():
-    from beaconloc.localizer import Localizer
-    from beaconloc.maps import load_map
+    from beaconloc.model.maps import load_map
+    from beaconloc.pipeline.localizer import Localizer
 
     world = World.from_map("robot-at-factory-lite")
     lid = thesis_lidar()
@@ -346,8 +354,8 @@ def test_live_localizer_uses_the_previous_fix_as_prior():
 
 
 def test_a_fix_with_an_invalid_covariance_becomes_no_fix():
-    from beaconloc.localizer import Fix, Localizer
-    from beaconloc.maps import load_map
+    from beaconloc.model.maps import load_map
+    from beaconloc.pipeline.localizer import Fix, Localizer
 
     def poison(scan, fix, odometry):
         cov = fix.cov.copy()
@@ -368,7 +376,7 @@ def test_simtwo_command_stops_cleanly_on_ctrl_c(tmp_path):
 
     port = _free_port()
     out = tmp_path / "POSES.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "beaconloc.cli", "simtwo", "--listen", f"127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, "-m", "beaconloc.jobs.cli", "simtwo", "--listen", f"127.0.0.1:{port}",
                              "--out", str(out), "--no-status"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -417,8 +425,8 @@ def test_bridge_fuses_the_wheel_encoders_with_the_ekf(tmp_path):
 
 
 def test_encoder_odometry_integrates_and_unwraps():
-    from beaconloc.ekf import DiffDrive
-    from beaconloc.live import EncoderOdometry
+    from beaconloc.live.run import EncoderOdometry
+    from beaconloc.pipeline.ekf import DiffDrive
 
     robot = DiffDrive()
     enc = EncoderOdometry(robot, counter_bits=16)
@@ -434,9 +442,9 @@ def test_ekf_without_encoders_keeps_the_track():
     the sweeps. That velocity comes from differences of poses of skewed sweeps; unsmoothed, the loop
     (velocity -> deskew -> pose -> velocity) oscillated until the track was lost (about sweep 98 of this
     drive) and fell to the rectangle's twins. Smoothed, every sweep stays a single hypothesis."""
-    from beaconloc.live import LiveTracker
-    from beaconloc.localizer import Localizer
-    from beaconloc.maps import load_map
+    from beaconloc.live.run import LiveTracker
+    from beaconloc.model.maps import load_map
+    from beaconloc.pipeline.localizer import Localizer
 
     sweeps, truth = simulated_sweeps(150, seed=0)
     model, m = simtwo_lidar(), load_map("robot-at-factory-lite")
@@ -454,8 +462,8 @@ def test_bridge_encoder_geometry_and_channels(tmp_path):
     """Another robot's encoders: counts at twice the resolution, sent as channels 2 and 3 of the encoder
     line. Declared (ticks_per_rev 7680, channels 2,3) the EKF matches the thesis robot's run on the
     original counts; declared wrong (the defaults) the odometry is twice too long and the fixes worse."""
-    from beaconloc.ekf import DiffDrive
-    from beaconloc.live import EncoderOdometry
+    from beaconloc.live.run import EncoderOdometry
+    from beaconloc.pipeline.ekf import DiffDrive
 
     sweeps, truth = simulated_sweeps(40, seed=2, with_encoders=True)
     moved = [Sweep(s.ranges, np.array([7.0, -3.0, 2 * s.encoders[0], 2 * s.encoders[1]]), s.truth) for s in sweeps]
@@ -480,6 +488,6 @@ def test_simtwo_command_rejects_bad_encoder_options():
     for args, what in ((["--encoder-channels", "1,1"], "--encoder-channels"), (["--encoder-channels", "a"], "--encoder-channels"),
                        (["--wheel-base", "0"], "--wheel-base"), (["--ticks-per-rev", "0"], "--ticks-per-rev"),
                        (["--counter-bits", "0"], "--counter-bits")):
-        r = subprocess.run([sys.executable, "-m", "beaconloc.cli", "simtwo", "--timeout", "1", *args],
+        r = subprocess.run([sys.executable, "-m", "beaconloc.jobs.cli", "simtwo", "--timeout", "1", *args],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and what in r.stderr, (args, r.stderr)

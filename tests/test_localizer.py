@@ -3,13 +3,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.localizer import Localizer, LocalizerSettings
-from beaconloc.maps import Cylinder, Box, load_map, map_from_dict
-from beaconloc.scan import Scan
-from beaconloc.sensors import RangeNoise, lidar_preset
-from beaconloc.simulator import World, simulate_scan
+from beaconloc.model.maps import Box, Cylinder, load_map, map_from_dict
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import RangeNoise, lidar_preset
+from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
+from beaconloc.sim.simulator import World, simulate_scan
 
 
 def _poses(rng, n, m):
@@ -131,7 +132,7 @@ def test_batch_equals_single_calls():
 
 def test_sequence_covariances_stay_valid_on_a_moving_robot():
     """Regression: a two-beacon fix from grazing rays once gave an indefinite covariance (sweep 357)."""
-    from beaconloc import live
+    from beaconloc.live import run as live
 
     sweeps, truth = live.simulated_sweeps(400, seed=0)
     model = live.simtwo_lidar()
@@ -151,7 +152,7 @@ def test_sequence_covariances_stay_valid_on_a_moving_robot():
 
 def test_pose_or_nan_checks_the_covariance():
     """A fix's covariance must be finite and positive semi-definite, else the fix reads as none."""
-    from beaconloc.localizer import _pose_or_nan
+    from beaconloc.pipeline.localizer import _pose_or_nan
 
     def fix(cov, status=0, pose=(0.1, -0.2, 0.3)):
         return {"x": pose[0], "y": pose[1], "theta": pose[2], "status": status, "cov": np.asarray(cov, float)}

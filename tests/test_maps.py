@@ -1,6 +1,6 @@
 import pytest
 
-from beaconloc.maps import BUILTIN_MAPS, MapError, load_map, map_from_dict
+from beaconloc.model.maps import BUILTIN_MAPS, MapError, load_map, map_from_dict
 
 
 def test_builtin_raf_lite():

@@ -1,15 +1,22 @@
-"""Range-only / bearing-only / mixed localization from the observations CSV (beaconloc.observations)."""
+"""Range-only / bearing-only / mixed localization from the observations CSV (beaconloc.pipeline.observations)."""
 import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from beaconloc import solvers
-from beaconloc.formats import Epoch, FormatError, read_poses, write_observations, write_odometry_csv
-from beaconloc.localize_job import LocalizeJob, run_localize
-from beaconloc.maps import load_map
-from beaconloc.observations import ObservationLocalizer, ObservationSettings
+from beaconloc.io.formats import (
+    Epoch,
+    FormatError,
+    read_poses,
+    write_observations,
+    write_odometry_csv,
+)
+from beaconloc.jobs.localize import LocalizeJob, run_localize
+from beaconloc.model.maps import load_map
+from beaconloc.pipeline import solvers
+from beaconloc.pipeline.observations import ObservationLocalizer, ObservationSettings
 
 ASYM5 = load_map("robot-at-factory-lite-asym5")
 RECT = load_map("robot-at-factory-lite")
@@ -191,9 +198,9 @@ def test_bad_ids_are_clear_errors():
 # ------------------------------------------------------------------------------ the localize job
 
 def _drive(seconds=12.0, seed=0):
-    from beaconloc.scenarios import run
-    from beaconloc.sensors import lidar_preset
-    from beaconloc.simulator import World
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.sim.scenarios import run
+    from beaconloc.sim.simulator import World
 
     sim = run(World.from_map(ASYM5), lidar_preset("simtwo").with_(scan_period=0.1), seconds=seconds, seed=seed)
     return sim.truth, sim.odometry
@@ -239,7 +246,7 @@ def test_localize_job_range_only_with_ekf_recovers_the_heading(tmp_path):
 def test_localize_job_bearing_only_unknown_ids_and_cli(tmp_path):
     from typer.testing import CliRunner
 
-    from beaconloc.cli import app
+    from beaconloc.jobs.cli import app
 
     truth, _ = _drive(seconds=3.0)
     rng = np.random.default_rng(11)
@@ -258,7 +265,7 @@ def test_localize_job_bearing_only_unknown_ids_and_cli(tmp_path):
 def test_localize_job_errors(tmp_path):
     from typer.testing import CliRunner
 
-    from beaconloc.cli import app
+    from beaconloc.jobs.cli import app
 
     good = "stamp,beacon,range,bearing\n0.0,1,1.0,\n"
     cases = {

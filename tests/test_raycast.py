@@ -3,10 +3,11 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from beaconloc import _core
-from beaconloc.simulator import NO_HIT_TAG, compose, reference_cast_rays
+from beaconloc.sim.simulator import NO_HIT_TAG, compose, reference_cast_rays
 
 NO_SEG = np.zeros((0, 5))
 NO_CIRC = np.zeros((0, 4))

@@ -5,11 +5,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from beaconloc.recording import (LASER_SCAN, ODOMETRY, RecordingError, RecordingWriter,
-                                 open_recording)
-from beaconloc.scan import Scan
+from beaconloc.io.recording import (
+    LASER_SCAN,
+    ODOMETRY,
+    RecordingError,
+    RecordingWriter,
+    open_recording,
+)
+from beaconloc.model.scan import Scan
 
 F32 = np.float32
 N = 6

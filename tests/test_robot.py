@@ -3,11 +3,18 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.robot import (DiffDriveParams, DiffDriveRobot, OdometryErrors, arc_poses, integrate_arcs,
-                             wrap)
-from beaconloc.scenarios import PathFollow, drive, odometry_table
+from beaconloc.sim.robot import (
+    DiffDriveParams,
+    DiffDriveRobot,
+    OdometryErrors,
+    arc_poses,
+    integrate_arcs,
+    wrap,
+)
+from beaconloc.sim.scenarios import PathFollow, drive, odometry_table
 
 B = 0.186
 

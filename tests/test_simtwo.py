@@ -5,11 +5,19 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.sensors import lidar_preset
-from beaconloc.simtwo import (PacketError, PoseReply, ReplayClient, SimTwoBridge, Sweep,
-                              echo_truth_callback, packet_format)
+from beaconloc.live.simtwo import (
+    PacketError,
+    PoseReply,
+    ReplayClient,
+    SimTwoBridge,
+    Sweep,
+    echo_truth_callback,
+    packet_format,
+)
+from beaconloc.model.sensors import lidar_preset
 
 N = 360
 

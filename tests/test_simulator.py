@@ -3,15 +3,30 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.maps import Box, Cylinder, load_map, map_from_dict
-from beaconloc.robot import DiffDriveRobot
-from beaconloc.scenarios import (ODOM_COLUMNS, PathFollow, figure_eight, path_from_csv, random_waypoints, run,
-                                 static_poses)
-from beaconloc.sensors import RangeNoise, lidar_preset
-from beaconloc.simulator import (CLUTTER_TAG, NO_HIT_TAG, WALL_TAG, World, compose, reference_cast_rays,
-                                 simulate_scan)
+from beaconloc.model.maps import Box, Cylinder, load_map, map_from_dict
+from beaconloc.model.sensors import RangeNoise, lidar_preset
+from beaconloc.sim.robot import DiffDriveRobot
+from beaconloc.sim.scenarios import (
+    ODOM_COLUMNS,
+    PathFollow,
+    figure_eight,
+    path_from_csv,
+    random_waypoints,
+    run,
+    static_poses,
+)
+from beaconloc.sim.simulator import (
+    CLUTTER_TAG,
+    NO_HIT_TAG,
+    WALL_TAG,
+    World,
+    compose,
+    reference_cast_rays,
+    simulate_scan,
+)
 
 RAF = load_map("robot-at-factory-lite")
 

@@ -11,16 +11,25 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from typer.testing import CliRunner
 
-from beaconloc.cli import app
-from beaconloc.detect import DetectorConfig, detect
-from beaconloc.formats import read_poses
-from beaconloc.localizer import Fix
-from beaconloc.maps import load_map
-from beaconloc.sensors import lidar_preset
-from beaconloc.sides import map_group_names, merge_fixes
-from beaconloc.skoltech import (ANGLE_INCREMENT, ANGLE_MIN, N_RAYS, SkoltechError, is_skoltech_array,
-                                load_skoltech, odometry_from_array, odometry_path_for, scans_from_array)
-from beaconloc.sources import SourceError, open_source
+from beaconloc.io.formats import read_poses
+from beaconloc.io.skoltech import (
+    ANGLE_INCREMENT,
+    ANGLE_MIN,
+    N_RAYS,
+    SkoltechError,
+    is_skoltech_array,
+    load_skoltech,
+    odometry_from_array,
+    odometry_path_for,
+    scans_from_array,
+)
+from beaconloc.io.sources import SourceError, read_recording
+from beaconloc.jobs.cli import app
+from beaconloc.model.maps import load_map
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.detect import DetectorConfig, detect
+from beaconloc.pipeline.localizer import Fix
+from beaconloc.pipeline.sides import map_group_names, merge_fixes
 
 runner = CliRunner()
 MOUNT = (0.0, 0.06, math.pi / 2)
@@ -143,10 +152,10 @@ def test_reader_errors_name_the_problem(tmp_path):
     with pytest.raises(SkoltechError, match="laser_scans1.npy"):
         load_skoltech(bad)
     with pytest.raises(SourceError, match="laser_scans1.npy"):
-        open_source(bad)
+        read_recording(bad)
     np.save(tmp_path / "other.npy", np.zeros((4, 3)))
     with pytest.raises(SourceError, match="other.npy"):
-        open_source(tmp_path / "other.npy")
+        read_recording(tmp_path / "other.npy")
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -202,7 +211,7 @@ def test_ray_intensity_gate_separates_beacon_from_board():
 
 # -- the .npy source and the CLI ------------------------------------------------------------------
 def test_npy_source_with_odometry(synth_files):
-    src = open_source(synth_files / "laser_scans7.npy", scan_period=0.2)
+    src = read_recording(synth_files / "laser_scans7.npy", scan_period=0.2)
     assert src.count == 3 and [s.stamp for s in src.scans()] == pytest.approx([0.0, 0.2, 0.4])
     odo = src.odometry(None)
     assert odo.shape == (3, 6)
@@ -337,10 +346,10 @@ def test_real_eval_script(tmp_path):
 
 
 def test_source_noise_precedence(synth_files):
-    from beaconloc.skoltech import RANGE_SIGMA
-    from beaconloc.sources import lidar_for
+    from beaconloc.io.skoltech import RANGE_SIGMA
+    from beaconloc.io.sources import lidar_for
 
-    src = open_source(synth_files / "laser_scans7.npy")
+    src = read_recording(synth_files / "laser_scans7.npy")
     assert src.noise.constant == RANGE_SIGMA
     assert lidar_for(src.first, MOUNT, None, None, src.noise).noise.constant == RANGE_SIGMA
     assert lidar_for(src.first, MOUNT, 0.03, None, src.noise).noise.constant == 0.03          # --range-sigma
@@ -368,7 +377,7 @@ def test_real_single_scans(tmp_path):
 def test_real_ekf_spin_centre():
     """The tracker with the recording's odometry, its error share estimated from the data: every frame
     fixed and the spinning robot's centre within 10 mm (standard deviation)."""
-    pytest.importorskip("beaconloc.tracker")
+    pytest.importorskip("beaconloc.pipeline.tracker")
     from bench.eval_skoltech import ekf_runs, evaluate
 
     r = evaluate(DATA, 3500.0)
@@ -383,15 +392,15 @@ def test_real_ekf_spin_centre():
 def test_tracker_with_intensity_gate_synthetic(tmp_path):
     """The tracker's deskew refit keeps the rays' intensities (an intensity-gated detector needs them):
     a robot standing still, odometry standing still, the refit runs on every beacon."""
-    tracker = pytest.importorskip("beaconloc.tracker")
-    from beaconloc.localizer import LocalizerSettings
-    from beaconloc.sources import lidar_for
+    tracker = pytest.importorskip("beaconloc.pipeline.tracker")
+    from beaconloc.io.sources import lidar_for
+    from beaconloc.pipeline.localizer import LocalizerSettings
 
     m = load_map("eurobot-2018-orange")
     pose = TRUE_POSES[0]
     np.save(tmp_path / "laser_scans2.npy", np.stack([synth_scan(pose, m)] * 4))
     np.save(tmp_path / "odom_coords2.npy", np.tile([0.1, 0.2, 0.3], (4, 1)))
-    src = open_source(tmp_path / "laser_scans2.npy")
+    src = read_recording(tmp_path / "laser_scans2.npy")
     model = lidar_for(src.first, MOUNT, None, None, src.noise)
     ts = tracker.TrackerSettings(localizer=LocalizerSettings(min_intensity=3500.0))
     rows = list(tracker.track_recording(src.scans(), src.odometry(None), m, model, ts))

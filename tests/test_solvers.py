@@ -2,11 +2,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from beaconloc import solvers
-from beaconloc.sensors import RangeNoise
+from beaconloc.model.sensors import RangeNoise
+from beaconloc.pipeline import solvers
 from tests._sim import ASYM5, RECT, ang_diff, predict, simulate
 
 MOUNTS = [(0.0, 0.0, 0.0), (0.15, 0.0, 0.0), (0.0, 0.06, math.pi / 2)]

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from beaconloc.thesis import run_thesis, summary, write_thesis
+from beaconloc.jobs.thesis import run_thesis, summary, write_thesis
 
 
 def test_thesis_experiments(tmp_path):

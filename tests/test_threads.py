@@ -3,10 +3,10 @@ import threading
 
 import numpy as np
 
-from beaconloc.localizer import Localizer
-from beaconloc.maps import load_map
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulator import World, simulate_scan
+from beaconloc.model.maps import load_map
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.localizer import Localizer
+from beaconloc.sim.simulator import World, simulate_scan
 
 
 def test_one_localizer_shared_by_threads_gives_each_call_its_own_scan_result():

@@ -4,18 +4,26 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from beaconloc.formats import PosesWriter, read_poses
-from beaconloc.maps import load_map
-from beaconloc.robot import DiffDriveRobot, OdometryErrors
-from beaconloc.scan import Scan
-from beaconloc.scenarios import PathFollow, figure_eight, run
-from beaconloc.sensors import lidar_preset
-from beaconloc.simulate import REALISTIC_ODOMETRY
-from beaconloc.simulator import World
-from beaconloc.tracker import (TRACK_EXTRA_COLUMNS, OdometryTrack, Tracker, TrackerSettings, odometry_from_ticks,
-                               track_recording, unwrap_counter)
+from beaconloc.io.formats import PosesWriter, read_poses
+from beaconloc.model.maps import load_map
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import lidar_preset
+from beaconloc.pipeline.tracker import (
+    TRACK_EXTRA_COLUMNS,
+    OdometryTrack,
+    Tracker,
+    TrackerSettings,
+    odometry_from_ticks,
+    track_recording,
+    unwrap_counter,
+)
+from beaconloc.sim.robot import DiffDriveRobot, OdometryErrors
+from beaconloc.sim.scenarios import PathFollow, figure_eight, run
+from beaconloc.sim.simulate import REALISTIC_ODOMETRY
+from beaconloc.sim.simulator import World
 
 RECT = load_map("robot-at-factory-lite")
 ASYM = load_map("robot-at-factory-lite-asym5")
@@ -176,7 +184,7 @@ def test_coasting_grows_covariance_until_no_fix_then_recovers(drive):
 def test_single_beacon_still_updates(drive):
     """Scans that see only beacon B1 (the world has only it; the map has all four)."""
     one = load_map("robot-at-factory-lite")
-    from beaconloc.maps import Map
+    from beaconloc.model.maps import Map
     only_b1 = Map(beacons=one.beacons[:1], name="b1", field=one.field)
     s1 = sim(RECT, seconds=12.0, seed=3, world_map=only_b1)
     start = s1.truth[0, 1:]
@@ -264,7 +272,7 @@ def test_unwrap_16_bit_counters():
     wrapped = np.mod(true, 1 << 16)
     assert unwrap_counter(wrapped, 16).tolist() == true.tolist()
     rob = DiffDriveRobot()
-    from beaconloc.ekf import DiffDrive
+    from beaconloc.pipeline.ekf import DiffDrive
     t = np.arange(true.size) * 0.5
     a = odometry_from_ticks(t, true, true + 100, DiffDrive(), None)
     b = odometry_from_ticks(t, wrapped, np.mod(true + 100, 1 << 16), DiffDrive(), counter_bits=16)
@@ -316,8 +324,7 @@ def test_rows_round_trip_through_poses_csv(drive, tmp_path):
 
 
 def test_velocity_odometry_from_csv_tracks(drive, tmp_path):
-    from beaconloc.formats import write_odometry_csv
-    from beaconloc.tracker import odometry_from_csv
+    from beaconloc.io.formats import odometry_from_csv, write_odometry_csv
 
     od = drive.odometry
     # v, omega hold from each stamp on: the simulator's are over the interval ending at the stamp

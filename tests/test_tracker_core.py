@@ -5,16 +5,28 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from bench.bench_simtwo import numpy_predict, numpy_refit, numpy_relative_poses, numpy_segments
 from beaconloc import _core
-from beaconloc.ekf import Ekf
-from beaconloc.live import EncoderOdometry, LiveTracker, _cov_ok, simtwo_lidar, simulated_sweeps
-from beaconloc.maps import load_map
-from beaconloc.scan import Scan
-from beaconloc.robot import integrate_arcs
-from beaconloc.tracker import OdometryTrack, Tracker, TrackerSettings
+from beaconloc.live.run import (
+    EncoderOdometry,
+    LiveTracker,
+    _cov_ok,
+    simtwo_lidar,
+    simulated_sweeps,
+)
+from beaconloc.model.maps import load_map
+from beaconloc.model.scan import Scan
+from beaconloc.pipeline.ekf import Ekf
+from beaconloc.pipeline.tracker import OdometryTrack, Tracker, TrackerSettings
+from beaconloc.sim.robot import integrate_arcs
+from bench.bench_simtwo import (
+    numpy_predict,
+    numpy_refit,
+    numpy_relative_poses,
+    numpy_segments,
+)
 
 RECT = load_map("robot-at-factory-lite")
 MODEL = simtwo_lidar()

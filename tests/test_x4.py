@@ -5,14 +5,27 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from beaconloc import x4
-from beaconloc.scan import Scan
-from beaconloc.sensors import lidar_preset
-from beaconloc.x4 import (DeviceInfo, Health, X4Driver, X4Emulator, X4Error, X4Parser, X4Revolution,
-                          ReplyScanner, decode_packet, encode_packet, revolution_points,
-                          revolution_to_scan, synth_stream)
+from beaconloc.live import x4
+from beaconloc.live.x4 import (
+    DeviceInfo,
+    Health,
+    ReplyScanner,
+    X4Driver,
+    X4Emulator,
+    X4Error,
+    X4Parser,
+    X4Revolution,
+    decode_packet,
+    encode_packet,
+    revolution_points,
+    revolution_to_scan,
+    synth_stream,
+)
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import lidar_preset
 
 try:
     import serial  # pyserial: the `serial` extra; only the port tests need it

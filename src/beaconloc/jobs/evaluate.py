@@ -1,0 +1,328 @@
+"""Accuracy of estimated poses against ground truth: errors, summary table, metrics file, figures.
+
+Symbols. Row ``k`` of POSES has stamp ``s_k``, status, and (for ``ok``/``ambiguous``) the estimate
+``T_map_base_hat = (x_k, y_k, theta_k)`` with variances ``var_x, var_y, var_theta``. Ground truth is
+a sequence ``(t_j, x_j, y_j, theta_j)`` with strictly increasing ``t_j``.
+
+Matching. Row ``k`` is *matched* when the nearest truth stamp is within ``max_dt`` seconds of
+``s_k``. The truth at ``s_k`` is then linearly interpolated between the two truth samples that
+bracket ``s_k`` (heading unwrapped along the truth sequence, so the truth must not turn by pi or more
+between samples), or is the end sample when ``s_k`` lies just outside the truth's span (no
+extrapolation). Unmatched rows are counted and excluded from the errors.
+
+Errors, over matched rows with a pose:
+``e_pos = |(x_k, y_k) - (x_true, y_true)|`` (m), ``e_theta = wrap(theta_k - theta_true)`` in
+(-pi, pi] (rad); for each, RMSE, mean, median, 95th percentile and max of the absolute value, over
+all rows with a pose and separately per status. Consistency: where all three variances are > 0, the
+(diagonal) normalised estimation error squared ``NEES = dx^2/var_x + dy^2/var_y + dtheta^2/var_theta``;
+a consistent estimator has mean NEES ~ 3 and ~95 % of rows below the chi-square(3) 95 % quantile 7.815.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+
+from beaconloc.io.formats import STATUSES, read_poses, read_truth
+
+__all__ = ["ErrorStats", "EvaluationResult", "evaluate", "truth_at", "wrap_angle", "write_figures",
+           "write_metrics", "write_errors_csv", "CHI2_3DOF_95"]
+
+#: chi-square quantile, 3 degrees of freedom, 95 %.
+CHI2_3DOF_95 = 7.814727903251178
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi]."""
+    a = np.asarray(a, dtype=np.float64)
+    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+@dataclass
+class ErrorStats:
+    """Statistics of the absolute value of an error over ``n`` rows (NaN when ``n == 0``)."""
+
+    n: int
+    rmse: float
+    mean: float
+    median: float
+    p95: float
+    max: float
+
+    @classmethod
+    def of(cls, e: np.ndarray) -> "ErrorStats":
+        a = np.abs(np.asarray(e, dtype=np.float64))
+        a = a[np.isfinite(a)]
+        if a.size == 0:
+            return cls(0, *(math.nan,) * 5)
+        return cls(int(a.size), float(np.sqrt(np.mean(a * a))), float(np.mean(a)), float(np.median(a)),
+                   float(np.percentile(a, 95)), float(np.max(a)))
+
+
+@dataclass
+class EvaluationResult:
+    """Per-row errors and their summary. Arrays have one entry per POSES row (NaN where the row has no
+    pose or no matching truth)."""
+
+    stamp: np.ndarray
+    status: np.ndarray
+    estimate: np.ndarray          # (N, 3) x, y, theta (NaN for no_fix)
+    variance: np.ndarray          # (N, 3) var_x, var_y, var_theta
+    truth: np.ndarray             # (N, 3) truth at the row's stamp (NaN when unmatched)
+    matched: np.ndarray           # (N,) bool
+    position_error: np.ndarray    # (N,) m
+    heading_error: np.ndarray     # (N,) rad, signed, wrapped
+    nees: np.ndarray              # (N,) diagonal NEES (NaN without variances)
+    truth_track: np.ndarray       # (M, 4) the whole truth [stamp, x, y, theta]
+    max_dt: float
+    position: ErrorStats = field(init=False)
+    heading: ErrorStats = field(init=False)
+    by_status: Dict[str, Dict[str, ErrorStats]] = field(init=False)
+
+    def __post_init__(self):
+        self.position = ErrorStats.of(self.position_error)
+        self.heading = ErrorStats.of(self.heading_error)
+        self.by_status = {}
+        for st in ("ok", "ambiguous"):
+            m = self.status == st
+            if np.any(m):
+                self.by_status[st] = {"position": ErrorStats.of(self.position_error[m]),
+                                      "heading": ErrorStats.of(self.heading_error[m])}
+
+    # -- counts ----------------------------------------------------------------------------------
+    @property
+    def n_rows(self) -> int:
+        return int(self.stamp.size)
+
+    @property
+    def n_unmatched(self) -> int:
+        return int(np.count_nonzero(~self.matched))
+
+    def status_counts(self) -> Dict[str, int]:
+        return {st: int(np.count_nonzero(self.status == st)) for st in STATUSES}
+
+    def status_share(self) -> Dict[str, float]:
+        n = max(self.n_rows, 1)
+        return {st: c / n for st, c in self.status_counts().items()}
+
+    def nees_summary(self) -> Dict[str, float]:
+        v = self.nees[np.isfinite(self.nees)]
+        if v.size == 0:
+            return {"n": 0, "mean": math.nan, "share_below_chi2_95": math.nan}
+        return {"n": int(v.size), "mean": float(np.mean(v)),
+                "share_below_chi2_95": float(np.mean(v <= CHI2_3DOF_95))}
+
+    # -- output ----------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """JSON-ready summary (NaN written as null)."""
+        def stats(s: ErrorStats) -> dict:
+            return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in s.__dict__.items()}
+
+        nees = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in self.nees_summary().items()}
+        return {
+            "n_rows": self.n_rows, "n_unmatched": self.n_unmatched, "max_dt": self.max_dt,
+            "status_counts": self.status_counts(), "status_share": self.status_share(),
+            "position_m": stats(self.position), "heading_rad": stats(self.heading),
+            "by_status": {st: {"position_m": stats(d["position"]), "heading_rad": stats(d["heading"])}
+                          for st, d in self.by_status.items()},
+            "nees_diagonal": nees,
+        }
+
+    def format_table(self):
+        """A rich Table: position (mm) and heading (deg) errors, status shares, unmatched rows."""
+        from rich.table import Table
+
+        t = Table(title="beaconloc evaluate", show_lines=False)
+        for col in ("rows", "n", "RMSE", "mean", "median", "p95", "max"):
+            t.add_column(col, justify="right" if col != "rows" else "left")
+
+        def add(label: str, s: ErrorStats, scale: float, unit: str) -> None:
+            f = (lambda v: "-" if math.isnan(v) else f"{v * scale:.2f}")
+            t.add_row(f"{label} [{unit}]", str(s.n), f(s.rmse), f(s.mean), f(s.median), f(s.p95), f(s.max))
+
+        add("position, all with pose", self.position, 1e3, "mm")
+        add("heading, all with pose", self.heading, 180 / math.pi, "deg")
+        if "ambiguous" in self.by_status:
+            for st, d in self.by_status.items():
+                add(f"position, {st}", d["position"], 1e3, "mm")
+                add(f"heading, {st}", d["heading"], 180 / math.pi, "deg")
+        counts, share = self.status_counts(), self.status_share()
+        caption = [", ".join(f"{st} {counts[st]} ({100 * share[st]:.1f} %)" for st in STATUSES),
+                   f"{self.n_rows} rows, {self.n_unmatched} without truth within {self.max_dt:g} s"]
+        nz = self.nees_summary()
+        if nz["n"]:
+            caption.append(f"NEES (diag., {nz['n']} rows): mean {nz['mean']:.2f} (consistent: 3), "
+                           f"{100 * nz['share_below_chi2_95']:.1f} % below chi2(3) 95 % (consistent: 95 %)")
+        t.caption = "\n".join(caption)
+        return t
+
+
+def _truth_array(truth) -> np.ndarray:
+    if isinstance(truth, (str, Path)):
+        truth = read_truth(truth)
+    if isinstance(truth, dict):
+        a = np.column_stack([np.asarray(truth[c], dtype=np.float64).reshape(-1)
+                             for c in ("stamp", "x", "y", "theta")])
+    else:
+        a = np.asarray(truth, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 4:
+        raise ValueError(f"truth must be (M, 4) [stamp, x, y, theta], got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("truth must be finite")
+    if a.shape[0] and np.any(np.diff(a[:, 0]) <= 0):
+        raise ValueError("truth stamps must be strictly increasing")
+    return a
+
+
+def truth_at(truth, stamps, max_dt: float):
+    """Truth (x, y, theta) at ``stamps`` and whether each was matched (see the module docstring).
+    Returns ``(values (N, 3) with NaN where unmatched, matched (N,) bool)``."""
+    a = _truth_array(truth)
+    s = np.asarray(stamps, dtype=np.float64).reshape(-1)
+    out = np.full((s.size, 3), np.nan)
+    if a.shape[0] == 0 or s.size == 0:
+        return out, np.zeros(s.size, dtype=bool)
+    t = a[:, 0]
+    j = np.clip(np.searchsorted(t, s), 1, max(t.size - 1, 1))
+    if t.size == 1:
+        dt = np.abs(s - t[0])
+    else:
+        dt = np.minimum(np.abs(s - t[j - 1]), np.abs(s - t[j]))
+    matched = np.isfinite(s) & (dt <= max_dt)
+    th = np.unwrap(a[:, 3])
+    sc = np.clip(s, t[0], t[-1])  # no extrapolation: outside the span, the end sample
+    with np.errstate(invalid="ignore"):
+        vals = np.column_stack([np.interp(sc, t, a[:, 1]), np.interp(sc, t, a[:, 2]),
+                                wrap_angle(np.interp(sc, t, th))])
+    out[matched] = vals[matched]
+    return out, matched
+
+
+def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
+    """Compare POSES (a path or the dict of :func:`beaconloc.io.formats.read_poses`) with truth (a path,
+    a dict of ``stamp, x, y, theta`` or an (M, 4) array). ``max_dt`` (s): the largest distance from a
+    row's stamp to the nearest truth stamp for the row to be matched."""
+    if not (isinstance(max_dt, (int, float)) and math.isfinite(max_dt) and max_dt >= 0):
+        raise ValueError(f"max_dt must be a finite number >= 0, got {max_dt!r}")
+    if isinstance(poses, (str, Path)):
+        poses = read_poses(poses)
+    for c in ("stamp", "x", "y", "theta", "status"):
+        if c not in poses:
+            raise ValueError(f"poses: missing column {c!r}")
+    stamp = np.asarray(poses["stamp"], dtype=np.float64).reshape(-1)
+    n = stamp.size
+    status = np.asarray(poses["status"]).astype(str).reshape(-1)
+    if status.size != n:
+        raise ValueError("poses: status and stamp differ in length")
+    bad = ~np.isin(status, STATUSES)
+    if np.any(bad):
+        raise ValueError(f"poses: unknown status {str(status[bad][0])!r}")
+    est = np.column_stack([np.asarray(poses[c], dtype=np.float64).reshape(-1) for c in ("x", "y", "theta")])
+    var = np.column_stack([np.asarray(poses.get(c, np.full(n, np.nan)), dtype=np.float64).reshape(-1)
+                           for c in ("var_x", "var_y", "var_theta")])
+    if est.shape != (n, 3) or var.shape != (n, 3):
+        raise ValueError("poses: columns differ in length")
+    has_pose = (status != "no_fix") & np.all(np.isfinite(est), axis=1)
+    est[status == "no_fix"] = np.nan
+    track = _truth_array(truth)
+    tr, matched = truth_at(track, stamp, max_dt)
+    use = has_pose & matched
+    d = np.full((n, 3), np.nan)
+    d[use, :2] = est[use, :2] - tr[use, :2]
+    d[use, 2] = wrap_angle(est[use, 2] - tr[use, 2])
+    pos_err = np.hypot(d[:, 0], d[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok_var = use & np.all(np.isfinite(var) & (var > 0), axis=1)
+        nees = np.where(ok_var, np.sum(d * d / np.where(ok_var[:, None], var, 1.0), axis=1), np.nan)
+    return EvaluationResult(stamp=stamp, status=status, estimate=est, variance=var, truth=tr,
+                            matched=matched, position_error=pos_err, heading_error=d[:, 2], nees=nees,
+                            truth_track=track, max_dt=float(max_dt))
+
+
+def write_metrics(result: EvaluationResult, path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+    return p
+
+
+def write_errors_csv(result: EvaluationResult, path) -> Path:
+    """Per-row errors: ``stamp,status,matched,x_true,y_true,theta_true,position_error,heading_error,nees``."""
+    import csv
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    f = lambda v: "" if not math.isfinite(v) else repr(float(v))  # noqa: E731
+    with open(p, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["stamp", "status", "matched", "x_true", "y_true", "theta_true", "position_error",
+                    "heading_error", "nees"])
+        for k in range(result.n_rows):
+            w.writerow([f(result.stamp[k]), result.status[k], int(result.matched[k]),
+                        *(f(v) for v in result.truth[k]), f(result.position_error[k]),
+                        f(result.heading_error[k]), f(result.nees[k])])
+    return p
+
+
+def write_figures(result: EvaluationResult, out_dir) -> List[Path]:
+    """``error_over_time.png`` (position error in mm and heading error in deg against time; no_fix
+    rows marked along the time axis) and ``trajectory.png`` (truth against estimates, map frame).
+    Uses matplotlib's Agg backend; returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    s = result.stamp
+    t0 = s[0] if s.size else 0.0
+    ok = result.status == "ok"
+    amb = result.status == "ambiguous"
+    nofix = result.status == "no_fix"
+
+    fig = Figure(figsize=(9, 5.5), layout="constrained")
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for m, lab, c in ((ok, "ok", "tab:blue"), (amb, "ambiguous", "tab:orange")):
+        if np.any(m):
+            ax1.plot(s[m] - t0, 1e3 * result.position_error[m], ".", ms=3, color=c, label=lab)
+            ax2.plot(s[m] - t0, np.degrees(result.heading_error[m]), ".", ms=3, color=c, label=lab)
+    for ax in (ax1, ax2):
+        if np.any(nofix):
+            ax.plot(s[nofix] - t0, np.zeros(np.count_nonzero(nofix)), "|", color="tab:red", ms=8,
+                    label="no_fix")
+        ax.grid(True, alpha=0.3)
+    ax1.set_ylabel("position error [mm]")
+    ax2.set_ylabel("heading error [deg]")
+    ax2.set_xlabel(f"time since first row [s] (t0 = {t0:.3f} s)")
+    p = result.position
+    ax1.set_title(f"RMSE {1e3 * p.rmse:.1f} mm, heading RMSE {math.degrees(result.heading.rmse):.2f} deg"
+                  if p.n else "no rows with a pose and truth")
+    if np.any(ok | amb | nofix):
+        ax1.legend(loc="upper right", fontsize="small")
+    paths.append(out / "error_over_time.png")
+    fig.savefig(paths[-1], dpi=110)
+
+    fig = Figure(figsize=(7, 6), layout="constrained")
+    ax = fig.subplots()
+    tr = result.truth_track
+    if tr.shape[0]:
+        ax.plot(tr[:, 1], tr[:, 2], "-", color="0.3", lw=1.2, label="truth")
+    for m, lab, c in ((ok, "estimate (ok)", "tab:blue"), (amb, "estimate (ambiguous)", "tab:orange")):
+        if np.any(m):
+            ax.plot(result.estimate[m, 0], result.estimate[m, 1], ".", ms=3, color=c, label=lab)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m] (map)")
+    ax.set_ylabel("y [m] (map)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    paths.append(out / "trajectory.png")
+    fig.savefig(paths[-1], dpi=110)
+    return paths

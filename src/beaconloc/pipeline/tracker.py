@@ -1,0 +1,741 @@
+"""EKF tracking of T_map_base over a sequence of scans with wheel odometry (``localize --tracker ekf``).
+
+Symbols (metres, radians, seconds; REP-103)
+    T_map_base = (x, y, theta)   the state of each pose hypothesis, P its 3x3 covariance (beaconloc.pipeline.ekf.Ekf)
+    T_odom_base(t)               the wheel odometry's pose, linearly interpolated between samples
+                                 (heading unwrapped); only its increments are used
+    delta_k                      T_odom_base(t_k)^-1 T_odom_base(t_k+1): the odometry increment of one
+                                 segment between consecutive odometry samples or scan stamps
+    d, dtheta                    arc length and turn of delta_k (the constant-curvature arc through it)
+    d_l, d_r                     wheel arcs d -/+ dtheta b / 2 (b = ``settings.robot.wheel_base``)
+    Q_wheel                      diag(k |d_l|, k |d_r|): the random wheel-slip model, k = ``odometry_noise.k_*``
+                                 = ``robot.OdometryErrors.k_left/k_right`` (m^2/m)
+    Q_sys                        diag((s |d|)^2, (s |dtheta|)^2) on (d, dtheta), s = ``systematic``:
+                                 extra noise for the systematic errors (wheel-radius and wheel-base
+                                 scale) a white-noise model cannot hold; s = 0.01 covers a wheel base 1 %
+                                 off and a wheel radius 0.3 % off (``simulate.REALISTIC_ODOMETRY``); the
+                                 error these cause is correlated along the drive, so it is bounded per
+                                 step rather than modelled - the beacons remove it at every scan
+    random walk                  with no usable odometry over dt: P += diag(q_p^2 dt, q_p^2 dt, q_th^2 dt),
+                                 q_p = ``random_walk_position``, q_th = ``random_walk_heading``
+    observations                 detections of the (deskewed) scan: range, bearing (laser frame) and
+                                 their 2x2 covariance from the circle fit, plus the deskew's own error
+                                 (the odometry error model over the detection's time offset tau:
+                                 var_th = (k_l |d_l| + k_r |d_r|) / b^2 + (s dth)^2, var_t = (k_l |d_l| +
+                                 k_r |d_r|) / 4 + (s |t|)^2 over the motion (t, dth) from the stamp to
+                                 tau; var_bearing += sqrt(n) (var_th + var_t / r^2), var_range +=
+                                 sqrt(n) var_t, n = detections in the scan, for the error they share)
+    association                  joint compatibility at the predicted pose (beaconloc.pipeline.associate), gate =
+                                 ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
+    gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
+                                 2 unexplained ("good detections that keep failing the gates")
+
+Life of the tracker
+    start-up      with ``initial_pose``: one hypothesis, covariance diag(initial_sigma^2); without: the
+                  first scan whose single-scan global identification (beaconloc.pipeline.identify) gives a pose
+                  starts one EKF per hypothesis (up to ``max_hypotheses``); event ``init``
+    hypotheses    each hypothesis is its own EKF, predicted and updated at every scan, with a score
+                  accumulated since it was created: sum of the NIS of its used observations + ``gate``
+                  per detection it does not explain + ``miss_penalty`` per beacon it predicts in clear
+                  view (within ``visible_range``, in the fan) that was not seen. One that fails its gates
+                  ``fail_scans`` scans in a row, whose score exceeds the best's by more than
+                  ``drop_margin``, or whose position leaves the map's field (by more than
+                  ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
+                  (within 5 cm and 0.05 rad) are merged. A layout with an exact symmetry that the field
+                  shares (the ``robot-at-factory-lite`` rectangle: a half turn about the centre) keeps its
+                  twin forever - no odometry or observation can tell them apart - and is reported as
+                  ``ambiguous`` with ``n_hypotheses`` = 2; give an initial pose to resolve it.
+    kidnapping    when the last hypothesis fails its gates ``fail_scans`` scans in a row the robot was
+                  moved: global identification on the scan replaces it (event ``relocalized``); already
+                  at its first failing scan when that scan identifies one pose from >= 3 beacons; with no
+                  global fix the row is ``no_fix`` (event ``lost``) and identification is retried at
+                  every scan
+    coasting      with fewer than two beacons seen the pose coasts on odometry (one beacon still
+                  updates), covariance growing; the row is ``no_fix`` once the position standard
+                  deviation (square root of the largest eigenvalue of the 2x2 position covariance) passes
+                  ``max_position_std`` (default 0.1 m). Tracking goes on; when a scan then gives a global
+                  fix compatible with the coasting estimate (or any fix if none is) it re-initialises
+                  the tracker (event ``relocalized``)
+    no odometry   the prediction is the constant body velocity of the last two ``ok`` rows (when
+                  there are such rows) plus the random walk, and deskew uses that velocity; after any
+                  other row the velocity is forgotten and the random walk alone predicts
+    deskew        the rays of every detected beacon are moved from the laser frame at their own times
+                  (stamp + i * time_increment) into the laser frame at the stamp by the odometry's motion
+                  and the beacon refitted on them (beaconloc.pipeline.deskew; :meth:`Tracker.detect` says why per
+                  beacon and not the whole scan before detection); on by default (``deskew=None`` or
+                  True) with odometry, or with the tracked velocity without it. The per-scan work runs
+                  in C++: the rays' poses (beaconloc::relative_pose_track), the refit of every beacon
+                  (beaconloc::refit_deskewed) and the prediction over the odometry segments
+                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py.
+
+Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
+n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with
+``extra_columns=("n_hypotheses", "event")``). ``ok``: one hypothesis; ``ambiguous``: several, the row
+holds the one with the smallest accumulated NIS; ``no_fix``: none, or the covariance bound passed.
+``event``: empty, or ``;``-joined of ``init``, ``relocalized``, ``hypothesis_dropped``, ``lost``.
+
+Bad input (each defined, none crashes or silently diverges)
+    odometry shape            not (M, 6) [stamp, x, y, theta, v, omega] nor (M, 3) [stamp, v, omega]: ValueError
+    NaN / inf values          the odometry row is dropped (``OdometryTrack.n_dropped``); bridged like a gap
+    out-of-order stamps       ValueError naming the row (a merged or corrupt log; never re-sorted)
+    duplicate stamps          the last sample of a run of equal stamps is kept
+    gaps                      between odometry samples more than ``max_odom_gap`` (0.5 s) apart the
+                              interpolated odometry increment is used and the random-walk noise of
+                              the time spent in the gap is added
+    jumps                     a segment implying more than ``max_speed`` (3 m/s) or ``max_omega``
+                              (20 rad/s) - an encoder glitch or a counter wrap-around read as a
+                              jump, an odometry reset - is not applied: random-walk noise instead
+                              (``OdometryTrack.n_jumps``). Encoder counters that wrap (16-bit) are
+                              unwrapped by :func:`odometry_from_ticks` (``counter_bits=16``)
+    scans without odometry    ``odometry=None`` or scans outside the odometry's time span: the tracked
+                              constant velocity (if any) plus the random walk predicts and deskews
+                              ("no odometry" above); rays after the odometry's last sample hold its
+                              last pose
+    scans out of order        a scan stamped before the previous one: ValueError
+    scans with no returns     no detections: the pose coasts
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Optional
+
+import numpy as np
+
+from beaconloc import _core
+from beaconloc.model.maps import Map
+from beaconloc.model.scan import Scan
+from beaconloc.model.sensors import LidarModel
+from beaconloc.pipeline.associate import associate
+from beaconloc.pipeline.detect import Detections, DetectorConfig
+from beaconloc.pipeline.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
+from beaconloc.pipeline.identify import IdentifyConfig, identify_global
+from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
+
+__all__ = ["TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
+           "odometry_from_ticks", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
+
+#: Columns after the nine POSES.csv columns.
+TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event")
+
+
+def _wrap(a):
+    return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class TrackerSettings:
+    """Tuning of the tracker; see the module docstring for each symbol."""
+
+    robot: DiffDrive = field(default_factory=DiffDrive)
+    odometry_noise: OdometryNoise = field(default_factory=lambda: OdometryNoise(k_left=2.5e-5, k_right=2.5e-5))
+    systematic: float = 0.01
+    random_walk_position: float = 0.1     # m / sqrt(s)
+    random_walk_heading: float = 0.3      # rad / sqrt(s)
+    gate: float = 9.21
+    max_position_std: float = 0.1
+    deskew: Optional[bool] = None         # None: on when odometry is given
+    initial_sigma: tuple = (0.05, 0.05, 0.1)
+    fail_scans: int = 2
+    miss_penalty: float = 3.0             # score per beacon predicted in view but not seen
+    visible_range: float = 3.0            # beacons beyond this are not expected to be seen (m)
+    drop_margin: float = 12.0             # a hypothesis whose score exceeds the best's by this is dropped
+    max_hypotheses: int = 8
+    field_margin: float = 0.1
+    max_odom_gap: float = 0.5
+    max_speed: float = 3.0
+    max_omega: float = 20.0
+    velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
+    min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
+    localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as `--tracker none`)
+    detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
+    identify: Optional[IdentifyConfig] = None   # None: the single-scan Localizer's (IdentifyConfig.for_lidar)
+
+    def __post_init__(self):
+        for name in ("systematic", "random_walk_position", "random_walk_heading"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
+        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau"):
+            v = float(getattr(self, name))
+            if math.isnan(v) or v <= 0:
+                raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
+        s = np.asarray(self.initial_sigma, float)
+        if s.shape != (3,) or not np.all(np.isfinite(s) & (s > 0)):
+            raise ValueError(f"TrackerSettings.initial_sigma must be 3 finite sigmas > 0, got {self.initial_sigma!r}")
+        if int(self.fail_scans) < 1 or int(self.max_hypotheses) < 1:
+            raise ValueError("TrackerSettings.fail_scans and max_hypotheses must be >= 1")
+
+
+@dataclass
+class TrackRow:
+    """One output row (POSES.csv columns + n_hypotheses, event). Pose fields NaN for no_fix."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    var_x: float
+    var_y: float
+    var_theta: float
+    n_beacons: int
+    status: str
+    n_hypotheses: int
+    event: str = ""
+    cov: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan), repr=False)
+    n_detections: int = 0
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    def as_poses_kwargs(self) -> dict:
+        """Keyword arguments of ``formats.PosesWriter.write`` (declare TRACK_EXTRA_COLUMNS)."""
+        return dict(stamp=self.stamp, x=self.x, y=self.y, theta=self.theta, var_x=self.var_x, var_y=self.var_y,
+                    var_theta=self.var_theta, n_beacons=self.n_beacons, status=self.status,
+                    n_hypotheses=self.n_hypotheses, event=self.event)
+
+
+# ------------------------------------------------------------------------------------------------ odometry
+
+def unwrap_counter(counts, bits: int = 16) -> np.ndarray:
+    """Cumulative counts (int64) from a counter that wraps modulo 2**bits (each step taken as the
+    shortest signed difference, i.e. |true step| < 2**(bits-1))."""
+    c = np.asarray(counts).astype(np.int64).reshape(-1)
+    if c.size == 0:
+        return c
+    m = 1 << int(bits)
+    d = np.mod(np.diff(c), m)
+    d = np.where(d >= m // 2, d - m, d)
+    return np.concatenate([[c[0]], c[0] + np.cumsum(d)])
+
+
+def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = DiffDrive(),
+                        counter_bits: Optional[int] = None, start=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(M, 6) odometry [stamp, x, y, theta, v, omega] from encoder counts (midpoint rule, nominal
+    geometry). ``counter_bits`` (e.g. 16): the counters wrap and are unwrapped first."""
+    t = np.asarray(stamps, float).reshape(-1)
+    tl = np.asarray(ticks_left).reshape(-1)
+    tr = np.asarray(ticks_right).reshape(-1)
+    if not (t.size == tl.size == tr.size):
+        raise ValueError(f"stamps ({t.size}), ticks_left ({tl.size}) and ticks_right ({tr.size}) differ in length")
+    if counter_bits is not None:
+        tl, tr = unwrap_counter(tl, counter_bits), unwrap_counter(tr, counter_bits)
+    dl = np.diff(tl.astype(float)) * robot.tick_left
+    dr = np.diff(tr.astype(float)) * robot.tick_right
+    d = 0.5 * (dl + dr)
+    dth = (dr - dl) / robot.wheel_base
+    x0, y0, th0 = (float(v) for v in start)
+    th = th0 + np.concatenate([[0.0], np.cumsum(dth)])
+    mid = th[:-1] + 0.5 * dth
+    out = np.zeros((t.size, 6))
+    out[:, 0] = t
+    out[:, 1] = x0 + np.concatenate([[0.0], np.cumsum(d * np.cos(mid))])
+    out[:, 2] = y0 + np.concatenate([[0.0], np.cumsum(d * np.sin(mid))])
+    out[:, 3] = _wrap(th)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt = np.diff(t)
+        out[1:, 4] = np.where(dt > 0, d / dt, 0.0)
+        out[1:, 5] = np.where(dt > 0, dth / dt, 0.0)
+    return out
+
+
+def _relative(a, b):
+    """T_a^-1 T_b for poses (..., 3) (heading not wrapped)."""
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, b[..., 2] - a[..., 2]], axis=-1)
+
+
+class OdometryTrack:
+    """Cleaned odometry as a pose track T_odom_base(t) (see the module docstring for the rules).
+
+    ``odometry``: (M, 6) [stamp, x, y, theta, v, omega] (poses used; v, omega only checked) or (M, 3)
+    [stamp, v, omega] (each velocity held from its stamp to the next, integrated along exact arcs)."""
+
+    def __init__(self, odometry):
+        a = np.asarray(odometry, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] not in (3, 6):
+            raise ValueError("odometry must have shape (M, 6) [stamp, x, y, theta, v, omega] or (M, 3) "
+                             f"[stamp, v, omega], got {a.shape}")
+        finite = np.all(np.isfinite(a), axis=1)
+        self.n_dropped = int(np.count_nonzero(~finite))
+        a = a[finite]
+        if len(a) >= 2:
+            back = np.nonzero(np.diff(a[:, 0]) < 0)[0]
+            if back.size:
+                i = int(back[0]) + 1
+                raise ValueError(f"odometry stamps go backwards at row {i} ({a[i, 0]!r} after {a[i - 1, 0]!r}): "
+                                 "out-of-order samples are not re-sorted")
+            keep = np.concatenate([np.diff(a[:, 0]) > 0, [True]])   # last of a run of equal stamps
+            a = a[keep]
+        self.velocity_input = a.shape[1] == 3
+        self.t = np.ascontiguousarray(a[:, 0])
+        if self.velocity_input:
+            v, w = a[:, 1], a[:, 2]
+            poses = np.zeros((len(a), 3))
+            for k in range(1, len(a)):
+                dt = self.t[k] - self.t[k - 1]
+                th = poses[k - 1, 2]
+                dth = w[k - 1] * dt
+                chord = v[k - 1] * dt * (np.sinc(dth / (2 * np.pi)))
+                poses[k] = poses[k - 1] + (chord * math.cos(th + 0.5 * dth), chord * math.sin(th + 0.5 * dth), dth)
+            self.poses = poses
+        else:
+            p = a[:, 1:4].copy()
+            p[:, 2] = np.unwrap(p[:, 2])
+            self.poses = p
+        self.n_jumps = 0
+        self._cols = None
+        self._cap = 0   # > 0 once append() keeps growable column buffers
+
+    def append(self, stamp: float, x: float, y: float, theta: float) -> bool:
+        """Add one pose sample T_odom_base at ``stamp`` (live odometry: encoders integrated by the
+        caller). Same rules as the constructor: a non-finite sample is dropped (False), a stamp before
+        the last is a ValueError, an equal stamp replaces the last sample; the heading is unwrapped."""
+        if self.velocity_input:
+            raise ValueError("append() takes pose samples; this track was built from (stamp, v, omega)")
+        vals = (float(stamp), float(x), float(y), float(theta))
+        if not all(math.isfinite(v) for v in vals):
+            self.n_dropped += 1
+            return False
+        n = int(self.t.size)
+        if n and vals[0] < self.t[-1]:
+            raise ValueError(f"odometry stamp {vals[0]!r} is before the last one {self.t[-1]!r}: samples must be in order")
+        if self._cap == 0:  # move to growable buffers, amortised O(1) per sample
+            self._cap = max(64, 2 * n)
+            self._bt = np.empty(self._cap)
+            self._bc = [np.empty(self._cap) for _ in range(3)]
+            self._bt[:n] = self.t
+            for k in range(3):
+                self._bc[k][:n] = self.poses[:, k] if n else []
+        th = vals[3]
+        if n:
+            last = self._bc[2][n - 1]
+            th = last + math.remainder(th - last, 2 * math.pi)
+        if n and vals[0] == self.t[-1]:
+            n -= 1                       # the last of a run of equal stamps is kept
+        elif n == self._cap:
+            self._cap *= 2
+            self._bt = np.resize(self._bt, self._cap)
+            self._bc = [np.resize(c, self._cap) for c in self._bc]
+        self._bt[n] = vals[0]
+        self._bc[0][n], self._bc[1][n], self._bc[2][n] = vals[1], vals[2], th
+        n += 1
+        self.t = self._bt[:n]
+        self._cols = [c[:n] for c in self._bc]
+        self.poses = None  # after append() the samples live in the column buffers (pose_at reads them)
+        return True
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        return (float(self.t[0]), float(self.t[-1])) if len(self) else (math.nan, math.nan)
+
+    def covers(self, t0: float, t1: float) -> bool:
+        return len(self) >= 2 and self.t[0] <= t0 and t1 <= self.t[-1]
+
+    def columns(self) -> list:
+        """The samples' x, y, theta (theta unwrapped) as three contiguous (M,) arrays."""
+        if self._cols is None:     # contiguous columns: np.interp would copy a strided column per call
+            self._cols = [np.ascontiguousarray(self.poses[:, k]) for k in range(3)]
+        return self._cols
+
+    def pose_at(self, t) -> np.ndarray:
+        """Interpolated T_odom_base at times t (held at the ends), heading unwrapped."""
+        t = np.asarray(t, float)
+        self.columns()
+        if t.size == 0:
+            return np.zeros(t.shape + (3,))
+        lo, hi = np.searchsorted(self.t, [np.nanmin(t), np.nanmax(t)])
+        a, b = max(int(lo) - 1, 0), min(int(hi) + 1, self.t.size)     # the samples around the queries
+        return np.stack([np.interp(t, self.t[a:b], c[a:b]) for c in self._cols], axis=-1)
+
+    def segments(self, t0: float, t1: float):
+        """The increments between t0 and t1: a list of (dt, delta (3,), spacing) over the odometry samples
+        inside; spacing = the time between the two odometry samples that bracket the segment (knots: t0, the
+        samples in (t0, t1], t1; C++ beaconloc::odometry_segments, which the tracker's prediction runs on)."""
+        if len(self) < 2:
+            raise ValueError("odometry segments need at least two odometry samples")
+        seg = _core.odometry_segments(self.t, *self.columns(), float(t0), float(t1))
+        return [(r[0], r[1:4], r[4]) for r in seg]
+
+    def relative_poses(self, stamp: float, times) -> np.ndarray:
+        """T_odom_base(stamp)^-1 T_odom_base(t) for each t (n, 3), held at the ends of the span (heading
+        difference wrapped to [-pi, pi); C++ beaconloc::relative_pose_track)."""
+        if len(self) < 1:
+            raise ValueError("relative poses need at least one odometry sample")
+        q = np.ascontiguousarray(np.asarray(times, dtype=np.float64).reshape(-1))
+        return _core.relative_pose_track(self.t, *self.columns(), float(stamp), q)
+
+
+# ------------------------------------------------------------------------------------------------ tracker
+
+@dataclass
+class _Hyp:
+    ekf: Ekf
+    fails: int = 0
+    score: float = 0.0      # accumulated NIS + unexplained-detection penalty (smaller = better)
+    n_used: int = 0
+
+
+def scan_observations(det: Detections) -> np.ndarray:
+    """Observation rows (k, 5) from detections (laser frame)."""
+    if len(det) == 0:
+        return np.zeros((0, 5))
+    # the compiled detector's covariances are symmetric by construction: no need to re-validate them
+    c = det.cov
+    return np.column_stack([det.range, det.bearing, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
+
+
+class Tracker:
+    """Multi-hypothesis EKF tracker over scans; see the module docstring.
+
+    ``map``: a :class:`beaconloc.model.maps.Map`; ``lidar``: its LidarModel (fan, noise, T_base_laser);
+    ``odometry``: (M, 6) / (M, 3) array, an :class:`OdometryTrack`, or None."""
+
+    def __init__(self, map: Map, lidar: LidarModel, settings: Optional[TrackerSettings] = None,
+                 odometry=None, initial_pose=None, initial_cov=None):
+        self.map = map
+        self.lidar = lidar
+        self.settings = s = settings or TrackerSettings()
+        self.odometry = None if odometry is None else (odometry if isinstance(odometry, OdometryTrack)
+                                                       else OdometryTrack(odometry))
+        self.deskew = True if s.deskew is None else bool(s.deskew)
+        self._velocity = None          # (v, omega) from the last two ok rows, used with no odometry
+        self._last_ok = None           # (stamp, pose) of the last ok row
+        # The single-scan localizer validates the map and resolves the detector / identification
+        # settings (noise override, intensity gate) exactly as `--tracker none` does.
+        self.localizer = Localizer(map, lidar, s.localizer, detector=s.detector, identify=s.identify)
+        self.detector_config = self.localizer.detector_config
+        self._core_detector = self.detector_config.to_core()
+        self.identify_config = self.localizer.identify_config
+        self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
+        self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
+        self.hyps: list[_Hyp] = []
+        self.t: Optional[float] = None
+        self._started = False
+        self._fan_cache = None         # ((angle_min, increment, time_increment, n), angles, times)
+        if initial_pose is not None:
+            cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
+            self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _new_ekf(self, pose, cov) -> Ekf:
+        return Ekf(pose, cov, odometry_noise=self.settings.odometry_noise, robot=self.settings.robot)
+
+    def _random_walk(self, h: _Hyp, dt: float) -> None:
+        s = self.settings
+        _core.add_random_walk(h.ekf.core, s.random_walk_position, s.random_walk_heading, float(dt))
+
+    def _predict(self, t1: float) -> None:
+        if self.t is None:
+            self.t = t1
+            return
+        t0 = self.t
+        self.t = t1
+        if t1 <= t0 or not self.hyps:
+            return
+        od = self.odometry
+        if od is None or not od.covers(t0, t1):
+            for h in self.hyps:
+                if self._velocity is not None:
+                    h.ekf.predict_velocity(self._velocity[0], self._velocity[1], t1 - t0)
+                self._random_walk(h, t1 - t0)
+            return
+        od.n_jumps += self._predict_odometry([h.ekf for h in self.hyps], t0, t1)
+
+    def _predict_odometry(self, ekfs, t0: float, t1: float) -> int:
+        """Predict each Ekf from t0 to t1 along the odometry's segments (module docstring: wheel arcs,
+        Q_sys, gaps, jumps), all segments x filters in C++ (beaconloc::predict_segments). Returns the
+        number of segments not applied as jumps."""
+        s, od = self.settings, self.odometry
+        nz = s.odometry_noise
+        jumps, _ = _core.predict_track([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
+                                       s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, s.systematic,
+                                       s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
+                                       s.max_speed, s.max_omega)
+        return int(jumps)
+
+    def _fan(self, scan: Scan):
+        """The scan's ray angles and ray times after the stamp (n,), cached for a fan seen before."""
+        key = (float(scan.angle_min), float(scan.angle_increment), float(scan.time_increment), scan.n_rays)
+        if self._fan_cache is None or self._fan_cache[0] != key:
+            k = np.arange(scan.n_rays)
+            self._fan_cache = (key, np.ascontiguousarray(scan.angle_min + scan.angle_increment * k),
+                               np.ascontiguousarray(scan.time_increment * k))
+        return self._fan_cache[1], self._fan_cache[2]
+
+    def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
+        """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
+        it covers the scan, else from the tracked constant velocity, else None (no deskew)."""
+        if not (self.deskew and scan.time_increment > 0):
+            return None
+        t_end = scan.stamp + scan.time_increment * scan.n_rays
+        if self.odometry is not None and self.odometry.covers(scan.stamp, scan.stamp):
+            if self.odometry.covers(scan.stamp, t_end) or self._velocity is None:
+                return self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+        if self._velocity is not None:
+            return _core.constant_velocity_poses(self._velocity[0], self._velocity[1],
+                                                 np.ascontiguousarray(times, dtype=float))
+        return None
+
+    def _refit(self, scan: Scan, z, rel_rays: np.ndarray, det: Detections, j=None) -> np.ndarray:
+        """Detections refitted on their own rays deskewed into the stamp laser frame: rows (k, 5) and ok (k,)
+        bool (False: the deskewed run is not a clean single detection, keep the fallback). ``rel_rays`` (n, 3):
+        every ray's base pose relative to the base at the stamp (``_ray_poses`` of the scan's ray times);
+        ``j``: only that detection (rows (1, 5)). The compiled ``beaconloc::refit_deskewed`` per detection:
+        the run's rays deskewed (``deskew_scan_poses``), their angles unwrapped about the first and checked
+        monotonic, padded with a no-return ray on each side and detected again (exactly one detection)."""
+        first = np.ascontiguousarray(det.first_ray, dtype=np.int32)
+        last = np.ascontiguousarray(det.last_ray, dtype=np.int32)
+        if j is not None:
+            first, last = first[j:j + 1], last[j:j + 1]
+        ii = (np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size == scan.n_rays
+              else None)  # for an intensity-gated detector
+        rows, ok = _core.refit_deskewed(z, ii, float(scan.angle_min), float(scan.angle_increment),
+                                        np.ascontiguousarray(rel_rays, dtype=np.float64), self.T_base_laser,
+                                        self._core_detector, first, last)
+        return rows, ok.astype(bool)
+
+    def detect(self, scan: Scan):
+        """Detections of a scan and their observation rows (k, 5) in the laser frame at the stamp.
+
+        Deskew (when on, and the odometry covers the scan or a tracked velocity exists): each detected
+        beacon's rays are moved from the laser frame at their own times (stamp + i * time_increment)
+        into the laser frame at the stamp (``beaconloc.pipeline.deskew.deskew_scan_poses``) and the circle is
+        refitted on them; a run whose deskewed rays do not give one clean detection falls back to moving
+        the detection as a whole at its time (``deskew_observations``, covariance carried along).
+        Deskewing every ray of the scan before detection would reorder the fan at depth edges (a near
+        beacon against a far background shifts by a different angle) and at the seam of a full circle,
+        and run segmentation needs the rays in order; runs are found on the raw scan (the motion over a
+        beacon's few rays does not split or merge runs), then fitted on deskewed rays.
+        The deskewed rows get the odometry's own error over their time offset (module docstring)."""
+        # beaconloc.pipeline.detect.detect(scan, ...) with the scan normalised once and the fan cached
+        z = scan.normalized_ranges()
+        angles, times = self._fan(scan)
+        ii = np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size else None
+        det = Detections._from_core(_core.detect_beacons(z, angles, ii, times if scan.time_increment else None,
+                                                         bool(self.lidar.full_circle), self._core_detector))
+        obs = scan_observations(det)
+        if not len(obs):
+            return det, obs
+        rel = self._ray_poses(scan, det.time_offset)
+        if rel is None:
+            return det, obs
+        obs, _ = _core.deskew_observations(obs, rel, self.T_base_laser)   # (k, 5) and (k, 3): shapes known
+        rel_rays = self._ray_poses(scan, times)       # every ray's pose once, not per beacon
+        if rel_rays is not None:
+            rows, ok = self._refit(scan, z, rel_rays, det)
+            obs[ok] = rows[ok]
+        # The motion between the stamp and a detection's time has the errors of the prediction model:
+        # wheel slip (k |d_l|, k |d_r|) and the systematic share s. With var_th = (k_l |d_l| + k_r |d_r|)
+        # / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4 + (s |t|)^2: var_bearing += var_th +
+        # var_t / r^2, var_range += var_t. The error is shared by the detections of a scan (partly: they
+        # are at different times): entered as independent, each gets sqrt(n) times its variance, between
+        # independent (1) and fully shared (n); chosen on the NEES Monte-Carlo of bench/eval_tracking.py.
+        st, nz, b = self.settings, self.settings.odometry_noise, self.settings.robot.wheel_base
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        dl, dr = np.abs(dist - 0.5 * b * rel[:, 2]), np.abs(dist + 0.5 * b * rel[:, 2])
+        slip = nz.k_left * dl + nz.k_right * dr
+        var_th = slip / b ** 2 + (st.systematic * rel[:, 2]) ** 2
+        var_t = 0.25 * slip + (st.systematic * dist) ** 2
+        n = math.sqrt(len(obs))
+        r2 = np.maximum(obs[:, 0], 0.05) ** 2
+        obs[:, 4] += n * (var_th + var_t / r2)
+        obs[:, 2] += n * var_t
+        return det, obs
+
+    def _global(self, obs: np.ndarray, scan: Scan, prior: Optional[_Hyp] = None) -> list[_Hyp]:
+        """Hypotheses of the scan's (deskewed) observations that two kinds of negative information both
+        accept: the identification's own (a beacon predicted in clear view but not detected counts
+        against a pose) and the scan's (``Localizer.global_hypotheses``: a pose that predicts a beacon
+        where the scan sees through is dropped, one hidden behind something closer is not held
+        against it). The first alone trusts the map to be free of occluders, the second alone lets a
+        cluttered field hide every beacon a wrong pose predicts; none in common: no fix this scan."""
+        if len(obs) < 2:
+            return []
+        by_map = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
+        by_scan = self.localizer.global_hypotheses(scan, obs)
+        hyps = [h for h in by_map
+                if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
+                       and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
+        floor = np.diag(np.asarray(self.settings.min_cov, float))
+        out = [_Hyp(self._new_ekf(h.pose, h.cov + floor), n_used=h.n_matched)
+               for h in hyps[: self.settings.max_hypotheses]]
+        if prior is not None and out:
+            P = prior.ekf.cov
+            near = []
+            for h in out:
+                e = h.ekf.pose - prior.ekf.pose
+                e[2] = _wrap(e[2])
+                try:
+                    m = float(e @ np.linalg.solve(P + h.ekf.cov, e))
+                except np.linalg.LinAlgError:
+                    m = math.inf
+                if m < 16.27:   # chi-square 3 dof, 0.1 % tail
+                    near.append(h)
+            if near:
+                out = near
+        return out
+
+    def _position_std(self, h: _Hyp) -> float:
+        """sqrt of the largest eigenvalue of the 2x2 position covariance (closed form)."""
+        c = h.ekf.cov
+        a, d, b = float(c[0, 0]), float(c[1, 1]), 0.5 * (float(c[0, 1]) + float(c[1, 0]))
+        lam = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+        return math.sqrt(max(lam, 0.0))
+
+    def _n_missed(self, h: _Hyp, seen) -> int:
+        """Beacons the hypothesis predicts in clear view (range within [range_min, min(range_max,
+        visible_range)], inside the fan) that no detection was used for (negative information)."""
+        pr, _ = _core.predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)  # all finite, shaped
+        r, b = pr[:, 0], pr[:, 1]
+        vis = (r >= self.lidar.range_min + 0.05) & (r <= min(self.lidar.range_max, self.settings.visible_range))
+        if not self.lidar.full_circle:
+            lo, hi = sorted((self.lidar.angle_min, self.lidar.angle_max))
+            vis &= (b >= lo + 0.05) & (b <= hi - 0.05)
+        vis[np.asarray(seen, int)] = False
+        return int(np.count_nonzero(vis))
+
+    def _inside(self, h: _Hyp) -> bool:
+        f = self.map.field
+        if f is None:
+            return True
+        x, y = float(h.ekf.pose[0]), float(h.ekf.pose[1])
+        return bool(f.contains(x, y, margin=self.settings.field_margin))
+
+    # -- one scan --------------------------------------------------------------------------------
+    def step(self, scan: Scan) -> TrackRow:
+        """Predict to the scan's stamp, detect, associate, update; one output row."""
+        stamp = float(scan.stamp)
+        if not math.isfinite(stamp):
+            raise ValueError(f"scan stamp must be finite, got {scan.stamp!r}")
+        if self.t is not None and stamp < self.t:
+            raise ValueError(f"scan at {stamp!r} is before the previous one at {self.t!r}: scans must be in order")
+        self.localizer._check_scan(scan)    # ray count and fan must match the LiDAR model: ValueError
+        s = self.settings
+        self._predict(stamp)
+        det, obs = self.detect(scan)
+        events = []
+        if not self.hyps:
+            self.hyps = self._global(obs, scan)
+            if self.hyps:
+                events.append("init" if not self._started else "relocalized")
+                self._started = True
+            return self._row(stamp, events, len(det), fresh=True)
+        if not self._started:
+            events.append("init")     # the first scan of a tracker started at an initial pose
+            self._started = True
+        n = len(obs)
+        for h in self.hyps:
+            if n:
+                a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
+                lm = np.full((n, 2), np.nan)
+                ok = a.beacon >= 0
+                lm[ok] = self.beacons_xy[a.beacon[ok]]
+                res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
+                used = res.n_used
+                h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
+                seen = a.beacon[(a.beacon >= 0) & (res.status == 0)]
+            else:
+                used = 0
+                seen = np.zeros(0, int)
+            h.score += s.miss_penalty * self._n_missed(h, seen)
+            h.n_used = used
+            failed = n >= 2 and used < 2 and (n - used) >= 2
+            h.fails = h.fails + 1 if failed else 0
+        # drop, merge, relocalize
+        best_score = min(h.score for h in self.hyps)
+        keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)
+                and h.score - best_score <= s.drop_margin]
+        if len(self.hyps) == 1 and keep and keep[0].fails == 1 and n >= 3:
+            # the first failing scan of the only hypothesis: relocalize at once when the scan alone
+            # identifies a single pose from >= 3 beacons (strong evidence the robot was moved)
+            new = self._global(obs, scan)
+            if len(new) == 1 and new[0].n_used >= 3:
+                self.hyps = new
+                events.append("relocalized")
+                return self._row(stamp, events, len(det), fresh=True)
+        if not keep:
+            new = self._global(obs, scan)
+            self.hyps = new
+            events.append("relocalized" if new else "lost")
+            return self._row(stamp, events, len(det), fresh=True)
+        if len(keep) < len(self.hyps):
+            events.append("hypothesis_dropped")
+        merged: list[_Hyp] = []
+        for h in sorted(keep, key=lambda h: h.score):
+            if not any(np.hypot(*(h.ekf.pose[:2] - g.ekf.pose[:2])) < 0.05
+                       and abs(_wrap(h.ekf.pose[2] - g.ekf.pose[2])) < 0.05 for g in merged):
+                merged.append(h)
+        if len(merged) < len(keep) and "hypothesis_dropped" not in events:
+            events.append("hypothesis_dropped")
+        self.hyps = merged
+        best = self.hyps[0]
+        if self._position_std(best) > s.max_position_std and n >= 2:
+            new = self._global(obs, scan, prior=best if len(self.hyps) == 1 else None)
+            if new:
+                self.hyps = new
+                events.append("relocalized")
+                return self._row(stamp, events, len(det), fresh=True)
+        return self._row(stamp, events, len(det))
+
+    def _row(self, stamp, events, n_det, fresh=False) -> TrackRow:
+        ev = ";".join(dict.fromkeys(events))
+        if not self.hyps:
+            return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
+                            n_detections=n_det)
+        if fresh:
+            for h in self.hyps:
+                h.score = 0.0
+        best = min(self.hyps, key=lambda h: h.score)
+        p, c = best.ekf.pose, best.ekf.cov
+        nh = len(self.hyps)
+        status = "ok" if nh == 1 else "ambiguous"
+        if self._position_std(best) > self.settings.max_position_std:
+            status = "no_fix"
+        if status == "ok" and not fresh:
+            if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
+                dt = stamp - self._last_ok[0]
+                rel = _relative(self._last_ok[1], p)
+                v = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt), float(_wrap(rel[2]) / dt))
+                if self._velocity is not None:
+                    # exponential smoothing over velocity_tau: the difference of two noisy poses is a noisy
+                    # velocity, and it deskews the next scan, whose pose gives the next difference: unsmoothed,
+                    # that loop amplifies the noise into an oscillation (v and omega alternating scan by scan)
+                    a = 1.0 - math.exp(-dt / self.settings.velocity_tau)
+                    v = (self._velocity[0] + a * (v[0] - self._velocity[0]),
+                         self._velocity[1] + a * (v[1] - self._velocity[1]))
+                self._velocity = v
+            self._last_ok = (stamp, p.copy())
+        else:
+            self._last_ok, self._velocity = None, None
+        if status == "no_fix":
+            return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
+                            "no_fix", nh, ev, cov=c, n_detections=n_det)
+        return TrackRow(stamp, float(p[0]), float(p[1]), float(p[2]), float(c[0, 0]), float(c[1, 1]), float(c[2, 2]),
+                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det)
+
+    @property
+    def best(self):
+        """(pose, cov) of the best hypothesis, or None."""
+        if not self.hyps:
+            return None
+        h = min(self.hyps, key=lambda h: h.score)
+        return h.ekf.pose, h.ekf.cov
+
+
+def track_recording(scans: Iterable[Scan], odometry, map: Map, lidar: LidarModel,
+                    settings: Optional[TrackerSettings] = None, initial_pose=None) -> Iterator[TrackRow]:
+    """Track a sequence of scans (one :class:`TrackRow` per scan, in input order).
+
+    ``odometry``: (M, 6) [stamp, x, y, theta, v, omega] (``Recording.odometry()``), (M, 3) [stamp, v, omega]
+    (odometry CSV) or None. ``lidar``: the LidarModel whose mounting (T_base_laser), fan and noise
+    apply to the scans. Write rows with ``formats.PosesWriter(path, extra_columns=TRACK_EXTRA_COLUMNS)``
+    and ``writer.write(**row.as_poses_kwargs())``."""
+    tr = Tracker(map, lidar, settings, odometry=odometry, initial_pose=initial_pose)
+    for scan in scans:
+        yield tr.step(scan)
