@@ -274,7 +274,7 @@ def tracker_steps_ratio(sw, model, truth, n_scans: int = 300) -> None:
               f"{np.median(t_np) / np.median(t_cpp):.1f}x)")
 
 
-def _serve_real(fmt, n_packets, initial_pose, out, q, tracker_mode="none"):
+def _serve_real(fmt, n_packets, initial_pose, out, q, tracker_mode="prior"):
     from beaconloc.live.run import run_simtwo
 
     logging.getLogger("beaconloc.live.simtwo").setLevel(logging.ERROR)  # 10,000 rejections are expected
@@ -291,7 +291,7 @@ class _RealBridge:
     """``run_simtwo`` (the ``beaconloc simtwo`` body) in its own process, as SimTwo would talk to it:
     ``.address`` once serving, ``.result`` (a ``live.SimtwoResult``) after the last packet."""
 
-    def __init__(self, fmt, n_packets: int, initial_pose, out, tracker_mode: str = "none"):
+    def __init__(self, fmt, n_packets: int, initial_pose, out, tracker_mode: str = "prior"):
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")
@@ -347,12 +347,12 @@ def main_real(args, fmt) -> int:
         steps.append(time.perf_counter() - t)
     print(f"localizer step alone (360 rays, previous fix as prior): p50 {pct(steps, 50):.3f} ms, "
           f"p99 {pct(steps, 99):.3f} ms")
-    if "encoders" in getattr(fmt, "fields", ()) and args.tracker != "none":
+    if "encoders" in getattr(fmt, "fields", ()) and args.tracker not in ("none", "prior"):
         tracker_steps_ratio(sw, model, truth)
     tmp = Path(tempfile.mkdtemp(prefix="bench_simtwo_"))
     print(f"bridge localizer: --tracker {args.tracker} (auto = the EKF when the packets carry encoders), "
           "--clock sweeps")
-    with _RealBridge(fmt, n, tuple(truth[0, 1:4]), tmp / "poses.csv", args.tracker) as rb, \
+    with _RealBridge(fmt, n, None if args.tracker == "none" else tuple(truth[0, 1:4]), tmp / "poses.csv", args.tracker) as rb, \
             ReplayClient(rb.address, timeout=1.0) as client:
         t = time.perf_counter()
         res = client.replay([packets[i % n_sim] for i in range(n)], rate_hz=args.rate)
@@ -394,7 +394,7 @@ def main(argv=None) -> int:
     ap.add_argument("--malformed", type=int, default=10000)
     ap.add_argument("--bad-per-good", type=int, default=10)
     ap.add_argument("--callback", default=None, help="module:function localizer (default: a fake)")
-    ap.add_argument("--tracker", default="auto", choices=["auto", "ekf", "none"],
+    ap.add_argument("--tracker", default="auto", choices=["auto", "ekf", "prior", "none"],
                     help="--real: the bridge's localizer mode (auto: the EKF with the packets' encoders)")
     ap.add_argument("--real", action="store_true", help="the real localizer (beaconloc simtwo) on simulated "
                     "sweeps of a moving robot")

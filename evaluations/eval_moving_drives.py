@@ -1,4 +1,4 @@
-"""Single scans of a moving robot with clutter (``localize --tracker none``): never a confident wrong pose?
+"""Single scans of a moving robot with clutter (``localize --tracker prior``): never a confident wrong pose?
 
 Drives of ``--seconds`` on the five-beacon layout (figure eight, the simtwo LiDAR, ``--clutter`` random
 objects in the field), one per seed; every scan localized on its own with the previous ``ok`` fix as

@@ -45,13 +45,36 @@ MAPS = {
 }
 
 
+def _without_crcs(path: Path) -> bytes:
+    """The MCAP file's bytes rewritten with every CRC 0 ("not computed")."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    buf = io.BytesIO()
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        w = Writer(buf, compression=CompressionType.NONE, enable_crcs=False)
+        w.start(profile=r.get_header().profile, library="test")
+        sch, chs = {}, {}
+        for s, c, m in r.iter_messages():
+            if c.id not in chs:
+                if s.id not in sch:
+                    sch[s.id] = w.register_schema(s.name, s.encoding, s.data)
+                chs[c.id] = w.register_channel(c.topic, c.message_encoding, sch[s.id], dict(c.metadata))
+            w.add_message(chs[c.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    return buf.getvalue()
+
+
 def _mid_recording_corruption(rec: Path) -> Path:
     """A copy of the recording's .mcap whose second or later LaserScan has a ranges length of 2^32 - 1:
     it opens (the first scan reads) but a later message cannot be decoded."""
     from beaconloc.io.sources import read_recording
 
     mcap = next(rec.glob("*.mcap"))
-    data = mcap.read_bytes()
+    data = _without_crcs(mcap)  # as writers that compute no CRC leave it: only decoding can fail
     n_rays = read_recording(rec).first.n_rays
     marks = [i for i in range(len(data) - 4) if data[i:i + 4] == struct.pack("<I", n_rays)]
     out = rec.parent / "corrupt.mcap"

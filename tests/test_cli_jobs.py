@@ -36,7 +36,7 @@ def test_simulate_localize_evaluate(tmp_path):
 
 @pytest.mark.parametrize("seed", [1, 3, 4])
 def test_moving_robot_with_clutter_never_gets_a_confident_twin(tmp_path, seed):
-    # A 10 s drive with clutter, single scans with the previous fix as the prior (--tracker none). The
+    # A 10 s drive with clutter, single scans with the previous fix as the prior (--tracker prior). The
     # moving robot's skew can hide the true pose from the identification while the rectangle's
     # half-turned twin fits three beacons: such a pose, far outside the prior and explaining only part of
     # the scan, is ambiguous, never ok (each of these seeds had ok rows 1.4 m off before).

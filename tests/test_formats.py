@@ -56,10 +56,16 @@ def test_poses_header_and_rows_exact(tmp_path):
 
 def test_poses_flushed_row_by_row(tmp_path):
     p = tmp_path / "POSES.csv"
-    w = PosesWriter(p)
+    w = PosesWriter(p, atomic=False)
     w.write(1.0, 0, 0, 0, 0, 0, 0, 2, "ok")
-    assert len(read_poses(p)["stamp"]) == 1  # readable before close
+    assert len(read_poses(p)["stamp"]) == 1  # readable before close (a live log)
     w.close()
+    q = tmp_path / "Q.csv"
+    w = PosesWriter(q)  # atomic: rows flushed to the hidden partial file, renamed on close
+    w.write(1.0, 0, 0, 0, 0, 0, 0, 2, "ok")
+    assert not q.exists() and len(read_poses(tmp_path / ".Q.csv.partial")["stamp"]) == 1
+    w.close()
+    assert len(read_poses(q)["stamp"]) == 1 and not (tmp_path / ".Q.csv.partial").exists()
     with pytest.raises(ValueError, match="closed"):
         w.write(2.0, 0, 0, 0, 0, 0, 0, 2, "ok")
 

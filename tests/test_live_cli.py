@@ -405,7 +405,7 @@ def test_bridge_fuses_the_wheel_encoders_with_the_ekf(tmp_path):
     fmt = packet_format("lines", fields=("header", "ranges", "encoders", "truth"))
     good = [fmt.encode(s) for s in sweeps]
     errs = {}
-    for mode in ("none", "auto"):
+    for mode in ("prior", "auto"):
         out = tmp_path / f"POSES_{mode}.csv"
         replies = []
         with _Serve(fmt=fmt, out=out, max_packets=len(good), initial_pose=tuple(truth[0, 1:4]), tracker_mode=mode,
@@ -421,7 +421,7 @@ def test_bridge_fuses_the_wheel_encoders_with_the_ekf(tmp_path):
     assert len(errs["auto"]) >= 58
     # after the first sweep (no odometry increment yet to deskew it): millimetres
     assert errs["auto"][1:].max() < 0.01 and np.median(errs["auto"]) < 0.005
-    assert np.median(errs["auto"]) < 0.5 * np.median(errs["none"])
+    assert np.median(errs["auto"]) < 0.5 * np.median(errs["prior"])
 
 
 def test_encoder_odometry_integrates_and_unwraps():

@@ -223,7 +223,7 @@ def test_npy_source_with_odometry(synth_files):
 def test_cli_localize_synthetic(synth_files, tmp_path):
     out = tmp_path / "P.csv"
     r = runner.invoke(app, ["localize", str(synth_files / "laser_scans7.npy"), "--map", "eurobot-2018-orange",
-                            "--laser-mount", MOUNT_ARG, "--tracker", "none", "--min-intensity", "3500", "--out", str(out)])
+                            "--laser-mount", MOUNT_ARG, "--tracker", "prior", "--min-intensity", "3500", "--out", str(out)])
     assert r.exit_code == 0, r.output
     p = read_poses(out)
     assert len(p["stamp"]) == 3 and list(p["status"]) == ["ok"] * 3
@@ -287,7 +287,7 @@ def real_runs(tmp_path_factory):
     for key, extra in (("geometry", []), ("intensity", ["--min-intensity", "3500"]),
                        ("group", ["--min-intensity", "3500", "--map", "eurobot-2018"])):
         args = ["localize", str(DATA / "laser_scans1.npy"), "--map", "eurobot-2018-orange", "--laser-mount",
-                MOUNT_ARG, "--tracker", "none", "--out", str(d / f"{key}.csv")] + extra
+                MOUNT_ARG, "--tracker", "prior", "--out", str(d / f"{key}.csv")] + extra
         if key == "group":
             args[args.index("eurobot-2018-orange")] = "eurobot-2018"
             args = args[:-2]

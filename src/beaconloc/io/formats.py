@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence
 
@@ -245,13 +246,18 @@ class PosesWriter:
     be finite and variances finite and >= 0 or None/NaN (unknown). Extra columns not given are empty.
     """
 
-    def __init__(self, path, extra_columns: Sequence[str] = ()):
+    def __init__(self, path, extra_columns: Sequence[str] = (), atomic: bool = True):
+        """``atomic``: rows go to a hidden ``.NAME.partial`` beside ``path``, renamed to ``path`` when the
+        writer is closed without an exception (a failed or killed run leaves no POSES.csv that looks
+        complete; an existing one is replaced only by a complete one). ``atomic=False``: rows appear in
+        ``path`` as they are written (live logs)."""
         self.path = Path(path)
         self.extra_columns = tuple(extra_columns)
         bad = [c for c in self.extra_columns if c in POSES_COLUMNS or not c or "," in c]
         if bad or len(set(self.extra_columns)) != len(self.extra_columns):
             raise ValueError(f"bad extra columns {self.extra_columns!r}")
-        self._f = _open_for_write(self.path)
+        self._target = self.path.with_name(f".{self.path.name}.partial") if atomic else self.path
+        self._f = _open_for_write(self._target)
         self._w = csv.writer(self._f, lineterminator="\n")
         self._w.writerow(POSES_COLUMNS + self.extra_columns)
         self._f.flush()
@@ -294,14 +300,27 @@ class PosesWriter:
         self.n_rows += 1
 
     def close(self) -> None:
+        """Finish the file (atomic: rename the partial file to ``path``)."""
         if not self._f.closed:
             self._f.close()
+            if self._target != self.path:
+                os.replace(self._target, self.path)
+
+    def abort(self) -> None:
+        """Give the file up (atomic: the partial file is removed, ``path`` is left as it was)."""
+        if not self._f.closed:
+            self._f.close()
+            if self._target != self.path:
+                self._target.unlink(missing_ok=True)
 
     def __enter__(self) -> "PosesWriter":
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def write_poses(path, poses: Dict[str, Sequence], extra_columns: Sequence[str] = ()) -> None:

@@ -25,6 +25,7 @@ order (for recordings written here, the header-stamp order) with the header stam
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
@@ -177,6 +178,9 @@ class RecordingWriter:
             self._writer.close()
             self._closed = True
             self._open = False
+            if self.storage == "mcap":
+                for f in sorted(self.path.glob("*.mcap")):
+                    add_mcap_crcs(f)
 
     def __enter__(self) -> "RecordingWriter":
         return self.open()
@@ -373,13 +377,19 @@ class Recording:
 
     def _messages(self, topic: str):
         conns = [c for c in self._reader.connections if c.topic == topic]
+        n, last = 0, None
         try:
-            for conn, _t, raw in self._reader.messages(connections=conns):
-                yield self._reader.deserialize(raw, conn.msgtype)
+            for conn, t, raw in self._reader.messages(connections=conns):
+                msg = self._reader.deserialize(raw, conn.msgtype)
+                n, last = n + 1, t
+                yield msg
         except RecordingError:
             raise
-        except Exception as err:  # corrupt chunk or message
-            raise RecordingError(f"{self.path}: cannot read topic {topic!r}: {type(err).__name__}: {err}") from err
+        except Exception as err:  # corrupt chunk (a CRC that does not match) or message
+            where = (f"after message {n} (log time {last * 1e-9:.6f} s)" if n else "at its first message")
+            hint = " - the file is corrupt: its checksum does not match" if "checksum" in str(err).lower() else ""
+            raise RecordingError(f"{self.path}: cannot read topic {topic!r} {where}: "
+                                 f"{type(err).__name__}: {err}{hint}") from err
 
     def _first_frame(self, topic: str) -> Optional[str]:
         for msg in self._messages(topic):
@@ -488,3 +498,46 @@ def open_recording(path) -> Recording:
     """Open a ROS 2 bag folder, a bare ``.mcap``/``.db3`` file or a ROS 1 ``.bag`` for reading.
     Raises :class:`RecordingError` for a missing path or something that is not a readable recording."""
     return Recording(path)
+
+
+
+def add_mcap_crcs(path) -> None:
+    """Rewrite an MCAP file with every CRC the format carries (each chunk's, the data section's and the
+    summary's), through the ``mcap`` library: rosbags writes them as 0 ("not computed"), and a
+    reader can then not tell a flipped byte from data. Schemas, channels (with their metadata, the
+    ROS 2 QoS profiles) and messages are kept byte for byte, the messages in log-time order (topics interleaved, as rosbag2 writes them)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.crc")
+    with open(p, "rb") as src, open(tmp, "wb") as dst:
+        reader = make_reader(src)
+        header = reader.get_header()
+        w = Writer(dst, chunk_size=1 << 18, compression=CompressionType.NONE, enable_crcs=True,
+                   enable_data_crcs=True)  # 256 KiB chunks: a bad CRC is placed within ~100 scans
+        w.start(profile=header.profile, library=header.library)
+        schema_ids: Dict[int, int] = {}
+        channel_ids: Dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=True):  # topics interleaved, as rosbag2 writes
+            if channel.id not in channel_ids:
+                sid = 0
+                if schema is not None:
+                    if schema.id not in schema_ids:
+                        schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+                    sid = schema_ids[schema.id]
+                channel_ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid,
+                                                             dict(channel.metadata))
+            w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        summary = reader.get_summary()
+        for ch in (summary.channels.values() if summary else ()):  # channels without a message
+            if ch.id not in channel_ids:
+                sch = summary.schemas.get(ch.schema_id)
+                sid = 0
+                if sch is not None:
+                    if sch.id not in schema_ids:
+                        schema_ids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                    sid = schema_ids[sch.id]
+                channel_ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
+        w.finish()
+    os.replace(tmp, p)

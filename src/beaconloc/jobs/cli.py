@@ -241,8 +241,9 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                           "((N, 1081, 2) range mm, intensity)."),
              map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
              out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
-             tracker: str = typer.Option("none", "--tracker", help="none: each scan on its own (the previous fix "
-                                         "as prior); ekf: fuse wheel odometry."),
+             tracker: str = typer.Option("prior", "--tracker", help="prior: single scans, the previous ok fix "
+                                         "as the next prior (the thesis's way); none: every scan on its own, "
+                                         "nothing carried over; ekf: fuse wheel odometry."),
              initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan "
                                                         "(m, rad): resolves symmetric layouts."),
              laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
@@ -409,7 +410,8 @@ def simtwo(listen: str = typer.Option("127.0.0.1:9810", "--listen", help="HOST:P
            timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a packet."),
            status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr."),
            tracker: str = typer.Option("auto", "--tracker", help="auto: the EKF fed by the wheel encoders when the "
-                                       "packet format carries them, else single scans; ekf; none."),
+                                       "packet format carries them, else prior; ekf; prior: single scans with the "
+                                       "previous fix as prior; none: every sweep on its own."),
            clock: str = typer.Option("receive", "--clock", help="Sweep stamps: receive (host clock at arrival, "
                                      "minus one scan period) or sweeps (packet count x scan period: a simulator "
                                      "running faster or slower than real time)."),

@@ -175,7 +175,11 @@ def _truth_array(truth) -> np.ndarray:
         raise ValueError(f"truth must be (M, 4) [stamp, x, y, theta], got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("truth must be finite")
-    if a.shape[0] and np.any(np.diff(a[:, 0]) <= 0):
+    dt = np.diff(a[:, 0])
+    if a.shape[0] and np.any(dt == 0):
+        k = int(np.argmax(dt == 0))
+        raise ValueError(f"truth: stamp {a[k, 0]:.9g} appears twice (rows {k + 1} and {k + 2}); one truth per instant")
+    if a.shape[0] and np.any(dt < 0):
         raise ValueError("truth stamps must be strictly increasing")
     return a
 
@@ -217,6 +221,12 @@ def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
             raise ValueError(f"poses: missing column {c!r}")
     stamp = np.asarray(poses["stamp"], dtype=np.float64).reshape(-1)
     n = stamp.size
+    uniq, first, counts = np.unique(stamp, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        k = int(np.argmax(counts > 1))
+        rows = np.flatnonzero(stamp == uniq[k])[:3] + 1
+        raise ValueError(f"poses: stamp {uniq[k]:.9g} appears {int(counts[k])} times (rows {', '.join(map(str, rows))}); "
+                         "each row must be one scan or epoch, so errors could not be matched to the truth")
     status = np.asarray(poses["status"]).astype(str).reshape(-1)
     if status.size != n:
         raise ValueError("poses: status and stamp differ in length")

@@ -13,7 +13,9 @@ from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
 from beaconloc.pipeline.sides import MapGroupLocalizer, map_group_names
 
-TRACKERS = ("none", "ekf")
+#: none: every scan on its own; prior: the previous ok fix is the next scan's prior (the thesis's way);
+#: ekf: the odometry filter (pipeline/tracker.py).
+TRACKERS = ("none", "prior", "ekf")
 
 
 @dataclass
@@ -21,7 +23,7 @@ class LocalizeJob:
     source: Path
     map_name: str
     out: Path
-    tracker: str = "none"
+    tracker: str = "prior"
     initial_pose: Optional[tuple] = None
     laser_mount: tuple = (0.0, 0.0, 0.0)
     range_sigma: Optional[float] = None
@@ -89,6 +91,9 @@ def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
         raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
+    if job.tracker == "none" and job.initial_pose is not None:
+        raise ValueError("--initial-pose is a prior carried into the sequence; --tracker none uses none "
+                         "(use --tracker prior or ekf)")
     if Path(job.source).suffix.lower() == ".csv":  # an observations CSV (range-only / bearing-only / both)
         from beaconloc.jobs.observations import run_observations
 
@@ -104,14 +109,16 @@ def run_localize(job: LocalizeJob) -> str:
     settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
-    if job.tracker == "none":
+    if job.tracker in ("none", "prior"):
         loc = MapGroupLocalizer.from_names(group, model, settings) if group else Localizer(m, model, settings)
         config = loc.resolved_config()
+        config["tracker"] = job.tracker
         extra = ("n_hypotheses", "n_detections") + (("side",) if group else ())
         with PosesWriter(job.out, extra_columns=extra) as w, \
                 _progress(job.progress, src.count) as bar:
             task = bar.add_task("scans", total=src.count)
-            for fix in loc.localize_sequence(src.scans(), job.initial_pose):
+            for fix in loc.localize_sequence(src.scans(), job.initial_pose,
+                                                 carry_prior=job.tracker == "prior"):
                 side = {}
                 if group:
                     side = {"side": fix.side}

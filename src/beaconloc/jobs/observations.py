@@ -40,8 +40,8 @@ def _write_fix(w: PosesWriter, fix: EpochFix) -> None:
 
 def run_observations(job) -> str:
     """The ``localize`` job for an observations CSV (``job``: a ``localize_job.LocalizeJob``)."""
-    if job.tracker not in ("none", "ekf"):
-        raise ValueError(f"--tracker: expected none or ekf, got {job.tracker!r}")
+    if job.tracker not in ("none", "prior", "ekf"):
+        raise ValueError(f"--tracker: expected none, prior or ekf, got {job.tracker!r}")
 
     m = load_map(job.map_name)
     check_initial_pose(m, job.initial_pose)
@@ -76,7 +76,7 @@ def run_observations(job) -> str:
             fix = loc.localize(e, prior, prior_cov, theta_hint)
             if tracker is not None:
                 fix = tracker.step(e, fix)
-            if fix.status == "ok":
+            if fix.status == "ok" and job.tracker != "none":  # none: every epoch on its own
                 prior = fix.pose.copy()
                 pc = np.nan_to_num(fix.cov, nan=0.0)
                 if not fix.theta_observed:

@@ -157,8 +157,10 @@ class LiveLocalizer:
     A fix whose covariance is not finite and positive semi-definite is turned into ``no_fix`` (counted
     in ``bad_covariance``, logged): it would poison the next scan's prior gate."""
 
-    def __init__(self, localizer: Localizer, initial_pose=None, tracker: Optional[Tracker] = None):
+    def __init__(self, localizer: Localizer, initial_pose=None, tracker: Optional[Tracker] = None,
+                 carry_prior: bool = True):
         self.localizer = localizer
+        self.carry_prior = carry_prior  # False: every scan on its own (--tracker none)
         self.tracker = tracker
         self.prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         if self.prior is not None and not np.isfinite(self.prior).all():
@@ -181,7 +183,7 @@ class LiveLocalizer:
                             fix.stamp, fix.status, np.linalg.eigvalsh(np.nan_to_num(fix.cov)).tolist())
             fix = Fix(fix.stamp, np.full(3, np.nan), np.full((3, 3), np.nan), "no_fix", 0, fix.n_hypotheses,
                       fix.n_detections, fix.source, fix.detections, fix.beacon_of_detection)
-        if fix.status == "ok":
+        if fix.status == "ok" and self.carry_prior:
             self.prior, self.prior_cov = fix.pose.copy(), fix.cov + self.localizer.motion_cov()
         return fix
 
@@ -193,7 +195,7 @@ class PoseLog:
         self.with_truth = with_truth
         cols = ("n_hypotheses", "n_detections") + (("x_true", "y_true", "theta_true") if with_truth else ())
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self.writer = PosesWriter(path, extra_columns=cols)
+        self.writer = PosesWriter(path, extra_columns=cols, atomic=False)  # rows visible as they come
         self.last_stamp = -math.inf
 
     def write(self, fix: Fix, truth: Optional[Tuple[float, float, float]] = None,
@@ -304,12 +306,13 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
                initial_pose=None, out: Optional[Path] = None, max_packets: Optional[int] = None,
                timeout: Optional[float] = None, settings: Optional[LocalizerSettings] = None,
                tracker: Optional[Tracker] = None, status: bool = True,
-               on_ready: Optional[Callable[[Tuple[str, int]], None]] = None, tracker_mode: str = "none",
+               on_ready: Optional[Callable[[Tuple[str, int]], None]] = None, tracker_mode: str = "prior",
                clock: str = "receive", odom_error: float = 0.01,
                encoders: Optional[EncoderOdometry] = None) -> SimtwoResult:
     """Serve the SimTwo bridge with the real localizer (see the module docstring).
 
-    ``tracker_mode``: ``none`` (single scans, the previous fix as prior), ``ekf`` (``LiveTracker``: the
+    ``tracker_mode``: ``prior`` (single scans, the previous fix as prior), ``none`` (every sweep on its
+    own, nothing carried over), ``ekf`` (``LiveTracker``: the
     EKF with the packets' wheel encoders when they carry them, else its constant-velocity model) or
     ``auto`` (ekf when the packet format has an encoder line). ``clock``: ``receive`` stamps a sweep
     with the host clock at arrival minus one scan period (the sweep was measured before it was sent);
@@ -326,8 +329,8 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
     check_initial_pose(m, initial_pose)
     model = lidar or simtwo_lidar()
     pf = packet_format(fmt, n_rays=model.n_rays) if isinstance(fmt, str) else fmt
-    if tracker_mode not in ("none", "ekf", "auto"):
-        raise ValueError(f"--tracker: expected none, ekf or auto, got {tracker_mode!r}")
+    if tracker_mode not in ("none", "prior", "ekf", "auto"):
+        raise ValueError(f"--tracker: expected auto, ekf, prior or none, got {tracker_mode!r}")
     if clock not in ("receive", "sweeps"):
         raise ValueError(f"--clock: expected receive or sweeps, got {clock!r}")
     if not (odom_error >= 0):
@@ -335,7 +338,11 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
     use_ekf = tracker is None and (tracker_mode == "ekf" or (tracker_mode == "auto" and "encoders" in pf.fields))
     if use_ekf:
         tracker = LiveTracker(m, model, settings, initial_pose, encoders, systematic=odom_error)
-    live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker)
+    if tracker_mode == "none" and initial_pose is not None:
+        raise ValueError("--initial-pose is a prior carried into the stream; --tracker none uses none "
+                         "(use --tracker prior, ekf or auto)")
+    live_loc = LiveLocalizer(Localizer(m, model, settings), initial_pose, tracker,
+                             carry_prior=tracker_mode != "none")
     period = float(model.scan_period)
     if clock == "sweeps":
         n_sweeps = [0]

@@ -289,10 +289,19 @@ class Localizer:
                     n_hypotheses=np.asarray(d["n_hypotheses"]), n_detections=np.asarray(d["n_detections"]))
 
     # -- a sequence -------------------------------------------------------------------------------
-    def localize_sequence(self, scans: Iterable[Scan], initial_pose=None) -> Iterator[Fix]:
-        """Localize scans in order; each ``ok`` fix (or the initial pose) is the prior of the next scan,
-        its covariance grown by the settings' motion uncertainty for every scan since. An ambiguous fix
-        is never used as a prior: the ambiguity stays until a prior resolves it."""
+    def localize_sequence(self, scans: Iterable[Scan], initial_pose=None, carry_prior: bool = True) -> Iterator[Fix]:
+        """Localize scans in order (``localize --tracker prior``); each ``ok`` fix (or the initial pose) is
+        the prior of the next scan, its covariance grown by the settings' motion uncertainty for every
+        scan since. An ambiguous fix is never used as a prior: the ambiguity stays until a prior resolves
+        it. ``carry_prior=False`` (``--tracker none``): every scan on its own, nothing carried from one
+        scan to the next (``initial_pose`` must then be None)."""
+        if not carry_prior:
+            if initial_pose is not None:
+                raise ValueError("an initial pose is a prior carried into the sequence: it needs carry_prior=True "
+                                 "(--tracker prior or ekf)")
+            for scan in scans:
+                yield self.localize(scan)
+            return
         prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         prior_cov = None if prior is None else self.initial_prior_cov()
         for scan in scans:

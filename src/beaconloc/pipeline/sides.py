@@ -89,9 +89,16 @@ class MapGroupLocalizer:
         fixes = [loc.localize(scan, p, c) for loc, p, c in zip(self.localizers, priors, prior_covs)]
         return merge_fixes(fixes, self.names)
 
-    def localize_sequence(self, scans: Iterable, initial_pose=None) -> Iterator[GroupFix]:
+    def localize_sequence(self, scans: Iterable, initial_pose=None, carry_prior: bool = True) -> Iterator[GroupFix]:
         """Scans in order, each map with its own prior chain started at ``initial_pose`` (field frame,
-        shared by the maps). A prior does not name the side: name it by passing that side's map alone."""
+        shared by the maps). A prior does not name the side: name it by passing that side's map alone.
+        ``carry_prior=False``: every scan on its own (``initial_pose`` must be None)."""
+        if not carry_prior:
+            if initial_pose is not None:
+                raise ValueError("an initial pose is a prior carried into the sequence: it needs carry_prior=True")
+            for scan in scans:
+                yield self.localize(scan)
+            return
         k = len(self.localizers)
         p0 = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         priors = [p0] * k

@@ -147,7 +147,7 @@ class TrackerSettings:
     max_omega: float = 20.0
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
-    localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as `--tracker none`)
+    localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as the single-scan Localizer)
     detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
     identify: Optional[IdentifyConfig] = None   # None: the single-scan Localizer's (IdentifyConfig.for_lidar)
 
@@ -407,7 +407,7 @@ class Tracker:
         self._velocity = None          # (v, omega) from the last two ok rows, used with no odometry
         self._last_ok = None           # (stamp, pose) of the last ok row
         # The single-scan localizer validates the map and resolves the detector / identification
-        # settings (noise override, intensity gate) exactly as `--tracker none` does.
+        # settings (noise override, intensity gate) exactly as the single-scan localizer does.
         self.localizer = Localizer(map, lidar, s.localizer, detector=s.detector, identify=s.identify)
         self.detector_config = self.localizer.detector_config
         self._core_detector = self.detector_config.to_core()

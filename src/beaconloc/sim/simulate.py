@@ -108,8 +108,43 @@ class SimulationSpec:
     odom_rate: float = 50.0
 
 
+#: the most samples a simulation may hold in memory: scans x rays (ranges, intensities, tags) and
+#: control / odometry steps; past them --seconds is refused before anything is allocated
+MAX_RAY_SAMPLES = 200_000_000     # ~4 GB of scan arrays
+MAX_CONTROL_STEPS = 50_000_000    # ~ 5.8 days at the 100 Hz control rate
+
+
+def check_size(spec: SimulationSpec, control_rate: float = 100.0) -> None:
+    """A drive too long to hold in memory is a ValueError naming --seconds and the longest that fits
+    (instead of a MemoryError after minutes of work)."""
+    n_scans = spec.seconds / spec.lidar.scan_period if spec.scenario != "static" else \
+        max(1, round(spec.seconds / spec.lidar.scan_period)) * (len(spec.poses) if spec.poses is not None else 1)
+    rays = n_scans * spec.lidar.n_rays
+    steps = spec.seconds * max(control_rate, spec.odom_rate)
+    if rays > MAX_RAY_SAMPLES or steps > MAX_CONTROL_STEPS:
+        longest = min(MAX_RAY_SAMPLES / spec.lidar.n_rays * spec.lidar.scan_period,
+                      MAX_CONTROL_STEPS / max(control_rate, spec.odom_rate))
+        raise ValueError(f"--seconds {spec.seconds:g}: {n_scans:.3g} scans of {spec.lidar.n_rays} rays are more "
+                         f"than one simulation holds in memory; at most {longest:.0f} s with this LiDAR "
+                         "(simulate longer drives in parts)")
+
+
+def check_path_in_field(path_csv, m: Map, margin: float = 0.0) -> None:
+    """Every vertex of a --path CSV lies inside the map's field (the robot would drive through a
+    wall); a ValueError naming the first vertex outside and the field's bounds."""
+    if m.field is None:
+        return
+    p = path_from_csv(path_csv)
+    for k, (x, y) in enumerate(p.path):
+        if not m.field.contains(float(x), float(y), margin=margin):
+            x0, x1, y0, y1 = m.field.bounds
+            raise ValueError(f"{path_csv}: point {k + 1} ({x:g}, {y:g}) is outside the field of map {m.name!r} "
+                             f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m)")
+
+
 def run_spec(spec: SimulationSpec) -> SimRun:
     m = spec.map
+    check_size(spec)
     fld = drive_field(m) if spec.scenario in ("figure-eight", "random-waypoints") or spec.clutter else m.field
     if spec.scenario == "figure-eight":
         scenario = figure_eight(fld, speed=spec.speed)
@@ -118,6 +153,7 @@ def run_spec(spec: SimulationSpec) -> SimRun:
     elif spec.scenario == "path":
         if spec.path_csv is None:
             raise ValueError("scenario 'path' needs --path CSV")
+        check_path_in_field(spec.path_csv, m)
         scenario = path_from_csv(spec.path_csv, speed=spec.speed)
     elif spec.scenario == "static":
         if spec.poses is None:
