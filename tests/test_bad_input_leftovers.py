@@ -1,7 +1,5 @@
 """Bad input, the leftovers: a corrupt MCAP chunk, a failed run's POSES.csv, a simulation too long to
 hold, duplicate stamps in evaluate, a --path outside the field."""
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,11 +7,17 @@ from typer.testing import CliRunner
 
 from beaconloc.io.formats import PosesWriter, read_poses
 from beaconloc.io.recording import RecordingError
-from beaconloc.io.sources import SourceError, read_recording
+from beaconloc.io.sources import read_recording
 from beaconloc.jobs.cli import app
 from beaconloc.jobs.evaluate import evaluate
 from beaconloc.model.maps import load_map
-from beaconloc.sim.simulate import SimulationSpec, check_size, make_lidar, run_spec, write_recording
+from beaconloc.sim.simulate import (
+    SimulationSpec,
+    check_size,
+    make_lidar,
+    run_spec,
+    write_recording,
+)
 
 runner = CliRunner()
 M = "robot-at-factory-lite"
