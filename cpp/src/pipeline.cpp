@@ -134,148 +134,190 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
   return localize_detected(ws.ranges.data(), intensities, c, prior, P, ws, eng);
 }
 
-/// The pipeline after detection: ranges (n_rays, normalised) and ws.detections of the scan are set.
-ScanFix localize_detected(const double* ranges, const double* intensities, const LocalizerConfig& c,
-                          const Pose2* prior, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
-  detail::IdentifyEngine* ident = eng.ident;
-  std::vector<Hypothesis>* pool = eng.pool;
-  ScanFix fix;
-  fix.n_detections = static_cast<int>(ws.detections.size());
-  ws.observations.resize(ws.detections.size());
-  for (size_t d = 0; d < ws.detections.size(); ++d) ws.observations[d] = ws.detections[d].obs;
-  ws.beacon_of_detection.assign(ws.detections.size(), -1);
-  if (ws.detections.size() < static_cast<size_t>(c.min_beacons)) return fix;
+// ---------------------------------------------------------------------------------------------------
+// The decision of one scan: docs/decisions.md. Candidates (the prior's fix h_P, the global hypotheses
+// G), each scored alike (scan_score: matched detections less the beacons the scan sees through), then
+// the prior's fix against the best challenger, then the margin set B, the prior's gate and the status.
+// ---------------------------------------------------------------------------------------------------
 
-  bool have_prior_fix = false;
-  double prior_score = 0.0;  // the prior's fix scored as a hypothesis: n_used - miss_penalty * seen through
-  thread_local std::vector<int> prior_assoc;  // (a buffer kept across calls)
-  const bool have_prior = prior != nullptr && P != nullptr && finite_pose(*prior);
-  // A prior too uncertain in heading to keep a symmetric layout's twins apart only resolves hypotheses.
-  if (have_prior && (*P)(2, 2) <= c.prior_assoc_max_var_theta) {
-    associate_gated_into(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
-                         static_cast<int>(c.beacons.size()), *prior, *P, c.lidar.T_base_laser, c.prior_gate_chi2,
-                         ws.beacon_of_detection);
-    PoseEstimate est = solve_associated(c, ws, prior);
-    if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry: try globally
-    if (est.ok && c.refine_on_rays) est = refine(c, ws, ranges, est, eng);
-    if (est.ok && !informative_cov(est.cov)) est.ok = false;
-    if (est.ok) {
-      // the same negative information as for global hypotheses: a pose that predicts beacons where the
-      // scan sees through (a skewed scan, a wrong association) is not a fix
-      const int missed = count_seen_through(est.pose, c.lidar, ranges, c.beacons.data(),
-                                            static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
-                                            c.detector.noise, nullptr, intensities, intensity_gate(c));
-      if (est.n_used <= 2 && missed > 0) est.ok = false;
-      prior_score = est.n_used - c.identify.miss_penalty * missed;
+/// The prior as the decision uses it (docs/decisions.md, "The prior"): present when given with a
+/// finite pose; it proposes its own candidate h_P when its heading is known well enough to associate
+/// (rule R1), and gates every candidate by its 99.9 % region (gamma).
+struct Prior {
+  const Pose2* pose = nullptr;
+  const Cov3* P = nullptr;
+  Prior(const Pose2* prior, const Cov3* cov) {
+    if (prior != nullptr && cov != nullptr && finite_pose(*prior)) {
+      pose = prior;
+      P = cov;
     }
-    if (est.ok) {
-      fix.estimate = est;
-      fix.status = FixStatus::ok;
-      fix.source = FixSource::prior;
-      fix.n_beacons = est.n_used;
-      // Every detection explained: done. Otherwise the prior may be stale (the robot turned fast, or
-      // was moved): the global identification below is asked whether it explains more.
-      if (est.n_used >= static_cast<int>(ws.detections.size())) return fix;
-      // Nor can it when the prior's fix uses every beacon of the map: a global hypothesis matches each
-      // beacon at most once, and only one that explains more beacons would replace this fix.
-      if (est.n_used >= static_cast<int>(c.beacons.size())) return fix;
-      prior_assoc.assign(ws.beacon_of_detection.begin(), ws.beacon_of_detection.end());
-      have_prior_fix = true;
-    }
+  }
+  bool present() const { return pose != nullptr; }
+  /// R1: a prior too uncertain in heading to keep a symmetric layout's twins apart only gates.
+  bool associates(const LocalizerConfig& c) const { return present() && (*P)(2, 2) <= c.prior_assoc_max_var_theta; }
+  /// gamma(h): the estimate lies inside the prior's 99.9 % region (3 dof, covariances summed).
+  bool admits(const PoseEstimate& e) const {
+    return pose_mahalanobis2(e.pose, e.cov, *pose, *P) <= kChi2_3dof_999;
+  }
+};
+
+/// h_P: the pose solved from the detections associated at the prior, refined on rays, and scored.
+struct PriorCandidate {
+  bool admissible = false;
+  PoseEstimate estimate;
+  int matched = 0;        ///< m_P
+  double score = 0.0;     ///< S_P
+};
+
+/// Step 1 (docs/decisions.md): the prior's candidate h_P. Leaves its association in
+/// ws.beacon_of_detection (all -1 when it is not admissible).
+PriorCandidate prior_candidate(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                               const Prior& prior, PipelineWorkspace& ws, const Engines& eng) {
+  PriorCandidate h;
+  if (!prior.associates(c)) return h;
+  associate_gated_into(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
+                       static_cast<int>(c.beacons.size()), *prior.pose, *prior.P, c.lidar.T_base_laser,
+                       c.prior_gate_chi2, ws.beacon_of_detection);
+  PoseEstimate est = solve_associated(c, ws, prior.pose);
+  if (est.ok && !is_valid_covariance(est.cov)) est.ok = false;  // degenerate geometry
+  if (est.ok && c.refine_on_rays) est = refine(c, ws, ranges, est, eng);
+  if (est.ok && !informative_cov(est.cov)) est.ok = false;
+  if (est.ok) {
+    // scored as every candidate is, at its own (refined) pose
+    const int seen_through = count_seen_through(est.pose, c.lidar, ranges, c.beacons.data(),
+                                                static_cast<int>(c.beacons.size()), ws.beacon_of_detection,
+                                                c.detector.noise, nullptr, intensities, intensity_gate(c));
+    // admissible: not contradicted by the scan (on two matches; R6 for more)
+    if (est.n_used <= 2 && contradicted_by_scan(est.n_used, seen_through)) est.ok = false;
+    h.score = scan_score(est.n_used, seen_through, c.identify.miss_penalty);
+  }
+  if (!est.ok) {
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
+    return h;
   }
+  h.admissible = true;
+  h.estimate = est;
+  h.matched = est.n_used;
+  return h;
+}
 
-  // Every distinct hypothesis, re-scored with the negative information of this scan (visibility.hpp):
-  // hyps[0 .. n_hyps), in the engine's pool when there is one (its elements' buffers are reused).
-  // The stale-prior check replaces the prior's fix only by a hypothesis that explains more detections:
-  // when no hypothesis can (IdentifyEngine::can_match), the identification is not run.
-  if (have_prior_fix && ident &&
-      !ident->can_match(ws.observations.data(), static_cast<int>(ws.observations.size()), fix.n_beacons + 1)) {
-    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
-    return fix;
-  }
-  // With the prior's fix, only hypotheses that explain more detections are searched for (min_matched):
-  // fewer could not replace it.
-  std::vector<Hypothesis> local;
-  std::vector<Hypothesis>& hyps = ident ? *pool : local;
+/// Step 2 (docs/decisions.md): the global hypotheses G (identify_global: every distinct one), scored
+/// with the scan and cut to the margin set B (select_with_scan, visibility.hpp): B = hyps[0 .. return
+/// value), best first. min_matched > 0 generates only challengers of the prior's fix (m > m_P); the
+/// others could not replace it (step 3), so they are not searched for, and when no hypothesis can
+/// have that many matches (more than the detections or the beacons, IdentifyEngine::can_match, none
+/// found) B is empty without the rest of the work.
+int global_candidates(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                      PipelineWorkspace& ws, const Engines& eng, int min_matched, std::vector<Hypothesis>& hyps) {
+  const int n_obs = static_cast<int>(ws.observations.size());
+  const bool challengers = min_matched > 0;
+  if (challengers && (min_matched > n_obs || min_matched > static_cast<int>(c.beacons.size()))) return 0;
+  if (challengers && eng.ident && !eng.ident->can_match(ws.observations.data(), n_obs, min_matched)) return 0;
   int n_hyps = 0;
-  const int min_matched = have_prior_fix ? fix.n_beacons + 1 : 0;
-  if (ident) {
-    n_hyps = ident->identify(ws.observations.data(), static_cast<int>(ws.observations.size()), hyps, min_matched);
+  if (eng.ident) {
+    n_hyps = eng.ident->identify(ws.observations.data(), n_obs, hyps, min_matched);
   } else {
     IdentifyConfig all = identify_all(c);
     all.min_matched = std::max(all.min_matched, min_matched);
-    hyps = identify_global(ws.observations.data(), static_cast<int>(ws.observations.size()), c.beacons.data(),
-                           static_cast<int>(c.beacons.size()), c.lidar.T_base_laser, all);
+    hyps = identify_global(ws.observations.data(), n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
+                           c.lidar.T_base_laser, all);
     n_hyps = static_cast<int>(hyps.size());
   }
-  if (have_prior_fix) {
-    // The stale-prior check replaces the prior's fix only by a hypothesis that explains more
-    // detections; the re-scoring below only drops and reorders hypotheses (n_matched unchanged), so
-    // when none explains more, the prior's fix stands whatever the re-scoring would say.
+  if (challengers) {
+    // the re-scoring only drops and reorders (n_matched unchanged): with no challenger, B is empty
     int most = 0;
     for (int h = 0; h < n_hyps; ++h) most = std::max(most, hyps[h].n_matched);
-    if (most <= fix.n_beacons) {
-      ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
-      return fix;
-    }
+    if (most < min_matched) return 0;
   }
-  n_hyps = select_with_scan_pool(hyps, n_hyps, c.lidar, ranges, c.beacons.data(),
-                                 static_cast<int>(c.beacons.size()), c.detector.noise, c.identify.miss_penalty,
-                                 c.identify.cost_margin, intensities, intensity_gate(c));
-  const size_t n_h = static_cast<size_t>(n_hyps);
-  // The prior's fix stands unless the best global hypothesis explains more detections and also scores
-  // better (misses counted). At an equal score it stands: a pose that explains one clutter object more
-  // but predicts a beacon where the scan sees through is no better (tests/test_cli_jobs.py: such a
-  // replacement put an ok row 1.4 m off).
-  if (have_prior_fix && (n_hyps == 0 || hyps[0].n_matched <= fix.n_beacons || !(hyps[0].score > prior_score))) {
-    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());  // explains as much as any other
-    return fix;
+  return select_with_scan_pool(hyps, n_hyps, c.lidar, ranges, c.beacons.data(), static_cast<int>(c.beacons.size()),
+                               c.detector.noise, c.identify.miss_penalty, c.identify.cost_margin, intensities,
+                               intensity_gate(c));
+}
+
+/// Step 3 (docs/decisions.md): the prior's fix stands unless the best challenger explains more
+/// detections and scores better (R2).
+bool replaces(const Hypothesis& best_challenger, const PriorCandidate& hp) {
+  return best_challenger.n_matched > hp.matched && best_challenger.score > hp.score;
+}
+
+ScanFix fix_from_prior(const PriorCandidate& hp, int n_detections) {
+  ScanFix fix;
+  fix.n_detections = n_detections;
+  fix.estimate = hp.estimate;
+  fix.status = FixStatus::ok;
+  fix.source = FixSource::prior;
+  fix.n_beacons = hp.matched;
+  return fix;
+}
+
+/// The pipeline after detection: ranges (n_rays, normalised) and ws.detections of the scan are set.
+/// The decision of docs/decisions.md, steps 0-4.
+ScanFix localize_detected(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                          const Pose2* prior_pose, const Cov3* P, PipelineWorkspace& ws, const Engines& eng) {
+  const int n_det = static_cast<int>(ws.detections.size());
+  ScanFix no_fix;
+  no_fix.n_detections = n_det;
+  ws.observations.resize(ws.detections.size());
+  for (size_t d = 0; d < ws.detections.size(); ++d) ws.observations[d] = ws.detections[d].obs;
+  ws.beacon_of_detection.assign(ws.detections.size(), -1);
+  // step 0: too few detections for any pose
+  if (n_det < c.min_beacons) return no_fix;
+
+  // step 1: the prior's candidate h_P (its association kept aside while the global search runs)
+  const Prior prior(prior_pose, P);
+  const PriorCandidate hp = prior_candidate(ranges, intensities, c, prior, ws, eng);
+  thread_local std::vector<int> prior_assoc;  // (a buffer kept across calls)
+  if (hp.admissible) {
+    prior_assoc.assign(ws.beacon_of_detection.begin(), ws.beacon_of_detection.end());
+    ws.beacon_of_detection.assign(ws.detections.size(), -1);
   }
-  fix = ScanFix{};
-  fix.n_detections = static_cast<int>(ws.detections.size());
-  if (n_hyps == 0 || !hyps[0].estimate.ok) return fix;
+
+  // step 2: the global candidates and their margin set B = hyps[0 .. n_B)
+  std::vector<Hypothesis> local;
+  std::vector<Hypothesis>& hyps = eng.ident ? *eng.pool : local;
+  const int n_B = global_candidates(ranges, intensities, c, ws, eng, hp.admissible ? hp.matched + 1 : 0, hyps);
+
+  // step 3: the prior's fix against the best challenger
+  if (hp.admissible && !(n_B > 0 && replaces(hyps[0], hp))) {
+    ws.beacon_of_detection.assign(prior_assoc.begin(), prior_assoc.end());
+    return fix_from_prior(hp, n_det);
+  }
+  if (n_B == 0) return no_fix;
+
+  // step 4: the margin set decides; the prior's gate picks when exactly one of several lies inside it
   size_t pick = 0;
   bool resolved_by_prior = false;
-  if ((n_h > 1 || hyps[0].weak) && have_prior) {
-    // A prior that the association could not use still tells equally good hypotheses apart.
+  if (prior.present() && (n_B > 1 || hyps[0].weak)) {
     int inside = 0;
-    for (size_t h = 0; h < n_h; ++h) {
-      if (pose_mahalanobis2(hyps[h].estimate.pose, hyps[h].estimate.cov, *prior, *P) <= kChi2_3dof_999) {
-        if (inside++ == 0) pick = h;
-      }
-    }
+    for (int h = 0; h < n_B; ++h)
+      if (prior.admits(hyps[h].estimate) && inside++ == 0) pick = static_cast<size_t>(h);
     resolved_by_prior = inside == 1;
     if (!resolved_by_prior) pick = 0;
   }
-  const Hypothesis& best = hyps[pick];
-  for (size_t d = 0; d < ws.detections.size() && d < best.beacon_of_obs.size(); ++d)
-    ws.beacon_of_detection[d] = best.beacon_of_obs[d];
-  fix.estimate = c.refine_on_rays ? refine(c, ws, ranges, best.estimate, eng) : best.estimate;
+  const Hypothesis& w = hyps[pick];
+  for (size_t d = 0; d < ws.detections.size() && d < w.beacon_of_obs.size(); ++d)
+    ws.beacon_of_detection[d] = w.beacon_of_obs[d];
+  ScanFix fix;
+  fix.n_detections = n_det;
+  fix.estimate = c.refine_on_rays ? refine(c, ws, ranges, w.estimate, eng) : w.estimate;
   if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
-    fix.estimate = PoseEstimate{};
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
-    return fix;
+    return no_fix;
   }
-  fix.n_hypotheses = n_hyps;
-  fix.status = (n_h > 1 && !resolved_by_prior) ? FixStatus::ambiguous : FixStatus::ok;
-  if (best.weak && !resolved_by_prior) {
-    // two beacons with no way to cross-check them: other poses are possible, even if none is listed
-    fix.status = FixStatus::ambiguous;
-    fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
+  // N: the alternatives the scan (and the prior) leave open; ok when it is one
+  int n_alt = n_B;
+  if (w.weak && !resolved_by_prior) n_alt = std::max(n_alt, 2);  // R3: an unlisted alternative
+  bool ok = resolved_by_prior || n_alt == 1;
+  // R4: the replaced prior's fix stays an alternative when the winner lies outside the prior's region
+  // and leaves detections unexplained
+  if (ok && hp.admissible && w.n_matched < n_det && !prior.admits(fix.estimate)) {
+    ok = false;
+    n_alt = std::max(n_alt, 2);
   }
-  if (have_prior_fix && fix.status == FixStatus::ok && best.n_matched < static_cast<int>(ws.detections.size()) &&
-      !(pose_mahalanobis2(fix.estimate.pose, fix.estimate.cov, *prior, *P) <= kChi2_3dof_999)) {
-    // The prior's fix explained part of the scan, and a global pose far outside the prior explains more
-    // but still not all of it: the robot was moved, or the scan is distorted (a moving robot's skew can
-    // hide the true pose from the identification while a symmetric twin fits three beacons). One scan
-    // cannot tell: ambiguous, so that it is not the next scan's prior. (A pose that explains every
-    // detection replaces the prior's fix as ok: a robot moved to where the scan fits entirely.)
-    fix.status = FixStatus::ambiguous;
-    fix.n_hypotheses = std::max(fix.n_hypotheses, 2);
-  }
+  fix.status = ok ? FixStatus::ok : FixStatus::ambiguous;
   fix.source = FixSource::global;
-  fix.n_beacons = best.n_matched;
+  fix.n_beacons = w.n_matched;
+  fix.n_hypotheses = n_alt;
   return fix;
 }
 

@@ -136,8 +136,8 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
     for (int b : h.beacon_of_obs) unexplained += b < 0;
     h.weak = h.n_matched <= 2 && (hidden > 0 || unexplained > 0);
     // the scan sees through as many places where beacons should stand as it has matches: not this pose
-    if (2 * h.n_missed >= h.n_matched) continue;
-    h.score = h.n_matched - miss_penalty * h.n_missed;
+    if (contradicted_by_scan(h.n_matched, h.n_missed)) continue;
+    h.score = scan_score(h.n_matched, h.n_missed, miss_penalty);
     if (i != n_kept) std::swap(hyps[n_kept], hyps[i]);
     ++n_kept;
   }

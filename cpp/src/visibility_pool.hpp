@@ -7,6 +7,16 @@
 
 namespace beaconloc {
 
+/// The score S = m - lambda s of a candidate pose matching m detections while the scan sees through
+/// s beacons it predicts in clear view (docs/decisions.md): the same for every candidate.
+inline double scan_score(int n_matched, int n_seen_through, double miss_penalty) {
+  return n_matched - miss_penalty * n_seen_through;
+}
+
+/// A candidate the scan contradicts (docs/decisions.md, admissible): it sees through at least half as
+/// many places where beacons should stand as it matched detections (2 s >= m).
+inline bool contradicted_by_scan(int n_matched, int n_seen_through) { return 2 * n_seen_through >= n_matched; }
+
 /// select_with_scan on hyps[0 .. n): the selected hypotheses end up in hyps[0 .. return value), in
 /// the order select_with_scan returns them; the others stay behind them (elements are swapped,
 /// never destroyed, so their buffers serve the next scan).
