@@ -310,7 +310,7 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
   bool ok = resolved_by_prior || n_alt == 1;
   // R4: the replaced prior's fix stays an alternative when the winner lies outside the prior's region
   // and leaves detections unexplained
-  if (ok && hp.admissible && w.n_matched < n_det && !prior.admits(fix.estimate)) {
+  if (ok && hp.admissible && w.n_matched < n_det && !prior.admits(w.estimate)) {
     ok = false;
     n_alt = std::max(n_alt, 2);
   }
