@@ -140,9 +140,9 @@ ScanFix localize_one(const double* ranges_raw, const double* intensities, const 
 // the prior's fix against the best challenger, then the margin set B, the prior's gate and the status.
 // ---------------------------------------------------------------------------------------------------
 
-/// The prior as the decision uses it (docs/decisions.md, "The prior"): present when given with a
+/// The prior as the decision uses it (docs/decisions.md: h_P and Gamma): present when given with a
 /// finite pose; it proposes its own candidate h_P when its heading is known well enough to associate
-/// (rule R1), and gates every candidate by its 99.9 % region (gamma).
+/// (R1), and gates the global candidates by its 99.9 % region Gamma.
 struct Prior {
   const Pose2* pose = nullptr;
   const Cov3* P = nullptr;
@@ -155,7 +155,7 @@ struct Prior {
   bool present() const { return pose != nullptr; }
   /// R1: a prior too uncertain in heading to keep a symmetric layout's twins apart only gates.
   bool associates(const LocalizerConfig& c) const { return present() && (*P)(2, 2) <= c.prior_assoc_max_var_theta; }
-  /// gamma(h): the estimate lies inside the prior's 99.9 % region (3 dof, covariances summed).
+  /// Gamma: the estimate lies inside the prior's 99.9 % region (3 dof, covariances summed).
   bool admits(const PoseEstimate& e) const {
     return pose_mahalanobis2(e.pose, e.cov, *pose, *P) <= kChi2_3dof_999;
   }
@@ -169,7 +169,7 @@ struct PriorCandidate {
   double score = 0.0;     ///< S_P
 };
 
-/// Step 1 (docs/decisions.md): the prior's candidate h_P. Leaves its association in
+/// Step 1 (docs/decisions.md): the prior's candidate h_P, admissible or not. Leaves its association in
 /// ws.beacon_of_detection (all -1 when it is not admissible).
 PriorCandidate prior_candidate(const double* ranges, const double* intensities, const LocalizerConfig& c,
                                const Prior& prior, PipelineWorkspace& ws, const Engines& eng) {

@@ -122,7 +122,7 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   for (int i = 0; i < n; ++i) {
     Hypothesis& h = hyps[i];
     if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
-    // two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
+    // (docs/decisions.md, R5) two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
     // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
     // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
     // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
@@ -130,7 +130,7 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
     int hidden = 0;
     h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
                                     intensities, min_intensity);
-    // two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as
+    // (docs/decisions.md, R3) two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as
     // well, so the fix is weak unless nothing else in the scan could be a beacon and no beacon is hidden
     int unexplained = 0;
     for (int b : h.beacon_of_obs) unexplained += b < 0;
@@ -150,6 +150,7 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   });
   if (n_kept == 0) return 0;
   const double best_score = hyps[0].score, best_cost = hyps[0].estimate.cost;
+  // The margin set B of docs/decisions.md.
   // The cost margin tells equally scored hypotheses apart only when the best one fits its measurements
   // (its cost within the 99.9 % chi-square quantile of 2 n_matched - 3 degrees of freedom). Beyond it
   // (a moving robot's skewed scan, a clutter object taken for a beacon) the costs say more about the

@@ -1,25 +1,18 @@
-// The single-scan localization pipeline: raw ranges -> normalised -> detections -> associations ->
-// pose with covariance and status. One call per scan, or a batch of scans in one call.
+// The single-scan localization pipeline: raw ranges -> normalised -> detections -> candidate poses ->
+// one decision -> pose with covariance and status. One call per scan, or a batch of scans in one call.
 //
 //   ranges_raw  n readings as the sensor wrote them (any no-return encoding)
 //   detections  beacons found in the scan (laser frame), see detect.hpp
-//   prior       optional T_map_base with covariance P (an --initial-pose, or the previous fix):
-//               detections are associated to beacons jointly inside a chi-square gate (associate.hpp);
-//               with >= 2 associated, the pose is solved from them and the status is ok - unless some
-//               detections stay unexplained and the global identification explains more of them and
-//               scores better (score = matched - miss_penalty * seen through, both scored alike; a
-//               stale prior), when the global result below is used (only hypotheses explaining more
-//               than the prior's fix are searched for); a prior fix that the scan sees
-//               through (a two-beacon fix predicting a beacon where the scan sees through, visibility.hpp)
-//               is no fix either; a prior with heading std > pi/4 only picks among hypotheses
-//   global      otherwise (no prior, or the prior did not explain >= 2 detections): identification
-//               with no prior (identify.hpp); one best hypothesis -> ok, several equally good
-//               (a symmetric layout) -> ambiguous (the best is returned, n_hypotheses counts them),
-//               none -> no_fix; a prior that the association could not use still picks among
-//               equally good hypotheses when exactly one lies inside its 99.9 % gate (then ok)
-//   weak        a global fix on two beacons that the scan cannot cross-check (a beacon that should be in
-//               view is hidden, or a detection is unexplained) is ambiguous, n_hypotheses >= 2
-//   refine      the pose is finally refined on every ray of the associated beacons (refine.hpp)
+//   decision    docs/decisions.md. Each candidate pose - the prior's fix (detections associated inside
+//               the prior's chi-square gate, associate.hpp) and the global hypotheses (identify.hpp) -
+//               gets the same score, matched detections - miss_penalty * beacons the scan sees through
+//               (visibility.hpp). The prior's fix stands (ok, FixSource::prior) unless a global
+//               hypothesis explains more detections and scores better. Otherwise the best-scored
+//               hypotheses within the cost margin decide: one -> ok, several -> ambiguous (the best is
+//               returned, n_hypotheses counts them), none -> no_fix. A prior picks when exactly one of
+//               them lies in its 99.9 % region. The rules the model does not imply (R1-R6: weak
+//               two-beacon fixes, a replaced prior's fix far outside it, ...) are listed there.
+//   refine      the winning pose is refined on every ray of its beacons (refine.hpp)
 #pragma once
 #include <memory>
 #include <vector>
@@ -42,6 +35,7 @@ struct LocalizerConfig {
   double prior_gate_chi2 = 13.82;  ///< 2-dof gate of the association with a prior (99.9 %)
   double prior_assoc_max_var_theta = 0.6169;  ///< (pi/4)^2: a prior with a larger heading variance is not
                                               ///< used for association, only to pick among hypotheses
+                                              ///< (docs/decisions.md, R1)
   int min_beacons = 2;             ///< fewest associated beacons for a fix
   bool refine_on_rays = true;      ///< finish with the one-stage fit on every beacon ray (refine.hpp)
   RayRefineOptions ray_refine{};
