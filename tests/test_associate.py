@@ -39,7 +39,7 @@ def test_clutter_missing_beacon_and_ids():
     obs = observe(truth, seen, mount=(0.05, 0, 0))
     a = associate(obs, beacons, truth + [0.02, -0.015, 0.02], [0.03 ** 2] * 3, T_base_laser=(0.05, 0, 0))
     assert a.beacon.tolist() == [1, -1, 3, 2]
-    assert a.ids.tolist() == [12, -1, 14, 13]
+    assert a.ids.tolist() == ["12", "", "14", "13"]
     assert np.isnan(a.nis[1]) and a.n_paired == 3
 
 

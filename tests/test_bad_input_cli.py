@@ -37,7 +37,8 @@ MAPS = {
     "far_field.yaml": FOUR + "field: {x_min: 100, x_max: 101, y_min: 100, y_max: 101}\n",
     "coincident.yaml": FOUR + "  - {id: 5, x: 0.9, y: 0.65, radius: 0.05}\n" + FIELD,
     "overlapping.yaml": FOUR.replace("radius: 0.05", "radius: 1") + FIELD,
-    "big_id.yaml": FOUR + "  - {id: 99999999999999999999999, x: 0, y: 0.7, radius: 0.05}\n" + FIELD,
+    "bool_id.yaml": FOUR + "  - {id: true, x: 0, y: 0.7, radius: 0.05}\n" + FIELD,
+    "dup_id.yaml": FOUR + "  - {id: '2', x: 0, y: 0.7, radius: 0.05}\n" + FIELD,
     "flat_polygon.yaml": FOUR + "field: [[0, 0], [1, 1], [2, 2]]\n",
     "bad_wall.yaml": FOUR + FIELD + "walls: [[0, 0, 1]]\n",
     "bad_yaml.yaml": "beacons: [\n",
@@ -143,8 +144,9 @@ CASES = {
     "map-coincident-beacons": (["layout", "{d}/coincident.yaml"], "beacons[4]: overlaps beacons[0]"),
     "map-overlapping-beacons": (["localize", "{d}/rec", "--map", "{d}/overlapping.yaml", "--out", "{d}/p.csv"],
                                 "overlaps"),
-    "map-id-out-of-range": (["localize", "{d}/rec", "--map", "{d}/big_id.yaml", "--out", "{d}/p.csv"],
-                            "beacons[4].id"),
+    "map-id-boolean": (["localize", "{d}/rec", "--map", "{d}/bool_id.yaml", "--out", "{d}/p.csv"],
+                       "beacons[4].id: expected a text or number, got True"),
+    "map-id-repeated": (["layout", "{d}/dup_id.yaml"], "beacons[4].id '2' repeats beacons[1].id"),
     "map-polygon-without-area": (["layout", "{d}/flat_polygon.yaml"], "encloses no area"),
     # simulate
     "simulate-one-beacon-no-field": (["simulate", "--map", "{d}/one_nofield.yaml", "--out", "{d}/s1"],
@@ -312,10 +314,10 @@ def test_global_hypotheses_one_row_as_a_vector(loc_and_scan):
 
 
 def test_map_from_dict_ids():
-    m = map_from_dict({"beacons": [{"id": np.int64(3), "x": 0, "y": 0}, {"id": 4, "x": 1, "y": 0}]})
-    assert m.beacon_ids.tolist() == [3, 4] and type(m.beacons[0].id) is int
-    with pytest.raises(MapError, match=r"beacons\[0\]\.id: expected an integer in"):
-        map_from_dict({"beacons": [{"id": 2 ** 70, "x": 0, "y": 0}]})
+    m = map_from_dict({"beacons": [{"id": np.int64(3), "x": 0, "y": 0}, {"id": 2 ** 70, "x": 1, "y": 0}]})
+    assert m.beacon_ids.tolist() == ["3", str(2 ** 70)] and type(m.beacons[0].id) is str
+    with pytest.raises(MapError, match=r"beacons\[0\]\.id: expected a text or an integer, got the float 1.5"):
+        map_from_dict({"beacons": [{"id": 1.5, "x": 0, "y": 0}]})
 
 
 def test_map_from_dict_geometry():

@@ -192,7 +192,7 @@ def test_fuzz_observations_cells(tmp_path, cells):
         return
     for e in epochs:  # whatever parsed satisfies the format's invariants
         assert math.isfinite(e.stamp)
-        assert np.all(e.beacon >= -1)
+        assert all(v == v.strip() for v in e.beacon.tolist())  # ids are text, as written
         assert np.all(np.isnan(e.range) | (e.range > 0)) and not np.any(np.isinf(e.range))
         assert not np.any(np.isnan(e.range) & np.isnan(e.bearing))
 
@@ -258,10 +258,11 @@ def test_observations_epochs_unknown_ids_and_missing_values(tmp_path):
               "0.1,1,2.5,0.3,0.01,\n"
               "0.1,,3.0,,,\n"           # unknown identity, range only
               "0.1,4,,-1.2,,0.002\n"    # bearing only
-              "0.2,2.0,1.0,0.0,,\n")    # "2.0" as pandas writes ids
+              "0.2,2.0,1.0,0.0,,\n")    # "2.0" as pandas writes ids: kept as written
     e = read_observations(p)
     assert [x.stamp for x in e] == [0.1, 0.2] and [len(x) for x in e] == [3, 1]
-    assert e[0].beacon.tolist() == [1, -1, 4] and e[1].beacon.tolist() == [2]
+    assert e[0].beacon.tolist() == ["1", "", "4"] and e[1].beacon.tolist() == ["2.0"]
+    assert e[0].source == str(p) and e[0].line.tolist() == [2, 3, 4] and e[1].line.tolist() == [5]
     np.testing.assert_array_equal(e[0].range, [2.5, 3.0, np.nan])
     np.testing.assert_array_equal(e[0].bearing, [0.3, np.nan, -1.2])
     np.testing.assert_array_equal(e[0].range_sigma, [0.01, np.nan, np.nan])
@@ -277,8 +278,6 @@ def test_observations_without_sigma_columns(tmp_path):
     ("1,1,,", None, "neither range nor bearing"),
     ("1,1,0,0.1", "range", "> 0"),
     ("1,1,-2,0.1", "range", "> 0"),
-    ("1,-1,2,0.1", "beacon", ">= 0"),
-    ("1,b3,2,0.1", "beacon", "not an integer"),
     ("1,1,2,inf", "bearing", "not finite"),
     ("1,1,2,0.1,0,", "range_sigma", "> 0"),
 ])

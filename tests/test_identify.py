@@ -60,7 +60,7 @@ def test_clutter_is_labelled_minus_one():
     hyps = identify_global(np.vstack([obs, clutter]), m)
     assert len(hyps) == 1
     np.testing.assert_array_equal(hyps[0].beacon_of_obs, [0, 1, 2, 3, 4, -1, -1, -1])
-    np.testing.assert_array_equal(hyps[0].beacon_ids[5:], [-1, -1, -1])
+    np.testing.assert_array_equal(hyps[0].beacon_ids[5:], ["", "", ""])
 
 
 def test_field_from_map_and_override():

@@ -6,7 +6,7 @@ from beaconloc.model.maps import BUILTIN_MAPS, MapError, load_map, map_from_dict
 def test_builtin_raf_lite():
     m = load_map("robot-at-factory-lite")
     assert [(b.id, b.x, b.y, b.radius) for b in m.beacons] == [
-        (1, 0.90, 0.65, 0.05), (2, -0.90, 0.65, 0.05), (3, -0.90, -0.65, 0.05), (4, 0.90, -0.65, 0.05)]
+        ("1", 0.90, 0.65, 0.05), ("2", -0.90, 0.65, 0.05), ("3", -0.90, -0.65, 0.05), ("4", 0.90, -0.65, 0.05)]
     assert m.field.bounds == (-0.85, 0.85, -0.60, 0.60)
     assert m.walls.shape == (4, 4)
 
@@ -25,7 +25,7 @@ def test_green_is_orange_turned_180():
 @pytest.mark.parametrize("doc, field", [
     ({}, "beacons: missing"),
     ({"beacons": []}, "beacons: expected a non-empty list"),
-    ({"beacons": [{"id": 1, "x": 0, "y": 0}, {"id": 1, "x": 1, "y": 0}]}, "beacons[1].id: duplicate id 1"),
+    ({"beacons": [{"id": 1, "x": 0, "y": 0}, {"id": 1, "x": 1, "y": 0}]}, "beacons[1].id '1' repeats beacons[0].id"),
     ({"beacons": [{"id": 1, "x": "abc", "y": 0}]}, "beacons[0].x: expected a number"),
     ({"beacons": [{"id": 1, "x": 0}]}, "beacons[0].y: missing"),
     ({"beacons": [{"id": 1, "x": 0, "y": 0, "radius": -0.1}]}, "beacons[0].radius: must be >= 0"),

@@ -185,7 +185,7 @@ def test_too_many_unknown_assignments_is_an_error():
 
 def test_bad_ids_are_clear_errors():
     loc = ObservationLocalizer(ASYM5)
-    with pytest.raises(ValueError, match="beacon id 9 is not in map"):
+    with pytest.raises(ValueError, match="epoch at 1.5: column 'beacon': beacon id '9' is not in map"):
         loc.beacon_index(Epoch(1.5, [1, 9], [1.0, 1.0], [np.nan, np.nan]))
     with pytest.raises(ValueError, match="appears twice"):
         loc.beacon_index(Epoch(1.5, [1, 1], [1.0, 1.0], [np.nan, np.nan]))
@@ -273,7 +273,7 @@ def test_localize_job_errors(tmp_path):
         "bad_range.csv": ("stamp,beacon,range,bearing\n0,1,abc,\n", "range"),
         "neg_range.csv": ("stamp,beacon,range,bearing\n0,1,-1.0,\n", "range"),
         "empty_row.csv": ("stamp,beacon,range,bearing\n0,1,,\n", "neither"),
-        "bad_id.csv": ("stamp,beacon,range,bearing\n0,77,1.0,\n", "beacon id 77"),
+        "bad_id.csv": ("stamp,beacon,range,bearing\n0,77,1.0,\n", "bad_id.csv:2: column 'beacon': beacon id '77' is not in map"),
     }
     for name, (text, needle) in cases.items():
         (tmp_path / name).write_text(text)

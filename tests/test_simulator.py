@@ -38,7 +38,7 @@ def quiet(name="simtwo", **kw):
 def test_world_from_map_tags():
     w = World.from_map(RAF)
     assert w.circles.shape == (4, 4) and w.segments.shape == (0, 5)
-    assert list(w.circles[:, 3]) == [0, 1, 2, 3] and list(w.beacon_ids) == [1, 2, 3, 4]
+    assert list(w.circles[:, 3]) == [0, 1, 2, 3] and list(w.beacon_ids) == ["1", "2", "3", "4"]
     w = World.from_map("robot-at-factory-lite", include_walls=True,
                        clutter=[Cylinder(0.2, 0.1, 0.05), Box(-0.3, 0.2, 0.2, 0.1, 0.3)])
     assert w.circles.shape == (5, 4) and w.circles[4, 3] == CLUTTER_TAG

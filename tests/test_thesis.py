@@ -21,7 +21,7 @@ def test_thesis_experiments(tmp_path):
     assert s["noisy_rmse_pos"] > 0.7 * s["crlb_pos"]
     # beacons seen from the origin match the map, in the thesis's found order
     ids = [r["beacon_id"] for r in res.beacons if r["table"] == "4.2"]
-    assert ids == [2, 3, 4, 1]
+    assert ids == ["2", "3", "4", "1"]
     assert max(abs(r["err_x"]) + abs(r["err_y"]) for r in res.beacons) < 1e-6
     files = write_thesis(res, tmp_path)
     header = (tmp_path / "positions.csv").read_text().splitlines()[0]

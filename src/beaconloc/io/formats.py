@@ -10,8 +10,9 @@ blank lines are skipped; fields are stripped of surrounding spaces. Units: secon
   pose fields and an ``ok``/``ambiguous`` row has a finite pose.
 - ``TRUTH.csv``: ``stamp,x,y,theta`` (true ``T_map_base``), stamps strictly increasing.
 - Observations: ``stamp,beacon,range,bearing[,range_sigma,bearing_sigma]``; consecutive rows sharing a
-  stamp form one epoch; ``beacon`` empty = identity unknown (-1 in arrays), ids otherwise integers
-  >= 0; ``range`` (m, > 0) or ``bearing`` (rad, in the robot base frame) empty = not measured (NaN),
+  stamp form one epoch; ``beacon`` = the map's beacon id as text, exactly as the map writes it (``B1``,
+  ``007``, ``105``; a cell holding a comma is quoted), empty = identity unknown (``""`` in
+  :class:`Epoch`); ``range`` (m, > 0) or ``bearing`` (rad, in the robot base frame) empty = not measured (NaN),
   at least one of them per row; sigmas (> 0) empty or absent = NaN (use the configured default).
 - Odometry: ``stamp,v,omega`` (body velocity, m/s and rad/s, holding from this stamp on).
 
@@ -408,7 +409,9 @@ def read_odometry_csv(path) -> Dict[str, np.ndarray]:
 # ------------------------------------------------------------------------------------------------
 def read_observations(path) -> List[Epoch]:
     """Read an observations CSV into a list of :class:`Epoch` in file order (consecutive rows with the
-    same stamp form one epoch)."""
+    same stamp form one epoch). Beacon ids stay text (``""`` = unknown); each epoch carries the file as
+    ``source`` and every row's line, so that a map lookup (``ObservationLocalizer.beacon_index``) can
+    name the line of an id the map does not have."""
     t = _Table(path, OBSERVATION_COLUMNS)
     stamps = t.stamps()
     has_rs = "range_sigma" in t.index
@@ -416,7 +419,7 @@ def read_observations(path) -> List[Epoch]:
     epochs: List[Epoch] = []
     cur: Optional[list] = None
     for k, (line, f) in enumerate(t.rows):
-        bid = t.integer(line, f, "beacon", allow_empty=True, empty_value=-1)
+        bid = t.get(f, "beacon")
         r = t.number(line, f, "range", allow_empty=True, positive=True)
         b = t.number(line, f, "bearing", allow_empty=True)
         if math.isnan(r) and math.isnan(b):
@@ -424,11 +427,11 @@ def read_observations(path) -> List[Epoch]:
         rs = t.number(line, f, "range_sigma", allow_empty=True, positive=True) if has_rs else math.nan
         bs = t.number(line, f, "bearing_sigma", allow_empty=True, positive=True) if has_bs else math.nan
         if cur is None or stamps[k] != cur[0]:
-            cur = [stamps[k], [], [], [], [], []]
+            cur = [stamps[k], [], [], [], [], [], []]
             epochs.append(cur)  # type: ignore[arg-type]
-        for lst, v in zip(cur[1:], (bid, r, b, rs, bs)):
+        for lst, v in zip(cur[1:], (bid, r, b, rs, bs, line)):
             lst.append(v)
-    return [Epoch(e[0], *e[1:]) for e in epochs]  # type: ignore[index]
+    return [Epoch(e[0], *e[1:6], source=str(path), line=e[6]) for e in epochs]  # type: ignore[index]
 
 
 def write_observations(path, epochs: Iterable[Epoch]) -> None:
@@ -445,8 +448,9 @@ def write_observations(path, epochs: Iterable[Epoch]) -> None:
         prev = s
         if len(e) == 0:
             raise ValueError(f"epoch at {s}: an observations CSV cannot hold an empty epoch")
-        if np.any(e.beacon < -1):
-            raise ValueError(f"epoch at {s}: beacon ids must be >= 0 or -1 (unknown)")
+        bad = [v for v in e.beacon.tolist() if any(not c.isprintable() for c in v)]
+        if bad:
+            raise ValueError(f"epoch at {s}: beacon id {bad[0]!r} holds a control character")
         both_nan = np.isnan(e.range) & np.isnan(e.bearing)
         if np.any(both_nan):
             raise ValueError(f"epoch at {s}: a row with neither range nor bearing")
@@ -462,7 +466,7 @@ def write_observations(path, epochs: Iterable[Epoch]) -> None:
         for e in epochs:
             st = _fmt(e.stamp)
             for i in range(len(e)):
-                row = [st, "" if e.beacon[i] < 0 else str(int(e.beacon[i])), _fmt(e.range[i]),
+                row = [st, str(e.beacon[i]), _fmt(e.range[i]),
                        _fmt(e.bearing[i])]
                 if with_sigma:
                     row += [_fmt(e.range_sigma[i]), _fmt(e.bearing_sigma[i])]

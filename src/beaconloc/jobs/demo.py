@@ -318,7 +318,7 @@ def _figures(out: Path, m: Map, sim: SimRun, P_odo, P_single, P_ekf, V_ekf) -> l
             ax.plot(e[:, 0], e[:, 1], color="tab:green", lw=0.5, alpha=0.6)
     for b in m.beacons:
         ax.add_patch(plt.Circle((b.x, b.y), max(b.radius, 0.02), color="tab:red"))
-        ax.annotate(f"B{b.id}", (b.x, b.y), textcoords="offset points", xytext=(6, 6))
+        ax.annotate(b.id, (b.x, b.y), textcoords="offset points", xytext=(6, 6))
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

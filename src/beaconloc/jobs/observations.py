@@ -87,7 +87,7 @@ def run_observations(job) -> str:
             counts[fix.status] += 1
             modes[fix.mode] += 1
             _write_fix(w, fix)
-    config = {"map": m.name, "map_source": m.source, "observations": {
+    config = {"map": m.name, "map_source": m.source, "beacon_ids": list(m.ids), "observations": {
         k: getattr(settings, k) for k in settings.__dataclass_fields__},
         "tracker": job.tracker, "modes": modes,
         "job": {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}}

@@ -102,7 +102,7 @@ def run_thesis(trials: int = 200, seed: int = 0, progress=None) -> ThesisResult:
             j = fix.beacon_of_detection[k]
             true = m.beacon_xy[j] if j >= 0 else np.full(2, np.nan)
             res.beacons.append(dict(table=table_of[h], heading_deg=h, found=n, x=est[0], err_x=true[0] - est[0],
-                                    y=est[1], err_y=true[1] - est[1], beacon_id=int(m.beacon_ids[j]) if j >= 0 else -1))
+                                    y=est[1], err_y=true[1] - est[1], beacon_id=m.ids[j] if j >= 0 else ""))
     # (a) Table 4.5, noise-free, and the seed's method on the same scans
     truths = np.array([[float(r["x_true"]), float(r["y_true"]), float(r["theta_true"])] for r in t45])
     for i, pose in enumerate(truths, start=1):

@@ -4,7 +4,7 @@ A map file::
 
     name: my-field                      # optional
     beacons:                            # required, at least one; ids unique
-      - {id: 1, x: 0.90, y: 0.65, radius: 0.05}   # metres; radius 0 = point or flat reflector
+      - {id: B1, x: 0.90, y: 0.65, radius: 0.05}  # metres; radius 0 = point or flat reflector
     field: {x_min: -0.85, x_max: 0.85, y_min: -0.6, y_max: 0.6}   # optional; or a polygon:
     # field: [[x, y], [x, y], [x, y], ...]
     walls: [[x1, y1, x2, y2], ...]      # optional segments
@@ -13,6 +13,12 @@ A map file::
       - {type: box, x: -0.3, y: 0.2, width: 0.2, height: 0.1, yaw: 0.3}
 
 ``field`` is where the robot can be: pose hypotheses outside it are discarded.
+
+Beacon ids are text, kept exactly as written in the file: ``B1``, ``NE``, ``R0001``, ``105`` (the text
+"105"), ``007`` (stays "007", not 7), ``1.0`` (stays "1.0"). Any YAML scalar but a boolean or null; not
+empty, no leading/trailing spaces, no control characters (an id must survive a CSV cell). The C++ core
+and the pipeline work with beacon *indices* (position in ``beacons``); :meth:`Map.index_of` and
+:attr:`Map.ids` translate at the edge, where ids are read or written.
 """
 from __future__ import annotations
 
@@ -33,12 +39,29 @@ class MapError(ValueError):
     """A map file or built-in name that cannot be used; the message names the file and the field."""
 
 
+class UnknownBeaconId(ValueError, KeyError):
+    """A beacon id that the map does not have (:meth:`Map.index_of`); the message names the id and the
+    map's ids. Both a ValueError (bad input) and a KeyError (a failed lookup)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
 @dataclass(frozen=True)
 class Beacon:
-    id: int
+    """A map beacon: ``id`` its name as written in the map (text; an int given here becomes its decimal
+    text), centre (``x``, ``y``) and ``radius`` in metres (0 = a point or flat reflector)."""
+
+    id: str
     x: float
     y: float
     radius: float = 0.0
+
+    def __post_init__(self):
+        if isinstance(self.id, numbers.Integral) and not isinstance(self.id, bool):
+            object.__setattr__(self, "id", str(int(self.id)))
+        elif not isinstance(self.id, str):
+            raise TypeError(f"Beacon.id: expected text (or an integer), got {self.id!r}")
 
 
 @dataclass(frozen=True)
@@ -161,8 +184,41 @@ class Map:
         return np.array([b.radius for b in self.beacons], float)
 
     @property
+    def ids(self) -> tuple[str, ...]:
+        """The beacon ids as written, in map order: ``ids[k]`` names beacon index ``k``."""
+        return tuple(b.id for b in self.beacons)
+
+    @property
     def beacon_ids(self) -> np.ndarray:
-        return np.array([b.id for b in self.beacons], int)
+        """:attr:`ids` as a numpy str array (index it with beacon indices)."""
+        return np.array(self.ids, dtype=str)
+
+    def index_of(self, beacon_id) -> int:
+        """The beacon index of ``beacon_id`` (text as in the map; an int means its decimal text). A text
+        that is not an id but reads as an integer (``3.0``, ``+3``, ``03``) matches the id written as that
+        integer (``3``) when the map has one: how integer ids come out of spreadsheets.
+        :class:`UnknownBeaconId` naming the map and its ids when none matches."""
+        k = self._index_of_id.get(beacon_id if isinstance(beacon_id, str) else _int_text(beacon_id))
+        if k is None and isinstance(beacon_id, str):
+            alt = _int_text(beacon_id)
+            k = None if alt is None else self._index_of_id.get(alt)
+        if k is None:
+            raise UnknownBeaconId(f"beacon id {str(beacon_id)!r} is not in map {self.name!r} (ids {self.ids_text()})")
+        return k
+
+    def ids_text(self, limit: int = 12) -> str:
+        """The ids for a message: ``B1, B2, B3`` (the first ``limit``, then ``... (N in all)``)."""
+        ids = self.ids
+        head = ", ".join(ids[:limit])
+        return head if len(ids) <= limit else f"{head}, ... ({len(ids)} in all)"
+
+    @property
+    def _index_of_id(self) -> dict:
+        d = self.__dict__.get("_index_cache")
+        if d is None:
+            d = {b.id: k for k, b in enumerate(self.beacons)}
+            object.__setattr__(self, "_index_cache", d)
+        return d
 
     def bounds(self, pad: float = 0.0) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) around the field and the beacons."""
@@ -238,8 +294,37 @@ def _object_from(raw: Any, i: int, src: str):
     raise MapError(f"{src}: {where}.type: expected 'cylinder' or 'box', got {kind!r}")
 
 
-#: Largest beacon id magnitude (ids travel as 32-bit integers and exactly through float64).
-MAX_BEACON_ID = 2**31 - 1
+def _int_text(value) -> str | None:
+    """The decimal text of an integer given as an int, an integral float or a numeral text
+    (``"3.0"`` -> ``"3"``); None when ``value`` is no integer."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return None
+    return str(int(f)) if math.isfinite(f) and f.is_integer() else None
+
+
+def _id_text(value: Any, where: str, src: str) -> str:
+    """A beacon id as text (module docstring); MapError naming ``where`` for anything else."""
+    if isinstance(value, bool) or value is None:
+        raise MapError(f"{src}: {where}: expected a text or number, got {value!r} (quote it to use it as a name)")
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):  # only from a dict built in Python: YAML gives the text
+        raise MapError(f"{src}: {where}: expected a text or an integer, got the float {value!r} (give its text)")
+    if not isinstance(value, str):
+        raise MapError(f"{src}: {where}: expected a text or number, got {type(value).__name__} {value!r}")
+    if value == "":
+        raise MapError(f"{src}: {where}: empty (an empty id means 'unknown' in an observations CSV)")
+    if value != value.strip():
+        raise MapError(f"{src}: {where}: {value!r} has leading or trailing spaces")
+    if any(not c.isprintable() for c in value):
+        raise MapError(f"{src}: {where}: {value!r} holds a control character")
+    return value
 
 
 def _check_apart(beacons: list, src: str) -> None:
@@ -253,7 +338,7 @@ def _check_apart(beacons: list, src: str) -> None:
     np.fill_diagonal(bad, False)
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise MapError(f"{src}: beacons[{j}]: overlaps beacons[{i}] (ids {beacons[j].id} and {beacons[i].id}: "
+        raise MapError(f"{src}: beacons[{j}]: overlaps beacons[{i}] (ids {beacons[j].id!r} and {beacons[i].id!r}: "
                        f"centres {d[i, j]:.4g} m apart, radii {r[i]:g} + {r[j]:g} m)")
 
 
@@ -275,14 +360,9 @@ def map_from_dict(data: Any, source: str = "<memory>") -> Map:
         for k in ("id", "x", "y"):
             if k not in b:
                 raise MapError(f"{src}: {where}.{k}: missing")
-        bid = b["id"]
-        if isinstance(bid, bool) or not isinstance(bid, numbers.Integral):
-            raise MapError(f"{src}: {where}.id: expected an integer, got {bid!r}")
-        bid = int(bid)
-        if not -MAX_BEACON_ID <= bid <= MAX_BEACON_ID:
-            raise MapError(f"{src}: {where}.id: expected an integer in -{MAX_BEACON_ID}..{MAX_BEACON_ID}, got {bid}")
+        bid = _id_text(b["id"], f"{where}.id", src)
         if bid in seen:
-            raise MapError(f"{src}: {where}.id: duplicate id {bid} (also beacons[{seen[bid]}])")
+            raise MapError(f"{src}: {where}.id {bid!r} repeats beacons[{seen[bid]}].id")
         seen[bid] = i
         radius = _num(b.get("radius", 0.0), f"{where}.radius", src)
         if radius < 0:
@@ -311,7 +391,18 @@ def map_from_dict(data: Any, source: str = "<memory>") -> Map:
 
 class _MapLoader(yaml.SafeLoader):
     """yaml.SafeLoader that also reads YAML 1.2 floats without a dot (``1e-3``, ``-2E+1``), which YAML 1.1
-    (PyYAML) would otherwise load as strings and the map would reject as 'expected a number'."""
+    (PyYAML) would otherwise load as strings and the map would reject as 'expected a number', and
+    that keeps the value of every ``id`` key as the text written (``007`` stays ``"007"``, ``105``
+    becomes ``"105"``); a boolean or null ``id`` stays what it is, for map_from_dict to reject."""
+
+    def construct_mapping(self, node, deep=False):
+        mapping = super().construct_mapping(node, deep=deep)
+        for key_node, value_node in node.value:  # merged (<<) keys are already flattened in
+            if (isinstance(key_node, yaml.ScalarNode) and key_node.value == "id"
+                    and isinstance(value_node, yaml.ScalarNode)
+                    and value_node.tag not in ("tag:yaml.org,2002:bool", "tag:yaml.org,2002:null")):
+                mapping["id"] = value_node.value
+        return mapping
 
 
 _MapLoader.add_implicit_resolver(
@@ -326,7 +417,7 @@ def load_map(name_or_path: str | Path) -> Map:
     path = Path(text_name)
     if text_name in BUILTIN_MAPS:
         res = resources.files("beaconloc") / "data" / "maps" / f"{text_name}.yaml"
-        return map_from_dict(yaml.safe_load(res.read_text()), f"built-in:{text_name}")
+        return map_from_dict(yaml.load(res.read_text(), Loader=_MapLoader), f"built-in:{text_name}")
     if not path.suffix and not path.exists():
         raise MapError(f"{text_name}: unknown built-in map; choose one of {', '.join(BUILTIN_MAPS)} "
                        "or give the path of a YAML map file")

@@ -29,7 +29,7 @@ class Association:
     dof: int
     nodes: int               #: search nodes visited
     budget_exhausted: bool   #: True: the search stopped at max_nodes (best hypothesis so far)
-    ids: np.ndarray | None = None  #: (n,) beacon ids (when beacons had ids), -1 for none
+    ids: np.ndarray | None = None  #: (n,) str beacon ids (when beacons had ids), "" for none
 
     @property
     def n_paired(self) -> int:
@@ -37,7 +37,8 @@ class Association:
 
 
 def beacon_xy(beacons) -> tuple[np.ndarray, np.ndarray | None]:
-    """(m, 2) beacon centres and their ids (or None) from an (m, 2) array or objects with x, y (and id)."""
+    """(m, 2) beacon centres and their ids (str array, or None) from an (m, 2) array or objects with x, y
+    (and id; an object without one has id "")."""
     if isinstance(beacons, np.ndarray) or (len(beacons) > 0 and not hasattr(beacons[0], "x")):
         xy = np.asarray(beacons, dtype=np.float64)
         if xy.size == 0:
@@ -46,7 +47,7 @@ def beacon_xy(beacons) -> tuple[np.ndarray, np.ndarray | None]:
             raise ValueError(f"beacons must have shape (m, 2) or be Beacon objects, got {xy.shape}")
         return np.ascontiguousarray(xy), None
     xy = np.array([[float(b.x), float(b.y)] for b in beacons], dtype=np.float64).reshape(-1, 2)
-    ids = np.array([int(getattr(b, "id", -1)) for b in beacons], dtype=np.int64)
+    ids = np.array([str(getattr(b, "id", "")) for b in beacons], dtype=str)
     return xy, ids
 
 
@@ -62,5 +63,5 @@ def associate(observations, beacons, T_map_base, cov, T_base_laser=(0.0, 0.0, 0.
         _gate(gate), int(max_nodes), int(max_passes))
     out_ids = None
     if ids is not None:
-        out_ids = np.where(idx >= 0, ids[np.clip(idx, 0, max(len(ids) - 1, 0))] if len(ids) else -1, -1)
+        out_ids = np.where(idx >= 0, ids[np.clip(idx, 0, max(len(ids) - 1, 0))] if len(ids) else "", "")
     return Association(idx, nis, float(joint), int(dof), int(nodes), bool(exhausted), out_ids)

@@ -70,7 +70,8 @@ class IdentifyConfig:
 @dataclass(frozen=True)
 class Hypothesis:
     """One pose hypothesis: T_map_base ``pose`` (3,), ``cov`` (3, 3), chi-square ``cost``,
-    ``beacon_of_obs`` (N,) beacon index per observation (-1 = clutter), ``beacon_ids`` the map ids."""
+    ``beacon_of_obs`` (N,) beacon index per observation (-1 = clutter), ``beacon_ids`` (N,) str the map's
+    id of each (``""`` = clutter; for a map given as an array, the index as text)."""
 
     pose: np.ndarray
     cov: np.ndarray
@@ -93,7 +94,7 @@ def _map_arrays(beacon_map) -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray
                          f"[x, y, radius], got shape {a.shape}")
     if a.shape[1] == 2:
         a = np.column_stack([a, np.zeros(len(a))])
-    return a, np.arange(len(a)), None
+    return a, np.arange(len(a)).astype(str), None
 
 
 def _obs_rows(observations) -> np.ndarray:
@@ -134,7 +135,7 @@ def identify_global(observations, beacon_map: Union[Map, np.ndarray], T_base_las
     for h in raw:
         assign = np.asarray(h["beacon_of_obs"], dtype=int)
         out.append(Hypothesis(pose=h["pose"], cov=h["cov"], cost=float(h["cost"]), beacon_of_obs=assign,
-                              beacon_ids=np.where(assign >= 0, ids[np.maximum(assign, 0)], -1),
+                              beacon_ids=np.where(assign >= 0, ids[np.maximum(assign, 0)], ""),
                               n_matched=int(h["n_matched"]), n_missed=int(h["n_missed"]),
                               score=float(h["score"])))
     return out

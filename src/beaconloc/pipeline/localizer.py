@@ -169,7 +169,9 @@ class Localizer:
         mx, my, myaw = (float(v) for v in lidar.T_base_laser)
         geometry = dict(n_rays=lidar.n_rays, angle_min=lidar.angle_min, angle_increment=lidar.angle_increment,
                         range_min=lidar.range_min, range_max=lidar.range_max, mount_x=mx, mount_y=my, mount_yaw=myaw)
-        beacons = np.column_stack([beacon_map.beacon_ids, beacon_map.beacon_xy, beacon_map.beacon_radii]).astype(float)
+        # the core names beacons by index; the map's (text) ids stay here
+        beacons = np.column_stack([np.arange(len(beacon_map.beacons)), beacon_map.beacon_xy,
+                                   beacon_map.beacon_radii]).astype(float)
         self._core = _core.ScanLocalizer(geometry, self.detector_config.to_core(), ident,
                                          np.ascontiguousarray(beacons), float(self.settings.prior_gate_chi2),
                                          int(self.settings.min_beacons))
@@ -263,7 +265,7 @@ class Localizer:
             b = np.asarray(h["beacon_of_obs"], int)
             out.append(Hypothesis(pose=np.asarray(h["pose"], float), cov=np.asarray(h["cov"], float),
                                   cost=float(h["cost"]), beacon_of_obs=b,
-                                  beacon_ids=np.where(b >= 0, ids[np.maximum(b, 0)], -1),
+                                  beacon_ids=np.where(b >= 0, ids[np.maximum(b, 0)], ""),
                                   n_matched=int(h["n_matched"]), n_missed=int(h["n_missed"]),
                                   score=float(h["n_matched"] - h["n_missed"])))
         return out
@@ -307,7 +309,7 @@ class Localizer:
 
     def resolved_config(self) -> dict:
         """Everything that shaped the results, for writing beside them."""
-        return {"map": self.map.name, "map_source": self.map.source,
+        return {"map": self.map.name, "map_source": self.map.source, "beacon_ids": list(self.map.ids),
                 "lidar": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.lidar).items()},
                 "settings": asdict(self.settings), "detector": self.detector_config.to_dict(),
                 "identify": {k: (v.tolist() if isinstance(v, np.ndarray) else v)

@@ -19,7 +19,9 @@ Single-epoch solution (``tracker none``), chosen by what the epoch measured:
                     ``theta_observed = 0`` (POSES.csv needs a number in ``theta``; ignore heading errors
                     of such rows). With ``--tracker ekf`` the heading becomes observable through motion.
     bearing-only    ``solvers.triangulate_ls`` (>= 3 bearings; start: ToTal on the best triple).
-Beacon identities: known ids are looked up in the map (an id not in the map is an error). Unknown ids
+Beacon identities: known ids (text, as the map writes them) are looked up in the map
+(``Map.index_of``; an id not in the map is an error naming the CSV line); from there on the rows carry
+map beacon indices. Unknown ids
 (empty ``beacon``): when every unknown row has both range and bearing, ``identify.identify_global``;
 otherwise every injective assignment of the unknown rows to the map beacons not named by a known row
 is solved in one batch (at most ``max_assignments``, default 50,000) and the assignments whose pose lies
@@ -131,25 +133,28 @@ class ObservationLocalizer:
         self.map = beacon_map
         self.settings = settings or ObservationSettings()
         self.xy = np.ascontiguousarray(beacon_map.beacon_xy, float)
-        self.ids = np.asarray(beacon_map.beacon_ids, int)
-        self._index = {int(i): k for k, i in enumerate(self.ids)}
+        self.ids = beacon_map.ids
 
     # -- input ------------------------------------------------------------------------------------
     def beacon_index(self, epoch: Epoch) -> np.ndarray:
-        """Map beacon index per row (-1 = unknown id); ValueError for an id the map does not have or
-        for one beacon named twice in an epoch."""
+        """Map beacon index per row (-1 = unknown id), from the rows' text ids (``Map.index_of``);
+        ValueError naming the row's CSV line (else the epoch's stamp) for an id the map does not have
+        and for one beacon named twice in an epoch."""
         out = np.full(len(epoch), -1, int)
-        for i, b in enumerate(epoch.beacon):
-            if b < 0:
+        first = {}
+        for i, b in enumerate(epoch.beacon.tolist()):
+            if b == "":
                 continue
-            k = self._index.get(int(b))
-            if k is None:
-                raise ValueError(f"epoch at {epoch.stamp:g}: beacon id {int(b)} is not in map {self.map.name!r} "
-                                 f"(ids {', '.join(str(int(v)) for v in self.ids)})")
+            try:
+                k = self.map.index_of(b)
+            except KeyError as err:
+                raise ValueError(f"{epoch.where(i)}: column 'beacon': {err}") from None
+            if k in first:
+                j = first[k]
+                raise ValueError(f"{epoch.where(i)}: column 'beacon': beacon id {b!r} appears twice in the epoch "
+                                 f"at {epoch.stamp:g} (also {epoch.where(j) if epoch.line[j] else f'row {j}'})")
+            first[k] = i
             out[i] = k
-        known = out[out >= 0]
-        if known.size != np.unique(known).size:
-            raise ValueError(f"epoch at {epoch.stamp:g}: a beacon id appears twice")
         return out
 
     def rows(self, epoch: Epoch) -> np.ndarray:

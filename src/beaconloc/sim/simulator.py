@@ -78,7 +78,8 @@ class World:
             raise ValueError("World: circle radii must be >= 0")
         object.__setattr__(self, "circles", c)
         object.__setattr__(self, "segments", s)
-        object.__setattr__(self, "beacon_ids", np.asarray(self.beacon_ids, int).reshape(-1))
+        object.__setattr__(self, "beacon_ids", np.array([str(v) for v in np.asarray(self.beacon_ids).reshape(-1).tolist()],
+                                                        dtype=str))
 
     @classmethod
     def from_map(cls, map: Union[Map, str, Path], include_walls: bool = False, clutter: Iterable = (),
@@ -100,7 +101,7 @@ class World:
             circles += c
             segments += s
         return cls(np.array(circles, float).reshape(-1, 4), np.array(segments, float).reshape(-1, 5),
-                   np.array([b.id for b in m.beacons], int), m)
+                   np.array(m.ids, dtype=str), m)
 
     def cast_scans(self, poses, lidar: LidarModel):
         """Fast path: true ranges and tags (N, n_rays) from static robot poses T_map_base (N, 3)."""
