@@ -17,6 +17,9 @@ Messages (REP-103 frames, SI units):
   of ``child_frame_id`` (``linear.x`` = v in m/s, ``angular.z`` = omega in rad/s); the pose
   covariance (row-major 6x6 over x, y, z, roll, pitch, yaw) carries the 3x3 (x, y, yaw) block.
 - ``nav_msgs/msg/Odometry`` in frame ``map`` for ground truth: ``T_map_base``.
+- ``tf2_msgs/msg/TFMessage`` on ``/tf`` (dynamic) and ``/tf_static`` (static: valid at every time) for the
+  frame tree (the laser mount T_base_laser, wheel odometry T_odom_base): :meth:`Recording.transforms`
+  reads them into a :class:`beaconloc.io.tf.TransformBuffer` (planar: x, y, yaw).
 
 Stamps are float seconds at the Python boundary and ``(sec, nanosec)`` in the messages; the bag's
 log time of each message is its header stamp. Readers return messages in the recording's log-time
@@ -34,7 +37,7 @@ from beaconloc.model.scan import Scan
 
 __all__ = [
     "RecordingError", "RecordingWriter", "Recording", "open_recording",
-    "LASER_SCAN", "ODOMETRY", "POSE_STAMPED", "POSE_COV_STAMPED",
+    "LASER_SCAN", "ODOMETRY", "POSE_STAMPED", "POSE_COV_STAMPED", "TF_MESSAGE",
     "DEFAULT_SCAN_TOPIC", "DEFAULT_ODOM_TOPIC", "DEFAULT_GROUND_TRUTH_TOPIC",
 ]
 
@@ -42,6 +45,7 @@ LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 #: Topics the simulator writes and the readers try first.
 DEFAULT_SCAN_TOPIC = "/scan"
 DEFAULT_ODOM_TOPIC = "/odom"
@@ -106,6 +110,14 @@ def _yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def _register_tf_message(typestore) -> None:
+    """Add ``tf2_msgs/msg/TFMessage`` to a rosbags typestore that lacks it (the ROS 1 Noetic store)."""
+    if TF_MESSAGE not in typestore.types:
+        from rosbags.typesys import get_types_from_msg
+
+        typestore.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_MESSAGE))
+
+
 class RecordingWriter:
     """Writes a recording: ``RecordingWriter(path, storage="mcap")`` as a context manager.
 
@@ -141,6 +153,7 @@ class RecordingWriter:
             self._writer = Writer2(self.path, version=Writer2.VERSION_LATEST, storage_plugin=plugin)
             self._serialize = self._typestore.serialize_cdr
             self._sec_max = _ROS2_SEC_MAX
+        _register_tf_message(self._typestore)
         t = self._typestore.types
         self._Time = t["builtin_interfaces/msg/Time"]
         self._Header = t["std_msgs/msg/Header"]
@@ -284,6 +297,23 @@ class RecordingWriter:
         for row in a.tolist():
             self.write_odometry(topic, row[0], row[1:4], row[4], row[5], None, frame_id, child_frame_id)
 
+    def write_transforms(self, topic: str, stamp: float, transforms) -> None:
+        """One ``tf2_msgs/TFMessage`` (on ``/tf``, or ``/tf_static`` for static transforms):
+        ``transforms`` a sequence of ``(parent, child, x, y, yaw)`` = T_parent_child, each stamped
+        ``stamp`` (z = 0, the rotation a quaternion about z)."""
+        conn = self._connection(topic, TF_MESSAGE)
+        sec, nsec = _split_stamp(stamp, self._sec_max)
+        t = self._typestore.types
+        items = []
+        for parent, child, x, y, yaw in transforms:
+            h = 0.5 * _finite("yaw", yaw)
+            tf = t["geometry_msgs/msg/Transform"](
+                translation=self._Vector3(x=_finite("x", x), y=_finite("y", y), z=0.0),
+                rotation=self._Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)))
+            items.append(t["geometry_msgs/msg/TransformStamped"](
+                header=self._header(topic, sec, nsec, str(parent)), child_frame_id=str(child), transform=tf))
+        self._write(topic, conn, t[TF_MESSAGE](transforms=items), TF_MESSAGE, sec, nsec)
+
     def write_ground_truth_array(self, topic: str, truth, frame_id: str = "map",
                                  child_frame_id: str = "base_link") -> None:
         """Batch form of :meth:`write_ground_truth`: ``truth`` (M, 4) rows [stamp, x, y, theta]."""
@@ -316,9 +346,10 @@ class Recording:
         elif p.suffix not in (".mcap", ".db3", ".bag"):
             raise RecordingError(f"{p}: not a recording; expected a ROS 2 bag folder, a .mcap/.db3 file "
                                  "or a ROS 1 .bag")
-        store = Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE
+        store = get_typestore(Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE)
+        _register_tf_message(store)
         try:
-            self._reader = AnyReader([p], default_typestore=get_typestore(store))
+            self._reader = AnyReader([p], default_typestore=store)
             self._reader.open()
         except Exception as err:  # AnyReaderError, ReaderError, OSError, struct errors of corrupt files
             raise RecordingError(f"{p}: cannot open recording: {type(err).__name__}: {err}") from err
@@ -462,6 +493,32 @@ class Recording:
         if with_covariance:
             return out, np.array(covs, dtype=np.float64).reshape(-1, 3, 3)
         return out
+
+    # -- transforms ------------------------------------------------------------------------------
+    def tf_topics(self) -> List[str]:
+        """The ``tf2_msgs/TFMessage`` topics (``/tf``, ``/tf_static``, namespaced ones), sorted."""
+        return sorted(t for t, m in self._topics.items() if m == TF_MESSAGE)
+
+    def transforms(self):
+        """The recording's frame tree: every ``tf2_msgs/TFMessage`` topic read into a
+        :class:`~beaconloc.io.tf.TransformBuffer`, a topic whose name ends in ``tf_static`` as static
+        transforms (timeless), the others as time series at their header stamps. An empty buffer when
+        there is no such topic. A bad transform (two parents for one frame, NaN) is a
+        :class:`RecordingError` naming the topic."""
+        from beaconloc.io.tf import TFError, TransformBuffer
+
+        buf = TransformBuffer()
+        for topic in self.tf_topics():
+            static = topic.rstrip("/").endswith("tf_static")
+            for m in self._messages(topic):
+                for tr in m.transforms:
+                    t, r = tr.transform.translation, tr.transform.rotation
+                    try:
+                        buf.add_quaternion(tr.header.frame_id, tr.child_frame_id, _stamp_of(tr.header),
+                                           (t.x, t.y, t.z), (r.x, r.y, r.z, r.w), static=static)
+                    except TFError as err:
+                        raise RecordingError(f"{self.path}: topic {topic!r}: {err}") from None
+        return buf
 
     def ground_truth(self, topic: Optional[str] = None) -> np.ndarray:
         """Ground truth ``T_map_base`` as (M, 4) [stamp, x, y, theta] from ``nav_msgs/Odometry``,

@@ -32,6 +32,7 @@ class ScanSource:
     odometry: Callable[[Optional[str]], Optional[np.ndarray]]  # (M, 6) [stamp, x, y, theta, v, omega] or None
     first: Scan
     noise: Optional[RangeNoise] = None  # the source's own range-noise model (None: see lidar_for)
+    transforms: Optional[Callable[[], object]] = None  # the recording's /tf + /tf_static (io.tf.TransformBuffer)
 
 
 def matching_preset(scan: Scan) -> Optional[LidarModel]:
@@ -112,7 +113,7 @@ def read_recording(path, scan_topic: str | None = None, scan_period: float | Non
                 raise
             return None
 
-    return ScanSource(p, scans, rec.message_count(chosen), odometry, first)
+    return ScanSource(p, scans, rec.message_count(chosen), odometry, first, transforms=rec.transforms)
 
 
 __all__ = ["ScanSource", "SourceError", "read_recording", "lidar_for", "matching_preset"]
