@@ -55,7 +55,10 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
                                                 "and the figures (default: the folder of POSES.csv)."),
              max_dt: float = typer.Option(0.05, "--max-dt", help="Largest gap (s) from a row's stamp to "
                                           "the nearest truth stamp for the row to be evaluated."),
-             json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table.")):
+             json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table."),
+             align: str = typer.Option("none", "--align", help="none; offset: fit and remove one constant "
+                                       "robot-frame offset T_ours_theirs (dx, dy, dtheta) - the truth's "
+                                       "reference point relative to ours - before the errors.")):
     """Position and heading errors of POSES.csv against TRUTH.csv: table, metrics.json, errors.csv, plots."""
     import json as _json
 
@@ -67,7 +70,7 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
 
     err = Console(stderr=True)
     try:
-        result = _evaluate(poses, truth, max_dt=max_dt)
+        result = _evaluate(poses, truth, max_dt=max_dt, align=align)
     except (FormatError, ValueError) as e:
         _fail(str(e))
     _check_overlap(result, poses, truth, max_dt)
@@ -255,6 +258,12 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
              odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
              odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf."),
+             base_frame: Optional[str] = typer.Option(None, "--base-frame", help="Robot base frame in the recording's "
+                                                      "/tf (default base_link, else base_footprint): the mount is "
+                                                      "base -> the scan's frame_id."),
+             odom_frame: Optional[str] = typer.Option(None, "--odom-frame", help="Odometry frame in /tf (default "
+                                                      "odom): odom -> base is the odometry when there is no "
+                                                      "Odometry topic."),
              scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Time between scans (s) for "
                                                          "sources without stamps (Skoltech .npy: default 0.1)."),
              odom_error: float = typer.Option(0.01, "--odom-error", help="--tracker ekf: the odometry's systematic "
@@ -272,7 +281,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
             _fail(f"--out {out} is the {name} file: writing POSES.csv there would overwrite it")
     job = LocalizeJob(source=source, map_name=map_name, out=out, tracker=tracker,
                       initial_pose=parse_triplet(initial_pose, "--initial-pose"),
-                      laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                      laser_mount=parse_triplet(laser_mount, "--laser-mount"), base_frame=base_frame, odom_frame=odom_frame,
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
                       odom_error=odom_error)

@@ -16,6 +16,17 @@ Errors, over matched rows with a pose:
 all rows with a pose and separately per status. Consistency: where all three variances are > 0, the
 (diagonal) normalised estimation error squared ``NEES = dx^2/var_x + dy^2/var_y + dtheta^2/var_theta``;
 a consistent estimator has mean NEES ~ 3 and ~95 % of rows below the chi-square(3) 95 % quantile 7.815.
+
+Alignment (``align="offset"``, ``evaluate --align offset``): when the truth is another unit's pose of
+its own reference point (a SICK NAV350 reports its own, not the LaserScan's origin's), the two differ
+by one constant transform in the robot frame, T_map_theirs = T_map_ours D with D = T_ours_theirs =
+(dx, dy, dtheta). D is the least-squares fit over the matched ``ok`` rows (all matched rows with a pose
+when none is ``ok``): dtheta = the circular mean of wrap(theta_true - theta_k), then
+(dx, dy) = mean over rows of R(theta_k)^T (p_true - p_k) (the position residual p_k + R(theta_k) d -
+p_true is linear in d, and the heading residual does not depend on d, so this is the exact minimiser of
+the sum of squared position residuals at that dtheta). Every estimate is then replaced by T_map_ours D,
+its variances carried along (var_x += (d x / d theta)^2 var_theta, likewise y), and the errors and
+NEES are those of the aligned estimates; the errors before alignment stay in ``before_alignment``.
 """
 from __future__ import annotations
 
@@ -23,14 +34,17 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
 from beaconloc.io.formats import STATUSES, read_poses, read_truth
 
 __all__ = ["ErrorStats", "EvaluationResult", "evaluate", "truth_at", "wrap_angle", "write_figures",
-           "write_metrics", "write_errors_csv", "CHI2_3DOF_95"]
+           "write_metrics", "write_errors_csv", "CHI2_3DOF_95", "fit_offset", "ALIGNMENTS"]
+
+#: ``evaluate(align=...)``: none, or one constant offset T_ours_theirs in the robot frame.
+ALIGNMENTS = ("none", "offset")
 
 #: chi-square quantile, 3 degrees of freedom, 95 %.
 CHI2_3DOF_95 = 7.814727903251178
@@ -80,6 +94,7 @@ class EvaluationResult:
     nees: np.ndarray              # (N,) diagonal NEES (NaN without variances)
     truth_track: np.ndarray       # (M, 4) the whole truth [stamp, x, y, theta]
     max_dt: float
+    alignment: Optional[dict] = None  # align="offset": {dx, dy, dtheta, n, before_alignment: {...}}
     position: ErrorStats = field(init=False)
     heading: ErrorStats = field(init=False)
     by_status: Dict[str, Dict[str, ErrorStats]] = field(init=False)
@@ -132,6 +147,7 @@ class EvaluationResult:
             "by_status": {st: {"position_m": stats(d["position"]), "heading_rad": stats(d["heading"])}
                           for st, d in self.by_status.items()},
             "nees_diagonal": nees,
+            **({"alignment": self.alignment} if self.alignment is not None else {}),
         }
 
     def format_table(self):
@@ -159,6 +175,11 @@ class EvaluationResult:
         if nz["n"]:
             caption.append(f"NEES (diag., {nz['n']} rows): mean {nz['mean']:.2f} (consistent: 3), "
                            f"{100 * nz['share_below_chi2_95']:.1f} % below chi2(3) 95 % (consistent: 95 %)")
+        if self.alignment is not None:
+            a = self.alignment
+            caption.append(f"aligned: errors after removing the offset T_ours_theirs dx {1e3 * a['dx']:.1f} mm, "
+                           f"dy {1e3 * a['dy']:.1f} mm, dtheta {math.degrees(a['dtheta']):.3f} deg "
+                           f"(least squares over {a['n']} {a['rows']} rows)")
         t.caption = "\n".join(caption)
         return t
 
@@ -204,10 +225,39 @@ def truth_at(truth, stamps, max_dt: float):
     return out, matched
 
 
-def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
+def fit_offset(estimate, truth) -> np.ndarray:
+    """The constant robot-frame offset D = T_ours_theirs = (dx, dy, dtheta) that best maps the estimates
+    ``estimate`` (N, 3) T_map_ours onto ``truth`` (N, 3) T_map_theirs (module docstring, Alignment)."""
+    e = np.asarray(estimate, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
+    if e.shape[0] == 0:
+        raise ValueError("align offset: no matched rows with a pose to fit the offset on")
+    dth = wrap_angle(t[:, 2] - e[:, 2])
+    dtheta = float(math.atan2(np.mean(np.sin(dth)), np.mean(np.cos(dth))))
+    c, s_ = np.cos(e[:, 2]), np.sin(e[:, 2])
+    rx, ry = t[:, 0] - e[:, 0], t[:, 1] - e[:, 1]
+    return np.array([np.mean(c * rx + s_ * ry), np.mean(-s_ * rx + c * ry), dtheta])
+
+
+def _apply_offset(est: np.ndarray, var: np.ndarray, D: np.ndarray):
+    """Estimates T_map_ours D and their variances carried to the moved point (module docstring)."""
+    c, s_ = np.cos(est[:, 2]), np.sin(est[:, 2])
+    out = np.column_stack([est[:, 0] + c * D[0] - s_ * D[1], est[:, 1] + s_ * D[0] + c * D[1],
+                           wrap_angle(est[:, 2] + D[2])])
+    dxdth, dydth = -s_ * D[0] - c * D[1], c * D[0] - s_ * D[1]
+    v = var.copy()
+    v[:, 0] = var[:, 0] + dxdth ** 2 * var[:, 2]
+    v[:, 1] = var[:, 1] + dydth ** 2 * var[:, 2]
+    return out, v
+
+
+def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none") -> EvaluationResult:
     """Compare POSES (a path or the dict of :func:`beaconloc.io.formats.read_poses`) with truth (a path,
     a dict of ``stamp, x, y, theta`` or an (M, 4) array). ``max_dt`` (s): the largest distance from a
-    row's stamp to the nearest truth stamp for the row to be matched."""
+    row's stamp to the nearest truth stamp for the row to be matched. ``align``: ``"none"``, or
+    ``"offset"`` to fit and remove one constant robot-frame offset first (module docstring)."""
+    if align not in ALIGNMENTS:
+        raise ValueError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
     if not (isinstance(max_dt, (int, float)) and math.isfinite(max_dt) and max_dt >= 0):
         raise ValueError(f"max_dt must be a finite number >= 0, got {max_dt!r}")
     if isinstance(poses, (str, Path)):
@@ -233,6 +283,18 @@ def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
     track = _truth_array(truth)
     tr, matched = truth_at(track, stamp, max_dt)
     use = has_pose & matched
+    alignment = None
+    if align == "offset":
+        fit_rows = use & (status == "ok")
+        rows = "ok"
+        if not fit_rows.any():
+            fit_rows, rows = use, "matched"
+        D = fit_offset(est[fit_rows], tr[fit_rows])
+        before = {"position_rmse_m": float(np.sqrt(np.mean(np.sum((est[use, :2] - tr[use, :2]) ** 2, axis=1)))),
+                  "heading_rmse_rad": float(np.sqrt(np.mean(wrap_angle(est[use, 2] - tr[use, 2]) ** 2)))}
+        est, var = _apply_offset(est, var, D)
+        alignment = {"dx": float(D[0]), "dy": float(D[1]), "dtheta": float(D[2]), "n": int(fit_rows.sum()),
+                     "rows": rows, "before_alignment": before}
     d = np.full((n, 3), np.nan)
     d[use, :2] = est[use, :2] - tr[use, :2]
     d[use, 2] = wrap_angle(est[use, 2] - tr[use, 2])
@@ -242,7 +304,7 @@ def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
         nees = np.where(ok_var, np.sum(d * d / np.where(ok_var[:, None], var, 1.0), axis=1), np.nan)
     return EvaluationResult(stamp=stamp, status=status, estimate=est, variance=var, truth=tr,
                             matched=matched, position_error=pos_err, heading_error=d[:, 2], nees=nees,
-                            truth_track=track, max_dt=float(max_dt))
+                            truth_track=track, max_dt=float(max_dt), alignment=alignment)
 
 
 def write_metrics(result: EvaluationResult, path) -> Path:

@@ -23,7 +23,7 @@ class LocalizeJob:
     out: Path
     tracker: str = "none"
     initial_pose: Optional[tuple] = None
-    laser_mount: tuple = (0.0, 0.0, 0.0)
+    laser_mount: Optional[tuple] = None  # T_base_laser; None: from the recording's /tf, else (0, 0, 0)
     range_sigma: Optional[float] = None
     bearing_sigma: Optional[float] = None
     lidar: Optional[str] = None
@@ -33,8 +33,89 @@ class LocalizeJob:
     odom_csv: Optional[Path] = None
     scan_period: Optional[float] = None  # time between scans (s) for sources without stamps (.npy)
     odom_error: float = 0.01  # --tracker ekf: systematic odometry error share (TrackerSettings.systematic)
+    base_frame: Optional[str] = None  # None: base_link, else base_footprint (io.tf.DEFAULT_BASE_FRAMES)
+    odom_frame: Optional[str] = None  # None: odom
     progress: bool = True
     counts: dict = field(default_factory=dict)
+
+
+@dataclass
+class Frames:
+    """Where a job's laser mount and odometry come from (:func:`resolve_frames`).
+
+    ``laser_mount``: T_base_laser (x, y, yaw); ``odometry``: (M, 6) [stamp, x, y, theta, v, omega] or
+    (M, 3) [stamp, v, omega] (``--odom`` CSV), or None; ``*_source``: e.g. ``"--laser-mount"``,
+    ``"tf base_footprint->laser"``, ``"default (0, 0, 0)"``; ``"--odom CSV"``, ``"topic /odom"``,
+    ``"tf odom->base_footprint"``, ``"none"``."""
+
+    laser_mount: tuple
+    laser_mount_source: str
+    odometry: Optional[object]
+    odometry_source: str
+
+    def as_config(self) -> dict:
+        return {"laser_mount": [float(v) for v in self.laser_mount], "laser_mount_source": self.laser_mount_source,
+                "odometry_source": self.odometry_source}
+
+
+def resolve_frames(src, laser_mount=None, base_frame: Optional[str] = None, odom_frame: Optional[str] = None,
+                   odom_topic: Optional[str] = None, odom_csv: Optional[Path] = None,
+                   need_odometry: bool = True) -> Frames:
+    """The laser mount and the odometry of a scan source ``src`` (:class:`beaconloc.io.sources.ScanSource`).
+
+    Mount: ``laser_mount`` when given; else, when the recording has ``/tf`` or ``/tf_static``, the
+    transform from the base frame (``base_frame``, else ``base_link``, else ``base_footprint``) to the
+    scans' ``header.frame_id``; else (0, 0, 0). Odometry (only when ``need_odometry``): the ``odom_csv``
+    file; else ``odom_topic``; else the recording's Odometry topic; else ``odom_frame`` (default
+    ``odom``) -> base frame from ``/tf``; else none. Raises ValueError naming the frames (and the
+    recording's frames) when the scan frame has no transform to the base, or a named frame is missing."""
+    from beaconloc.io.formats import odometry_from_csv
+    from beaconloc.io.tf import TFError, laser_mount_from_tf, odometry_from_tf, pick_base_frame
+
+    try:
+        buf = src.transforms() if src.transforms is not None else None
+    except RecordingError as e:
+        raise ValueError(str(e)) from None
+    if buf is not None and len(buf) == 0:
+        buf = None
+    base = pick_base_frame(buf, base_frame) if buf is not None else (base_frame or "base_link")
+    laser = src.first.frame_id
+    if laser_mount is not None:
+        mount, mount_src = tuple(float(v) for v in laser_mount), "--laser-mount"
+    elif buf is not None:
+        try:
+            mount = tuple(float(v) for v in laser_mount_from_tf(buf, base, laser))
+        except TFError as e:
+            raise ValueError(f"{src.path}: {e} (or give --laser-mount / --base-frame)") from None
+        mount_src = f"tf {base}->{laser}"
+    else:
+        mount, mount_src = (0.0, 0.0, 0.0), "default (0, 0, 0): no /tf in the recording"
+    odometry, odom_src = None, "none"
+    if not need_odometry:
+        odom_src = "none (not used)"
+    elif odom_csv is not None:
+        odometry = odometry_from_csv(odom_csv)
+        check_odometry_span(odom_csv, odometry[:, 0], src.first.stamp)
+        odom_src = f"--odom {odom_csv}"
+    else:
+        try:
+            odometry = src.odometry(odom_topic)
+        except RecordingError as e:
+            raise ValueError(str(e)) from None
+        if odometry is not None:
+            odom_src = f"topic {odom_topic}" if odom_topic else "topic (the recording's nav_msgs/Odometry)"
+        elif buf is not None:
+            of = odom_frame or "odom"
+            if odom_frame is not None and of not in buf:
+                raise ValueError(f"{src.path}: --odom-frame {of!r} is not in the recording's /tf; frames: "
+                                 f"{', '.join(buf.frames())}")
+            try:
+                odometry = odometry_from_tf(buf, of, base)
+            except TFError as e:
+                raise ValueError(f"{src.path}: odometry from /tf: {e}") from None
+            if odometry is not None:
+                odom_src = f"tf {of}->{base}"
+    return Frames(mount, mount_src, odometry, odom_src)
 
 
 def _progress(enabled: bool, total):
@@ -51,25 +132,17 @@ def _progress(enabled: bool, total):
                     console=Console(stderr=True), disable=not enabled, transient=True)
 
 
-def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts: dict) -> dict:
+def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts: dict, frames: Frames) -> dict:
     """``--tracker ekf``: the recording's odometry topic (or ``--odom`` CSV) fused with the beacons."""
     from dataclasses import asdict
 
-    from beaconloc.io.formats import odometry_from_csv
     from beaconloc.pipeline.tracker import (
         TRACK_EXTRA_COLUMNS,
         TrackerSettings,
         track_recording,
     )
 
-    if job.odom_csv is not None:
-        odometry = odometry_from_csv(job.odom_csv)
-        check_odometry_span(job.odom_csv, odometry[:, 0], src.first.stamp)
-    else:
-        try:
-            odometry = src.odometry(job.odom_topic)
-        except RecordingError as e:
-            raise ValueError(str(e)) from None
+    odometry = frames.odometry
     if not (job.odom_error >= 0):
         raise ValueError(f"--odom-error must be >= 0, got {job.odom_error}")
     tsettings = TrackerSettings(localizer=settings, systematic=job.odom_error)
@@ -81,6 +154,7 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
             bar.advance(task)
     return {"map": m.name, "map_source": m.source, "tracker": "ekf",
             "odometry": "csv" if job.odom_csv is not None else ("none" if odometry is None else "recording"),
+            "odometry_source": frames.odometry_source,
             "settings": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
                          for k, v in asdict(tsettings).items()}}
 
@@ -100,7 +174,9 @@ def run_localize(job: LocalizeJob) -> str:
         src = read_recording(job.source, job.scan_topic, job.scan_period)
     except RecordingError as e:
         raise ValueError(str(e)) from None
-    model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar, src.noise)
+    frames = resolve_frames(src, job.laser_mount, job.base_frame, job.odom_frame, job.odom_topic, job.odom_csv,
+                            need_odometry=job.tracker == "ekf")
+    model = lidar_for(src.first, frames.laser_mount, job.range_sigma, job.lidar, src.noise)
     settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,11 +201,12 @@ def run_localize(job: LocalizeJob) -> str:
                             **side)
                 bar.advance(task)
     else:
-        config = _track(job, m, model, settings, src, counts)
+        config = _track(job, m, model, settings, src, counts, frames)
+    config.update(frames.as_config())
     config["job"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}
     cfg_path = job.out.with_suffix(".config.json")
     cfg_path.write_text(json.dumps(config, indent=2, default=str))
     job.counts = counts
     n = sum(counts.values())
     return (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']} "
-            f"-> {job.out} (config: {cfg_path})")
+            f"-> {job.out} (config: {cfg_path}); mount: {frames.laser_mount_source}, odometry: {frames.odometry_source}")
