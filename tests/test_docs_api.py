@@ -140,7 +140,7 @@ def test_cli_docs_name_every_option():
 
 
 #: Pages written on other branches of the same issue; linked already, present after the merge.
-PENDING_PAGES = {"frames.md"}
+PENDING_PAGES: set = set()
 
 
 def test_relative_links_resolve():
