@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import List, Optional
 
@@ -50,12 +51,14 @@ import numpy as np
 from beaconloc.model.epoch import Epoch
 from beaconloc.model.maps import Map
 from beaconloc.pipeline import solvers
+from beaconloc.pipeline.smoother import MotionNoise, RangeMixture, mixture_weights
 
 __all__ = ["ObservationSettings", "EpochFix", "ObservationLocalizer", "ObservationTracker",
-           "MODES"]
+           "RobustSettings", "MotionNoise", "MODES"]
 
 MODES = ("range_bearing", "range_only", "bearing_only")
 _EXTRA = ("n_hypotheses", "mode", "theta_observed")
+_CHI2_1_MEDIAN = 0.454936
 
 
 def _wrap(a):
@@ -77,6 +80,10 @@ class ObservationSettings:
     max_assignments: the most unknown-id assignments tried in one epoch (more -> ValueError).
     prior_gate: chi-square (3 dof) gate of a hypothesis around the previous fix (ambiguity resolution).
     motion_sigma_xy (m), motion_sigma_theta (rad): uncertainty added to the previous fix per epoch.
+    variance_window: how many recent redundant fixes (dof > 0) pool the a posteriori variance factor
+    s0^2 = sum cost / sum dof (0 = off); an epoch whose own cost is beyond the 99.9 % chi-square quantile
+    (scaled by s0^2) is left out of the pool. A fix's covariance is multiplied by max(1, s0^2, its own
+    cost / dof when it is such an outlier); the pool counts once it holds ``variance_min_dof`` dof.
     """
 
     range_sigma: float = 0.05
@@ -88,6 +95,8 @@ class ObservationSettings:
     prior_gate: float = 16.27
     motion_sigma_xy: float = 0.15
     motion_sigma_theta: float = 0.5
+    variance_window: int = 50
+    variance_min_dof: int = 20
 
     def __post_init__(self):
         for name in ("range_sigma", "bearing_sigma", "fit_floor", "prior_gate", "motion_sigma_xy",
@@ -133,6 +142,29 @@ class ObservationLocalizer:
         self.xy = np.ascontiguousarray(beacon_map.beacon_xy, float)
         self.ids = np.asarray(beacon_map.beacon_ids, int)
         self._index = {int(i): k for k, i in enumerate(self.ids)}
+        self._vf: deque = deque(maxlen=max(int(self.settings.variance_window), 1))  # (cost, dof)
+
+    @property
+    def variance_factor(self) -> float:
+        """The pooled a posteriori variance factor s0^2 (1 until the pool holds enough dof)."""
+        if not self._vf:
+            return 1.0
+        a = np.array(self._vf, float)
+        if a[:, 1].sum() < self.settings.variance_min_dof:
+            return 1.0
+        return max(1.0, float(a[:, 0].sum() / a[:, 1].sum()))
+
+    def _scale_cov(self, cov: np.ndarray, cost: float, dof: int) -> np.ndarray:
+        """Multiply a fix's covariance by the variance factor (see ``ObservationSettings``); pools its cost."""
+        if self.settings.variance_window <= 0 or dof <= 0 or not math.isfinite(cost):
+            return cov
+        f = self.variance_factor
+        own = cost / dof
+        if cost > f * _chi2(dof, 1e-3):
+            f = max(f, own)
+        else:
+            self._vf.append((cost, dof))
+        return cov * f
 
     # -- input ------------------------------------------------------------------------------------
     def beacon_index(self, epoch: Epoch) -> np.ndarray:
@@ -259,7 +291,10 @@ class ObservationLocalizer:
         best = self._pick(pose, cov, idx, prior, prior_cov, mode)
         status = "ok" if idx.size == 1 or best is not None else "ambiguous"
         k = best if best is not None else idx[0]
-        return EpochFix(float(epoch.stamp), pose[k].copy(), cov[k].copy(), status, n, int(idx.size), mode,
+        c = cov[k].copy()
+        if status == "ok":
+            c = self._scale_cov(c, float(cost[k]), m - unknowns)
+        return EpochFix(float(epoch.stamp), pose[k].copy(), c, status, n, int(idx.size), mode,
                         mode != "range_only", cand[k].copy())
 
     def _identify(self, epoch, obs, mode, prior, prior_cov) -> EpochFix:
@@ -311,13 +346,52 @@ class ObservationLocalizer:
         return int(idx[inside[0]]) if inside.size == 1 else None
 
 
+@dataclass(frozen=True)
+class RobustSettings:
+    """The tracker's robust update, noise adaptation, consistency monitor and window recovery.
+
+    robust: False = a plain EKF (every associated row used with its given sigma, no gate, no recovery).
+    mixture: the per-range model (``smoother.RangeMixture``: LOS / NLOS biased long / outlier).
+    min_weight: a range or bearing whose LOS probability is below it does not enter the update.
+    noise_window: how many recent LOS-classified components estimate the noise scale lam (the factor on
+        the given variances: median(nu^2 / (H P H^T + lam R)) = 0.455, the chi-square(1) median), clipped
+        to [1, max_scale]; ``min_noise_samples`` before it is used.
+    monitor_window, lost_outliers, lost_share: the filter is lost (rows ``ambiguous``) when, among the last
+        ``monitor_window`` ranges, ``lost_outliers`` are gross outliers (no LOS or NLOS explanation) or a
+        share ``lost_share`` is not LOS.
+    window_s: seconds of history the window solver uses; check_every: epochs between window checks of a
+        tracking filter (1 while lost); heading_std_max (rad), position_std_max (m): the window's last pose
+        must be at least that well determined; basin_margin: the cost gap (negative log-likelihood) to the
+        best different solution of the window for it to be unambiguous; min_ranges: LOS ranges needed,
+        from >= 3 anchors.
+    """
+
+    robust: bool = True
+    mixture: RangeMixture = RangeMixture()
+    min_weight: float = 0.02
+    noise_window: int = 60
+    min_noise_samples: int = 20
+    max_scale: float = 100.0
+    monitor_window: int = 20
+    lost_outliers: int = 3
+    lost_share: float = 0.6
+    window_s: float = 6.0
+    check_every: int = 10
+    heading_std_max: float = 0.3
+    position_std_max: float = 0.3
+    basin_margin: float = 5.0
+    min_ranges: int = 10
+
+
 class ObservationTracker:
     """EKF over the epochs with velocity odometry (see the module docstring).
 
-    ``odometry``: dict with ``stamp, v, omega`` arrays (``formats.read_odometry_csv``)."""
+    ``odometry``: dict with ``stamp, v, omega`` arrays (``formats.read_odometry_csv``); ``motion``: the
+    odometry's noise (``smoother.MotionNoise``); ``robust``: ``RobustSettings``."""
 
     def __init__(self, localizer: ObservationLocalizer, odometry: dict, initial_pose=None,
-                 initial_cov=None, gate: float = 9.21):
+                 initial_cov=None, gate: float = 9.21, motion: MotionNoise | None = None,
+                 robust: RobustSettings | None = None):
         from beaconloc.pipeline.ekf import Ekf
 
         self.loc = localizer
@@ -327,10 +401,21 @@ class ObservationTracker:
         if self.t_odo.size == 0:
             raise ValueError("odometry CSV has no rows")
         self.gate = float(gate)
+        self.motion = motion or MotionNoise()
+        self.rs = robust or RobustSettings()
         self._Ekf = Ekf
         self.ekf = None
         self.t = None
         self.heading_known = False
+        self.lost = False
+        self.lam = {True: 1.0, False: 1.0}  # noise scale of ranges (True) and bearings (False)
+        self._noise = {True: deque(maxlen=self.rs.noise_window), False: deque(maxlen=self.rs.noise_window)}
+        self._monitor: deque = deque(maxlen=self.rs.monitor_window)  # per range: 0 LOS, 1 NLOS, 2 outlier
+        self._hist: deque = deque()  # (stamp, lm (n, 2), z (n,), sigma (n,), is_range (n,), ekf pose or None)
+        self._p_nlos = np.full(len(self.loc.xy), self.rs.mixture.p_nlos)  # per beacon, follows bursts
+        self._since_check = 0
+        self.n_recoveries = 0
+        self.why = ""  # why the last window solution was not used (diagnostics)
         if initial_pose is not None:
             c = np.diag([0.25 ** 2, 0.25 ** 2, 0.5 ** 2]) if initial_cov is None else initial_cov
             self.ekf = Ekf(initial_pose, c)
@@ -350,7 +435,8 @@ class ObservationTracker:
             if b <= a:
                 continue
             k = max(int(np.searchsorted(self.t_odo, a, side="right")) - 1, 0)
-            self.ekf.predict_velocity(self.v[k], self.w[k], b - a)
+            sv, sw = self.motion.sigmas(self.v[k], self.w[k], b - a)
+            self.ekf.core.predict_velocity(float(self.v[k]), float(self.w[k]), float(b - a), sv, sw)
         self.t = t
 
     def _associate(self, obs: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -381,34 +467,246 @@ class ObservationTracker:
                 taken.add(int(order[0]))
         return idx
 
+    # -- the robust update ------------------------------------------------------------------------
+    def _robust_update(self, obs: np.ndarray, idx: np.ndarray) -> int:
+        """Mixture-weighted update of the rows with a beacon: each range / bearing component's LOS
+        probability w (innovation against the prior, S = H P H^T + lam R) divides its variance; below
+        ``min_weight`` it is left out. Feeds the noise estimate and the monitor. Returns components used."""
+        from beaconloc.pipeline.ekf import predict_observations
+
+        rs = self.rs
+        use = np.flatnonzero(idx >= 0)
+        if use.size == 0:
+            return 0
+        zhat, H = predict_observations(self.ekf.pose, (0.0, 0.0, 0.0), self.loc.xy[idx[use]])
+        P = self.ekf.cov
+        o = obs[use].copy()
+        o[:, 3] = 0.0
+        n_used = 0
+        for r, i in enumerate(use):
+            for comp, is_range in ((0, True), (1, False)):
+                if not np.isfinite(o[r, comp]):
+                    continue
+                var_col = 2 if is_range else 4
+                h = H[r, comp]
+                hph = float(h @ P @ h)
+                R = float(obs[i, var_col])
+                nu = float(o[r, comp] - zhat[r, comp])
+                if not is_range:
+                    nu = float(_wrap(nu))
+                S = hph + self.lam[is_range] * R
+                pn = self._p_nlos[idx[i]] if is_range else 0.0
+                w, wn, _ = mixture_weights(np.array([nu]), np.array([math.sqrt(S)]), np.array([is_range]),
+                                           rs.mixture, np.array([pn]))
+                w, wn = float(w[0]), float(wn[0])
+                if is_range:
+                    self._monitor.append(0 if w >= 0.5 else (1 if wn >= 0.5 else 2))
+                    # NLOS comes in bursts: the next range of this anchor starts from this one's posterior
+                    self._p_nlos[idx[i]] = min(0.8, rs.mixture.p_nlos + 0.7 * wn)
+                if w >= 0.5:
+                    self._noise[is_range].append((nu * nu, hph, R))
+                if w < rs.min_weight:
+                    o[r, comp] = np.nan
+                else:
+                    o[r, var_col] = self.lam[is_range] * R / w
+                    n_used += 1
+        keep = np.isfinite(o[:, 0]) | np.isfinite(o[:, 1])
+        if keep.any():
+            self.ekf.update(o[keep], self.loc.xy[idx[use][keep]], gate=math.inf)
+        for is_range in (True, False):
+            self._update_scale(is_range)
+        return n_used
+
+    def _update_scale(self, is_range: bool) -> None:
+        """lam with median(nu^2 / (hph + lam R)) = 0.455 over the recent LOS components, in [1, max_scale]."""
+        d = self._noise[is_range]
+        if len(d) < self.rs.min_noise_samples:
+            return
+        a = np.array(d)
+        nu2, hph, R = a[:, 0], a[:, 1], a[:, 2]
+        med = _CHI2_1_MEDIAN
+        lo, hi = 1.0, self.rs.max_scale
+        if np.median(nu2 / (hph + lo * R)) <= med:
+            self.lam[is_range] = lo
+            return
+        for _ in range(30):
+            mid = math.sqrt(lo * hi)
+            if np.median(nu2 / (hph + mid * R)) > med:
+                lo = mid
+            else:
+                hi = mid
+        self.lam[is_range] = hi
+
+    def _is_lost(self) -> bool:
+        m = np.array(self._monitor, int)
+        if m.size < self.rs.monitor_window // 2:
+            return False
+        return bool(np.sum(m == 2) >= self.rs.lost_outliers or np.mean(m != 0) >= self.rs.lost_share)
+
+    # -- the window solver ------------------------------------------------------------------------
+    def _remember(self, stamp: float, obs: np.ndarray, idx: np.ndarray) -> None:
+        lm, z, sg, isr = [], [], [], []
+        for i in np.flatnonzero(idx >= 0):
+            for comp, var_col, is_range in ((0, 2, True), (1, 4, False)):
+                if np.isfinite(obs[i, comp]):
+                    lm.append(self.loc.xy[idx[i]])
+                    z.append(obs[i, comp])
+                    sg.append(math.sqrt(obs[i, var_col]))
+                    isr.append(is_range)
+        self._hist.append([stamp, np.array(lm, float).reshape(-1, 2), np.array(z, float), np.array(sg, float),
+                           np.array(isr, bool), idx[idx >= 0].copy(), None])
+        while self._hist and self._hist[0][0] < stamp - self.rs.window_s:
+            self._hist.popleft()
+
+    def _window(self, use_grid: bool):
+        """Solve the recent epochs' poses; returns (pose (3,), cov (3, 3)) of the last epoch when the
+        solution is unambiguous, consistent and well determined, else None."""
+        from beaconloc.pipeline.smoother import increments, initial_guesses, solve_window
+
+        rs = self.rs
+        H = [h for h in self._hist if h[2].size]
+        if len(H) < 2:
+            return None
+        stamps = np.array([h[0] for h in self._hist])
+        K = len(stamps)
+        k_of = np.concatenate([np.full(h[2].size, k, int) for k, h in enumerate(self._hist)])
+        lm = np.concatenate([h[1] for h in self._hist])
+        z = np.concatenate([h[2] for h in self._hist])
+        isr = np.concatenate([h[4] for h in self._hist])
+        sig = np.concatenate([h[3] for h in self._hist]) * np.sqrt(np.where(isr, self.lam[True], self.lam[False]))
+        if int(np.sum(isr)) < rs.min_ranges:
+            return None
+        U, C = increments(self.t_odo, self.v, self.w, stamps, self.motion)
+        starts = []
+        if all(h[6] is not None for h in self._hist):
+            starts.append(np.array([h[6] for h in self._hist]))
+        if use_grid or not starts:
+            starts += [X for _, X in initial_guesses(U, k_of, lm, z, sig, isr, rs.mixture)[:3]]
+        sols = []
+        for X0 in starts:
+            res = solve_window(X0, U, C, k_of, lm, z, sig, isr, rs.mixture)
+            sols.append(res)
+        if not sols:
+            return None
+        sols.sort(key=lambda r: r.cost)
+        best = sols[0]
+        # the window's own a posteriori variance factor on the ranges' noise (the given sigma may be low)
+        scale = 1.0
+        for _ in range(3):
+            f = best.chi2_los / max(best.n_eff - 3.0, 1.0)
+            if f < 1.2 or scale * f > rs.max_scale:
+                break
+            scale *= f
+            sig = sig * math.sqrt(f)
+            sols = sorted((solve_window(r.poses, U, C, k_of, lm, z, sig, isr, rs.mixture) for r in sols),
+                          key=lambda r: r.cost)
+            best = sols[0]
+        for other in sols[1:]:  # a different solution nearly as likely: ambiguous
+            d = other.poses[-1] - best.poses[-1]
+            if (np.hypot(d[0], d[1]) > 0.1 or abs(_wrap(d[2])) > 0.2) and other.cost - best.cost < rs.basin_margin:
+                self.why = "ambiguous"
+                return None
+        good = best.w >= 0.5
+        anchors = {tuple(p) for p in np.round(lm[good & isr], 6)}
+        if int(np.sum(good & isr)) < rs.min_ranges or len(anchors) < 3:
+            self.why = "few ranges"
+            return None
+        if best.chi2_los > _chi2(max(int(round(best.n_eff)), 1), 1e-3):
+            self.why = f"chi2 {best.chi2_los:.1f} n {best.n_eff:.1f}"
+            return None
+        cov = best.cov_last
+        if not np.all(np.isfinite(cov)) or cov[2, 2] > rs.heading_std_max ** 2 or \
+                cov[0, 0] + cov[1, 1] > rs.position_std_max ** 2:
+            self.why = f"std {np.sqrt(np.diag(cov))}"
+            return None
+        self.why = "ok"
+        if len(self._noise[True]) < rs.min_noise_samples:
+            self.lam[True] = min(max(self.lam[True], self.lam[True] * scale), rs.max_scale)
+        for h, X in zip(self._hist, best.poses):  # later checks start from this solution
+            h[6] = X.copy()
+        return best.poses[-1].copy(), 0.5 * (cov + cov.T)
+
+    def _check(self, force_grid: bool):
+        """Window check: re-initialise the filter from the window when it is lost or disagrees with it."""
+        self._since_check = 0
+        saved = [None if h[6] is None else h[6].copy() for h in self._hist]
+        sol = self._window(use_grid=force_grid or self.lost)
+        if sol is None:
+            return False
+        pose, cov = sol
+        d = pose - self.ekf.pose
+        d[2] = _wrap(d[2])
+        S = self.ekf.cov + cov
+        try:
+            d2 = float(d @ np.linalg.solve(S, d))
+        except np.linalg.LinAlgError:
+            d2 = math.inf
+        if not (self.lost or d2 > _chi2(3, 1e-3)):
+            for h, X in zip(self._hist, saved):  # the filter stands: keep its own track as the next start
+                h[6] = X
+            return False
+        self.ekf.reset(pose, cov + np.eye(3) * 1e-9)
+        self.n_recoveries += 1
+        self.heading_known = True
+        self._monitor.clear()
+        self.lost = False
+        return True
+
     def step(self, epoch: Epoch, single: EpochFix) -> EpochFix:
         """Advance to ``epoch`` and update; ``single`` is that epoch's single-epoch fix."""
-        if self.ekf is None:
-            if single.status != "ok":
-                return single
-            pose = single.pose.copy()
-            cov = single.cov.copy()
-            if not single.theta_observed:
-                pose[2] = 0.0
-                cov[2, :] = cov[:, 2] = 0.0
-                cov[2, 2] = math.pi ** 2
-            self.ekf = self._Ekf(pose, cov + np.eye(3) * 1e-9)
-            self.heading_known = single.theta_observed
-            self.t = float(epoch.stamp)
-            return single
-        self._predict_to(float(epoch.stamp))
         obs = self.loc.rows(epoch)
         known = self.loc.beacon_index(epoch)
+        rs = self.rs
+        if self.ekf is None:
+            if rs.robust and np.all(known >= 0):
+                self._remember(float(epoch.stamp), obs, known)
+            if single.status == "ok":
+                pose = single.pose.copy()
+                cov = single.cov.copy()
+                if not single.theta_observed:
+                    pose[2] = 0.0
+                    cov[2, :] = cov[:, 2] = 0.0
+                    cov[2, 2] = math.pi ** 2
+                self.ekf = self._Ekf(pose, cov + np.eye(3) * 1e-9)
+                self.heading_known = single.theta_observed
+                self.t = float(epoch.stamp)
+                return single
+            if not rs.robust:
+                return single
+            self._since_check += 1
+            if self._since_check < rs.check_every // 2:
+                return single
+            self._since_check = 0
+            sol = self._window(use_grid=True)
+            if sol is None:
+                return single
+            self.ekf = self._Ekf(sol[0], sol[1] + np.eye(3) * 1e-9)
+            self.heading_known = True
+            self.t = float(epoch.stamp)
+            self._hist[-1][6] = self.ekf.pose.copy()
+            return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), self.ekf.cov.copy(), "ok",
+                            len(epoch), 1, self.loc.mode_of(obs), True, known)
+        self._predict_to(float(epoch.stamp))
         idx = self._associate(obs, known)
         use = idx >= 0
         n_used = 0
-        if use.any():
-            res = self.ekf.update(obs[use], self.loc.xy[idx[use]], gate=self.gate)
-            n_used = res.n_used
+        if not rs.robust:
+            if use.any():
+                n_used = self.ekf.update(obs[use], self.loc.xy[idx[use]], gate=self.gate).n_used
+        else:
+            n_used = self._robust_update(obs, idx)
+            self._remember(float(epoch.stamp), obs, idx)
+            self._hist[-1][6] = self.ekf.pose.copy()
+            self.lost = self.lost or self._is_lost()
+            self._since_check += 1
+            if self.lost or self._since_check >= rs.check_every:
+                if self._check(force_grid=False):
+                    self._hist[-1][6] = self.ekf.pose.copy()
         if n_used and self.loc.mode_of(obs[use]) != "range_only":
             self.heading_known = True
         cov = self.ekf.cov.copy()
         if cov[2, 2] < (0.5) ** 2:
             self.heading_known = True
-        return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), cov, "ok", int(n_used), 1,
+        status = "ambiguous" if self.lost else "ok"
+        return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), cov, status, int(n_used), 1,
                         self.loc.mode_of(obs), bool(self.heading_known), idx)

@@ -1,0 +1,237 @@
+"""Range-only (UWB) tracking of a small robot: the robust tracker against an oracle smoother and a plain EKF.
+
+    python -m evaluations.eval_uwb [--seconds 60] [--seeds 0,1,2,3,4] [--held-out 100,101,102,103,104]
+
+The setting (anchors.md, "Range-only (UWB) recordings"): four anchors at the corners of a 2.4 m square;
+the tag ranges one anchor per epoch in round robin at 10 Hz; each anchor's line of sight is blocked in
+bursts (a two-state Markov chain, mean burst 2 s) so that 10-20 % of ranges (per seed) are NLOS, biased
+long by 0.3-2 m (one bias per burst, +-5 % jitter); the LOS noise sigma is 5-10 cm per seed while the
+tracker is told 5 cm (the datasheet); a differential-drive robot with an 8 cm wheel base drives random
+waypoints at 0.25 m/s and turns on the spot up to 2 rad/s; its odometry (50 Hz, ``stamp,v,omega``) has
+wheel-arc noise (variance K_WHEEL per metre per wheel) and a 2 % wheel-base error: a noisy heading.
+
+Methods, each over every epoch of the drive:
+  robust   ``ObservationTracker`` (mixture weights, noise scale, monitor, window recovery), no start pose
+  plain    the same EKF with every range at its given sigma and no gate, started at the true pose
+  oracle   batch least squares over the whole drive (``smoother.solve_window``, non-robust) with the
+           odometry factors and only the LOS ranges at their true sigma, started at the truth
+
+Reported per seed: position RMSE over the rows with a pose (``ok`` rows for the tracker), the share of
+``ok`` rows, the share of ``ok`` rows whose position lies outside their own 99.9 % ellipse (2-dof
+chi-square 13.82), and the oracle's RMSE over the same rows. Seeds 0-4 were used for tuning; the
+held-out seeds were not looked at while tuning and are reported separately.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from beaconloc.model.epoch import Epoch
+from beaconloc.model.maps import map_from_dict
+from beaconloc.pipeline.observations import (
+    ObservationLocalizer,
+    ObservationSettings,
+    ObservationTracker,
+    RobustSettings,
+)
+from beaconloc.pipeline.smoother import MotionNoise, increments, solve_window
+
+SIDE = 2.4
+ANCHORS = np.array([[0.0, 0.0], [SIDE, 0.0], [SIDE, SIDE], [0.0, SIDE]])
+WHEEL_BASE = 0.08
+K_WHEEL = 2e-5          # m^2 of wheel-arc error variance per metre rolled, per wheel
+WHEEL_BASE_ERROR = 0.02  # the true wheel base is 2 % longer than the odometry assumes
+SIGMA_FLOOR = 0.005
+DATASHEET_SIGMA = 0.05
+CHI2_2_999 = 13.8155
+#: the odometry noise the tracker and the oracle assume (the random part of the wheel model above)
+MOTION = MotionNoise(sigma_v=SIGMA_FLOOR, sigma_omega=SIGMA_FLOOR, k_d=K_WHEEL / 2,
+                     k_theta_d=2 * K_WHEEL / WHEEL_BASE ** 2, k_theta_a=K_WHEEL / WHEEL_BASE + 0.02 ** 2)
+
+
+def uwb_map():
+    return map_from_dict({"name": "uwb-square-2.4", "beacons": [
+        {"id": i + 1, "x": float(x), "y": float(y), "radius": 0.0} for i, (x, y) in enumerate(ANCHORS)],
+        "field": {"x_min": 0.0, "x_max": SIDE, "y_min": 0.0, "y_max": SIDE}})
+
+
+def simulate(seed: int, seconds: float = 60.0, rate: float = 10.0):
+    """One drive: dict with truth (N, 4) [stamp, x, y, theta] at the epochs, epochs (list of Epoch),
+    nlos (N,) bool, anchor (N,) index, odometry (M, 3) [stamp, v, omega], sigma (true LOS sigma),
+    nlos_share (target)."""
+    rng = np.random.default_rng(seed)
+    sigma = rng.uniform(0.05, 0.10)
+    share = rng.uniform(0.10, 0.20)
+    dt = 0.005
+    n = int(round(seconds / dt))
+    x = np.array([rng.uniform(0.6, 1.8), rng.uniform(0.6, 1.8), rng.uniform(-math.pi, math.pi)])
+    goal = rng.uniform(0.35, SIDE - 0.35, 2)
+    # NLOS state per anchor: mean burst 2 s, stationary share ``share``
+    out_rate = 0.5
+    in_rate = out_rate * share / (1 - share)
+    blocked = rng.random(4) < share
+    bias = rng.uniform(0.3, 2.0, 4)
+    T, X, B, BIAS = [], [], [], []
+    odo, acc_d, acc_a, acc_t = [], 0.0, 0.0, 0.0
+    b_true = WHEEL_BASE * (1 + WHEEL_BASE_ERROR)
+    for k in range(n):
+        t = k * dt
+        T.append(t)
+        X.append(x.copy())
+        B.append(blocked.copy())
+        BIAS.append(bias.copy())
+        # waypoint controller: turn on the spot when the goal is far off the heading
+        dxy = goal - x[:2]
+        if np.hypot(*dxy) < 0.1:
+            goal = rng.uniform(0.35, SIDE - 0.35, 2)
+            dxy = goal - x[:2]
+        err = math.atan2(math.sin(math.atan2(dxy[1], dxy[0]) - x[2]), math.cos(math.atan2(dxy[1], dxy[0]) - x[2]))
+        w_cmd = float(np.clip(3.0 * err, -2.0, 2.0))
+        v_cmd = 0.25 * max(0.0, math.cos(err)) ** 3
+        # true wheel arcs of this step, measured with noise; the odometry assumes WHEEL_BASE
+        dl = (v_cmd - w_cmd * b_true / 2) * dt
+        dr = (v_cmd + w_cmd * b_true / 2) * dt
+        ml = dl + math.sqrt(K_WHEEL * abs(dl)) * rng.standard_normal()
+        mr = dr + math.sqrt(K_WHEEL * abs(dr)) * rng.standard_normal()
+        acc_d += (ml + mr) / 2
+        acc_a += (mr - ml) / WHEEL_BASE
+        acc_t += dt
+        if acc_t >= 0.02 - 1e-12:
+            odo.append((t + dt, acc_d / acc_t, acc_a / acc_t))
+            acc_d = acc_a = acc_t = 0.0
+        d = (dl + dr) / 2
+        a = (dr - dl) / b_true
+        x = np.array([x[0] + d * math.cos(x[2] + a / 2), x[1] + d * math.sin(x[2] + a / 2),
+                      math.atan2(math.sin(x[2] + a), math.cos(x[2] + a))])
+        flip = rng.random(4) < np.where(blocked, out_rate, in_rate) * dt
+        new = flip & ~blocked
+        bias = np.where(new, rng.uniform(0.3, 2.0, 4), bias)
+        blocked = blocked ^ flip
+    T = np.array(T)
+    X = np.array(X)
+    B = np.array(B)
+    BIAS = np.array(BIAS)
+    stamps = np.arange(0.05, seconds - 0.05, 1.0 / rate)
+    j = np.searchsorted(T, stamps)
+    truth = np.column_stack([stamps, X[j]])
+    anchor = np.arange(stamps.size) % 4
+    true_r = np.hypot(*(ANCHORS[anchor] - truth[:, 1:3]).T)
+    nlos = B[j, anchor]
+    r = true_r + sigma * rng.standard_normal(stamps.size)
+    r = np.where(nlos, r + BIAS[j, anchor] * (1 + 0.05 * rng.standard_normal(stamps.size)), r)
+    epochs = [Epoch(float(t), [int(a) + 1], [float(rr)], [np.nan]) for t, a, rr in zip(stamps, anchor, r)]
+    odo = np.array([(0.0, 0.0, 0.0)] + odo)
+    return {"truth": truth, "epochs": epochs, "nlos": nlos, "anchor": anchor, "odometry": odo, "sigma": sigma,
+            "nlos_share": share, "range": r}
+
+
+def run_tracker(sim, robust: bool, initial_pose=None):
+    """Rows of the tracker: pose (N, 3), cov (N, 3, 3), status (N,) str."""
+    m = uwb_map()
+    loc = ObservationLocalizer(m, ObservationSettings(range_sigma=DATASHEET_SIGMA))
+    odom = {"stamp": sim["odometry"][:, 0], "v": sim["odometry"][:, 1], "omega": sim["odometry"][:, 2]}
+    tr = ObservationTracker(loc, odom, initial_pose=initial_pose,
+                            initial_cov=np.diag([0.05 ** 2, 0.05 ** 2, 0.05 ** 2]), gate=math.inf,
+                            motion=MOTION, robust=RobustSettings(robust=robust))
+    N = len(sim["epochs"])
+    pose = np.full((N, 3), np.nan)
+    cov = np.full((N, 3, 3), np.nan)
+    status = []
+    for k, e in enumerate(sim["epochs"]):
+        f = tr.step(e, loc.localize(e))
+        status.append(f.status)
+        if f.has_pose:
+            pose[k], cov[k] = f.pose, f.cov
+    return pose, cov, np.array(status), tr
+
+
+def run_oracle(sim):
+    """Batch least squares over the whole drive, LOS ranges only at their true sigma."""
+    truth = sim["truth"]
+    st = truth[:, 0]
+    U, C = increments(sim["odometry"][:, 0], sim["odometry"][:, 1], sim["odometry"][:, 2], st, MOTION)
+    los = ~sim["nlos"]
+    k_of = np.flatnonzero(los)
+    lm = ANCHORS[sim["anchor"][los]]
+    z = sim["range"][los]
+    res = solve_window(truth[:, 1:4], U, C, k_of, lm, z, np.full(z.size, sim["sigma"]), np.ones(z.size, bool),
+                       robust=False, iterations=20)
+    return res.poses
+
+
+def metrics(sim, pose, cov, status, rows=None):
+    """RMSE (m) over the rows with a pose of status ok (all rows with a pose when status is None), share ok,
+    share of ok rows outside the 99.9 % position ellipse."""
+    truth = sim["truth"]
+    ok = np.isfinite(pose[:, 0]) if status is None else status == "ok"
+    if rows is not None:
+        ok &= rows
+    e = pose[ok, :2] - truth[ok, 1:3]
+    rmse = math.sqrt(np.mean(np.sum(e ** 2, axis=1))) if ok.any() else math.nan
+    out = math.nan
+    if cov is not None and ok.any():
+        P = cov[ok, :2, :2]
+        d2 = np.einsum("ki,kij,kj->k", e, np.linalg.inv(P), e)
+        out = float(np.mean(d2 > CHI2_2_999))
+    return rmse, float(ok.mean()), out, ok
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--held-out", default="100,101,102,103,104")
+    args = ap.parse_args(argv)
+    groups = [("tuning", [int(s) for s in args.seeds.split(",") if s]),
+              ("held-out", [int(s) for s in args.held_out.split(",") if s])]
+    worst_ratio, worst_out = 0.0, 0.0
+    for name, seeds in groups:
+        if not seeds:
+            continue
+        print(f"\n{name} seeds ({args.seconds:g} s drives, 10 Hz round robin, 4 anchors, 2.4 m square)")
+        print(f"{'seed':>5} {'sigma':>6} {'NLOS':>5} | {'robust RMSE':>11} {'ok':>6} {'out99.9':>7} "
+              f"{'recov':>5} | {'oracle':>7} {'ratio':>5} | {'plain EKF':>9} {'out99.9':>7} | {'ms/epoch':>8}")
+        tot = {"r": [], "o": [], "p": [], "ok": [], "out_n": 0, "ok_n": 0, "pout_n": 0, "p_n": 0}
+        for seed in seeds:
+            sim = simulate(seed, args.seconds)
+            t0 = time.perf_counter()
+            pose, cov, status, tr = run_tracker(sim, robust=True)
+            ms = 1e3 * (time.perf_counter() - t0) / len(sim["epochs"])
+            rmse, share_ok, out, ok = metrics(sim, pose, cov, status)
+            orc = run_oracle(sim)
+            o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
+            ppose, pcov, pstatus, _ = run_tracker(sim, robust=False, initial_pose=sim["truth"][0, 1:4])
+            p_rmse, _, p_out, pok = metrics(sim, ppose, pcov, pstatus)
+            ratio = rmse / o_rmse
+            print(f"{seed:5d} {100 * sim['sigma']:5.1f}c {100 * sim['nlos'].mean():4.0f}% | "
+                  f"{1e3 * rmse:8.1f} mm {100 * share_ok:5.1f}% {100 * out:6.2f}% {tr.n_recoveries:5d} | "
+                  f"{1e3 * o_rmse:4.1f} mm {ratio:5.2f} | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | {ms:8.2f}")
+            e = pose[ok, :2] - sim["truth"][ok, 1:3]
+            tot["r"].append(np.sum(e ** 2, axis=1))
+            tot["o"].append(np.sum((orc[ok, :2] - sim["truth"][ok, 1:3]) ** 2, axis=1))
+            tot["p"].append(np.sum((ppose[:, :2] - sim["truth"][:, 1:3]) ** 2, axis=1))
+            tot["ok"].append(ok)
+            tot["out_n"] += int(round(out * ok.sum()))
+            tot["ok_n"] += int(ok.sum())
+            tot["pout_n"] += int(round(p_out * pok.sum()))
+            tot["p_n"] += int(pok.sum())
+        r = math.sqrt(np.mean(np.concatenate(tot["r"])))
+        o = math.sqrt(np.mean(np.concatenate(tot["o"])))
+        p = math.sqrt(np.mean(np.concatenate(tot["p"])))
+        share = np.mean(np.concatenate(tot["ok"]))
+        out = tot["out_n"] / max(tot["ok_n"], 1)
+        print(f"  all: robust {1e3 * r:.1f} mm on {100 * share:.1f} % ok rows, {100 * out:.2f} % outside the "
+              f"99.9 % ellipse; oracle {1e3 * o:.1f} mm (ratio {r / o:.2f}); plain EKF {1e3 * p:.1f} mm, "
+              f"{100 * tot['pout_n'] / max(tot['p_n'], 1):.1f} % outside")
+        worst_ratio = max(worst_ratio, r / o)
+        worst_out = max(worst_out, out)
+    print(f"\ntargets: RMSE <= 1.2x the oracle (worst group {worst_ratio:.2f}x), <= 2 % outside the 99.9 % "
+          f"ellipse (worst group {100 * worst_out:.2f} %)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
