@@ -358,7 +358,8 @@ class RobustSettings:
         to [1, max_scale]; ``min_noise_samples`` before it is used.
     monitor_window, lost_outliers, lost_share: the filter is lost (rows ``ambiguous``) when, among the last
         ``monitor_window`` ranges, ``lost_outliers`` are gross outliers (no LOS or NLOS explanation) or a
-        share ``lost_share`` is not LOS.
+        share ``lost_share`` is not LOS, or the NIS of the last ``nis_window`` LOS ranges sums beyond its
+        99.9 % chi-square quantile.
     window_s: seconds of history the window solver uses; check_every: epochs between window checks of a
         tracking filter (1 while lost); heading_std_max (rad), position_std_max (m): the window's last pose
         must be at least that well determined; basin_margin: the cost gap (negative log-likelihood) to the
@@ -375,6 +376,7 @@ class RobustSettings:
     monitor_window: int = 20
     lost_outliers: int = 3
     lost_share: float = 0.6
+    nis_window: int = 10
     window_s: float = 6.0
     check_every: int = 10
     heading_std_max: float = 0.3
@@ -411,6 +413,7 @@ class ObservationTracker:
         self.lam = {True: 1.0, False: 1.0}  # noise scale of ranges (True) and bearings (False)
         self._noise = {True: deque(maxlen=self.rs.noise_window), False: deque(maxlen=self.rs.noise_window)}
         self._monitor: deque = deque(maxlen=self.rs.monitor_window)  # per range: 0 LOS, 1 NLOS, 2 outlier
+        self._nis: deque = deque(maxlen=self.rs.nis_window)  # NIS of the recent LOS ranges (NaN: not LOS)
         self._hist: deque = deque()  # (stamp, lm (n, 2), z (n,), sigma (n,), is_range (n,), ekf pose or None)
         self._p_nlos = np.full(len(self.loc.xy), self.rs.mixture.p_nlos)  # per beacon, follows bursts
         self._since_check = 0
@@ -501,6 +504,7 @@ class ObservationTracker:
                 w, wn = float(w[0]), float(wn[0])
                 if is_range:
                     self._monitor.append(0 if w >= 0.5 else (1 if wn >= 0.5 else 2))
+                    self._nis.append(min(nu * nu / S, 25.0) if w >= 0.5 else math.nan)
                     # NLOS comes in bursts: the next range of this anchor starts from this one's posterior
                     self._p_nlos[idx[i]] = min(0.8, rs.mixture.p_nlos + 0.7 * wn)
                 if w >= 0.5:
@@ -538,6 +542,10 @@ class ObservationTracker:
         self.lam[is_range] = hi
 
     def _is_lost(self) -> bool:
+        nis = np.array(self._nis, float)
+        nis = nis[np.isfinite(nis)]
+        if nis.size >= self.rs.nis_window // 2 and nis.sum() > _chi2(nis.size, 1e-3):
+            return True  # the LOS ranges, taken together, do not fit the state
         m = np.array(self._monitor, int)
         if m.size < self.rs.monitor_window // 2:
             return False
@@ -649,6 +657,7 @@ class ObservationTracker:
         self.n_recoveries += 1
         self.heading_known = True
         self._monitor.clear()
+        self._nis.clear()
         self.lost = False
         return True
 
