@@ -32,7 +32,13 @@ three ranges) every assignment fits exactly and only the field can tell them apa
 
 Tracking (``tracker ekf``, odometry CSV ``stamp,v,omega``): ``ekf.Ekf``; between epochs
 ``predict_velocity`` with the odometry's piecewise-constant (v, omega) (each sample holds until the
-next); at each epoch one gated ``update`` with every row (range-only, bearing-only or both). Rows of
+next, its noise from ``smoother.MotionNoise``); at each epoch one ``update`` with every row, each range /
+bearing weighted by its LOS probability under a mixture (``RobustSettings``: LOS, NLOS biased long,
+outlier; no hard gate), with the given variances scaled by a running estimate from the innovations.
+The filter is lost (rows ``ambiguous``) when the recent ranges stop fitting; a robust pose-graph solve of
+the last ``window_s`` seconds (``smoother.solve_window``) then re-initialises it, and also starts it
+when no single epoch gives a fix (one range per epoch). ``RobustSettings(robust=False)``: the plain EKF
+with the ``gate``. Rows of
 unknown identity are associated to the beacon of smallest NIS ``nu^T (H P H^T + R)^-1 nu`` when it
 passes the gate and the second best does not. The filter starts at ``--initial-pose`` (cov from the
 localizer settings) or at the first ``ok`` single-epoch fix (range-only: heading 0 with variance pi^2).
