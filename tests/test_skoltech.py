@@ -1,5 +1,6 @@
 """Skoltech Eurobot 2018 Hokuyo recordings: the reader, the .npy source, intensity segmentation, the
 eurobot-2018 map group, and (when ../shared/data is present) the real recording's consistency targets."""
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -230,13 +231,26 @@ def test_cli_localize_synthetic(synth_files, tmp_path):
     truth = np.array(TRUE_POSES)
     assert np.hypot(p["x"] - truth[:, 0], p["y"] - truth[:, 1]).max() < 0.005
     assert np.abs(np.angle(np.exp(1j * (p["theta"] - truth[:, 2])))).max() < math.radians(0.3)
-    # geometry only: each beacon is one run with its board (too wide for a beacon): no fix, not a wrong one
+    # geometry only (--min-intensity 0): each beacon is one run with its board (too wide for a beacon):
+    # no fix, not a wrong one
     out2 = tmp_path / "G.csv"
     r = runner.invoke(app, ["localize", str(synth_files / "laser_scans7.npy"), "--map", "eurobot-2018-orange",
-                            "--laser-mount", MOUNT_ARG, "--out", str(out2)])
+                            "--laser-mount", MOUNT_ARG, "--min-intensity", "0", "--out", str(out2)])
     assert r.exit_code == 0, r.output
+    assert "intensity gate off" in r.output
     g = read_poses(out2)
     assert len(g["stamp"]) == 3 and list(g["status"]) == ["no_fix"] * 3
+    # no flag: the gate is learned from the scans (beacons 9000, the rest 800) and gives the same fixes
+    out4 = tmp_path / "A.csv"
+    r = runner.invoke(app, ["localize", str(synth_files / "laser_scans7.npy"), "--map", "eurobot-2018-orange",
+                            "--laser-mount", MOUNT_ARG, "--out", str(out4)])
+    assert r.exit_code == 0, r.output
+    gate = json.loads(out4.with_suffix(".config.json").read_text())["intensity_gate"]
+    assert gate["source"] == "auto" and 800 < gate["min_intensity"] < 9000
+    assert f"intensity gate {gate['threshold']:.4g} (auto:" in r.output
+    a = read_poses(out4)
+    assert list(a["status"]) == ["ok"] * 3
+    np.testing.assert_allclose(np.c_[a["x"], a["y"], a["theta"]], np.c_[p["x"], p["y"], p["theta"]], atol=1e-9)
     # side unknown: the eurobot-2018 group reports every fix ambiguous, naming both sides
     out3 = tmp_path / "S.csv"
     r = runner.invoke(app, ["localize", str(synth_files / "laser_scans7.npy"), "--map", "eurobot-2018",
@@ -279,12 +293,17 @@ def test_merge_fixes_rules():
 
 # -- the real recording ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def real_runs(tmp_path_factory):
+def real_dir(tmp_path_factory):
     if DATA is None:
         pytest.skip("Skoltech recording not found")
-    d = tmp_path_factory.mktemp("real")
+    return tmp_path_factory.mktemp("real")
+
+
+@pytest.fixture(scope="module")
+def real_runs(real_dir):
+    d = real_dir
     out = {}
-    for key, extra in (("geometry", []), ("intensity", ["--min-intensity", "3500"]),
+    for key, extra in (("geometry", ["--min-intensity", "0"]), ("intensity", ["--min-intensity", "3500"]), ("auto", []),
                        ("group", ["--min-intensity", "3500", "--map", "eurobot-2018"])):
         args = ["localize", str(DATA / "laser_scans1.npy"), "--map", "eurobot-2018-orange", "--laser-mount",
                 MOUNT_ARG, "--tracker", "none", "--out", str(d / f"{key}.csv")] + extra
@@ -307,6 +326,23 @@ def test_real_one_row_per_frame_and_coverage(real_runs):
             assert np.all(np.isfinite(p[v][has]) & (p[v][has] >= 0)), key
     assert np.sum(real_runs["intensity"]["status"] != "no_fix") >= 99
     assert np.sum(real_runs["geometry"]["status"] != "no_fix") <= 50   # beacons stand at their boards' range
+
+
+@needs_data
+def test_real_no_flag_learns_the_gate(real_runs, real_dir):
+    """No --min-intensity: the gate learned from the first 20 frames does as well as --min-intensity 3500."""
+    p = real_runs["auto"]
+    assert list(p["status"]) == ["ok"] * 100
+    x, y, th = p["x"][:45], p["y"][:45], np.unwrap(p["theta"][:45])
+    assert x.std(ddof=1) <= 0.002 and y.std(ddof=1) <= 0.002 and np.degrees(th.std(ddof=1)) <= 0.11
+    assert abs(x.mean() - 0.740) < 0.02 and abs(y.mean() - 1.078) < 0.01 and abs(np.degrees(th.mean()) - 89) < 1.0
+    gate = json.loads((real_dir / "auto.config.json").read_text())["intensity_gate"]
+    assert gate["source"] == "auto" and gate["n_scans"] == 20 and gate["reason"] == ""
+    assert 1500 < gate["min_intensity"] == gate["threshold"] < 7000   # median return ~800, beacons 9000-10600
+    assert gate["ratio"] > 5 and gate["high_share"] < 0.1
+    cfg = json.loads((real_dir / "intensity.config.json").read_text())
+    assert cfg["intensity_gate"] == {"min_intensity": 3500.0, "source": "--min-intensity"}
+    assert json.loads((real_dir / "geometry.config.json").read_text())["intensity_gate"]["source"] == "off"
 
 
 @needs_data

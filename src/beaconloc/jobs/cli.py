@@ -250,8 +250,10 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              bearing_sigma: Optional[float] = typer.Option(None, "--bearing-sigma", help="Bearing noise (rad) of "
                                                            "observations CSV rows without a bearing_sigma."),
              lidar: Optional[str] = typer.Option(None, "--lidar", help="LiDAR preset whose noise model to use."),
-             min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
-                                                 "reaches this (retro-reflectors); 0 = geometry only."),
+             min_intensity: Optional[float] = typer.Option(None, "--min-intensity", help="Keep beacons whose mean "
+                                                           "intensity reaches this (retro-reflectors); 0 = geometry "
+                                                           "only. Default: learned from the first 20 scans when "
+                                                           "their intensities fall into two classes, else off."),
              scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
              odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic for --tracker ekf."),
              odom_csv: Optional[Path] = typer.Option(None, "--odom", help="Odometry CSV (stamp,v,omega) for --tracker ekf."),
@@ -264,7 +266,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
     from beaconloc.io.recording import RecordingError
     from beaconloc.jobs.localize import LocalizeJob, run_localize
 
-    if not (math.isfinite(min_intensity) and min_intensity >= 0):
+    if min_intensity is not None and not (math.isfinite(min_intensity) and min_intensity >= 0):
         _fail(f"--min-intensity: expected a finite number >= 0 (0 = geometry only), got {min_intensity}")
     _out_file(out)
     for name, p in (("SOURCE", source), ("--odom", odom_csv), ("--map", Path(map_name))):

@@ -10,6 +10,7 @@ from beaconloc.io.formats import PosesWriter, check_odometry_span
 from beaconloc.io.recording import RecordingError
 from beaconloc.io.sources import lidar_for, read_recording
 from beaconloc.model.maps import check_initial_pose, load_map
+from beaconloc.pipeline.intensity import LEARN_SCANS, estimate_intensity_gate
 from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
 from beaconloc.pipeline.sides import MapGroupLocalizer, map_group_names
 
@@ -27,7 +28,7 @@ class LocalizeJob:
     range_sigma: Optional[float] = None
     bearing_sigma: Optional[float] = None
     lidar: Optional[str] = None
-    min_intensity: float = 0.0
+    min_intensity: Optional[float] = None  # None: learned from the source's first scans; 0: off
     scan_topic: Optional[str] = None
     odom_topic: Optional[str] = None
     odom_csv: Optional[Path] = None
@@ -85,6 +86,27 @@ def _track(job: LocalizeJob, m, model, settings: LocalizerSettings, src, counts:
                          for k, v in asdict(tsettings).items()}}
 
 
+def resolve_intensity_gate(min_intensity: Optional[float], scans) -> dict:
+    """The intensity gate of a run: ``min_intensity`` given (> 0: ``"--min-intensity"``, 0: ``"off"``) or,
+    when None, learned once from the source's first :data:`LEARN_SCANS` scans (``"auto"``, with the
+    estimator's statistics; its threshold None = no gate). One gate per source, so every scan meets the
+    same one. Returns ``{"min_intensity": float, "source": ..., ...}`` for POSES.config.json."""
+    if min_intensity is not None:
+        return {"min_intensity": float(min_intensity), "source": "--min-intensity" if min_intensity > 0 else "off"}
+    gate = estimate_intensity_gate(scans(), LEARN_SCANS)
+    return {"min_intensity": gate.min_intensity, "source": "auto", **gate.as_dict()}
+
+
+def _describe_gate(g: dict) -> str:
+    """The gate for the summary line, e.g. ``intensity gate 3006 (auto: 3.8 % of returns, 9.9x their median)``."""
+    if g["source"] != "auto":
+        return f"intensity gate {g['min_intensity']:g} ({g['source']})" if g["source"] != "off" else "intensity gate off"
+    if g["threshold"] is None:
+        return f"intensity gate off (auto: {g['reason']})"
+    return (f"intensity gate {g['threshold']:.4g} (auto: {100 * g['high_share']:.1f} % of returns, "
+            f"{g['ratio']:.1f}x their median)")
+
+
 def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
@@ -101,7 +123,8 @@ def run_localize(job: LocalizeJob) -> str:
     except RecordingError as e:
         raise ValueError(str(e)) from None
     model = lidar_for(src.first, job.laser_mount, job.range_sigma, job.lidar, src.noise)
-    settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity)
+    gate = resolve_intensity_gate(job.min_intensity, src.scans)
+    settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=gate["min_intensity"])
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
     if job.tracker == "none":
@@ -126,10 +149,11 @@ def run_localize(job: LocalizeJob) -> str:
                 bar.advance(task)
     else:
         config = _track(job, m, model, settings, src, counts)
+    config["intensity_gate"] = gate
     config["job"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}
     cfg_path = job.out.with_suffix(".config.json")
     cfg_path.write_text(json.dumps(config, indent=2, default=str))
     job.counts = counts
     n = sum(counts.values())
     return (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']} "
-            f"-> {job.out} (config: {cfg_path})")
+            f"; {_describe_gate(gate)} -> {job.out} (config: {cfg_path})")
