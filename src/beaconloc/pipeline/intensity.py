@@ -173,12 +173,12 @@ def estimate_intensity_gate(scans: Iterable[Scan], max_scans: int = LEARN_SCANS)
     stats = dict(n_scans=n_scans, n_returns=n, median=median, high_share=share, high_median=high_median,
                  ratio=ratio, valley=q, clustered=clustered)
     reason = ""
-    if not MIN_HIGH_SHARE <= share <= MAX_HIGH_SHARE:
-        reason = f"high class {100 * share:.2g} % of returns, outside {100 * MIN_HIGH_SHARE:g}-{100 * MAX_HIGH_SHARE:g} %"
+    if not q <= MAX_VALLEY:
+        reason = f"no valley between two classes (density ratio {q:.2f} > {MAX_VALLEY:g})"
     elif not ratio >= MIN_RATIO:
         reason = f"high class {ratio:.2g}x the median return, under {MIN_RATIO:g}x"
-    elif not q <= MAX_VALLEY:
-        reason = f"no valley between the classes (density ratio {q:.2f} > {MAX_VALLEY:g})"
+    elif not MIN_HIGH_SHARE <= share <= MAX_HIGH_SHARE:
+        reason = f"high class {100 * share:.2g} % of returns, outside {100 * MIN_HIGH_SHARE:g}-{100 * MAX_HIGH_SHARE:g} %"
     elif not clustered >= MIN_CLUSTERED:
         reason = f"bright rays isolated ({100 * clustered:.0f} % with a bright neighbour, under {100 * MIN_CLUSTERED:g} %)"
     return IntensityGate(None if reason else thr, reason, **stats)
