@@ -1,6 +1,6 @@
 """Evaluation on the real Skoltech Eurobot 2018 Hokuyo recording (no ground truth: consistency checks).
 
-    python -m bench.eval_skoltech --out out/skoltech [--data DIR] [--min-intensity 3500]
+    python -m bench.eval_skoltech --out out/skoltech [--data DIR] [--min-intensity I]
                                   [--range-sigma S] [--scan-period 0.1]
 
 DIR (default: ``shared/data/skoltech-eurobot-2018`` beside the repository or above it) holds
@@ -8,6 +8,8 @@ DIR (default: ``shared/data/skoltech-eurobot-2018`` beside the repository or abo
 Prints a table and writes ``frames.csv`` and figures to ``--out``:
 
 - beacons found per frame, with intensity gating and geometry only (no intensities, as on a cheap LiDAR);
+  the gate is learned from the first 20 frames as ``localize`` does with no flag
+  (:func:`beaconloc.pipeline.intensity.estimate_intensity_gate`) unless ``--min-intensity`` is given;
 - fit residuals: per-ray range residuals ``e_k = z_k - rho_k(c)`` of the fitted circles over the
   still frames, and the range noise they imply, ``sigma_hat = sqrt(sum e_k^2 / sum (n - 2))``;
 - the pose T_map_base over the still frames 0-44 (mean and standard deviation);
@@ -37,6 +39,7 @@ from beaconloc.io.skoltech import (
     load_skoltech,
 )
 from beaconloc.io.sources import lidar_for
+from beaconloc.pipeline.intensity import LEARN_SCANS, estimate_intensity_gate
 from beaconloc.model.maps import load_map
 from beaconloc.model.sensors import RangeNoise
 from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
@@ -140,14 +143,19 @@ def arrays(fixes) -> dict:
                 n_hyp=np.array([f.n_hypotheses for f in fixes]))
 
 
-def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | None = None,
+def evaluate(data: Path, min_intensity: float | None = None, range_sigma: float | None = None,
              scan_period: float = DEFAULT_FRAME_PERIOD) -> dict:
+    """``min_intensity`` None: the gate learned from the first frames, as ``localize`` with no flag."""
     rec = load_skoltech(data / "laser_scans1.npy", frame_period=scan_period)
     scans = rec.scans
+    gate_source = "--min-intensity"
+    if min_intensity is None:
+        min_intensity, gate_source = estimate_intensity_gate(iter(scans), LEARN_SCANS).min_intensity, "auto"
     orange = load_map("eurobot-2018-orange")
     radius = float(orange.beacon_radii[0])
     model = lidar_for(scans[0], T_BASE_LASER, range_sigma, source_noise=RangeNoise(constant=RANGE_SIGMA))
-    res: dict = {"n_frames": len(scans), "lidar_noise": model.noise, "min_intensity": min_intensity}
+    res: dict = {"n_frames": len(scans), "lidar_noise": model.noise, "min_intensity": min_intensity,
+                 "gate_source": gate_source}
 
     loc_i = Localizer(orange, model, LocalizerSettings(range_sigma=range_sigma, min_intensity=min_intensity))
     loc_g = Localizer(orange, model, LocalizerSettings(range_sigma=range_sigma))
@@ -334,7 +342,7 @@ def format_report(r: dict) -> str:
         f"T_base_laser {T_BASE_LASER[0]:g},{T_BASE_LASER[1]:g},{T_BASE_LASER[2]:.4f}; range noise {r['lidar_noise']}",
         "",
         f"{'':34s}{'ok':>6s}{'ambig':>7s}{'no_fix':>8s}   beacons 0/1/2/3 still | spin",
-        f"{'intensity gate ' + format(r['min_intensity'], 'g'):34s}{_counts(A['status'])['ok']:6d}"
+        f"{'intensity gate ' + format(r['min_intensity'], '.4g') + ' (' + r['gate_source'] + ')':34s}{_counts(A['status'])['ok']:6d}"
         f"{_counts(A['status'])['ambiguous']:7d}{_counts(A['status'])['no_fix']:8d}   "
         f"{'/'.join(map(str, nb(A, still)))} | {'/'.join(map(str, nb(A, spin)))}",
         f"{'geometry only (no intensity)':34s}{_counts(G['status'])['ok']:6d}{_counts(G['status'])['ambiguous']:7d}"
@@ -464,7 +472,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, help="folder for frames.csv and the figures")
     ap.add_argument("--data", default=None, help="folder with laser_scans1.npy and odom_coords1.npy")
-    ap.add_argument("--min-intensity", type=float, default=3500.0)
+    ap.add_argument("--min-intensity", type=float, default=None,
+                    help="intensity gate; default: learned from the first 20 frames (as localize with no flag)")
     ap.add_argument("--range-sigma", type=float, default=None, help="range noise (m); default: beaconloc.io.skoltech.RANGE_SIGMA")
     ap.add_argument("--scan-period", type=float, default=DEFAULT_FRAME_PERIOD, help="time between frames (s)")
     a = ap.parse_args(argv)
@@ -475,7 +484,7 @@ def main(argv=None) -> int:
         return 2
     r = evaluate(data, a.min_intensity, a.range_sigma, a.scan_period)
     print(format_report(r))
-    e = ekf_runs(data, r, a.min_intensity, a.range_sigma, a.scan_period)
+    e = ekf_runs(data, r, r["min_intensity"], a.range_sigma, a.scan_period)
     print(format_ekf(e))
     paths = write_outputs(r, Path(a.out))
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
