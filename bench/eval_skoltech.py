@@ -134,6 +134,30 @@ def run_sequence(loc: Localizer, scans) -> list:
     return list(loc.localize_sequence(scans))
 
 
+def still_consistency(poses, covs, status) -> dict:
+    """The covariance as a promise on the still frames 0-44, whose pose is constant but unknown: their
+    mean is the truth. Over the ``ok`` rows among them: the share outside their own 99.9 % ellipse, pose
+    (3 dof, e^T P^-1 e > 16.27) and position (2 dof, > 13.82), the mean pose NEES, and the position
+    RMSE about the mean (mm). (The mean's own error, 1/sqrt(n) of the spread, is neglected.)"""
+    P = np.asarray(poses, float)[STILL]
+    C = np.asarray(covs, float)[STILL]
+    ok = (np.asarray(status)[STILL] == "ok") & np.all(np.isfinite(P), axis=1)
+    P, C = P[ok], C[ok]
+    if len(P) < 2:
+        return dict(n=int(len(P)), out_pose=math.nan, out_position=math.nan, nees=math.nan, rmse_mm=math.nan)
+    th = np.unwrap(P[:, 2])
+    e = np.column_stack([P[:, 0] - P[:, 0].mean(), P[:, 1] - P[:, 1].mean(), th - th.mean()])
+    q3 = np.einsum("ki,ki->k", e, np.linalg.solve(C, e[..., None])[..., 0])
+    q2 = np.einsum("ki,ki->k", e[:, :2], np.linalg.solve(C[:, :2, :2], e[:, :2, None])[..., 0])
+    return dict(n=int(len(P)), out_pose=float(np.mean(q3 > 16.266)), out_position=float(np.mean(q2 > 13.816)),
+                nees=float(np.mean(q3)), rmse_mm=float(1e3 * np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))))
+
+
+def format_consistency(label: str, c: dict) -> str:
+    return (f"  {label:52s} {c['n']:3d} ok, position RMSE {c['rmse_mm']:.2f} mm, outside 99.9 %: pose "
+            f"{100 * c['out_pose']:.1f} %, position {100 * c['out_position']:.1f} %; mean NEES {c['nees']:.2f}")
+
+
 def arrays(fixes) -> dict:
     return dict(pose=np.array([f.pose for f in fixes]), status=np.array([f.status for f in fixes]),
                 n_beacons=np.array([f.n_beacons for f in fixes]), n_det=np.array([f.n_detections for f in fixes]),
@@ -261,6 +285,16 @@ def evaluate(data: Path, min_intensity: float = 3500.0, range_sigma: float | Non
     res["symmetry"]["single_scan"] = _counts(single["status"])
     res["single_scan_status"] = single["status"]
     res["green"] = Gr
+    # The covariance as a promise (still frames, their mean as the truth): with and without the variance factor.
+    loc_n = Localizer(orange, model, LocalizerSettings(range_sigma=range_sigma, min_intensity=min_intensity,
+                                                       scale_covariance=False))
+    fn = run_sequence(loc_n, scans)
+    res["consistency"] = {
+        "single scan, covariance as fitted": still_consistency([f.pose for f in fn], [f.cov for f in fn],
+                                                              [f.status for f in fn]),
+        "single scan, times its variance factor": still_consistency([f.pose for f in fi], [f.cov for f in fi],
+                                                                   [f.status for f in fi])}
+    res["variance_factor_still"] = float(np.median([f.variance_factor for f in fi[STILL] if f.status == "ok"]))
     return res
 
 
@@ -284,7 +318,9 @@ def ekf_runs(data: Path, r: dict, min_intensity: float, range_sigma: float | Non
     runs = {"odometry, systematic 0.01 (default)": (rec.odometry, TrackerSettings(localizer=loc)),
             f"odometry, systematic {s_hat:.2f} (estimated)": (rec.odometry, TrackerSettings(localizer=loc,
                                                                                             systematic=s_hat)),
-            "no odometry": (None, TrackerSettings(localizer=loc, random_walk_heading=3.0))}
+            "no odometry": (None, TrackerSettings(localizer=loc, random_walk_heading=3.0)),
+            "odometry, systematic 0.01, R as given (no adaptation)": (rec.odometry, TrackerSettings(
+                localizer=loc, adapt_noise=False))}
     out = {"s_hat": s_hat, "runs": {}}
     k = np.arange(len(rec.scans))
     for name, (odo, ts) in runs.items():
@@ -300,7 +336,9 @@ def ekf_runs(data: Path, r: dict, min_intensity: float, range_sigma: float | Non
                                  # frames 1-43: without the start-up scan and frame 44, where the odometry
                                  # already turns (+1.3 deg) while the scans still see the robot stand
                                  inner_std=P[1:44, :2].std(0, ddof=1),
-                                 inner_theta_std=float(np.std(np.unwrap(P[1:44, 2]), ddof=1)))
+                                 inner_theta_std=float(np.std(np.unwrap(P[1:44, 2]), ddof=1)),
+                                 consistency=still_consistency(P, np.array([row.cov for row in rows]), st),
+                                 noise_scale=float(np.median([row.noise_scale for row in rows])))
     return out
 
 
@@ -315,6 +353,9 @@ def format_ekf(e: dict | None) -> str:
                      f"{1e3 * v['still_mean'][1]:.1f}; frames 1-43: {1e3 * v['inner_std'][0]:.2f}, {1e3 * v['inner_std'][1]:.2f} mm, "
                      f"{math.degrees(v['inner_theta_std']):.3f} deg); spin base std x {1e3 * v['spin_std'][0]:.1f} mm, "
                      f"y {1e3 * v['spin_std'][1]:.1f} mm (mean {1e3 * v['spin_mean'][0]:.1f}, {1e3 * v['spin_mean'][1]:.1f})")
+    lines.append("Consistency on the still frames 0-44 (their mean as the truth):")
+    for name, v in e["runs"].items():
+        lines.append(format_consistency(f"EKF, {name} (median lambda {v['noise_scale']:.2f})", v["consistency"]))
     return "\n".join(lines)
 
 
@@ -475,6 +516,10 @@ def main(argv=None) -> int:
         return 2
     r = evaluate(data, a.min_intensity, a.range_sigma, a.scan_period)
     print(format_report(r))
+    print(f"Consistency on the still frames 0-44 (their mean as the truth; median variance factor "
+          f"{r['variance_factor_still']:.2f}):")
+    for name, c in r["consistency"].items():
+        print(format_consistency(name, c))
     e = ekf_runs(data, r, a.min_intensity, a.range_sigma, a.scan_period)
     print(format_ekf(e))
     paths = write_outputs(r, Path(a.out))

@@ -315,19 +315,33 @@ def eval_kidnap(quick: bool) -> bool:
 
 # --------------------------------------------------------------------------------------------- nees
 
+def _nees_runs(m, lidar, n_runs: int, seconds: float, adapt: bool, true_lidar=None):
+    """(NEES (runs, scans), position errors (runs, scans), 2-dof position NEES) of the tracker on the demo
+    path; ``true_lidar``: simulate with this LiDAR's noise (default ``lidar``'s) while the tracker is told
+    ``lidar``'s (the detector's residual gate opened, so that a noisier sensor's beacons are still found)."""
+    settings = TrackerSettings(adapt_noise=adapt)
+    if true_lidar is not None:
+        from beaconloc.pipeline.detect import DetectorConfig
+        settings = TrackerSettings(adapt_noise=adapt, detector=replace(
+            DetectorConfig.for_lidar(lidar, float(m.beacon_radii[0])), max_residual=math.inf))
+    N, E, N2 = [], [], []
+    for i in range(n_runs):
+        sim = simulate_demo(seconds, seed=100 + i, m=m, lidar=true_lidar or lidar)
+        rows = list(track_recording(sim.scans, odometry6(sim), m, lidar, settings, initial_pose=sim.truth[0, 1:]))
+        t = sim.truth[:, 1:]
+        d = np.array([[r.x - tt[0], r.y - tt[1], float(wrap(r.theta - tt[2]))] for r, tt in zip(rows, t)])
+        N.append([di @ np.linalg.solve(r.cov, di) for di, r in zip(d, rows)])
+        N2.append([di[:2] @ np.linalg.solve(r.cov[:2, :2], di[:2]) for di, r in zip(d, rows)])
+        E.append(np.hypot(d[:, 0], d[:, 1]))
+    return np.array(N), np.array(E), np.array(N2)
+
+
 def eval_nees(quick: bool) -> bool:
     n_runs = 10 if quick else 30
     seconds = 20.0
     m = load_map("robot-at-factory-lite")
     lidar = lidar_preset("simtwo")
-    N = None
-    for i in range(n_runs):
-        sim = simulate_demo(seconds, seed=100 + i, m=m, lidar=lidar)
-        rows = list(track_recording(sim.scans, odometry6(sim), m, lidar, initial_pose=sim.truth[0, 1:]))
-        t = sim.truth[:, 1:]
-        d = np.array([[r.x - tt[0], r.y - tt[1], float(wrap(r.theta - tt[2]))] for r, tt in zip(rows, t)])
-        nees = np.array([di @ np.linalg.solve(r.cov, di) for di, r in zip(d, rows)])
-        N = nees[None] if N is None else np.vstack([N, nees[None]])
+    N, E, N2 = _nees_runs(m, lidar, n_runs, seconds, adapt=True)
     mean_t = N.mean(axis=0)
     lo, hi = chi2_gate(0.975, 3 * n_runs) / n_runs, chi2_gate(0.025, 3 * n_runs) / n_runs
     inside = float(np.mean((mean_t >= lo) & (mean_t <= hi)))
@@ -346,7 +360,27 @@ def eval_nees(quick: bool) -> bool:
     ok = lo_all <= N.mean() <= hi_all
     print(f"  target (the Monte-Carlo average NEES inside its 95 % band): {'PASS' if ok else 'FAIL'}; "
           f"per-scan averages inside their band at {100 * inside:.0f} % of scans (nominal 95 %)")
-    return ok
+    # the covariance as a promise: share of rows outside their own 99.9 % ellipse, with and without the
+    # adaptive measurement noise, for the given noise and a sensor 3x noisier than it is said to be
+    print(f"  {'case':44s} {'pos RMSE mm':>11s} {'outside 99.9 % pose':>20s} {'position':>9s} {'mean NEES':>10s}")
+    worst = 0.0
+    nz = lidar.noise
+    noisy = lidar.with_(noise=replace(nz, constant=3 * nz.constant, proportional=3 * nz.proportional,
+                                      exp_scale=3 * nz.exp_scale))
+    for label, true_lidar in (("given noise", None), ("3x the given noise", noisy)):
+        for adapt in (False, True):
+            if (label, adapt) == ("given noise", True):
+                n3, e, n2 = N, E, N2
+            else:
+                n3, e, n2 = _nees_runs(m, lidar, n_runs, seconds, adapt, true_lidar)
+            out3, out2 = float(np.mean(n3 > 16.266)), float(np.mean(n2 > 13.816))
+            if adapt:
+                worst = max(worst, out3)
+            print(f"  {label + (', adaptive R' if adapt else ', R as given'):44s} {1e3 * _rms(e):11.2f} "
+                  f"{100 * out3:19.2f}% {100 * out2:8.2f}% {n3.mean():10.2f}")
+    print(f"  target (adaptive R: <= 2 % of rows outside their 99.9 % pose ellipse): "
+          f"{'PASS' if worst <= 0.02 else 'FAIL'} (worst {100 * worst:.2f} %)")
+    return ok and worst <= 0.02
 
 
 EVALS = {"demo": eval_demo, "hour": eval_hour, "deskew": eval_deskew, "kidnap": eval_kidnap, "nees": eval_nees}

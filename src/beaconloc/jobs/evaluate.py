@@ -16,6 +16,10 @@ Errors, over matched rows with a pose:
 all rows with a pose and separately per status. Consistency: where all three variances are > 0, the
 (diagonal) normalised estimation error squared ``NEES = dx^2/var_x + dy^2/var_y + dtheta^2/var_theta``;
 a consistent estimator has mean NEES ~ 3 and ~95 % of rows below the chi-square(3) 95 % quantile 7.815.
+The covariance is a promise: over the ``ok`` rows, the share outside their own 99.9 % ellipse, pose (3
+dof: ``e^T P^-1 e > 16.27``, e = (dx, dy, dtheta)) and position (2 dof: ``> 13.82``), should be about
+0.1 %. P is the full covariance when POSES carries the extra columns ``cov_xy, cov_xtheta, cov_ytheta``
+(else its diagonal; ``consistency.covariance`` says which).
 """
 from __future__ import annotations
 
@@ -30,10 +34,14 @@ import numpy as np
 from beaconloc.io.formats import STATUSES, read_poses, read_truth
 
 __all__ = ["ErrorStats", "EvaluationResult", "evaluate", "truth_at", "wrap_angle", "write_figures",
-           "write_metrics", "write_errors_csv", "CHI2_3DOF_95"]
+           "write_metrics", "write_errors_csv", "CHI2_3DOF_95", "CHI2_3DOF_999", "CHI2_2DOF_999"]
 
 #: chi-square quantile, 3 degrees of freedom, 95 %.
 CHI2_3DOF_95 = 7.814727903251178
+#: chi-square quantiles at 99.9 %: 3 dof (pose ellipsoid), 2 dof (position ellipse).
+CHI2_3DOF_999 = 16.26623619623813
+CHI2_2DOF_999 = 13.815510557964274
+COV_COLUMNS = ("cov_xy", "cov_xtheta", "cov_ytheta")
 
 
 def wrap_angle(a):
@@ -80,11 +88,18 @@ class EvaluationResult:
     nees: np.ndarray              # (N,) diagonal NEES (NaN without variances)
     truth_track: np.ndarray       # (M, 4) the whole truth [stamp, x, y, theta]
     max_dt: float
+    nees_pose: np.ndarray = None      # (N,) e^T P^-1 e, 3 dof (NaN without a covariance)
+    nees_position: np.ndarray = None  # (N,) the same on (dx, dy), 2 dof
+    full_covariance: bool = False     # P from the cov_* columns (else diagonal)
     position: ErrorStats = field(init=False)
     heading: ErrorStats = field(init=False)
     by_status: Dict[str, Dict[str, ErrorStats]] = field(init=False)
 
     def __post_init__(self):
+        if self.nees_pose is None:
+            self.nees_pose = self.nees.copy()
+        if self.nees_position is None:
+            self.nees_position = np.full(self.nees.shape, np.nan)
         self.position = ErrorStats.of(self.position_error)
         self.heading = ErrorStats.of(self.heading_error)
         self.by_status = {}
@@ -117,6 +132,18 @@ class EvaluationResult:
         return {"n": int(v.size), "mean": float(np.mean(v)),
                 "share_below_chi2_95": float(np.mean(v <= CHI2_3DOF_95))}
 
+    def consistency(self) -> Dict[str, object]:
+        """Over the ok rows with a covariance: their number, the share outside their 99.9 % pose
+        ellipsoid (3 dof) and position ellipse (2 dof), the mean pose NEES (3 when consistent), and
+        which covariance was used (``full`` / ``diagonal``)."""
+        ok = self.status == "ok"
+        p3, p2 = self.nees_pose[ok], self.nees_position[ok]
+        p3, p2 = p3[np.isfinite(p3)], p2[np.isfinite(p2)]
+        return {"n_ok": int(p3.size), "covariance": "full" if self.full_covariance else "diagonal",
+                "share_outside_999_pose": float(np.mean(p3 > CHI2_3DOF_999)) if p3.size else math.nan,
+                "share_outside_999_position": float(np.mean(p2 > CHI2_2DOF_999)) if p2.size else math.nan,
+                "mean_nees_pose": float(np.mean(p3)) if p3.size else math.nan}
+
     # -- output ----------------------------------------------------------------------------------
     def to_dict(self) -> dict:
         """JSON-ready summary (NaN written as null)."""
@@ -132,6 +159,8 @@ class EvaluationResult:
             "by_status": {st: {"position_m": stats(d["position"]), "heading_rad": stats(d["heading"])}
                           for st, d in self.by_status.items()},
             "nees_diagonal": nees,
+            "consistency": {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                            for k, v in self.consistency().items()},
         }
 
     def format_table(self):
@@ -159,6 +188,12 @@ class EvaluationResult:
         if nz["n"]:
             caption.append(f"NEES (diag., {nz['n']} rows): mean {nz['mean']:.2f} (consistent: 3), "
                            f"{100 * nz['share_below_chi2_95']:.1f} % below chi2(3) 95 % (consistent: 95 %)")
+        cz = self.consistency()
+        if cz["n_ok"]:
+            caption.append(f"ok rows outside their 99.9 % ellipse ({cz['covariance']} covariance, {cz['n_ok']} rows): "
+                           f"pose {100 * cz['share_outside_999_pose']:.1f} %, position "
+                           f"{100 * cz['share_outside_999_position']:.1f} % (consistent: 0.1 %); "
+                           f"mean NEES {cz['mean_nees_pose']:.2f} (3)")
         t.caption = "\n".join(caption)
         return t
 
@@ -240,9 +275,24 @@ def evaluate(poses, truth, max_dt: float = 0.05) -> EvaluationResult:
     with np.errstate(invalid="ignore", divide="ignore"):
         ok_var = use & np.all(np.isfinite(var) & (var > 0), axis=1)
         nees = np.where(ok_var, np.sum(d * d / np.where(ok_var[:, None], var, 1.0), axis=1), np.nan)
+    full = all(c in poses for c in COV_COLUMNS)
+    P = np.zeros((n, 3, 3))
+    P[:, [0, 1, 2], [0, 1, 2]] = var
+    if full:
+        for (i, j), c in zip(((0, 1), (0, 2), (1, 2)), COV_COLUMNS):
+            P[:, i, j] = P[:, j, i] = np.asarray(poses[c], dtype=np.float64).reshape(-1)
+    nees_pose, nees_pos = np.full(n, np.nan), np.full(n, np.nan)
+    idx = np.nonzero(ok_var & np.all(np.isfinite(P.reshape(n, 9)), axis=1))[0]
+    if idx.size:  # positive definite rows only (a singular one stays NaN)
+        idx = idx[np.linalg.eigvalsh(P[idx]).min(axis=1) > 0]
+    if idx.size:
+        e = d[idx]
+        nees_pose[idx] = np.einsum("ki,ki->k", e, np.linalg.solve(P[idx], e[..., None])[..., 0])
+        nees_pos[idx] = np.einsum("ki,ki->k", e[:, :2], np.linalg.solve(P[idx, :2, :2], e[:, :2, None])[..., 0])
     return EvaluationResult(stamp=stamp, status=status, estimate=est, variance=var, truth=tr,
                             matched=matched, position_error=pos_err, heading_error=d[:, 2], nees=nees,
-                            truth_track=track, max_dt=float(max_dt))
+                            truth_track=track, max_dt=float(max_dt), nees_pose=nees_pose,
+                            nees_position=nees_pos, full_covariance=full)
 
 
 def write_metrics(result: EvaluationResult, path) -> Path:

@@ -11,6 +11,7 @@ from beaconloc.io.recording import RecordingError
 from beaconloc.io.sources import lidar_for, read_recording
 from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
+from beaconloc.pipeline.tracker import COV_COLUMNS
 from beaconloc.pipeline.sides import MapGroupLocalizer, map_group_names
 
 TRACKERS = ("none", "ekf")
@@ -107,7 +108,7 @@ def run_localize(job: LocalizeJob) -> str:
     if job.tracker == "none":
         loc = MapGroupLocalizer.from_names(group, model, settings) if group else Localizer(m, model, settings)
         config = loc.resolved_config()
-        extra = ("n_hypotheses", "n_detections") + (("side",) if group else ())
+        extra = ("n_hypotheses", "n_detections") + COV_COLUMNS + ("variance_factor",) + (("side",) if group else ())
         with PosesWriter(job.out, extra_columns=extra) as w, \
                 _progress(job.progress, src.count) as bar:
             task = bar.add_task("scans", total=src.count)
@@ -119,7 +120,9 @@ def run_localize(job: LocalizeJob) -> str:
                 counts[fix.status] += 1
                 if fix.has_pose:
                     w.write(fix.stamp, *fix.pose, fix.cov[0, 0], fix.cov[1, 1], fix.cov[2, 2], fix.n_beacons,
-                            fix.status, n_hypotheses=fix.n_hypotheses, n_detections=fix.n_detections, **side)
+                            fix.status, n_hypotheses=fix.n_hypotheses, n_detections=fix.n_detections, **side,
+                            cov_xy=fix.cov[0, 1], cov_xtheta=fix.cov[0, 2], cov_ytheta=fix.cov[1, 2],
+                            variance_factor=fix.variance_factor)
                 else:
                     w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, n_detections=fix.n_detections,
                             **side)

@@ -10,6 +10,27 @@ solved by weighted Gauss-Newton with its covariance:
   prior: ``status`` is ``ok`` when one pose explains the scan best, ``ambiguous`` when several poses
   explain it equally well (a symmetric layout: the row holds the best, ``n_hypotheses`` counts them),
   ``no_fix`` when no pose can be fixed (fewer than two beacons, nothing consistent).
+
+Covariance and its a posteriori variance factor. The compiled side returns the covariance C0 =
+(J^T W J)^-1 of the fit on every beacon ray, with the weights W = 1 / sigma_k^2 of the given range noise.
+A real sensor is noisier than its datasheet and a real map is mis-measured by millimetres, so C0 alone
+is too small; the fix reports ``cov = k * C0`` with the variance factor k >= 1 estimated from the
+scan's own residuals at two levels (:func:`variance_factor`):
+
+- rays: chi2_r = sum over the used beacons' circle fits of rms_residual^2 (n_points - 2), with
+  dof_r = sum (n_points - 2) (each fit has 2 unknowns); it measures the range noise on the rays;
+- beacons: chi2_b = sum_j e_j^T C_j^-1 e_j over the used detections, e_j = (range, bearing) of the
+  detected centre minus its prediction from the fixed pose and the map, C_j the centre's covariance
+  from its circle fit; dof_b = 2 n - 3 (n beacons, 3 pose unknowns); it measures what the rays cannot:
+  map errors and errors shared by a beacon's rays.
+
+Each level is tested first (the global model test): its factor is 1 unless its chi-square exceeds the
+chi-square quantile ``1 - alpha`` of its dof, so that on residuals consistent with the model the
+covariance is left exactly as the fit gives it. A failed ray test gives k_r = chi2_r / dof_r; a failed
+beacon test (of chi2_b / k_r) gives k = k_r (nu0 + chi2_b / k_r) / (nu0 + dof_b): the scan's factor
+shrunk towards k_r by a prior worth nu0 = ``prior_dof`` degrees of freedom, since two or three beacons
+(dof_b = 1 or 3) estimate a variance poorly. Never below 1: a lucky scan does not shrink the
+covariance below what the given noise promises.
 """
 from __future__ import annotations
 
@@ -27,6 +48,73 @@ from beaconloc.pipeline.detect import Detections, DetectorConfig
 from beaconloc.pipeline.identify import IdentifyConfig
 
 STATUS_NAMES = ("ok", "ambiguous", "no_fix")
+
+#: Significance of the variance factor's global tests (module docstring).
+VARIANCE_TEST_ALPHA = 0.05
+#: Degrees of freedom of the prior on the beacon-level factor (module docstring: nu0).
+VARIANCE_PRIOR_DOF = 3.0
+
+_Z_OF_ALPHA = {0.05: 1.6448536269514722, 0.01: 2.3263478740408408, 0.001: 3.090232306167813}
+
+
+def chi2_quantile(p: float, dof: float) -> float:
+    """Chi-square quantile of ``dof`` degrees of freedom at probability p (Wilson-Hilferty: dof (1 -
+    h + z sqrt(h))^3, h = 2 / (9 dof), z the normal quantile of p; within 3 % for dof >= 1)."""
+    if not (0.0 < p < 1.0) or not dof > 0:
+        raise ValueError(f"chi2_quantile: need 0 < p < 1 and dof > 0, got p={p!r}, dof={dof!r}")
+    z = _Z_OF_ALPHA.get(round(1.0 - p, 12))
+    if z is None:
+        from statistics import NormalDist
+        z = NormalDist().inv_cdf(p)
+    h = 2.0 / (9.0 * dof)
+    t = 1.0 - h + z * math.sqrt(h)
+    return dof * t ** 3 if t > 0 else 0.0
+
+
+def variance_factor(chi2_rays: float, dof_rays: float, chi2_beacons: float, dof_beacons: float,
+                    alpha: float = VARIANCE_TEST_ALPHA, prior_dof: float = VARIANCE_PRIOR_DOF) -> float:
+    """The a posteriori variance factor k >= 1 of a fix (module docstring): ray level chi2_rays with
+    dof_rays, beacon level chi2_beacons with dof_beacons (dof <= 0: that level has no redundancy)."""
+    k_r = 1.0
+    if dof_rays > 0 and math.isfinite(chi2_rays) and chi2_rays > chi2_quantile(1.0 - alpha, dof_rays):
+        k_r = chi2_rays / dof_rays
+    k = k_r
+    if dof_beacons > 0 and math.isfinite(chi2_beacons):
+        t = chi2_beacons / k_r
+        if t > chi2_quantile(1.0 - alpha, dof_beacons):
+            k = k_r * (prior_dof + t) / (prior_dof + dof_beacons)
+    return max(k, 1.0)
+
+
+def fix_residuals(pose, detections, beacon_of_detection, beacon_xy, beacon_radii, T_base_laser) -> tuple:
+    """(chi2_rays, dof_rays, chi2_beacons, dof_beacons) of a fix (module docstring) from its detections
+    (:class:`Detections`), their beacon indices (-1: unused) and the map's beacons (M, 2) / radii (M,)."""
+    x, y, th = (float(v) for v in pose)
+    mx, my, myaw = (float(v) for v in T_base_laser)
+    c, s = math.cos(th), math.sin(th)
+    ox, oy, phi = x + c * mx - s * my, y + s * mx + c * my, th + myaw
+    chi2_r = dof_r = chi2_b = 0.0
+    n = 0
+    rng, brg, cov = detections.range, detections.bearing, detections.cov
+    rms, npts = detections.rms_residual, detections.n_points
+    for d, j in enumerate(beacon_of_detection):
+        j = int(j)
+        if j < 0:
+            continue
+        n += 1
+        if beacon_radii[j] > 0:
+            k = max(int(npts[d]) - 2, 0)
+            chi2_r += float(rms[d]) ** 2 * k
+            dof_r += k
+        dx, dy = float(beacon_xy[j, 0]) - ox, float(beacon_xy[j, 1]) - oy
+        er = float(rng[d]) - math.hypot(dx, dy)
+        eb = math.remainder(float(brg[d]) - (math.atan2(dy, dx) - phi), 2 * math.pi)
+        a, b, cc = float(cov[d, 0, 0]), float(cov[d, 0, 1]), float(cov[d, 1, 1])
+        det = a * cc - b * b
+        if not det > 0:
+            return chi2_r, dof_r, math.nan, 0
+        chi2_b += (cc * er * er - 2 * b * er * eb + a * eb * eb) / det
+    return chi2_r, dof_r, chi2_b, 2 * n - 3
 SOURCE_NAMES = ("none", "prior", "global")
 
 
@@ -43,6 +131,8 @@ class LocalizerSettings:
     min_beacons: fewest beacons for a fix (2: range+bearing to two beacons fix the pose).
     max_prior_sigma_theta: in a sequence, a prior whose heading uncertainty grows past this (rad) after
     scans without a fix is dropped: it could no longer tell a symmetric layout's twins apart.
+    scale_covariance: report the covariance times its a posteriori variance factor (module docstring);
+    False: the fit's covariance from the given range noise alone.
     """
 
     range_sigma: Optional[float] = None
@@ -54,6 +144,7 @@ class LocalizerSettings:
     prior_gate_chi2: float = 13.82
     min_beacons: int = 2
     max_prior_sigma_theta: float = math.pi / 2
+    scale_covariance: bool = True
 
     def __post_init__(self):
         if self.range_sigma is not None and not (math.isfinite(self.range_sigma) and self.range_sigma > 0):
@@ -69,8 +160,9 @@ class LocalizerSettings:
 
 @dataclass
 class Fix:
-    """One scan's result: T_map_base ``pose`` (3,) (NaN when no_fix), covariance ``cov`` (3, 3),
-    ``status`` ok/ambiguous/no_fix, beacons used, hypotheses counted, and what the scan showed."""
+    """One scan's result: T_map_base ``pose`` (3,) (NaN when no_fix), covariance ``cov`` (3, 3) (already
+    times ``variance_factor``), ``status`` ok/ambiguous/no_fix, beacons used, hypotheses counted, and
+    what the scan showed."""
 
     stamp: float
     pose: np.ndarray
@@ -82,6 +174,8 @@ class Fix:
     source: str
     detections: Optional[Detections] = None
     beacon_of_detection: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    variance_factor: float = 1.0    # k: cov = k * the fit's covariance (module docstring)
+    residuals: tuple = (0.0, 0, 0.0, 0)   # (chi2_rays, dof_rays, chi2_beacons, dof_beacons) behind k
 
     @property
     def ok(self) -> bool:
@@ -170,6 +264,8 @@ class Localizer:
         geometry = dict(n_rays=lidar.n_rays, angle_min=lidar.angle_min, angle_increment=lidar.angle_increment,
                         range_min=lidar.range_min, range_max=lidar.range_max, mount_x=mx, mount_y=my, mount_yaw=myaw)
         beacons = np.column_stack([beacon_map.beacon_ids, beacon_map.beacon_xy, beacon_map.beacon_radii]).astype(float)
+        self._beacon_xy = np.asarray(beacon_map.beacon_xy, float)
+        self._beacon_radii = np.asarray(beacon_map.beacon_radii, float)
         self._core = _core.ScanLocalizer(geometry, self.detector_config.to_core(), ident,
                                          np.ascontiguousarray(beacons), float(self.settings.prior_gate_chi2),
                                          int(self.settings.min_beacons))
@@ -225,11 +321,18 @@ class Localizer:
         d = self._core.localize(ranges, inten, prior, prior_cov)
         pose, cov = _pose_or_nan(d)
         status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
+        det = Detections._from_core(d["detections"])
+        assoc = np.asarray(d["beacon_of_detection"], int)
+        k, res = 1.0, (0.0, 0, 0.0, 0)
+        if status != "no_fix" and self.settings.scale_covariance:
+            res = fix_residuals(pose, det, assoc, self._beacon_xy, self._beacon_radii, self.lidar.T_base_laser)
+            k = variance_factor(*res)
+            if k != 1.0:
+                cov = cov * k
         return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=status,
                    n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
-                   detections=Detections._from_core(d["detections"]),
-                   beacon_of_detection=np.asarray(d["beacon_of_detection"], int))
+                   detections=det, beacon_of_detection=assoc, variance_factor=k, residuals=res)
 
     def global_hypotheses(self, scan: Scan, observations) -> list:
         """Global identification of ``observations`` (N, 5) rows [range, bearing, var_range,
@@ -314,4 +417,5 @@ class Localizer:
                              for k, v in asdict(self.identify_config).items()}}
 
 
-__all__ = ["Localizer", "LocalizerSettings", "Fix", "STATUS_NAMES"]
+__all__ = ["Localizer", "LocalizerSettings", "Fix", "STATUS_NAMES", "variance_factor", "fix_residuals",
+           "chi2_quantile"]

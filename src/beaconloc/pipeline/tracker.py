@@ -25,6 +25,24 @@ Symbols (metres, radians, seconds; REP-103)
                                  k_r |d_r|) / 4 + (s |t|)^2 over the motion (t, dth) from the stamp to
                                  tau; var_bearing += sqrt(n) (var_th + var_t / r^2), var_range +=
                                  sqrt(n) var_t, n = detections in the scan, for the error they share)
+    lambda_r, lambda_S           adaptive noise (``adapt_noise``). lambda_r scales the measurement noise:
+                                 every observation's 2x2 covariance R enters the update as lambda_r R,
+                                 lambda_r the circle fits' own variance factor over the detections of the
+                                 last ``noise_window / 5`` scans (chi2_r = sum rms_residual^2 (n_points -
+                                 2), dof_r = sum (n_points - 2); chi2_r / dof_r when chi2_r exceeds its
+                                 95 % quantile, else 1), known before the scan's association, so that a
+                                 noisier sensor is not gated out. lambda_S scales the reported
+                                 covariance (the row's, not the filter's: the estimate is unchanged):
+                                 q_bar = mean (NIS_i / 2) / c_g over the last ``noise_window``
+                                 observations the best hypothesis used (NIS_i against the prediction, 2
+                                 dof), c_g = E[chi2_2 | chi2_2 < gate] / 2 (0.954 at the gate 9.21: the
+                                 gate cuts the tail off); lambda_S = q_bar when 2 N q_bar exceeds the
+                                 chi-square 95 % quantile of 2 N dof (N observations in the window), else
+                                 1. Innovations larger than S = H P H^T + lambda_r R predicts come from
+                                 the measurements or from the prediction (odometry worse than its model:
+                                 scaling R alone would then trust the odometry more); either way the
+                                 posterior is too small by about as much. Neither factor goes below 1.
+                                 The row's ``noise_scale`` reports lambda_r, ``cov_scale`` lambda_S
     association                  joint compatibility at the predicted pose (beaconloc.pipeline.associate), gate =
                                  ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
     gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
@@ -69,8 +87,9 @@ Life of the tracker
                   (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py.
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
-n_hypotheses, event - exactly the POSES.csv columns of DESIGN.md plus two (formats.PosesWriter with
-``extra_columns=("n_hypotheses", "event")``). ``ok``: one hypothesis; ``ambiguous``: several, the row
+n_hypotheses, event, cov_xy, cov_xtheta, cov_ytheta, noise_scale, cov_scale - exactly the POSES.csv columns of
+DESIGN.md plus seven (formats.PosesWriter with
+``extra_columns=TRACK_EXTRA_COLUMNS``; the three cov_* empty for no_fix). ``ok``: one hypothesis; ``ambiguous``: several, the row
 holds the one with the smallest accumulated NIS; ``no_fix``: none, or the covariance bound passed.
 ``event``: empty, or ``;``-joined of ``init``, ``relocalized``, ``hypothesis_dropped``, ``lost``.
 
@@ -110,13 +129,16 @@ from beaconloc.pipeline.associate import associate
 from beaconloc.pipeline.detect import Detections, DetectorConfig
 from beaconloc.pipeline.ekf import DiffDrive, Ekf, OdometryNoise, as_pose
 from beaconloc.pipeline.identify import IdentifyConfig, identify_global
-from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
+from beaconloc.pipeline.localizer import Localizer, LocalizerSettings, chi2_quantile
 
-__all__ = ["TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
+__all__ = ["COV_COLUMNS", "TrackerSettings", "TrackRow", "OdometryTrack", "Tracker", "track_recording",
            "odometry_from_ticks", "unwrap_counter", "TRACK_EXTRA_COLUMNS", "scan_observations"]
 
+#: The pose covariance's off-diagonal terms as POSES.csv extra columns (``beaconloc evaluate`` then
+#: judges each row against its full covariance).
+COV_COLUMNS = ("cov_xy", "cov_xtheta", "cov_ytheta")
 #: Columns after the nine POSES.csv columns.
-TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event")
+TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event") + COV_COLUMNS + ("noise_scale", "cov_scale")
 
 
 def _wrap(a):
@@ -147,6 +169,8 @@ class TrackerSettings:
     max_omega: float = 20.0
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
+    adapt_noise: bool = True              # lambda: the measurement noise scaled to the innovations
+    noise_window: int = 50                # observations in lambda's window
     localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as `--tracker none`)
     detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
     identify: Optional[IdentifyConfig] = None   # None: the single-scan Localizer's (IdentifyConfig.for_lidar)
@@ -165,6 +189,8 @@ class TrackerSettings:
             raise ValueError(f"TrackerSettings.initial_sigma must be 3 finite sigmas > 0, got {self.initial_sigma!r}")
         if int(self.fail_scans) < 1 or int(self.max_hypotheses) < 1:
             raise ValueError("TrackerSettings.fail_scans and max_hypotheses must be >= 1")
+        if int(self.noise_window) < 2:
+            raise ValueError(f"TrackerSettings.noise_window must be >= 2, got {self.noise_window!r}")
 
 
 @dataclass
@@ -184,6 +210,8 @@ class TrackRow:
     event: str = ""
     cov: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan), repr=False)
     n_detections: int = 0
+    noise_scale: float = 1.0   # lambda_r of the update (module docstring)
+    cov_scale: float = 1.0     # lambda_S: cov is the filter's covariance times it (module docstring)
 
     @property
     def pose(self) -> np.ndarray:
@@ -193,7 +221,11 @@ class TrackRow:
         """Keyword arguments of ``formats.PosesWriter.write`` (declare TRACK_EXTRA_COLUMNS)."""
         return dict(stamp=self.stamp, x=self.x, y=self.y, theta=self.theta, var_x=self.var_x, var_y=self.var_y,
                     var_theta=self.var_theta, n_beacons=self.n_beacons, status=self.status,
-                    n_hypotheses=self.n_hypotheses, event=self.event)
+                    n_hypotheses=self.n_hypotheses, event=self.event, noise_scale=self.noise_scale,
+                    cov_scale=self.cov_scale,
+                    **({} if self.status == "no_fix" else dict(cov_xy=float(self.cov[0, 1]),
+                                                                cov_xtheta=float(self.cov[0, 2]),
+                                                                cov_ytheta=float(self.cov[1, 2]))))
 
 
 # ------------------------------------------------------------------------------------------------ odometry
@@ -381,6 +413,12 @@ class _Hyp:
     n_used: int = 0
 
 
+def _truncated_chi2_2_mean(gate: float) -> float:
+    """E[X | X < gate] for X chi-square with 2 dof: (2 - (gate + 2) e^(-gate/2)) / (1 - e^(-gate/2))."""
+    e = math.exp(-0.5 * gate)
+    return (2.0 - (gate + 2.0) * e) / (1.0 - e)
+
+
 def scan_observations(det: Detections) -> np.ndarray:
     """Observation rows (k, 5) from detections (laser frame)."""
     if len(det) == 0:
@@ -418,6 +456,13 @@ class Tracker:
         self.t: Optional[float] = None
         self._started = False
         self._fan_cache = None         # ((angle_min, increment, time_increment, n), angles, times)
+        self.noise_scale = 1.0         # lambda_r (module docstring)
+        self.cov_scale = 1.0           # lambda_S
+        self._q = np.zeros(max(int(s.noise_window), 2))   # ring of NIS_i / 2
+        self._n_q = 0                  # q_i seen so far (the ring holds the last noise_window)
+        self._c_gate = _truncated_chi2_2_mean(s.gate) / 2.0
+        self._rays = np.zeros((max(int(s.noise_window) // 5, 1), 2))   # ring of the scans' (chi2_r, dof_r)
+        self._n_rays = 0
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -563,7 +608,7 @@ class Tracker:
                 if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
                        and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
         floor = np.diag(np.asarray(self.settings.min_cov, float))
-        out = [_Hyp(self._new_ekf(h.pose, h.cov + floor), n_used=h.n_matched)
+        out = [_Hyp(self._new_ekf(h.pose, h.cov * self.noise_scale + floor), n_used=h.n_matched)
                for h in hyps[: self.settings.max_hypotheses]]
         if prior is not None and out:
             P = prior.ekf.cov
@@ -619,6 +664,11 @@ class Tracker:
         s = self.settings
         self._predict(stamp)
         det, obs = self.detect(scan)
+        if s.adapt_noise and len(det):
+            self._learn_rays(det)
+        if self.noise_scale != 1.0 and len(obs):
+            obs = obs.copy()
+            obs[:, 2:5] *= self.noise_scale
         events = []
         if not self.hyps:
             self.hyps = self._global(obs, scan)
@@ -630,6 +680,7 @@ class Tracker:
             events.append("init")     # the first scan of a tracker started at an initial pose
             self._started = True
         n = len(obs)
+        nis_of = {}
         for h in self.hyps:
             if n:
                 a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
@@ -640,6 +691,7 @@ class Tracker:
                 used = res.n_used
                 h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
                 seen = a.beacon[(a.beacon >= 0) & (res.status == 0)]
+                nis_of[id(h)] = res.nis[res.status == 0]
             else:
                 used = 0
                 seen = np.zeros(0, int)
@@ -647,6 +699,8 @@ class Tracker:
             h.n_used = used
             failed = n >= 2 and used < 2 and (n - used) >= 2
             h.fails = h.fails + 1 if failed else 0
+        if s.adapt_noise and nis_of:
+            self._learn_noise(nis_of.get(id(min(self.hyps, key=lambda h: h.score)), ()))
         # drop, merge, relocalize
         best_score = min(h.score for h in self.hyps)
         keep = [h for h in self.hyps if h.fails < s.fail_scans and self._inside(h)
@@ -683,6 +737,37 @@ class Tracker:
                 return self._row(stamp, events, len(det), fresh=True)
         return self._row(stamp, events, len(det))
 
+    def _lambda_rays(self) -> float:
+        """lambda_r of the module docstring from the ring of the last scans' ray chi-squares."""
+        m = min(self._n_rays, self._rays.shape[0])
+        chi2, dof = self._rays[:m].sum(axis=0) if m else (0.0, 0.0)
+        return chi2 / dof if dof > 0 and chi2 > chi2_quantile(0.95, dof) else 1.0
+
+    def _learn_rays(self, det: Detections) -> None:
+        """Add a scan's circle-fit chi-squares to the ring and raise lambda to lambda_r."""
+        k = np.maximum(np.asarray(det.n_points, float) - 2.0, 0.0)
+        rms = np.asarray(det.rms_residual, float)
+        good = np.isfinite(rms) & (k > 0)
+        if not good.any():
+            return
+        self._rays[self._n_rays % self._rays.shape[0]] = (float(np.sum(rms[good] ** 2 * k[good])), float(k[good].sum()))
+        self._n_rays += 1
+        self.noise_scale = max(self._lambda_rays(), 1.0)
+
+    def _learn_noise(self, nis) -> None:
+        """Add the best hypothesis's used NIS values to lambda_S's window and re-estimate lambda_S (module
+        docstring)."""
+        w = self._q.size
+        for v in np.asarray(nis, float):
+            if math.isfinite(v):
+                self._q[self._n_q % w] = 0.5 * v
+                self._n_q += 1
+        m = min(self._n_q, w)
+        if m < 10:
+            return
+        q_bar = float(np.mean(self._q[:m])) / self._c_gate
+        self.cov_scale = max(q_bar if 2 * m * q_bar > chi2_quantile(0.95, 2 * m) else 1.0, 1.0)
+
     def _row(self, stamp, events, n_det, fresh=False) -> TrackRow:
         ev = ";".join(dict.fromkeys(events))
         if not self.hyps:
@@ -692,7 +777,7 @@ class Tracker:
             for h in self.hyps:
                 h.score = 0.0
         best = min(self.hyps, key=lambda h: h.score)
-        p, c = best.ekf.pose, best.ekf.cov
+        p, c = best.ekf.pose, best.ekf.cov * self.cov_scale
         nh = len(self.hyps)
         status = "ok" if nh == 1 else "ambiguous"
         if self._position_std(best) > self.settings.max_position_std:
@@ -715,9 +800,11 @@ class Tracker:
             self._last_ok, self._velocity = None, None
         if status == "no_fix":
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
-                            "no_fix", nh, ev, cov=c, n_detections=n_det)
+                            "no_fix", nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
+                            cov_scale=self.cov_scale)
         return TrackRow(stamp, float(p[0]), float(p[1]), float(p[2]), float(c[0, 0]), float(c[1, 1]), float(c[2, 2]),
-                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det)
+                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
+                        cov_scale=self.cov_scale)
 
     @property
     def best(self):
