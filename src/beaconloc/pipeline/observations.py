@@ -587,7 +587,6 @@ class ObservationTracker:
         if len(H) < 2:
             return None
         stamps = np.array([h[0] for h in self._hist])
-        K = len(stamps)
         k_of = np.concatenate([np.full(h[2].size, k, int) for k, h in enumerate(self._hist)])
         lm = np.concatenate([h[1] for h in self._hist])
         z = np.concatenate([h[2] for h in self._hist])
