@@ -10,6 +10,8 @@
 - ``sides``: one scan localized on a group of maps (Eurobot's two sides);
 - ``ekf``, ``deskew``, ``tracker``: tracking with odometry (:class:`Tracker`, ``track_recording``);
 - ``observations``: range-only (UWB), bearing-only and mixed epochs, single-epoch and tracked;
+  ``smoother``: the robust pose graph over a window of epochs that starts and recovers that tracker;
+- ``intensity``: the intensity gate learned from a source's scans (retro-reflectors);
 - ``bounds``: the Cramer-Rao bound; ``seed_method``: the 2023 thesis's method, the baseline.
 
 May import: ``beaconloc._core`` and ``beaconloc.model``. Never ``io``, ``sim``, ``live`` or ``jobs``:
