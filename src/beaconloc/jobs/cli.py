@@ -505,6 +505,67 @@ def x4(port: str = typer.Option(..., "--port", help="Serial device of the YDLIDA
     typer.echo(res.summary)
 
 
+@app.command()
+def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in map name or YAML map file "
+                                                "(default robot-at-factory-lite)."),
+         domain_id: Optional[int] = typer.Option(None, "--domain-id", help="ROS_DOMAIN_ID, 0..232 (default: "
+                                                 "$ROS_DOMAIN_ID, else 0)."),
+         scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="sensor_msgs/LaserScan in (default /scan)."),
+         odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry in (default /odom)."),
+         pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="PoseWithCovarianceStamped out "
+                                                  "(default /beaconloc/pose)."),
+         base_frame: Optional[str] = typer.Option(None, "--base-frame", help="Robot frame (default base_link)."),
+         odom_frame: Optional[str] = typer.Option(None, "--odom-frame", help="Odometry frame (default odom)."),
+         map_frame: Optional[str] = typer.Option(None, "--map-frame", help="Map frame (default map)."),
+         tracker: Optional[str] = typer.Option(None, "--tracker", help="ekf: the EKF on the odometry; prior: "
+                                               "single scans, the previous fix as prior; none: every scan on its "
+                                               "own (default: ekf once odometry arrives, else prior)."),
+         initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,YAW in the map frame (m, rad)."),
+         laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad) when "
+                                                   "/tf has no base_frame -> scan frame."),
+         transform_tolerance: Optional[float] = typer.Option(None, "--transform-tolerance", help="map -> odom is "
+                                                             "future-dated by this (s; default 1.0, as AMCL)."),
+         params: Optional[Path] = typer.Option(None, "--params", help="ROS 2 parameter YAML with AMCL's names "
+                                               "(e.g. nav2_params.yaml; its amcl section). Options win over it."),
+         interface: Optional[str] = typer.Option(None, "--interface", help="Network interface name or address "
+                                                 "(default: $CYCLONEDDS_URI if set, else loopback only)."),
+         range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+         max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
+         timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a scan."),
+         status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
+    """ROS 2 node over DDS (Cyclone): /scan, /odom, /tf -> /beaconloc/pose and map -> odom, like AMCL."""
+    import os
+
+    try:
+        from beaconloc.live.ros2 import Ros2Config, load_params, run_ros2
+    except ImportError as e:
+        _fail(f"beaconloc ros2 needs the cyclonedds package: pip install 'beaconloc[ros2]' ({e})")
+    values = {}
+    try:
+        if params is not None:
+            values, ignored = load_params(params)
+            if ignored:
+                from rich.console import Console
+
+                Console(stderr=True).print(f"--params {params}: ignored (no meaning for beacons): "
+                                           f"{', '.join(ignored)}", highlight=False)
+        if domain_id is None and "domain_id" not in values and os.environ.get("ROS_DOMAIN_ID", "").strip():
+            try:
+                values["domain_id"] = int(os.environ["ROS_DOMAIN_ID"])
+            except ValueError:
+                _fail(f"ROS_DOMAIN_ID: expected a number 0..232, got {os.environ['ROS_DOMAIN_ID']!r}")
+        given = dict(map=map_name, domain_id=domain_id, scan_topic=scan_topic, odom_topic=odom_topic,
+                     pose_topic=pose_topic, base_frame=base_frame, odom_frame=odom_frame, map_frame=map_frame,
+                     tracker=tracker, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
+                     laser_mount=parse_triplet(laser_mount, "--laser-mount"),
+                     transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma)
+        values.update({k: v for k, v in given.items() if v is not None})
+        res = run_ros2(Ros2Config(**values), status=status, max_scans=max_scans, timeout=timeout)
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(res.summary)
+
+
 def main():  # console-script entry point
     app()
 

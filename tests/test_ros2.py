@@ -1,0 +1,442 @@
+"""``beaconloc ros2``: the messages byte for byte against rosbags' ROS 2 CDR, the transform cache, AMCL's
+parameter file, and the node end to end against a ROS 2 peer (tests/ros2_peer.py: its own message
+definitions) in this process while the node runs as ``beaconloc ros2`` in another, over loopback DDS on a
+random domain id."""
+import math
+import os
+import random
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+cyclonedds = pytest.importorskip("cyclonedds", reason="the ros2 extra (cyclonedds) is not installed")
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from beaconloc.live import ros2_msgs as M  # noqa: E402
+from beaconloc.live.ros2 import (  # noqa: E402
+    LOOPBACK_XML,
+    Ros2Config,
+    TFError,
+    TransformCache,
+    _compose,
+    _invert,
+    dds_config,
+    load_params,
+)
+from beaconloc.model.maps import load_map  # noqa: E402
+from beaconloc.model.sensors import lidar_preset  # noqa: E402
+from beaconloc.sim.scenarios import run, static_poses  # noqa: E402
+from beaconloc.sim.simulator import World  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+import ros2_peer as rp  # noqa: E402
+
+STORE = get_typestore(Stores.ROS2_HUMBLE)
+T = STORE.types
+ASYM5 = "robot-at-factory-lite-asym5"
+
+# ---------------------------------------------------------------------------------------- bytes on the wire
+f32 = st.floats(width=32, allow_nan=False)
+f64 = st.floats(allow_nan=False)
+text = st.text(st.characters(min_codepoint=32, max_codepoint=0x7ff), max_size=12)
+i32 = st.integers(-2 ** 31, 2 ** 31 - 1)
+u32 = st.integers(0, 2 ** 32 - 1)
+
+
+def _pair_time(sec, ns):
+    return M.Time_(sec, ns), T["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns)
+
+
+def _pair_header(sec, ns, frame):
+    a, b = _pair_time(sec, ns)
+    return M.Header_(a, frame), T["std_msgs/msg/Header"](stamp=b, frame_id=frame)
+
+
+def _pose_pair(p):
+    ours = M.Pose_(M.Point_(*p[:3]), M.Quaternion_(*p[3:]))
+    theirs = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                                         orientation=T["geometry_msgs/msg/Quaternion"](x=p[3], y=p[4], z=p[5], w=p[6]))
+    return ours, theirs
+
+
+def _same(ours, theirs, typename):
+    a = ours.serialize()
+    b = bytes(STORE.serialize_cdr(theirs, typename))
+    assert a == b, f"{typename}: cyclonedds {a.hex()} != rosbags {b.hex()}"
+    assert a[:4] == b"\x00\x01\x00\x00"       # CDR little endian encapsulation header
+    assert type(ours).deserialize(b) == ours   # and rosbags' bytes read back
+
+
+@settings(max_examples=25, deadline=None)
+@given(sec=i32, ns=u32, frame=text, vals=st.lists(f32, min_size=7, max_size=7),
+       ranges=st.lists(f32, max_size=50), n_int=st.integers(0, 1))
+def test_laserscan_bytes_match_rosbags(sec, ns, frame, vals, ranges, n_int):
+    ours_h, theirs_h = _pair_header(sec, ns, frame)
+    inten = ranges if n_int else []
+    ours = M.LaserScan_(ours_h, *vals, ranges, inten)
+    theirs = T["sensor_msgs/msg/LaserScan"](
+        header=theirs_h, **dict(zip(["angle_min", "angle_max", "angle_increment", "time_increment", "scan_time",
+                                     "range_min", "range_max"], vals)),
+        ranges=np.array(ranges, np.float32), intensities=np.array(inten, np.float32))
+    _same(ours, theirs, "sensor_msgs/msg/LaserScan")
+
+
+@settings(max_examples=25, deadline=None)
+@given(sec=i32, ns=u32, frame=text, child=text, p=st.lists(f64, min_size=7, max_size=7),
+       cov=st.lists(f64, min_size=36, max_size=36), tw=st.lists(f64, min_size=6, max_size=6))
+def test_pose_odometry_tf_bytes_match_rosbags(sec, ns, frame, child, p, cov, tw):
+    oh, th = _pair_header(sec, ns, frame)
+    op, tp = _pose_pair(p)
+    ours = M.PoseWithCovarianceStamped_(oh, M.PoseWithCovariance_(op, cov))
+    theirs = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=th, pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=tp, covariance=np.array(cov)))
+    _same(ours, theirs, "geometry_msgs/msg/PoseWithCovarianceStamped")
+
+    V = T["geometry_msgs/msg/Vector3"]
+    otw = M.TwistWithCovariance_(M.Twist_(M.Vector3_(*tw[:3]), M.Vector3_(*tw[3:])), cov)
+    ttw = T["geometry_msgs/msg/TwistWithCovariance"](
+        twist=T["geometry_msgs/msg/Twist"](linear=V(x=tw[0], y=tw[1], z=tw[2]), angular=V(x=tw[3], y=tw[4], z=tw[5])),
+        covariance=np.array(cov))
+    _same(M.Odometry_(oh, child, M.PoseWithCovariance_(op, cov), otw),
+          T["nav_msgs/msg/Odometry"](header=th, child_frame_id=child,
+                                     pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=tp, covariance=np.array(cov)),
+                                     twist=ttw), "nav_msgs/msg/Odometry")
+
+    Q = T["geometry_msgs/msg/Quaternion"]
+    ots = M.TransformStamped_(oh, child, M.Transform_(M.Vector3_(*p[:3]), M.Quaternion_(*p[3:])))
+    tts = T["geometry_msgs/msg/TransformStamped"](
+        header=th, child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](translation=V(x=p[0], y=p[1], z=p[2]),
+                                                   rotation=Q(x=p[3], y=p[4], z=p[5], w=p[6])))
+    _same(M.TFMessage_([ots, ots]), T["tf2_msgs/msg/TFMessage"](transforms=[tts, tts]), "tf2_msgs/msg/TFMessage")
+
+
+@settings(max_examples=15, deadline=None)
+@given(sec=i32, ns=u32, frame=text, ns_=text, ident=i32, typ=st.integers(0, 11), p=st.lists(f64, min_size=7, max_size=7),
+       rgba=st.lists(f32, min_size=4, max_size=4), pts=st.lists(st.tuples(f64, f64, f64), max_size=4),
+       txt=text, locked=st.booleans(), level=st.integers(0, 3), kv=st.lists(st.tuples(text, text), max_size=3))
+def test_markers_and_diagnostics_bytes_match_rosbags(sec, ns, frame, ns_, ident, typ, p, rgba, pts, txt, locked,
+                                                     level, kv):
+    oh, th = _pair_header(sec, ns, frame)
+    op, tp = _pose_pair(p)
+    od, td = _pair_time(sec, ns)
+    P_, C_ = T["geometry_msgs/msg/Point"], T["std_msgs/msg/ColorRGBA"]
+    ours = M.Marker_(header=oh, ns=ns_, id=ident, type=typ, action=0, pose=op, scale=M.Vector3_(*p[:3]),
+                     color=M.ColorRGBA_(*rgba), lifetime=M.Duration_(od.sec, od.nanosec), frame_locked=locked,
+                     points=[M.Point_(*q) for q in pts], colors=[M.ColorRGBA_(*rgba) for _ in pts], text=txt,
+                     mesh_resource=txt)
+    theirs = T["visualization_msgs/msg/Marker"](
+        header=th, ns=ns_, id=ident, type=typ, action=0, pose=tp,
+        scale=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]), color=C_(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+        lifetime=T["builtin_interfaces/msg/Duration"](sec=sec, nanosec=ns), frame_locked=locked,
+        points=[P_(x=q[0], y=q[1], z=q[2]) for q in pts],
+        colors=[C_(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]) for _ in pts], texture_resource="",
+        texture=T["sensor_msgs/msg/CompressedImage"](header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""), format="",
+            data=np.zeros(0, np.uint8)),
+        uv_coordinates=[], text=txt, mesh_resource=txt,
+        mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+        mesh_use_embedded_materials=False)
+    _same(M.MarkerArray_([ours, ours]), T["visualization_msgs/msg/MarkerArray"](markers=[theirs, theirs]),
+          "visualization_msgs/msg/MarkerArray")
+    KV = T["diagnostic_msgs/msg/KeyValue"]
+    ostatus = M.DiagnosticStatus_(level, txt, ns_, frame, [M.KeyValue_(k, v) for k, v in kv])
+    tstatus = T["diagnostic_msgs/msg/DiagnosticStatus"](level=level, name=txt, message=ns_, hardware_id=frame,
+                                                         values=[KV(key=k, value=v) for k, v in kv])
+    _same(M.DiagnosticArray_(oh, [ostatus]), T["diagnostic_msgs/msg/DiagnosticArray"](header=th, status=[tstatus]),
+          "diagnostic_msgs/msg/DiagnosticArray")
+
+
+def test_type_names_are_ros2_dds_names():
+    for ros, cls in M.ROS_TYPES.items():
+        pkg, _, name = ros.split("/")
+        assert cls.__idl_typename__.replace(".", "::") == f"{pkg}::msg::dds_::{name}_", ros  # dots: "::" on the wire
+        assert set(cls.__annotations__) == set(T[ros].__dataclass_fields__) - {
+            k for k in T[ros].__dataclass_fields__ if k.isupper() or k == "__msgtype__"}, ros
+
+
+def test_time_round_trip():
+    for t in (0.0, 1.5, 1700000000.123456789, -0.25):
+        m = M.time_msg(t)
+        assert 0 <= m.nanosec < 10 ** 9 and abs(M.stamp_of(m) - t) < 1e-6
+    assert M.time_msg(-0.25) == M.Time_(-1, 750_000_000)
+    assert abs(M.yaw_of(M.quaternion(3.0)) - 3.0) < 1e-12
+
+
+# ---------------------------------------------------------------------------------------- transforms
+def test_transform_cache_chain_and_interpolation():
+    tf = TransformCache()
+    tf.add("base_link", "laser", 0.0, 0.1, 0.0, math.pi, static=True)
+    tf.add("odom", "base_link", 10.0, 1.0, 0.0, 0.0)
+    tf.add("odom", "base_link", 11.0, 2.0, 0.0, math.pi / 2)
+    # halfway: (1.5, 0, pi/4); laser at +0.1 along the base's x, turned by pi
+    b = tf.lookup("odom", "base_link", 10.5)
+    assert np.allclose(b, [1.5, 0.0, math.pi / 4])
+    L = tf.lookup("odom", "laser", 10.5)
+    assert np.allclose(L, [1.5 + 0.1 * math.cos(math.pi / 4), 0.1 * math.sin(math.pi / 4), math.pi / 4 - math.pi])
+    # the inverse direction
+    assert np.allclose(_compose(tuple(tf.lookup("laser", "odom", 10.5)), tuple(L)), [0, 0, 0], atol=1e-12)
+    assert np.allclose(tf.lookup("base_link", "laser", 123.0), [0.1, 0.0, math.pi])   # static: any time
+    with pytest.raises(TFError, match="known up to 11.000000 s, not at 11.500000 s"):
+        tf.lookup("odom", "base_link", 11.5)
+    assert np.allclose(tf.lookup("odom", "base_link", 11.05, tolerance=0.1), [2.0, 0.0, math.pi / 2])
+    with pytest.raises(TFError, match="no frame 'map'"):
+        tf.lookup("map", "laser", 10.5)
+    tf.add("world", "x", 0.0, 0, 0, 0, static=True)
+    with pytest.raises(TFError, match="not connected"):
+        tf.lookup("odom", "x", 10.5)
+
+
+def test_transform_cache_yaw_across_pi_and_pruning():
+    tf = TransformCache(cache_time=1.0)
+    tf.add("odom", "base", 0.0, 0, 0, math.pi - 0.1)
+    tf.add("odom", "base", 1.0, 0, 0, -math.pi + 0.1)
+    assert abs(abs(tf.lookup("odom", "base", 0.5)[2]) - math.pi) < 1e-12   # the short way round
+    tf.add("odom", "base", 0.5, 0, 0, math.pi)   # out of order: inserted in place
+    for k in range(2, 10):
+        tf.add("odom", "base", float(k), k, 0, 0)
+    with pytest.raises(TFError, match="known from 8.000000 s"):
+        tf.lookup("odom", "base", 5.0)
+    assert not tf.add("odom", "base", 10.0, math.nan, 0, 0)
+
+
+def test_compose_invert():
+    a = (1.0, 2.0, 0.7)
+    assert np.allclose(_compose(a, _invert(a)), [0, 0, 0], atol=1e-12)
+    assert np.allclose(_compose((1, 0, math.pi / 2), (1, 0, 0)), [1, 1, math.pi / 2])
+
+
+# ---------------------------------------------------------------------------------------- configuration
+def test_amcl_params_file(tmp_path):
+    p = tmp_path / "nav2_params.yaml"
+    p.write_text("""
+amcl:
+  ros__parameters:
+    use_sim_time: false
+    alpha1: 0.2
+    max_particles: 2000
+    base_frame_id: "base_footprint"
+    global_frame_id: "world"
+    odom_frame_id: "odom_wheels"
+    scan_topic: scan_front
+    transform_tolerance: 0.5
+    tf_broadcast: true
+    set_initial_pose: true
+    initial_pose: {x: 0.25, y: -0.5, z: 0.0, yaw: 1.5}
+    laser_mount: [0.1, 0.0, 3.14159]
+bt_navigator:
+  ros__parameters: {default_server_timeout: 20}
+""")
+    values, ignored = load_params(p)
+    assert values == {"base_frame": "base_footprint", "map_frame": "world", "odom_frame": "odom_wheels",
+                      "scan_topic": "/scan_front", "transform_tolerance": 0.5, "tf_broadcast": True,
+                      "initial_pose": (0.25, -0.5, 1.5), "laser_mount": (0.1, 0.0, 3.14159)}
+    assert ignored == ["use_sim_time", "alpha1", "max_particles"]
+    cfg = Ros2Config(**values).check()
+    assert cfg.map_frame == "world"
+
+    p.write_text("amcl:\n  ros__parameters:\n    transform_tolerance: soon\n")
+    with pytest.raises(ValueError, match=r"nav2_params.yaml: amcl.ros__parameters.transform_tolerance: expected a "
+                                         r"number, got 'soon'"):
+        load_params(p)
+    p.write_text("beaconloc:\n  ros__parameters:\n    base_frame: x\n")
+    with pytest.raises(ValueError, match=r"beaconloc.ros__parameters.base_frame: unknown parameter"):
+        load_params(p)
+    p.write_text("amcl: [\n")
+    with pytest.raises(ValueError, match=r"nav2_params.yaml: not YAML"):
+        load_params(p)
+    with pytest.raises(ValueError, match=r"--params .*missing.yaml: No such file"):
+        load_params(tmp_path / "missing.yaml")
+
+
+def test_config_checks():
+    with pytest.raises(ValueError, match=r"--domain-id: expected 0..232"):
+        Ros2Config(domain_id=233).check()
+    with pytest.raises(ValueError, match="--tracker none uses none"):
+        Ros2Config(tracker="none", initial_pose=(0, 0, 0)).check()
+    with pytest.raises(ValueError, match="--map-frame 'odom' must differ"):
+        Ros2Config(map_frame="odom").check()
+    with pytest.raises(ValueError, match="--transform-tolerance"):
+        Ros2Config(transform_tolerance=-1).check()
+
+
+def test_dds_config_loopback_env_interface():
+    xml, what = dds_config(None, environ={})
+    assert xml == LOOPBACK_XML and '<NetworkInterface address="127.0.0.1"/>' in xml and what.startswith("loopback")
+    assert dds_config(None, environ={"CYCLONEDDS_URI": "file:///etc/cyclone.xml"}) == (None, "CYCLONEDDS_URI")
+    xml, _ = dds_config("eth0", environ={"CYCLONEDDS_URI": "x"})
+    assert '<NetworkInterface name="eth0"/>' in xml
+    assert '<NetworkInterface address="10.0.0.5"/>' in dds_config("10.0.0.5", environ={})[0]
+    with pytest.raises(ValueError, match="--interface"):
+        dds_config('eth0"/><x', environ={})
+
+
+# ---------------------------------------------------------------------------------------- end to end
+def _node(domain: int, *args, timeout: float = 20.0):
+    env = dict(os.environ)
+    env.pop("CYCLONEDDS_URI", None)
+    env.pop("ROS_DOMAIN_ID", None)
+    return subprocess.Popen([sys.executable, "-m", "beaconloc.jobs.cli", "ros2", "--domain-id", str(domain),
+                             "--no-status", "--timeout", str(timeout), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _finish(proc, timeout=30):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"the node did not stop: {err[-2000:]}")
+    assert proc.returncode == 0, err[-2000:]
+    return out, err
+
+
+def _domain() -> int:
+    return random.Random(os.getpid() ^ time.time_ns()).randint(1, 232)
+
+
+def _ang(a):
+    return abs(math.remainder(a, 2 * math.pi))
+
+
+def test_static_held_out_poses_against_a_ros2_peer():
+    """60 scans at 60 held-out static poses (teleported: --tracker none), laser mounted off-centre and turned
+    by pi on /tf_static, odom -> base_link on /tf with map -> odom fixed: the poses and map -> odom that come
+    back have the right frame and stamp and are within 1 cm / 0.5 deg (and map -> odom within 1 cm)."""
+    d = _domain()
+    m = load_map(ASYM5)
+    mount = (0.05, -0.02, math.pi)
+    lidar = lidar_preset("simtwo").with_(T_base_laser=mount)
+    rng = np.random.default_rng(7)
+    lo, hi = m.field.polygon.min(0) + 0.15, m.field.polygon.max(0) - 0.15
+    poses = np.c_[rng.uniform(lo[0], hi[0], 60), rng.uniform(lo[1], hi[1], 60), rng.uniform(-math.pi, math.pi, 60)]
+    sim = run(World.from_map(m), lidar, scenario=static_poses(poses), seed=11)
+    T_map_odom = (0.3, -0.2, 0.4)
+    proc = _node(d, "--map", ASYM5, "--tracker", "none", "--max-scans", "60", "--transform-tolerance", "0.2")
+    peer = rp.Peer(d)
+    try:
+        assert peer.wait_for_node(20), "the node was not discovered on loopback"
+        peer.w_tf_static.write(rp.TF([rp.transform("base_link", "laser", 0.0, mount)]))
+        t0 = 1000.0
+        stamps = t0 + 0.05 * np.arange(60)
+        for k, sc in enumerate(sim.scans):
+            peer.w_tf.write(rp.TF([rp.transform("odom", "base_link", stamps[k],
+                                                _compose(_invert(T_map_odom), tuple(poses[k])))]))
+            peer.w_scan.write(rp.laser_scan(sc, stamps[k]))
+            time.sleep(0.03)
+            peer.drain()
+        peer.collect(lambda r: len(r["pose"]) >= 60, 5)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert out.startswith("60 scans:"), out + err
+    good = 0
+    for p in peer.received["pose"]:
+        t = rp.seconds(p.header.stamp)
+        k = int(round((t - t0) / 0.05))
+        e = math.hypot(p.pose.pose.position.x - poses[k, 0], p.pose.pose.position.y - poses[k, 1])
+        eth = _ang(rp.yaw(p.pose.pose.orientation) - poses[k, 2])
+        good += p.header.frame_id == "map" and p.header.stamp == rp.stamp(stamps[k]) and e < 0.01 \
+            and math.degrees(eth) < 0.5
+        cov = np.array(p.pose.covariance).reshape(6, 6)
+        assert cov[0, 0] > 0 and cov[1, 1] > 0 and cov[5, 5] > 0 and cov[2, 2] == 0
+    assert good >= 40, f"{good} of {len(peer.received['pose'])} poses right"
+    tfs = [x for s in peer.received["tf"] for x in s.transforms if x.header.frame_id == "map"]
+    assert len(tfs) >= 40 and all(x.child_frame_id == "odom" for x in tfs)
+    right = sum(math.hypot(x.transform.translation.x - T_map_odom[0], x.transform.translation.y - T_map_odom[1]) < 0.01
+                and _ang(rp.yaw(x.transform.rotation) - T_map_odom[2]) < math.radians(0.5) for x in tfs)
+    assert right >= 40, f"map -> odom right in {right} of {len(tfs)}"
+    # future-dated by the transform tolerance, as AMCL does
+    tstamps = {round(rp.seconds(x.header.stamp) - 0.2, 6) for x in tfs}
+    assert tstamps <= {round(s, 6) for s in stamps}
+    diag = peer.received["diag"][-1].status[0]
+    vals = {kv.key: kv.value for kv in diag.values}
+    assert diag.name == "beaconloc: localization" and vals["tracker"] == "none" and int(vals["beacons_used"]) >= 3
+
+
+def test_drive_at_20_hz_with_odometry_no_scan_dropped():
+    """A robot driving a figure eight, scans at 20 Hz (best effort) and nav_msgs/Odometry at 50 Hz published in
+    real time: the node (default tracker: the EKF once odometry arrives) answers every scan."""
+    d = _domain()
+    m = load_map(ASYM5)
+    lidar = lidar_preset("simtwo").with_(scan_period=0.05, T_base_laser=(0.0, 0.0, math.pi))
+    sim = run(World.from_map(m), lidar, seconds=4.05, seed=5)
+    n = len(sim.scans)
+    odo = sim.odometry     # stamp, ticks_left, ticks_right, x, y, theta, v, omega
+    proc = _node(d, "--map", ASYM5, "--max-scans", str(n), "--laser-mount", "0,0,3.141592653589793")
+    peer = rp.Peer(d)
+    t0 = 500.0
+    try:
+        assert peer.wait_for_node(20), "the node was not discovered on loopback"
+        j = 0
+        start = time.monotonic()
+        for k, sc in enumerate(sim.scans):
+            t_arrive = sim.truth[k, 0] + lidar.scan_period   # a sweep goes out when it is complete
+            t_odom = t_arrive + 0.02                         # odometry at 50 Hz runs on
+            while j < len(odo) and odo[j, 0] <= t_odom:
+                peer.w_odom.write(rp.odometry(t0 + odo[j, 0], odo[j, 3:6]))
+                j += 1
+            peer.w_scan.write(rp.laser_scan(sc, t0 + sim.truth[k, 0]))
+            peer.drain()
+            delay = start + t_arrive - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        peer.collect(lambda r: len(r["pose"]) >= n - 5, 5)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert out.startswith(f"{n} scans:"), out + err     # every scan answered: none dropped
+    got = {p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec: p for p in peer.received["pose"]}
+    errs = []
+    for k in range(n):
+        p = got.get(rp.stamp(t0 + sim.truth[k, 0]).sec * 10 ** 9 + rp.stamp(t0 + sim.truth[k, 0]).nanosec)
+        if p is not None:
+            errs.append((math.hypot(p.pose.pose.position.x - sim.truth[k, 1], p.pose.pose.position.y - sim.truth[k, 2]),
+                         _ang(rp.yaw(p.pose.pose.orientation) - sim.truth[k, 3])))
+    errs = np.array(errs)
+    assert len(errs) >= n - 3, f"{len(errs)} poses for {n} scans: {out}"
+    assert np.percentile(errs[:, 0], 95) < 0.01 and np.degrees(np.percentile(errs[:, 1], 95)) < 0.5, errs.max(0)
+    vals = {kv.key: kv.value for kv in peer.received["diag"][-1].status[0].values}
+    assert vals["tracker"] == "ekf"
+    # map -> odom: the pose composed with the odometry's inverse at the scan's stamp
+    tfs = [x for s in peer.received["tf"] for x in s.transforms if x.header.frame_id == "map"]
+    assert len(tfs) >= n - 3
+    for x in tfs[5:]:
+        ts = rp.seconds(x.header.stamp) - 1.0 - t0      # default tolerance 1 s
+        k = int(round(ts / lidar.scan_period))
+        odom_k = [np.interp(sim.truth[k, 0], odo[:, 0], odo[:, c]) for c in (3, 4, 5)]
+        truth = _compose(tuple(sim.truth[k, 1:4]), _invert(tuple(odom_k)))
+        assert math.hypot(x.transform.translation.x - truth[0], x.transform.translation.y - truth[1]) < 0.02
+
+
+def test_missing_laser_mount_is_an_error_naming_the_frames():
+    d = _domain()
+    m = load_map(ASYM5)
+    lidar = lidar_preset("simtwo")
+    sim = run(World.from_map(m), lidar, scenario=static_poses([[0.1, 0.1, 0.2]]), seed=1)
+    proc = _node(d, "--map", ASYM5, "--max-scans", "3")
+    peer = rp.Peer(d)
+    try:
+        assert peer.wait_for_node(20)
+        for k in range(3):
+            peer.w_scan.write(rp.laser_scan(sim.scans[0], 10.0 + k, frame="front_laser"))
+            time.sleep(0.1)
+        peer.collect(lambda r: len(r["diag"]) >= 1, 3)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "no_fix 3" in out and "no_laser_mount 3" in out
+    msg = "no transform base_link -> front_laser on /tf_static or /tf"
+    assert msg in out and "--laser-mount" in out
+    d0 = peer.received["diag"][0].status[0]
+    assert d0.level == 2 and msg in d0.message and not peer.received["pose"]
