@@ -440,3 +440,39 @@ def test_missing_laser_mount_is_an_error_naming_the_frames():
     assert msg in out and "--laser-mount" in out
     d0 = peer.received["diag"][0].status[0]
     assert d0.level == 2 and msg in d0.message and not peer.received["pose"]
+
+
+def test_initialpose_resolves_a_symmetric_layout():
+    """robot-at-factory-lite has a half-turn symmetry: without a prior the fixes are ambiguous and no pose is
+    published; RViz's /initialpose near the truth makes them ok, at the true pose rather than its twin."""
+    d = _domain()
+    m = load_map("robot-at-factory-lite")
+    truth = (0.3, 0.2, 0.5)
+    sim = run(World.from_map(m), lidar_preset("simtwo"), scenario=static_poses([truth], scans_per_pose=8), seed=2)
+    proc = _node(d, "--map", "robot-at-factory-lite", "--tracker", "prior", "--max-scans", "8", "--laser-mount", "0,0,0")
+    peer = rp.Peer(d)
+    try:
+        assert peer.wait_for_node(20)
+        for k in range(3):
+            peer.w_scan.write(rp.laser_scan(sim.scans[k], 20.0 + 0.2 * k))
+            time.sleep(0.1)
+        peer.collect(lambda r: bool(r["diag"]), 3)
+        assert not peer.received["pose"] and peer.received["diag"][0].status[0].message == "ambiguous"
+        cov = [0.0] * 36
+        cov[0] = cov[7] = 0.1 ** 2
+        cov[35] = 0.2 ** 2
+        peer.w_initial.write(rp.PCovStamped(rp.Hdr(rp.stamp(20.5), "map"),
+                                            rp.PCov(rp.P(rp.Pt(0.35, 0.15, 0.0), rp.quat(0.6)), cov)))
+        time.sleep(0.3)
+        for k in range(3, 8):
+            peer.w_scan.write(rp.laser_scan(sim.scans[k], 20.0 + 0.2 * k))
+            time.sleep(0.1)
+        peer.collect(lambda r: len(r["pose"]) >= 5, 3)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "ambiguous 3" in out and "ok 5" in out, out
+    for p in peer.received["pose"]:
+        assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01
+        assert _ang(rp.yaw(p.pose.pose.orientation) - truth[2]) < math.radians(0.5)

@@ -477,6 +477,7 @@ class Ros2Node:
         self.errors: Dict[str, int] = {}
         self.last_error = ""
         self.latencies: List[float] = []       # s: from a scan's being ready (arrived, odometry in) to its pose out
+        self.setups: List[float] = []         # s: the same for the scans that built a localizer (not in latencies)
         self.waits: List[float] = []           # s: from a scan's arrival to its being ready (waiting for odometry)
         self._pending: list = []               # (LaserScan_, arrival) waiting for odometry
         self.n_scans = 0
@@ -736,14 +737,16 @@ class Ros2Node:
         stamp = stamp_of(msg.header.stamp)
         frame = _name(msg.header.frame_id)
         self.n_scans += 1
-        fix = None
+        fix, built = None, False
         try:
             scan = Scan(stamp, np.asarray(msg.ranges, np.float32), float(msg.angle_min), float(msg.angle_increment),
                         float(msg.range_min), float(msg.range_max), float(msg.time_increment), float(msg.scan_time),
                         np.asarray(msg.intensities, np.float32), frame or "laser")
             mount = self._mount(frame, stamp)
             if mount is not None:
+                engine = self.engine
                 fix = self._engine_for(scan, mount).step(scan)
+                built = self.engine is not engine
         except ValueError as e:   # a scan no LiDAR can produce, out of order, ...
             self._error("bad_scan", f"{self.cfg.scan_topic}: scan at {stamp:.6f} s: {e}")
         if fix is None:
@@ -769,7 +772,10 @@ class Ros2Node:
                 transform=M.Transform_(translation=M.Vector3_(float(t[0]), float(t[1]), 0.0),
                                        rotation=M.quaternion(float(t[2])))))
             self._w_tf.write(M.TFMessage_(transforms=out))
-        self.latencies.append(time.perf_counter() - woke)
+        if built:     # the scan that built the localizer for this LiDAR (once, and after /initialpose)
+            self.setups.append(time.perf_counter() - woke)
+        else:
+            self.latencies.append(time.perf_counter() - woke)
         if len(self.latencies) > 100000:
             del self.latencies[:50000], self.waits[:50000]
         self._publish_detections(msg, fix)
@@ -880,6 +886,7 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
                   f"{lat['wait_p99']:.2f} ms)" if lat else "")
+               + (f"; set-up {max(node.setups) * 1e3:.1f} ms on {len(node.setups)} scan(s)" if node.setups else "")
                + ("; " + ", ".join(f"{k} {v}" for k, v in sorted(node.errors.items())) if node.errors else "")
                + (f" (last: {node.last_error})" if node.last_error else ""))
     return Ros2Result(node.n_scans, dict(c), lat, interrupted, summary, dict(node.errors))
