@@ -18,12 +18,13 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
+from beaconloc.io.tf import TransformBuffer  # noqa: E402
+from beaconloc.live import ros2  # noqa: E402
 from beaconloc.live import ros2_msgs as M  # noqa: E402
 from beaconloc.live.ros2 import (  # noqa: E402
     LOOPBACK_XML,
     Ros2Config,
     TFError,
-    TransformCache,
     _compose,
     _invert,
     dds_config,
@@ -171,7 +172,7 @@ def test_time_round_trip():
 
 # ---------------------------------------------------------------------------------------- transforms
 def test_transform_cache_chain_and_interpolation():
-    tf = TransformCache()
+    tf = TransformBuffer(cache_time=ros2.TF_CACHE, replace_parent=True)  # the node's buffer
     tf.add("base_link", "laser", 0.0, 0.1, 0.0, math.pi, static=True)
     tf.add("odom", "base_link", 10.0, 1.0, 0.0, 0.0)
     tf.add("odom", "base_link", 11.0, 2.0, 0.0, math.pi / 2)
@@ -183,27 +184,30 @@ def test_transform_cache_chain_and_interpolation():
     # the inverse direction
     assert np.allclose(_compose(tuple(tf.lookup("laser", "odom", 10.5)), tuple(L)), [0, 0, 0], atol=1e-12)
     assert np.allclose(tf.lookup("base_link", "laser", 123.0), [0.1, 0.0, math.pi])   # static: any time
-    with pytest.raises(TFError, match="known up to 11.000000 s, not at 11.500000 s"):
+    with pytest.raises(TFError, match="known from 10.000000 to 11.000000 s, not at 11.500000 s"):
         tf.lookup("odom", "base_link", 11.5)
     assert np.allclose(tf.lookup("odom", "base_link", 11.05, tolerance=0.1), [2.0, 0.0, math.pi / 2])
     with pytest.raises(TFError, match="no frame 'map'"):
         tf.lookup("map", "laser", 10.5)
     tf.add("world", "x", 0.0, 0, 0, 0, static=True)
-    with pytest.raises(TFError, match="not connected"):
+    with pytest.raises(TFError, match="separate trees"):
         tf.lookup("odom", "x", 10.5)
 
 
 def test_transform_cache_yaw_across_pi_and_pruning():
-    tf = TransformCache(cache_time=1.0)
+    tf = TransformBuffer(cache_time=1.0, replace_parent=True)
     tf.add("odom", "base", 0.0, 0, 0, math.pi - 0.1)
     tf.add("odom", "base", 1.0, 0, 0, -math.pi + 0.1)
     assert abs(abs(tf.lookup("odom", "base", 0.5)[2]) - math.pi) < 1e-12   # the short way round
     tf.add("odom", "base", 0.5, 0, 0, math.pi)   # out of order: inserted in place
     for k in range(2, 10):
         tf.add("odom", "base", float(k), k, 0, 0)
-    with pytest.raises(TFError, match="known from 8.000000 s"):
+    with pytest.raises(TFError, match="known from 8.000000 to 9.000000 s"):
         tf.lookup("odom", "base", 5.0)
-    assert not tf.add("odom", "base", 10.0, math.nan, 0, 0)
+    assert not ros2._tf_add(tf, "odom", "base", 10.0, math.nan, 0, 0)
+    assert tf.latest("odom", "base") == 9.0
+    tf.add("map", "base", 9.5, 0, 0, 0)  # a new parent replaces the edge, as tf2 does
+    assert tf.parent("base") == "map" and tf.latest("map", "base") == 9.5
 
 
 def test_compose_invert():

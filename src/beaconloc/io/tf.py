@@ -19,6 +19,10 @@ Only the planar part of each transform is kept: x, y of the translation and the 
 of the quaternion; z, roll and pitch are dropped (a 2-D LiDAR mounted level).
 
 Frame names are compared without a leading ``/`` (ROS 1's ``/base_link`` is ``base_link``).
+
+A recording's buffer keeps every sample and refuses a frame with two parents. A live stream's
+(``TransformBuffer(cache_time=10, replace_parent=True)``, the ROS 2 node) keeps ``cache_time`` seconds of
+each dynamic edge behind its newest sample, and a new parent replaces a child's edge, as tf2 does.
 """
 from __future__ import annotations
 
@@ -81,6 +85,8 @@ class _Edge:
     t: List[float] = field(default_factory=list)
     v: List[Tuple[float, float, float]] = field(default_factory=list)
     _arr: Optional[Tuple[np.ndarray, np.ndarray]] = None  # (stamps (K,), values (K, 3) yaw unwrapped), sorted
+    newest: Optional[float] = None   # with a cache_time: the newest and oldest sample stamps kept
+    oldest: Optional[float] = None
 
     def arrays(self) -> Tuple[np.ndarray, np.ndarray]:
         if self._arr is None:
@@ -101,7 +107,13 @@ class TransformBuffer:
     """The planar frame tree of a recording (see the module docstring). Fill it with :meth:`add`, then
     :meth:`lookup` (one stamp) or :meth:`lookup_many` (an array of stamps)."""
 
-    def __init__(self):
+    def __init__(self, cache_time: Optional[float] = None, replace_parent: bool = False):
+        """``cache_time`` (s): keep only the samples of a dynamic edge within this of its newest (None: all);
+        ``replace_parent``: a child's new parent replaces its edge (else a :class:`TFError`)."""
+        if cache_time is not None and not (math.isfinite(cache_time) and cache_time > 0):
+            raise ValueError(f"cache_time must be a positive number of seconds, got {cache_time!r}")
+        self.cache_time = cache_time
+        self.replace_parent = bool(replace_parent)
         self._edges: Dict[str, _Edge] = {}  # child -> its edge to the parent
 
     # -- filling -----------------------------------------------------------------------------------
@@ -116,7 +128,7 @@ class TransformBuffer:
         if not all(math.isfinite(v) for v in vals) or not math.isfinite(float(stamp)):
             raise TFError(f"transform {parent} -> {child} at {stamp!r} s is not finite: {vals}")
         e = self._edges.get(child)
-        if e is None:
+        if e is None or (e.parent != parent and self.replace_parent):
             e = self._edges[child] = _Edge(parent, static)
         elif e.parent != parent:
             raise TFError(f"frame {child!r} has two parents: {e.parent!r} and {parent!r}")
@@ -125,7 +137,27 @@ class TransformBuffer:
         elif not e.static:
             e.t.append(float(stamp))
             e.v.append(vals)
+            if self.cache_time is not None:
+                self._prune(e, float(stamp))
         e._arr = None
+
+    def _prune(self, e: _Edge, stamp: float) -> None:
+        """Drop the samples older than ``cache_time`` behind the edge's newest (``e.newest`` kept)."""
+        e.newest = stamp if e.newest is None else max(e.newest, stamp)
+        horizon = e.newest - self.cache_time
+        if e.oldest is None or e.oldest > stamp:
+            e.oldest = stamp
+        if e.oldest < horizon:
+            keep = [k for k, t in enumerate(e.t) if t >= horizon]
+            e.t, e.v = [e.t[k] for k in keep], [e.v[k] for k in keep]
+            e.oldest = min(e.t)
+
+    def latest(self, parent: str, child: str) -> Optional[float]:
+        """The newest sample's stamp of the edge ``parent -> child`` (inf when static; None: no such edge)."""
+        e = self._edges.get(frame_name(child))
+        if e is None or e.parent != frame_name(parent) or not e.t:
+            return None
+        return math.inf if e.static else max(e.t)
 
     def add_quaternion(self, parent: str, child: str, stamp: float, translation, rotation,
                        static: bool = False) -> None:

@@ -41,7 +41,6 @@ the last, odometry at 50 Hz comes at most 20 ms after that).
 """
 from __future__ import annotations
 
-import bisect
 import logging
 import math
 import os
@@ -52,13 +51,14 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from beaconloc.io.tf import TFError, TransformBuffer, compose, frame_name, invert
 from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.model.scan import Scan
 from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Ros2Config", "Ros2Node", "Ros2Result", "TFError", "TransformCache", "LOOPBACK_XML", "dds_config",
+__all__ = ["Ros2Config", "Ros2Node", "Ros2Result", "TFError", "LOOPBACK_XML", "dds_config",
            "load_params", "run_ros2", "ODOM_HOLD", "TRACKERS"]
 
 TRACKERS = ("ekf", "prior", "none")
@@ -102,129 +102,29 @@ def dds_config(interface: Optional[str] = None, environ=None) -> Tuple[Optional[
 # Transforms
 # ----------------------------------------------------------------------------------------------
 
-class TFError(ValueError):
-    """A transform that cannot be looked up (unknown frame, frames not connected, out of the cache)."""
+# A live stream's planar frame tree: beaconloc.io.tf.TransformBuffer with TF_CACHE s of history per edge
+# and tf2's rule that a child's new parent replaces its edge.
 
 
 def _name(frame: str) -> str:
-    return str(frame).lstrip("/")
+    return frame_name(frame)
 
 
 def _compose(a, b) -> Tuple[float, float, float]:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], math.remainder(a[2] + b[2], 2 * math.pi))
+    return tuple(float(v) for v in compose(a, b))
 
 
 def _invert(a) -> Tuple[float, float, float]:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], math.remainder(-a[2], 2 * math.pi))
+    return tuple(float(v) for v in invert(a))
 
 
-@dataclass
-class _Edge:
-    parent: str
-    static: bool
-    t: List[float] = field(default_factory=list)
-    v: List[Tuple[float, float, float]] = field(default_factory=list)
-
-
-class TransformCache:
-    """The planar frame tree of a live ``/tf`` + ``/tf_static`` stream, with ``TF_CACHE`` s of history
-    per dynamic edge (the same method names as ``beaconloc.io.tf.TransformBuffer``: :meth:`add`,
-    :meth:`lookup`, :meth:`frames`, ``in``). A dynamic edge at t is interpolated between its bracketing
-    samples (yaw along the shorter arc); up to ``tolerance`` s outside its samples the end sample holds;
-    further is a :class:`TFError`. A static edge holds at every time. A child has one parent: a new
-    parent replaces the edge (tf2 warns and does the same)."""
-
-    def __init__(self, cache_time: float = TF_CACHE):
-        self.cache_time = float(cache_time)
-        self._edges: Dict[str, _Edge] = {}
-
-    def add(self, parent: str, child: str, stamp: float, x: float, y: float, yaw: float,
-            static: bool = False) -> bool:
-        """One sample of T_parent_child; False (ignored) when not finite or parent == child."""
-        parent, child = _name(parent), _name(child)
-        vals = (float(x), float(y), float(yaw))
-        if parent == child or not all(math.isfinite(v) for v in vals + (float(stamp),)):
-            return False
-        e = self._edges.get(child)
-        if e is None or e.parent != parent or (static and not e.static):
-            e = self._edges[child] = _Edge(parent, static)
-        if e.static:
-            e.t, e.v = [float(stamp)], [vals]
-            return True
-        i = bisect.bisect_right(e.t, stamp)
-        if i and e.t[i - 1] == stamp:
-            e.v[i - 1] = vals
-        else:
-            e.t.insert(i, float(stamp))
-            e.v.insert(i, vals)
-        horizon = e.t[-1] - self.cache_time
-        if e.t[0] < horizon:
-            k = bisect.bisect_left(e.t, horizon)
-            del e.t[:k], e.v[:k]
-        return True
-
-    def frames(self) -> List[str]:
-        return sorted(set(self._edges) | {e.parent for e in self._edges.values()})
-
-    def __contains__(self, frame: str) -> bool:
-        f = _name(frame)
-        return f in self._edges or any(e.parent == f for e in self._edges.values())
-
-    def latest(self, parent: str, child: str) -> Optional[float]:
-        """Stamp of the newest sample of the edge parent -> child (inf when static), None without one."""
-        e = self._edges.get(_name(child))
-        if e is None or e.parent != _name(parent) or not e.t:
-            return None
-        return math.inf if e.static else e.t[-1]
-
-    def _edge_at(self, child: str, stamp: float, tolerance: float) -> Tuple[float, float, float]:
-        e = self._edges[child]
-        if e.static:
-            return e.v[0]
-        t = e.t
-        if stamp <= t[0]:
-            if t[0] - stamp > tolerance:
-                raise TFError(f"transform {e.parent} -> {child} is known from {t[0]:.6f} s, not at {stamp:.6f} s")
-            return e.v[0]
-        if stamp >= t[-1]:
-            if stamp - t[-1] > tolerance:
-                raise TFError(f"transform {e.parent} -> {child} is known up to {t[-1]:.6f} s, not at {stamp:.6f} s")
-            return e.v[-1]
-        i = bisect.bisect_right(t, stamp)
-        a, b = e.v[i - 1], e.v[i]
-        u = (stamp - t[i - 1]) / (t[i] - t[i - 1])
-        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]),
-                math.remainder(a[2] + u * math.remainder(b[2] - a[2], 2 * math.pi), 2 * math.pi))
-
-    def _up(self, frame: str) -> List[str]:
-        path = [frame]
-        while frame in self._edges:
-            frame = self._edges[frame].parent
-            if frame in path:
-                raise TFError(f"the frames form a loop through {frame!r}")
-            path.append(frame)
-        return path
-
-    def lookup(self, target: str, source: str, stamp: float, tolerance: float = 0.0) -> np.ndarray:
-        """T_target_source (3,) at ``stamp``."""
-        target, source = _name(target), _name(source)
-        for f in (target, source):
-            if f not in self:
-                raise TFError(f"no frame {f!r} on /tf or /tf_static (frames: {', '.join(self.frames()) or 'none'})")
-        if target == source:
-            return np.zeros(3)
-        up_s, up_t = self._up(source), self._up(target)
-        common = next((f for f in up_s if f in up_t), None)
-        if common is None:
-            raise TFError(f"frames {target!r} and {source!r} are not connected on /tf")
-        out = (0.0, 0.0, 0.0)
-        for c in up_t[:up_t.index(common)]:
-            out = _compose(out, _invert(self._edge_at(c, stamp, tolerance)))
-        for c in reversed(up_s[:up_s.index(common)]):
-            out = _compose(out, self._edge_at(c, stamp, tolerance))
-        return np.array(out)
+def _tf_add(buf: TransformBuffer, parent, child, stamp, x, y, yaw, static: bool = False) -> bool:
+    """:meth:`TransformBuffer.add`, False (nothing added) for a sample it refuses (not finite, a frame to itself)."""
+    try:
+        buf.add(parent, child, stamp, x, y, yaw, static)
+    except TFError:
+        return False
+    return True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -464,8 +364,8 @@ class Ros2Node:
         self.map = load_map(cfg.map)
         check_initial_pose(self.map, cfg.initial_pose)
         self.settings = settings or LocalizerSettings(range_sigma=cfg.range_sigma)
-        self.tf = TransformCache()
-        self.odom = TransformCache()             # /odom messages as the edge header.frame_id -> child_frame_id
+        self.tf = TransformBuffer(cache_time=TF_CACHE, replace_parent=True)
+        self.odom = TransformBuffer(cache_time=TF_CACHE, replace_parent=True)  # /odom: header.frame_id -> child_frame_id
         self.odom_source: Optional[str] = None   # 'odom' or 'tf': the one feeding the EKF
         from beaconloc.pipeline.tracker import OdometryTrack
 
@@ -491,7 +391,15 @@ class Ros2Node:
 
     # -- DDS -------------------------------------------------------------------------------------
     def open(self) -> "Ros2Node":
-        from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
+        from cyclonedds.core import (
+            InstanceState,
+            Policy,
+            Qos,
+            ReadCondition,
+            SampleState,
+            ViewState,
+            WaitSet,
+        )
         from cyclonedds.domain import Domain, DomainParticipant
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
@@ -620,7 +528,7 @@ class Ros2Node:
                 continue   # our own map -> odom coming back
             tr, q = t.transform.translation, t.transform.rotation
             stamp, yaw = stamp_of(t.header.stamp), yaw_of(q)
-            if not self.tf.add(parent, child, stamp, tr.x, tr.y, yaw, static):
+            if not _tf_add(self.tf, parent, child, stamp, tr.x, tr.y, yaw, static):
                 self._error("bad_tf", f"/tf{'_static' if static else ''}: transform {parent} -> {child} not usable")
                 continue
             if not static and parent == odom and child == base:
@@ -633,7 +541,7 @@ class Ros2Node:
         stamp, yaw = stamp_of(msg.header.stamp), yaw_of(p.orientation)
         parent = _name(msg.header.frame_id) or _name(self.cfg.odom_frame)
         child = _name(msg.child_frame_id) or _name(self.cfg.base_frame)
-        if not self.odom.add(parent, child, stamp, p.position.x, p.position.y, yaw):
+        if not _tf_add(self.odom, parent, child, stamp, p.position.x, p.position.y, yaw):
             self._error("bad_odom", f"{self.cfg.odom_topic}: odometry at {stamp:.6f} s not usable")
             return
         self._odometry_sample("odom", stamp, p.position.x, p.position.y, yaw)
