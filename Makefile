@@ -15,7 +15,7 @@ $(BIN)/python:
 
 $(VENV)/.installed: $(BIN)/python $(SOURCES)
 	$(BIN)/python -m pip install "scikit-build-core>=0.10" "nanobind>=2.0"
-	$(BIN)/python -m pip install --no-build-isolation -e ".[test,serial]"
+	$(BIN)/python -m pip install --no-build-isolation -e ".[test,serial,survey]"
 	touch $@
 
 demo: $(VENV)/.installed

@@ -287,6 +287,57 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
 
 
 @app.command()
+def survey(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan and "
+                                        "wheel odometry (nav_msgs/Odometry), or a Skoltech scans .npy with its odometry."),
+           radius: float = typer.Option(..., "--radius", help="Beacon radius R (m); 0 = flat reflectors (needs "
+                                        "--min-intensity)."),
+           out: Path = typer.Option(..., "--out", help="MAP.yaml to write (survey.png beside it)."),
+           initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the robot at the "
+                                                      "first scan (m, rad): fixes the map frame."),
+           map_name: Optional[str] = typer.Option(None, "--map", help="Known map (YAML or built-in) whose beacons "
+                                                  "anchor the frame; moved, missing and new beacons are reported."),
+           laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
+           range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+           min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
+                                               "reaches this (retro-reflectors); 0 = geometry only."),
+           max_range: Optional[float] = typer.Option(None, "--max-range", help="Farthest detection used (m; default: "
+                                                     "where a beacon spans 5 rays, 2 with --min-intensity)."),
+           scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
+           odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic."),
+           scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Time between scans (s) for "
+                                                       "sources without stamps (Skoltech .npy: default 0.1)."),
+           odom_error: float = typer.Option(0.02, "--odom-error", help="The odometry's systematic error as a share of "
+                                            "each step's distance and turn (0.02 = 2 %)."),
+           no_plot: bool = typer.Option(False, "--no-plot", help="Do not write survey.png.")):
+    """Build (or update) a beacon map from a drive with odometry: MAP.yaml with each beacon's covariance and sightings."""
+    from beaconloc.io.recording import RecordingError
+    from beaconloc.jobs.survey import SurveyJob, run_survey
+
+    _finite(radius, "--radius", minimum=0.0)
+    _finite(min_intensity, "--min-intensity", minimum=0.0)
+    _finite(odom_error, "--odom-error", minimum=0.0)
+    if max_range is not None:
+        _finite(max_range, "--max-range", positive=True)
+    if range_sigma is not None:
+        _finite(range_sigma, "--range-sigma", positive=True)
+    _out_file(out)
+    for name, p in (("SOURCE", source), ("--map", Path(map_name) if map_name else None)):
+        if p is not None and p.exists() and out.resolve() == p.resolve():
+            _fail(f"--out {out} is the {name} file: writing the survey there would overwrite it")
+    job = SurveyJob(source=source, radius=radius, out=out, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
+                    known_map=map_name, laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                    range_sigma=range_sigma, min_intensity=min_intensity, max_range=max_range, scan_topic=scan_topic,
+                    odom_topic=odom_topic, scan_period=scan_period, odom_error=odom_error, plot=not no_plot)
+    try:
+        summary = run_survey(job)
+    except (ValueError, RecordingError, RuntimeError) as e:  # MapError, SourceError; GTSAM missing
+        _fail(str(e))
+    except OSError as e:
+        _fail(f"{e.filename or out}: {e.strerror or e}")
+    typer.echo(summary)
+
+
+@app.command()
 def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder for the CSV tables and the figure."),
            trials: int = typer.Option(200, "--trials", help="Monte-Carlo scans per pose for the noisy runs."),
            seed: int = typer.Option(0, "--seed", help="Random seed of the Monte-Carlo.")):

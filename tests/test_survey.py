@@ -1,0 +1,145 @@
+"""Beacon survey (issue 17): beacons found, clutter rejected, accuracy against the truth and the solver's own
+covariance, the map file written and read back, a known map kept (moved, missing, new), bad input."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("gtsam", reason="the survey needs GTSAM (pip install -e '.[survey]')")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from beaconloc.jobs.cli import app  # noqa: E402
+from beaconloc.model.maps import Cylinder, load_map, map_from_dict  # noqa: E402
+from beaconloc.model.sensors import RangeNoise, lidar_preset  # noqa: E402
+from beaconloc.pipeline.survey import CHI2_2DOF_999, SurveySettings, survey  # noqa: E402
+from beaconloc.sim.robot import DiffDriveRobot, OdometryErrors  # noqa: E402
+from beaconloc.sim.scenarios import PathFollow, run  # noqa: E402
+from beaconloc.sim.simulate import write_recording  # noqa: E402
+from beaconloc.sim.simulator import World  # noqa: E402
+
+R = 0.04
+#: a 7 m x 5 m hall: 8 reflectors, 2 clutter cylinders of other radii (2.5 and 7 cm)
+BEACONS = [(1.0, 1.0), (3.5, 0.6), (6.0, 1.2), (6.3, 3.8), (3.6, 4.4), (0.8, 4.0), (2.2, 2.6), (4.9, 2.4)]
+CLUTTER = [Cylinder(2.3, 1.3, 0.025), Cylinder(4.8, 3.6, 0.07)]
+PATH = np.array([[1.6, 1.8], [5.4, 1.8], [5.4, 3.2], [1.6, 3.2]])
+
+
+def hall(beacons=BEACONS) -> "object":
+    return map_from_dict({"name": "hall", "beacons": [{"id": i + 1, "x": x, "y": y, "radius": R}
+                                                      for i, (x, y) in enumerate(beacons)],
+                          "field": {"x_min": 0, "x_max": 7, "y_min": 0, "y_max": 5},
+                          "walls": [[0, 0, 7, 0], [7, 0, 7, 5], [7, 5, 0, 5], [0, 5, 0, 0]]})
+
+
+@pytest.fixture(scope="module")
+def drive():
+    """A 16 s loop with the Hokuyo preset at 1 cm noise and mildly wrong wheel odometry."""
+    m = hall()
+    lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=0.01), scan_period=0.1)
+    world = World.from_map(m, include_walls=True, clutter=CLUTTER)
+    robot = DiffDriveRobot(errors=OdometryErrors(radius_scale_left=1.002, wheel_base_scale=1.01))
+    sim = run(world, lidar, robot, PathFollow(PATH, closed=True, speed=0.5, lookahead=0.3), seconds=16.0, seed=3)
+    odom = np.column_stack([sim.odometry[:, 0], sim.odometry[:, 3:8]])
+    return m, sim, lidar, odom
+
+
+def _errors(res, m):
+    """(found pairs of (surveyed, true index), errors (n, 2))."""
+    pairs = []
+    for b in res.beacons:
+        d = np.hypot(m.beacon_xy[:, 0] - b.x, m.beacon_xy[:, 1] - b.y)
+        if d.min() < 0.1:
+            pairs.append((b, int(d.argmin())))
+    err = np.array([[b.x - m.beacons[i].x, b.y - m.beacons[i].y] for b, i in pairs])
+    return pairs, err
+
+
+def test_survey_finds_every_reflector_and_rejects_clutter(drive):
+    m, sim, lidar, odom = drive
+    res = survey(sim.scans, odom, lidar, SurveySettings(radius=R), initial_pose=sim.truth[0, 1:])
+    pairs, err = _errors(res, m)
+    assert sorted(i for _, i in pairs) == list(range(len(BEACONS)))       # every reflector, once
+    assert len(res.beacons) == len(BEACONS)                               # no phantom (clutter rejected)
+    for c in CLUTTER:
+        assert min(math.hypot(b.x - c.x, b.y - c.y) for b in res.beacons) > 0.3
+    assert float(np.sqrt(np.mean(np.sum(err ** 2, 1)))) < 0.005
+    # the covariance is a promise: no truth far outside its 99.9 % ellipse
+    nees = [e @ np.linalg.solve(b.cov, e) for (b, _), e in zip(pairs, err)]
+    assert max(nees) < 3 * CHI2_2DOF_999
+    assert [b.id for b in sorted(res.beacons, key=lambda b: (round(b.x, 3), round(b.y, 3)))] == \
+        [f"S{k:03d}" for k in range(1, len(BEACONS) + 1)]
+    assert all(b.sightings >= 5 and b.status == "new" for b in res.beacons)
+    # the solved trajectory follows the truth
+    e = res.poses[:, 1:3] - sim.truth[:, 1:3]
+    assert float(np.sqrt(np.nanmean(np.sum(e ** 2, 1)))) < 0.01
+
+
+def test_known_map_reports_moved_missing_new_and_one_moved_does_not_bend_the_others(drive):
+    m, sim, lidar, odom = drive
+    known = [list(p) for p in BEACONS[:-1]]          # beacon 8 is not in the known map: new
+    known[2] = [6.0, 1.23]                           # beacon 3 stands 3 cm from where the known map says: moved
+    known.append([3.4, 2.4])                         # a known beacon that is not there (in clear view): missing
+    km = hall(known)
+    res = survey(sim.scans, odom, lidar, SurveySettings(radius=R), known=km)
+    by_id = {b.id: b for b in res.beacons}
+    assert sorted(b.id for b in res.moved) == ["3"]
+    mv = by_id["3"]
+    assert mv.displacement[1] == pytest.approx(-0.03, abs=0.005) and mv.mahalanobis > 4
+    assert [x.id for x in res.missing] == ["8"]
+    assert [b.id for b in res.new] == ["S001"] and abs(by_id["S001"].x - 4.9) < 0.01
+    kept = [b for b in res.beacons if b.status == "kept"]
+    assert len(kept) == 6
+    for b in kept:      # robust anchoring: the others stay where they are
+        i = int(b.id) - 1
+        assert math.hypot(b.x - BEACONS[i][0], b.y - BEACONS[i][1]) < 0.005
+
+
+def test_cli_writes_the_map_file_and_it_loads(drive, tmp_path):
+    m, sim, lidar, odom = drive
+    rec = tmp_path / "rec"
+    write_recording(sim, rec)
+    out = tmp_path / "MAP.yaml"
+    x, y, th = (float(v) for v in sim.truth[0, 1:])
+    r = CliRunner().invoke(app, ["survey", str(rec), "--radius", str(R), "--out", str(out), "--initial-pose",
+                                 f"{x!r},{y!r},{th!r}", "--range-sigma", "0.01"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load(out.read_text())
+    ids = [b["id"] for b in doc["beacons"]]
+    assert ids == [f"S{k:03d}" for k in range(1, len(BEACONS) + 1)]
+    for b in doc["beacons"]:
+        xx, xy, yy = b["cov"]
+        assert 0 < xx < 1e-4 and 0 < yy < 1e-4 and xy * xy < xx * yy
+        assert b["sightings"] >= 5 and b["radius"] == R
+    f = doc["field"]
+    px, py = sim.truth[:, 1], sim.truth[:, 2]
+    assert f["x_min"] == pytest.approx(px.min() - 0.5, abs=0.02) and f["y_max"] == pytest.approx(py.max() + 0.5, abs=0.02)
+    assert (tmp_path / "survey.png").stat().st_size > 10_000
+    # anchored to the true map, every beacon keeps its numeric id: the file loads with today's loader
+    out2 = tmp_path / "KEPT.yaml"
+    known = tmp_path / "known.yaml"
+    known.write_text(yaml.safe_dump({"beacons": [{"id": i + 1, "x": bx, "y": by, "radius": R}
+                                                 for i, (bx, by) in enumerate(BEACONS)]}))
+    r = CliRunner().invoke(app, ["survey", str(rec), "--radius", str(R), "--out", str(out2), "--map", str(known),
+                                 "--range-sigma", "0.01", "--no-plot"])
+    assert r.exit_code == 0, r.output
+    loaded = load_map(out2)
+    assert len(loaded.beacons) == len(BEACONS)
+    assert np.abs(loaded.beacon_xy - np.array(BEACONS)).max() < 0.005
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["survey", str(tmp_path / "nope"), "--radius", "0.04", "--out", str(tmp_path / "m.yaml")])
+    assert r.exit_code == 2 and "give exactly one of --initial-pose" in r.output
+    r = runner.invoke(app, ["survey", str(tmp_path / "nope"), "--radius", "-1", "--out", str(tmp_path / "m.yaml"),
+                            "--initial-pose", "0,0,0"])
+    assert r.exit_code == 2 and "--radius: expected a finite number >= 0" in r.output
+    r = runner.invoke(app, ["survey", str(tmp_path / "nope"), "--radius", "0.04", "--out", str(tmp_path / "m.yaml"),
+                            "--initial-pose", "0,0,0"])
+    assert r.exit_code == 2 and "no such file or folder" in r.output and "Traceback" not in r.output
+    with pytest.raises(ValueError, match="flat reflectors"):
+        SurveySettings(radius=0.0)
