@@ -212,7 +212,9 @@ def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, 
     t_sim = time.perf_counter() - t0
     od = sim.odometry
     odom = np.column_stack([od[:, 0], od[:, 3:8]])
-    st = settings or SurveySettings(radius=RADIUS)
+    k, b = ODOMETRY[odometry].k_left, DiffDriveRobot().params.wheel_base
+    # the odometry noise model told the simulated robot's slip (per wheel k: along k d / 2, heading 2 k d / b^2)
+    st = settings or SurveySettings(radius=RADIUS, odom_slip=max(k / 2, 1e-6), odom_turn_slip=max(2 * k / b ** 2, 1e-6))
     res = survey(sim.scans, odom, lidar, st, initial_pose=sim.truth[0, 1:])
     out = dict(case=name, seconds=seconds, odometry=odometry, scans=len(sim.scans), sim_s=t_sim, **score(res, truth))
     out.update({k: res.stats[k] for k in ("seconds", "seconds_front_end", "seconds_solve", "seconds_marginals",

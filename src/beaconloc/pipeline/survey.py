@@ -842,7 +842,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
     xy = batch.landmark_xy()
     cov = batch.marginals()
     t_marg = time.perf_counter()
-    beacons = []
+    beacons, cand_extra = [], []
     for j in included:
         j = int(j)
         beacons.append(SurveyedBeacon("", float(xy[j][0]), float(xy[j][1]), st.radius, cov[j], int(n_sight[j]),
@@ -872,6 +872,12 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
             b.displacement = disp
             b.mahalanobis = float(math.sqrt(max(disp @ np.linalg.solve(C, disp), 0.0)))
             b.status = "moved" if (j in moved_anchor or b.mahalanobis ** 2 > CHI2_2DOF_999) else "kept"
+    for b in [b for b in beacons if b.status == "new"]:   # the solver could not locate it: not a beacon
+        sd = float(math.sqrt(max(np.linalg.eigvalsh(b.cov)[-1], 0.0)))
+        if sd > st.max_sigma:
+            beacons.remove(b)
+            cand_extra.append(Candidate(b.x, b.y, b.sightings, b.n_view,
+                                        f"located to {1e3 * sd:.0f} mm only (> {1e3 * st.max_sigma:.0f} mm)"))
     # known beacons never seen (or dropped): missing when in clear view often enough
     unobserved = []
     if known is not None:
@@ -909,6 +915,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         if j in {int(i) for i in included}:
             continue
         cand.append(Candidate(float(cxy[j][0]), float(cxy[j][1]), int(n_sight[j]), int(views.get(j, 0)), why))
+    cand += cand_extra
     stats = dict(scans=len(fe.tracks), detections=fe.n_detections, sightings=int(len(scan_k)),
                  candidates=int(is_rep.sum()), key_scans=int(len(batch.keys)), factors=int(batch.graph.size()),
                  rounds=rounds, iterations=int(batch.iterations), final_error=float(batch.error),
