@@ -26,6 +26,7 @@ each dynamic edge behind its newest sample, and a new parent replaces a child's 
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
@@ -85,22 +86,49 @@ class _Edge:
     t: List[float] = field(default_factory=list)
     v: List[Tuple[float, float, float]] = field(default_factory=list)
     _arr: Optional[Tuple[np.ndarray, np.ndarray]] = None  # (stamps (K,), values (K, 3) yaw unwrapped), sorted
-    newest: Optional[float] = None   # with a cache_time: the newest and oldest sample stamps kept
-    oldest: Optional[float] = None
+
+    def insert(self, stamp: float, vals: Tuple[float, float, float]) -> None:
+        """Keep ``t`` sorted (a sample at a stamp already held replaces it: the last one wins)."""
+        t = self.t
+        if not t or stamp > t[-1]:
+            t.append(stamp)
+            self.v.append(vals)
+            return
+        i = bisect.bisect_left(t, stamp)
+        if i < len(t) and t[i] == stamp:
+            self.v[i] = vals
+        else:
+            t.insert(i, stamp)
+            self.v.insert(i, vals)
 
     def arrays(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(stamps (K,), values (K, 3) with the yaw unwrapped), sorted, for vectorised lookups."""
         if self._arr is None:
             t = np.asarray(self.t, dtype=np.float64)
-            v = np.asarray(self.v, dtype=np.float64).reshape(-1, 3)
-            order = np.argsort(t, kind="stable")
-            t, v = t[order], v[order]
-            if t.size > 1:  # duplicate stamps: the last sample wins
-                keep = np.append(np.diff(t) > 0, True)
-                t, v = t[keep], v[keep]
-            v = v.copy()
+            v = np.asarray(self.v, dtype=np.float64).reshape(-1, 3).copy()
             v[:, 2] = np.unwrap(v[:, 2])
             self._arr = (t, v)
         return self._arr
+
+    def at(self, stamp: float, tolerance: float) -> Tuple[float, float, float]:
+        """The edge at one stamp, in pure Python (a live node's per-scan lookups): interpolated between
+        the bracketing samples, the yaw along the shorter arc; the end sample within ``tolerance``."""
+        t, v = self.t, self.v
+        if self.static:
+            return v[0]
+        if stamp < t[0] - tolerance or stamp > t[-1] + tolerance:
+            bad = stamp
+            raise TFError(f"transform {self.parent} -> (child) is known from {t[0]:.6f} to {t[-1]:.6f} s, "
+                          f"not at {bad:.6f} s (no extrapolation)")
+        if stamp <= t[0]:
+            return v[0]
+        if stamp >= t[-1]:
+            return v[-1]
+        i = bisect.bisect_right(t, stamp)
+        a, b = v[i - 1], v[i]
+        u = (stamp - t[i - 1]) / (t[i] - t[i - 1])
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]),
+                math.remainder(a[2] + u * math.remainder(b[2] - a[2], 2 * math.pi), 2 * math.pi))
 
 
 class TransformBuffer:
@@ -135,29 +163,18 @@ class TransformBuffer:
         if static:
             e.static, e.t, e.v = True, [float(stamp)], [vals]
         elif not e.static:
-            e.t.append(float(stamp))
-            e.v.append(vals)
-            if self.cache_time is not None:
-                self._prune(e, float(stamp))
+            e.insert(float(stamp), vals)
+            if self.cache_time is not None and e.t[0] < e.t[-1] - self.cache_time:
+                del_to = bisect.bisect_left(e.t, e.t[-1] - self.cache_time)
+                del e.t[:del_to], e.v[:del_to]
         e._arr = None
-
-    def _prune(self, e: _Edge, stamp: float) -> None:
-        """Drop the samples older than ``cache_time`` behind the edge's newest (``e.newest`` kept)."""
-        e.newest = stamp if e.newest is None else max(e.newest, stamp)
-        horizon = e.newest - self.cache_time
-        if e.oldest is None or e.oldest > stamp:
-            e.oldest = stamp
-        if e.oldest < horizon:
-            keep = [k for k, t in enumerate(e.t) if t >= horizon]
-            e.t, e.v = [e.t[k] for k in keep], [e.v[k] for k in keep]
-            e.oldest = min(e.t)
 
     def latest(self, parent: str, child: str) -> Optional[float]:
         """The newest sample's stamp of the edge ``parent -> child`` (inf when static; None: no such edge)."""
         e = self._edges.get(frame_name(child))
         if e is None or e.parent != frame_name(parent) or not e.t:
             return None
-        return math.inf if e.static else max(e.t)
+        return math.inf if e.static else e.t[-1]
 
     def add_quaternion(self, parent: str, child: str, stamp: float, translation, rotation,
                        static: bool = False) -> None:
@@ -245,13 +262,33 @@ class TransformBuffer:
 
     def lookup(self, target: str, source: str, stamp: Optional[float] = None,
                tolerance: float = 0.0) -> np.ndarray:
-        """T_target_source at ``stamp`` (3,). ``stamp=None`` only for a chain of static edges."""
+        """T_target_source at ``stamp`` (3,). ``stamp=None`` only for a chain of static edges. (One stamp:
+        the edges are interpolated in plain Python, a few microseconds; :meth:`lookup_many` for arrays.)"""
         if stamp is None:
             if not self.is_static(target, source):
                 raise TFError(f"transform {frame_name(target)} -> {frame_name(source)} changes over time: "
                               "give a stamp")
             stamp = 0.0
-        return self.lookup_many(target, source, [stamp], tolerance)[0]
+        target, source = frame_name(target), frame_name(source)
+        stamp = float(stamp)
+        if not math.isfinite(stamp):
+            raise TFError("lookup stamps must be finite")
+        if target == source:
+            if target not in self:
+                raise TFError(f"no frame {target!r} in the transforms; frames: {', '.join(self.frames()) or '(none)'}")
+            return np.zeros(3)
+        x = y = yaw = 0.0
+        for child, sign in self._chain_edges(target, source):
+            try:
+                ex, ey, eyaw = self._edges[child].at(stamp, tolerance)
+            except TFError as err:
+                raise TFError(str(err).replace("(child)", child)) from None
+            if sign < 0:  # the inverse of T_parent_child
+                c, s = math.cos(eyaw), math.sin(eyaw)
+                ex, ey, eyaw = -(c * ex + s * ey), s * ex - c * ey, -eyaw
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y, yaw = x + c * ex - s * ey, y + s * ex + c * ey, yaw + eyaw
+        return np.array([x, y, float(wrap(yaw))])
 
     def samples(self, parent: str, child: str) -> Tuple[np.ndarray, np.ndarray]:
         """The stamps (K,) and values (K, 3) of the one dynamic edge ``parent -> child`` (yaw wrapped)."""
