@@ -127,3 +127,30 @@ def test_tracker_noise_scale_grows_to_an_injected_noise_3x_and_holds_its_promise
     assert 6.0 < np.median(lam[len(lam) // 4:]) < 13.0   # lambda ~ 9 = 3^2 after its start-up
     assert np.count_nonzero(q > 16.266) <= _max_outside(q.size)
     assert np.sqrt(np.mean(e ** 2)) < 0.01         # and the tracker keeps the pose (mm level)
+
+
+def test_single_scan_covariance_holds_with_grazing_rays():
+    # The fit's own covariance (no variance factor) with the exact noise, 10 mm on every ray: rays that
+    # graze their beacon make the linearised covariance too tight (4.5 % of fixes outside their 99.9 %
+    # ellipse before the second-order term of cpp/src/refine.cpp; 0.75 % with it, at 60 poses x 40).
+    m = load_map("robot-at-factory-lite-asym5")
+    lid = lidar_preset("simtwo").with_(noise=RangeNoise(constant=0.01))
+    det = replace(DetectorConfig.for_lidar(lid, float(m.beacon_radii[0])), max_residual=math.inf)
+    world = World.from_map(m)
+    loc = Localizer(m, lid, LocalizerSettings(scale_covariance=False), detector=det)
+    rng = np.random.default_rng(11)
+    q = []
+    for _ in range(50):
+        p = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.4, 0.4), rng.uniform(-math.pi, math.pi)])
+        for _ in range(16):
+            scan, _ = simulate_scan(world, lid, p, rng=rng)
+            f = loc.localize(scan, prior=p)
+            if f.status != "ok":                     # (1 in ~2,000 at this noise: no fix)
+                continue
+            e = p - f.pose
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            q.append(float(e @ np.linalg.solve(f.cov, e)))
+    q = np.array(q)
+    assert q.size >= 790
+    assert np.mean(q > 16.266) <= 0.02                  # the target, on the fit's covariance alone
+    assert 2.5 < np.mean(np.sort(q)[:int(0.99 * q.size)]) < 3.4   # and not bought by inflating it: NEES ~ 3

@@ -16,6 +16,12 @@ namespace beaconloc {
 
 namespace {
 
+/// The variance of a grazing ray's second-order term (refine.hpp) taken twice: the higher orders grow
+/// faster still towards the tangent. Monte-Carlo at 60 poses x 40 scans (asym5 map, 10 mm range
+/// noise): 4.5 % of fixes outside their 99.9 % ellipse without the term, 1.5 % with it once, 0.75 %
+/// with it twice (0.002 m noise: 0.67, 0.46, 0.33 %).
+constexpr double kGrazingFactor = 2.0;
+
 /// The rays of the refinement in arrays (structure of arrays), padded to a multiple of 4 with rays of
 /// weight 0: ux, uy the laser-frame direction, z the range, w the weight 1 / sigma^2, (bx, by) and
 /// R2 the centre and squared radius of its beacon (map frame); the vectors may be longer than n_pad.
@@ -211,6 +217,57 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
     cost = f;
     return used;
   };
+  // The covariance's second-order term of the rays that graze their beacon (refine.hpp): C (3x3, the
+  // fit's H^-1 at the pose x0, y0, th0) becomes C + C M C with M = sum_k e_k w_k^2 J_k^T J_k,
+  // e_k = (R^2 / w^3)^2 (g_k^T C g_k)^2 / 2 the variance of ray k's second-order term.
+  auto add_grazing_variance = [&](double x0, double y0, double th0, double* C) {
+    double c, s;
+    fastmath::sincos_fast(th0, &s, &c);
+    const double ox = x0 + c * mx - s * my, oy = y0 + s * mx + c * my;
+    const double dox = -s * mx - c * my, doy = c * mx - s * my;
+    const double cl = c * cm - s * sm, sl = s * cm + c * sm;
+    double m00 = 0, m01 = 0, m02 = 0, m11 = 0, m12 = 0, m22 = 0;
+    auto one = [&](double rux, double ruy, double wgt, double bx, double by, double R2) {
+      const double ux = cl * rux - sl * ruy, uy = sl * rux + cl * ruy;
+      const double dx = bx - ox, dy = by - oy;
+      const double sd = ux * dx + uy * dy;
+      const double disc = sd * sd - (dx * dx + dy * dy) + R2;
+      if (!(disc > 0.0) || sd <= 0.0 || !(wgt > 0.0)) return;
+      // g = d b / d (x, y, theta), b = u x d the impact parameter
+      const double g0 = uy, g1 = -ux, g2 = -sd - ux * doy + uy * dox;
+      const double sb2 = g0 * (C[0] * g0 + C[1] * g1 + C[2] * g2) + g1 * (C[3] * g0 + C[4] * g1 + C[5] * g2) +
+                         g2 * (C[6] * g0 + C[7] * g1 + C[8] * g2);
+      // e = (rho'')^2 sb2^2 / 2 (times the factor), rho''^2 = R^4 / disc^3; a ray whose e is below
+      // 1e-6 of its range variance 1 / wgt changes nothing and is passed over before the square root
+      const double e = kGrazingFactor * 0.5 * R2 * R2 * sb2 * sb2 / (disc * disc * disc);
+      const double f = e * wgt * wgt;
+      if (!(f > 1e-6 * wgt) || !std::isfinite(f)) return;
+      const double iw = 1.0 / std::sqrt(disc);
+      const double jx = -ux - (dx - sd * ux) * iw;
+      const double jy = -uy - (dy - sd * uy) * iw;
+      const double jphi = (-uy * dx + ux * dy) * (1.0 - sd * iw);
+      const double j2 = jx * dox + jy * doy + jphi;
+      m00 += f * jx * jx; m01 += f * jx * jy; m02 += f * jx * j2;
+      m11 += f * jy * jy; m12 += f * jy * j2; m22 += f * j2 * j2;
+    };
+#if BEACONLOC_AVX2_PATHS
+    if (avx2) {
+      for (int k = 0; k < soa.n; ++k) one(soa.ux[k], soa.uy[k], soa.w[k], soa.bx[k], soa.by[k], soa.R2[k]);
+    } else
+#endif
+    {
+      for (const Ray& ray : rays) one(ray.ux, ray.uy, ray.w, ray.bx, ray.by, ray.R2);
+    }
+    const double M[9] = {m00, m01, m02, m01, m11, m12, m02, m12, m22};
+    double CM[9], out[9];
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) CM[3 * a + b] = C[3 * a] * M[b] + C[3 * a + 1] * M[3 + b] + C[3 * a + 2] * M[6 + b];
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b)
+        out[3 * a + b] = C[3 * a + b] + CM[3 * a] * C[b] + CM[3 * a + 1] * C[3 + b] + CM[3 * a + 2] * C[6 + b];
+    for (int a = 0; a < 3; ++a)
+      for (int b = a; b < 3; ++b) C[3 * a + b] = C[3 * b + a] = 0.5 * (out[3 * a + b] + out[3 * b + a]);
+  };
   // Gauss-Newton with backtracking: a step that raises the cost is halved from the last accepted
   // pose (grazing rays make the cost strongly curved, and rays come and go at the edges: a full step
   // can overshoot and oscillate). Out of iterations, the last accepted pose is the answer.
@@ -277,6 +334,7 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
   // symmetrise; a normal matrix that is not positive definite (grazing rays of two beacons) keeps the start
   for (int a = 0; a < 3; ++a)
     for (int bb = a + 1; bb < 3; ++bb) out.cov.m[3 * a + bb] = out.cov.m[3 * bb + a] = 0.5 * (Hinv[3 * a + bb] + Hinv[3 * bb + a]);
+  add_grazing_variance(x, y, th, out.cov.m);
   if (!(out.cov.m[0] > 0 && out.cov.m[4] > 0 && out.cov.m[8] > 0) || !is_valid_covariance(out.cov)) return start;
   out.cost = cost;
   if (refined) *refined = true;

@@ -12,7 +12,18 @@
 // sum_k (z_k - rho_k)^2 / sigma_k^2; rays that miss the circle at the current pose
 // (s^2 - |d|^2 + R^2 <= 0) are left out of that iteration (scoring them against their closest
 // approach instead, as the detector does, came out 4 % worse in position RMSE on the pipeline
-// benchmark's scans), as are radius-0 beacons. Covariance (J^T W J)^-1 at the solution.
+// benchmark's scans), as are radius-0 beacons.
+// Covariance: H^-1 = (J^T W J)^-1 at the solution, plus the variance of each ray's second-order term
+// (the linearisation fails on rays that graze their beacon). rho_k depends on the ray's impact
+// parameter b_k = u_k x d (its distance from the centre) with curvature rho'' = R_j^2 / w^3, which
+// grows without bound towards the tangent (w -> 0); with b_k uncertain by sigma_b^2 = g_k^T H^-1 g_k
+// (g_k = d b_k / d pose), the term rho'' delta^2 / 2 of a Gaussian delta has variance
+//   e_k = (R_j^2 / w^3)^2 sigma_b^4 / 2, taken twice for the higher orders (kGrazingFactor in refine.cpp),
+// so that ray k's range is modelled with variance sigma_k^2 + e_k. The pose is the estimate on the
+// weights W = 1 / sigma_k^2 (unchanged); its covariance is the sandwich
+//   cov = H^-1 (J^T W (W^-1 + E) W J) H^-1 = H^-1 + H^-1 (sum_k e_k / sigma_k^4 J_k^T J_k) H^-1.
+// (Without it, 1.9 % of single-scan fixes on simulated SimTwo scans with their exact noise fell
+// outside their 99.9 % ellipse, 0.75 % with it; 4.5 % and 0.75 % at 10 mm noise; the estimate unchanged.)
 #pragma once
 #include "beaconloc/detect.hpp"
 #include "beaconloc/types.hpp"

@@ -329,7 +329,8 @@ def thesis(out: Path = typer.Option(Path("out/thesis"), "--out", help="Folder fo
               f"(reference {s['oracle_rmse_pos'] * 1000:.3f}, ratio {s['noisy_rmse_pos'] / s['oracle_rmse_pos']:.3f}; "
               f"CRLB {s['crlb_pos'] * 1000:.3f}), heading RMSE {s['noisy_rmse_theta'] * 180 / 3.141592653589793:.4f} deg "
               f"(reference {s['oracle_rmse_theta'] * 180 / 3.141592653589793:.4f}, ratio "
-              f"{s['noisy_rmse_theta'] / s['oracle_rmse_theta']:.3f}; CRLB {s['crlb_theta'] * 180 / 3.141592653589793:.4f})")
+              f"{s['noisy_rmse_theta'] / s['oracle_rmse_theta']:.3f}; CRLB {s['crlb_theta'] * 180 / 3.141592653589793:.4f}); "
+              f"ok rows outside their 99.9 % ellipse: {100 * s['noisy_outside']:.2f} % (consistent: 0.1 %)")
     err.print("wrote " + ", ".join(str(p) for p in written + [out / "summary.json"]), highlight=False)
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from beaconloc.jobs.evaluate import CHI2_3DOF_999
 from beaconloc.model.maps import load_map
 from beaconloc.model.scan import Scan, normalize_ranges
 from beaconloc.model.sensors import THESIS_T_BASE_LASER, RangeNoise, lidar_preset
@@ -123,12 +124,14 @@ def run_thesis(trials: int = 200, seed: int = 0, progress=None) -> ThesisResult:
         true_r, tags = world.cast_scans(pose[None], lidn)
         ranges, _, tg = measure(lidn, np.repeat(true_r, trials, axis=0), np.repeat(tags, trials, axis=0), rng)
         err, err_o = [], []
-        n_ok = 0
+        n_ok = n_out = 0
         ray_idx = np.nonzero(tags[0] >= 0)[0]
         for k in range(trials):
             fix = locn.localize(Scan.from_model(lidn, 0.0, ranges[k]), prior=pose)
             if fix.has_pose:
-                n_ok += fix.status == "ok"
+                if fix.status == "ok":
+                    n_ok += 1
+                    n_out += _outside_999(fix.pose, fix.cov, pose)
                 err.append(_pose_err(fix.pose, pose))
             else:
                 err.append((math.nan, math.nan))
@@ -140,7 +143,8 @@ def run_thesis(trials: int = 200, seed: int = 0, progress=None) -> ThesisResult:
         res.noisy.append(dict(i=i, trials=trials, rmse_pos=_rmse(err[:, 0]), rmse_theta=_rmse(err[:, 1]),
                               crlb_pos=bound.pos_rmse, crlb_theta=bound.theta_rmse,
                               oracle_rmse_pos=_rmse(err_o[:, 0]), oracle_rmse_theta=_rmse(err_o[:, 1]),
-                              n_ok=n_ok, n_no_fix=int(np.isnan(err[:, 0]).sum())))
+                              n_ok=n_ok, n_no_fix=int(np.isnan(err[:, 0]).sum()), n_outside=n_out,
+                              outside=n_out / n_ok if n_ok else math.nan))
         if progress:
             progress(i, len(truths))
     return res
@@ -150,6 +154,14 @@ def _scan(world, lidar, pose, rng) -> Scan:
     true_r, tags = world.cast_scans(np.asarray(pose, float)[None], lidar)
     ranges, _, _ = measure(lidar, true_r[0], tags[0], rng)
     return Scan.from_model(lidar, 0.0, ranges)
+
+
+def _outside_999(est, cov, truth) -> bool:
+    """Whether the truth lies outside the estimate's 99.9 % pose ellipsoid: e^T cov^-1 e > chi2(3)
+    99.9 % = 16.27, e = truth - est (heading wrapped)."""
+    e = np.asarray(truth, float) - np.asarray(est, float)
+    e[2] = math.remainder(e[2], 2 * math.pi)
+    return bool(e @ np.linalg.solve(np.asarray(cov, float), e) > CHI2_3DOF_999)
 
 
 def _pose_err(est, truth) -> tuple[float, float]:
@@ -179,7 +191,8 @@ def write_thesis(res: ThesisResult, out: Path) -> list[Path]:
     dump("positions.csv", res.positions, ["i", "x_est", "x_true", "err_x", "y_est", "y_true", "err_y", "theta_est",
                                           "theta_true", "err_theta", "status", "n_beacons"])
     dump("positions_noisy.csv", res.noisy, ["i", "trials", "rmse_pos", "rmse_theta", "crlb_pos", "crlb_theta",
-                                            "oracle_rmse_pos", "oracle_rmse_theta", "n_ok", "n_no_fix"])
+                                            "oracle_rmse_pos", "oracle_rmse_theta", "n_ok", "n_no_fix",
+                                            "n_outside", "outside"])
     written.append(plot_thesis(res, out / "positions.png"))
     return written
 
@@ -240,12 +253,13 @@ def format_report(res: ThesisResult):
     tables.append(t)
     t = Table(title="Table 4.5 with the simtwo noise model: Monte-Carlo RMSE vs reference and bound")
     for c in ("pose", "trials", "beaconloc pos (mm)", "reference pos (mm)", "CRLB pos (mm)", "beaconloc theta (deg)",
-              "reference theta (deg)", "CRLB theta (deg)"):
+              "reference theta (deg)", "CRLB theta (deg)", "ok outside 99.9 %"):
         t.add_column(c, justify="right")
     for r in res.noisy:
         t.add_row(str(r["i"]), str(r["trials"]), f"{1000 * r['rmse_pos']:.3f}", f"{1000 * r['oracle_rmse_pos']:.3f}",
                   f"{1000 * r['crlb_pos']:.3f}", f"{math.degrees(r['rmse_theta']):.4f}",
-                  f"{math.degrees(r['oracle_rmse_theta']):.4f}", f"{math.degrees(r['crlb_theta']):.4f}")
+                  f"{math.degrees(r['oracle_rmse_theta']):.4f}", f"{math.degrees(r['crlb_theta']):.4f}",
+                  f"{100 * r['outside']:.1f} %")
     tables.append(t)
     return tables
 
@@ -262,4 +276,5 @@ def summary(res: ThesisResult) -> dict:
                 thesis_rmse_pos=float(np.sqrt(np.mean(thesis ** 2))),
                 noisy_rmse_pos=pooled("rmse_pos"), noisy_rmse_theta=pooled("rmse_theta"),
                 oracle_rmse_pos=pooled("oracle_rmse_pos"), oracle_rmse_theta=pooled("oracle_rmse_theta"),
-                crlb_pos=pooled("crlb_pos"), crlb_theta=pooled("crlb_theta"))
+                crlb_pos=pooled("crlb_pos"), crlb_theta=pooled("crlb_theta"),
+                noisy_outside=sum(r["n_outside"] for r in res.noisy) / max(sum(r["n_ok"] for r in res.noisy), 1))
