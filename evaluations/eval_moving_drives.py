@@ -6,7 +6,9 @@ its prior (``Localizer.localize_sequence``), no deskew: the moving robot's scans
   correct    status ok and within 10 cm of the truth,
   wrong      status ok and farther (a confident wrong pose, typically the rectangle's half-turned twin),
   ambiguous, no_fix.
-The static-scan evaluation (``eval_identification``) cannot see skew; this one can.
+The static-scan evaluation (``eval_identification``) cannot see skew; this one can. Beside them, over
+the correct rows: the position RMSE (mm), and the share of the ok rows whose truth lies outside their
+own 99.9 % pose ellipse (e^T P^-1 e > 16.27; a consistent covariance: 0.1 %).
 
     python -m evaluations.eval_moving_drives [--seeds 1-8] [--clutter 3,6] [--seconds 10] [--map NAME]
 """
@@ -16,6 +18,9 @@ import argparse
 import math
 from collections import Counter
 
+import numpy as np
+
+from beaconloc.jobs.evaluate import CHI2_3DOF_999
 from beaconloc.model.maps import load_map
 from beaconloc.pipeline.localizer import Localizer
 from beaconloc.sim.simulate import SimulationSpec, make_lidar, run_spec
@@ -32,8 +37,22 @@ def run(map_name: str, seed: int, n_clutter: int, seconds: float) -> Counter:
             counts[fix.status] += 1
             continue
         t = truth[round(float(fix.stamp), 6)]
-        counts["correct" if math.hypot(fix.pose[0] - t[1], fix.pose[1] - t[2]) <= 0.10 else "wrong"] += 1
+        e = np.array([t[1] - fix.pose[0], t[2] - fix.pose[1], math.remainder(t[3] - fix.pose[2], 2 * math.pi)])
+        d = math.hypot(e[0], e[1])
+        counts["correct" if d <= 0.10 else "wrong"] += 1
+        counts["outside"] += float(e @ np.linalg.solve(fix.cov, e)) > CHI2_3DOF_999
+        if d <= 0.10:
+            counts["sq_err"] += d * d
     return counts
+
+
+def _rmse_mm(k: Counter) -> float:
+    return 1e3 * math.sqrt(k["sq_err"] / k["correct"]) if k["correct"] else math.nan
+
+
+def _outside(k: Counter) -> float:
+    n_ok = k["correct"] + k["wrong"]
+    return 100.0 * k["outside"] / n_ok if n_ok else math.nan
 
 
 def _seeds(text: str) -> list:
@@ -51,15 +70,19 @@ def main(argv=None) -> int:
     ap.add_argument("--map", default="robot-at-factory-lite-asym5")
     a = ap.parse_args(argv)
     total: Counter = Counter()
-    print(f"{'seed':>4} {'clutter':>7} {'correct':>7} {'wrong':>5} {'ambiguous':>9} {'no_fix':>6}")
+    print(f"{'seed':>4} {'clutter':>7} {'correct':>7} {'wrong':>5} {'ambiguous':>9} {'no_fix':>6} "
+          f"{'RMSE mm':>8} {'outside 99.9 %':>14}")
     for c in (int(v) for v in a.clutter.split(",")):
         for s in _seeds(a.seeds):
             k = run(a.map, s, c, a.seconds)
             total.update(k)
-            print(f"{s:>4} {c:>7} {k['correct']:>7} {k['wrong']:>5} {k['ambiguous']:>9} {k['no_fix']:>6}")
+            print(f"{s:>4} {c:>7} {k['correct']:>7} {k['wrong']:>5} {k['ambiguous']:>9} {k['no_fix']:>6} "
+                  f"{_rmse_mm(k):8.2f} {_outside(k):13.1f}%")
     n_ok = total["correct"] + total["wrong"]
-    print(f"all: {sum(total.values())} scans, ok {n_ok} (wrong {total['wrong']}), ambiguous {total['ambiguous']}, "
-          f"no_fix {total['no_fix']}")
+    n = sum(total[k] for k in ("correct", "wrong", "ambiguous", "no_fix"))
+    print(f"all: {n} scans, ok {n_ok} (wrong {total['wrong']}), ambiguous {total['ambiguous']}, "
+          f"no_fix {total['no_fix']}; correct rows' position RMSE {_rmse_mm(total):.2f} mm, ok rows outside their "
+          f"99.9 % ellipse {_outside(total):.1f} % (consistent: 0.1 %)")
     return 1 if total["wrong"] else 0
 
 

@@ -41,7 +41,7 @@ from typing import Optional
 import numpy as np
 
 from beaconloc.io.formats import PosesWriter, write_truth
-from beaconloc.jobs.evaluate import evaluate
+from beaconloc.jobs.evaluate import CHI2_3DOF_999, evaluate
 from beaconloc.model.maps import Map, load_map
 from beaconloc.model.sensors import LidarModel, lidar_preset
 from beaconloc.pipeline.bounds import ray_crlb
@@ -88,6 +88,7 @@ class MethodResult:
     heading_rmse: float
     heading_max: float
     nees_mean: float = math.nan
+    outside: float = math.nan     # share of the rows with a covariance outside their 99.9 % ellipse (NEES > 16.27)
 
 
 @dataclass
@@ -135,17 +136,19 @@ def _stats(name, rows_pose, truth, var=None) -> MethodResult:
     has = np.all(np.isfinite(P), axis=1)
     e = np.hypot(P[:, 0] - truth[:, 0], P[:, 1] - truth[:, 1])[has]
     eth = np.abs((P[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi)[has]
-    nees = math.nan
+    nees = outside = math.nan
     if var is not None:
         V = np.asarray(var, float)
         ok = has & np.all(np.isfinite(V), axis=(1, 2))
         d = np.column_stack([P[:, 0] - truth[:, 0], P[:, 1] - truth[:, 1],
                              (P[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi])[ok]
         Vi = V[ok]
-        nees = float(np.mean([di @ np.linalg.solve(c, di) for di, c in zip(d, Vi)])) if len(d) else math.nan
+        q = np.array([di @ np.linalg.solve(c, di) for di, c in zip(d, Vi)])
+        if q.size:
+            nees, outside = float(np.mean(q)), float(np.mean(q > CHI2_3DOF_999))
     f = (lambda a: float(np.sqrt(np.mean(a ** 2))) if a.size else math.nan)
     g = (lambda a: float(a.max()) if a.size else math.nan)
-    return MethodResult(name, len(P), int(has.sum()), f(e), g(e), f(eth), g(eth), nees)
+    return MethodResult(name, len(P), int(has.sum()), f(e), g(e), f(eth), g(eth), nees, outside)
 
 
 def single_scan_oracle(sim: SimRun, m: Map, lidar: LidarModel, loc: Optional[Localizer] = None,
@@ -380,14 +383,15 @@ def print_demo_table(result: DemoResult, console=None) -> None:
     tab = Table(title=f"beaconloc demo: {DEMO_MAP}, {DEMO_LIDAR} LiDAR, {result.seconds:g} s, "
                       f"{result.n_scans} scans, seed {result.seed}")
     for c in ("method", "scans with pose", "pos RMSE (mm)", "pos max (mm)", "heading RMSE (deg)",
-              "heading max (deg)", "NEES (3 = consistent)"):
+              "heading max (deg)", "NEES (3 = consistent)", "outside 99.9 % (0.1 %)"):
         tab.add_column(c, justify="right" if c != "method" else "left")
     for mr in result.methods:
         tab.add_row(mr.name, f"{mr.n_with_pose}/{mr.n_scans}", f"{1000 * mr.position_rmse:.2f}",
                     f"{1000 * mr.position_max:.2f}", f"{math.degrees(mr.heading_rmse):.3f}",
-                    f"{math.degrees(mr.heading_max):.3f}", "" if math.isnan(mr.nees_mean) else f"{mr.nees_mean:.2f}")
+                    f"{math.degrees(mr.heading_max):.3f}", "" if math.isnan(mr.nees_mean) else f"{mr.nees_mean:.2f}",
+                    "" if math.isnan(mr.outside) else f"{100 * mr.outside:.1f} %")
     tab.add_row("CRLB (one scan, every ray)", "", f"{1000 * result.crlb_position_rmse:.2f}", "",
-                f"{math.degrees(result.crlb_heading_rmse):.3f}", "", "")
+                f"{math.degrees(result.crlb_heading_rmse):.3f}", "", "", "")
     console.print(tab)
     e = result.method("EKF")
     for name in ("single scan (ok rows)", "single scan, twin picked by the truth",
