@@ -7,7 +7,9 @@ noisy scan each (the LiDAR preset's noise), no prior. A result is
   wrong      status ok but the pose is elsewhere (a confident wrong answer: must never happen),
   no_fix     no pose.
 With ``--clutter N`` the same is repeated with N random clutter objects (cylinders of other radii,
-boxes) in the field; poses inside or within 15 cm of an object are skipped.
+boxes) in the field; poses inside or within 15 cm of an object are skipped. Beside the counts: the
+correct rows' position RMSE (mm) and the share of ok rows whose truth lies outside their own 99.9 %
+pose ellipse (e^T P^-1 e > 16.27; a consistent covariance: 0.1 %).
 
     python -m evaluations.eval_identification [--step 0.1] [--headings 12] [--clutter 10] [--seed 0]
 """
@@ -19,6 +21,7 @@ from collections import Counter
 
 import numpy as np
 
+from beaconloc.jobs.evaluate import CHI2_3DOF_999
 from beaconloc.model.maps import Box, Cylinder, load_map
 from beaconloc.model.sensors import lidar_preset
 from beaconloc.pipeline.localizer import Localizer
@@ -63,6 +66,12 @@ def run(map_name: str, lidar_name: str, step: float, headings: int, n_clutter: i
                 fix = loc.localize(simulate_scan(world, lid, pose, rng=rng)[0])
                 c = classify(fix, pose)
                 counts[c] += 1
+                if c in ("correct", "wrong"):
+                    e = pose - fix.pose
+                    e[2] = math.remainder(e[2], 2 * math.pi)
+                    counts["outside"] += float(e @ np.linalg.solve(fix.cov, e)) > CHI2_3DOF_999
+                    if c == "correct":
+                        counts["sq_err"] += e[0] ** 2 + e[1] ** 2
                 if c == "wrong":
                     wrong.append((pose, fix.pose))
     return counts, wrong
@@ -76,14 +85,18 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lidar", default="simtwo")
     args = ap.parse_args(argv)
-    print(f"{'layout':32s} {'clutter':>7s} {'scans':>6s} {'correct':>8s} {'ambiguous':>9s} {'wrong':>6s} {'no_fix':>6s}")
+    print(f"{'layout':32s} {'clutter':>7s} {'scans':>6s} {'correct':>8s} {'ambiguous':>9s} {'wrong':>6s} {'no_fix':>6s} "
+          f"{'RMSE mm':>8s} {'outside 99.9 %':>14s}")
     any_wrong = False
     for name in ("robot-at-factory-lite-asym5", "robot-at-factory-lite"):
         for n_clutter in (0, args.clutter):
             counts, wrong = run(name, args.lidar, args.step, args.headings, n_clutter, args.seed)
-            n = sum(counts.values())
+            n = sum(counts[k] for k in ("correct", "ambiguous", "wrong", "no_fix"))
+            n_ok = counts["correct"] + counts["wrong"]
+            rmse = 1e3 * math.sqrt(counts["sq_err"] / counts["correct"]) if counts["correct"] else math.nan
+            out = 100.0 * counts["outside"] / n_ok if n_ok else math.nan
             print(f"{name:32s} {n_clutter:7d} {n:6d} {counts['correct']:8d} {counts['ambiguous']:9d} "
-                  f"{counts['wrong']:6d} {counts['no_fix']:6d}")
+                  f"{counts['wrong']:6d} {counts['no_fix']:6d} {rmse:8.2f} {out:13.1f}%")
             for pose, est in wrong[:5]:
                 print(f"   wrong: truth {np.round(pose, 3)} estimate {np.round(est, 3)}")
             any_wrong |= bool(wrong)
