@@ -48,7 +48,12 @@ def _clear(pose, clutter, margin=0.15) -> bool:
     return True
 
 
-def run(map_name: str, lidar_name: str, step: float, headings: int, n_clutter: int, seed: int):
+def run(map_name: str, lidar_name: str, step: float, headings: int, n_clutter: int, seed: int,
+        stats: Counter | None = None):
+    """(counts of correct / ambiguous / wrong / no_fix, the wrong (truth, estimate) pairs); ``stats``
+    (optional) receives ``outside`` (ok rows outside their 99.9 % ellipse) and ``sq_err`` (the correct
+    rows' summed squared position error, m^2)."""
+    stats = Counter() if stats is None else stats
     m = load_map(map_name)
     lid = lidar_preset(lidar_name)
     clutter = random_clutter(m, n_clutter, seed) if n_clutter else []
@@ -69,9 +74,9 @@ def run(map_name: str, lidar_name: str, step: float, headings: int, n_clutter: i
                 if c in ("correct", "wrong"):
                     e = pose - fix.pose
                     e[2] = math.remainder(e[2], 2 * math.pi)
-                    counts["outside"] += float(e @ np.linalg.solve(fix.cov, e)) > CHI2_3DOF_999
+                    stats["outside"] += float(e @ np.linalg.solve(fix.cov, e)) > CHI2_3DOF_999
                     if c == "correct":
-                        counts["sq_err"] += e[0] ** 2 + e[1] ** 2
+                        stats["sq_err"] += e[0] ** 2 + e[1] ** 2
                 if c == "wrong":
                     wrong.append((pose, fix.pose))
     return counts, wrong
@@ -90,11 +95,12 @@ def main(argv=None) -> int:
     any_wrong = False
     for name in ("robot-at-factory-lite-asym5", "robot-at-factory-lite"):
         for n_clutter in (0, args.clutter):
-            counts, wrong = run(name, args.lidar, args.step, args.headings, n_clutter, args.seed)
-            n = sum(counts[k] for k in ("correct", "ambiguous", "wrong", "no_fix"))
+            stats: Counter = Counter()
+            counts, wrong = run(name, args.lidar, args.step, args.headings, n_clutter, args.seed, stats)
+            n = sum(counts.values())
             n_ok = counts["correct"] + counts["wrong"]
-            rmse = 1e3 * math.sqrt(counts["sq_err"] / counts["correct"]) if counts["correct"] else math.nan
-            out = 100.0 * counts["outside"] / n_ok if n_ok else math.nan
+            rmse = 1e3 * math.sqrt(stats["sq_err"] / counts["correct"]) if counts["correct"] else math.nan
+            out = 100.0 * stats["outside"] / n_ok if n_ok else math.nan
             print(f"{name:32s} {n_clutter:7d} {n:6d} {counts['correct']:8d} {counts['ambiguous']:9d} "
                   f"{counts['wrong']:6d} {counts['no_fix']:6d} {rmse:8.2f} {out:13.1f}%")
             for pose, est in wrong[:5]:
