@@ -95,21 +95,25 @@ def fix_residuals(pose, detections, beacon_of_detection, beacon_xy, beacon_radii
     ox, oy, phi = x + c * mx - s * my, y + s * mx + c * my, th + myaw
     chi2_r = dof_r = chi2_b = 0.0
     n = 0
-    rng, brg, cov = detections.range, detections.bearing, detections.cov
-    rms, npts = detections.rms_residual, detections.n_points
-    for d, j in enumerate(beacon_of_detection):
-        j = int(j)
-        if j < 0:
-            continue
+    # plain Python floats: a scan has a handful of detections, and numpy's per-element indexing would
+    # cost more than the arithmetic
+    used = [(d, int(j)) for d, j in enumerate(np.asarray(beacon_of_detection).tolist()) if j >= 0]
+    if not used:
+        return chi2_r, dof_r, chi2_b, -3
+    rng, brg = detections.range.tolist(), detections.bearing.tolist()
+    cov = np.asarray(detections.cov).reshape(-1, 4).tolist()
+    rms, npts = detections.rms_residual.tolist(), detections.n_points.tolist()
+    bxy, brad = beacon_xy.tolist(), np.asarray(beacon_radii).tolist()
+    for d, j in used:
         n += 1
-        if beacon_radii[j] > 0:
+        if brad[j] > 0:
             k = max(int(npts[d]) - 2, 0)
-            chi2_r += float(rms[d]) ** 2 * k
+            chi2_r += rms[d] ** 2 * k
             dof_r += k
-        dx, dy = float(beacon_xy[j, 0]) - ox, float(beacon_xy[j, 1]) - oy
-        er = float(rng[d]) - math.hypot(dx, dy)
-        eb = math.remainder(float(brg[d]) - (math.atan2(dy, dx) - phi), 2 * math.pi)
-        a, b, cc = float(cov[d, 0, 0]), float(cov[d, 0, 1]), float(cov[d, 1, 1])
+        dx, dy = bxy[j][0] - ox, bxy[j][1] - oy
+        er = rng[d] - math.hypot(dx, dy)
+        eb = math.remainder(brg[d] - (math.atan2(dy, dx) - phi), 2 * math.pi)
+        a, b, _, cc = cov[d]
         det = a * cc - b * b
         if not det > 0:
             return chi2_r, dof_r, math.nan, 0
