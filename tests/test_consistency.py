@@ -154,3 +154,31 @@ def test_single_scan_covariance_holds_with_grazing_rays():
     assert q.size >= 790
     assert np.mean(q > 16.266) <= 0.02                  # the issue's target, on the fit's covariance alone
     assert 2.5 < np.mean(np.sort(q)[:int(0.99 * q.size)]) < 3.4   # and not bought by inflating it: NEES ~ 3
+
+
+def test_a_ray_at_the_tangent_does_not_make_a_fix_uninformative():
+    """Regression: two scans of eval_identification's asym5 grid (seed 0, scans 397 and 1713) had a ray
+    microns from a beacon's tangent; its uncapped second-order variance made the fix's covariance
+    uninformative, so the scan had no fix. The term is capped at R^2 (cpp/src/refine.cpp)."""
+    m = load_map("robot-at-factory-lite-asym5")
+    lid = lidar_preset("simtwo")
+    world, loc = World.from_map(m), Localizer(m, lid)
+    rng = np.random.default_rng(0)
+    x0, x1, y0, y1 = m.field.bounds
+    k, fixes = 0, {}
+    for x in np.arange(x0 + 0.05, x1, 0.1):
+        for y in np.arange(y0 + 0.05, y1, 0.1):
+            for h in np.arange(12) * 2 * math.pi / 12:
+                pose = np.array([x, y, h])
+                scan, _ = simulate_scan(world, lid, pose, rng=rng)
+                if k in (397, 1713):
+                    fixes[k] = (pose, loc.localize(scan))
+                k += 1
+                if k > 1713:
+                    break
+    for pose, f in fixes.values():
+        assert f.status == "ok" and np.hypot(*(f.pose[:2] - pose[:2])) < 0.005
+        # informative, though pessimistic: the sandwich covariance of a fit that still trusts the
+        # grazing ray (up to 0.7 m position sigma for errors under 1 mm, on these 2 of the grid's 2448
+        # fixes; every other fix of the grid has a position sigma under 1 cm, median 1.04 mm)
+        assert np.all(np.isfinite(f.cov)) and np.linalg.eigvalsh(f.cov).min() > 0 and f.cov[2, 2] < 0.04

@@ -1,5 +1,6 @@
 #include "beaconloc/refine.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -237,9 +238,12 @@ PoseEstimate refine_impl(const double* ranges, const double* angles, const doubl
       const double g0 = uy, g1 = -ux, g2 = -sd - ux * doy + uy * dox;
       const double sb2 = g0 * (C[0] * g0 + C[1] * g1 + C[2] * g2) + g1 * (C[3] * g0 + C[4] * g1 + C[5] * g2) +
                          g2 * (C[6] * g0 + C[7] * g1 + C[8] * g2);
-      // e = (rho'')^2 sb2^2 / 2 (times the factor), rho''^2 = R^4 / disc^3; a ray whose e is below
-      // 1e-6 of its range variance 1 / wgt changes nothing and is passed over before the square root
-      const double e = kGrazingFactor * 0.5 * R2 * R2 * sb2 * sb2 / (disc * disc * disc);
+      // e = (rho'')^2 sb2^2 / 2 (times the factor), rho''^2 = R^4 / disc^3, at most R^2: a lateral shift
+      // changes a ray's range by at most the beacon's radius (tangent to centre line) before it misses
+      // (uncapped, a ray within microns of the tangent made the whole fix uninformative, so no fix: 2 of
+      // the 2448 scans of eval_identification's asym5 grid); a ray whose e is below 1e-6 of its range
+      // variance 1 / wgt changes nothing and is passed over before the square root
+      const double e = std::min(kGrazingFactor * 0.5 * R2 * R2 * sb2 * sb2 / (disc * disc * disc), R2);
       const double f = e * wgt * wgt;
       if (!(f > 1e-6 * wgt) || !std::isfinite(f)) return;
       const double iw = 1.0 / std::sqrt(disc);
