@@ -136,16 +136,26 @@ def run_tracker(sim, robust: bool, initial_pose=None):
     tr = ObservationTracker(loc, odom, initial_pose=initial_pose,
                             initial_cov=np.diag([0.05 ** 2, 0.05 ** 2, 0.05 ** 2]), gate=math.inf,
                             motion=MOTION, robust=RobustSettings(robust=robust))
-    N = len(sim["epochs"])
+    fixes = [tr.step(e, loc.localize(e)) for e in sim["epochs"]]
+    tr.fixes = fixes
+    return _rows(fixes) + (tr,)
+
+
+def _rows(fixes):
+    N = len(fixes)
     pose = np.full((N, 3), np.nan)
     cov = np.full((N, 3, 3), np.nan)
-    status = []
-    for k, e in enumerate(sim["epochs"]):
-        f = tr.step(e, loc.localize(e))
-        status.append(f.status)
+    for k, f in enumerate(fixes):
         if f.has_pose:
             pose[k], cov[k] = f.pose, f.cov
-    return pose, cov, np.array(status), tr
+    return pose, cov, np.array([f.status for f in fixes])
+
+
+def run_smoothed(sim, tr):
+    """The offline pass (``ObservationTracker.smooth``) after the causal tracker ``tr`` (from
+    ``run_tracker``): pose (N, 3), cov (N, 3, 3), status (N,), info."""
+    fixes, info = tr.smooth(sim["epochs"], tr.fixes)
+    return _rows(fixes) + (info,)
 
 
 def run_oracle(sim):

@@ -376,6 +376,11 @@ class RobustSettings:
         must be at least that well determined; basin_margin: the cost gap (negative log-likelihood) to the
         best different solution of the window for it to be unambiguous; min_ranges: LOS ranges needed,
         from >= 3 anchors.
+    burst_s, smooth_rounds, adapt_odometry, local_s: the offline smoother (``ObservationTracker.smooth``):
+        mean NLOS burst (s) of its per-anchor LOS/NLOS chain (``smoother.burst_weights``), rounds of
+        noise-scale (variance component) estimation, whether the odometry's noise scale is estimated
+        too (else the given ``MotionNoise`` holds), and the half-width (s) of the stretch around each pose
+        whose ranges must fit for the pose to be ``ok``.
     """
 
     robust: bool = True
@@ -394,6 +399,10 @@ class RobustSettings:
     position_std_max: float = 0.3
     basin_margin: float = 5.0
     min_ranges: int = 10
+    burst_s: float = 2.0
+    smooth_rounds: int = 6
+    adapt_odometry: bool = True
+    local_s: float = 3.0
 
 
 class ObservationTracker:
@@ -729,3 +738,118 @@ class ObservationTracker:
         status = "ambiguous" if self.lost else "ok"
         return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), cov, status, int(n_used), 1,
                         self.loc.mode_of(obs), bool(self.heading_known), idx)
+
+    # -- offline: the whole drive -----------------------------------------------------------------
+    def smooth(self, epochs: List[Epoch], fixes: List[EpochFix]):
+        """Offline smoothing of a whole drive after the causal pass (``step`` over every epoch gave
+        ``fixes``): a robust pose graph over all epochs (``smoother.smooth_drive``: odometry factors, every
+        range / bearing with its anchor's NLOS burst chain, noise scales of ranges, bearings and odometry
+        estimated from the residuals), started from the causal ``ok`` poses with heading (the gaps
+        dead-reckoned by odometry from both sides). A pose is ``ok`` when its marginal is well determined
+        (``position_std_max``, ``heading_std_max`` only for ``theta_observed``) and the ranges within
+        ``local_s`` seconds fit it (their weighted chi-square within its 99.9 % quantile); else
+        ``ambiguous``. Returns (fixes, info): info says whether it smoothed, why not, and the estimates."""
+        from beaconloc.pipeline.smoother import increments, smooth_drive
+
+        rs = self.rs
+        K = len(epochs)
+        stamps = np.array([float(e.stamp) for e in epochs])
+        info = {"smoothed": False}
+        if K < 2 or np.any(np.diff(stamps) <= 0):
+            info["why"] = "fewer than 2 epochs" if K < 2 else "epoch stamps not increasing"
+            return fixes, info
+        k_of, lm, z, sg, isr, grp, idxs = [], [], [], [], [], [], []
+        for k, (e, f) in enumerate(zip(epochs, fixes)):
+            obs = self.loc.rows(e)
+            idx = self.loc.beacon_index(e)
+            if f.beacon_index is not None and len(f.beacon_index) == len(idx):
+                idx = np.where(idx >= 0, idx, f.beacon_index)
+            idxs.append(idx)
+            for i in np.flatnonzero(idx >= 0):
+                for comp, var_col, is_range in ((0, 2, True), (1, 4, False)):
+                    if np.isfinite(obs[i, comp]):
+                        k_of.append(k)
+                        lm.append(self.loc.xy[idx[i]])
+                        z.append(obs[i, comp])
+                        sg.append(math.sqrt(obs[i, var_col]))
+                        isr.append(is_range)
+                        grp.append(int(idx[i]))
+        anchor = np.array([f.status == "ok" and f.theta_observed and np.all(np.isfinite(f.pose)) for f in fixes])
+        if not anchor.any() or len(z) < 3:
+            info["why"] = "no causal fix with a heading" if not anchor.any() else "fewer than 3 measurements"
+            return fixes, info
+        U, C = increments(self.t_odo, self.v, self.w, stamps, self.motion)
+        X0 = self._dead_reckon_gaps(np.array([f.pose for f in fixes], float), anchor, U)
+        k_of = np.array(k_of, int)
+        isr = np.array(isr, bool)
+        res = smooth_drive(X0, U, C, stamps, k_of, np.array(lm, float).reshape(-1, 2), np.array(z, float),
+                           np.array(sg, float), isr, np.array(grp, int), rs.mixture, burst_s=rs.burst_s,
+                           lam=(self.lam[True], self.lam[False]), vce_rounds=rs.smooth_rounds,
+                           lam_bounds=(1.0, rs.max_scale),
+                           mu_bounds=(1e-2, 1e2) if rs.adapt_odometry else (1.0, 1.0), robust=rs.robust)
+        # the local check: the weighted chi-square of the measurements within local_s of each pose
+        t_f = stamps[k_of]
+        chi2 = res.w * res.chi ** 2
+        order = np.argsort(t_f, kind="stable")
+        cs = np.concatenate([[0.0], np.cumsum(chi2[order])])
+        cw = np.concatenate([[0.0], np.cumsum(res.w[order])])
+        lo = np.searchsorted(t_f[order], stamps - rs.local_s, side="left")
+        hi = np.searchsorted(t_f[order], stamps + rs.local_s, side="right")
+        loc_chi2, loc_n = cs[hi] - cs[lo], cw[hi] - cw[lo]
+        out = []
+        n_ok = 0
+        for k, (e, f) in enumerate(zip(epochs, fixes)):
+            P = res.cov[k]
+            pose = res.poses[k]
+            theta_obs = bool(P[2, 2] < rs.heading_std_max ** 2)
+            sel = k_of == k
+            n_used = int(np.sum(res.w[sel] >= 0.5))
+            n_loc = max(int(round(loc_n[k])), 1)
+            fits = loc_n[k] >= 3 and loc_chi2[k] <= _chi2(n_loc, 1e-3)
+            good = bool(np.all(np.isfinite(P)) and P[0, 0] + P[1, 1] <= rs.position_std_max ** 2 and fits)
+            status = "ok" if good else "ambiguous"
+            n_ok += good
+            obs = self.loc.rows(e)
+            out.append(EpochFix(float(e.stamp), pose.copy(), P.copy(), status, n_used, 1, self.loc.mode_of(obs),
+                                theta_obs, idxs[k]))
+        info = {"smoothed": True, "ok": n_ok, "range_noise_scale": res.lam_range,
+                "bearing_noise_scale": res.lam_bearing, "odometry_noise_scale": res.mu,
+                "nlos_share": res.p_nlos, "rounds": res.rounds, "converged": bool(res.converged)}
+        self.smoothed = res
+        return out, info
+
+    @staticmethod
+    def _dead_reckon_gaps(X: np.ndarray, anchor: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Poses (K, 3): X where ``anchor``, elsewhere odometry ``U`` composed forward from the previous
+        anchor and backward from the next, blended linearly in the epoch index."""
+        from beaconloc.pipeline.smoother import _compose
+
+        K = len(X)
+        fw = np.full((K, 3), np.nan)
+        bw = np.full((K, 3), np.nan)
+        ia = np.full(K, -1)
+        ib = np.full(K, -1)
+        for k in range(K):
+            if anchor[k]:
+                fw[k], ia[k] = X[k], k
+            elif k and ia[k - 1] >= 0:
+                fw[k], ia[k] = _compose(fw[k - 1], U[k - 1]), ia[k - 1]
+        for k in range(K - 1, -1, -1):
+            if anchor[k]:
+                bw[k], ib[k] = X[k], k
+            elif k < K - 1 and ib[k + 1] >= 0:
+                u = U[k]
+                th = bw[k + 1, 2] - u[2]
+                c, s = math.cos(th), math.sin(th)
+                bw[k] = [bw[k + 1, 0] - c * u[0] + s * u[1], bw[k + 1, 1] - s * u[0] - c * u[1], th]
+                ib[k] = ib[k + 1]
+        out = np.where(np.isfinite(fw), fw, bw)
+        both = (ia >= 0) & (ib >= 0) & ~anchor
+        if both.any():
+            k = np.flatnonzero(both)
+            a = ((k - ia[k]) / (ib[k] - ia[k]))[:, None]
+            d = bw[k] - fw[k]
+            d[:, 2] = _wrap(d[:, 2])
+            out[k] = fw[k] + a * d
+        out[:, 2] = _wrap(out[:, 2])
+        return out

@@ -226,6 +226,35 @@ def _solve_tridiagonal(D, Up, g):
     return x, np.linalg.inv(Dp[K - 1])
 
 
+def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=None, reg=1e-9):
+    """Gauss-Newton normal equations at X: diagonal blocks D (K, 3, 3), upper blocks Up (K-1, 3, 3),
+    gradient side g (K, 3) (the step solves H dx = g), measurement residuals e (n,) and Jacobian rows J
+    (n, 3), odometry residuals eo (K-1, 3). ``wi`` (n,): weight / variance of each measurement factor."""
+    K = len(X)
+    e, J = _residuals(X, k_of, lm, z, is_range)
+    D = np.zeros((K, 3, 3)) + np.eye(3) * reg
+    g = np.zeros((K, 3))
+    np.add.at(D, k_of, (wi[:, None, None] * J[:, :, None] * J[:, None, :]))
+    np.add.at(g, k_of, -(wi * e)[:, None] * J)
+    Up = np.zeros((max(K - 1, 0), 3, 3))
+    eo = np.zeros((max(K - 1, 0), 3))
+    if K > 1:
+        eo, A, B = _odo_residuals(X, U)
+        AtW = np.transpose(A, (0, 2, 1)) @ W_odo
+        BtW = np.transpose(B, (0, 2, 1)) @ W_odo
+        D[:-1] += AtW @ A
+        D[1:] += BtW @ B
+        Up[:] = AtW @ B
+        g[:-1] -= (AtW @ eo[:, :, None])[:, :, 0]
+        g[1:] -= (BtW @ eo[:, :, None])[:, :, 0]
+    if Wp is not None:
+        ep = X[0] - prior
+        ep[2] = _wrap(ep[2])
+        D[0] += Wp
+        g[0] -= Wp @ ep
+    return D, Up, g, e, J, eo
+
+
 def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = RangeMixture(), mu: float = 1.0,
                  prior=None, prior_cov=None, robust: bool = True, iterations: int = 15,
                  p_nlos=None) -> WindowResult:
@@ -243,33 +272,13 @@ def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = Ran
     W_odo = np.linalg.inv(np.asarray(C, float) * mu + np.eye(3) * 1e-12) if K > 1 else np.zeros((0, 3, 3))
     Wp = None if prior is None else np.linalg.inv(np.asarray(prior_cov, float))
     converged = False
-    reg = np.eye(3) * 1e-9
     for it in range(iterations):
-        e, J = _residuals(X, k_of, lm, z, is_range)
+        e, _ = _residuals(X, k_of, lm, z, is_range)
         if robust:
             w, _, _ = mixture_weights(e, sigma, is_range, mix, p_nlos)
         else:
             w = np.ones_like(e)
-        wi = w / sigma ** 2
-        D = np.zeros((K, 3, 3)) + reg
-        g = np.zeros((K, 3))
-        np.add.at(D, k_of, (wi[:, None, None] * J[:, :, None] * J[:, None, :]))
-        np.add.at(g, k_of, -(wi * e)[:, None] * J)
-        Up = np.zeros((max(K - 1, 0), 3, 3))
-        if K > 1:
-            eo, A, B = _odo_residuals(X, U)
-            AtW = np.transpose(A, (0, 2, 1)) @ W_odo
-            BtW = np.transpose(B, (0, 2, 1)) @ W_odo
-            D[:-1] += AtW @ A
-            D[1:] += BtW @ B
-            Up[:] = AtW @ B
-            g[:-1] -= (AtW @ eo[:, :, None])[:, :, 0]
-            g[1:] -= (BtW @ eo[:, :, None])[:, :, 0]
-        if Wp is not None:
-            ep = X[0] - prior
-            ep[2] = _wrap(ep[2])
-            D[0] += Wp
-            g[0] -= Wp @ ep
+        D, Up, g, *_ = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
         try:
             dx, _ = _solve_tridiagonal(D, Up, g)
         except np.linalg.LinAlgError:
@@ -286,21 +295,8 @@ def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = Ran
         w, nl, nll = mixture_weights(e, sigma, is_range, mix, p_nlos)
     else:
         w, nl, nll = np.ones_like(e), np.zeros_like(e), 0.5 * (e / sigma) ** 2
-    wi = w / sigma ** 2
-    D = np.zeros((K, 3, 3)) + reg
-    np.add.at(D, k_of, (wi[:, None, None] * J[:, :, None] * J[:, None, :]))
-    Up = np.zeros((max(K - 1, 0), 3, 3))
-    odo_chi2 = 0.0
-    if K > 1:
-        eo, A, B = _odo_residuals(X, U)
-        AtW = np.transpose(A, (0, 2, 1)) @ W_odo
-        BtW = np.transpose(B, (0, 2, 1)) @ W_odo
-        D[:-1] += AtW @ A
-        D[1:] += BtW @ B
-        Up[:] = AtW @ B
-        odo_chi2 = float(np.einsum("ki,kij,kj->", eo, W_odo, eo))
-    if Wp is not None:
-        D[0] += Wp
+    D, Up, _, _, _, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
+    odo_chi2 = float(np.einsum("ki,kij,kj->", eo, W_odo, eo)) if K > 1 else 0.0
     try:
         _, cov_last = _solve_tridiagonal(D, Up, np.zeros((K, 3)))
     except np.linalg.LinAlgError:
@@ -365,3 +361,207 @@ def initial_guesses(U, k_of, lm, z, sigma, is_range, mix: RangeMixture = RangeMi
         out.append((float(np.sum(nll)), X))
     out.sort(key=lambda t: t[0])
     return out
+
+
+def marginals(D, Up):
+    """Per-pose marginal covariances of the block-tridiagonal information matrix (diagonal D (K, 3, 3),
+    upper Up (K-1, 3, 3)): S (K, 3, 3) with S_k = cov(X_k) and Cx (K-1, 3, 3) with Cx_k = cov(X_k, X_k+1).
+    Forward elimination Dp_k = D_k - Up_k-1^T Dp_k-1^-1 Up_k-1, then backward S_K-1 = Dp_K-1^-1,
+    G_k = Dp_k^-1 Up_k, Cx_k = -G_k S_k+1, S_k = Dp_k^-1 + G_k S_k+1 G_k^T. O(K)."""
+    K = len(D)
+    Dp = np.empty_like(D)
+    Dp[0] = D[0]
+    for k in range(1, K):
+        Dp[k] = D[k] - Up[k - 1].T @ np.linalg.solve(Dp[k - 1], Up[k - 1])
+    Di = np.linalg.inv(Dp)
+    S = np.empty_like(D)
+    Cx = np.empty((max(K - 1, 0), 3, 3))
+    S[K - 1] = Di[K - 1]
+    for k in range(K - 2, -1, -1):
+        G = Di[k] @ Up[k]
+        Cx[k] = -G @ S[k + 1]
+        S[k] = Di[k] + G @ S[k + 1] @ G.T
+    S = 0.5 * (S + np.transpose(S, (0, 2, 1)))
+    return S, Cx
+
+
+def burst_weights(e, s, t, group, mix: RangeMixture = RangeMixture(), burst_s: float = 2.0, p_nlos=None):
+    """Range factors' LOS / NLOS posteriors when NLOS comes in bursts: per ``group`` (an anchor), the ranges
+    in time order ``t`` follow a two-state hidden Markov chain (LOS, NLOS) with stationary NLOS share
+    p = ``p_nlos`` (default ``mix.p_nlos``) and mean burst ``burst_s`` seconds: over a gap dt the chain leaves
+    LOS with probability p (1 - exp(-dt / (burst_s (1 - p)))) and NLOS with (1 - p) (the same factor).
+    Emissions: LOS (1 - po) N(e; 0, s^2) + po U, NLOS (1 - po) NL(e) + po U (``mixture_weights``'
+    components, po = ``mix.p_outlier``, U the outliers' uniform density). Forward-backward gives, per range,
+    w = P(LOS and not an outlier | all of its anchor's ranges), wn likewise for NLOS, and nll (n,) whose
+    sum is -log p(ranges). Returns (w, wn, nll)."""
+    e = np.asarray(e, float)
+    s = np.asarray(s, float)
+    t = np.asarray(t, float)
+    group = np.asarray(group)
+    p = float(mix.p_nlos if p_nlos is None else p_nlos)
+    po = mix.p_outlier
+    z = e / s
+    los = np.exp(-0.5 * z * z) / (_SQRT2PI * s)
+    nl = 0.5 * (_erf(z / math.sqrt(2)) - _erf((e - mix.nlos_max) / (s * math.sqrt(2)))) / mix.nlos_max
+    u = 1.0 / (2 * mix.outlier_span)
+    EL = (1 - po) * los + po * u
+    EN = (1 - po) * nl + po * u
+    w = np.zeros(e.size)
+    wn = np.zeros(e.size)
+    nll = np.zeros(e.size)
+    rate = 1.0 / (burst_s * (1 - p))  # a + b of the two-state chain
+    for gval in np.unique(group):
+        idx = np.flatnonzero(group == gval)
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        m = idx.size
+        E = np.column_stack([EL[idx], EN[idx]])
+        dt = np.diff(t[idx])
+        f = 1.0 - np.exp(-rate * np.maximum(dt, 0.0))
+        T = np.empty((max(m - 1, 0), 2, 2))
+        T[:, 0, 1] = p * f
+        T[:, 0, 0] = 1 - p * f
+        T[:, 1, 0] = (1 - p) * f
+        T[:, 1, 1] = 1 - (1 - p) * f
+        a = np.empty((m, 2))
+        c = np.empty(m)
+        prev = np.array([1 - p, p])
+        for i in range(m):
+            if i:
+                prev = a[i - 1] @ T[i - 1]
+            v = prev * E[i]
+            c[i] = max(v.sum(), 1e-300)
+            a[i] = v / c[i]
+        b = np.ones((m, 2))
+        for i in range(m - 2, -1, -1):
+            v = T[i] @ (E[i + 1] * b[i + 1])
+            b[i] = v / c[i + 1]
+        gam = a * b
+        gam /= np.maximum(gam.sum(axis=1, keepdims=True), 1e-300)
+        w[idx] = gam[:, 0] * (1 - po) * los[idx] / np.maximum(EL[idx], 1e-300)
+        wn[idx] = gam[:, 1] * (1 - po) * nl[idx] / np.maximum(EN[idx], 1e-300)
+        nll[idx] = -np.log(c)
+    return w, wn, nll
+
+
+@dataclass
+class DriveResult:
+    """The whole drive's smoothed solution (``smooth_drive``). poses (K, 3); cov (K, 3, 3): per-pose
+    marginal covariance under the estimated noise scales; w, nlos (n,): each factor's LOS / NLOS
+    posterior; chi (n,): its normalised residual e / s (s: the scaled LOS sigma); lam_range,
+    lam_bearing: the factors on the given range / bearing variances, mu: on the odometry covariances
+    (variance component estimates); odo_chi (K-1,): each odometry factor's chi-square under mu C;
+    p_nlos: the estimated NLOS share; rounds: variance-estimation rounds; converged: the last
+    Gauss-Newton step was small."""
+
+    poses: np.ndarray
+    cov: np.ndarray
+    w: np.ndarray
+    nlos: np.ndarray
+    chi: np.ndarray
+    lam_range: float
+    lam_bearing: float
+    mu: float
+    odo_chi: np.ndarray
+    p_nlos: float
+    rounds: int
+    converged: bool
+
+
+def smooth_drive(X0, U, C, stamps, k_of, lm, z, sigma, is_range, group, mix: RangeMixture = RangeMixture(),
+                 burst_s: float = 2.0, lam=(1.0, 1.0), mu: float = 1.0, iterations: int = 25,
+                 vce_rounds: int = 6, lam_bounds=(1.0, 100.0), mu_bounds=(0.01, 100.0),
+                 robust: bool = True) -> DriveResult:
+    """Robust pose graph over a whole drive of K poses from X0 (K, 3) at ``stamps`` (K,): odometry U, C
+    (``increments``), measurements as in ``solve_window`` plus ``group`` (n,): the anchor of each factor
+    (ranges of one anchor share an NLOS burst chain, ``burst_weights``; bearings use ``mixture_weights``).
+
+    Each round runs Gauss-Newton with the weights recomputed every iteration (EM / IRLS), then
+    re-estimates the noise scales by variance components: with the marginals S, each measurement factor's
+    redundancy r_i = w_i (1 - w_i J_i S_k J_i^T / s_i^2) and each odometry factor's
+    r_k = 3 - tr(W_k [A_k B_k] S_k:k+1 [A_k B_k]^T); a group's scale is multiplied by
+    sum(chi-square) / sum(r) of its factors (ranges and bearings clipped to ``lam_bounds``, the odometry
+    to ``mu_bounds``), and the NLOS share by the mean NLOS posterior. Stops when the scales change < 2 %.
+    ``robust`` False: every weight 1 and no re-estimation (plain least squares)."""
+    X = np.array(X0, float)
+    K = len(X)
+    stamps = np.asarray(stamps, float)
+    k_of = np.asarray(k_of, int)
+    z = np.asarray(z, float)
+    sigma = np.asarray(sigma, float)
+    isr = np.asarray(is_range, bool)
+    lm = np.asarray(lm, float)
+    group = np.asarray(group)
+    C = np.asarray(C, float)
+    t_f = stamps[k_of]
+    lam_r, lam_b = (float(v) for v in lam)
+    mu = float(mu)
+    p = mix.p_nlos
+    converged = False
+    rounds = 0
+
+    def weights(e, s):
+        if not robust:
+            return np.ones_like(e), np.zeros_like(e)
+        w = np.empty_like(e)
+        wn = np.zeros_like(e)
+        if isr.any():
+            w[isr], wn[isr], _ = burst_weights(e[isr], s[isr], t_f[isr], group[isr], mix, burst_s, p)
+        if (~isr).any():
+            w[~isr], _, _ = mixture_weights(e[~isr], s[~isr], isr[~isr], mix)
+        return w, wn
+
+    for rounds in range(1, (vce_rounds if robust else 0) + 2):
+        s = sigma * np.sqrt(np.where(isr, lam_r, lam_b))
+        W_odo = np.linalg.inv(C * mu + np.eye(3) * 1e-12) if K > 1 else np.zeros((0, 3, 3))
+        converged = False
+        for _ in range(iterations):
+            e, _ = _residuals(X, k_of, lm, z, isr)
+            w, _ = weights(e, s)
+            D, Up, g, *_ = _normal_equations(X, U, W_odo, k_of, lm, z, w / s ** 2, isr)
+            try:
+                dx, _ = _solve_tridiagonal(D, Up, g)
+            except np.linalg.LinAlgError:
+                break
+            X = X + np.clip(dx, -0.5, 0.5)
+            X[:, 2] = _wrap(X[:, 2])
+            if np.max(np.abs(dx)) < 1e-6:
+                converged = True
+                break
+        e, _ = _residuals(X, k_of, lm, z, isr)
+        w, wn = weights(e, s)
+        D, Up, _, e, J, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / s ** 2, isr)
+        S, Cx = marginals(D, Up)
+        if not robust or rounds == vce_rounds + 1:
+            break
+        # variance components
+        h = (w / s ** 2) * np.einsum("ni,nij,nj->n", J, S[k_of], J)
+        r = w * (1 - h)
+        chi2 = w * (e / s) ** 2
+        new = []
+        for sel, old in ((isr, lam_r), (~isr, lam_b)):
+            if sel.any() and r[sel].sum() > 1.0:
+                new.append(float(np.clip(old * chi2[sel].sum() / r[sel].sum(), *lam_bounds)))
+            else:
+                new.append(old)
+        mu_new = mu
+        if K > 1:
+            _, A, B = _odo_residuals(X, U)
+            AB = np.concatenate([A, B], axis=2)  # (K-1, 3, 6)
+            Sj = np.empty((K - 1, 6, 6))
+            Sj[:, :3, :3] = S[:-1]
+            Sj[:, 3:, 3:] = S[1:]
+            Sj[:, :3, 3:] = Cx
+            Sj[:, 3:, :3] = np.transpose(Cx, (0, 2, 1))
+            ho = np.einsum("kij,kjl,kml,kim->k", W_odo, AB, Sj, AB)
+            ro = 3.0 - ho
+            chi2o = np.einsum("ki,kij,kj->k", eo, W_odo, eo)
+            if ro.sum() > 1.0:
+                mu_new = float(np.clip(mu * chi2o.sum() / ro.sum(), *mu_bounds))
+        p_new = float(np.clip(np.mean(wn[isr]) if isr.any() else p, 0.02, 0.5))
+        change = max(abs(new[0] / lam_r - 1), abs(new[1] / lam_b - 1), abs(mu_new / mu - 1))
+        lam_r, lam_b, mu, p = new[0], new[1], mu_new, p_new
+        if change < 0.02:
+            # one more solve at the final scales (the loop's last round)
+            vce_rounds = rounds
+    odo_chi = np.einsum("ki,kij,kj->k", eo, W_odo, eo) if K > 1 else np.zeros(0)
+    return DriveResult(X, S, w, wn, e / s, lam_r, lam_b, mu, odo_chi, p, rounds, converged)
