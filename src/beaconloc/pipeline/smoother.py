@@ -110,7 +110,7 @@ def mixture_weights(e, s, is_range, mix: RangeMixture = RangeMixture(), p_nlos=N
 def increments(t_odo, v, omega, stamps, noise: MotionNoise = MotionNoise()):
     """Odometry increments between consecutive ``stamps`` (K,): u (K-1, 3) in the frame of the earlier
     pose and covariances C (K-1, 3, 3). Odometry sample j's (v, omega) holds from its stamp to the next
-    sample's (before the first: the first)."""
+    sample's (before the first: the first). Vectorised over the epochs (one pass per sub-step)."""
     t_odo = np.asarray(t_odo, float)
     v = np.asarray(v, float)
     omega = np.asarray(omega, float)
@@ -118,35 +118,45 @@ def increments(t_odo, v, omega, stamps, noise: MotionNoise = MotionNoise()):
     K = stamps.size
     U = np.zeros((max(K - 1, 0), 3))
     C = np.zeros((max(K - 1, 0), 3, 3))
-    for k in range(K - 1):
-        t0, t1 = stamps[k], stamps[k + 1]
-        cuts = t_odo[(t_odo > t0) & (t_odo < t1)]
-        edges = np.concatenate([[t0], cuts, [t1]])
-        u = np.zeros(3)
-        P = np.zeros((3, 3))
-        for a, b in zip(edges[:-1], edges[1:]):
-            dt = b - a
-            if dt <= 0:
-                continue
-            j = max(int(np.searchsorted(t_odo, a, side="right")) - 1, 0)
-            u, P = _step(u, P, v[j], omega[j], dt, noise)
-        U[k] = u
-        C[k] = P
+    if K < 2:
+        return U, C
+    inner = t_odo[(t_odo > stamps[0]) & (t_odo < stamps[-1])]
+    edges = np.unique(np.concatenate([stamps, inner]))
+    a, b = edges[:-1], edges[1:]
+    k = np.clip(np.searchsorted(stamps, a, side="right") - 1, 0, K - 2)
+    j = np.maximum(np.searchsorted(t_odo, a, side="right") - 1, 0)
+    first = np.searchsorted(k, np.arange(K - 1), side="left")
+    rank = np.arange(a.size) - first[k]
+    for r in range(int(rank.max()) + 1):
+        m = rank == r
+        kk = k[m]
+        U[kk], C[kk] = _steps(U[kk], C[kk], v[j[m]], omega[j[m]], b[m] - a[m], noise)
     return U, C
 
 
-def _step(u, P, v, w, dt, noise: MotionNoise):
-    """One velocity step from relative pose u (3,) with covariance P: the midpoint rule on (d, a)."""
+def _steps(u, P, v, w, dt, noise: MotionNoise):
+    """Velocity steps (m of them) from relative poses u (m, 3) with covariances P (m, 3, 3): the midpoint
+    rule on (d, a) = (v dt, w dt), noise var(d), var(a) from ``MotionNoise``."""
     d = v * dt
     a = w * dt
-    c = math.cos(u[2] + a / 2)
-    s = math.sin(u[2] + a / 2)
-    un = np.array([u[0] + d * c, u[1] + d * s, u[2] + a])
-    F = np.array([[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]])
-    G = np.array([[c, -d * s / 2], [s, d * c / 2], [0.0, 1.0]])
-    sv, sw = noise.sigmas(v, w, dt)
-    Q = np.diag([sv * sv * dt, sw * sw * dt])
-    return un, F @ P @ F.T + G @ Q @ G.T
+    c = np.cos(u[:, 2] + a / 2)
+    s = np.sin(u[:, 2] + a / 2)
+    un = np.column_stack([u[:, 0] + d * c, u[:, 1] + d * s, u[:, 2] + a])
+    m = len(d)
+    F = np.zeros((m, 3, 3))
+    F[:, 0, 0] = F[:, 1, 1] = F[:, 2, 2] = 1.0
+    F[:, 0, 2] = -d * s
+    F[:, 1, 2] = d * c
+    G = np.zeros((m, 3, 2))
+    G[:, 0, 0], G[:, 0, 1] = c, -d * s / 2
+    G[:, 1, 0], G[:, 1, 1] = s, d * c / 2
+    G[:, 2, 1] = 1.0
+    dist = np.abs(d)
+    var_d = noise.sigma_v ** 2 * dt + noise.k_d * dist
+    var_a = noise.sigma_omega ** 2 * dt + noise.k_theta_d * dist + noise.k_theta_a * np.abs(a)
+    GQG = G[:, :, 0, None] * G[:, None, :, 0] * var_d[:, None, None] + \
+        G[:, :, 1, None] * G[:, None, :, 1] * var_a[:, None, None]
+    return un, F @ P @ np.transpose(F, (0, 2, 1)) + GQG
 
 
 def _compose(x, u):
@@ -207,23 +217,55 @@ def _odo_residuals(X, U):
     return e, A, B
 
 
-def _solve_tridiagonal(D, Up, g):
-    """Solve the symmetric block-tridiagonal system (diagonal D (K,3,3), upper Up (K-1,3,3), rhs g (K,3));
-    returns x (K, 3) and the inverse of the last eliminated block (the last pose's marginal covariance)."""
+def _chol_inv(M):
+    """N = L^-1 (3x3, lower) for the Cholesky factor L L^T = M of a symmetric positive definite 3x3 block,
+    in plain floats (much faster than numpy on one 3x3): M^-1 = N^T N, M^-1 B = N^T (N B).
+    LinAlgError when M is not numerically positive definite."""
+    (a, b, c), (_, e, f), (_, _, i) = M.tolist()
+    try:
+        l11 = math.sqrt(a)
+        l21, l31 = b / l11, c / l11
+        l22 = math.sqrt(e - l21 * l21)
+        l32 = (f - l31 * l21) / l22
+        l33 = math.sqrt(i - l31 * l31 - l32 * l32)
+        m11, m22, m33 = 1.0 / l11, 1.0 / l22, 1.0 / l33
+    except (ValueError, ZeroDivisionError):
+        raise np.linalg.LinAlgError("block not positive definite") from None
+    m21 = -l21 * m11 * m22
+    m32 = -l32 * m22 * m33
+    m31 = -(l31 * m11 + l32 * m21) * m33
+    return np.array([[m11, 0.0, 0.0], [m21, m22, 0.0], [m31, m32, m33]])
+
+
+def _factor(D, Up):
+    """Forward block elimination of the symmetric positive definite block-tridiagonal matrix (diagonal
+    D (K, 3, 3), upper Up (K-1, 3, 3)): N (K, 3, 3) with N_k^T N_k = Dp_k^-1 for the eliminated blocks
+    Dp_k = D_k - Up_k-1^T Dp_k-1^-1 Up_k-1, and Y (K-1, 3, 3) = N_k Up_k."""
     K = len(D)
-    Dp = np.empty_like(D)
-    gp = np.empty_like(g)
-    Dp[0] = D[0]
-    gp[0] = g[0]
+    N = np.empty_like(D)
+    Y = np.empty((max(K - 1, 0), 3, 3))
+    N[0] = _chol_inv(D[0])
     for k in range(1, K):
-        L = np.linalg.solve(Dp[k - 1], Up[k - 1]).T  # Up^T Dp^-1 (Dp symmetric)
-        Dp[k] = D[k] - L @ Up[k - 1]
-        gp[k] = g[k] - L @ gp[k - 1]
+        Y[k - 1] = N[k - 1] @ Up[k - 1]
+        N[k] = _chol_inv(D[k] - Y[k - 1].T @ Y[k - 1])
+    return N, Y
+
+
+def _solve_tridiagonal(D, Up, g):
+    """Solve the symmetric positive definite block-tridiagonal system (diagonal D (K,3,3), upper Up
+    (K-1,3,3), rhs g (K,3)); returns x (K, 3) and the inverse of the last eliminated block (the last pose's
+    marginal covariance)."""
+    K = len(D)
+    N, Y = _factor(D, Up)
+    h = np.empty_like(g)  # h_k = N_k gp_k, gp_k = g_k - Up_k-1^T Dp_k-1^-1 gp_k-1
+    h[0] = N[0] @ g[0]
+    for k in range(1, K):
+        h[k] = N[k] @ (g[k] - Y[k - 1].T @ h[k - 1])
     x = np.empty_like(g)
-    x[K - 1] = np.linalg.solve(Dp[K - 1], gp[K - 1])
+    x[K - 1] = N[K - 1].T @ h[K - 1]
     for k in range(K - 2, -1, -1):
-        x[k] = np.linalg.solve(Dp[k], gp[k] - Up[k] @ x[k + 1])
-    return x, np.linalg.inv(Dp[K - 1])
+        x[k] = N[k].T @ (h[k] - Y[k] @ x[k + 1])
+    return x, N[K - 1].T @ N[K - 1]
 
 
 def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=None, reg=1e-9):
@@ -369,18 +411,14 @@ def marginals(D, Up):
     Forward elimination Dp_k = D_k - Up_k-1^T Dp_k-1^-1 Up_k-1, then backward S_K-1 = Dp_K-1^-1,
     G_k = Dp_k^-1 Up_k, Cx_k = -G_k S_k+1, S_k = Dp_k^-1 + G_k S_k+1 G_k^T. O(K)."""
     K = len(D)
-    Dp = np.empty_like(D)
-    Dp[0] = D[0]
-    for k in range(1, K):
-        Dp[k] = D[k] - Up[k - 1].T @ np.linalg.solve(Dp[k - 1], Up[k - 1])
-    Di = np.linalg.inv(Dp)
+    N, Y = _factor(D, Up)
     S = np.empty_like(D)
     Cx = np.empty((max(K - 1, 0), 3, 3))
-    S[K - 1] = Di[K - 1]
+    S[K - 1] = N[K - 1].T @ N[K - 1]
     for k in range(K - 2, -1, -1):
-        G = Di[k] @ Up[k]
+        G = N[k].T @ Y[k]
         Cx[k] = -G @ S[k + 1]
-        S[k] = Di[k] + G @ S[k + 1] @ G.T
+        S[k] = N[k].T @ N[k] + G @ S[k + 1] @ G.T
     S = 0.5 * (S + np.transpose(S, (0, 2, 1)))
     return S, Cx
 
@@ -414,28 +452,28 @@ def burst_weights(e, s, t, group, mix: RangeMixture = RangeMixture(), burst_s: f
         idx = np.flatnonzero(group == gval)
         idx = idx[np.argsort(t[idx], kind="stable")]
         m = idx.size
-        E = np.column_stack([EL[idx], EN[idx]])
         dt = np.diff(t[idx])
         f = 1.0 - np.exp(-rate * np.maximum(dt, 0.0))
-        T = np.empty((max(m - 1, 0), 2, 2))
-        T[:, 0, 1] = p * f
-        T[:, 0, 0] = 1 - p * f
-        T[:, 1, 0] = (1 - p) * f
-        T[:, 1, 1] = 1 - (1 - p) * f
-        a = np.empty((m, 2))
-        c = np.empty(m)
-        prev = np.array([1 - p, p])
-        for i in range(m):
+        ln = (p * f).tolist()  # P(LOS -> NLOS) over each gap
+        nl_ = ((1 - p) * f).tolist()  # P(NLOS -> LOS)
+        el, en = EL[idx].tolist(), EN[idx].tolist()
+        a, cl, bb = [None] * m, [0.0] * m, [(1.0, 1.0)] * m
+        pl, pn = 1.0 - p, p
+        for i in range(m):  # forward, scaled: a_i = P(state_i | ranges up to i)
             if i:
-                prev = a[i - 1] @ T[i - 1]
-            v = prev * E[i]
-            c[i] = max(v.sum(), 1e-300)
-            a[i] = v / c[i]
-        b = np.ones((m, 2))
-        for i in range(m - 2, -1, -1):
-            v = T[i] @ (E[i + 1] * b[i + 1])
-            b[i] = v / c[i + 1]
-        gam = a * b
+                al, an = a[i - 1]
+                pl, pn = al * (1 - ln[i - 1]) + an * nl_[i - 1], al * ln[i - 1] + an * (1 - nl_[i - 1])
+            vl, vn = pl * el[i], pn * en[i]
+            ci = max(vl + vn, 1e-300)
+            cl[i] = ci
+            a[i] = (vl / ci, vn / ci)
+        bl, bn = 1.0, 1.0
+        for i in range(m - 2, -1, -1):  # backward, with the forward scales
+            ql, qn = el[i + 1] * bl, en[i + 1] * bn
+            bl, bn = ((1 - ln[i]) * ql + ln[i] * qn) / cl[i + 1], (nl_[i] * ql + (1 - nl_[i]) * qn) / cl[i + 1]
+            bb[i] = (bl, bn)
+        c = np.array(cl)
+        gam = np.array(a) * np.array(bb)
         gam /= np.maximum(gam.sum(axis=1, keepdims=True), 1e-300)
         w[idx] = gam[:, 0] * (1 - po) * los[idx] / np.maximum(EL[idx], 1e-300)
         wn[idx] = gam[:, 1] * (1 - po) * nl[idx] / np.maximum(EN[idx], 1e-300)
