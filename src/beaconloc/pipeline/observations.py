@@ -434,7 +434,8 @@ class ObservationTracker:
         self._noise = {True: deque(maxlen=self.rs.noise_window), False: deque(maxlen=self.rs.noise_window)}
         self._monitor: deque = deque(maxlen=self.rs.monitor_window)  # per range: 0 LOS, 1 NLOS, 2 outlier
         self._nis: deque = deque(maxlen=self.rs.nis_window)  # NIS of the recent LOS ranges (NaN: not LOS)
-        self._hist: deque = deque()  # (stamp, lm (n, 2), z (n,), sigma (n,), is_range (n,), ekf pose or None)
+        self._hist: deque = deque()  # [stamp, lm (n, 2), z (n,), sigma (n,), is_range (n,), rows' beacons,
+        #                               ekf pose or None, beacon per factor (n,)]
         self._p_nlos = np.full(len(self.loc.xy), self.rs.mixture.p_nlos)  # per beacon, follows bursts
         self._since_check = 0
         self.n_recoveries = 0
@@ -573,7 +574,7 @@ class ObservationTracker:
 
     # -- the window solver ------------------------------------------------------------------------
     def _remember(self, stamp: float, obs: np.ndarray, idx: np.ndarray) -> None:
-        lm, z, sg, isr = [], [], [], []
+        lm, z, sg, isr, grp = [], [], [], [], []
         for i in np.flatnonzero(idx >= 0):
             for comp, var_col, is_range in ((0, 2, True), (1, 4, False)):
                 if np.isfinite(obs[i, comp]):
@@ -581,8 +582,9 @@ class ObservationTracker:
                     z.append(obs[i, comp])
                     sg.append(math.sqrt(obs[i, var_col]))
                     isr.append(is_range)
+                    grp.append(int(idx[i]))
         self._hist.append([stamp, np.array(lm, float).reshape(-1, 2), np.array(z, float), np.array(sg, float),
-                           np.array(isr, bool), idx[idx >= 0].copy(), None])
+                           np.array(isr, bool), idx[idx >= 0].copy(), None, np.array(grp, int)])
         while self._hist and self._hist[0][0] < stamp - self.rs.window_s:
             self._hist.popleft()
 
@@ -603,6 +605,7 @@ class ObservationTracker:
         sig = np.concatenate([h[3] for h in self._hist]) * np.sqrt(np.where(isr, self.lam[True], self.lam[False]))
         if int(np.sum(isr)) < rs.min_ranges:
             return None
+        bursts = {"t": stamps[k_of], "group": np.concatenate([h[7] for h in self._hist]), "burst_s": rs.burst_s}
         U, C = increments(self.t_odo, self.v, self.w, stamps, self.motion)
         starts = []
         if all(h[6] is not None for h in self._hist):
@@ -611,7 +614,7 @@ class ObservationTracker:
             starts += [X for _, X in initial_guesses(U, k_of, lm, z, sig, isr, rs.mixture)[:3]]
         sols = []
         for X0 in starts:
-            res = solve_window(X0, U, C, k_of, lm, z, sig, isr, rs.mixture)
+            res = solve_window(X0, U, C, k_of, lm, z, sig, isr, rs.mixture, **bursts)
             sols.append(res)
         if not sols:
             return None
@@ -625,7 +628,7 @@ class ObservationTracker:
                 break
             scale *= f
             sig = sig * math.sqrt(f)
-            sols = sorted((solve_window(r.poses, U, C, k_of, lm, z, sig, isr, rs.mixture) for r in sols),
+            sols = sorted((solve_window(r.poses, U, C, k_of, lm, z, sig, isr, rs.mixture, **bursts) for r in sols),
                           key=lambda r: r.cost)
             best = sols[0]
         for other in sols[1:]:  # a different solution nearly as likely: ambiguous

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["MotionNoise", "RangeMixture", "increments", "WindowResult", "solve_window", "initial_guesses",
-           "mixture_weights"]
+           "mixture_weights", "burst_weights", "robust_weights", "marginals", "DriveResult", "smooth_drive"]
 
 _SQRT2PI = math.sqrt(2 * math.pi)
 
@@ -297,13 +297,35 @@ def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=Non
     return D, Up, g, e, J, eo
 
 
+def robust_weights(e, s, is_range, mix: RangeMixture = RangeMixture(), p_nlos=None, t=None, group=None,
+                   burst_s: float = 2.0):
+    """LOS weight w, NLOS probability wn and negative log-likelihood nll (n,) of each factor: with ``t`` and
+    ``group`` (the factors' stamps and anchors) the ranges by their anchor's burst chain
+    (``burst_weights``, NLOS share ``p_nlos`` a scalar or None), else by ``mixture_weights``; bearings by
+    ``mixture_weights`` (no NLOS component)."""
+    if group is None:
+        return mixture_weights(e, s, is_range, mix, p_nlos)
+    is_range = np.asarray(is_range, bool)
+    w = np.empty(len(e))
+    wn = np.zeros(len(e))
+    nll = np.empty(len(e))
+    r = is_range
+    if r.any():
+        w[r], wn[r], nll[r] = burst_weights(e[r], s[r], np.asarray(t)[r], np.asarray(group)[r], mix, burst_s, p_nlos)
+    if (~r).any():
+        w[~r], wn[~r], nll[~r] = mixture_weights(e[~r], s[~r], r[~r], mix)
+    return w, wn, nll
+
+
 def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = RangeMixture(), mu: float = 1.0,
                  prior=None, prior_cov=None, robust: bool = True, iterations: int = 15,
-                 p_nlos=None) -> WindowResult:
+                 p_nlos=None, t=None, group=None, burst_s: float = 2.0) -> WindowResult:
     """Robust Gauss-Newton over K poses from X0 (K, 3): odometry U (K-1, 3), C (K-1, 3, 3) scaled by mu;
     measurements z (n,) of beacons lm (n, 2) at poses k_of (n,), LOS standard deviations sigma (n,),
     ``is_range`` (n,) bool. ``prior``/``prior_cov``: optional Gaussian on X_0. ``robust`` False: plain
-    least squares (every weight 1). ``p_nlos``: per-factor prior NLOS share (None: the mixture's)."""
+    least squares (every weight 1). ``p_nlos``: per-factor prior NLOS share (None: the mixture's).
+    ``t``, ``group`` (n,): the factors' stamps and anchors: the ranges are weighted by their anchor's
+    NLOS burst chain (``robust_weights``; ``p_nlos`` then a scalar or None)."""
     X = np.array(X0, float)
     K = len(X)
     k_of = np.asarray(k_of, int)
@@ -317,7 +339,7 @@ def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = Ran
     for it in range(iterations):
         e, _ = _residuals(X, k_of, lm, z, is_range)
         if robust:
-            w, _, _ = mixture_weights(e, sigma, is_range, mix, p_nlos)
+            w, _, _ = robust_weights(e, sigma, is_range, mix, p_nlos, t, group, burst_s)
         else:
             w = np.ones_like(e)
         D, Up, g, *_ = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
@@ -334,7 +356,7 @@ def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = Ran
     # final weights, cost and the last pose's covariance at the solution
     e, J = _residuals(X, k_of, lm, z, is_range)
     if robust:
-        w, nl, nll = mixture_weights(e, sigma, is_range, mix, p_nlos)
+        w, nl, nll = robust_weights(e, sigma, is_range, mix, p_nlos, t, group, burst_s)
     else:
         w, nl, nll = np.ones_like(e), np.zeros_like(e), 0.5 * (e / sigma) ** 2
     D, Up, _, _, _, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
@@ -540,12 +562,7 @@ def smooth_drive(X0, U, C, stamps, k_of, lm, z, sigma, is_range, group, mix: Ran
     def weights(e, s):
         if not robust:
             return np.ones_like(e), np.zeros_like(e)
-        w = np.empty_like(e)
-        wn = np.zeros_like(e)
-        if isr.any():
-            w[isr], wn[isr], _ = burst_weights(e[isr], s[isr], t_f[isr], group[isr], mix, burst_s, p)
-        if (~isr).any():
-            w[~isr], _, _ = mixture_weights(e[~isr], s[~isr], isr[~isr], mix)
+        w, wn, _ = robust_weights(e, s, isr, mix, p, t_f, group, burst_s)
         return w, wn
 
     for rounds in range(1, (vce_rounds if robust else 0) + 2):
