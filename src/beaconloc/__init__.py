@@ -34,9 +34,11 @@ from beaconloc.pipeline import solvers
 from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
 from beaconloc.pipeline.observations import (
     EpochFix,
+    MotionNoise,
     ObservationLocalizer,
     ObservationSettings,
     ObservationTracker,
+    RobustSettings,
 )
 from beaconloc.pipeline.tracker import (
     TRACK_EXTRA_COLUMNS,
@@ -62,7 +64,7 @@ __all__ = [
     # pipeline
     "Localizer", "LocalizerSettings", "Fix", "Tracker", "TrackerSettings", "TrackRow", "track_recording",
     "TRACK_EXTRA_COLUMNS", "ObservationLocalizer", "ObservationSettings", "ObservationTracker", "EpochFix",
-    "solvers",
+    "RobustSettings", "MotionNoise", "solvers",
     # evaluation
     "evaluate", "EvaluationResult",
 ]

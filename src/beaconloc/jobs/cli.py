@@ -238,6 +238,21 @@ def simulate(map_name: str = typer.Option("robot-at-factory-lite", "--map", help
               f"wrote {out} in {t2 - t1:.1f} s and {truth_path}", highlight=False)
 
 
+def _parse_odom_noise(text: Optional[str]):
+    """--odom-noise: 2 or 5 finite numbers >= 0 (``MotionNoise`` fields in order), else a one-line error."""
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) not in (2, 5) or not all(math.isfinite(v) and v >= 0 for v in vals):
+        _fail(f"--odom-noise: expected SIGMA_V,SIGMA_OMEGA or SIGMA_V,SIGMA_OMEGA,K_D,K_THETA_D,K_THETA_A "
+              f"(numbers >= 0), got {text!r}")
+    return vals
+
+
 @app.command()
 def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or ROS 1 .bag with sensor_msgs/LaserScan, "
                                           "an observations CSV (stamp,beacon,range,bearing) or a Skoltech scans .npy "
@@ -271,7 +286,14 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                                          "sources without stamps (Skoltech .npy: default 0.1)."),
              odom_error: float = typer.Option(0.01, "--odom-error", help="--tracker ekf: the odometry's systematic "
                                               "error as a share of each step's distance and turn (0.01 = 1 %; a "
-                                              "slipping robot needs more).")):
+                                              "slipping robot needs more)."),
+             smooth: bool = typer.Option(True, "--smooth/--no-smooth", help="Observations CSV with --tracker ekf: "
+                                         "after the causal filter, smooth the whole drive (robust pose graph, noise "
+                                         "scales estimated); --no-smooth writes the causal filter's rows."),
+             odom_noise: Optional[str] = typer.Option(None, "--odom-noise", help="Observations CSV with --tracker "
+                                                      "ekf: odometry noise SIGMA_V,SIGMA_OMEGA[,K_D,K_THETA_D,"
+                                                      "K_THETA_A] (m/sqrt s, rad/sqrt s, m^2/m, rad^2/m, rad^2/rad; "
+                                                      "default 0.02,0.02).")):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.io.recording import RecordingError
     from beaconloc.jobs.localize import LocalizeJob, run_localize
@@ -287,7 +309,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       laser_mount=parse_triplet(laser_mount, "--laser-mount"), base_frame=base_frame, odom_frame=odom_frame,
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
-                      odom_error=odom_error)
+                      odom_error=odom_error, smooth=smooth, odom_noise=_parse_odom_noise(odom_noise))
     try:
         summary = run_localize(job)
     except (ValueError, RecordingError) as e:  # MapError, SourceError, FormatError; a corrupt message mid-recording

@@ -39,6 +39,8 @@ class LocalizeJob:
     odom_error: float = 0.01  # --tracker ekf: systematic odometry error share (TrackerSettings.systematic)
     base_frame: Optional[str] = None  # None: base_link, else base_footprint (io.tf.DEFAULT_BASE_FRAMES)
     odom_frame: Optional[str] = None  # None: odom
+    smooth: bool = True  # observations CSV, --tracker ekf: smooth the whole drive after the causal filter
+    odom_noise: Optional[tuple] = None  # observations CSV, --tracker ekf: MotionNoise fields (2 or 5 numbers)
     progress: bool = True
     counts: dict = field(default_factory=dict)
 

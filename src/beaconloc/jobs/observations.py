@@ -1,6 +1,7 @@
 """The ``localize`` job for an observations CSV (range-only, bearing-only or mixed epochs): reads the
 CSV and the odometry, runs :class:`beaconloc.pipeline.observations.ObservationLocalizer` (and the
-tracker), writes POSES.csv and its ``.config.json``."""
+tracker; with ``--tracker ekf`` and ``--smooth``, the default, then ``ObservationTracker.smooth`` over
+the whole file), writes POSES.csv and its ``.config.json`` (``smoothing`` says which)."""
 from __future__ import annotations
 
 import json
@@ -21,6 +22,7 @@ from beaconloc.pipeline.observations import (
     MODES,
     EpochFix,
     ObservationLocalizer,
+    MotionNoise,
     ObservationSettings,
     ObservationTracker,
 )
@@ -63,7 +65,10 @@ def run_observations(job) -> str:
             raise ValueError("--tracker ekf on an observations CSV needs --odom ODOM.csv (stamp,v,omega)")
         odometry = read_odometry_csv(job.odom_csv)
         check_odometry_span(job.odom_csv, odometry["stamp"], epochs[0].stamp, epochs[-1].stamp)
-        tracker = ObservationTracker(loc, odometry, job.initial_pose)
+        noise = getattr(job, "odom_noise", None)
+        motion = MotionNoise(*noise) if noise else MotionNoise()
+        tracker = ObservationTracker(loc, odometry, job.initial_pose, motion=motion)
+    smooth = tracker is not None and getattr(job, "smooth", True)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     modes = {k: 0 for k in MODES}
     job.out.parent.mkdir(parents=True, exist_ok=True)
@@ -71,29 +76,48 @@ def run_observations(job) -> str:
     prior_cov = None if prior is None else np.diag([0.25 ** 2, 0.25 ** 2, 0.5 ** 2])
     motion = np.diag([settings.motion_sigma_xy ** 2] * 2 + [settings.motion_sigma_theta ** 2])
     theta_hint = 0.0 if prior is None else float(prior[2])
+    fixes = []
+    for e in epochs:
+        fix = loc.localize(e, prior, prior_cov, theta_hint)
+        if tracker is not None:
+            fix = tracker.step(e, fix)
+        if fix.status == "ok" and job.tracker != "none":  # none: every epoch on its own
+            prior = fix.pose.copy()
+            pc = np.nan_to_num(fix.cov, nan=0.0)
+            if not fix.theta_observed:
+                pc[2, 2] = math.pi ** 2
+            prior_cov = pc + motion
+            if fix.theta_observed:
+                theta_hint = float(fix.pose[2])
+        fixes.append(fix)
+    smoothing = {"requested": bool(smooth), "smoothed": False}
+    if smooth:
+        fixes, sinfo = tracker.smooth(epochs, fixes)
+        smoothing.update(sinfo)
+    elif tracker is not None:
+        smoothing["why"] = "--no-smooth: the causal filter's rows"
     with PosesWriter(job.out, extra_columns=_EXTRA) as w:
-        for e in epochs:
-            fix = loc.localize(e, prior, prior_cov, theta_hint)
-            if tracker is not None:
-                fix = tracker.step(e, fix)
-            if fix.status == "ok" and job.tracker != "none":  # none: every epoch on its own
-                prior = fix.pose.copy()
-                pc = np.nan_to_num(fix.cov, nan=0.0)
-                if not fix.theta_observed:
-                    pc[2, 2] = math.pi ** 2
-                prior_cov = pc + motion
-                if fix.theta_observed:
-                    theta_hint = float(fix.pose[2])
+        for fix in fixes:
             counts[fix.status] += 1
             modes[fix.mode] += 1
             _write_fix(w, fix)
     config = {"map": m.name, "map_source": m.source, "beacon_ids": list(m.ids), "observations": {
         k: getattr(settings, k) for k in settings.__dataclass_fields__},
         "tracker": job.tracker, "modes": modes,
+        **({"motion_noise": {k: getattr(tracker.motion, k) for k in tracker.motion.__dataclass_fields__},
+            "smoothing": smoothing} if tracker is not None else {}),
         "job": {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}}
     cfg_path = job.out.with_suffix(".config.json")
     cfg_path.write_text(json.dumps(config, indent=2, default=str))
     job.counts = counts
     n = sum(counts.values())
+    how = ""
+    if tracker is not None:
+        if smoothing["smoothed"]:
+            how = (f"; smoothed over the whole drive (range noise x{smoothing['range_noise_scale']:.2f}, "
+                   f"odometry noise x{smoothing['odometry_noise_scale']:.2f}, NLOS share "
+                   f"{smoothing['nlos_share']:.2f})")
+        else:
+            how = f"; causal filter ({smoothing.get('why', '')})"
     return (f"{n} epochs ({', '.join(f'{k} {v}' for k, v in modes.items() if v)}): ok {counts['ok']}, "
-            f"ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']} -> {job.out} (config: {cfg_path})")
+            f"ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']}{how} -> {job.out} (config: {cfg_path})")

@@ -785,11 +785,15 @@ class ObservationTracker:
         X0 = self._dead_reckon_gaps(np.array([f.pose for f in fixes], float), anchor, U)
         k_of = np.array(k_of, int)
         isr = np.array(isr, bool)
-        res = smooth_drive(X0, U, C, stamps, k_of, np.array(lm, float).reshape(-1, 2), np.array(z, float),
-                           np.array(sg, float), isr, np.array(grp, int), rs.mixture, burst_s=rs.burst_s,
-                           lam=(self.lam[True], self.lam[False]), vce_rounds=rs.smooth_rounds,
-                           lam_bounds=(1.0, rs.max_scale),
-                           mu_bounds=(1e-2, 1e2) if rs.adapt_odometry else (1.0, 1.0), robust=rs.robust)
+        try:
+            res = smooth_drive(X0, U, C, stamps, k_of, np.array(lm, float).reshape(-1, 2), np.array(z, float),
+                               np.array(sg, float), isr, np.array(grp, int), rs.mixture, burst_s=rs.burst_s,
+                               lam=(self.lam[True], self.lam[False]), vce_rounds=rs.smooth_rounds,
+                               lam_bounds=(1.0, rs.max_scale),
+                               mu_bounds=(1e-2, 1e2) if rs.adapt_odometry else (1.0, 1.0), robust=rs.robust)
+        except np.linalg.LinAlgError:
+            info["why"] = "the drive's pose graph is singular"
+            return fixes, info
         # the local check: the weighted chi-square of the measurements within local_s of each pose
         t_f = stamps[k_of]
         chi2 = res.w * res.chi ** 2
