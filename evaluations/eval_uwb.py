@@ -11,14 +11,18 @@ waypoints at 0.25 m/s and turns on the spot up to 2 rad/s; its odometry (50 Hz, 
 wheel-arc noise (variance K_WHEEL per metre per wheel) and a 2 % wheel-base error: a noisy heading.
 
 Methods, each over every epoch of the drive:
-  robust   ``ObservationTracker`` (mixture weights, noise scale, monitor, window recovery), no start pose
+  causal   ``ObservationTracker.step`` (mixture weights, noise scale, monitor, window recovery), no start
+           pose: what a live / streaming user gets (``localize --no-smooth``)
+  smoothed ``ObservationTracker.smooth`` after the causal pass: the robust pose graph over the whole
+           drive, NLOS burst chains per anchor, noise scales estimated (``localize``'s default on a file)
   plain    the same EKF with every range at its given sigma and no gate, started at the true pose
   oracle   batch least squares over the whole drive (``smoother.solve_window``, non-robust) with the
            odometry factors and only the LOS ranges at their true sigma, started at the truth
 
-Reported per seed: position RMSE over the rows with a pose (``ok`` rows for the tracker), the share of
-``ok`` rows, the share of ``ok`` rows whose position lies outside their own 99.9 % ellipse (2-dof
-chi-square 13.82), and the oracle's RMSE over the same rows. Seeds 0-4 were used for tuning; the
+Reported per seed, for the causal and the smoothed rows: position RMSE over the ``ok`` rows, the share
+of ``ok`` rows, the share of ``ok`` rows whose position lies outside their own 99.9 % ellipse (2-dof
+chi-square 13.82), the ratio to the oracle's RMSE over the same rows, the smoothing time, and the
+estimated range-noise factor lam (the true (sigma / 5 cm)^2 beside it) and odometry-noise factor mu. Seeds 0-4 were used for tuning; the
 held-out seeds were not looked at while tuning and are reported separately.
 """
 from __future__ import annotations
@@ -189,6 +193,26 @@ def metrics(sim, pose, cov, status, rows=None):
     return rmse, float(ok.mean()), out, ok
 
 
+def _group_line(label, rows):
+    """One group's pooled figures: rows is a list of (squared errors (n,), oracle squared errors (n,),
+    outside (n,) bool or None, ok (N,) bool)."""
+    e = np.concatenate([r[0] for r in rows])
+    o = np.concatenate([r[1] for r in rows])
+    ok = np.concatenate([r[3] for r in rows])
+    rm, om = math.sqrt(np.mean(e)), math.sqrt(np.mean(o))
+    txt = f"  {label:<9} {1e3 * rm:6.1f} mm on {100 * ok.mean():5.1f} % ok rows"
+    if rows[0][2] is not None:
+        out = np.concatenate([r[2] for r in rows])
+        txt += f", {100 * out.mean():5.2f} % outside the 99.9 % ellipse"
+    return txt + f"; oracle {1e3 * om:5.1f} mm (ratio {rm / om:.2f})", rm / om, \
+        (np.concatenate([r[2] for r in rows]).mean() if rows[0][2] is not None else 0.0)
+
+
+def _outside(sim, pose, cov, ok):
+    e = pose[ok, :2] - sim["truth"][ok, 1:3]
+    return np.einsum("ki,kij,kj->k", e, np.linalg.inv(cov[ok, :2, :2]), e) > CHI2_2_999
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -197,49 +221,51 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     groups = [("tuning", [int(s) for s in args.seeds.split(",") if s]),
               ("held-out", [int(s) for s in args.held_out.split(",") if s])]
-    worst_ratio, worst_out = 0.0, 0.0
+    worst = {"causal": [0.0, 0.0], "smoothed": [0.0, 0.0]}
     for name, seeds in groups:
         if not seeds:
             continue
         print(f"\n{name} seeds ({args.seconds:g} s drives, 10 Hz round robin, 4 anchors, 2.4 m square)")
-        print(f"{'seed':>5} {'sigma':>6} {'NLOS':>5} | {'robust RMSE':>11} {'ok':>6} {'out99.9':>7} "
-              f"{'recov':>5} | {'oracle':>7} {'ratio':>5} | {'plain EKF':>9} {'out99.9':>7} | {'ms/epoch':>8}")
-        tot = {"r": [], "o": [], "p": [], "ok": [], "out_n": 0, "ok_n": 0, "pout_n": 0, "p_n": 0}
+        print(f"{'seed':>5} {'sigma':>6} {'NLOS':>5} | {'causal':>8} {'ok':>6} {'out99.9':>7} {'ratio':>5} "
+              f"{'recov':>5} | {'smoothed':>8} {'ok':>6} {'out99.9':>7} {'ratio':>5} {'s':>5} | "
+              f"{'oracle':>7} | {'plain EKF':>9} {'out99.9':>7} | lam (true) mu")
+        acc = {"causal": [], "smoothed": [], "plain": []}
         for seed in seeds:
             sim = simulate(seed, args.seconds)
+            truth = sim["truth"]
             t0 = time.perf_counter()
             pose, cov, status, tr = run_tracker(sim, robust=True)
-            ms = 1e3 * (time.perf_counter() - t0) / len(sim["epochs"])
-            rmse, share_ok, out, ok = metrics(sim, pose, cov, status)
+            t1 = time.perf_counter()
+            spose, scov, sstatus, info = run_smoothed(sim, tr)
+            t2 = time.perf_counter()
             orc = run_oracle(sim)
-            o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
-            ppose, pcov, pstatus, _ = run_tracker(sim, robust=False, initial_pose=sim["truth"][0, 1:4])
+            ppose, pcov, pstatus, _ = run_tracker(sim, robust=False, initial_pose=truth[0, 1:4])
+            line = f"{seed:5d} {100 * sim['sigma']:5.1f}c {100 * sim['nlos'].mean():4.0f}% |"
+            for key, (P, Cv, S) in (("causal", (pose, cov, status)), ("smoothed", (spose, scov, sstatus))):
+                rmse, share_ok, out, ok = metrics(sim, P, Cv, S)
+                o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
+                acc[key].append((np.sum((P[ok, :2] - truth[ok, 1:3]) ** 2, axis=1),
+                                 np.sum((orc[ok, :2] - truth[ok, 1:3]) ** 2, axis=1), _outside(sim, P, Cv, ok), ok))
+                line += f" {1e3 * rmse:5.1f} mm {100 * share_ok:5.1f}% {100 * out:6.2f}% {rmse / o_rmse:5.2f}"
+                line += f" {tr.n_recoveries:5d} |" if key == "causal" else f" {t2 - t1:5.2f} |"
+            _, _, _, sok = metrics(sim, spose, scov, sstatus)
+            o_rmse, *_ = metrics(sim, orc, None, None, rows=sok)
             p_rmse, _, p_out, pok = metrics(sim, ppose, pcov, pstatus)
-            ratio = rmse / o_rmse
-            print(f"{seed:5d} {100 * sim['sigma']:5.1f}c {100 * sim['nlos'].mean():4.0f}% | "
-                  f"{1e3 * rmse:8.1f} mm {100 * share_ok:5.1f}% {100 * out:6.2f}% {tr.n_recoveries:5d} | "
-                  f"{1e3 * o_rmse:4.1f} mm {ratio:5.2f} | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | {ms:8.2f}")
-            e = pose[ok, :2] - sim["truth"][ok, 1:3]
-            tot["r"].append(np.sum(e ** 2, axis=1))
-            tot["o"].append(np.sum((orc[ok, :2] - sim["truth"][ok, 1:3]) ** 2, axis=1))
-            tot["p"].append(np.sum((ppose[:, :2] - sim["truth"][:, 1:3]) ** 2, axis=1))
-            tot["ok"].append(ok)
-            tot["out_n"] += int(round(out * ok.sum()))
-            tot["ok_n"] += int(ok.sum())
-            tot["pout_n"] += int(round(p_out * pok.sum()))
-            tot["p_n"] += int(pok.sum())
-        r = math.sqrt(np.mean(np.concatenate(tot["r"])))
-        o = math.sqrt(np.mean(np.concatenate(tot["o"])))
-        p = math.sqrt(np.mean(np.concatenate(tot["p"])))
-        share = np.mean(np.concatenate(tot["ok"]))
-        out = tot["out_n"] / max(tot["ok_n"], 1)
-        print(f"  all: robust {1e3 * r:.1f} mm on {100 * share:.1f} % ok rows, {100 * out:.2f} % outside the "
-              f"99.9 % ellipse; oracle {1e3 * o:.1f} mm (ratio {r / o:.2f}); plain EKF {1e3 * p:.1f} mm, "
-              f"{100 * tot['pout_n'] / max(tot['p_n'], 1):.1f} % outside")
-        worst_ratio = max(worst_ratio, r / o)
-        worst_out = max(worst_out, out)
-    print(f"\ntargets: RMSE <= 1.2x the oracle (worst group {worst_ratio:.2f}x), <= 2 % outside the 99.9 % "
-          f"ellipse (worst group {100 * worst_out:.2f} %)")
+            acc["plain"].append((np.sum((ppose[pok, :2] - truth[pok, 1:3]) ** 2, axis=1),
+                                 np.sum((orc[pok, :2] - truth[pok, 1:3]) ** 2, axis=1), _outside(sim, ppose, pcov, pok),
+                                 pok))
+            print(f"{line} {1e3 * o_rmse:4.1f} mm | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | "
+                  f"{info['range_noise_scale']:.2f} ({(sim['sigma'] / DATASHEET_SIGMA) ** 2:.2f}) "
+                  f"{info['odometry_noise_scale']:.2f}   [causal {1e3 * (t1 - t0) / len(truth):.1f} ms/epoch]")
+        for key, label in (("causal", "causal"), ("smoothed", "smoothed"), ("plain", "plain EKF")):
+            txt, ratio, out = _group_line(label, acc[key])
+            print(txt)
+            if key in worst:
+                worst[key] = [max(worst[key][0], ratio), max(worst[key][1], out)]
+    for key in ("smoothed", "causal"):
+        print(f"\ntargets ({key}): RMSE <= 1.2x the oracle (worst group {worst[key][0]:.2f}x), <= 2 % outside the "
+              f"99.9 % ellipse (worst group {100 * worst[key][1]:.2f} %)", end="")
+    print()
     return 0
 
 

@@ -803,6 +803,18 @@ class ObservationTracker:
         lo = np.searchsorted(t_f[order], stamps - rs.local_s, side="left")
         hi = np.searchsorted(t_f[order], stamps + rs.local_s, side="right")
         loc_chi2, loc_n = cs[hi] - cs[lo], cw[hi] - cw[lo]
+        # ... and per anchor, their mean: (sum w chi)^2 / sum w, chi-square(1) for unbiased ranges
+        bias = np.zeros(K)
+        grp_a = np.array(grp, int)
+        for gval in np.unique(grp_a[isr]):
+            sel = np.flatnonzero(isr & (grp_a == gval))
+            sel = sel[np.argsort(t_f[sel], kind="stable")]
+            c1 = np.concatenate([[0.0], np.cumsum(res.w[sel] * res.chi[sel])])
+            c0 = np.concatenate([[0.0], np.cumsum(res.w[sel])])
+            lo = np.searchsorted(t_f[sel], stamps - rs.local_s, side="left")
+            hi = np.searchsorted(t_f[sel], stamps + rs.local_s, side="right")
+            n_w = c0[hi] - c0[lo]
+            bias = np.maximum(bias, np.where(n_w >= 3, (c1[hi] - c1[lo]) ** 2 / np.maximum(n_w, 1e-9), 0.0))
         out = []
         n_ok = 0
         for k, (e, f) in enumerate(zip(epochs, fixes)):
@@ -812,7 +824,7 @@ class ObservationTracker:
             sel = k_of == k
             n_used = int(np.sum(res.w[sel] >= 0.5))
             n_loc = max(int(round(loc_n[k])), 1)
-            fits = loc_n[k] >= 3 and loc_chi2[k] <= _chi2(n_loc, 1e-3)
+            fits = loc_n[k] >= 3 and loc_chi2[k] <= _chi2(n_loc, 1e-3) and bias[k] <= _chi2(1, 1e-3)
             good = bool(np.all(np.isfinite(P)) and P[0, 0] + P[1, 1] <= rs.position_std_max ** 2 and fits)
             status = "ok" if good else "ambiguous"
             n_ok += good
