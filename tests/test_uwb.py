@@ -1,5 +1,8 @@
 """Range-only (UWB) tracking: robust weights, recovery from a wrong heading, covariances that hold, the
-window solver (beaconloc.pipeline.smoother) and the single-epoch variance factor."""
+window solver and the whole-drive smoother (beaconloc.pipeline.smoother), the localize job's
+--smooth/--no-smooth and the single-epoch variance factor."""
+import itertools
+import json
 import math
 
 import numpy as np
@@ -14,12 +17,26 @@ from beaconloc.pipeline.observations import (
 )
 from beaconloc.pipeline.smoother import (
     MotionNoise,
+    _normal_equations,
     _solve_tridiagonal,
+    burst_weights,
     increments,
+    marginals,
     mixture_weights,
+    smooth_drive,
     solve_window,
 )
-from evaluations.eval_uwb import CHI2_2_999, metrics, run_oracle, run_tracker, simulate, uwb_map
+from evaluations.eval_uwb import (
+    ANCHORS,
+    CHI2_2_999,
+    MOTION,
+    metrics,
+    run_oracle,
+    run_smoothed,
+    run_tracker,
+    simulate,
+    uwb_map,
+)
 
 
 def _wrap(a):
@@ -75,6 +92,11 @@ def test_wrong_heading_start_recovers_and_is_never_confidently_wrong():
     e = pose[ok, :2] - t[ok, 1:3]
     d2 = np.einsum("ki,kij,kj->k", e, np.linalg.inv(cov[ok, :2, :2]), e)
     assert np.mean(d2 > CHI2_2_999) < 0.03
+    # the whole-drive smoother from this causal pass: every row ok, consistent and better
+    spose, scov, sstatus, info = run_smoothed(sim, tr)
+    s_rmse, s_ok, s_out, _ = metrics(sim, spose, scov, sstatus)
+    assert info["smoothed"] and s_ok > 0.97 and s_out <= 0.02
+    assert s_rmse < 0.7 * np.sqrt(np.mean(err[ok] ** 2))
     # the plain EKF started at the same wrong pose stays lost
     ppose, _, _, _ = run_tracker(sim, robust=False, initial_pose=wrong)
     assert np.sqrt(np.mean(np.sum((ppose[late, :2] - t[late, 1:3]) ** 2, axis=1))) > 0.2
@@ -92,6 +114,182 @@ def test_no_start_pose_short_drive_consistent_and_far_better_than_the_plain_ekf(
     assert p_rmse > 3 * rmse and p_out > 0.2
     # the tracker learned that the ranges are noisier than the 5 cm it was told
     assert tr.lam[True] > 1.0
+
+
+def _dense(D, U):
+    K = len(D)
+    H = np.zeros((3 * K, 3 * K))
+    for k in range(K):
+        H[3 * k:3 * k + 3, 3 * k:3 * k + 3] = D[k]
+        if k < K - 1:
+            H[3 * k:3 * k + 3, 3 * k + 3:3 * k + 6] = U[k]
+            H[3 * k + 3:3 * k + 6, 3 * k:3 * k + 3] = U[k].T
+    return H
+
+
+def test_marginals_match_the_dense_inverse_on_a_real_pose_graph():
+    """The per-pose and neighbour covariances of a range-only drive's information matrix (ill-conditioned:
+    tight odometry, one range per pose) equal the dense inverse's blocks."""
+    sim = simulate(2, seconds=4.0)
+    st = sim["truth"][:, 0]
+    U, C = increments(*sim["odometry"].T, st, MOTION)
+    k_of = np.arange(st.size)
+    D, Up, *_ = _normal_equations(sim["truth"][:, 1:4], U, np.linalg.inv(C), k_of, ANCHORS[sim["anchor"]],
+                                  sim["range"], np.full(st.size, 1 / 0.05 ** 2), np.ones(st.size, bool))
+    S, Cx = marginals(D, Up)
+    Hi = np.linalg.inv(_dense(D, Up))
+    for k in range(st.size):
+        np.testing.assert_allclose(S[k], Hi[3 * k:3 * k + 3, 3 * k:3 * k + 3], rtol=1e-6, atol=1e-12)
+        if k < st.size - 1:
+            np.testing.assert_allclose(Cx[k], Hi[3 * k:3 * k + 3, 3 * k + 3:3 * k + 6], rtol=1e-6, atol=1e-12)
+
+
+def test_burst_weights_equal_brute_force_over_every_state_sequence():
+    """Two anchors' ranges: the forward-backward posteriors and likelihood equal the sums over all 2^m
+    LOS/NLOS sequences of each anchor's chain, written out here from the docstring's model."""
+    from beaconloc.pipeline.smoother import RangeMixture, _erf
+
+    mix = RangeMixture()
+    e = np.array([0.02, 0.31, 0.28, -0.05, 0.6, 0.33, 0.01])
+    s = np.full(7, 0.1)
+    t = np.array([0.0, 0.4, 0.8, 1.1, 0.2, 0.6, 1.0])
+    g = np.array([0, 0, 0, 0, 1, 1, 1])
+    w, wn, nll = burst_weights(e, s, t, g, mix, burst_s=2.0, p_nlos=0.2)
+    p, po, B = 0.2, mix.p_outlier, mix.nlos_max
+    for grp in (0, 1):
+        i = np.flatnonzero(g == grp)
+        z = e[i] / s[i]
+        los = (1 - po) * np.exp(-z * z / 2) / (math.sqrt(2 * math.pi) * s[i])
+        nl = (1 - po) * 0.5 * (_erf(z / math.sqrt(2)) - _erf((e[i] - B) / (s[i] * math.sqrt(2)))) / B
+        u = po / (2 * mix.outlier_span)
+        f = 1 - np.exp(-np.diff(t[i]) / (2.0 * (1 - p)))
+        tot, pw, pn = 0.0, np.zeros(i.size), np.zeros(i.size)
+        for seq in itertools.product((0, 1), repeat=i.size):
+            pr = p if seq[0] else 1 - p
+            for a, b2, ff in zip(seq[:-1], seq[1:], f):
+                move = p * ff if a == 0 else (1 - p) * ff
+                pr *= move if a != b2 else 1 - move
+            em = [(nl[j] if st_ else los[j]) + u for j, st_ in enumerate(seq)]
+            pr *= np.prod(em)
+            tot += pr
+            for j, st_ in enumerate(seq):
+                if st_:
+                    pn[j] += pr * nl[j] / em[j]
+                else:
+                    pw[j] += pr * los[j] / em[j]
+        np.testing.assert_allclose(w[i], pw / tot, rtol=1e-9)
+        np.testing.assert_allclose(wn[i], pn / tot, rtol=1e-9)
+        np.testing.assert_allclose(nll[i].sum(), -math.log(tot), rtol=1e-9)
+    # six ranges 2.7 sigma long in a row are a burst: NLOS by the chain, while each alone is a toss-up
+    e6, s6, t6 = np.full(6, 0.27), np.full(6, 0.1), np.arange(6) * 0.4
+    _, wn6, _ = burst_weights(e6, s6, t6, np.zeros(6, int), mix, burst_s=2.0, p_nlos=0.15)
+    _, wn1, _ = mixture_weights(e6, s6, np.ones(6, bool), mix, np.full(6, 0.15))
+    assert np.all(wn6 > 0.9) and np.all(wn1 < 0.5)
+
+
+def test_whole_drive_variance_components_recover_the_noise_scales():
+    """Ranges 1.7x noisier than told (1.7 cm, lam = 2.9) and odometry twice as noisy as modelled (mu = 4): the
+    smoother, started at the truth, estimates both within 20 % and its marginals then hold. (With one
+    range per epoch the odometry has only ~8 of its 600 dof redundant: its scale is then loosely known.)"""
+    rng = np.random.default_rng(5)
+    sim = simulate(4, seconds=20.0)
+    st = sim["truth"][:, 0]
+    X = sim["truth"][:, 1:4]
+    C = np.tile(np.diag([0.01, 0.01, 0.03]) ** 2, (st.size - 1, 1, 1))
+    U = np.zeros((st.size - 1, 3))  # true increments + noise with covariance 4 C
+    for k in range(len(U)):
+        c, s_ = math.cos(X[k, 2]), math.sin(X[k, 2])
+        d = X[k + 1, :2] - X[k, :2]
+        U[k] = [c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1], _wrap(X[k + 1, 2] - X[k, 2])]
+        U[k] += 2 * np.sqrt(np.diag(C[k])) * rng.standard_normal(3)
+    k_of = np.repeat(np.arange(st.size), 4)  # every anchor at every epoch: the odometry is redundant too
+    lm = np.tile(ANCHORS, (st.size, 1))
+    z = np.hypot(*(lm - X[k_of, :2]).T) + 0.017 * rng.standard_normal(k_of.size)
+    res = smooth_drive(X, U, C, st, k_of, lm, z, np.full(z.size, 0.01), np.ones(z.size, bool),
+                       np.tile(np.arange(4), st.size))
+    assert abs(res.lam_range / 2.89 - 1) < 0.2 and abs(res.mu / 4 - 1) < 0.2
+    assert np.all(res.w > 0.5)  # no NLOS here
+    e = res.poses[:, :2] - X[:, :2]
+    d2 = np.einsum("ki,kij,kj->k", e, np.linalg.inv(res.cov[:, :2, :2]), e)
+    assert np.mean(d2 > CHI2_2_999) < 0.01
+
+
+def test_smoothed_drive_near_the_oracle_consistent_from_the_first_epoch():
+    sim = simulate(3, seconds=30.0)
+    pose, cov, status, tr = run_tracker(sim, robust=True)
+    spose, scov, sstatus, info = run_smoothed(sim, tr)
+    rmse, share_ok, out, ok = metrics(sim, spose, scov, sstatus)
+    c_rmse, *_ = metrics(sim, pose, cov, status)
+    orc = run_oracle(sim)
+    o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
+    assert share_ok > 0.97 and out <= 0.02
+    assert rmse <= 1.2 * o_rmse and rmse < 0.8 * c_rmse
+    assert status[0] != "ok" and sstatus[0] == "ok"  # before the causal filter started: a pose now
+    assert abs(info["range_noise_scale"] / (sim["sigma"] / 0.05) ** 2 - 1) < 0.25
+
+
+def test_smoother_does_not_call_a_biased_stretch_ok():
+    """Out of the model: anchor 2's ranges 0.3 m short for 10 s (a short range is no NLOS). Rows there are
+    not ok, and the ok rows stay mostly within their ellipse."""
+    sim = simulate(3, seconds=40.0)
+    t = sim["truth"][:, 0]
+    bad = (t > 15) & (t < 25) & (sim["anchor"] == 1)
+    sim["range"] = np.where(bad, sim["range"] - 0.3, sim["range"])
+    sim["epochs"] = [Epoch(float(a), [int(b) + 1], [float(r)], [np.nan])
+                     for a, b, r in zip(t, sim["anchor"], sim["range"])]
+    _, _, _, tr = run_tracker(sim, robust=True)
+    spose, scov, sstatus, _ = run_smoothed(sim, tr)
+    _, _, out, ok = metrics(sim, spose, scov, sstatus)
+    stretch = (t > 17) & (t < 23)
+    assert ok[stretch].mean() < 0.3 and ok[t < 10].mean() > 0.9
+    assert out < 0.05
+
+
+def _write_drive(tmp_path, seed=3, seconds=20.0):
+    from beaconloc.io.formats import write_observations, write_odometry_csv
+
+    sim = simulate(seed, seconds)
+    (tmp_path / "uwb.yaml").write_text("name: uwb\nbeacons:\n" + "".join(
+        f"  - {{id: {i + 1}, x: {x}, y: {y}, radius: 0.0}}\n" for i, (x, y) in enumerate(ANCHORS)) +
+        "field: {x_min: 0.0, x_max: 2.4, y_min: 0.0, y_max: 2.4}\n")
+    write_observations(tmp_path / "obs.csv", sim["epochs"])
+    write_odometry_csv(tmp_path / "odom.csv", sim["odometry"])
+    return sim
+
+
+def test_localize_job_smooths_a_file_by_default_and_no_smooth_keeps_the_causal_rows(tmp_path):
+    from typer.testing import CliRunner
+
+    from beaconloc.io.formats import read_poses
+    from beaconloc.jobs.cli import app
+
+    sim = _write_drive(tmp_path)
+    noise = f"{MOTION.sigma_v},{MOTION.sigma_omega},{MOTION.k_d},{MOTION.k_theta_d},{MOTION.k_theta_a}"
+    rmse = {}
+    for flag in ("--smooth", "--no-smooth"):
+        out = tmp_path / f"P{flag}.csv"
+        r = CliRunner().invoke(app, ["localize", str(tmp_path / "obs.csv"), "--map", str(tmp_path / "uwb.yaml"),
+                                     "--out", str(out), "--tracker", "ekf", "--odom", str(tmp_path / "odom.csv"),
+                                     "--odom-noise", noise, flag])
+        assert r.exit_code == 0, r.output
+        cfg = json.loads(out.with_suffix(".config.json").read_text())
+        assert cfg["smoothing"]["requested"] == (flag == "--smooth")
+        assert cfg["smoothing"]["smoothed"] == (flag == "--smooth")
+        assert cfg["motion_noise"]["k_theta_d"] == MOTION.k_theta_d
+        assert ("smoothed over the whole drive" in r.output) == (flag == "--smooth")
+        p = read_poses(out)
+        ok = p["status"] == "ok"
+        e = np.hypot(p["x"][ok] - sim["truth"][ok, 1], p["y"][ok] - sim["truth"][ok, 2])
+        rmse[flag] = math.sqrt(np.mean(e ** 2))
+        if flag == "--smooth":
+            assert ok.mean() > 0.97 and cfg["smoothing"]["range_noise_scale"] > 1.0
+    assert rmse["--smooth"] < 0.8 * rmse["--no-smooth"]
+    r = CliRunner().invoke(app, ["localize", str(tmp_path / "obs.csv"), "--map", str(tmp_path / "uwb.yaml"),
+                                 "--out", str(tmp_path / "x.csv"), "--tracker", "ekf", "--odom",
+                                 str(tmp_path / "odom.csv"), "--odom-noise", "0.02,-1"])
+    assert r.exit_code == 2
+    assert "--odom-noise: expected SIGMA_V,SIGMA_OMEGA or SIGMA_V,SIGMA_OMEGA,K_D,K_THETA_D,K_THETA_A " \
+           "(numbers >= 0), got '0.02,-1'" in r.output
 
 
 def test_block_tridiagonal_solve_matches_dense():
