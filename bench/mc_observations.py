@@ -6,7 +6,8 @@
 Single epoch, robot-at-factory-lite-asym5 (5 beacons), pose (0.25, -0.15, 0.7), known ids: position
 RMSE over ``trials`` noisy epochs against sigma_r * GDOP (range-only) or the Cramer-Rao bound
 (``solvers.crlb``). Then a 12 s figure-eight drive (``scenarios.run``) with range-only observations
-at 10 Hz (sigma 3 cm) and its velocity odometry: tracker none vs ekf, after 6 s.
+at 10 Hz (sigma 3 cm) and its velocity odometry: tracker none vs ekf (causal, --no-smooth, and smoothed),
+after 6 s.
 """
 from __future__ import annotations
 
@@ -72,17 +73,23 @@ def main(argv=None) -> int:
         epochs.append(Epoch(t, m.beacon_ids, r, b))
     write_observations(tmp / "obs.csv", epochs)
     write_odometry_csv(tmp / "odom.csv", sim.odometry[:, [0, 6, 7]])
-    for tracker in ("none", "ekf"):
-        job = LocalizeJob(source=tmp / "obs.csv", map_name=m.name, out=tmp / f"{tracker}.csv", tracker=tracker,
-                          odom_csv=tmp / "odom.csv", range_sigma=0.03, progress=False)
+    for tracker, smooth, label in (("none", False, "none"), ("ekf", False, "ekf --no-smooth"), ("ekf", True, "ekf")):
+        out = tmp / f"{tracker}{int(smooth)}.csv"
+        job = LocalizeJob(source=tmp / "obs.csv", map_name=m.name, out=out, tracker=tracker,
+                          odom_csv=tmp / "odom.csv", range_sigma=0.03, progress=False, smooth=smooth)
         run_localize(job)
-        p = read_poses(tmp / f"{tracker}.csv")
+        p = read_poses(out)
         late = p["stamp"] > 6.0
         tr = sim.truth[late]
-        epos = np.hypot(p["x"][late] - tr[:, 1], p["y"][late] - tr[:, 2])
+        ex, ey = p["x"][late] - tr[:, 1], p["y"][late] - tr[:, 2]
+        epos = np.hypot(ex, ey)
         eth = np.abs(np.arctan2(np.sin(p["theta"][late] - tr[:, 3]), np.cos(p["theta"][late] - tr[:, 3])))
-        print(f"range-only drive, tracker {tracker:4s}: position RMSE {1e3 * math.sqrt(np.mean(epos ** 2)):.1f} mm, "
-              f"median heading error {math.degrees(np.median(eth)):.2f} deg"
+        ok = p["status"][late] == "ok"
+        vx, vy, cxy = p["var_x"][late], p["var_y"][late], np.nan_to_num(p["cov_xy"][late].astype(float))
+        d2 = ((vy * ex ** 2 - 2 * cxy * ex * ey + vx * ey ** 2) / (vx * vy - cxy ** 2))[ok]  # the 2x2 ellipse
+        print(f"range-only drive, tracker {label:15s}: position RMSE {1e3 * math.sqrt(np.mean(epos ** 2)):.1f} mm, "
+              f"median heading error {math.degrees(np.median(eth)):.2f} deg, ok rows outside their 99.9 % "
+              f"ellipse {100 * np.mean(d2 > 13.82):.1f} %"
               + (" (heading not observable: written as 0)" if tracker == "none" else ""))
     return 0
 

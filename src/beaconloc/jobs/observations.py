@@ -30,14 +30,22 @@ from beaconloc.pipeline.observations import (
 __all__ = ["run_observations"]
 
 
+#: the extra POSES columns: ``_EXTRA`` and the covariance's off-diagonal terms (``evaluate`` then uses the
+#: full covariance; the heading terms are empty when the heading is not observed)
+COLUMNS = _EXTRA + ("cov_xy", "cov_xtheta", "cov_ytheta")
+
+
 def _write_fix(w: PosesWriter, fix: EpochFix) -> None:
     if not fix.has_pose:
         w.write(fix.stamp, status="no_fix", n_beacons=0, n_hypotheses=0, mode=fix.mode, theta_observed=0)
         return
     c = fix.cov
-    vt = float(c[2, 2]) if fix.theta_observed and math.isfinite(c[2, 2]) else None
+    th = fix.theta_observed and math.isfinite(c[2, 2])
+    vt = float(c[2, 2]) if th else None
     w.write(fix.stamp, *fix.pose, float(c[0, 0]), float(c[1, 1]), vt, fix.n_beacons, fix.status,
-            n_hypotheses=fix.n_hypotheses, mode=fix.mode, theta_observed=int(fix.theta_observed))
+            n_hypotheses=fix.n_hypotheses, mode=fix.mode, theta_observed=int(fix.theta_observed),
+            cov_xy=float(c[0, 1]) if math.isfinite(c[0, 1]) else None,
+            cov_xtheta=float(c[0, 2]) if th else None, cov_ytheta=float(c[1, 2]) if th else None)
 
 
 def run_observations(job) -> str:
@@ -96,7 +104,7 @@ def run_observations(job) -> str:
         smoothing.update(sinfo)
     elif tracker is not None:
         smoothing["why"] = "--no-smooth: the causal filter's rows"
-    with PosesWriter(job.out, extra_columns=_EXTRA) as w:
+    with PosesWriter(job.out, extra_columns=COLUMNS) as w:
         for fix in fixes:
             counts[fix.status] += 1
             modes[fix.mode] += 1
