@@ -652,6 +652,10 @@ class ObservationTracker:
         self.why = "ok"
         if len(self._noise[True]) < rs.min_noise_samples:
             self.lam[True] = min(max(self.lam[True], self.lam[True] * scale), rs.max_scale)
+            # no noise scale learned yet: the window's own, from few dof, is uncertain; the covariance
+            # takes its 95 % upper bound (chi-square / its lower 5 % quantile)
+            dof = max(int(round(best.n_eff)) - 3, 1)
+            cov = cov * max(1.0, best.chi2_los / _chi2(dof, 0.95))
         for h, X in zip(self._hist, best.poses):  # later checks start from this solution
             h[6] = X.copy()
         return best.poses[-1].copy(), 0.5 * (cov + cov.T)
