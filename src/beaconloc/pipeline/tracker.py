@@ -45,6 +45,13 @@ Life of the tracker
                   shares (the ``robot-at-factory-lite`` rectangle: a half turn about the centre) keeps its
                   twin forever - no odometry or observation can tell them apart - and is reported as
                   ``ambiguous`` with ``n_hypotheses`` = 2; give an initial pose to resolve it.
+    contradiction when the association of the only hypothesis leaves most detections (and at least 3)
+                  unexplained, the scan's global identification (with the hypothesis as its prior's
+                  gate) is asked: when it explains at least 2 detections more, the prediction was
+                  wrong (a fast robot, odometry off) and its poses replace the hypothesis (event
+                  ``relocalized``); otherwise the unexplained detections fit no pose (clutter) and the
+                  association stands; when it finds no pose at all, nothing confirms the pairs: the
+                  hypothesis is not updated (it coasts, counted as a gate failure) and the row is no_fix
     kidnapping    when the last hypothesis fails its gates ``fail_scans`` scans in a row the robot was
                   moved: global identification on the scan replaces it (event ``relocalized``); already
                   at its first failing scan when that scan identifies one pose from >= 3 beacons; with no
@@ -82,7 +89,7 @@ Bad input (each defined, none crashes or silently diverges)
     gaps                      between odometry samples more than ``max_odom_gap`` (0.5 s) apart the
                               interpolated odometry increment is used and the random-walk noise of
                               the time spent in the gap is added
-    jumps                     a segment implying more than ``max_speed`` (3 m/s) or ``max_omega``
+    jumps                     a segment implying more than ``max_speed`` (10 m/s: AGVs drive 5) or ``max_omega``
                               (20 rad/s) - an encoder glitch or a counter wrap-around read as a
                               jump, an odometry reset - is not applied: random-walk noise instead
                               (``OdometryTrack.n_jumps``). Encoder counters that wrap (16-bit) are
@@ -143,7 +150,7 @@ class TrackerSettings:
     max_hypotheses: int = 8
     field_margin: float = 0.1
     max_odom_gap: float = 0.5
-    max_speed: float = 3.0
+    max_speed: float = 10.0
     max_omega: float = 20.0
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
@@ -527,6 +534,7 @@ class Tracker:
             return det, obs
         obs, _ = _core.deskew_observations(obs, rel, self.T_base_laser)   # (k, 5) and (k, 3): shapes known
         rel_rays = self._ray_poses(scan, times)       # every ray's pose once, not per beacon
+        self._rel_rays = (scan.stamp, rel_rays)       # for the scan check of _global (_check_scan)
         if rel_rays is not None:
             rows, ok = self._refit(scan, z, rel_rays, det)
             obs[ok] = rows[ok]
@@ -558,7 +566,7 @@ class Tracker:
         if len(obs) < 2:
             return []
         by_map = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
-        by_scan = self.localizer.global_hypotheses(scan, obs)
+        by_scan = self.localizer.global_hypotheses(self._check_scan(scan), obs)
         hyps = [h for h in by_map
                 if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
                        and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
@@ -580,6 +588,36 @@ class Tracker:
             if near:
                 out = near
         return out
+
+    @staticmethod
+    def _contradicted(paired: int, n: int) -> bool:
+        """True when an association of ``paired`` of ``n`` detections leaves most of them (and at least
+        three) unexplained: the prediction may be off and the pairs chance matches."""
+        return n - paired >= 3 and n - paired > paired
+
+    def _check_scan(self, scan: Scan) -> Scan:
+        """The scan as its negative information should see it: each return moved into the laser frame
+        at the stamp (the rays' poses of :meth:`detect`) and binned to the nearest ray of the fan, the
+        nearest return per ray. A ray that no return lands on keeps its own no-return, or, when it had a
+        return, reads as blocked (range_min): never a seen-through place the motion made up. Without ray
+        poses (no deskew) the scan itself. The raw scan of a fast robot holds each beacon where the robot
+        was when a ray swept it (17 cm apart over a 3.5 m/s fan), so the far beacons a pose predicts
+        between the detected ones look seen through and the right pose would be dropped."""
+        cached = getattr(self, "_rel_rays", None)
+        if cached is None or cached[0] != scan.stamp or cached[1] is None:
+            return scan
+        z = scan.normalized_ranges()
+        angles, _ = self._fan(scan)
+        ret = np.isfinite(z)
+        r, a = _core.deskew_scan_poses(np.where(ret, z, 0.0), angles, cached[1], self.T_base_laser)
+        k = np.rint((np.asarray(a) - scan.angle_min) / scan.angle_increment)
+        keep = ret & np.isfinite(k) & (k >= 0) & (k < scan.n_rays)
+        landed = np.full(scan.n_rays, np.inf)
+        np.minimum.at(landed, k[keep].astype(np.int64), np.asarray(r)[keep])
+        out = np.where(np.isfinite(landed), landed, np.where(ret, max(float(scan.range_min), 1e-3), np.inf))
+        return Scan(stamp=scan.stamp, ranges=out, angle_min=scan.angle_min, angle_increment=scan.angle_increment,
+                    range_min=scan.range_min, range_max=scan.range_max, time_increment=scan.time_increment,
+                    scan_time=scan.scan_time)
 
     def _position_std(self, h: _Hyp) -> float:
         """sqrt of the largest eigenvalue of the 2x2 position covariance (closed form)."""
@@ -633,6 +671,18 @@ class Tracker:
         for h in self.hyps:
             if n:
                 a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
+                if len(self.hyps) == 1 and self._contradicted(int(np.count_nonzero(a.beacon >= 0)), n):
+                    # most detections fail the gate: a tracking failure when the scan explains more
+                    # elsewhere (module docstring, "contradiction")
+                    new = self._global(obs, scan, prior=h)
+                    if new and max(g.n_used for g in new) >= int(np.count_nonzero(a.beacon >= 0)) + 2:
+                        self.hyps = new
+                        events.append("relocalized")
+                        return self._row(stamp, events, len(det), fresh=True)
+                    if not new:   # nothing in the scan confirms the pairs: coast, no fix this scan
+                        h.fails += 1
+                        h.n_used = 0
+                        return self._row(stamp, events, len(det), unconfirmed=True)
                 lm = np.full((n, 2), np.nan)
                 ok = a.beacon >= 0
                 lm[ok] = self.beacons_xy[a.beacon[ok]]
@@ -683,7 +733,7 @@ class Tracker:
                 return self._row(stamp, events, len(det), fresh=True)
         return self._row(stamp, events, len(det))
 
-    def _row(self, stamp, events, n_det, fresh=False) -> TrackRow:
+    def _row(self, stamp, events, n_det, fresh=False, unconfirmed=False) -> TrackRow:
         ev = ";".join(dict.fromkeys(events))
         if not self.hyps:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
@@ -695,7 +745,7 @@ class Tracker:
         p, c = best.ekf.pose, best.ekf.cov
         nh = len(self.hyps)
         status = "ok" if nh == 1 else "ambiguous"
-        if self._position_std(best) > self.settings.max_position_std:
+        if self._position_std(best) > self.settings.max_position_std or unconfirmed:
             status = "no_fix"
         if status == "ok" and not fresh:
             if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
