@@ -320,7 +320,7 @@ class Identifier {
     const double lbx = T_lb_.x, lby = T_lb_.y;
     const bool offset = !(lbx == 0.0 && lby == 0.0);
     const double* dist = pair_dist_;
-    for (size_t q = 0; q < np; ++q) {
+    auto gen_pair = [&](size_t q) {
       const ObsPair& op = P[q];
       // The two-point fixes T_map_laser of map pair (m, n) mapping q_d -> b_m, q_e -> b_n and
       // (flipped) q_d -> b_n, q_e -> b_m: the rotation turns the unit vector u_q from q_d to q_e into
@@ -377,6 +377,15 @@ class Identifier {
         room(nf + 2 * static_cast<size_t>(end - it));
         for (; it != end; ++it) add(*it);
       }
+    };
+    // A large map (interleave): each observation pair's fixes are made and tried before the next
+    // pair's, so that the early end below also saves their making (and the buffer holds one window)
+    const bool interleave = n_b_ > kLinearSearchMax && cfg_.constellation_index;
+    if (interleave) {
+      fixes = fix_heap_.data();
+      fix_cap = fix_heap_.size();
+    } else {
+      for (size_t q = 0; q < np; ++q) gen_pair(q);
     }
     // known_[d n_obs + e] bit (m n_b + n): a hypothesis found already pairs d with m and e with n
     known_mask_ = n_b_ <= kKnownMaxBeacons && n_obs_ <= kKnownMaxObs;
@@ -392,19 +401,33 @@ class Identifier {
     if (early_end)
       for (int d = 0; d < n_obs_; ++d) left[d] = n_rb_ - 1;
     // Pass 2, in the search's order: the fixes in the field, not known, refined.
-    for (size_t q = 0; q < nf; ++q) {
-      const Fix& f = fixes[q];
-      const int d = f.d, e = f.e, m = f.m, n = f.n;
-      if (early_end && qp < np && !(P[qp].d == d && P[qp].e == e)) {
-        while (qp < np && !(P[qp].d == d && P[qp].e == e)) {
-          --left[P[qp].d];
-          --left[P[qp].e];
-          ++qp;
+    // The constellation bound (interleave): a hypothesis still to come has no passed observation pair
+    // inside its matched set, so the observations it leaves out cover every passed pair: at least as
+    // many as a matching of the passed pairs has pairs (cover[d]: d is in the greedy matching). More
+    // than n_rb - (need - positionless) of them: nothing still to come reaches `need`.
+    char* cover = cover_.get(static_cast<size_t>(n_obs_));
+    std::fill(cover, cover + n_obs_, 0);
+    int n_matching = 0;
+    // passes P[qp .. q) and tells whether the search can end before P[q]
+    auto ends_before = [&](size_t q) {
+      while (qp < q) {
+        const int a = P[qp].d, b = P[qp].e;
+        --left[a];
+        --left[b];
+        if (interleave && !cover[a] && !cover[b]) {
+          cover[a] = cover[b] = 1;
+          ++n_matching;
         }
-        int most = 0;
-        for (int i = 0; i < n_rb_; ++i) most = std::max(most, left[rb[static_cast<size_t>(i)]]);
-        if (1 + most + (n_obs_ - n_rb_) < std::max(min_matched_, best_matched - 1)) break;
+        ++qp;
       }
+      const int need = std::max(min_matched_, best_matched - 1);
+      int most = 0;
+      for (int i = 0; i < n_rb_; ++i) most = std::max(most, left[rb[static_cast<size_t>(i)]]);
+      if (1 + most + (n_obs_ - n_rb_) < need) return true;
+      return interleave && n_matching > n_rb_ - (need - (n_obs_ - n_rb_));
+    };
+    auto process = [&](const Fix& f) {
+      const int d = f.d, e = f.e, m = f.m, n = f.n;
       const ObsInfo &A = info_[d], &B = info_[e];
       // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
       // so this fix would only find that hypothesis again
@@ -417,19 +440,19 @@ class Identifier {
           known = bo[d] == m && bo[e] == n;
         }
       }
-      if (known) continue;
+      if (known) return;
       Pose2 T_map_laser{f.tx, f.ty, 0.0};
       const double c = f.c, s = f.s;
-      if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) continue;
-      if (use_field && !field_.inside(f.bx, f.by)) continue;
+      if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) return;
+      if (use_field && !field_.inside(f.bx, f.by)) return;
       T_map_laser.theta = fastmath::atan2_fast(s, c);
-      if (!finite(T_map_laser.theta)) continue;
+      if (!finite(T_map_laser.theta)) return;
       int k = 0;
       const int need = std::max(min_matched_, best_matched - 1);
       std::vector<int>& a0 = a0_;
       loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
-      if (k < need) continue;
-      if (!add_tried(a0, tried)) continue;
+      if (k < need) return;
+      if (!add_tried(a0, tried)) return;
       if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
       Hypothesis& h = found_[n_found_];
       bool field_failed = false;
@@ -438,12 +461,30 @@ class Identifier {
         // the same problem turned by S: their refinement fails the same way (the solve, the strict
         // gate), except at the field, which need not be symmetric. They count as tried.
         if (!field_failed) mark_images_tried(a0, tried);
-        continue;
+        return;
       }
       best_matched = std::max(best_matched, h.n_matched);
       mark_known(n_found_);
       ++n_found_;
       add_symmetric_images(n_found_ - 1);
+    };
+    if (interleave) {
+      for (size_t q = 0; q < np; ++q) {
+        if (ends_before(q)) break;
+        nf = 0;
+        gen_pair(q);
+        for (size_t i = 0; i < nf; ++i) process(fixes[i]);
+      }
+    } else {
+      for (size_t q = 0; q < nf; ++q) {
+        const Fix& f = fixes[q];
+        if (early_end && qp < np && !(P[qp].d == f.d && P[qp].e == f.e)) {
+          size_t to = qp;
+          while (to < np && !(P[to].d == f.d && P[to].e == f.e)) ++to;
+          if (ends_before(to)) break;
+        }
+        process(f);
+      }
     }
     return select(out);
   }
@@ -1007,6 +1048,7 @@ class Identifier {
   std::vector<int> tried_;
   int min_matched_ = 2;     // run_into's: max(config's min_matched, the call's)
   Scratch<int, 64> left_;  // run_into's early end: pairs left per observation
+  Scratch<char, 64> cover_;  // run_into's constellation bound: observations in the greedy matching
   std::vector<Hypothesis> found_;  // pool: found_[0 .. n_found_) are this call's hypotheses
   /// A symmetry of the layout: p -> R(theta) p + t (c, s = cos, sin theta) maps beacon k onto perm[k].
   struct Symmetry {

@@ -14,6 +14,7 @@
 #include "../src/exact_pose.hpp"
 #include "../src/field_test.hpp"
 #include "beaconloc/identify.hpp"
+#include "sim_helpers.hpp"
 
 using namespace beaconloc;
 
@@ -152,4 +153,68 @@ TEST(IdentPairs, WrapAngleNearIsWrapAngleBitForBit) {
     xs.push_back(a - w(rng));
   }
   for (double x : xs) EXPECT_TRUE(same_bits(exact::wrap_angle_near(x), wrap_angle(x)) || (std::isnan(x) && std::isnan(wrap_angle(x)) && std::isnan(exact::wrap_angle_near(x)))) << x;
+}
+
+// The constellation bound (IdentifyConfig::constellation_index) is exact: on dense random maps of
+// 16-120 beacons (uniform in a square of 3 sqrt(N) m, a few metres of view), with range / bearing
+// noise, 0-4 clutter observations and a laser offset, every hypothesis the full pair search returns
+// (an assignment) is returned with the index too, at the same pose (1e-6: a duplicate of one
+// assignment refined from another seed may differ in its last digits), in both configs.
+TEST(IdentPairs, ConstellationBoundFindsEveryHypothesisOfTheFullSearch) {
+  std::mt19937 rng(14);
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  int compared = 0, hyps = 0;
+  for (int trial = 0; trial < 160; ++trial) {
+    const int n_b = 16 + static_cast<int>(u01(rng) * 105);
+    const double side = 3.0 * std::sqrt(static_cast<double>(n_b));
+    std::vector<Beacon> beacons;
+    std::vector<Vec2> xy;
+    while (static_cast<int>(xy.size()) < n_b) {
+      const Vec2 p{side * u01(rng), side * u01(rng)};
+      bool ok = true;
+      for (const Vec2& q : xy) ok = ok && std::hypot(p.x - q.x, p.y - q.y) > 0.15;
+      if (!ok) continue;
+      xy.push_back(p);
+      beacons.push_back({static_cast<int>(xy.size()), p.x, p.y, 0.04});
+    }
+    const Pose2 T_bl{0.1 * (trial % 2), 0.0, trial % 3 == 0 ? kPi : 0.0};
+    const Pose2 X{side * (0.2 + 0.6 * u01(rng)), side * (0.2 + 0.6 * u01(rng)), kPi * (2 * u01(rng) - 1)};
+    const double view = 4.0 + 6.0 * u01(rng);
+    std::vector<Vec2> seen;
+    for (const Vec2& b : xy)
+      if (std::hypot(b.x - X.x, b.y - X.y) < view) seen.push_back(b);
+    std::vector<Observation> obs = beaconloc_test::simulate(X, T_bl, seen, 0.005, 0.003, &rng);
+    const int n_clutter = trial % 5;
+    for (int k = 0; k < n_clutter; ++k) {
+      const Vec2 c{X.x + view * (2 * u01(rng) - 1), X.y + view * (2 * u01(rng) - 1)};
+      obs.push_back(beaconloc_test::simulate(X, T_bl, {c}, 0.005, 0.003, &rng)[0]);
+    }
+    if (obs.size() < 2 || obs.size() > 60) continue;
+    for (int variant = 0; variant < 2; ++variant) {
+      IdentifyConfig on;
+      on.report_all = variant == 0;
+      on.use_visibility = variant == 1;
+      on.range_max = view;
+      on.field = {{0, 0}, {side, 0}, {side, side}, {0, side}};
+      IdentifyConfig off = on;
+      off.constellation_index = false;
+      const auto a = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), n_b, T_bl, off);
+      const auto b = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), n_b, T_bl, on);
+      ++compared;
+      hyps += static_cast<int>(a.size());
+      for (const Hypothesis& h : a) {
+        bool found = false;
+        for (const Hypothesis& g : b)
+          found = found || (g.beacon_of_obs == h.beacon_of_obs &&
+                            std::hypot(g.estimate.pose.x - h.estimate.pose.x, g.estimate.pose.y - h.estimate.pose.y) < 1e-6 &&
+                            std::fabs(g.estimate.pose.theta - h.estimate.pose.theta) < 1e-6);
+        EXPECT_TRUE(found) << "trial " << trial << " variant " << variant << " n_b " << n_b << " obs " << obs.size();
+      }
+      if (!on.report_all) {
+        EXPECT_EQ(a.size(), b.size()) << "trial " << trial;
+      }
+    }
+  }
+  EXPECT_GT(compared, 250);
+  EXPECT_GT(hyps, 250);
 }

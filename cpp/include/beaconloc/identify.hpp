@@ -56,6 +56,10 @@ struct IdentifyConfig {
   double visibility_margin_range = 0.1;   ///< m: same for the range limits
   double miss_penalty = 1.0;       ///< score lost per beacon in clear view that was not detected
   SolveOptions solve{};            ///< options of the refinements
+  /// maps of more than 12 beacons: make each observation pair's fixes only when the search reaches it
+  /// and end the search once a matching of the observation pairs passed rules out every hypothesis
+  /// still to come (identify.cpp, "constellation bound"); false = the full pair search (reference)
+  bool constellation_index = true;
 };
 
 struct Hypothesis {
