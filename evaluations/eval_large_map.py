@@ -5,7 +5,8 @@ its field the whole square, and a long-range scanner (``--lidar``, default the H
 of 0.25 deg, 30 m). Robot poses uniform over the hall (at least 0.3 m from every reflector) with
 uniform headings; one noisy scan each, no prior. A result is correct / ambiguous / wrong / no_fix as
 in ``eval_identification`` (5 cm, 3 deg). Times are wall-clock per ``Localizer.localize`` call (one
-core; the Python call included), median, 99th percentile and maximum over the scans.
+core; the Python call included), median, 99th percentile and maximum over the scans; peak RSS is
+the process's resident peak so far (ru_maxrss: the halls run in order, so each row includes the ones before).
 
     python -m evaluations.eval_large_map [--beacons 20,50,100,200] [--scans 100] [--lidar hokuyo-270] [--seed 0]
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import time
 from collections import Counter
 
@@ -62,7 +64,7 @@ def run(n_beacons: int, n_scans: int, lidar_name: str, seed: int) -> dict:
         n_det.append(fix.n_detections)
     t = np.asarray(times) * 1e3
     return dict(beacons=n_beacons, side=side, scans=n_scans, detections=float(np.mean(n_det)), counts=counts,
-                median_ms=float(np.median(t)), p99_ms=float(np.quantile(t, 0.99)), max_ms=float(t.max()))
+                rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, median_ms=float(np.median(t)), p99_ms=float(np.quantile(t, 0.99)), max_ms=float(t.max()))
 
 
 def main(argv=None) -> int:
@@ -73,7 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     print(f"{'beacons':>7} {'hall':>8} {'scans':>5} {'det/scan':>8} {'correct':>7} {'ambig':>5} {'wrong':>5} "
-          f"{'no_fix':>6} {'median':>8} {'p99':>8} {'max':>8}")
+          f"{'no_fix':>6} {'median':>8} {'p99':>8} {'max':>8} {'peak RSS':>9}")
     wrong = 0
     for nb in (int(v) for v in a.beacons.split(",")):
         r = run(nb, a.scans, a.lidar, a.seed)
@@ -81,7 +83,7 @@ def main(argv=None) -> int:
         wrong += c["wrong"]
         print(f"{nb:>7} {r['side']:>6.1f} m {r['scans']:>5} {r['detections']:>8.1f} {c['correct']:>7} "
               f"{c['ambiguous']:>5} {c['wrong']:>5} {c['no_fix']:>6} {r['median_ms']:>6.2f}ms {r['p99_ms']:>6.1f}ms "
-              f"{r['max_ms']:>6.1f}ms")
+              f"{r['max_ms']:>6.1f}ms {r['rss_mb']:>6.0f} MB")
     return 1 if wrong else 0
 
 
