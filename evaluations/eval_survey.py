@@ -102,14 +102,43 @@ def waypoints(m: Map, clutter, n: int, seed: int, margin: float = 0.5) -> np.nda
     return np.array(pts)
 
 
+#: m: the rows of a survey route are at most this far apart (a 4 cm reflector is detected to ~9 m)
+ROW_SPACING = 12.0
+
+
+def survey_route(m: Map, clutter, seed: int, margin: float = 0.5, step: float = 3.0, jitter: float = 0.75) -> np.ndarray:
+    """A closed survey route that covers the hall, as an integrator drives one: ceil(height / ROW_SPACING)
+    rows along the hall's x axis, driven back and forth (boustrophedon; a single row out and back), a
+    waypoint every ``step`` m jittered by up to ``jitter`` m (random per seed; more where an object blocks
+    the way), every leg ``margin`` from every object."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    x0, x1, y0, y1 = m.field.bounds
+    obst = np.vstack([m.beacon_xy, np.array([[c.x, c.y] for c in clutter]).reshape(-1, 2)])
+    n_rows = max(1, math.ceil((y1 - y0) / ROW_SPACING))
+    ys = y0 + (np.arange(n_rows) + 0.5) * (y1 - y0) / n_rows
+    xs = np.linspace(x0 + 1.5, x1 - 1.5, max(2, int(round((x1 - x0 - 3.0) / step)) + 1))
+    rows = [(y, xs if i % 2 == 0 else xs[::-1]) for i, y in enumerate(ys)]
+    if n_rows == 1:
+        rows.append((ys[0], xs[::-1][1:-1]))
+    pts: list = []
+    for y, row in rows:
+        for x in row:
+            for attempt in range(3000):     # the jitter grows when an object blocks the way
+                p = np.array([x, y]) + rng.uniform(-1, 1, 2) * jitter * (1 + attempt / 300)
+                p = np.clip(p, [x0 + 1, y0 + 1], [x1 - 1, y1 - 1])
+                if np.hypot(*(obst - p).T).min() >= margin and (not pts or _clear(pts[-1], p, obst, margin)):
+                    pts.append(p)
+                    break
+    return np.array(pts)
+
+
 def drive(m: Map, clutter, seconds: float, seed: int, odometry: str, sigma: float, speed: float = 0.5,
           scan_period: float | None = None):
     lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=sigma))
     if scan_period is not None:
         lidar = lidar.with_(scan_period=scan_period)
     world = World.from_map(m, include_walls=True, clutter=clutter)
-    n_wp = max(6, int(seconds * speed / 4) + 2)
-    path = PathFollow(waypoints(m, clutter, n_wp, seed), closed=True, speed=speed, lookahead=0.3)
+    path = PathFollow(survey_route(m, clutter, seed), closed=True, speed=speed, lookahead=0.3)
     robot = DiffDriveRobot(errors=ODOMETRY[odometry])
     sim = run(world, lidar, robot, path, seconds=seconds, seed=seed, odom_rate=50.0)
     return sim, lidar
@@ -164,17 +193,35 @@ def score(result, truth: Map) -> dict:
                 rejected=len(result.rejected))
 
 
-def surveyed_map(result, truth: Map) -> Map:
-    """The survey's beacons as a Map (numeric ids for today's loader) with the true map's field."""
+def rigid_fit(a: np.ndarray, b: np.ndarray):
+    """(R (2, 2), t (2,)): the rigid motion x -> R x + t that best fits points a (n, 2) onto b (2-D Kabsch)."""
+    ca, cb = a.mean(0), b.mean(0)
+    A, B = a - ca, b - cb
+    th = math.atan2(float(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0])), float(np.sum(A * B)))
+    R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    return R, cb - R @ ca
+
+
+def surveyed_map(result, truth: Map, align: bool = False) -> Map:
+    """The survey's beacons as a Map with the true map's field; ``align``: moved by the rigid motion
+    that best fits the found beacons onto their true positions (the map's frame offset removed, its
+    shape kept: what ``localize`` sees when the map frame is defined by the surveyed beacons)."""
+    xy = np.array([[b.x, b.y] for b in result.beacons]).reshape(-1, 2)
+    pairs = match(result, truth)
+    if align and len(pairs) >= 2:
+        R, t = rigid_fit(np.array([[b.x, b.y] for b, _ in pairs]),
+                         np.array([[truth.beacons[i].x, truth.beacons[i].y] for _, i in pairs]))
+        xy = xy @ R.T + t
     x0, x1, y0, y1 = truth.field.bounds
     return map_from_dict({"name": "surveyed",
-                          "beacons": [{"id": k + 1, "x": b.x, "y": b.y, "radius": b.radius}
-                                      for k, b in enumerate(result.beacons)],
+                          "beacons": [{"id": b.id, "x": float(p[0]), "y": float(p[1]), "radius": b.radius}
+                                      for b, p in zip(result.beacons, xy)],
                           "field": {"x_min": x0, "x_max": x1, "y_min": y0, "y_max": y1}})
 
 
-def localize_compare(truth: Map, clutter, surveyed: Map, lidar, n_poses: int, seed: int) -> dict:
-    """Single-scan fixes at random static poses on both maps (module docstring)."""
+def localize_compare(truth: Map, clutter, maps: dict, lidar, n_poses: int, seed: int) -> dict:
+    """Single-scan fixes at random static poses on the true map and each of ``maps`` (name -> Map;
+    module docstring): ``loc_<name>_mm`` over the poses every map fixes ``ok``, ``loc_<name>_ratio``."""
     world = World.from_map(truth, include_walls=True, clutter=clutter)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 99]))
     x0, x1, y0, y1 = truth.field.bounds
@@ -188,18 +235,19 @@ def localize_compare(truth: Map, clutter, surveyed: Map, lidar, n_poses: int, se
     scans = [simulate_scan(world, lidar, p, rng=rng)[0] for p in poses]
     out = {}
     errs = {}
-    for name, m in (("true", truth), ("surveyed", surveyed)):
+    for name, m in [("true", truth)] + list(maps.items()):
         loc = Localizer(m, lidar)
         e = []
         for s, p in zip(scans, poses):
             f = loc.localize(s)
             e.append(math.hypot(f.pose[0] - p[0], f.pose[1] - p[1]) if f.status == "ok" else math.nan)
         errs[name] = np.array(e)
-    both = np.isfinite(errs["true"]) & np.isfinite(errs["surveyed"])
+    both = np.all([np.isfinite(e) for e in errs.values()], axis=0)
     for name in errs:
         out[f"loc_{name}_ok"] = int(np.isfinite(errs[name]).sum())
         out[f"loc_{name}_mm"] = 1e3 * float(np.sqrt(np.mean(errs[name][both] ** 2))) if both.any() else math.nan
-    out["loc_ratio"] = out["loc_surveyed_mm"] / out["loc_true_mm"] if both.any() else math.nan
+    for name in maps:
+        out[f"loc_{name}_ratio"] = out[f"loc_{name}_mm"] / out["loc_true_mm"] if both.any() else math.nan
     return out
 
 
@@ -222,7 +270,9 @@ def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, 
     traj_err = res.poses[:, 1:3] - sim.truth[:, 1:3]
     out["trajectory_rmse_mm"] = 1e3 * float(np.sqrt(np.nanmean(np.sum(traj_err ** 2, 1))))
     if test_poses:
-        out.update(localize_compare(truth, clutter, surveyed_map(res, truth), lidar, test_poses, seed))
+        out.update(localize_compare(truth, clutter, {"surveyed": surveyed_map(res, truth),
+                                                     "aligned": surveyed_map(res, truth, align=True)},
+                                    lidar, test_poses, seed))
     out["_result"] = res
     out["_truth"] = truth
     return out

@@ -112,7 +112,7 @@ def test_cli_writes_the_map_file_and_it_loads(drive, tmp_path):
     assert ids == [f"S{k:03d}" for k in range(1, len(BEACONS) + 1)]
     for b in doc["beacons"]:
         xx, xy, yy = b["cov"]
-        assert 0 < xx < 1e-4 and 0 < yy < 1e-4 and xy * xy < xx * yy
+        assert 0 < xx < 1e-3 and 0 < yy < 1e-3 and xy * xy < xx * yy     # the frame's uncertainty included
         assert b["sightings"] >= 5 and b["radius"] == R
     f = doc["field"]
     px, py = sim.truth[:, 1], sim.truth[:, 2]

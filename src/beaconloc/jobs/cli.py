@@ -309,10 +309,15 @@ def survey(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or R
                                                   "anchor the frame; moved, missing and new beacons are reported."),
            laser_mount: Optional[str] = typer.Option(None, "--laser-mount", help="T_base_laser X,Y,YAW (m, rad)."),
            range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
-           min_intensity: float = typer.Option(0.0, "--min-intensity", help="Keep beacons whose mean intensity "
-                                               "reaches this (retro-reflectors); 0 = geometry only."),
+           min_intensity: Optional[float] = typer.Option(None, "--min-intensity", help="Keep beacons whose mean "
+                                                         "intensity reaches this (retro-reflectors); 0 = geometry only; "
+                                                         "default: learned from the first scans."),
            max_range: Optional[float] = typer.Option(None, "--max-range", help="Farthest detection used (m; default: "
-                                                     "where a beacon spans 5 rays, 2 with --min-intensity)."),
+                                                     "where a beacon spans 5 rays, 2 with an intensity gate)."),
+           base_frame: Optional[str] = typer.Option(None, "--base-frame", help="The robot's base frame in /tf "
+                                                    "(default base_link, else base_footprint)."),
+           odom_frame: Optional[str] = typer.Option(None, "--odom-frame", help="The odometry frame in /tf (default "
+                                                    "odom), used when the recording has no Odometry topic."),
            scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="LaserScan topic (default: the only one)."),
            odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic."),
            scan_period: Optional[float] = typer.Option(None, "--scan-period", help="Time between scans (s) for "
@@ -325,7 +330,8 @@ def survey(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or R
     from beaconloc.jobs.survey import SurveyJob, run_survey
 
     _finite(radius, "--radius", minimum=0.0)
-    _finite(min_intensity, "--min-intensity", minimum=0.0)
+    if min_intensity is not None:
+        _finite(min_intensity, "--min-intensity", minimum=0.0)
     _finite(odom_error, "--odom-error", minimum=0.0)
     if max_range is not None:
         _finite(max_range, "--max-range", positive=True)
@@ -336,7 +342,8 @@ def survey(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or R
         if p is not None and p.exists() and out.resolve() == p.resolve():
             _fail(f"--out {out} is the {name} file: writing the survey there would overwrite it")
     job = SurveyJob(source=source, radius=radius, out=out, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
-                    known_map=map_name, laser_mount=parse_triplet(laser_mount, "--laser-mount") or (0.0, 0.0, 0.0),
+                    known_map=map_name, laser_mount=parse_triplet(laser_mount, "--laser-mount"),
+                    base_frame=base_frame, odom_frame=odom_frame,
                     range_sigma=range_sigma, min_intensity=min_intensity, max_range=max_range, scan_topic=scan_topic,
                     odom_topic=odom_topic, scan_period=scan_period, odom_error=odom_error, plot=not no_plot)
     try:

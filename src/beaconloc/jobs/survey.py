@@ -20,6 +20,7 @@ import numpy as np
 
 from beaconloc.io.recording import RecordingError
 from beaconloc.io.sources import lidar_for, read_recording
+from beaconloc.jobs.localize import _describe_gate, resolve_frames, resolve_intensity_gate
 from beaconloc.model.maps import load_map
 from beaconloc.pipeline.survey import SurveySettings, survey
 
@@ -34,9 +35,11 @@ class SurveyJob:
     out: Path
     initial_pose: Optional[tuple] = None
     known_map: Optional[str] = None
-    laser_mount: tuple = (0.0, 0.0, 0.0)
+    laser_mount: Optional[tuple] = None      # None: from /tf (base frame -> the scans' frame), else (0, 0, 0)
     range_sigma: Optional[float] = None
-    min_intensity: float = 0.0
+    min_intensity: Optional[float] = None    # None: learned from the first scans (jobs.localize.resolve_intensity_gate)
+    base_frame: Optional[str] = None
+    odom_frame: Optional[str] = None
     max_range: Optional[float] = None
     scan_topic: Optional[str] = None
     odom_topic: Optional[str] = None
@@ -142,21 +145,27 @@ def run_survey(job: SurveyJob) -> str:
     known = load_map(job.known_map) if job.known_map is not None else None
     try:
         src = read_recording(job.source, job.scan_topic, job.scan_period)
-        odometry = src.odometry(job.odom_topic)
     except RecordingError as e:
         raise ValueError(str(e)) from None
+    frames = resolve_frames(src, job.laser_mount, job.base_frame, job.odom_frame, job.odom_topic)
+    odometry = frames.odometry
     if odometry is None or len(odometry) < 2:
-        raise ValueError(f"{job.source}: no wheel odometry (nav_msgs/Odometry topic) found; the survey needs it "
-                         "(--odom-topic names it)")
-    model = lidar_for(src.first, job.laser_mount, job.range_sigma, None, src.noise)
-    settings = SurveySettings(radius=float(job.radius), min_intensity=float(job.min_intensity),
+        raise ValueError(f"{job.source}: no wheel odometry found (no nav_msgs/Odometry topic, no odom -> base "
+                         "transform in /tf); the survey needs it (--odom-topic, --odom-frame / --base-frame name it)")
+    model = lidar_for(src.first, frames.laser_mount, job.range_sigma, None, src.noise)
+    gate = resolve_intensity_gate(job.min_intensity, src.scans)
+    min_intensity = float(gate["min_intensity"] or 0.0)
+    if job.radius == 0 and min_intensity <= 0:
+        raise ValueError(f"--radius 0 (flat reflectors) needs an intensity gate: {_describe_gate(gate)}; give "
+                         "--min-intensity")
+    settings = SurveySettings(radius=float(job.radius), min_intensity=min_intensity,
                               max_range=job.max_range, odom_error=float(job.odom_error))
     localize_first = None
     known_cov = None
     if known is not None:
         from beaconloc.pipeline.localizer import Localizer, LocalizerSettings
 
-        loc = Localizer(known, model, LocalizerSettings(range_sigma=job.range_sigma, min_intensity=job.min_intensity))
+        loc = Localizer(known, model, LocalizerSettings(range_sigma=job.range_sigma, min_intensity=min_intensity))
 
         def localize_first(scan):
             fix = loc.localize(scan)
@@ -180,6 +189,11 @@ def run_survey(job: SurveyJob) -> str:
     summary = {"source": str(job.source), "frame": res.frame, "radius": job.radius,
                "known_map": job.known_map, "new": [b.id for b in res.new], "moved": [b.id for b in res.moved],
                "missing": [m.id for m in res.missing], "rejected_candidates": len(res.rejected),
+               "laser_mount": [round(float(v), 6) for v in frames.laser_mount],
+               "laser_mount_source": frames.laser_mount_source, "odometry_source": frames.odometry_source,
+               "min_intensity": min_intensity, "intensity_gate": gate["source"],
+               "max_range": round(float(res.stats["max_range"]), 3), "key_scans": res.stats["key_scans"],
+               "frame_sigma": res.stats["frame_sigma"],
                "scans": res.stats["scans"], "seconds": round(res.stats["seconds"], 3)}
     job.out.parent.mkdir(parents=True, exist_ok=True)
     write_map_yaml(job.out, res, f"survey of {Path(job.source).name}", field,
@@ -187,7 +201,10 @@ def run_survey(job: SurveyJob) -> str:
     files = [str(job.out)]
     if job.plot:
         files.append(str(plot_survey(job.out.with_name("survey.png"), res, field, known)))
-    lines = [f"{res.stats['scans']} scans, {res.stats['detections']} detections: {len(res.beacons)} beacons "
+    lines = [f"laser mount {', '.join(f'{v:g}' for v in frames.laser_mount)} ({frames.laser_mount_source}); "
+             f"odometry: {frames.odometry_source}; {_describe_gate(gate)}; detections to {res.stats['max_range']:.2f} m",
+             f"{res.stats['scans']} scans ({res.stats['key_scans']} key scans), {res.stats['detections']} detections: "
+             f"{len(res.beacons)} beacons "
              f"({len(res.new)} new, {len(res.moved)} moved, "
              f"{sum(b.status == 'kept' for b in res.beacons)} kept), {len(res.missing)} missing, "
              f"{len(res.rejected)} candidates rejected, in {res.stats['seconds']:.1f} s"]

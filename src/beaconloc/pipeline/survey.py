@@ -108,10 +108,14 @@ class SurveySettings:
     max_sigma: float = 0.02                  # a candidate located worse than this (largest std, front end) is dropped
     min_views_missing: int = 10
     max_iterations: int = 100
+    key_distance: float = 0.1                # a key scan every key_distance m / key_turn rad / key_interval s
+    key_turn: float = math.radians(5.0)
+    key_interval: float = 1.0
 
     def __post_init__(self):
         for name in ("radius", "min_intensity", "odom_error", "odom_slip", "odom_turn_slip", "random_walk_position",
-                     "random_walk_heading", "min_seen_ratio", "max_move", "radius_tolerance"):
+                     "random_walk_heading", "min_seen_ratio", "max_move", "radius_tolerance", "key_distance", "key_turn",
+                     "key_interval"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -128,8 +132,10 @@ class SurveySettings:
 
 @dataclass
 class SurveyedBeacon:
-    """A beacon of the surveyed map: ``id`` (text), centre (x, y), ``radius``, ``cov`` (2, 2) from the
-    solver, ``sightings`` (scans it was detected in), ``n_view`` (scans that had it in clear view),
+    """A beacon of the surveyed map: ``id`` (text), centre (x, y), ``radius``, ``cov`` (2, 2) in the map
+    frame from the solver (with ``initial_pose``: the frame's own uncertainty included, _frame_cov),
+    ``cov_shape`` (2, 2) the same with the frame exact (the uncertainty of the map's shape: relative to
+    the first pose, or to the anchors), ``sightings`` (scans it was detected in), ``n_view`` (scans that had it in clear view),
     ``status`` new / kept / moved; for a known beacon ``known`` (x, y) and ``displacement`` (2,) = the
     data-only position minus the known one, ``mahalanobis`` its distance in sigmas (sqrt of d^T C^-1 d,
     C = data-only cov + known cov)."""
@@ -145,6 +151,7 @@ class SurveyedBeacon:
     known: Optional[tuple] = None
     displacement: Optional[np.ndarray] = None
     mahalanobis: float = math.nan
+    cov_shape: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -239,6 +246,8 @@ class _Track:
     stamp: float
     odom: np.ndarray       # T_odom_base at the stamp (3,), or NaN without odometry
     pose: np.ndarray       # front-end T_map_base (3,)
+    sweep: float = 0.0     # s: the time from the stamp to the scan's last ray (time_increment * rays)
+    key: bool = True       # a key scan (detected and associated); else its pose is the odometry's from the last
 
 
 class _Landmarks:
@@ -345,8 +354,10 @@ class _FrontEnd:
         self.sight_scan, self.sight_lm, self.sight_obs = [], [], []
         self.ranges: list = []   # normalised ranges per scan (float32) for the view test
         self.n_detections = 0
-        self._prev_odom = None
+        self._prev_odom = None   # odometry and stamp of the last key scan (index _key)
         self._prev_stamp = None
+        self._key = None
+        self._last_odom = None   # odometry at the last scan
         self.path = [0.0]        # cumulative odometry path length / absolute turn; path[k + 1] at scan k
         self.turn = [0.0]
 
@@ -371,27 +382,48 @@ class _FrontEnd:
             obs[:, 2] += var_t
         return np.asarray(obs)
 
+    def _is_key(self, stamp: float, k: int) -> bool:
+        """Scan k is a key scan (detected, associated, a pose of the batch problem) when the odometry has
+        moved ``key_distance`` or turned ``key_turn`` since the last key, or ``key_interval`` s passed;
+        without odometry every scan is one."""
+        st = self.st
+        if self.odom is None or self._key is None:
+            return True
+        kk = self._key
+        return (self.path[k + 1] - self.path[kk + 1] >= st.key_distance or self.turn[k + 1] - self.turn[kk + 1]
+                >= st.key_turn or stamp - self._prev_stamp >= st.key_interval)
+
     def step(self, scan: Scan, initial_pose_fn=None):
         st = self.st
         k = len(self.tracks)
+        sweep = abs(float(scan.time_increment or 0.0)) * len(scan.ranges)
+        o = self.odom.pose_at(scan.stamp) if self.odom is not None else np.full(3, np.nan)
+        s = a = 0.0
+        if self._last_odom is not None and self.odom is not None:    # the path along the odometry, scan to scan
+            dd = _between(self._last_odom, o)
+            s, a = float(np.hypot(dd[0], dd[1])), abs(float(dd[2]))
+        self._last_odom = o
+        self.path.append(self.path[-1] + s)
+        self.turn.append(self.turn[-1] + a)
+        if self.pose is not None and not self._is_key(scan.stamp, k):   # between key scans: the odometry only
+            d = _between(self._prev_odom, o) if self.odom is not None else np.zeros(3)
+            self.tracks.append(_Track(scan.stamp, o, _compose(self.pose, d), sweep, key=False))
+            self.ranges.append(None)
+            return
         self.ranges.append(scan.normalized_ranges().astype(np.float32))
         obs = self._deskewed(scan)
         self.n_detections += len(obs)
-        o = self.odom.pose_at(scan.stamp) if self.odom is not None else np.full(3, np.nan)
-        s = a = 0.0
-        if self._prev_stamp is not None and self.odom is not None:
+        if self._prev_stamp is not None and self.odom is not None:    # the motion since the last key scan
             d = _between(self._prev_odom, o)
-            s, a = float(np.hypot(d[0], d[1])), abs(float(d[2]))
+            s, a = self.path[k + 1] - self.path[self._key + 1], self.turn[k + 1] - self.turn[self._key + 1]
         else:
             d = np.zeros(3)
-        self.path.append(self.path[-1] + s)
-        self.turn.append(self.turn[-1] + a)
-        self._prev_odom, self._prev_stamp, dt = o, scan.stamp, (scan.stamp - self._prev_stamp
-                                                                if self._prev_stamp is not None else 0.0)
+        dt = scan.stamp - self._prev_stamp if self._prev_stamp is not None else 0.0
+        self._prev_odom, self._prev_stamp, self._key = o, scan.stamp, k
         if self.pose is None:   # known map, no initial pose: localize the first scans on the known map
             self.pose = initial_pose_fn(scan) if initial_pose_fn is not None else None
             if self.pose is None:
-                self.tracks.append(_Track(scan.stamp, o, np.full(3, np.nan)))
+                self.tracks.append(_Track(scan.stamp, o, np.full(3, np.nan), sweep))
                 return
             self.pose = np.asarray(self.pose, float)
             self.P = np.diag([0.05 ** 2, 0.05 ** 2, 0.02 ** 2])
@@ -406,7 +438,7 @@ class _FrontEnd:
             self.P = F @ self.P @ F.T + G @ Q @ G.T
         if len(obs):
             self._associate(k, obs)
-        self.tracks.append(_Track(scan.stamp, o, self.pose.copy()))
+        self.tracks.append(_Track(scan.stamp, o, self.pose.copy(), sweep))
 
     def _points(self, obs):
         """Detections as map points (n, 2) and covariances (n, 2, 2), pose uncertainty included."""
@@ -474,6 +506,34 @@ class _FrontEnd:
             self.sight_scan.append(k)
             self.sight_lm.append(j)
             self.sight_obs.append(obs[i])
+
+
+def _frame_cov(fe: _FrontEnd, st: SurveySettings) -> np.ndarray:
+    """Covariance (3x3, base frame) of the prior on the first scan's pose when ``initial_pose`` defines
+    the map frame. The frame is T_map_base at the first stamp, exactly; but the first scan's detections
+    are brought to its stamp by the odometry over its sweep (deskew), and that odometry's error is common
+    to all of them: it is an error of the whole scan's pose, not of each detection. Its share common to
+    the detections (a random walk averaged over the sweep T has variance rate T / 3) is covered by the
+    odometry noise Q over half the sweep (path s, turn a, time T / 2; module docstring). The solution is
+    that of the pinned frame (the data do not see a rigid motion of everything); the beacons' covariances
+    add J Q J^T (_frame_jacobian). Without odometry or a sweep time (a scan taken at once): 1e-6 m, rad."""
+    k0 = next(i for i, t in enumerate(fe.tracks) if np.all(np.isfinite(t.pose)))
+    t = fe.tracks[k0]
+    pinned = np.diag([1e-12, 1e-12, 1e-12])
+    if fe.odom is None or t.sweep <= 0:
+        return pinned
+    half = 0.5 * t.sweep
+    d = fe.odom.relative_poses(t.stamp, np.array([t.stamp + half]))[0]
+    return _odometry_noise(float(np.hypot(d[0], d[1])), abs(float(d[2])), half, st) + pinned
+
+
+def _frame_jacobian(T0: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """d L / d delta (2x3): how a map point L moves when the frame's pose T0 (T_map_base) is perturbed
+    to T0 Exp(delta) and everything surveyed moves rigidly with it (delta in the base frame: x, y, theta)."""
+    c, s = math.cos(T0[2]), math.sin(T0[2])
+    R = np.array([[c, -s], [s, c]])
+    p = R.T @ (np.asarray(L, float) - T0[:2])
+    return R @ np.array([[1.0, 0.0, -p[1]], [0.0, 1.0, p[0]]])
 
 
 def _merge(fe: _FrontEnd, st: SurveySettings) -> np.ndarray:
@@ -640,6 +700,20 @@ class _Batch:
             out[int(j)] = (float((C @ b[q])[2]), float(math.sqrt(max(C[2, 2], 0.0))))
         return out
 
+    def local_cov(self):
+        """Per included candidate: the covariance (2, 2) of its position from its own sightings with the
+        solved laser poses held fixed (how well the data locate it relative to the drive, without the
+        frame's uncertainty): the inverse of the sum of its sightings' Cartesian information."""
+        P = self.laser_poses()
+        lp = np.array([P[int(k)] for k in self.scan_k]).reshape(-1, 3)
+        ang = lp[:, 2] + self.obs[:, 1]
+        crb = np.empty((len(self.obs), 2, 2))
+        crb[:, 0, 0], crb[:, 0, 1], crb[:, 1, 0], crb[:, 1, 1] = self.obs[:, 2], self.obs[:, 3], self.obs[:, 3], self.obs[:, 4]
+        W = np.linalg.inv(_polar_to_xy_cov(self.obs[:, 0], ang, crb))
+        N = np.zeros((len(self.included), 2, 2))
+        np.add.at(N, np.searchsorted(self.included, self.lm_j), W)
+        return {int(j): np.linalg.pinv(N[q]) for q, j in enumerate(self.included)}
+
     def residual_chi2(self):
         """Per included candidate: sum of whitened squared residuals of its sightings and their count."""
         P = self.laser_poses()
@@ -675,7 +749,7 @@ def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np
     view[pos] = np.minimum(view[pos], 0.8 * radii[pos] / math.sin(min(0.5 * (min_pts + 1) * abs(inc), 1.5)))
     full = lid.full_circle
     for k, pose in enumerate(poses):
-        if not np.all(np.isfinite(pose)):
+        if fe.ranges[k] is None or not np.all(np.isfinite(pose)):
             continue
         L = _compose(pose, fe.T_bl)
         d = points - L[:2]
@@ -840,7 +914,15 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         batch.solve()
         poses = _all_poses(fe, batch)
     xy = batch.landmark_xy()
-    cov = batch.marginals()
+    cov_rel = batch.marginals()
+    cov = dict(cov_rel)
+    frame_cov = None
+    if initial_pose is not None and known is None:   # the frame's own uncertainty (_frame_cov), added rigidly
+        frame_cov = _frame_cov(fe, st)
+        T0 = np.asarray(initial_pose, float)
+        for j, c in cov_rel.items():
+            J = _frame_jacobian(T0, xy[j])
+            cov[j] = c + J @ frame_cov @ J.T
     t_marg = time.perf_counter()
     beacons, cand_extra = [], []
     for j in included:
@@ -848,6 +930,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         beacons.append(SurveyedBeacon("", float(xy[j][0]), float(xy[j][1]), st.radius, cov[j], int(n_sight[j]),
                                       int(views.get(j, 0))))
         b = beacons[-1]
+        b.cov_shape = cov_rel[j]
         if known is not None and fe.lm.known[j] >= 0:
             kb = known.beacons[int(fe.lm.known[j])]
             b.id, b.known, b.radius = str(kb.id), (kb.x, kb.y), kb.radius
@@ -872,8 +955,10 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
             b.displacement = disp
             b.mahalanobis = float(math.sqrt(max(disp @ np.linalg.solve(C, disp), 0.0)))
             b.status = "moved" if (j in moved_anchor or b.mahalanobis ** 2 > CHI2_2DOF_999) else "kept"
-    for b in [b for b in beacons if b.status == "new"]:   # the solver could not locate it: not a beacon
-        sd = float(math.sqrt(max(np.linalg.eigvalsh(b.cov)[-1], 0.0)))
+    local = batch.local_cov()
+    for b, j in [(b, int(j)) for b, j in zip(list(beacons), included) if b.status == "new"]:
+        # its sightings cannot locate it: not a beacon
+        sd = float(math.sqrt(max(np.linalg.eigvalsh(local[j])[-1], 0.0)))
         if sd > st.max_sigma:
             beacons.remove(b)
             cand_extra.append(Candidate(b.x, b.y, b.sightings, b.n_view,
@@ -920,6 +1005,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
                  candidates=int(is_rep.sum()), key_scans=int(len(batch.keys)), factors=int(batch.graph.size()),
                  rounds=rounds, iterations=int(batch.iterations), final_error=float(batch.error),
                  max_range=fe.max_range, min_points=int(fe.detector.min_points),
+                 frame_sigma=None if frame_cov is None else [float(v) for v in np.sqrt(np.diag(frame_cov))],
                  seconds_front_end=t_front - t0, seconds_solve=t_solve - t_front, seconds_marginals=t_marg - t_solve,
                  seconds=time.perf_counter() - t0)
     solved = np.zeros(len(fe.tracks), bool)
