@@ -2,25 +2,37 @@
 
 A rectangular hall (walls on its border) with N reflectors (cylinders, R = 4 cm, at least 1 m apart,
 uniform) and C clutter cylinders whose radii differ from R by 2-8 cm; the ``hokuyo-270`` LiDAR (1081
-rays of 0.25 deg, 30 m, 20 Hz) with range noise ``--sigma`` (default 1 cm); a differential-drive robot
-driving random waypoints at ``--speed`` for ``--seconds`` with odometry errors (``--odometry``:
-realistic = 5 mm slip per metre per wheel, wheel base 1 % and a wheel 0.3 % off; bad = 4x the slip,
-wheel base 3 %, a wheel 1 %). The survey starts from the true start pose (``--initial-pose``).
+rays of 0.25 deg, 30 m, 20 Hz) with range noise ``--sigma`` (default 1 cm); reflectors bright
+(intensity ~9000), everything else dull (~800); a differential-drive robot driving a covering survey
+route (``survey_route``: rows <= 12 m apart along the hall, jittered per seed) at ``--speed`` for
+``--seconds`` with odometry errors (``--odometry``: realistic = 5 mm slip per metre per wheel, wheel
+base 1 % and a wheel 0.3 % off; bad = 4x the slip, wheel base 3 %, a wheel 1 %; none). The survey is
+run as ``beaconloc survey`` runs it: the intensity gate learned from the first scans, the frame fixed
+by the true start pose (``--initial-pose``), the odometry noise told the simulated slip.
 
 Scored per run:
     found / missing     true reflectors with a surveyed beacon within 10 cm / without
     phantom             surveyed beacons with no true reflector within 10 cm (clutter kept, or a duplicate)
     RMSE                of the found beacons' positions against the truth (mm), in the map frame the
-                        initial pose defines; and after the best rigid alignment (the map's shape alone)
-    bound               sqrt(mean trace cov): the RMSE the solver's own covariances predict
+                        initial pose defines (absolute); shape: after the best rigid alignment of the
+                        surveyed beacons onto the true ones (the map's shape alone; what localize sees)
+    bound               sqrt(mean trace cov): the RMSE the solver's own covariances predict (absolute:
+                        they include the frame's uncertainty)
     outside 99.9 %      share of found beacons whose truth lies outside their 99.9 % ellipse
-                        ((e^T C^-1 e) > 13.82); a consistent covariance gives about 0.1 %
+                        ((e^T C^-1 e) > 13.82), absolute; a consistent covariance gives about 0.1 % (the
+                        beacons of one run share the frame's error: the share is pooled over seeds)
     localize            position RMSE of single-scan fixes (no prior, ``Localizer.localize``) at 100 random
-                        static poses of the hall (``--test-poses``), on the surveyed map and on the true
-                        map, over the poses both fix ``ok``; the ratio surveyed / true (target <= 1.3)
+                        static poses of the hall (``--test-poses``) on the true map and on the surveyed
+                        map moved by the same rigid alignment (the frame's offset removed: a site's map
+                        frame is the surveyed one), over the poses all maps fix ``ok``; the ratio
+                        surveyed / true (target <= 1.3); also on the unaligned map
     time                the survey's wall time (front end, batch solve, marginals)
 
-    python -m evaluations.eval_survey [--runs hall30,hall200] [--seconds 60] [--seed 0] [--odometry realistic|bad]
+Seeds: ``--seeds`` (default 0, the one tuned on) and ``--held-out`` (default 1-5 for hall30, 1-2 for
+hall200: never looked at while tuning), reported separately.
+
+    python -m evaluations.eval_survey [--runs hall30,hall200] [--seconds 60,600] [--seeds 0] [--held-out 1,2,3,4,5]
+                                      [--odometry realistic|bad|none]
 """
 from __future__ import annotations
 
@@ -32,6 +44,7 @@ import numpy as np
 
 from beaconloc.model.maps import Cylinder, Map, map_from_dict
 from beaconloc.model.sensors import RangeNoise, lidar_preset
+from beaconloc.pipeline.intensity import estimate_intensity_gate
 from beaconloc.pipeline.localizer import Localizer
 from beaconloc.pipeline.survey import CHI2_2DOF_999, SurveySettings, survey
 from beaconloc.sim.robot import DiffDriveRobot, OdometryErrors
@@ -82,26 +95,6 @@ def _clear(p, q, obstacles, margin: float) -> bool:
     return bool(np.all(np.hypot(*(obstacles - close).T) >= margin))
 
 
-def waypoints(m: Map, clutter, n: int, seed: int, margin: float = 0.5) -> np.ndarray:
-    """A closed tour of ``n`` random waypoints 1 m inside the walls whose legs pass ``margin`` from every object."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 5]))
-    x0, x1, y0, y1 = m.field.bounds
-    obst = np.vstack([m.beacon_xy, np.array([[c.x, c.y] for c in clutter]).reshape(-1, 2)])
-    pts = []
-    tries = 0
-    while len(pts) < n and tries < 100000:
-        tries += 1
-        p = rng.uniform([x0 + 1, y0 + 1], [x1 - 1, y1 - 1])
-        if np.hypot(*(obst - p).T).min() < margin:
-            continue
-        if pts and (math.hypot(*(p - pts[-1])) < 2.0 or not _clear(pts[-1], p, obst, margin)):
-            continue
-        if len(pts) == n - 1 and not _clear(p, pts[0], obst, margin):
-            continue
-        pts.append(p)
-    return np.array(pts)
-
-
 #: m: the rows of a survey route are at most this far apart (a 4 cm reflector is detected to ~9 m)
 ROW_SPACING = 12.0
 
@@ -144,24 +137,38 @@ def drive(m: Map, clutter, seconds: float, seed: int, odometry: str, sigma: floa
     return sim, lidar
 
 
-def match(result, truth: Map, tol: float = 0.1):
-    """Greedy nearest matching of surveyed beacons to true ones within ``tol``: list of (surveyed, true index)."""
-    txy = truth.beacon_xy
-    pairs, used = [], set()
-    cand = []
-    for b in result.beacons:
-        d = np.hypot(txy[:, 0] - b.x, txy[:, 1] - b.y)
-        for i in np.nonzero(d < tol)[0]:
-            cand.append((float(d[i]), b, int(i)))
-    cand.sort(key=lambda t: t[0])
-    taken = set()
-    for d, b, i in cand:
-        if i in used or id(b) in taken:
+def _greedy(xy: np.ndarray, txy: np.ndarray, tol: float) -> list:
+    """Greedy nearest pairs (surveyed index, true index) of points xy (n, 2) and txy (m, 2) within ``tol``."""
+    d = np.hypot(xy[:, None, 0] - txy[None, :, 0], xy[:, None, 1] - txy[None, :, 1])
+    pairs, used_a, used_b = [], set(), set()
+    for flat in np.argsort(d, axis=None):
+        a, i = divmod(int(flat), d.shape[1])
+        if d[a, i] >= tol:
+            break
+        if a in used_a or i in used_b:
             continue
-        used.add(i)
-        taken.add(id(b))
-        pairs.append((b, i))
+        used_a.add(a)
+        used_b.add(i)
+        pairs.append((a, i))
     return pairs
+
+
+def match(result, truth: Map, tol: float = 0.1, coarse: float = 0.5):
+    """Surveyed beacons paired with true ones: list of (surveyed, true index). The map frame's own error
+    (its offset, growing with the distance from the start) is removed first: coarse pairs within
+    ``coarse`` fix the best rigid alignment, then pairs within ``tol`` after it (reflectors stand >= 1 m
+    apart, so the coarse pairs are unambiguous)."""
+    txy = truth.beacon_xy
+    xy = np.array([[b.x, b.y] for b in result.beacons]).reshape(-1, 2)
+    if not len(xy):
+        return []
+    pairs = _greedy(xy, txy, coarse)
+    for _ in range(2):
+        if len(pairs) < 3:
+            break
+        R, t = rigid_fit(xy[[a for a, _ in pairs]], txy[[i for _, i in pairs]])
+        pairs = _greedy(xy @ R.T + t, txy, tol)
+    return [(result.beacons[a], i) for a, i in pairs]
 
 
 def rigid_align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -190,7 +197,7 @@ def score(result, truth: Map) -> dict:
                 bound_mm=1e3 * float(np.sqrt(np.mean(cov[:, 0, 0] + cov[:, 1, 1]))) if found else math.nan,
                 outside_999=float(np.mean(nees > CHI2_2DOF_999)) if found else math.nan,
                 mean_nees=float(np.mean(nees)) if found else math.nan,
-                rejected=len(result.rejected))
+                rejected=len(result.rejected), _err=err, _shape=shape, _nees=nees)
 
 
 def rigid_fit(a: np.ndarray, b: np.ndarray):
@@ -262,7 +269,9 @@ def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, 
     odom = np.column_stack([od[:, 0], od[:, 3:8]])
     k, b = ODOMETRY[odometry].k_left, DiffDriveRobot().params.wheel_base
     # the odometry noise model told the simulated robot's slip (per wheel k: along k d / 2, heading 2 k d / b^2)
-    st = settings or SurveySettings(radius=RADIUS, odom_slip=max(k / 2, 1e-6), odom_turn_slip=max(2 * k / b ** 2, 1e-6))
+    gate = estimate_intensity_gate(sim.scans)       # as the CLI: the gate learned from the first scans
+    st = settings or SurveySettings(radius=RADIUS, min_intensity=float(gate.min_intensity or 0.0),
+                                    odom_slip=max(k / 2, 1e-6), odom_turn_slip=max(2 * k / b ** 2, 1e-6))
     res = survey(sim.scans, odom, lidar, st, initial_pose=sim.truth[0, 1:])
     out = dict(case=name, seconds=seconds, odometry=odometry, scans=len(sim.scans), sim_s=t_sim, **score(res, truth))
     out.update({k: res.stats[k] for k in ("seconds", "seconds_front_end", "seconds_solve", "seconds_marginals",
@@ -278,11 +287,48 @@ def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, 
     return out
 
 
+HELD_OUT = {"hall30": "1,2,3,4,5", "hall200": "1,2"}
+
+_ROW = ("{case:8s} {seed:>4} {found:>4}/{true:<4} {missing:>4} {phantom:>4} {rmse_mm:8.2f} {shape_rmse_mm:7.2f} "
+        "{bound_mm:7.2f} {outside:>7} {loc_true_mm:7.2f} {loc_aligned_mm:7.2f} {loc_aligned_ratio:6.2f} "
+        "{loc_surveyed_ratio:7.2f} {seconds:6.1f}")
+_HEAD = ("case     seed found/N miss phan  RMSE mm shape mm bound mm out99.9 loc true loc surv  ratio "
+         "unalign  time s")
+
+
+def _summary(rows: list) -> dict:
+    """Pooled over runs: found/true, phantoms, RMSE over all found beacons, share outside, median ratio."""
+    err = np.concatenate([r["_err"] for r in rows])
+    shape = np.concatenate([r["_shape"] for r in rows])
+    nees = np.concatenate([r["_nees"] for r in rows])
+    return dict(found=sum(r["found"] for r in rows), true=sum(r["true"] for r in rows),
+                missing=sum(r["missing"] for r in rows), phantom=sum(r["phantom"] for r in rows),
+                rmse_mm=1e3 * float(np.sqrt(np.mean(np.sum(err ** 2, 1)))),
+                shape_rmse_mm=1e3 * float(np.sqrt(np.mean(np.sum(shape ** 2, 1)))),
+                bound_mm=float(np.sqrt(np.mean([r["bound_mm"] ** 2 for r in rows]))),
+                outside=f"{int(np.sum(nees > CHI2_2DOF_999))}/{len(nees)}",
+                loc_true_mm=float(np.median([r.get("loc_true_mm", math.nan) for r in rows])),
+                loc_aligned_mm=float(np.median([r.get("loc_aligned_mm", math.nan) for r in rows])),
+                loc_aligned_ratio=float(np.median([r.get("loc_aligned_ratio", math.nan) for r in rows])),
+                loc_surveyed_ratio=float(np.median([r.get("loc_surveyed_ratio", math.nan) for r in rows])),
+                seconds=float(np.max([r["seconds"] for r in rows])))
+
+
+def _fmt(case, seed, r: dict) -> str:
+    v = {k: r.get(k, math.nan) for k in ("found", "true", "missing", "phantom", "rmse_mm", "shape_rmse_mm",
+                                          "bound_mm", "loc_true_mm", "loc_aligned_mm", "loc_aligned_ratio",
+                                          "loc_surveyed_ratio", "seconds")}
+    out = r["outside"] if "outside" in r else f"{int(np.sum(r['_nees'] > CHI2_2DOF_999))}/{len(r['_nees'])}"
+    return _ROW.format(case=case, seed=seed, outside=out, **v)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default="hall30,hall200")
     ap.add_argument("--seconds", default="60,600", help="drive length per run (comma list, one per run)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="0", help="seeds tuned on (comma list)")
+    ap.add_argument("--held-out", default=None, help="held-out seeds (comma list; default per run: "
+                                                     + ", ".join(f"{k} {v}" for k, v in HELD_OUT.items()) + ")")
     ap.add_argument("--odometry", default="realistic", choices=sorted(ODOMETRY))
     ap.add_argument("--sigma", type=float, default=0.01)
     ap.add_argument("--speed", type=float, default=0.5)
@@ -292,21 +338,18 @@ def main(argv=None) -> int:
     secs = [float(s) for s in a.seconds.split(",")]
     secs = secs + [secs[-1]] * (len(names) - len(secs))
     fail = 0
+    print(f"odometry {a.odometry}, LiDAR sigma {1e3 * a.sigma:g} mm, speed {a.speed:g} m/s")
+    print(_HEAD)
     for name, s in zip(names, secs):
-        r = run_case(name, s, a.seed, a.odometry, a.sigma, a.test_poses, a.speed)
-        print(f"{name}: {r['scans']} scans over {s:g} s, odometry {a.odometry}: found {r['found']}/{r['true']}, "
-              f"missing {r['missing']}, phantom {r['phantom']} (rejected candidates {r['rejected']})")
-        print(f"  beacon RMSE {r['rmse_mm']:.2f} mm (max {r['max_mm']:.2f}; shape after rigid alignment "
-              f"{r['shape_rmse_mm']:.2f}), solver bound {r['bound_mm']:.2f} mm, truth outside 99.9 % ellipse "
-              f"{100 * r['outside_999']:.1f} % (mean NEES {r['mean_nees']:.2f}, 2 expected)")
-        print(f"  trajectory RMSE {r['trajectory_rmse_mm']:.2f} mm; survey {r['seconds']:.1f} s (front end "
-              f"{r['seconds_front_end']:.1f}, solve {r['seconds_solve']:.1f}, marginals {r['seconds_marginals']:.1f}; "
-              f"{r['factors']} factors, {r['key_scans']} poses, {r['rounds']} rounds); simulation {r['sim_s']:.1f} s")
-        if "loc_ratio" in r:
-            print(f"  localize ({a.test_poses} static poses, no prior): true map {r['loc_true_mm']:.2f} mm "
-                  f"({r['loc_true_ok']} ok), surveyed map {r['loc_surveyed_mm']:.2f} mm ({r['loc_surveyed_ok']} ok): "
-                  f"ratio {r['loc_ratio']:.2f}")
-        fail |= int(r["missing"] > 0 or r["phantom"] > 0)
+        for label, seeds in (("tuned", a.seeds), ("held-out", a.held_out or HELD_OUT.get(name, ""))):
+            rows = []
+            for seed in [int(x) for x in seeds.split(",") if x.strip()]:
+                r = run_case(name, s, seed, a.odometry, a.sigma, a.test_poses, a.speed)
+                rows.append(r)
+                print(_fmt(name, seed, r), flush=True)
+                fail |= int(r["missing"] > 0 or r["phantom"] > 0)
+            if len(rows) > 1:
+                print(_fmt(name, label[:4], _summary(rows)) + f"   <- {label} seeds pooled ({s:g} s drives)")
     return fail
 
 

@@ -143,3 +143,88 @@ def test_cli_bad_input_is_one_line(tmp_path):
     assert r.exit_code == 2 and "no such file or folder" in r.output and "Traceback" not in r.output
     with pytest.raises(ValueError, match="flat reflectors"):
         SurveySettings(radius=0.0)
+
+
+def test_frame_jacobian_is_the_rigid_motion_of_the_map():
+    """d L / d delta against finite differences of L' = T0 Exp(delta) T0^-1 L (hand-checkable at theta 0:
+    a turn about the start moves a point 2 m ahead sideways by 2 m per rad)."""
+    from beaconloc.pipeline.survey import _compose, _frame_jacobian, _inverse
+
+    assert np.allclose(_frame_jacobian(np.zeros(3), [2.0, 0.0]), [[1, 0, 0], [0, 1, 2]])
+    T0, L = np.array([1.0, -2.0, 0.7]), np.array([4.0, 3.0])
+    J = _frame_jacobian(T0, L)
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = 1e-6
+        p = _compose(_inverse(T0), [*L, 0.0])
+        moved = _compose(_compose(T0, d), p)[:2]       # a small delta: Exp(delta) ~ the pose delta
+        assert np.allclose((moved - L) / 1e-6, J[:, i], atol=1e-4)
+
+
+def test_frame_uncertainty_is_in_every_beacons_covariance(drive):
+    """The frame is the initial pose; the first scan's deskew odometry makes it uncertain: cov = the
+    shape's (cov_shape, frame exact) + J Q J^T, and the truth lies inside every 99.9 % ellipse."""
+    from beaconloc.pipeline.survey import _frame_jacobian
+
+    m, sim, lidar, odom = drive
+    res = survey(sim.scans, odom, lidar, SurveySettings(radius=R), initial_pose=sim.truth[0, 1:])
+    sig = np.array(res.stats["frame_sigma"])
+    assert sig[2] > 1e-4                                  # the robot moves during the first sweep
+    Q = np.diag(sig ** 2)
+    for b in res.beacons:
+        J = _frame_jacobian(sim.truth[0, 1:], [b.x, b.y])
+        assert np.allclose(b.cov, b.cov_shape + J @ Q @ J.T, rtol=1e-9, atol=1e-15)
+    pairs, err = _errors(res, m)
+    nees = [e @ np.linalg.solve(b.cov, e) for (b, _), e in zip(pairs, err)]
+    assert max(nees) < CHI2_2DOF_999
+
+
+def test_key_scans_thin_the_batch_and_keep_the_accuracy(drive):
+    m, sim, lidar, odom = drive
+    thin = survey(sim.scans, odom, lidar, SurveySettings(radius=R), initial_pose=sim.truth[0, 1:])
+    full = survey(sim.scans, odom, lidar, SurveySettings(radius=R, key_distance=0.0, key_turn=0.0),
+                  initial_pose=sim.truth[0, 1:])
+    assert full.stats["key_scans"] == full.stats["scans"] == len(sim.scans)
+    # 0.5 m/s, 10 Hz: a key scan every 10 cm is every second scan (or sooner on a turn)
+    assert thin.stats["key_scans"] < 0.7 * len(sim.scans)
+    assert thin.poses.shape == (len(sim.scans), 4) and thin.solved.sum() <= thin.stats["key_scans"]
+    for res in (thin, full):
+        pairs, err = _errors(res, m)
+        assert len(pairs) == len(res.beacons) == len(BEACONS)
+        assert float(np.sqrt(np.mean(np.sum(err ** 2, 1)))) < 0.005
+    assert max(b.sightings for b in thin.beacons) <= thin.stats["key_scans"]
+
+
+MOUNT = (0.15, -0.05, 0.3)
+
+
+def test_cli_mount_and_odometry_from_tf_learned_gate_text_ids(tmp_path):
+    """A recording with the mount only on /tf_static, the odometry only on /tf and no --min-intensity:
+    the survey takes both from /tf and learns the gate; its S001... map loads with load_map."""
+    from beaconloc.io.recording import RecordingWriter
+
+    m = hall()
+    lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=0.01), scan_period=0.1, T_base_laser=MOUNT)
+    world = World.from_map(m, include_walls=True, clutter=CLUTTER)
+    robot = DiffDriveRobot(errors=OdometryErrors(radius_scale_left=1.002, wheel_base_scale=1.01))
+    sim = run(world, lidar, robot, PathFollow(PATH, closed=True, speed=0.5, lookahead=0.3), seconds=12.0, seed=4)
+    rec = tmp_path / "drive.bag"
+    with RecordingWriter(rec, "ros1") as w:
+        w.write_transforms("/tf_static", sim.scans[0].stamp, [("base_link", "laser", *MOUNT)])
+        for row in sim.odometry:
+            w.write_transforms("/tf", row[0], [("odom", "base_link", row[3], row[4], row[5])])
+        for scan in sim.scans:
+            w.write_scan("/scan", scan, frame_id="laser")
+    out = tmp_path / "MAP.yaml"
+    x, y, th = (float(v) for v in sim.truth[0, 1:])
+    r = CliRunner().invoke(app, ["survey", str(rec), "--radius", str(R), "--out", str(out), "--initial-pose",
+                                 f"{x!r},{y!r},{th!r}", "--range-sigma", "0.01", "--no-plot"])
+    assert r.exit_code == 0, r.output
+    assert "(tf base_link->laser); odometry: tf odom->base_link; intensity gate" in r.output and "(auto:" in r.output
+    doc = yaml.safe_load(out.read_text())
+    assert doc["survey"]["laser_mount"] == pytest.approx(list(MOUNT), abs=1e-6)
+    assert doc["survey"]["intensity_gate"] == "auto" and doc["survey"]["min_intensity"] > 1000
+    loaded = load_map(out)
+    assert [b.id for b in loaded.beacons] == [f"S{k:03d}" for k in range(1, len(BEACONS) + 1)]
+    d = np.hypot(*(loaded.beacon_xy[:, None, :] - np.array(BEACONS)[None]).transpose(2, 0, 1)).min(1)
+    assert d.max() < 0.01          # the 15 cm mount applied (the frame's error is part of this: < 1 cm here)
