@@ -118,7 +118,7 @@ def test_cli_writes_the_map_file_and_it_loads(drive, tmp_path):
     px, py = sim.truth[:, 1], sim.truth[:, 2]
     assert f["x_min"] == pytest.approx(px.min() - 0.5, abs=0.02) and f["y_max"] == pytest.approx(py.max() + 0.5, abs=0.02)
     assert (tmp_path / "survey.png").stat().st_size > 10_000
-    # anchored to the true map, every beacon keeps its numeric id: the file loads with today's loader
+    # anchored to the true map, every beacon keeps its id (the S001 map of a plain survey loads too: test_cli_mount_...)
     out2 = tmp_path / "KEPT.yaml"
     known = tmp_path / "known.yaml"
     known.write_text(yaml.safe_dump({"beacons": [{"id": i + 1, "x": bx, "y": by, "radius": R}

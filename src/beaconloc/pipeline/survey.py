@@ -867,6 +867,14 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         rounds += 1
         batch = _Batch(fe, st, scan_k, lm_j, obs, included, frame_prior, anchors)
         batch.solve()
+        merged = _merge_solved(batch, fe, st)
+        if merged and rounds <= 10:     # one beacon split in two by the front end: join them, solve again
+            for drop, keep in merged:
+                lm_j[lm_j == drop] = keep
+                n_sight[keep] += n_sight[drop]
+                n_sight[drop] = 0
+            included = np.array([j for j in included if int(j) not in {d for d, _ in merged}])
+            continue
         chi = batch.residual_chi2()
         ratios = np.array([c / max(2 * n - 2, 1) for c, n in chi.values()])
         med = float(np.median(ratios)) if ratios.size else 1.0
@@ -904,7 +912,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         for j in newly_moved:
             moved_anchor.add(j)
             anchors.pop(j)
-        if rounds > 6:
+        if rounds > 10:
             break
     t_solve = time.perf_counter()
     # final robust anchors -> Gaussian for the covariance and the leave-one-out displacements
@@ -1013,6 +1021,33 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
     stamps = np.array([t.stamp for t in fe.tracks])
     return SurveyResult(beacons, unobserved, cand, np.column_stack([stamps, poses]), solved,
                         "known-map" if known is not None else "initial-pose", stats)
+
+
+def _merge_solved(batch: _Batch, fe: _FrontEnd, st: SurveySettings) -> list:
+    """(drop, keep) pairs of included candidates whose solved positions lie within ``merge_distance``
+    of each other and that were never seen in the same scan: one beacon the front end split (its early
+    estimate too far from its later one). The one with more sightings (or the known one) is kept."""
+    inc = [int(j) for j in batch.included]
+    if len(inc) < 2:
+        return []
+    xy = batch.landmark_xy()
+    P = np.array([xy[j] for j in inc])
+    dist = st.merge_distance if st.merge_distance is not None else max(2 * st.radius, 0.05)
+    d = np.hypot(P[:, None, 0] - P[None, :, 0], P[:, None, 1] - P[None, :, 1])
+    close = np.argwhere(np.triu(d < dist, 1))
+    if not len(close):
+        return []
+    scans = {j: set(batch.scan_k[batch.lm_j == j].tolist()) for j in {inc[a] for a, b in close} | {inc[b] for a, b in close}}
+    count = {j: len(v) for j, v in scans.items()}
+    out, used = [], set()
+    for a, b in sorted(close.tolist(), key=lambda ab: d[ab[0], ab[1]]):
+        ja, jb = inc[a], inc[b]
+        if ja in used or jb in used or scans[ja] & scans[jb] or (fe.lm.known[ja] >= 0 and fe.lm.known[jb] >= 0):
+            continue
+        keep, drop = (ja, jb) if (fe.lm.known[ja] >= 0 or (fe.lm.known[jb] < 0 and count[ja] >= count[jb])) else (jb, ja)
+        out.append((drop, keep))
+        used |= {ja, jb}
+    return out
 
 
 def _moved_anchors(batch: _Batch, anchors: dict, already: set) -> list:
