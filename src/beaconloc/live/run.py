@@ -375,10 +375,10 @@ def run_simtwo(map_name: str = DEFAULT_MAP, lidar: Optional[LidarModel] = None, 
               + (f", replies to {reply_to[0]}:{reply_to[1]}" if reply_to else "") + " (Ctrl-C stops)",
               highlight=False)
     interrupted = False
-    bridge.start()
-    if on_ready is not None:
-        on_ready(addr)
-    try:
+    try:  # from the bridge's start on: a Ctrl-C as soon as it answers is a clean stop
+        bridge.start()
+        if on_ready is not None:
+            on_ready(addr)
         last_n, last_t = 0, time.monotonic()
         with _status_live(con, bridge.status_line(), status) as live:
             while True:
