@@ -10,6 +10,8 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <unordered_map>
+#include <unordered_set>
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -271,6 +273,11 @@ class Identifier {
     // loose assignments already refined (add_tried)
     std::vector<int>& tried = tried_;
     tried.clear();
+    hashed_ = n_b_ > kLinearSearchMax;
+    if (hashed_) {
+      tried_index_.clear();
+      known_set_.clear();
+    }
     int best_matched = 0;
     // Pass 1 (no state): every two-point fix of a consistent pair of pairs, in the order of the
     // search (observation pairs, map pairs by distance, flip), with its position and whether the base
@@ -434,6 +441,8 @@ class Identifier {
       bool known = false;
       if (known_mask_) {
         known = (known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL;
+      } else if (hashed_) {
+        known = known_set_.count(known_key(d, e, m, n)) != 0;
       } else {
         for (int g = 0; g < n_found_ && !known; ++g) {
           const std::vector<int>& bo = found_[g].beacon_of_obs;
@@ -505,16 +514,40 @@ class Identifier {
   /// entries each; few: a linear search) unless it is there already; false when it was.
   bool add_tried(const std::vector<int>& a, std::vector<int>& tried) const {
     const size_t stride = static_cast<size_t>(n_obs_);
+    if (hashed_) {  // a large map: many assignments, looked up by a hash of their entries
+      std::uint64_t h = 1469598103934665603ULL;
+      for (int v : a) h = (h ^ static_cast<std::uint64_t>(static_cast<std::uint32_t>(v))) * 1099511628211ULL;
+      auto range = tried_index_.equal_range(h);
+      for (auto it = range.first; it != range.second; ++it)
+        if (std::equal(a.begin(), a.end(), tried.begin() + static_cast<std::ptrdiff_t>(it->second))) return false;
+      tried_index_.emplace(h, tried.size());
+      tried.insert(tried.end(), a.begin(), a.end());
+      return true;
+    }
     for (size_t t = 0; t < tried.size(); t += stride)
       if (std::equal(a.begin(), a.end(), tried.begin() + static_cast<std::ptrdiff_t>(t))) return false;
     tried.insert(tried.end(), a.begin(), a.end());
     return true;
   }
 
+  /// known_set_'s key of "a hypothesis found pairs observation d with beacon m and e with n" (d < e).
+  std::uint64_t known_key(int d, int e, int m, int n) const {
+    const std::uint64_t nb = static_cast<std::uint64_t>(n_b_);
+    return ((static_cast<std::uint64_t>(d) * static_cast<std::uint64_t>(n_obs_) + static_cast<std::uint64_t>(e)) * nb +
+            static_cast<std::uint64_t>(m)) * nb + static_cast<std::uint64_t>(n);
+  }
+
   /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
   void mark_known(int i) {
-    if (!known_mask_) return;
+    if (!known_mask_ && !hashed_) return;
     const int* bo = found_[static_cast<size_t>(i)].beacon_of_obs.data();
+    if (!known_mask_) {  // a large map: every matched observation pair (d < e) with its beacons
+      for (int a = 0; a < n_obs_; ++a)
+        if (bo[a] >= 0)
+          for (int b = a + 1; b < n_obs_; ++b)
+            if (bo[b] >= 0) known_set_.insert(known_key(a, b, bo[a], bo[b]));
+      return;
+    }
     int ds[kKnownMaxObs], k = 0;  // the matched observations, in order (appended without a branch)
     for (int d = 0; d < n_obs_; ++d) {
       ds[k] = d;
@@ -1046,6 +1079,11 @@ class Identifier {
   Scratch<RbObs, 16> rbq_;
   const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
+  /// Maps of more than kLinearSearchMax beacons (hashed_): tried_'s assignments by hash (-> offset in
+  /// tried_), and the (d, e, m, n) of every matched observation pair of the hypotheses found (known_key)
+  bool hashed_ = false;
+  mutable std::unordered_multimap<std::uint64_t, size_t> tried_index_;
+  std::unordered_set<std::uint64_t> known_set_;
   int min_matched_ = 2;     // run_into's: max(config's min_matched, the call's)
   Scratch<int, 64> left_;  // run_into's early end: pairs left per observation
   Scratch<char, 64> cover_;  // run_into's constellation bound: observations in the greedy matching
