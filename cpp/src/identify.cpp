@@ -21,7 +21,7 @@ namespace {
 
 using fastmath::wrap_fast;
 
-/// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
+/// Maps with at most this many beacons are searched linearly (cheaper than the grid, build_grid()).
 constexpr int kLinearSearchMax = 12;  // (even: the box test runs on pairs of beacons)
 /// Maps with at most this many beacons keep the pair loop's "known" test as a bitmask per
 /// observation pair (bit m n_b + n: a hypothesis found pairs d with m and e with n), for scans of at
@@ -137,7 +137,7 @@ inline bool same_assignment(const std::vector<int>& a, const std::vector<int>& b
 
 class Identifier {
  public:
-  /// The map's part (validation, pair table, x index) once; run() then identifies many scans.
+  /// The map's part (validation, pair table, grid) once; run() then identifies many scans.
   Identifier(const Beacon* beacons, int n_b, const Pose2& T_base_laser, const IdentifyConfig& cfg)
       : b_(beacons), n_b_(n_b), T_bl_(T_base_laser), cfg_(cfg) {
     map_ok_ = b_ && n_b_ >= 2 && finite(T_bl_.x) && finite(T_bl_.y) && finite(T_bl_.theta);
@@ -147,7 +147,7 @@ class Identifier {
     build_pair_table();
     for (size_t k = 0; k < kWindowMaskMax; ++k)
       pair_dist_[k] = k < pairs_.size() ? pairs_[k].dist : std::numeric_limits<double>::quiet_NaN();
-    build_x_index();
+    build_grid();
     if (n_b_ <= kLinearSearchMax)
       for (int m = 0; m < n_b_; ++m)
         for (int k = 0; k < n_b_; ++k) {
@@ -611,13 +611,37 @@ class Identifier {
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
 
-  /// Beacons sorted by x, for the lookups "every beacon within R of p" (a strip search).
-  void build_x_index() {
-    by_x_.resize(static_cast<size_t>(n_b_));
-    for (int m = 0; m < n_b_; ++m) by_x_[m] = m;
-    std::sort(by_x_.begin(), by_x_.end(), [this](int a, int b) { return b_[a].x < b_[b].x; });
-    xs_.resize(by_x_.size());
-    for (size_t i = 0; i < by_x_.size(); ++i) xs_[i] = b_[by_x_[i]].x;
+  /// Beacons in a uniform grid of square cells (about one beacon per cell; at most about 3 n_b
+  /// cells, also for beacons along a line), for the lookups "every beacon within R of p". Each cell's
+  /// beacons are stored with their centres, side by side (cell_start_: offsets into cell_b_).
+  void build_grid() {
+    if (n_b_ <= kLinearSearchMax) return;  // small maps: a linear scan (near())
+    double x0 = b_[0].x, x1 = x0, y0 = b_[0].y, y1 = y0;
+    for (int m = 1; m < n_b_; ++m) {
+      x0 = std::min(x0, b_[m].x); x1 = std::max(x1, b_[m].x);
+      y0 = std::min(y0, b_[m].y); y1 = std::max(y1, b_[m].y);
+    }
+    const double w = x1 - x0, h = y1 - y0;
+    double cell = std::max(std::sqrt(w * h / n_b_), std::max(w, h) / n_b_);
+    if (!(cell > 0)) cell = 1.0;  // every beacon at one point
+    gx0_ = x0;
+    gy0_ = y0;
+    ginv_ = 1.0 / cell;
+    gnx_ = static_cast<int>(w * ginv_) + 1;
+    gny_ = static_cast<int>(h * ginv_) + 1;
+    const size_t n_cells = static_cast<size_t>(gnx_) * static_cast<size_t>(gny_);
+    cell_start_.assign(n_cells + 1, 0);
+    std::vector<int> cell_of(static_cast<size_t>(n_b_));
+    for (int m = 0; m < n_b_; ++m) {
+      const int cx = std::min(gnx_ - 1, static_cast<int>((b_[m].x - x0) * ginv_));
+      const int cy = std::min(gny_ - 1, static_cast<int>((b_[m].y - y0) * ginv_));
+      cell_of[m] = cx * gny_ + cy;
+      ++cell_start_[static_cast<size_t>(cell_of[m]) + 1];
+    }
+    for (size_t c = 0; c < n_cells; ++c) cell_start_[c + 1] += cell_start_[c];
+    cell_b_.resize(static_cast<size_t>(n_b_));
+    std::vector<int> fill(cell_start_.begin(), cell_start_.end() - 1);
+    for (int m = 0; m < n_b_; ++m) cell_b_[static_cast<size_t>(fill[cell_of[m]]++)] = {b_[m].x, b_[m].y, m};
   }
 
   /// Calls f(m) for every beacon m with |b_m - p| <= R (and some just outside: the caller gates).
@@ -648,10 +672,20 @@ class Identifier {
       }
       return;
     }
-    auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
-    for (size_t i = static_cast<size_t>(it - xs_.begin()); i < xs_.size() && xs_[i] <= px + R; ++i) {
-      const int m = by_x_[i];
-      if (std::fabs(b_[m].y - py) <= R) f(m);
+    // the grid's cells that meet the box [px - R, px + R] x [py - R, py + R] (clamped in double
+    // before the conversion: a box beyond the grid is no cell), the box tested per beacon
+    const double ax = (px - R - gx0_) * ginv_, bx = (px + R - gx0_) * ginv_;
+    const double ay = (py - R - gy0_) * ginv_, by = (py + R - gy0_) * ginv_;
+    if (bx < 0 || by < 0 || ax >= gnx_ || ay >= gny_) return;
+    const int cx0 = ax > 0 ? static_cast<int>(ax) : 0, cx1 = bx < gnx_ - 1 ? static_cast<int>(bx) : gnx_ - 1;
+    const int cy0 = ay > 0 ? static_cast<int>(ay) : 0, cy1 = by < gny_ - 1 ? static_cast<int>(by) : gny_ - 1;
+    const double lo = px - R, hi = px + R;
+    for (int cx = cx0; cx <= cx1; ++cx) {
+      const int* start = cell_start_.data() + static_cast<size_t>(cx) * static_cast<size_t>(gny_);
+      const GridBeacon* g = cell_b_.data() + start[cy0];
+      const GridBeacon* end = cell_b_.data() + start[cy1 + 1];
+      for (; g != end; ++g)
+        if (g->x >= lo && g->x <= hi && std::fabs(g->y - py) <= R) f(g->m);
     }
   }
 
@@ -1060,7 +1094,15 @@ class Identifier {
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
-  std::vector<int> by_x_;
+  /// build_grid(): origin, 1 / cell size, cells along x and y, each cell's beacons (cx gny + cy)
+  struct GridBeacon {
+    double x, y;
+    int m;
+  };
+  double gx0_ = 0, gy0_ = 0, ginv_ = 1;
+  int gnx_ = 0, gny_ = 0;
+  std::vector<int> cell_start_;
+  std::vector<GridBeacon> cell_b_;
   int n_rb_ = 0;
   // scratch reused across the hypotheses of one call (no allocation per two-point fix once warm)
   mutable std::vector<Candidate> scratch_;
@@ -1101,7 +1143,6 @@ class Identifier {
   long clique_nodes_ = 0;
   bool clique_give_up_ = false;
   int n_found_ = 0;
-  std::vector<double> xs_;
 };
 
 }  // namespace

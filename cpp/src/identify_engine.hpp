@@ -1,5 +1,5 @@
 // Private header of the core: global identification kept across the scans of one map, so that the
-// pipeline's batch validates the map and builds the pair-distance table and x index once (and
+// pipeline's batch validates the map and builds the pair-distance table and beacon grid once (and
 // reuses every scratch buffer). Same results as identify_global (identify.hpp) scan by scan.
 #pragma once
 #include <memory>

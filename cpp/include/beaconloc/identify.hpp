@@ -23,7 +23,7 @@
 // half turn, a square's quarter turns) gives every hypothesis X its twins S * X at the same cost:
 // they are derived (pose, covariance turned by S, permuted beacons; kept when inside the field)
 // instead of being found and refined again. Map pairs are indexed by distance in a sorted table (binary search) and beacons by x
-// (strip search for the gates), so large maps work. A two-point fix whose loose gate cannot reach
+// (a uniform grid of cells for the gates), so large maps work. A two-point fix whose loose gate cannot reach
 // (best n_matched so far - 1) observations is not refined (pruning; exact unless a refinement adds two
 // or more inliers).
 #pragma once
