@@ -53,6 +53,13 @@ struct MapPair {
   double mx, my;  // their midpoint 0.5 (b_m + b_n)
 };
 
+/// A large map's pair table entry (build_pair_table): |b_n - b_m| and the beacons (m < n); the rest of
+/// its MapPair is computed when the pair is used (map_pair(): the same arithmetic, so the same bits).
+struct PairRef {
+  double dist;
+  int m, n;
+};
+
 struct Candidate {
   double d2;
   int o, m;
@@ -144,10 +151,10 @@ class Identifier {
     for (int m = 0; map_ok_ && m < n_b_; ++m)
       if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) map_ok_ = false;
     if (!map_ok_) return;
+    build_grid();
     build_pair_table();
     for (size_t k = 0; k < kWindowMaskMax; ++k)
       pair_dist_[k] = k < pairs_.size() ? pairs_[k].dist : std::numeric_limits<double>::quiet_NaN();
-    build_grid();
     if (n_b_ <= kLinearSearchMax)
       for (int m = 0; m < n_b_; ++m)
         for (int k = 0; k < n_b_; ++k) {
@@ -288,7 +295,7 @@ class Identifier {
     // worst case fits the inline buffer; else grown as the windows fill (room), since the worst case of
     // a large map and many detections is gigabytes (200 beacons, 35 detections: 24 million fixes)
     // where the windows hold a few thousand.
-    const size_t worst = rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2;
+    const size_t worst = rb.size() * (rb.size() - 1) / 2 * (pairs_.size() + cpairs_.size()) * 2;
     const bool inline_fixes = worst <= kFixInline;
     Fix* fixes = inline_fixes ? fixes_.get(worst) : fix_heap_.data();
     size_t fix_cap = inline_fixes ? worst : fix_heap_.size();
@@ -323,7 +330,7 @@ class Identifier {
       std::stable_sort(P, P + np, [](const ObsPair& a, const ObsPair& b) { return a.len > b.len; });
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
     // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
-    const bool mask_windows = pairs_.size() <= kWindowMaskMax;
+    const bool mask_windows = n_b_ <= kLinearSearchMax && pairs_.size() <= kWindowMaskMax;
     const double lbx = T_lb_.x, lby = T_lb_.y;
     const bool offset = !(lbx == 0.0 && lby == 0.0);
     const double* dist = pair_dist_;
@@ -376,6 +383,28 @@ class Identifier {
 #endif
         room(nf + 2 * static_cast<size_t>(__builtin_popcount(mask)));
         for (; mask; mask &= mask - 1) add(pairs_[static_cast<size_t>(__builtin_ctz(mask))]);
+      } else if (n_b_ > kLinearSearchMax) {
+        // a large map's table (pairs up to pair_limit_ apart, by distance, then beacons): the window's
+        // pairs; a window beyond the limit (an observation pair farther apart than 2 (range_max + 1 m))
+        // gets the pairs beyond it from every beacon pair, in the table's order
+        auto it = std::lower_bound(cpairs_.begin(), cpairs_.end(), op.lo,
+                                   [](const PairRef& p, double v) { return p.dist < v; });
+        auto end = it;
+        while (end != cpairs_.end() && end->dist <= op.hi) ++end;
+        room(nf + 2 * static_cast<size_t>(end - it));
+        for (; it != end; ++it) add(map_pair(it->dist, it->m, it->n));
+        if (op.hi > pair_limit_) {
+          std::vector<PairRef>& extra = extra_pairs_;
+          extra.clear();
+          for (int m = 0; m < n_b_; ++m)
+            for (int n = m + 1; n < n_b_; ++n) {
+              const double d = std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y);
+              if (d > pair_limit_ && d >= op.lo && d <= op.hi) extra.push_back({d, m, n});
+            }
+          std::sort(extra.begin(), extra.end(), pair_ref_less);
+          room(nf + 2 * extra.size());
+          for (const PairRef& r : extra) add(map_pair(r.dist, r.m, r.n));
+        }
       } else {
         auto it = std::lower_bound(pairs_.begin(), pairs_.end(), op.lo,
                                    [](const MapPair& p, double v) { return p.dist < v; });
@@ -598,8 +627,44 @@ class Identifier {
   }
 
 
+  /// Pair table order of a large map: distance, then beacons (a strict total order: the table's
+  /// order does not depend on which pairs it holds).
+  static bool pair_ref_less(const PairRef& a, const PairRef& b) {
+    if (a.dist != b.dist) return a.dist < b.dist;
+    if (a.m != b.m) return a.m < b.m;
+    return a.n < b.n;
+  }
+
+  /// The MapPair of beacons m < n at distance d = |b_n - b_m| (as build_pair_table computes it).
+  MapPair map_pair(double d, int m, int n) const {
+    const double dx = b_[n].x - b_[m].x, dy = b_[n].y - b_[m].y;
+    return {d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0, 0.5 * (b_[m].x + b_[n].x), 0.5 * (b_[m].y + b_[n].y)};
+  }
+
+  /// Small maps: every pair, by distance (pairs_). Large maps (more than kLinearSearchMax beacons):
+  /// only the pairs at most pair_limit_ = 2 (range_max + 1 m) apart (two observations farther apart
+  /// are out of range; see gen_pair for those), 16 bytes each (cpairs_): 10,000 reflectors would take
+  /// 2.8 GB for the full table. The pairs within the limit come from the grid's cells.
   void build_pair_table() {
     pairs_.clear();
+    cpairs_.clear();
+    if (n_b_ > kLinearSearchMax) {
+      const double lim = 2.0 * (cfg_.range_max + 1.0);
+      pair_limit_ = lim < 1e7 ? lim : std::numeric_limits<double>::infinity();
+      const double reach = pair_limit_ < 1e7 ? pair_limit_ : std::numeric_limits<double>::infinity();
+      for (int m = 0; m < n_b_; ++m) {
+        auto take = [&](int n) {
+          if (n <= m) return;
+          const double d = std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y);
+          if (d <= pair_limit_) cpairs_.push_back({d, m, n});
+        };
+        if (reach < 1e7) near(b_[m].x, b_[m].y, reach, take);
+        else for (int n = m + 1; n < n_b_; ++n) take(n);
+      }
+      std::sort(cpairs_.begin(), cpairs_.end(), pair_ref_less);
+      cpairs_.shrink_to_fit();
+      return;
+    }
     pairs_.reserve(static_cast<size_t>(n_b_) * (n_b_ - 1) / 2);
     for (int m = 0; m < n_b_; ++m)
       for (int n = m + 1; n < n_b_; ++n)
@@ -1094,6 +1159,9 @@ class Identifier {
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
+  std::vector<PairRef> cpairs_;       // a large map's table (build_pair_table)
+  std::vector<PairRef> extra_pairs_;  // gen_pair's pairs beyond pair_limit_ (a window past it)
+  double pair_limit_ = std::numeric_limits<double>::infinity();
   /// build_grid(): origin, 1 / cell size, cells along x and y, each cell's beacons (cx gny + cy)
   struct GridBeacon {
     double x, y;
