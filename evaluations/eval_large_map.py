@@ -8,7 +8,15 @@ in ``eval_identification`` (5 cm, 3 deg). Times are wall-clock per ``Localizer.l
 core; the Python call included), median, 99th percentile and maximum over the scans; peak RSS is
 the process's resident peak so far (ru_maxrss: the halls run in order, so each row includes the ones before).
 
-    python -m evaluations.eval_large_map [--beacons 20,50,100,200] [--scans 100] [--lidar hokuyo-270] [--seed 0]
+``--tracking`` adds the tracking case with a prior: an AGV at 1.5 m/s, 20 Hz scans, worn-wheel odometry
+(``evaluations.eval_fast_drive``'s hall, tour and EKF tracker) in a hall of 200 reflectors + 60 clutter
+cylinders and in one of 20 reflectors + 6 clutter cylinders (the same drive, density and sensor; not the
+same scans: the halls differ), ``--seconds`` each; per hall the time per ``Tracker.step`` (median, p99)
+and the whole run's total divided by its scans, and the ratio of the two halls' whole-run costs.
+
+    python -m evaluations.eval_large_map [--beacons 20,50,100,200,1000] [--scans 100] [--lidar hokuyo-270] [--seed 0]
+    python -m evaluations.eval_large_map --beacons 10000 --scans 20
+    python -m evaluations.eval_large_map --beacons "" --tracking [--seconds 20]
 """
 from __future__ import annotations
 
@@ -67,23 +75,45 @@ def run(n_beacons: int, n_scans: int, lidar_name: str, seed: int) -> dict:
                 rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, median_ms=float(np.median(t)), p99_ms=float(np.quantile(t, 0.99)), max_ms=float(t.max()))
 
 
+def tracking(seconds: float, seed: int) -> int:
+    """The tracking case (module docstring): prints one row per hall and the whole-run cost ratio."""
+    from evaluations.eval_fast_drive import hall as clutter_hall, run_case, tour
+    print(f"{'tracking':>22} {'rows':>5} {'ok':>5} {'wrong':>5} {'med':>7} {'p99':>7} {'whole run':>10}")
+    per_scan, wrong = {}, 0
+    for nb, nc in ((20, 6), (200, 60)):
+        sc = tour(3.0 * math.sqrt(nb), seed, 1.5)
+        m, clutter = clutter_hall(nb, nc, seed, sc.path)
+        r = run_case(m, clutter, sc, 20.0, seed, seconds)
+        t = r["times"]
+        per_scan[nb] = float(t.sum()) / len(t)
+        wrong += r["wrong"]
+        print(f"{nb:>4} refl + {nc:>2} clutter {r['rows']:>5} {r['ok']:>5} {r['wrong']:>5} {np.median(t):>5.2f}ms "
+              f"{np.quantile(t, 0.99):>5.1f}ms {per_scan[nb]:>6.2f}ms/scan")
+    print(f"whole-run cost 200 / 20 reflectors: {per_scan[200] / per_scan[20]:.2f}x")
+    return wrong
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--beacons", default="20,50,100,200", help="comma-separated hall sizes (reflectors)")
+    ap.add_argument("--beacons", default="20,50,100,200,1000", help="comma-separated hall sizes (reflectors)")
     ap.add_argument("--scans", type=int, default=100)
     ap.add_argument("--lidar", default="hokuyo-270")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tracking", action="store_true", help="also the tracking case with a prior (docstring)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="--tracking: seconds of drive per hall")
     a = ap.parse_args(argv)
     print(f"{'beacons':>7} {'hall':>8} {'scans':>5} {'det/scan':>8} {'correct':>7} {'ambig':>5} {'wrong':>5} "
           f"{'no_fix':>6} {'median':>8} {'p99':>8} {'max':>8} {'peak RSS':>9}")
     wrong = 0
-    for nb in (int(v) for v in a.beacons.split(",")):
+    for nb in (int(v) for v in a.beacons.split(",") if v.strip()):
         r = run(nb, a.scans, a.lidar, a.seed)
         c = r["counts"]
         wrong += c["wrong"]
         print(f"{nb:>7} {r['side']:>6.1f} m {r['scans']:>5} {r['detections']:>8.1f} {c['correct']:>7} "
               f"{c['ambiguous']:>5} {c['wrong']:>5} {c['no_fix']:>6} {r['median_ms']:>6.2f}ms {r['p99_ms']:>6.1f}ms "
-              f"{r['max_ms']:>6.1f}ms {r['rss_mb']:>6.0f} MB")
+              f"{r['max_ms']:>6.1f}ms {r['rss_mb']:>6.0f} MB", flush=True)
+    if a.tracking:
+        wrong += tracking(a.seconds, a.seed + 1)
     return 1 if wrong else 0
 
 

@@ -1094,10 +1094,21 @@ class Identifier {
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
+    // A large map's report_all: hypotheses matching fewer than (the most matched - 1) observations are
+    // not reported. The search drops every such one found after the best (its pruning), so which of them
+    // it had found before was an accident of the search's order; hundreds of chance two-point fits, each
+    // re-scored by the pipeline (1,000 reflectors: 700 per scan).
+    int floor_matched = std::numeric_limits<int>::min();
+    if (cfg_.report_all && n_b_ > kLinearSearchMax) {
+      int most = 0;
+      for (int i = 0; i < n_found_; ++i) most = std::max(most, F[i].n_matched);
+      floor_matched = most - 1;
+    }
     // kept ones compacted to the front of idx, in order
     int n_kept = 0;
     for (int i = 0; i < n_found_; ++i) {
       const Hypothesis& h = F[idx[i]];
+      if (h.n_matched < floor_matched) continue;
       bool dup = false;
       for (int j = 0; j < n_kept; ++j) {
         const Hypothesis& k = F[idx[j]];

@@ -49,14 +49,18 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   // the matched beacons as a bit mask (maps of up to 64 beacons; larger ones search the list)
   const bool use_mask = n_beacons <= 64;
   std::uint64_t matched = 0;
-  if (use_mask)
+  std::vector<char> matched_flag;  // larger maps: a flag per beacon
+  if (use_mask) {
     for (int b : beacon_of_obs)
       if (b >= 0 && b < 64) matched |= std::uint64_t{1} << b;
+  } else {
+    matched_flag.assign(static_cast<size_t>(n_beacons), 0);
+    for (int b : beacon_of_obs)
+      if (b >= 0 && b < n_beacons) matched_flag[static_cast<size_t>(b)] = 1;
+  }
   const double ainc = std::fabs(inc);
   for (int j = 0; j < n_beacons; ++j) {
-    if (use_mask ? ((matched >> j) & 1u) != 0
-                 : std::find(beacon_of_obs.begin(), beacon_of_obs.end(), j) != beacon_of_obs.end())
-      continue;
+    if (use_mask ? ((matched >> j) & 1u) != 0 : matched_flag[static_cast<size_t>(j)] != 0) continue;
     const Vec2 p{T_laser_map.x + c * beacons[j].x - s * beacons[j].y, T_laser_map.y + s * beacons[j].x + c * beacons[j].y};
     const double R = beacons[j].radius;
     const double r = std::sqrt(p.x * p.x + p.y * p.y);

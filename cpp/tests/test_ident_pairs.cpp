@@ -218,3 +218,113 @@ TEST(IdentPairs, ConstellationBoundFindsEveryHypothesisOfTheFullSearch) {
   EXPECT_GT(compared, 250);
   EXPECT_GT(hyps, 250);
 }
+
+namespace {
+
+/// n_b beacons uniform in a square of side 3 sqrt(n_b) (at least 0.15 m apart), ids 1..n_b.
+std::vector<Beacon> random_hall(int n_b, std::mt19937& rng, std::vector<Vec2>* xy) {
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  const double side = 3.0 * std::sqrt(static_cast<double>(n_b));
+  std::vector<Beacon> beacons;
+  xy->clear();
+  while (static_cast<int>(xy->size()) < n_b) {
+    const Vec2 p{side * u01(rng), side * u01(rng)};
+    bool ok = true;
+    for (const Vec2& q : *xy) ok = ok && std::hypot(p.x - q.x, p.y - q.y) > 0.15;
+    if (!ok) continue;
+    xy->push_back(p);
+    beacons.push_back({static_cast<int>(xy->size()), p.x, p.y, 0.04});
+  }
+  return beacons;
+}
+
+bool same_hypotheses(const std::vector<Hypothesis>& a, const std::vector<Hypothesis>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i)
+    if (a[i].beacon_of_obs != b[i].beacon_of_obs || a[i].estimate.pose.x != b[i].estimate.pose.x ||
+        a[i].estimate.pose.y != b[i].estimate.pose.y || a[i].estimate.pose.theta != b[i].estimate.pose.theta)
+      return false;
+  return true;
+}
+
+}  // namespace
+
+// A large map's pair table holds only pairs within 2 (range_max + 1 m): observation pairs farther apart
+// (detections beyond the configured range_max) still get every map pair of their window, so the
+// hypotheses are bit for bit those with an unlimited range_max (which keeps every pair).
+TEST(IdentPairs, PairTableLimitKeepsWindowsBeyondIt) {
+  std::mt19937 rng(23);
+  std::vector<Vec2> xy;
+  const std::vector<Beacon> beacons = random_hall(60, rng, &xy);
+  int beyond = 0;
+  for (int trial = 0; trial < 12; ++trial) {
+    const Pose2 X{xy[trial].x + 0.2, xy[trial].y - 0.1, 0.3 * trial};
+    std::vector<Vec2> seen;
+    for (const Vec2& b : xy)
+      if (std::hypot(b.x - X.x, b.y - X.y) < 9.0 && std::hypot(b.x - X.x, b.y - X.y) > 0.2) seen.push_back(b);
+    const std::vector<Observation> obs = beaconloc_test::simulate(X, Pose2{}, seen, 0.005, 0.003, &rng);
+    for (const Observation& o : obs) beyond += o.range > 2.0;  // farther than the limited config's range
+    for (int all : {0, 1}) {
+      IdentifyConfig wide;
+      wide.report_all = all != 0;
+      IdentifyConfig narrow = wide;
+      narrow.range_max = 1.0;  // pair limit 4 m: most observation pairs lie beyond it
+      const auto a = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), 60, Pose2{}, wide);
+      const auto b = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), 60, Pose2{}, narrow);
+      ASSERT_FALSE(a.empty()) << trial;
+      EXPECT_TRUE(same_hypotheses(a, b)) << "trial " << trial << " report_all " << all;
+      EXPECT_LT(std::hypot(a[0].estimate.pose.x - X.x, a[0].estimate.pose.y - X.y), 0.05) << trial;
+    }
+  }
+  EXPECT_GT(beyond, 50);
+}
+
+// A large map's report_all leaves out hypotheses matching fewer than (the most matched - 1)
+// observations (chance two-point fits whose presence depended on the search's order), and the
+// best hypothesis is the truth; beacons along one line (a degenerate grid: one row of cells) work too.
+TEST(IdentPairs, LargeMapReportAllHasNoChanceFits) {
+  std::mt19937 rng(31);
+  std::vector<Vec2> xy;
+  const std::vector<Beacon> beacons = random_hall(150, rng, &xy);
+  for (int trial = 0; trial < 8; ++trial) {
+    const Pose2 X{xy[trial].x + 0.25, xy[trial].y, -0.4 * trial};
+    std::vector<Vec2> seen;
+    for (const Vec2& b : xy)
+      if (std::hypot(b.x - X.x, b.y - X.y) < 8.0 && std::hypot(b.x - X.x, b.y - X.y) > 0.2) seen.push_back(b);
+    std::vector<Observation> obs = beaconloc_test::simulate(X, Pose2{}, seen, 0.005, 0.003, &rng);
+    obs.push_back(beaconloc_test::simulate(X, Pose2{}, {{X.x + 1.3, X.y + 0.7}}, 0.005, 0.003, &rng)[0]);  // clutter
+    IdentifyConfig cfg;
+    cfg.report_all = true;
+    cfg.range_max = 8.0;
+    const auto h = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), 150, Pose2{}, cfg);
+    ASSERT_FALSE(h.empty());
+    int most = 0;
+    for (const Hypothesis& g : h) most = std::max(most, g.n_matched);
+    EXPECT_GE(most, static_cast<int>(seen.size()) - 1) << trial;
+    for (const Hypothesis& g : h) EXPECT_GE(g.n_matched, most - 1) << trial;
+    EXPECT_LT(std::hypot(h[0].estimate.pose.x - X.x, h[0].estimate.pose.y - X.y), 0.05) << trial;
+  }
+  // 40 beacons on the x axis at irregular spacing, a sensor beside the line
+  std::vector<Beacon> line;
+  std::vector<Vec2> lxy;
+  double x = 0.0;
+  for (int k = 0; k < 40; ++k) {
+    x += 0.8 + 0.05 * (k * 7 % 11);
+    lxy.push_back({x, 0.0});
+    line.push_back({k + 1, x, 0.0, 0.04});
+  }
+  const Pose2 X{lxy[20].x + 0.3, -1.5, 0.7};
+  std::vector<Vec2> seen;
+  for (const Vec2& b : lxy)
+    if (std::hypot(b.x - X.x, b.y - X.y) < 6.0) seen.push_back(b);
+  const std::vector<Observation> obs = beaconloc_test::simulate(X, Pose2{}, seen, 0.005, 0.003, &rng);
+  IdentifyConfig cfg;
+  cfg.report_all = true;
+  const auto h = identify_global(obs.data(), static_cast<int>(obs.size()), line.data(), 40, Pose2{}, cfg);
+  ASSERT_FALSE(h.empty());
+  // a line of beacons seen from one side: the pose and its mirror image across the line (same beacons)
+  bool truth = false;
+  for (const Hypothesis& g : h) truth = truth || std::hypot(g.estimate.pose.x - X.x, g.estimate.pose.y - X.y) < 0.05;
+  EXPECT_TRUE(truth);
+  EXPECT_EQ(h[0].n_matched, static_cast<int>(seen.size()));
+}
