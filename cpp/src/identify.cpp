@@ -10,6 +10,8 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <unordered_map>
+#include <unordered_set>
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -19,7 +21,7 @@ namespace {
 
 using fastmath::wrap_fast;
 
-/// Maps with at most this many beacons are searched linearly (cheaper than the x-strip search).
+/// Maps with at most this many beacons are searched linearly (cheaper than the grid, build_grid()).
 constexpr int kLinearSearchMax = 12;  // (even: the box test runs on pairs of beacons)
 /// Maps with at most this many beacons keep the pair loop's "known" test as a bitmask per
 /// observation pair (bit m n_b + n: a hypothesis found pairs d with m and e with n), for scans of at
@@ -49,6 +51,13 @@ struct MapPair {
   int m, n;
   double ux, uy;  // unit vector from beacon m to beacon n
   double mx, my;  // their midpoint 0.5 (b_m + b_n)
+};
+
+/// A large map's pair table entry (build_pair_table): |b_n - b_m| and the beacons (m < n); the rest of
+/// its MapPair is computed when the pair is used (map_pair(): the same arithmetic, so the same bits).
+struct PairRef {
+  double dist;
+  int m, n;
 };
 
 struct Candidate {
@@ -135,17 +144,17 @@ inline bool same_assignment(const std::vector<int>& a, const std::vector<int>& b
 
 class Identifier {
  public:
-  /// The map's part (validation, pair table, x index) once; run() then identifies many scans.
+  /// The map's part (validation, pair table, grid) once; run() then identifies many scans.
   Identifier(const Beacon* beacons, int n_b, const Pose2& T_base_laser, const IdentifyConfig& cfg)
       : b_(beacons), n_b_(n_b), T_bl_(T_base_laser), cfg_(cfg) {
     map_ok_ = b_ && n_b_ >= 2 && finite(T_bl_.x) && finite(T_bl_.y) && finite(T_bl_.theta);
     for (int m = 0; map_ok_ && m < n_b_; ++m)
       if (!finite(b_[m].x) || !finite(b_[m].y) || !finite(b_[m].radius) || b_[m].radius < 0) map_ok_ = false;
     if (!map_ok_) return;
+    build_grid();
     build_pair_table();
     for (size_t k = 0; k < kWindowMaskMax; ++k)
       pair_dist_[k] = k < pairs_.size() ? pairs_[k].dist : std::numeric_limits<double>::quiet_NaN();
-    build_x_index();
     if (n_b_ <= kLinearSearchMax)
       for (int m = 0; m < n_b_; ++m)
         for (int k = 0; k < n_b_; ++k) {
@@ -271,6 +280,11 @@ class Identifier {
     // loose assignments already refined (add_tried)
     std::vector<int>& tried = tried_;
     tried.clear();
+    hashed_ = n_b_ > kLinearSearchMax;
+    if (hashed_) {
+      tried_index_.clear();
+      known_set_.clear();
+    }
     int best_matched = 0;
     // Pass 1 (no state): every two-point fix of a consistent pair of pairs, in the order of the
     // search (observation pairs, map pairs by distance, flip), with its position and whether the base
@@ -281,7 +295,7 @@ class Identifier {
     // worst case fits the inline buffer; else grown as the windows fill (room), since the worst case of
     // a large map and many detections is gigabytes (200 beacons, 35 detections: 24 million fixes)
     // where the windows hold a few thousand.
-    const size_t worst = rb.size() * (rb.size() - 1) / 2 * pairs_.size() * 2;
+    const size_t worst = rb.size() * (rb.size() - 1) / 2 * (pairs_.size() + cpairs_.size()) * 2;
     const bool inline_fixes = worst <= kFixInline;
     Fix* fixes = inline_fixes ? fixes_.get(worst) : fix_heap_.data();
     size_t fix_cap = inline_fixes ? worst : fix_heap_.size();
@@ -316,7 +330,7 @@ class Identifier {
       std::stable_sort(P, P + np, [](const ObsPair& a, const ObsPair& b) { return a.len > b.len; });
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
     // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
-    const bool mask_windows = pairs_.size() <= kWindowMaskMax;
+    const bool mask_windows = n_b_ <= kLinearSearchMax && pairs_.size() <= kWindowMaskMax;
     const double lbx = T_lb_.x, lby = T_lb_.y;
     const bool offset = !(lbx == 0.0 && lby == 0.0);
     const double* dist = pair_dist_;
@@ -369,6 +383,28 @@ class Identifier {
 #endif
         room(nf + 2 * static_cast<size_t>(__builtin_popcount(mask)));
         for (; mask; mask &= mask - 1) add(pairs_[static_cast<size_t>(__builtin_ctz(mask))]);
+      } else if (n_b_ > kLinearSearchMax) {
+        // a large map's table (pairs up to pair_limit_ apart, by distance, then beacons): the window's
+        // pairs; a window beyond the limit (an observation pair farther apart than 2 (range_max + 1 m))
+        // gets the pairs beyond it from every beacon pair, in the table's order
+        auto it = std::lower_bound(cpairs_.begin(), cpairs_.end(), op.lo,
+                                   [](const PairRef& p, double v) { return p.dist < v; });
+        auto end = it;
+        while (end != cpairs_.end() && end->dist <= op.hi) ++end;
+        room(nf + 2 * static_cast<size_t>(end - it));
+        for (; it != end; ++it) add(map_pair(it->dist, it->m, it->n));
+        if (op.hi > pair_limit_) {
+          std::vector<PairRef>& extra = extra_pairs_;
+          extra.clear();
+          for (int m = 0; m < n_b_; ++m)
+            for (int n = m + 1; n < n_b_; ++n) {
+              const double d = std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y);
+              if (d > pair_limit_ && d >= op.lo && d <= op.hi) extra.push_back({d, m, n});
+            }
+          std::sort(extra.begin(), extra.end(), pair_ref_less);
+          room(nf + 2 * extra.size());
+          for (const PairRef& r : extra) add(map_pair(r.dist, r.m, r.n));
+        }
       } else {
         auto it = std::lower_bound(pairs_.begin(), pairs_.end(), op.lo,
                                    [](const MapPair& p, double v) { return p.dist < v; });
@@ -434,6 +470,8 @@ class Identifier {
       bool known = false;
       if (known_mask_) {
         known = (known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL;
+      } else if (hashed_) {
+        known = known_set_.count(known_key(d, e, m, n)) != 0;
       } else {
         for (int g = 0; g < n_found_ && !known; ++g) {
           const std::vector<int>& bo = found_[g].beacon_of_obs;
@@ -505,16 +543,40 @@ class Identifier {
   /// entries each; few: a linear search) unless it is there already; false when it was.
   bool add_tried(const std::vector<int>& a, std::vector<int>& tried) const {
     const size_t stride = static_cast<size_t>(n_obs_);
+    if (hashed_) {  // a large map: many assignments, looked up by a hash of their entries
+      std::uint64_t h = 1469598103934665603ULL;
+      for (int v : a) h = (h ^ static_cast<std::uint64_t>(static_cast<std::uint32_t>(v))) * 1099511628211ULL;
+      auto range = tried_index_.equal_range(h);
+      for (auto it = range.first; it != range.second; ++it)
+        if (std::equal(a.begin(), a.end(), tried.begin() + static_cast<std::ptrdiff_t>(it->second))) return false;
+      tried_index_.emplace(h, tried.size());
+      tried.insert(tried.end(), a.begin(), a.end());
+      return true;
+    }
     for (size_t t = 0; t < tried.size(); t += stride)
       if (std::equal(a.begin(), a.end(), tried.begin() + static_cast<std::ptrdiff_t>(t))) return false;
     tried.insert(tried.end(), a.begin(), a.end());
     return true;
   }
 
+  /// known_set_'s key of "a hypothesis found pairs observation d with beacon m and e with n" (d < e).
+  std::uint64_t known_key(int d, int e, int m, int n) const {
+    const std::uint64_t nb = static_cast<std::uint64_t>(n_b_);
+    return ((static_cast<std::uint64_t>(d) * static_cast<std::uint64_t>(n_obs_) + static_cast<std::uint64_t>(e)) * nb +
+            static_cast<std::uint64_t>(m)) * nb + static_cast<std::uint64_t>(n);
+  }
+
   /// The pair loop's "known" bits of hypothesis found_[i] (its matched observation pairs).
   void mark_known(int i) {
-    if (!known_mask_) return;
+    if (!known_mask_ && !hashed_) return;
     const int* bo = found_[static_cast<size_t>(i)].beacon_of_obs.data();
+    if (!known_mask_) {  // a large map: every matched observation pair (d < e) with its beacons
+      for (int a = 0; a < n_obs_; ++a)
+        if (bo[a] >= 0)
+          for (int b = a + 1; b < n_obs_; ++b)
+            if (bo[b] >= 0) known_set_.insert(known_key(a, b, bo[a], bo[b]));
+      return;
+    }
     int ds[kKnownMaxObs], k = 0;  // the matched observations, in order (appended without a branch)
     for (int d = 0; d < n_obs_; ++d) {
       ds[k] = d;
@@ -565,8 +627,44 @@ class Identifier {
   }
 
 
+  /// Pair table order of a large map: distance, then beacons (a strict total order: the table's
+  /// order does not depend on which pairs it holds).
+  static bool pair_ref_less(const PairRef& a, const PairRef& b) {
+    if (a.dist != b.dist) return a.dist < b.dist;
+    if (a.m != b.m) return a.m < b.m;
+    return a.n < b.n;
+  }
+
+  /// The MapPair of beacons m < n at distance d = |b_n - b_m| (as build_pair_table computes it).
+  MapPair map_pair(double d, int m, int n) const {
+    const double dx = b_[n].x - b_[m].x, dy = b_[n].y - b_[m].y;
+    return {d, m, n, d > 0 ? dx / d : 0.0, d > 0 ? dy / d : 0.0, 0.5 * (b_[m].x + b_[n].x), 0.5 * (b_[m].y + b_[n].y)};
+  }
+
+  /// Small maps: every pair, by distance (pairs_). Large maps (more than kLinearSearchMax beacons):
+  /// only the pairs at most pair_limit_ = 2 (range_max + 1 m) apart (two observations farther apart
+  /// are out of range; see gen_pair for those), 16 bytes each (cpairs_): 10,000 reflectors would take
+  /// 2.8 GB for the full table. The pairs within the limit come from the grid's cells.
   void build_pair_table() {
     pairs_.clear();
+    cpairs_.clear();
+    if (n_b_ > kLinearSearchMax) {
+      const double lim = 2.0 * (cfg_.range_max + 1.0);
+      pair_limit_ = lim < 1e7 ? lim : std::numeric_limits<double>::infinity();
+      const double reach = pair_limit_ < 1e7 ? pair_limit_ : std::numeric_limits<double>::infinity();
+      for (int m = 0; m < n_b_; ++m) {
+        auto take = [&](int n) {
+          if (n <= m) return;
+          const double d = std::hypot(b_[n].x - b_[m].x, b_[n].y - b_[m].y);
+          if (d <= pair_limit_) cpairs_.push_back({d, m, n});
+        };
+        if (reach < 1e7) near(b_[m].x, b_[m].y, reach, take);
+        else for (int n = m + 1; n < n_b_; ++n) take(n);
+      }
+      std::sort(cpairs_.begin(), cpairs_.end(), pair_ref_less);
+      cpairs_.shrink_to_fit();
+      return;
+    }
     pairs_.reserve(static_cast<size_t>(n_b_) * (n_b_ - 1) / 2);
     for (int m = 0; m < n_b_; ++m)
       for (int n = m + 1; n < n_b_; ++n)
@@ -578,13 +676,37 @@ class Identifier {
     std::sort(pairs_.begin(), pairs_.end(), [](const MapPair& a, const MapPair& b) { return a.dist < b.dist; });
   }
 
-  /// Beacons sorted by x, for the lookups "every beacon within R of p" (a strip search).
-  void build_x_index() {
-    by_x_.resize(static_cast<size_t>(n_b_));
-    for (int m = 0; m < n_b_; ++m) by_x_[m] = m;
-    std::sort(by_x_.begin(), by_x_.end(), [this](int a, int b) { return b_[a].x < b_[b].x; });
-    xs_.resize(by_x_.size());
-    for (size_t i = 0; i < by_x_.size(); ++i) xs_[i] = b_[by_x_[i]].x;
+  /// Beacons in a uniform grid of square cells (about one beacon per cell; at most about 3 n_b
+  /// cells, also for beacons along a line), for the lookups "every beacon within R of p". Each cell's
+  /// beacons are stored with their centres, side by side (cell_start_: offsets into cell_b_).
+  void build_grid() {
+    if (n_b_ <= kLinearSearchMax) return;  // small maps: a linear scan (near())
+    double x0 = b_[0].x, x1 = x0, y0 = b_[0].y, y1 = y0;
+    for (int m = 1; m < n_b_; ++m) {
+      x0 = std::min(x0, b_[m].x); x1 = std::max(x1, b_[m].x);
+      y0 = std::min(y0, b_[m].y); y1 = std::max(y1, b_[m].y);
+    }
+    const double w = x1 - x0, h = y1 - y0;
+    double cell = std::max(std::sqrt(w * h / n_b_), std::max(w, h) / n_b_);
+    if (!(cell > 0)) cell = 1.0;  // every beacon at one point
+    gx0_ = x0;
+    gy0_ = y0;
+    ginv_ = 1.0 / cell;
+    gnx_ = static_cast<int>(w * ginv_) + 1;
+    gny_ = static_cast<int>(h * ginv_) + 1;
+    const size_t n_cells = static_cast<size_t>(gnx_) * static_cast<size_t>(gny_);
+    cell_start_.assign(n_cells + 1, 0);
+    std::vector<int> cell_of(static_cast<size_t>(n_b_));
+    for (int m = 0; m < n_b_; ++m) {
+      const int cx = std::min(gnx_ - 1, static_cast<int>((b_[m].x - x0) * ginv_));
+      const int cy = std::min(gny_ - 1, static_cast<int>((b_[m].y - y0) * ginv_));
+      cell_of[m] = cx * gny_ + cy;
+      ++cell_start_[static_cast<size_t>(cell_of[m]) + 1];
+    }
+    for (size_t c = 0; c < n_cells; ++c) cell_start_[c + 1] += cell_start_[c];
+    cell_b_.resize(static_cast<size_t>(n_b_));
+    std::vector<int> fill(cell_start_.begin(), cell_start_.end() - 1);
+    for (int m = 0; m < n_b_; ++m) cell_b_[static_cast<size_t>(fill[cell_of[m]]++)] = {b_[m].x, b_[m].y, m};
   }
 
   /// Calls f(m) for every beacon m with |b_m - p| <= R (and some just outside: the caller gates).
@@ -615,10 +737,20 @@ class Identifier {
       }
       return;
     }
-    auto it = std::lower_bound(xs_.begin(), xs_.end(), px - R);
-    for (size_t i = static_cast<size_t>(it - xs_.begin()); i < xs_.size() && xs_[i] <= px + R; ++i) {
-      const int m = by_x_[i];
-      if (std::fabs(b_[m].y - py) <= R) f(m);
+    // the grid's cells that meet the box [px - R, px + R] x [py - R, py + R] (clamped in double
+    // before the conversion: a box beyond the grid is no cell), the box tested per beacon
+    const double ax = (px - R - gx0_) * ginv_, bx = (px + R - gx0_) * ginv_;
+    const double ay = (py - R - gy0_) * ginv_, by = (py + R - gy0_) * ginv_;
+    if (bx < 0 || by < 0 || ax >= gnx_ || ay >= gny_) return;
+    const int cx0 = ax > 0 ? static_cast<int>(ax) : 0, cx1 = bx < gnx_ - 1 ? static_cast<int>(bx) : gnx_ - 1;
+    const int cy0 = ay > 0 ? static_cast<int>(ay) : 0, cy1 = by < gny_ - 1 ? static_cast<int>(by) : gny_ - 1;
+    const double lo = px - R, hi = px + R;
+    for (int cx = cx0; cx <= cx1; ++cx) {
+      const int* start = cell_start_.data() + static_cast<size_t>(cx) * static_cast<size_t>(gny_);
+      const GridBeacon* g = cell_b_.data() + start[cy0];
+      const GridBeacon* end = cell_b_.data() + start[cy1 + 1];
+      for (; g != end; ++g)
+        if (g->x >= lo && g->x <= hi && std::fabs(g->y - py) <= R) f(g->m);
     }
   }
 
@@ -962,10 +1094,21 @@ class Identifier {
       if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
       return a.beacon_of_obs < b.beacon_of_obs;
     });
+    // A large map's report_all: hypotheses matching fewer than (the most matched - 1) observations are
+    // not reported. The search drops every such one found after the best (its pruning), so which of them
+    // it had found before was an accident of the search's order; hundreds of chance two-point fits, each
+    // re-scored by the pipeline (1,000 reflectors: 700 per scan).
+    int floor_matched = std::numeric_limits<int>::min();
+    if (cfg_.report_all && n_b_ > kLinearSearchMax) {
+      int most = 0;
+      for (int i = 0; i < n_found_; ++i) most = std::max(most, F[i].n_matched);
+      floor_matched = most - 1;
+    }
     // kept ones compacted to the front of idx, in order
     int n_kept = 0;
     for (int i = 0; i < n_found_; ++i) {
       const Hypothesis& h = F[idx[i]];
+      if (h.n_matched < floor_matched) continue;
       bool dup = false;
       for (int j = 0; j < n_kept; ++j) {
         const Hypothesis& k = F[idx[j]];
@@ -1027,7 +1170,18 @@ class Identifier {
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
-  std::vector<int> by_x_;
+  std::vector<PairRef> cpairs_;       // a large map's table (build_pair_table)
+  std::vector<PairRef> extra_pairs_;  // gen_pair's pairs beyond pair_limit_ (a window past it)
+  double pair_limit_ = std::numeric_limits<double>::infinity();
+  /// build_grid(): origin, 1 / cell size, cells along x and y, each cell's beacons (cx gny + cy)
+  struct GridBeacon {
+    double x, y;
+    int m;
+  };
+  double gx0_ = 0, gy0_ = 0, ginv_ = 1;
+  int gnx_ = 0, gny_ = 0;
+  std::vector<int> cell_start_;
+  std::vector<GridBeacon> cell_b_;
   int n_rb_ = 0;
   // scratch reused across the hypotheses of one call (no allocation per two-point fix once warm)
   mutable std::vector<Candidate> scratch_;
@@ -1046,6 +1200,11 @@ class Identifier {
   Scratch<RbObs, 16> rbq_;
   const RbObs* rbq_ptr_ = nullptr;  // this call's rbq_ (n_rb_ of them)
   std::vector<int> tried_;
+  /// Maps of more than kLinearSearchMax beacons (hashed_): tried_'s assignments by hash (-> offset in
+  /// tried_), and the (d, e, m, n) of every matched observation pair of the hypotheses found (known_key)
+  bool hashed_ = false;
+  mutable std::unordered_multimap<std::uint64_t, size_t> tried_index_;
+  std::unordered_set<std::uint64_t> known_set_;
   int min_matched_ = 2;     // run_into's: max(config's min_matched, the call's)
   Scratch<int, 64> left_;  // run_into's early end: pairs left per observation
   Scratch<char, 64> cover_;  // run_into's constellation bound: observations in the greedy matching
@@ -1063,7 +1222,6 @@ class Identifier {
   long clique_nodes_ = 0;
   bool clique_give_up_ = false;
   int n_found_ = 0;
-  std::vector<double> xs_;
 };
 
 }  // namespace
