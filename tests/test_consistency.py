@@ -56,7 +56,9 @@ def _single_scans(noise_scale: float, n: int = 200, seed: int = 3):
     truth_lidar = lid.with_(noise=RangeNoise(constant=0.005 * noise_scale))
     det = replace(DetectorConfig.for_lidar(lid, float(m.beacon_radii[0])), max_residual=math.inf)
     world = World.from_map(m)
-    locs = [Localizer(m, lid, LocalizerSettings(scale_covariance=on), detector=det) for on in (False, True)]
+    # a robot standing still (no skew term): the variance factor alone
+    locs = [Localizer(m, lid, LocalizerSettings(scale_covariance=on, max_speed=0.0, max_omega=0.0), detector=det)
+            for on in (False, True)]
     rng = np.random.default_rng(seed)
     k, out = [], [0, 0]
     for _ in range(n):
@@ -137,7 +139,7 @@ def test_single_scan_covariance_holds_with_grazing_rays():
     lid = lidar_preset("simtwo").with_(noise=RangeNoise(constant=0.01))
     det = replace(DetectorConfig.for_lidar(lid, float(m.beacon_radii[0])), max_residual=math.inf)
     world = World.from_map(m)
-    loc = Localizer(m, lid, LocalizerSettings(scale_covariance=False), detector=det)
+    loc = Localizer(m, lid, LocalizerSettings(scale_covariance=False, max_speed=0.0, max_omega=0.0), detector=det)
     rng = np.random.default_rng(11)
     q = []
     for _ in range(50):

@@ -260,7 +260,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              map_name: str = typer.Option(..., "--map", help="Built-in map name or YAML map file."),
              out: Path = typer.Option(..., "--out", help="POSES.csv to write (one row per scan)."),
              tracker: str = typer.Option("prior", "--tracker", help="prior: single scans, the previous ok fix "
-                                         "as the next prior (the thesis's way); none: every scan on its own, "
+                                         "as the next prior (the thesis's way), deskewed by the fixes' velocity; none: every scan on its own, "
                                          "nothing carried over; ekf: fuse wheel odometry."),
              initial_pose: Optional[str] = typer.Option(None, "--initial-pose", help="X,Y,THETA of the first scan "
                                                         "(m, rad): resolves symmetric layouts."),
@@ -293,13 +293,21 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              odom_noise: Optional[str] = typer.Option(None, "--odom-noise", help="Observations CSV with --tracker "
                                                       "ekf: odometry noise SIGMA_V,SIGMA_OMEGA[,K_D,K_THETA_D,"
                                                       "K_THETA_A] (m/sqrt s, rad/sqrt s, m^2/m, rad^2/m, rad^2/rad; "
-                                                      "default 0.02,0.02).")):
+                                                      "default 0.02,0.02)."),
+             max_speed: float = typer.Option(0.5, "--max-speed", help="--tracker none / prior: the robot's speed "
+                                             "bound (m/s) during a scan whose velocity is unknown; its scan skew "
+                                             "goes into the covariance (0: the robot stands still)."),
+             max_omega: float = typer.Option(1.0, "--max-omega", help="--tracker none / prior: the turn-rate bound "
+                                             "(rad/s), as --max-speed.")):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.io.recording import RecordingError
     from beaconloc.jobs.localize import LocalizeJob, run_localize
 
     if min_intensity is not None and not (math.isfinite(min_intensity) and min_intensity >= 0):
         _fail(f"--min-intensity: expected a finite number >= 0 (0 = geometry only), got {min_intensity}")
+    for name, v in (("--max-speed", max_speed), ("--max-omega", max_omega)):
+        if not (math.isfinite(v) and v >= 0):
+            _fail(f"{name}: expected a finite number >= 0 (0 = the robot stands still), got {v}")
     _out_file(out)
     for name, p in (("SOURCE", source), ("--odom", odom_csv), ("--map", Path(map_name))):
         if p is not None and p.exists() and out.resolve() == p.resolve():
@@ -309,7 +317,8 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       laser_mount=parse_triplet(laser_mount, "--laser-mount"), base_frame=base_frame, odom_frame=odom_frame,
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
-                      odom_error=odom_error, smooth=smooth, odom_noise=_parse_odom_noise(odom_noise))
+                      odom_error=odom_error, smooth=smooth, odom_noise=_parse_odom_noise(odom_noise),
+                      max_speed=max_speed, max_omega=max_omega)
     try:
         summary = run_localize(job)
     except (ValueError, RecordingError) as e:  # MapError, SourceError, FormatError; a corrupt message mid-recording

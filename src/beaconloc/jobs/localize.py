@@ -41,6 +41,8 @@ class LocalizeJob:
     odom_frame: Optional[str] = None  # None: odom
     smooth: bool = True  # observations CSV, --tracker ekf: smooth the whole drive after the causal filter
     odom_noise: Optional[tuple] = None  # observations CSV, --tracker ekf: MotionNoise fields (2 or 5 numbers)
+    max_speed: float = 0.5  # --tracker none / prior: LocalizerSettings.max_speed (m/s) when the velocity is unknown
+    max_omega: float = 1.0  # LocalizerSettings.max_omega (rad/s)
     progress: bool = True
     counts: dict = field(default_factory=dict)
 
@@ -208,7 +210,8 @@ def run_localize(job: LocalizeJob) -> str:
                             need_odometry=job.tracker == "ekf")
     model = lidar_for(src.first, frames.laser_mount, job.range_sigma, job.lidar, src.noise)
     gate = resolve_intensity_gate(job.min_intensity, src.scans)
-    settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=gate["min_intensity"])
+    settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=gate["min_intensity"],
+                                 max_speed=job.max_speed, max_omega=job.max_omega)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
     if job.tracker in ("none", "prior"):

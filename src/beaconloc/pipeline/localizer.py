@@ -31,6 +31,20 @@ beacon test (of chi2_b / k_r) gives k = k_r (nu0 + chi2_b / k_r) / (nu0 + dof_b)
 shrunk towards k_r by a prior worth nu0 = ``prior_dof`` degrees of freedom, since two or three beacons
 (dof_b = 1 or 3) estimate a variance poorly. Never below 1: a lucky scan does not shrink the
 covariance below what the given noise promises.
+
+Scan skew (:func:`skew_sensitivity`). A rotating LiDAR sees detection j at tau_j s after the stamp,
+from the base moved by T_s(tau_j) = the constant-velocity arc of the body velocities u = (v, omega)
+(m/s, rad/s); the fix treats every detection as seen at the stamp, so a moving robot's fix is off by
+about G u, G (3, 2) the fix's sensitivity to u: G = A dz/du, A = (H^T W H)^-1 H^T W the weighted
+least-squares map from observation shifts to a pose shift (H the (range, bearing) Jacobians at the
+fix, W the detections' inverse 2x2 covariances), dz/du the shift of the detections (range, bearing)
+when they are deskewed to the stamp (``deskew_observations``, by finite differences). Given a
+velocity estimate u with covariance S_u (``localize(velocity=, velocity_cov=)``, e.g. from the
+previous fixes in :meth:`Localizer.localize_sequence`), the fix is deskewed: pose + A (z(u) - z), z(u)
+the detections deskewed by u, and cov + G S_u G^T. With no velocity (a single scan, ``--tracker
+none``) the velocity is unknown within the settings' ``max_speed`` / ``max_omega``: u = 0 and S_u =
+diag(max_speed^2, max_omega^2) / 3 (the variance of a speed uniform in [-max, max]); 0 for a robot
+known to stand still. Scans with no time_increment have no skew.
 """
 from __future__ import annotations
 
@@ -121,6 +135,121 @@ def fix_residuals(pose, detections, beacon_of_detection, beacon_xy, beacon_radii
     return chi2_r, dof_r, chi2_b, 2 * n - 3
 SOURCE_NAMES = ("none", "prior", "global")
 
+def _deskewed(obs: np.ndarray, tau: np.ndarray, v: float, w: float, T_base_laser) -> np.ndarray:
+    """Observations (k, 5) deskewed to the stamp by the constant velocities (v, w) at their times tau."""
+    return _core.deskew_observations(obs, _core.constant_velocity_poses(float(v), float(w), tau), T_base_laser)[0]
+
+
+def _inv3(m: list) -> Optional[list]:
+    """Inverse of a 3x3 matrix (nested lists), None when singular."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B + c * C
+    if not (det != 0 and math.isfinite(det)):
+        return None
+    r = 1.0 / det
+    return [[A * r, -(b * i - c * h) * r, (b * f - c * e) * r],
+            [B * r, (a * i - c * g) * r, -(a * f - c * d) * r],
+            [C * r, -(a * h - b * g) * r, (a * e - b * d) * r]]
+
+
+def skew_sensitivity(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, times, velocity=None):
+    """The fix's skew model (module docstring, "Scan skew"): (G (3, 2), dpose (3,)) with dpose = A (z(u) -
+    z) the pose correction of deskewing by ``velocity`` u = (v, omega) (zeros when None); ``times`` (n,)
+    the detections' times after the stamp (:func:`detection_times`). dz/du is the first-order shift of
+    a detection deskewed by the base motion (v tau, 0, omega tau): the point q = (r cos b, r sin b) moves
+    by dq = Rot(-yaw) ((v tau, 0) + omega tau J p), p = T_base_laser q, J the 90 deg rotation, so dr =
+    q . dq / r, db = q x dq / r^2; z(u) - z is the exact deskew (``deskew_observations``). None when the
+    used detections do not determine the pose (fewer than two, a singular normal matrix)."""
+    used = [(d, int(j)) for d, j in enumerate(np.asarray(beacon_of_detection).tolist()) if j >= 0]
+    if len(used) < 2:
+        return None
+    # plain Python floats over a handful of detections (numpy's per-call cost would dominate)
+    x, y, th = (float(v) for v in pose)
+    mx, my, myaw = (float(v) for v in T_base_laser)
+    c, s = math.cos(th), math.sin(th)
+    ox, oy, phi = x + c * mx - s * my, y + s * mx + c * my, th + myaw
+    dox, doy = -s * mx - c * my, c * mx - s * my          # d(ox, oy) / dtheta
+    cy, sy = math.cos(myaw), math.sin(myaw)
+    rng, brg = detections.range.tolist(), detections.bearing.tolist()
+    cov = np.asarray(detections.cov).reshape(-1, 4).tolist()
+    tau = [float(v) for v in times]
+    bxy = np.asarray(beacon_xy).tolist()
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+    b0v = b0w = b1v = b1w = b2v = b2w = 0.0               # sum H^T W dz/du
+    rows = []
+    for d, j in used:
+        dx, dy = bxy[j][0] - ox, bxy[j][1] - oy
+        r2 = dx * dx + dy * dy
+        rho = math.sqrt(r2)
+        h0, h1, h2 = -dx / rho, -dy / rho, -(dx * dox + dy * doy) / rho          # d range / d pose
+        g0, g1, g2 = dy / r2, -dx / r2, (dy * dox - dx * doy) / r2 - 1.0          # d bearing / d pose
+        a, b, _, cc = cov[d]
+        det = a * cc - b * b
+        if not det > 0:
+            return None
+        w11, w12, w22 = cc / det, -b / det, a / det
+        # W H: rows (range, bearing) x pose
+        r0, r1, r2_ = w11 * h0 + w12 * g0, w11 * h1 + w12 * g1, w11 * h2 + w12 * g2
+        s0, s1, s2 = w12 * h0 + w22 * g0, w12 * h1 + w22 * g1, w12 * h2 + w22 * g2
+        n00 += h0 * r0 + g0 * s0
+        n01 += h0 * r1 + g0 * s1
+        n02 += h0 * r2_ + g0 * s2
+        n11 += h1 * r1 + g1 * s1
+        n12 += h1 * r2_ + g1 * s2
+        n22 += h2 * r2_ + g2 * s2
+        r, bb, t = rng[d], brg[d], tau[d]
+        qx, qy = r * math.cos(bb), r * math.sin(bb)
+        px, py = mx + cy * qx - sy * qy, my + sy * qx + cy * qy      # the point in the base frame
+        # d(point motion)/dv = (t, 0), /domega = t J p = (-t py, t px); into the laser frame, then polar
+        dqx, dqy = cy * t, -sy * t
+        zr_v, zb_v = (qx * dqx + qy * dqy) / r, (qx * dqy - qy * dqx) / (r * r)
+        ux, uy = -t * py, t * px
+        dqx, dqy = cy * ux + sy * uy, -sy * ux + cy * uy
+        zr_w, zb_w = (qx * dqx + qy * dqy) / r, (qx * dqy - qy * dqx) / (r * r)
+        b0v += r0 * zr_v + s0 * zb_v
+        b1v += r1 * zr_v + s1 * zb_v
+        b2v += r2_ * zr_v + s2 * zb_v
+        b0w += r0 * zr_w + s0 * zb_w
+        b1w += r1 * zr_w + s1 * zb_w
+        b2w += r2_ * zr_w + s2 * zb_w
+        rows.append((d, (r0, r1, r2_), (s0, s1, s2)))
+    Ni = _inv3([[n00, n01, n02], [n01, n11, n12], [n02, n12, n22]])
+    if Ni is None:
+        return None
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = Ni
+    G = np.array([[i00 * b0v + i01 * b1v + i02 * b2v, i00 * b0w + i01 * b1w + i02 * b2w],
+                  [i10 * b0v + i11 * b1v + i12 * b2v, i10 * b0w + i11 * b1w + i12 * b2w],
+                  [i20 * b0v + i21 * b1v + i22 * b2v, i20 * b0w + i21 * b1w + i22 * b2w]])
+    dpose = np.zeros(3)
+    if velocity is not None and (velocity[0] != 0.0 or velocity[1] != 0.0):
+        idx = [d for d, _, _ in rows]
+        obs = np.ascontiguousarray(np.column_stack([detections.range[idx], detections.bearing[idx],
+                                                    np.asarray(detections.cov)[idx].reshape(-1, 4)[:, [0, 1, 3]]]))
+        z = _deskewed(obs, np.array([tau[d] for d in idx]), velocity[0], velocity[1],
+                      np.ascontiguousarray(T_base_laser, dtype=float)).tolist()
+        g = [0.0, 0.0, 0.0]
+        for (d, rr, ss), zz in zip(rows, z):
+            er = zz[0] - rng[d]
+            eb = math.remainder(zz[1] - brg[d], 2 * math.pi)
+            for k in range(3):
+                g[k] += rr[k] * er + ss[k] * eb
+        dpose = np.array([sum(Ni[p_][q_] * g[q_] for q_ in range(3)) for p_ in range(3)])
+    if not all(math.isfinite(v) for v in G.ravel().tolist()):
+        return None
+    return G, dpose
+
+
+def detection_times(detections, time_increment: float, n_rays: int) -> list:
+    """Each detection's time after the stamp (s): its middle ray's, time_increment x (first_ray +
+    last_ray) / 2, a run across the seam of a full circle (last_ray < first_ray) unwrapped."""
+    out = []
+    for f, la in zip(detections.first_ray.tolist(), detections.last_ray.tolist()):
+        if la < f:
+            la += n_rays
+        out.append(time_increment * ((0.5 * (f + la)) % n_rays))
+    return out
+
 
 @dataclass(frozen=True)
 class LocalizerSettings:
@@ -137,6 +266,13 @@ class LocalizerSettings:
     scans without a fix is dropped: it could no longer tell a symmetric layout's twins apart.
     scale_covariance: report the covariance times its a posteriori variance factor (module docstring);
     False: the fit's covariance from the given range noise alone.
+    max_speed, max_omega: the robot's speed (m/s) and turn rate (rad/s) bounds during a scan when no
+    velocity is known (a single scan, ``--tracker none``, the first scans of a sequence): their skew
+    enters the covariance (module docstring, "Scan skew"); 0 for a robot known to stand still.
+    velocity_tau: in a sequence (``--tracker prior``), the velocity that deskews the next scan is the
+    difference of consecutive ``ok`` fixes smoothed exponentially over this time (s), as the EKF's
+    no-odometry model (``TrackerSettings.velocity_tau``; shorter here, since the velocity is measured
+    on the raw fixes and does not feed back: :class:`VelocityEstimate`).
     """
 
     range_sigma: Optional[float] = None
@@ -149,6 +285,9 @@ class LocalizerSettings:
     min_beacons: int = 2
     max_prior_sigma_theta: float = math.pi / 2
     scale_covariance: bool = True
+    max_speed: float = 0.5
+    max_omega: float = 1.0
+    velocity_tau: float = 0.2
 
     def __post_init__(self):
         if self.range_sigma is not None and not (math.isfinite(self.range_sigma) and self.range_sigma > 0):
@@ -160,6 +299,16 @@ class LocalizerSettings:
                 raise ValueError(f"{name} must be positive and finite, got {v!r}")
         if int(self.min_beacons) < 2:
             raise ValueError("min_beacons must be at least 2")
+        for name in ("max_speed", "max_omega"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.velocity_tau) and self.velocity_tau > 0):
+            raise ValueError(f"velocity_tau must be positive and finite, got {self.velocity_tau!r}")
+
+    def unknown_velocity_cov(self) -> np.ndarray:
+        """S_u (2, 2) of an unknown velocity: diag(max_speed^2, max_omega^2) / 3 (module docstring)."""
+        return np.diag([self.max_speed ** 2 / 3.0, self.max_omega ** 2 / 3.0])
 
 
 @dataclass
@@ -180,6 +329,10 @@ class Fix:
     beacon_of_detection: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     variance_factor: float = 1.0    # k: cov = k * the fit's covariance (module docstring)
     residuals: tuple = (0.0, 0, 0.0, 0)   # (chi2_rays, dof_rays, chi2_beacons, dof_beacons) behind k
+    velocity: Optional[tuple] = None      # u = (v, omega) the fix was deskewed by (None: unknown, not deskewed)
+    skew_cov: Optional[np.ndarray] = None  # G S_u G^T (3, 3) included in cov (module docstring); None: none
+    skew_gain: Optional[np.ndarray] = None   # G (3, 2): the pose's sensitivity to u (None: not computed)
+    skew_shift: Optional[np.ndarray] = None  # A (z(u) - z) (3,) added to the pose by the deskew (None: none)
 
     @property
     def ok(self) -> bool:
@@ -236,6 +389,96 @@ def _check_lidar(lidar: LidarModel) -> None:
         raise ValueError(f"lidar {lidar.name!r}: T_base_laser must be three finite numbers (x, y, yaw), got {mount!r}")
 
 
+class VelocityEstimate:
+    """The body velocity u = (v, omega) of a sequence of fixes and its covariance S_u, for deskewing the
+    next scan (``localize --tracker prior``).
+
+    Measurement. Each fix is p = r + G u (r the scan's fix taken at the stamp, G its skew sensitivity,
+    module docstring), so the relative motion of two consecutive ``ok`` fixes over dt, in the earlier
+    one's frame, is (v dt, ., omega dt) ~ rel(r_prev, r) + B u, B = Rot(-theta_prev) (G - G_prev): its
+    forward and heading rows give u_meas = (dt I - B_2)^-1 rel_2 (dt I - B_2 singular: rel_2 / dt). Taken
+    from the raw fixes r rather than the deskewed ones, u_meas does not depend on the u that deskewed
+    them: no feedback from one scan's deskew into the next scan's velocity.
+    Smoothing. u <- u + a (u_meas - u), a = 1 - exp(-dt / velocity_tau) (the first u_meas taken as is).
+    Rows that are not ``ok`` keep u (the next ok fix measures over the longer dt); a gap of more than
+    ``max_gap`` s since the last ok fix forgets it. Jumps: with no u, a u_meas becomes u only when the
+    next one confirms it (within ``confirm_share`` of max_speed / max_omega, and within twice the
+    bounds): one difference of two fixes cannot tell a motion from a teleported robot, two consistent
+    ones can; with a u, an innovation beyond ``jump_sigmas`` standard deviations of S_u is a jump: u is
+    forgotten and measured again.
+    Uncertainty. S_u = diag of the mean squared one-step innovations (u_meas - u before the update: what
+    deskewing a scan by the previous u got wrong), averaged with the unknown-velocity variance
+    (settings max_speed, max_omega) counted as one sample and over the last ~ ``var_window`` s: from
+    the bounds while little is known, the observed error once it is."""
+
+    max_gap = 1.0
+    var_window = 2.0
+    jump_sigmas = 5.0
+    confirm_share = 0.25
+
+    def __init__(self, settings: LocalizerSettings):
+        self.settings = settings
+        self.u = None
+        self._last = None       # (stamp, raw pose r, G) of the last ok fix
+        self._var = None        # S_u diagonal
+        self._n = 0             # innovations averaged into _var
+        self._candidate = None  # a first u_meas, waiting to be confirmed
+
+    def current(self) -> tuple:
+        """(velocity, velocity_cov) for :meth:`Localizer.localize`: (None, None) while unknown."""
+        if self.u is None:
+            return None, None
+        return self.u, np.diag(self._var)
+
+    def _forget(self) -> None:
+        self.u, self._last, self._var, self._n, self._candidate = None, None, None, 0, None
+
+    def update(self, fix: "Fix") -> None:
+        if self._last is not None and fix.stamp - self._last[0] > self.max_gap:
+            self._forget()
+        if fix.status != "ok":
+            return
+        G = np.zeros((3, 2)) if fix.skew_gain is None else fix.skew_gain
+        r = fix.pose - (0.0 if fix.skew_shift is None else fix.skew_shift)
+        last, self._last = self._last, (fix.stamp, r, G)
+        if last is None or not fix.stamp - last[0] > 1e-6:
+            return
+        dt = fix.stamp - last[0]
+        r0 = last[1]
+        c, s = math.cos(r0[2]), math.sin(r0[2])
+        dx, dy = r[0] - r0[0], r[1] - r0[1]
+        rel = np.array([c * dx + s * dy, math.remainder(r[2] - r0[2], 2 * math.pi)])
+        dG = G - last[2]
+        B = np.array([c * dG[0] + s * dG[1], dG[2]])          # forward and heading rows of Rot(-theta) dG
+        M = dt * np.eye(2) - B
+        try:
+            m = np.linalg.solve(M, rel)
+        except np.linalg.LinAlgError:
+            m = rel / dt
+        if not np.isfinite(m).all():
+            m = rel / dt
+        st = self.settings
+        if self.u is None:
+            c = self._candidate
+            self._candidate = (float(m[0]), float(m[1]))
+            if c is not None and abs(m[0] - c[0]) <= self.confirm_share * st.max_speed \
+                    and abs(m[1] - c[1]) <= self.confirm_share * st.max_omega \
+                    and abs(m[0]) <= 2.0 * st.max_speed and abs(m[1]) <= 2.0 * st.max_omega:
+                self.u, self._var, self._n = self._candidate, np.diag(st.unknown_velocity_cov()).copy(), 1
+                self._candidate = None
+            return
+        innov = np.array([m[0] - self.u[0], m[1] - self.u[1]])
+        if np.any(innov ** 2 > self.jump_sigmas ** 2 * self._var):
+            self.u, self._var, self._n = None, None, 0     # a jump (the robot was moved): start again
+            self._candidate = (float(m[0]), float(m[1]))
+            return
+        self._n += 1
+        w = 1.0 / min(self._n, max(self.var_window / dt, 2.0))
+        self._var = self._var + w * (innov ** 2 - self._var)
+        a = 1.0 - math.exp(-dt / self.settings.velocity_tau)
+        self.u = (float(self.u[0] + a * innov[0]), float(self.u[1] + a * innov[1]))
+
+
 class Localizer:
     """Single-scan localizer for one map and one LiDAR (its geometry, mounting and noise)."""
 
@@ -272,6 +515,7 @@ class Localizer:
                                    beacon_map.beacon_radii]).astype(float)
         self._beacon_xy = np.asarray(beacon_map.beacon_xy, float)
         self._beacon_radii = np.asarray(beacon_map.beacon_radii, float)
+        self._unknown_velocity_cov = self.settings.unknown_velocity_cov()
         self._core = _core.ScanLocalizer(geometry, self.detector_config.to_core(), ident,
                                          np.ascontiguousarray(beacons), float(self.settings.prior_gate_chi2),
                                          int(self.settings.min_beacons))
@@ -297,9 +541,12 @@ class Localizer:
             raise ValueError(f"scan at {scan.stamp}: angles ({scan.angle_min}, {scan.angle_increment}) differ from "
                              f"the LiDAR model's ({self.lidar.angle_min}, {self.lidar.angle_increment})")
 
-    def localize(self, scan: Scan, prior=None, prior_cov=None) -> Fix:
+    def localize(self, scan: Scan, prior=None, prior_cov=None, velocity=None, velocity_cov=None) -> Fix:
         """Localize one scan; ``prior`` (3,) T_map_base with ``prior_cov`` (3, 3) (default: the
-        initial-pose uncertainty of the settings)."""
+        initial-pose uncertainty of the settings). ``velocity`` u = (v, omega) (m/s, rad/s) during the
+        scan with ``velocity_cov`` S_u (2, 2) (default 0): the fix is deskewed by u and its covariance
+        gets the skew of S_u; None: unknown within the settings' max_speed / max_omega (module
+        docstring, "Scan skew")."""
         self._check_scan(scan)
         ranges = np.ascontiguousarray(scan.ranges, float)
         inten = None
@@ -335,10 +582,28 @@ class Localizer:
             k = variance_factor(*res)
             if k != 1.0:
                 cov = cov * k
+        u, skew_cov, gain, shift = None, None, None, None
+        if status != "no_fix" and scan.time_increment > 0:
+            if velocity is None:
+                S_u = self._unknown_velocity_cov
+            else:
+                u = (float(velocity[0]), float(velocity[1]))
+                S_u = np.zeros((2, 2)) if velocity_cov is None else np.asarray(velocity_cov, float).reshape(2, 2)
+            if u is not None or S_u.any():
+                tau = detection_times(det, scan.time_increment, scan.n_rays)
+                sk = skew_sensitivity(pose, det, assoc, self._beacon_xy, self.lidar.T_base_laser, tau, u)
+                if sk is not None:
+                    G, dpose = sk
+                    gain, shift = G, dpose
+                    pose = pose + dpose
+                    pose[2] = math.remainder(pose[2], 2 * math.pi)
+                    skew_cov = G @ S_u @ G.T
+                    cov = cov + skew_cov
         return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=status,
                    n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
-                   detections=det, beacon_of_detection=assoc, variance_factor=k, residuals=res)
+                   detections=det, beacon_of_detection=assoc, variance_factor=k, residuals=res,
+                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift)
 
     def global_hypotheses(self, scan: Scan, observations) -> list:
         """Global identification of ``observations`` (N, 5) rows [range, bearing, var_range,
@@ -402,7 +667,8 @@ class Localizer:
         """Localize scans in order (``localize --tracker prior``); each ``ok`` fix (or the initial pose) is
         the prior of the next scan, its covariance grown by the settings' motion uncertainty for every
         scan since. An ambiguous fix is never used as a prior: the ambiguity stays until a prior resolves
-        it. ``carry_prior=False`` (``--tracker none``): every scan on its own, nothing carried from one
+        it. Each scan is deskewed by the velocity of the previous ``ok`` fixes (:class:`VelocityEstimate`)
+        once there is one. ``carry_prior=False`` (``--tracker none``): every scan on its own, nothing carried from one
         scan to the next (``initial_pose`` must then be None)."""
         if not carry_prior:
             if initial_pose is not None:
@@ -413,8 +679,10 @@ class Localizer:
             return
         prior = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         prior_cov = None if prior is None else self.initial_prior_cov()
+        vel = VelocityEstimate(self.settings)
         for scan in scans:
-            fix = self.localize(scan, prior, prior_cov)
+            fix = self.localize(scan, prior, prior_cov, *vel.current())
+            vel.update(fix)
             if fix.status == "ok":
                 prior, prior_cov = fix.pose, fix.cov + self.motion_cov()
             elif prior is not None:
@@ -433,4 +701,4 @@ class Localizer:
 
 
 __all__ = ["Localizer", "LocalizerSettings", "Fix", "STATUS_NAMES", "variance_factor", "fix_residuals",
-           "chi2_quantile"]
+           "chi2_quantile", "skew_sensitivity", "detection_times", "VelocityEstimate"]

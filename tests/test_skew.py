@@ -1,0 +1,132 @@
+"""Single scans of a moving robot (issue 16, "Covariances that hold"): the scan skew model of
+``beaconloc.pipeline.localizer`` (module docstring, "Scan skew"): the deskew by a velocity, the
+unknown-velocity covariance of ``--tracker none`` and the velocity of ``--tracker prior``."""
+import math
+
+import numpy as np
+import pytest
+
+from beaconloc.model.maps import load_map
+from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings, VelocityEstimate
+from beaconloc.sim.simulate import SimulationSpec, make_lidar, run_spec
+
+MAP = "robot-at-factory-lite-asym5"
+CHI2_3_999 = 16.266
+
+
+@pytest.fixture(scope="module")
+def drive():
+    m = load_map(MAP)
+    return m, run_spec(SimulationSpec(map=m, lidar=make_lidar("simtwo"), seconds=10, seed=1, clutter=3))
+
+
+def _truth_velocity(truth, i):
+    """(v, omega) of the truth between rows i and i + 1 (the last row: between i - 1 and i)."""
+    j = min(i + 1, len(truth) - 1)
+    a, b = truth[j - 1], truth[j]
+    dt = b[0] - a[0]
+    c, s = math.cos(a[3]), math.sin(a[3])
+    return (c * (b[1] - a[1]) + s * (b[2] - a[2])) / dt, math.remainder(b[3] - a[3], 2 * math.pi) / dt
+
+
+def _errors(fixes, truth):
+    """Position errors (m) and NEES of the ok fixes within 10 cm of the truth, and their count of ok."""
+    d, q, n_ok = [], [], 0
+    for f, t in zip(fixes, truth):
+        if f.status != "ok":
+            continue
+        n_ok += 1
+        e = np.array([f.pose[0] - t[1], f.pose[1] - t[2], math.remainder(f.pose[2] - t[3], 2 * math.pi)])
+        q.append(float(e @ np.linalg.solve(f.cov, e)))
+        if math.hypot(e[0], e[1]) <= 0.1:
+            d.append(math.hypot(e[0], e[1]))
+    return np.array(d), np.array(q), n_ok
+
+
+def test_deskew_by_the_true_velocity_removes_the_skew(drive):
+    m, sim = drive
+    loc = Localizer(m, sim.lidar)
+    raw, desk = [], []
+    for i, scan in enumerate(sim.scans):
+        raw.append(loc.localize(scan))
+        desk.append(loc.localize(scan, velocity=_truth_velocity(sim.truth, i)))
+    d_raw, _, _ = _errors(raw, sim.truth)
+    d_desk, _, _ = _errors(desk, sim.truth)
+    rmse = lambda d: math.sqrt(np.mean(d ** 2))
+    # 0.25 m/s over a 0.2 s scan: about 3 cm of skew; deskewed by the truth's velocity, millimetres
+    assert rmse(d_raw) > 0.02
+    assert rmse(d_desk) < 0.2 * rmse(d_raw)
+    # a velocity given without uncertainty adds none; the pose moved by exactly the shift reported
+    f = desk[3]
+    assert f.velocity is not None and np.allclose(f.skew_cov, 0.0)
+    assert np.allclose(f.pose[:2], raw[3].pose[:2] + f.skew_shift[:2])
+
+
+def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
+    """--tracker none: no deskew; with the robot said to stand still most fixes lie outside their
+    ellipse, with the default speed bounds (0.5 m/s, 1 rad/s) few do."""
+    m, sim = drive
+    still = list(Localizer(m, sim.lidar, LocalizerSettings(max_speed=0.0, max_omega=0.0))
+                 .localize_sequence(sim.scans, carry_prior=False))
+    moving = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
+    _, q_still, _ = _errors(still, sim.truth)
+    d, q, n_ok = _errors(moving, sim.truth)
+    assert np.mean(q_still > CHI2_3_999) > 0.5
+    assert np.mean(q > CHI2_3_999) <= 0.05
+    # the pose itself is not changed by an unknown velocity
+    for a, b in zip(still, moving):
+        if a.has_pose:
+            assert np.allclose(a.pose, b.pose)
+    # the covariance grew by G S_u G^T, S_u = diag(max_speed^2, max_omega^2) / 3
+    f = next(f for f in moving if f.status == "ok")
+    S_u = np.diag([0.5 ** 2 / 3, 1.0 ** 2 / 3])
+    assert np.allclose(f.skew_cov, f.skew_gain @ S_u @ f.skew_gain.T)
+
+
+def test_prior_sequence_deskews_by_the_fixes_velocity(drive):
+    m, sim = drive
+    none = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
+    prior = list(Localizer(m, sim.lidar).localize_sequence(sim.scans))
+    d_none, _, _ = _errors(none, sim.truth)
+    d, q, n_ok = _errors(prior, sim.truth)
+    rmse = lambda d: math.sqrt(np.mean(d ** 2))
+    assert rmse(d) < 0.6 * rmse(d_none)
+    assert np.mean(q > CHI2_3_999) <= 0.05
+    assert sum(f.velocity is not None for f in prior) > 0.7 * len(prior)
+
+
+def _fix(stamp, pose, status="ok"):
+    return Fix(stamp=stamp, pose=np.asarray(pose, float), cov=np.eye(3) * 1e-6, status=status, n_beacons=3,
+               n_hypotheses=1, n_detections=3, source="prior")
+
+
+def test_velocity_estimate_of_a_straight_drive_and_a_jump():
+    ve = VelocityEstimate(LocalizerSettings())
+    th = 0.3
+    # 0.2 m/s straight along the heading th, fixes every 0.1 s: u = (0.2, 0) exactly
+    for k in range(20):
+        ve.update(_fix(0.1 * k, (0.02 * k * math.cos(th), 0.02 * k * math.sin(th), th)))
+    u, S = ve.current()
+    assert u == pytest.approx((0.2, 0.0), abs=1e-9)
+    # the innovations were all 0: S_u has decayed from the speed bounds towards 0
+    assert S[0, 0] < 0.5 ** 2 / 3 / 10
+    # a no_fix row keeps u; a teleport (1 m in 0.1 s) is a jump, not a velocity: forgotten
+    ve.update(_fix(2.0, (np.nan, np.nan, np.nan), status="no_fix"))
+    assert ve.current()[0] == pytest.approx((0.2, 0.0), abs=1e-9)
+    ve.update(_fix(2.1, (1.5, 1.0, th)))
+    assert ve.current() == (None, None)
+    # one difference is not a velocity yet (it could be a teleport): the next consistent one confirms it
+    ve.update(_fix(2.2, (1.5 + 0.02 * math.cos(th), 1.0 + 0.02 * math.sin(th), th)))
+    assert ve.current() == (None, None)
+    ve.update(_fix(2.3, (1.5 + 0.04 * math.cos(th), 1.0 + 0.04 * math.sin(th), th)))
+    assert ve.current()[0] == pytest.approx((0.2, 0.0), abs=1e-9)
+    # a gap longer than max_gap forgets too
+    ve.update(_fix(2.3 + 1.5, (2.0, 1.2, th)))
+    assert ve.current() == (None, None)
+
+
+def test_settings_reject_negative_speed_bounds():
+    with pytest.raises(ValueError, match="max_speed must be finite and >= 0"):
+        LocalizerSettings(max_speed=-1.0)
+    with pytest.raises(ValueError, match="velocity_tau must be positive"):
+        LocalizerSettings(velocity_tau=0.0)
