@@ -10,8 +10,14 @@ reflectors). :func:`export_truth` writes ``/pose_ground_truth`` as TRUTH.csv.
 
     python -m evaluations.eval_nav350 [--bag BAG] [--out out/nav350]
 
-runs ``localize`` (``--min-intensity 3``, ``--tracker ekf`` and ``--tracker none``, mount and odometry
-from /tf) and ``evaluate`` with and without ``--align offset``, and prints the numbers. The derived map
+runs ``localize`` (``--min-intensity 3``, ``--tracker ekf``, ``prior`` and ``none``, mount and odometry
+from /tf) and ``evaluate`` with no alignment, ``--align offset`` and ``--align offset+time`` (a constant
+time offset too: the NAV350 stamps its pose at another point of its sweep than the LaserScan), and
+prints the numbers with the share of ``ok`` rows outside their 99.9 % ellipse. The NAV350's pose is an
+estimate, not the truth: the comparison adds its covariance (``--truth-sigma``, :data:`REFERENCE_SIGMA`:
+4 mm and 0.1 deg standing, the unit's datasheet figures, and a timing uncertainty of T / sqrt(12) =
+36 ms for a pose fixed somewhere within its 0.125 s sweep, centimetres at the drive's speed). ``--max-dt
+0.07``: the truth is at 8 Hz, so a shifted stamp lies up to 62.5 ms from its nearest sample. The derived map
 and the TRUTH.csv are written under ``--out`` only (never committed: they are data of the recording).
 """
 from __future__ import annotations
@@ -32,6 +38,9 @@ SCAN_TOPIC = "/driver_laser_navigation/laser_scan"
 BEACONS_TOPIC = "/driver_laser_navigation/beacons_scan"
 TRUTH_TOPIC = "/pose_ground_truth"
 REFLECTOR_RADIUS = 0.045  # m: 9 cm diameter reflectors (the dataset's README)
+#: (s_xy m, s_theta rad, s_t s) of the NAV350's own pose (module docstring).
+REFERENCE_SIGMA = (0.004, math.radians(0.1), 0.125 / math.sqrt(12.0))
+ALIGNS = ("none", "offset", "offset+time")
 
 
 def export_truth(bag, path) -> np.ndarray:
@@ -84,7 +93,7 @@ def derive_map(bag, path, cluster_radius: float = 0.3, min_share: float = 0.2) -
 
 
 def run(bag=BAG, out=Path("out/nav350")) -> dict:
-    """Map, truth, localize (ekf and none), evaluate with and without --align offset; a dict of results."""
+    """Map, truth, localize (ekf, prior and none), evaluate with each alignment; a dict of results."""
     from typer.testing import CliRunner
 
     from beaconloc.jobs.cli import app
@@ -96,7 +105,7 @@ def run(bag=BAG, out=Path("out/nav350")) -> dict:
     export_truth(bag, truth_path)
     runner = CliRunner()
     results = {}
-    for tracker in ("ekf", "none"):
+    for tracker in ("ekf", "prior", "none"):
         poses = out / f"POSES_{tracker}.csv"
         r = runner.invoke(app, ["localize", str(bag), "--map", str(map_path), "--scan-topic", SCAN_TOPIC,
                                 "--min-intensity", "3", "--tracker", tracker, "--out", str(poses)])
@@ -104,13 +113,17 @@ def run(bag=BAG, out=Path("out/nav350")) -> dict:
             raise RuntimeError(r.output)
         res = {"summary": r.output.strip().splitlines()[-1],
                "config": json.loads(poses.with_suffix(".config.json").read_text())}
-        for align in ("none", "offset"):
-            ev = out / f"eval_{tracker}_{align}"
-            r = runner.invoke(app, ["evaluate", str(poses), "--truth", str(truth_path), "--out", str(ev),
-                                    "--align", align, "--json"])
-            if r.exit_code != 0:
-                raise RuntimeError(r.output)
-            res[align] = json.loads((ev / "metrics.json").read_text())
+        for align in ALIGNS:
+            for ref in (False, True):
+                ev = out / f"eval_{tracker}_{align}{'_ref' if ref else ''}"
+                args = ["evaluate", str(poses), "--truth", str(truth_path), "--out", str(ev), "--align", align,
+                        "--max-dt", "0.07", "--json"]
+                if ref:
+                    args += ["--truth-sigma", ",".join(f"{v:.6g}" for v in REFERENCE_SIGMA)]
+                r = runner.invoke(app, args)
+                if r.exit_code != 0:
+                    raise RuntimeError(r.output)
+                res[align + ("+ref" if ref else "")] = json.loads((ev / "metrics.json").read_text())
         results[tracker] = res
     return results
 
@@ -128,17 +141,22 @@ def main(argv=None) -> int:
         c = r["config"]
         print(f"--tracker {tracker}: {r['summary']}")
         print(f"  mount {c['laser_mount']} ({c['laser_mount_source']}), odometry: {c['odometry_source']}")
-        for align in ("none", "offset"):
+        for align in ALIGNS:
             m = r[align]
             ok = m["by_status"].get("ok", {})
             pos, hd = ok.get("position_m", m["position_m"]), ok.get("heading_rad", m["heading_rad"])
+            out_own = m["consistency"]["share_outside_999_pose"]
+            out_ref = r[align + "+ref"]["consistency"]["share_outside_999_pose"]
             line = (f"  align {align}: ok rows position RMSE {1e3 * pos['rmse']:.1f} mm, median "
                     f"{1e3 * pos['median']:.1f} mm, max {1e3 * pos['max']:.1f} mm; heading RMSE "
-                    f"{math.degrees(hd['rmse']):.2f} deg")
+                    f"{math.degrees(hd['rmse']):.2f} deg; outside 99.9 %: {100 * (out_own or 0):.1f} % "
+                    f"(with the reference's covariance {100 * (out_ref or 0):.1f} %)")
             if "alignment" in m:
                 al = m["alignment"]
                 line += (f"; offset T_ours_theirs dx {1e3 * al['dx']:.1f} mm, dy {1e3 * al['dy']:.1f} mm, "
                          f"dtheta {math.degrees(al['dtheta']):.3f} deg ({al['n']} rows)")
+                if "time_offset" in al:
+                    line += f", time offset {1e3 * al['time_offset']:.1f} ms"
             print(line)
     return 0
 

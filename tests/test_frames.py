@@ -134,7 +134,68 @@ def test_align_offset_cli_prints_and_writes_it(tmp_path):
     r = runner.invoke(app, ["evaluate", str(poses), "--truth", str(truth)])
     assert "alignment" not in json.loads((tmp_path / "metrics.json").read_text())  # no flag: no change
     r = runner.invoke(app, ["evaluate", str(poses), "--truth", str(truth), "--align", "similarity"])
-    assert r.exit_code == 2 and "align: expected one of none, offset, got 'similarity'" in r.output
+    assert r.exit_code == 2 and "align: expected one of none, offset, offset+time, got 'similarity'" in r.output
+
+
+def _circle(t):
+    """A drive on a circle of 2 m at 0.3 rad/s (0.6 m/s), heading along the circle: (n, 3) poses."""
+    return np.column_stack([2 * np.cos(0.3 * t), 2 * np.sin(0.3 * t), np.mod(0.3 * t + math.pi, 2 * math.pi) - math.pi])
+
+
+def _figure_eight(t):
+    """A figure eight (speed and turn rate vary: on a circle at constant speed a time offset is a
+    constant robot-frame offset, and the two could not be told apart): (n, 3) poses."""
+    x, y = 2 * np.cos(0.3 * t), np.sin(0.6 * t)
+    return np.column_stack([x, y, np.arctan2(0.6 * np.cos(0.6 * t), -0.6 * np.sin(0.3 * t))])
+
+
+def test_align_offset_time_recovers_a_known_time_offset_and_offset(tmp_path):
+    D, tau = (0.09, -0.02, math.radians(0.5)), -0.0625
+    t = np.arange(80) * 0.125
+    tt = np.arange(-40, 880) * 0.0125                 # truth at 80 Hz over a longer span
+    theirs = _figure_eight(tt)
+    c, s = np.cos(theirs[:, 2]), np.sin(theirs[:, 2])
+    theirs = np.column_stack([theirs[:, 0] + c * D[0] - s * D[1], theirs[:, 1] + s * D[0] + c * D[1],
+                              np.mod(theirs[:, 2] + D[2] + math.pi, 2 * math.pi) - math.pi])
+    write_truth(tmp_path / "TRUTH.csv", np.column_stack([tt, theirs]))
+    ours = _figure_eight(t + tau)       # our row at s is their pose at s + tau
+    with PosesWriter(tmp_path / "POSES.csv") as w:
+        for k in range(t.size):
+            w.write(t[k], *ours[k], 1e-6, 1e-6, 1e-6, 4, "ok")
+    off = evaluate(tmp_path / "POSES.csv", tmp_path / "TRUTH.csv", align="offset")
+    ev = evaluate(tmp_path / "POSES.csv", tmp_path / "TRUTH.csv", align="offset+time")
+    a = ev.alignment
+    assert a["time_offset"] == pytest.approx(tau, abs=2e-4)
+    np.testing.assert_allclose([a["dx"], a["dy"], a["dtheta"]], D, atol=2e-4)
+    # up to 50 mm of motion in 62.5 ms: the offset alone removes part of it (10 mm RMSE left), the time offset all
+    assert off.position.rmse > 0.008 and ev.position.rmse < 1e-3
+
+
+def test_truth_sigma_adds_the_references_covariance(tmp_path):
+    t = np.arange(40) * 0.1
+    truth = _circle(t)
+    write_truth(tmp_path / "TRUTH.csv", np.column_stack([t, truth]))
+    est = truth + np.array([0.01, 0.0, 0.0])
+    with PosesWriter(tmp_path / "POSES.csv") as w:
+        for k in range(t.size):
+            w.write(t[k], *est[k], 1e-4, 1e-4, 1e-4, 4, "ok")
+    plain = evaluate(tmp_path / "POSES.csv", tmp_path / "TRUTH.csv")
+    ref = evaluate(tmp_path / "POSES.csv", tmp_path / "TRUTH.csv", truth_sigma=(0.004, 0.002, 0.05))
+    # by hand, interior rows: |v| = 0.6 m/s, |omega| = 0.3 rad/s; var_x = 1e-4 + 0.004^2 + (0.05 * 0.6)^2
+    k = 20
+    assert ref.variance[k, 0] == pytest.approx(1e-4 + 0.004 ** 2 + (0.05 * 0.6) ** 2, rel=1e-3)
+    assert ref.variance[k, 2] == pytest.approx(1e-4 + 0.002 ** 2 + (0.05 * 0.3) ** 2, rel=1e-3)
+    assert plain.variance[k, 0] == pytest.approx(1e-4)
+    assert ref.nees[k] == pytest.approx(0.01 ** 2 / ref.variance[k, 0], rel=1e-6)
+    assert ref.consistency()["truth_sigma"] == [0.004, 0.002, 0.05]
+    with pytest.raises(ValueError, match="truth_sigma: expected three finite numbers >= 0"):
+        evaluate(tmp_path / "POSES.csv", tmp_path / "TRUTH.csv", truth_sigma=(0.004, -1, 0))
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "POSES.csv"), "--truth", str(tmp_path / "TRUTH.csv"),
+                            "--truth-sigma", "0.004,x"])
+    assert r.exit_code == 2 and "--truth-sigma: expected S_XY,S_THETA,S_T" in r.output
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "POSES.csv"), "--truth", str(tmp_path / "TRUTH.csv"),
+                            "--truth-sigma", "0.004,0.002,0.05"])
+    assert r.exit_code == 0 and "reference's covariance added" in " ".join(r.output.split())
 
 
 NAV350 = Path("/work/shared/data/nav350-crob-lab/jarvis_circular_path_fast.bag")

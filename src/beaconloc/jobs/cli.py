@@ -58,7 +58,12 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
              json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table."),
              align: str = typer.Option("none", "--align", help="none; offset: fit and remove one constant "
                                        "robot-frame offset T_ours_theirs (dx, dy, dtheta) - the truth's "
-                                       "reference point relative to ours - before the errors.")):
+                                       "reference point relative to ours - before the errors; offset+time: "
+                                       "and a constant time offset (the truth at stamp + tau)."),
+             truth_sigma: Optional[str] = typer.Option(None, "--truth-sigma", help="S_XY,S_THETA,S_T: the "
+                                                       "reference's own uncertainty (m, rad, s of timing: "
+                                                       "S_T x its speed), added to each row's covariance "
+                                                       "before the consistency figures.")):
     """Position and heading errors of POSES.csv against TRUTH.csv: table, metrics.json, errors.csv, plots."""
     import json as _json
 
@@ -69,8 +74,16 @@ def evaluate(poses: Path = typer.Argument(..., help="POSES.csv written by `beaco
     from beaconloc.jobs.evaluate import write_errors_csv, write_figures, write_metrics
 
     err = Console(stderr=True)
+    ts = None
+    if truth_sigma is not None:
+        try:
+            ts = tuple(float(v) for v in truth_sigma.split(","))
+        except ValueError:
+            ts = ()
+        if len(ts) != 3 or not all(math.isfinite(v) and v >= 0 for v in ts):
+            _fail(f"--truth-sigma: expected S_XY,S_THETA,S_T (three numbers >= 0: m, rad, s), got {truth_sigma!r}")
     try:
-        result = _evaluate(poses, truth, max_dt=max_dt, align=align)
+        result = _evaluate(poses, truth, max_dt=max_dt, align=align, truth_sigma=ts)
     except (FormatError, ValueError) as e:
         _fail(str(e))
     _check_overlap(result, poses, truth, max_dt)

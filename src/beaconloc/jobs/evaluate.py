@@ -27,6 +27,19 @@ p_true is linear in d, and the heading residual does not depend on d, so this is
 the sum of squared position residuals at that dtheta). Every estimate is then replaced by T_map_ours D,
 its variances carried along (var_x += (d x / d theta)^2 var_theta, likewise y), and the errors and
 NEES are those of the aligned estimates; the errors before alignment stay in ``before_alignment``.
+``align="offset+time"`` (``--align offset+time``) fits a constant time offset tau too: row k is compared
+with the truth at s_k + tau (the two units stamp their sweeps differently, e.g. start against end of a
+scan); tau minimises the mean squared position residual after the offset fit at that tau, over a grid
+of ``TIME_OFFSET_STEP`` within +-``max_time_offset`` and then a golden-section search in the best
+cell; ``alignment.time_offset`` reports it.
+
+The reference's own uncertainty (``truth_sigma=(s_xy, s_theta, s_t)``, ``evaluate --truth-sigma``): the
+truth is another estimator's output, not the truth. Its covariance, diag(s_xy^2 + (s_t |v|)^2, the
+same, s_theta^2 + (s_t |omega|)^2) with (v, omega) the truth track's own speed and turn rate at the
+row (finite differences), is added to each row's covariance before the consistency figures: the
+difference of two independent estimates has the sum of their covariances. s_t is a timing uncertainty
+(s) of the reference: a unit that fixes its pose over a sweep of T s is uncertain by about T / sqrt(12)
+in time, centimetres at walking speed while its standing error is millimetres.
 
 The covariance is a promise: over the ``ok`` rows, the share outside their own 99.9 % ellipse, pose (3
 dof: ``e^T P^-1 e > 16.27``, e = (dx, dy, dtheta)) and position (2 dof: ``> 13.82``), should be about
@@ -47,10 +60,13 @@ from beaconloc.io.formats import STATUSES, read_poses, read_truth
 
 __all__ = ["ErrorStats", "EvaluationResult", "evaluate", "truth_at", "wrap_angle", "write_figures",
            "write_metrics", "write_errors_csv", "CHI2_3DOF_95", "CHI2_3DOF_999", "CHI2_2DOF_999", "fit_offset",
-           "ALIGNMENTS"]
+           "ALIGNMENTS", "fit_time_offset"]
 
-#: ``evaluate(align=...)``: none, or one constant offset T_ours_theirs in the robot frame.
-ALIGNMENTS = ("none", "offset")
+#: ``evaluate(align=...)``: none, one constant offset T_ours_theirs in the robot frame, or that and a
+#: constant time offset.
+ALIGNMENTS = ("none", "offset", "offset+time")
+#: grid step (s) of the time-offset search (then refined within the best cell).
+TIME_OFFSET_STEP = 0.005
 
 #: chi-square quantile, 3 degrees of freedom, 95 %.
 CHI2_3DOF_95 = 7.814727903251178
@@ -108,6 +124,7 @@ class EvaluationResult:
     nees_pose: np.ndarray = None      # (N,) e^T P^-1 e, 3 dof (NaN without a covariance)
     nees_position: np.ndarray = None  # (N,) the same on (dx, dy), 2 dof
     full_covariance: bool = False     # P from the cov_* columns (else diagonal)
+    truth_sigma: Optional[tuple] = None  # (s_xy, s_theta, s_t) of the reference, added to P (None: none)
     position: ErrorStats = field(init=False)
     heading: ErrorStats = field(init=False)
     by_status: Dict[str, Dict[str, ErrorStats]] = field(init=False)
@@ -159,7 +176,8 @@ class EvaluationResult:
         return {"n_ok": int(p3.size), "covariance": "full" if self.full_covariance else "diagonal",
                 "share_outside_999_pose": float(np.mean(p3 > CHI2_3DOF_999)) if p3.size else math.nan,
                 "share_outside_999_position": float(np.mean(p2 > CHI2_2DOF_999)) if p2.size else math.nan,
-                "mean_nees_pose": float(np.mean(p3)) if p3.size else math.nan}
+                "mean_nees_pose": float(np.mean(p3)) if p3.size else math.nan,
+                "truth_sigma": None if self.truth_sigma is None else list(self.truth_sigma)}
 
     # -- output ----------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -210,13 +228,17 @@ class EvaluationResult:
             a = self.alignment
             caption.append(f"aligned: errors after removing the offset T_ours_theirs dx {1e3 * a['dx']:.1f} mm, "
                            f"dy {1e3 * a['dy']:.1f} mm, dtheta {math.degrees(a['dtheta']):.3f} deg "
-                           f"(least squares over {a['n']} {a['rows']} rows)")
+                           f"(least squares over {a['n']} {a['rows']} rows)"
+                           + (f", time offset {1e3 * a['time_offset']:.1f} ms" if "time_offset" in a else ""))
         cz = self.consistency()
         if cz["n_ok"]:
             caption.append(f"ok rows outside their 99.9 % ellipse ({cz['covariance']} covariance, {cz['n_ok']} rows): "
                            f"pose {100 * cz['share_outside_999_pose']:.1f} %, position "
                            f"{100 * cz['share_outside_999_position']:.1f} % (consistent: 0.1 %); "
-                           f"mean NEES {cz['mean_nees_pose']:.2f} (3)")
+                           f"mean NEES {cz['mean_nees_pose']:.2f} (3)"
+                           + ("" if self.truth_sigma is None else
+                              f"; the reference's covariance added (s_xy {1e3 * self.truth_sigma[0]:g} mm, s_theta "
+                              f"{self.truth_sigma[1]:g} rad, s_t {self.truth_sigma[2]:g} s)"))
         t.caption = "\n".join(caption)
         return t
 
@@ -292,13 +314,75 @@ def _apply_offset(est: np.ndarray, var: np.ndarray, D: np.ndarray):
     return out, v
 
 
-def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none") -> EvaluationResult:
+def _offset_cost(est, track, stamp, rows, tau, max_dt) -> float:
+    """Mean squared position residual (m^2) of the rows after the offset fit, truth at stamp + tau."""
+    tr, m = truth_at(track, stamp + tau, max_dt)
+    use = rows & m
+    if use.sum() < 3:
+        return math.inf
+    D = fit_offset(est[use], tr[use])
+    al, _ = _apply_offset(est[use], np.zeros((int(use.sum()), 3)), D)
+    return float(np.mean(np.sum((al[:, :2] - tr[use, :2]) ** 2, axis=1)))
+
+
+def fit_time_offset(est, track, stamp, rows, max_dt: float, max_time_offset: float) -> float:
+    """tau (s) of ``align="offset+time"`` (module docstring): grid, then golden section in the best cell."""
+    grid = np.arange(-max_time_offset, max_time_offset + 0.5 * TIME_OFFSET_STEP, TIME_OFFSET_STEP)
+    costs = [_offset_cost(est, track, stamp, rows, float(t), max_dt) for t in grid]
+    k = int(np.argmin(costs))
+    if not math.isfinite(costs[k]):
+        raise ValueError("align offset+time: fewer than 3 matched rows at every time offset")
+    a, b = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.size - 1)])
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = _offset_cost(est, track, stamp, rows, c, max_dt), _offset_cost(est, track, stamp, rows, d, max_dt)
+    while b - a > 1e-5:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = _offset_cost(est, track, stamp, rows, c, max_dt)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = _offset_cost(est, track, stamp, rows, d, max_dt)
+    t = 0.5 * (a + b)
+    return t if _offset_cost(est, track, stamp, rows, t, max_dt) <= costs[k] else float(grid[k])
+
+
+def _truth_rates(track: np.ndarray, stamps: np.ndarray) -> tuple:
+    """|v| (m/s) and |omega| (rad/s) of the truth track at ``stamps`` (central finite differences,
+    linearly interpolated; 0 for a track of fewer than two rows)."""
+    if track.shape[0] < 2:
+        z = np.zeros(stamps.size)
+        return z, z
+    t = track[:, 0]
+    v = np.hypot(np.gradient(track[:, 1], t), np.gradient(track[:, 2], t))
+    w = np.abs(np.gradient(np.unwrap(track[:, 3]), t))
+    return np.interp(stamps, t, v), np.interp(stamps, t, w)
+
+
+def _check_truth_sigma(truth_sigma) -> Optional[tuple]:
+    if truth_sigma is None:
+        return None
+    ts = tuple(float(v) for v in truth_sigma)
+    if len(ts) != 3 or not all(math.isfinite(v) and v >= 0 for v in ts):
+        raise ValueError(f"truth_sigma: expected three finite numbers >= 0 (s_xy m, s_theta rad, s_t s), got {truth_sigma!r}")
+    return ts
+
+
+def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none", truth_sigma=None,
+             max_time_offset: float = 0.5) -> EvaluationResult:
     """Compare POSES (a path or the dict of :func:`beaconloc.io.formats.read_poses`) with truth (a path,
     a dict of ``stamp, x, y, theta`` or an (M, 4) array). ``max_dt`` (s): the largest distance from a
-    row's stamp to the nearest truth stamp for the row to be matched. ``align``: ``"none"``, or
-    ``"offset"`` to fit and remove one constant robot-frame offset first (module docstring)."""
+    row's stamp to the nearest truth stamp for the row to be matched. ``align``: ``"none"``,
+    ``"offset"`` to fit and remove one constant robot-frame offset first, ``"offset+time"`` a constant
+    time offset too (within +-``max_time_offset`` s). ``truth_sigma``: (s_xy, s_theta, s_t), the
+    reference's own uncertainty, added to each row's covariance (module docstring)."""
     if align not in ALIGNMENTS:
         raise ValueError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
+    truth_sigma = _check_truth_sigma(truth_sigma)
+    if not (math.isfinite(max_time_offset) and max_time_offset > 0):
+        raise ValueError(f"max_time_offset must be a positive number of seconds, got {max_time_offset!r}")
     if not (isinstance(max_dt, (int, float)) and math.isfinite(max_dt) and max_dt >= 0):
         raise ValueError(f"max_dt must be a finite number >= 0, got {max_dt!r}")
     if isinstance(poses, (str, Path)):
@@ -328,10 +412,14 @@ def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none") -> Evaluat
     has_pose = (status != "no_fix") & np.all(np.isfinite(est), axis=1)
     est[status == "no_fix"] = np.nan
     track = _truth_array(truth)
-    tr, matched = truth_at(track, stamp, max_dt)
+    tau = 0.0
+    if align == "offset+time":
+        ok_rows = has_pose & (status == "ok")
+        tau = fit_time_offset(est, track, stamp, ok_rows if ok_rows.sum() >= 3 else has_pose, max_dt, max_time_offset)
+    tr, matched = truth_at(track, stamp + tau, max_dt)
     use = has_pose & matched
     alignment = None
-    if align == "offset":
+    if align in ("offset", "offset+time"):
         fit_rows = use & (status == "ok")
         rows = "ok"
         if not fit_rows.any():
@@ -342,6 +430,14 @@ def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none") -> Evaluat
         est, var = _apply_offset(est, var, D)
         alignment = {"dx": float(D[0]), "dy": float(D[1]), "dtheta": float(D[2]), "n": int(fit_rows.sum()),
                      "rows": rows, "before_alignment": before}
+        if align == "offset+time":
+            alignment["time_offset"] = float(tau)
+    if truth_sigma is not None:
+        sv, sw = _truth_rates(track, stamp + tau)
+        var = var.copy()
+        var[:, 0] += truth_sigma[0] ** 2 + (truth_sigma[2] * sv) ** 2
+        var[:, 1] += truth_sigma[0] ** 2 + (truth_sigma[2] * sv) ** 2
+        var[:, 2] += truth_sigma[1] ** 2 + (truth_sigma[2] * sw) ** 2
     d = np.full((n, 3), np.nan)
     d[use, :2] = est[use, :2] - tr[use, :2]
     d[use, 2] = wrap_angle(est[use, 2] - tr[use, 2])
@@ -366,7 +462,7 @@ def evaluate(poses, truth, max_dt: float = 0.05, align: str = "none") -> Evaluat
     return EvaluationResult(stamp=stamp, status=status, estimate=est, variance=var, truth=tr,
                             matched=matched, position_error=pos_err, heading_error=d[:, 2], nees=nees,
                             truth_track=track, max_dt=float(max_dt), alignment=alignment, nees_pose=nees_pose,
-                            nees_position=nees_pos, full_covariance=full)
+                            nees_position=nees_pos, full_covariance=full, truth_sigma=truth_sigma)
 
 
 def write_metrics(result: EvaluationResult, path) -> Path:
