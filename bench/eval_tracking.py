@@ -121,6 +121,7 @@ def eval_hour(quick: bool) -> bool:
     sq = sqh = 0.0
     emax = 0.0
     n_ok = n = 0
+    n_cov = n_out = 0      # ok rows with a covariance, and those outside their 99.9 % ellipse (3 dof)
     statuses = {}
     rss = []
     t0 = time.perf_counter()
@@ -136,6 +137,10 @@ def eval_hour(quick: bool) -> bool:
             sqh += eh * eh
             emax = max(emax, e)
             n_ok += 1
+            if row.status == "ok" and row.cov is not None:   # the covariance as a promise
+                d = np.array([row.x - truth[0], row.y - truth[1], float(wrap(row.theta - truth[2]))])
+                n_cov += 1
+                n_out += float(d @ np.linalg.solve(np.asarray(row.cov, float), d)) > 16.266
         if (k + 1) % every == 0:
             rss.append((k + 1, _rss_mb()))
     t_track = time.perf_counter() - t0
@@ -149,7 +154,8 @@ def eval_hour(quick: bool) -> bool:
     print(f"[hour] {seconds:g} s at 10 Hz: {n} scans, statuses {statuses}; drive+odometry simulated in {t_sim:.1f} s, "
           f"scans simulated and tracked in {t_track:.1f} s ({1e3 * t_track / n:.2f} ms/scan)")
     print(f"  position RMSE {1000 * rmse:.2f} mm, max {1000 * emax:.2f} mm (max/RMSE = {emax / rmse:.2f}); "
-          f"heading RMSE {math.degrees(hrmse):.3f} deg")
+          f"heading RMSE {math.degrees(hrmse):.3f} deg; ok rows outside their 99.9 % ellipse "
+          f"{100 * n_out / max(n_cov, 1):.2f} % ({int(n_out)} of {n_cov}; consistent: 0.1 %)")
     show = [rss[i] for i in np.linspace(0, len(rss) - 1, 6).astype(int)]
     print("  resident memory (scans done, MB): " + ", ".join(f"{k}: {v:.1f}" for k, v in show)
           + f"; min {vals.min():.1f}, max {vals.max():.1f}; growth (median of the last 10 % - median of "

@@ -58,8 +58,14 @@ def run(n_beacons: int, n_scans: int, lidar_name: str, seed: int) -> dict:
         t0 = time.perf_counter()
         fix = loc.localize(scan)
         times.append(time.perf_counter() - t0)
-        counts[classify(fix, pose)] += 1
+        kind = classify(fix, pose)
+        counts[kind] += 1
         n_det.append(fix.n_detections)
+        if fix.status == "ok":  # correct rows' RMSE; ok rows outside their own 99.9 % ellipse
+            e = fix.pose - pose
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            counts["outside"] += float(e @ np.linalg.solve(fix.cov, e)) > 16.266
+            counts["sq_err"] += float(e[0] ** 2 + e[1] ** 2) if kind == "correct" else 0.0
     t = np.asarray(times) * 1e3
     return dict(beacons=n_beacons, side=side, scans=n_scans, detections=float(np.mean(n_det)), counts=counts,
                 median_ms=float(np.median(t)), p99_ms=float(np.quantile(t, 0.99)), max_ms=float(t.max()))
@@ -73,14 +79,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     print(f"{'beacons':>7} {'hall':>8} {'scans':>5} {'det/scan':>8} {'correct':>7} {'ambig':>5} {'wrong':>5} "
-          f"{'no_fix':>6} {'median':>8} {'p99':>8} {'max':>8}")
+          f"{'no_fix':>6} {'RMSE':>8} {'outside':>7} {'median':>8} {'p99':>8} {'max':>8}")
     wrong = 0
     for nb in (int(v) for v in a.beacons.split(",")):
         r = run(nb, a.scans, a.lidar, a.seed)
         c = r["counts"]
         wrong += c["wrong"]
         print(f"{nb:>7} {r['side']:>6.1f} m {r['scans']:>5} {r['detections']:>8.1f} {c['correct']:>7} "
-              f"{c['ambiguous']:>5} {c['wrong']:>5} {c['no_fix']:>6} {r['median_ms']:>6.2f}ms {r['p99_ms']:>6.1f}ms "
+              f"{c['ambiguous']:>5} {c['wrong']:>5} {c['no_fix']:>6} "
+              f"{1e3 * math.sqrt(c['sq_err'] / max(c['correct'], 1)):>6.2f}mm "
+              f"{100 * c['outside'] / max(c['correct'] + c['wrong'], 1):>6.1f}% {r['median_ms']:>6.2f}ms {r['p99_ms']:>6.1f}ms "
               f"{r['max_ms']:>6.1f}ms")
     return 1 if wrong else 0
 
