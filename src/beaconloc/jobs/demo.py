@@ -17,7 +17,8 @@ Methods compared at every scan stamp (T_map_base against the simulator's truth):
     single scan + deskew, twin picked by the truth   the same on scans deskewed by the odometry as the EKF
                   does: what the filter adds beyond deskewing
     single scan   ``Localizer.localize_sequence`` (``localize --tracker prior``): each scan alone, the
-                  previous fix as prior for the association, no odometry, no deskew
+                  previous fix as prior for the association, no odometry; the fix deskewed by the
+                  velocity of the previous fixes (``VelocityEstimate``)
     EKF           ``tracker.track_recording`` (``localize --tracker ekf``) with the odometry, deskew on
     CRLB          the Cramer-Rao bound of one scan from every beacon ray at the true pose
                   (``bounds.ray_crlb``): the floor of any single-scan estimator (RMS over the scans)

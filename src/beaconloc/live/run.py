@@ -40,7 +40,7 @@ from beaconloc.io.formats import PosesWriter
 from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.model.scan import Scan
 from beaconloc.model.sensors import LidarModel, lidar_preset
-from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
+from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings, VelocityEstimate
 
 log = logging.getLogger(__name__)
 
@@ -167,12 +167,15 @@ class LiveLocalizer:
             raise ValueError(f"initial pose must be finite, got {initial_pose!r}")
         self.prior_cov = None if self.prior is None else localizer.initial_prior_cov()
         self.bad_covariance = 0  # fixes dropped because their covariance was not finite / PSD
+        # with a prior chain, the fixes' velocity deskews the next scan, as localize --tracker prior
+        self.velocity = VelocityEstimate(localizer.settings) if carry_prior else None
 
     def step(self, scan: Scan, odometry: Optional[np.ndarray] = None) -> Fix:
         if isinstance(self.tracker, LiveTracker):   # the EKF does its own detection and association
             fix = self.tracker(scan, None, odometry)
         else:
-            fix = self.localizer.localize(scan, self.prior, self.prior_cov)
+            u, S_u = self.velocity.current() if self.velocity is not None else (None, None)
+            fix = self.localizer.localize(scan, self.prior, self.prior_cov, u, S_u)
             if self.tracker is not None:
                 fix = self.tracker(scan, fix, odometry)
         if fix.has_pose and not _cov_ok(fix.cov):
@@ -183,6 +186,8 @@ class LiveLocalizer:
                             fix.stamp, fix.status, np.linalg.eigvalsh(np.nan_to_num(fix.cov)).tolist())
             fix = Fix(fix.stamp, np.full(3, np.nan), np.full((3, 3), np.nan), "no_fix", 0, fix.n_hypotheses,
                       fix.n_detections, fix.source, fix.detections, fix.beacon_of_detection)
+        if self.velocity is not None and not isinstance(self.tracker, LiveTracker):
+            self.velocity.update(fix)
         if fix.status == "ok" and self.carry_prior:
             self.prior, self.prior_cov = fix.pose.copy(), fix.cov + self.localizer.motion_cov()
         return fix

@@ -23,7 +23,7 @@ import numpy as np
 
 from beaconloc.model.maps import Map, load_map
 from beaconloc.model.sensors import LidarModel
-from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
+from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings, VelocityEstimate
 
 __all__ = ["MAP_GROUPS", "GroupFix", "MapGroupLocalizer", "map_group_names", "merge_fixes"]
 
@@ -103,10 +103,12 @@ class MapGroupLocalizer:
         p0 = None if initial_pose is None else np.asarray(initial_pose, float).reshape(3)
         priors = [p0] * k
         covs = [None if p0 is None else loc.initial_prior_cov() for loc in self.localizers]
+        vels = [VelocityEstimate(loc.settings) for loc in self.localizers]   # each map's own, as its prior
         for scan in scans:
             fixes = []
             for i, loc in enumerate(self.localizers):
-                f = loc.localize(scan, priors[i], covs[i])
+                f = loc.localize(scan, priors[i], covs[i], *vels[i].current())
+                vels[i].update(f)
                 if f.status == "ok":
                     priors[i], covs[i] = f.pose, f.cov + loc.motion_cov()
                 fixes.append(f)
