@@ -168,7 +168,7 @@ def skew_sensitivity(pose, detections, beacon_of_detection, beacon_xy, T_base_la
     x, y, th = (float(v) for v in pose)
     mx, my, myaw = (float(v) for v in T_base_laser)
     c, s = math.cos(th), math.sin(th)
-    ox, oy, phi = x + c * mx - s * my, y + s * mx + c * my, th + myaw
+    ox, oy = x + c * mx - s * my, y + s * mx + c * my
     dox, doy = -s * mx - c * my, c * mx - s * my          # d(ox, oy) / dtheta
     cy, sy = math.cos(myaw), math.sin(myaw)
     rng, brg = detections.range.tolist(), detections.bearing.tolist()

@@ -543,7 +543,7 @@ def _merge(fe: _FrontEnd, st: SurveySettings) -> np.ndarray:
     parent = np.arange(m)
     if m < 2:
         return parent
-    xy, cov = fe.lm.xy(), fe.lm.cov()
+    xy = fe.lm.xy()
     dist = st.merge_distance if st.merge_distance is not None else max(2 * st.radius, 0.05)
     scans_of = [set() for _ in range(m)]
     for k, j in zip(fe.sight_scan, fe.sight_lm):
