@@ -5,7 +5,8 @@ uniform) and C clutter cylinders whose radii differ from R by 2-8 cm; the ``hoku
 rays of 0.25 deg, 30 m, 20 Hz) with range noise ``--sigma`` (default 1 cm); reflectors bright
 (intensity ~9000), everything else dull (~800); a differential-drive robot driving a covering survey
 route (``survey_route``: rows <= 12 m apart along the hall, jittered per seed) at ``--speed`` for
-``--seconds`` with odometry errors (``--odometry``: realistic = 5 mm slip per metre per wheel, wheel
+``--seconds`` (after ``--standstill`` s standing at the start pose, scans averaged into the frame; 0: the
+robot starts moving at the first scan) with odometry errors (``--odometry``: realistic = 5 mm slip per metre per wheel, wheel
 base 1 % and a wheel 0.3 % off; bad = 4x the slip, wheel base 3 %, a wheel 1 %; none). The survey is
 run as ``beaconloc survey`` runs it: the intensity gate learned from the first scans, the frame fixed
 by the true start pose (``--initial-pose``), the odometry noise told the simulated slip.
@@ -32,7 +33,7 @@ Seeds: ``--seeds`` (default 0, the one tuned on) and ``--held-out`` (default 1-5
 hall200: never looked at while tuning), reported separately.
 
     python -m evaluations.eval_survey [--runs hall30,hall200] [--seconds 60,600] [--seeds 0] [--held-out 1,2,3,4,5]
-                                      [--odometry realistic|bad|none]
+                                      [--odometry realistic|bad|none] [--standstill 3,0]
 """
 from __future__ import annotations
 
@@ -126,14 +127,15 @@ def survey_route(m: Map, clutter, seed: int, margin: float = 0.5, step: float = 
 
 
 def drive(m: Map, clutter, seconds: float, seed: int, odometry: str, sigma: float, speed: float = 0.5,
-          scan_period: float | None = None):
+          scan_period: float | None = None, standstill: float = 0.0):
+    """The survey drive: ``standstill`` s at the start pose (wheels at rest), then ``seconds`` of the route."""
     lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=sigma))
     if scan_period is not None:
         lidar = lidar.with_(scan_period=scan_period)
     world = World.from_map(m, include_walls=True, clutter=clutter)
-    path = PathFollow(survey_route(m, clutter, seed), closed=True, speed=speed, lookahead=0.3)
+    path = PathFollow(survey_route(m, clutter, seed), closed=True, speed=speed, lookahead=0.3, pause=standstill)
     robot = DiffDriveRobot(errors=ODOMETRY[odometry])
-    sim = run(world, lidar, robot, path, seconds=seconds, seed=seed, odom_rate=50.0)
+    sim = run(world, lidar, robot, path, seconds=standstill + seconds, seed=seed, odom_rate=50.0)
     return sim, lidar
 
 
@@ -259,11 +261,12 @@ def localize_compare(truth: Map, clutter, maps: dict, lidar, n_poses: int, seed:
 
 
 def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, test_poses: int,
-             speed: float = 0.5, scan_period: float | None = None, settings: SurveySettings | None = None) -> dict:
+             speed: float = 0.5, scan_period: float | None = None, settings: SurveySettings | None = None,
+             standstill: float = 0.0) -> dict:
     w, h, n, c = RUNS[name]
     truth, clutter = make_hall(w, h, n, c, seed)
     t0 = time.perf_counter()
-    sim, lidar = drive(truth, clutter, seconds, seed, odometry, sigma, speed, scan_period)
+    sim, lidar = drive(truth, clutter, seconds, seed, odometry, sigma, speed, scan_period, standstill)
     t_sim = time.perf_counter() - t0
     od = sim.odometry
     odom = np.column_stack([od[:, 0], od[:, 3:8]])
@@ -273,9 +276,10 @@ def run_case(name: str, seconds: float, seed: int, odometry: str, sigma: float, 
     st = settings or SurveySettings(radius=RADIUS, min_intensity=float(gate.min_intensity or 0.0),
                                     odom_slip=max(k / 2, 1e-6), odom_turn_slip=max(2 * k / b ** 2, 1e-6))
     res = survey(sim.scans, odom, lidar, st, initial_pose=sim.truth[0, 1:])
-    out = dict(case=name, seconds=seconds, odometry=odometry, scans=len(sim.scans), sim_s=t_sim, **score(res, truth))
+    out = dict(case=name, seconds=seconds, standstill=standstill, odometry=odometry, scans=len(sim.scans), sim_s=t_sim, **score(res, truth))
     out.update({k: res.stats[k] for k in ("seconds", "seconds_front_end", "seconds_solve", "seconds_marginals",
-                                          "factors", "key_scans", "rounds", "candidates")})
+                                          "factors", "key_scans", "rounds", "candidates",
+                                          "standstill_scans")})
     traj_err = res.poses[:, 1:3] - sim.truth[:, 1:3]
     out["trajectory_rmse_mm"] = 1e3 * float(np.sqrt(np.nanmean(np.sum(traj_err ** 2, 1))))
     if test_poses:
@@ -333,6 +337,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma", type=float, default=0.01)
     ap.add_argument("--speed", type=float, default=0.5)
     ap.add_argument("--test-poses", type=int, default=100)
+    ap.add_argument("--standstill", default="3,0", help="seconds standing still at the start pose before the "
+                                                       "drive (comma list: one row set each; 0 = a moving start)")
     a = ap.parse_args(argv)
     names = a.runs.split(",")
     secs = [float(s) for s in a.seconds.split(",")]
@@ -341,15 +347,17 @@ def main(argv=None) -> int:
     print(f"odometry {a.odometry}, LiDAR sigma {1e3 * a.sigma:g} mm, speed {a.speed:g} m/s")
     print(_HEAD)
     for name, s in zip(names, secs):
-        for label, seeds in (("tuned", a.seeds), ("held-out", a.held_out or HELD_OUT.get(name, ""))):
-            rows = []
-            for seed in [int(x) for x in seeds.split(",") if x.strip()]:
-                r = run_case(name, s, seed, a.odometry, a.sigma, a.test_poses, a.speed)
-                rows.append(r)
-                print(_fmt(name, seed, r), flush=True)
-                fail |= int(r["missing"] > 0 or r["phantom"] > 0)
-            if len(rows) > 1:
-                print(_fmt(name, label[:4], _summary(rows)) + f"   <- {label} seeds pooled ({s:g} s drives)")
+        for still in [float(x) for x in a.standstill.split(",") if x.strip()]:
+            start = f"{still:g} s standstill" if still > 0 else "moving start"
+            for label, seeds in (("tuned", a.seeds), ("held-out", a.held_out or HELD_OUT.get(name, ""))):
+                rows = []
+                for seed in [int(x) for x in seeds.split(",") if x.strip()]:
+                    r = run_case(name, s, seed, a.odometry, a.sigma, a.test_poses, a.speed, standstill=still)
+                    rows.append(r)
+                    print(_fmt(name, seed, r) + f"   {start}", flush=True)
+                    fail |= int(r["missing"] > 0 or r["phantom"] > 0)
+                if len(rows) > 1:
+                    print(_fmt(name, label[:4], _summary(rows)) + f"   <- {label} seeds pooled ({start}, {s:g} s drives)")
     return fail
 
 

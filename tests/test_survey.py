@@ -228,3 +228,50 @@ def test_cli_mount_and_odometry_from_tf_learned_gate_text_ids(tmp_path):
     assert [b.id for b in loaded.beacons] == [f"S{k:03d}" for k in range(1, len(BEACONS) + 1)]
     d = np.hypot(*(loaded.beacon_xy[:, None, :] - np.array(BEACONS)[None]).transpose(2, 0, 1)).min(1)
     assert d.max() < 0.01          # the 15 cm mount applied (the frame's error is part of this: < 1 cm here)
+
+
+@pytest.fixture(scope="module")
+def still_drive():
+    """1.5 s standing at the start pose (20 Hz scans), then 8 s of the loop, with slipping odometry."""
+    m = hall()
+    lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=0.01))
+    world = World.from_map(m, include_walls=True, clutter=CLUTTER)
+    robot = DiffDriveRobot(errors=OdometryErrors(k_left=2.5e-5, k_right=2.5e-5, radius_scale_left=1.003,
+                                                 wheel_base_scale=1.01))
+    sim = run(world, lidar, robot, PathFollow(PATH, closed=True, speed=0.5, lookahead=0.3, pause=1.5),
+              seconds=9.5, seed=5)
+    odom = np.column_stack([sim.odometry[:, 0], sim.odometry[:, 3:8]])
+    return m, sim, lidar, odom
+
+
+def test_pause_holds_the_start_pose_and_the_odometry():
+    lidar = lidar_preset("hokuyo-270")
+    sim = run(World.from_map(hall(), include_walls=True), lidar, DiffDriveRobot(errors=OdometryErrors(k_left=1e-4)),
+              PathFollow(PATH, speed=0.5, pause=1.0), seconds=2.0, seed=1)
+    still = sim.truth[:, 0] <= 1.0
+    assert np.all(sim.truth[still, 1:] == sim.truth[0, 1:])
+    assert not np.all(sim.truth[~still, 1:] == sim.truth[0, 1:])
+    od = sim.odometry[sim.odometry[:, 0] <= 1.0]
+    assert np.all(od[:, 3:6] == od[0, 3:6]) and np.all(od[:, 6:8] == 0)
+    with pytest.raises(ValueError, match="pause must be a finite number >= 0"):
+        PathFollow(PATH, pause=-1.0)
+
+
+def test_standstill_scans_share_the_start_pose_and_pin_the_frame(still_drive):
+    m, sim, lidar, odom = still_drive
+    st = SurveySettings(radius=R, odom_slip=1.25e-5, odom_turn_slip=2e-4)
+    res = survey(sim.scans, odom, lidar, st, initial_pose=sim.truth[0, 1:])
+    sweep = abs(lidar.time_increment) * lidar.n_rays
+    n_still = int(np.sum(sim.truth[:, 0] + sweep < 1.5))     # every ray of these scans taken at rest
+    assert res.stats["standstill_scans"] in (n_still, n_still + 1)
+    assert max(res.stats["frame_sigma"]) < 1e-5                  # no motion to deskew: the frame is exact
+    assert np.allclose(res.poses[:n_still, 1:], res.poses[0, 1:])
+    pairs, err = _errors(res, m)
+    assert len(pairs) == len(BEACONS) == len(res.beacons)
+    assert float(np.sqrt(np.mean(np.sum(err ** 2, 1)))) < 0.003     # absolute, in the frame of the start pose
+    nees = [e @ np.linalg.solve(b.cov, e) for (b, _), e in zip(pairs, err)]
+    assert max(nees) < CHI2_2DOF_999
+    # the same drive from a moving start: no standstill, the frame uncertain by the first sweep's odometry
+    moving = [s for s, t in zip(sim.scans, sim.truth[:, 0]) if t >= 1.5]
+    res2 = survey(moving, odom, lidar, st, initial_pose=sim.truth[sim.truth[:, 0] >= 1.5][0, 1:])
+    assert res2.stats["standstill_scans"] == 0 and max(res2.stats["frame_sigma"]) > 1e-4

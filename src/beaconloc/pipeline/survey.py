@@ -30,6 +30,12 @@ Steps
                 combined covariance (detection, pose, beacon), each beacon at most once a scan; the rest
                 start new candidates. Candidates never seen in the same scan and within ``merge_distance``
                 and the gate of each other are merged.
+       A standstill at the start (the commissioning engineer's way: the robot stands at the start pose
+                for a few seconds): the scans from the first while the odometry (at each stamp and the end of
+                its sweep) stays within ``standstill_tolerance`` of the first scan's are all key scans and
+                share the first scan's pose variable (no motion between them, none over their sweeps):
+                their detections of a beacon count as one sighting (_Batch: the rays fall on it at the same
+                places in each, so their error is common), and the frame is exact (_frame_cov).
     3. solve    the batch problem over the candidates seen at least ``min_sightings`` times
     4. reject   a candidate whose sightings disagree with each other (their chi-square per degree of
                 freedom beyond both its 1e-6 tail and ``max_residual_ratio`` times the median of all:
@@ -111,11 +117,12 @@ class SurveySettings:
     key_distance: float = 0.1                # a key scan every key_distance m / key_turn rad / key_interval s
     key_turn: float = math.radians(5.0)
     key_interval: float = 1.0
+    standstill_tolerance: float = 1e-4       # odometry motion (m, rad) below which the start is a standstill
 
     def __post_init__(self):
         for name in ("radius", "min_intensity", "odom_error", "odom_slip", "odom_turn_slip", "random_walk_position",
                      "random_walk_heading", "min_seen_ratio", "max_move", "radius_tolerance", "key_distance", "key_turn",
-                     "key_interval"):
+                     "key_interval", "standstill_tolerance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -360,6 +367,9 @@ class _FrontEnd:
         self._last_odom = None   # odometry at the last scan
         self.path = [0.0]        # cumulative odometry path length / absolute turn; path[k + 1] at scan k
         self.turn = [0.0]
+        self.standstill: list[int] = []   # the scans of the start's standstill (they share the first's pose)
+        self._still = True       # the start's standstill may still go on
+        self._still_odom = None
 
     def _deskewed(self, scan: Scan):
         det = detect(scan, config=self.detector)
@@ -405,6 +415,19 @@ class _FrontEnd:
         self._last_odom = o
         self.path.append(self.path[-1] + s)
         self.turn.append(self.turn[-1] + a)
+        still = False
+        if self._still and self.odom is not None and self.pose is not None:
+            still = self._standstill(scan.stamp, sweep, o)
+            if still and self.standstill:       # a later standstill scan: the first scan's pose, exactly
+                self.ranges.append(scan.normalized_ranges().astype(np.float32))
+                obs = self._deskewed(scan)
+                self.n_detections += len(obs)
+                self._prev_odom, self._prev_stamp, self._key = o, scan.stamp, k
+                if len(obs):
+                    self._associate(k, obs)
+                self.tracks.append(_Track(scan.stamp, o, self.pose.copy(), sweep))
+                self.standstill.append(k)
+                return
         if self.pose is not None and not self._is_key(scan.stamp, k):   # between key scans: the odometry only
             d = _between(self._prev_odom, o) if self.odom is not None else np.zeros(3)
             self.tracks.append(_Track(scan.stamp, o, _compose(self.pose, d), sweep, key=False))
@@ -436,9 +459,26 @@ class _FrontEnd:
             G = np.array([[c, -si, 0], [si, c, 0], [0, 0, 1]])
             self.pose = _compose(self.pose, d)
             self.P = F @ self.P @ F.T + G @ Q @ G.T
+        if still and self.pose is not None and not self.standstill and self.odom is not None:
+            self._still_odom = o
+            self.standstill.append(k)        # the first scan of a standstill: it starts one
+        elif self.pose is not None:
+            self._still = False
         if len(obs):
             self._associate(k, obs)
         self.tracks.append(_Track(scan.stamp, o, self.pose.copy(), sweep))
+
+    def _standstill(self, stamp: float, sweep: float, o) -> bool:
+        """The odometry at ``stamp`` and at the end of its sweep within ``standstill_tolerance`` of the
+        standstill's first scan (or, for the first, of its own stamp); False ends the standstill."""
+        ref = self._still_odom if self._still_odom is not None else o
+        tol = self.st.standstill_tolerance
+        for q in (o, self.odom.pose_at(stamp + sweep)):
+            d = _between(ref, q)
+            if not (np.all(np.isfinite(d)) and math.hypot(d[0], d[1]) <= tol and abs(float(_wrap(d[2]))) <= tol):
+                self._still = False
+                return False
+        return True
 
     def _points(self, obs):
         """Detections as map points (n, 2) and covariances (n, 2, 2), pose uncertainty included."""
@@ -516,11 +556,12 @@ def _frame_cov(fe: _FrontEnd, st: SurveySettings) -> np.ndarray:
     the detections (a random walk averaged over the sweep T has variance rate T / 3) is covered by the
     odometry noise Q over half the sweep (path s, turn a, time T / 2; module docstring). The solution is
     that of the pinned frame (the data do not see a rigid motion of everything); the beacons' covariances
-    add J Q J^T (_frame_jacobian). Without odometry or a sweep time (a scan taken at once): 1e-6 m, rad."""
+    add J Q J^T (_frame_jacobian). Without odometry, without a sweep time (a scan taken at once) or at a
+    standstill (the odometry still over the first scan's sweep): 1e-6 m, rad."""
     k0 = next(i for i, t in enumerate(fe.tracks) if np.all(np.isfinite(t.pose)))
     t = fe.tracks[k0]
     pinned = np.diag([1e-12, 1e-12, 1e-12])
-    if fe.odom is None or t.sweep <= 0:
+    if fe.odom is None or t.sweep <= 0 or fe.standstill:   # a standstill: no motion over the sweep to deskew
         return pinned
     half = 0.5 * t.sweep
     d = fe.odom.relative_poses(t.stamp, np.array([t.stamp + half]))[0]
@@ -588,7 +629,18 @@ class _Batch:
         T_bl = g.Pose2(*fe.T_bl)
         self.T_bl_g = T_bl
         use = np.isin(lm_j, included)
-        self.scan_k, self.lm_j, self.obs = scan_k[use], lm_j[use], obs[use]
+        alias = _standstill_alias(fe)
+        self.scan_k, self.lm_j, self.obs = alias[scan_k[use]], lm_j[use], obs[use].copy()
+        if fe.standstill:
+            # a standstill's scans see a beacon through the same rays from the same place: the fit's error
+            # from where the few rays fall on it (bearing) and its bias (range: the fitted centre ~1 mm
+            # nearer at 1 cm noise) are common to them and do not average out. Its n sightings there count
+            # as one (each covariance times n): the frame's beacons no surer than one scan makes them.
+            # (Measured, hall30 held-out seeds: counted as n, 9/150 truths outside their 99.9 % ellipse;
+            # as one in bearing only, 26/150; as one, 0/150.)
+            still = self.scan_k == fe.standstill[0]
+            n_j = np.bincount(self.lm_j[still], minlength=len(fe.lm))
+            self.obs[still, 2:5] *= n_j[self.lm_j[still]][:, None]
         keys = np.unique(self.scan_k)
         first_pose = next(i for i, t in enumerate(fe.tracks) if np.all(np.isfinite(t.pose)))
         if frame_prior is not None:
@@ -608,10 +660,11 @@ class _Batch:
                 continue
             kp = keys[a - 1]
             ta, tb = fe.tracks[kp], fe.tracks[k]
+            t_a = fe.tracks[fe.standstill[-1]].stamp if fe.standstill and kp == fe.standstill[0] else ta.stamp
             if has_odom:
                 d = _between(ta.odom, tb.odom)
                 s, turn = fe.path[k + 1] - fe.path[kp + 1], fe.turn[k + 1] - fe.turn[kp + 1]
-                Q = _odometry_noise(s, turn, tb.stamp - ta.stamp, st)
+                Q = _odometry_noise(s, turn, tb.stamp - t_a, st)
             else:
                 d = np.zeros(3)
                 Q = _odometry_noise(0, 0, tb.stamp - ta.stamp, st) + np.eye(3) * 0.25 * (tb.stamp - ta.stamp) + 1e-6
@@ -1011,7 +1064,7 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
     cand += cand_extra
     stats = dict(scans=len(fe.tracks), detections=fe.n_detections, sightings=int(len(scan_k)),
                  candidates=int(is_rep.sum()), key_scans=int(len(batch.keys)), factors=int(batch.graph.size()),
-                 rounds=rounds, iterations=int(batch.iterations), final_error=float(batch.error),
+                 rounds=rounds, iterations=int(batch.iterations), standstill_scans=len(fe.standstill), final_error=float(batch.error),
                  max_range=fe.max_range, min_points=int(fe.detector.min_points),
                  frame_sigma=None if frame_cov is None else [float(v) for v in np.sqrt(np.diag(frame_cov))],
                  seconds_front_end=t_front - t0, seconds_solve=t_solve - t_front, seconds_marginals=t_marg - t_solve,
@@ -1077,16 +1130,25 @@ def _moved_anchors(batch: _Batch, anchors: dict, already: set) -> list:
     return out
 
 
+def _standstill_alias(fe: _FrontEnd) -> np.ndarray:
+    """(K,) the pose variable of each scan: its own index, or the standstill's first scan."""
+    alias = np.arange(max(len(fe.tracks), 1))
+    if fe.standstill:
+        alias[fe.standstill] = fe.standstill[0]
+    return alias
+
+
 def _all_poses(fe: _FrontEnd, batch: _Batch) -> np.ndarray:
-    """T_map_base (K, 3) at every scan: the solved key poses, other scans bridged from the nearest
-    earlier key by the front end's relative motion."""
+    """T_map_base (K, 3) at every scan: the solved key poses (a standstill's scans: its first's), other
+    scans bridged from the nearest earlier key by the front end's relative motion."""
     lp = batch.laser_poses()
     inv_bl = _inverse(fe.T_bl)
     out = np.full((len(fe.tracks), 3), np.nan)
     last_key = None
+    alias = _standstill_alias(fe)
     for k, t in enumerate(fe.tracks):
-        if k in lp:
-            out[k] = _compose(lp[k], inv_bl)
+        if k in lp or alias[k] in lp:
+            out[k] = _compose(lp[int(alias[k])], inv_bl)
             last_key = k
         elif last_key is not None and np.all(np.isfinite(t.pose)):
             rel = _between(fe.tracks[last_key].pose, t.pose)

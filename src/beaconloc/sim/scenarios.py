@@ -51,7 +51,8 @@ class StaticPoses:
 @dataclass(frozen=True)
 class PathFollow:
     """Follow the polyline ``path`` (P, 2) (``closed``: lap it forever) at ``speed`` m/s, aiming
-    ``lookahead`` m ahead; start at ``start`` (x, y, theta), default path[0] facing path[1]."""
+    ``lookahead`` m ahead; start at ``start`` (x, y, theta), default path[0] facing path[1]; ``pause``:
+    seconds standing still at the start pose first (wheels at rest: no slip, the odometry constant)."""
 
     path: np.ndarray
     closed: bool = False
@@ -59,6 +60,7 @@ class PathFollow:
     lookahead: float = 0.12
     start: tuple | None = None
     goal_tolerance: float = 0.01
+    pause: float = 0.0
 
     def __post_init__(self):
         p = np.asarray(self.path, float)
@@ -70,6 +72,8 @@ class PathFollow:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {v!r}")
+        if not (math.isfinite(self.pause) and self.pause >= 0):
+            raise ValueError(f"pause must be a finite number >= 0, got {self.pause!r}")
         object.__setattr__(self, "path", p)
 
     def start_pose(self) -> np.ndarray:
@@ -252,10 +256,16 @@ def drive(robot: DiffDriveRobot, scenario: PathFollow, seconds: float, rng: np.r
     pl = pr = 0.0
     j = 0
     goal_tol2 = scenario.goal_tolerance ** 2
+    pause_steps = int(round(scenario.pause * control_rate))
     sqrt, atan2, sin, cos, pi = math.sqrt, math.atan2, math.sin, math.cos, math.pi
     poses[0] = (x, y, th)
     phi[0] = (0.0, 0.0)
     for k in range(n_steps):
+        if k < pause_steps:         # standing still at the start: the wheels do not turn
+            poses[k + 1] = (x, y, th)
+            phi[k + 1] = (pl, pr)
+            dls[k] = drs[k] = 0.0
+            continue
         # Advance the carrot: the first path point at least `lookahead` away, moving forward only.
         dx, dy = px[j] - x, py[j] - y
         guard = 0
