@@ -275,3 +275,20 @@ def test_standstill_scans_share_the_start_pose_and_pin_the_frame(still_drive):
     moving = [s for s, t in zip(sim.scans, sim.truth[:, 0]) if t >= 1.5]
     res2 = survey(moving, odom, lidar, st, initial_pose=sim.truth[sim.truth[:, 0] >= 1.5][0, 1:])
     assert res2.stats["standstill_scans"] == 0 and max(res2.stats["frame_sigma"]) > 1e-4
+
+
+NAV350_BAG = "/work/shared/data/nav350-crob-lab/jarvis_circular_path_fast.bag"
+
+
+@pytest.mark.skipif(not __import__("os").path.exists(NAV350_BAG), reason=f"{NAV350_BAG} not present (real data)")
+def test_nav350_keeps_its_six_reflectors_and_drops_the_glints(tmp_path):
+    """The real NAV350 drive: all 6 reflectors of its own detections found (within 5 cm after the rigid
+    alignment); the weak spots on the far wall seen only from a few viewpoints (6 sightings, in 3 of
+    41-59 scans that had them in clear view nearer than their median range) are rejected as glints."""
+    from evaluations.eval_survey_nav350 import run as run_nav350
+
+    r = run_nav350(NAV350_BAG, tmp_path)
+    res = r["result"]
+    assert len(r["rows"]) == 6 and r["aligned_rms"] < 0.05
+    assert len(r["extra"]) <= 1
+    assert sum("median detection range" in c.reason for c in res.rejected) >= 2

@@ -42,7 +42,9 @@ Steps
                 clutter of another radius, whose fitted centre moves with the viewpoint), or that was seen in
                 fewer than ``min_seen_ratio`` of the scans that had it in clear view (the scan's ray towards
                 it reaches its surface or passes through where it should stand; an occluded one is not in
-                view); repeat 3-4 until nothing more is rejected
+                view), or in fewer than ``min_seen_ratio`` of the scans that had it in clear view nearer than
+                its median detection range (_near_views: a glint, bright from a few viewpoints only);
+                repeat 3-4 until nothing more is rejected
     5. known map (``known``): each known beacon is an anchor, prior N(known position, its cov or
                 ``anchor_sigma``^2 I) with a Cauchy loss (a moved one does not bend the others); after the
                 robust solve, an anchor whose data-only position (the marginal with its own prior divided
@@ -788,8 +790,34 @@ class _Batch:
 
 # --------------------------------------------------------------------------------------- negative information
 
-def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """How many scans had each point (n, 2) in clear view (module docstring, step 4), at base poses (K, 3)."""
+def _near_views(fe: _FrontEnd, batch: _Batch, poses: np.ndarray, included, pts: np.ndarray, st: SurveySettings):
+    """Per included candidate (near_seen, near_view, r_med) (each (n,)): r_med the median range of its
+    sightings, near_seen its sightings in distinct scans at most r_med away, near_view the scans that had it
+    in clear view at most r_med away. A reflector is detected in nearly every scan nearer than where it is
+    usually detected from; a glint (a spot of a wall or a machine bright only from a few angles) is not,
+    even when it was seen often enough to pass the view test over the detection range."""
+    n = len(included)
+    near_seen, r_med = np.zeros(n, int), np.zeros(n)
+    for q, j in enumerate(included):
+        m = batch.lm_j == j
+        r = batch.obs[m, 0]
+        if not r.size:
+            continue
+        r_med[q] = float(np.median(r))
+        near_seen[q] = len(np.unique(batch.scan_k[m][r <= r_med[q]]))
+    near_view = _view_counts(fe, poses, pts, np.full(n, st.radius), view_range=r_med)
+    if fe.standstill:   # a standstill's scans count as one view (its sightings share one pose variable)
+        still = _view_counts(fe, poses, pts, np.full(n, st.radius), view_range=r_med, scans=fe.standstill)
+        near_view = near_view - still + np.minimum(still, 1)
+    return near_seen, near_view, r_med
+
+
+def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np.ndarray,
+                 view_range=None, scans=None) -> np.ndarray:
+    """How many scans had each point (n, 2) in clear view (module docstring, step 4), at base poses (K, 3);
+    ``view_range`` (n,): count only the scans whose laser is nearer than that to the point (default: where
+    a cylinder of its radius spans one more ray than detection needs, at most ``max_range``); ``scans``: only
+    these scan indices (default all)."""
     lid = fe.lidar
     n_rays = lid.n_rays
     inc = lid.angle_increment
@@ -800,8 +828,11 @@ def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np
     view = np.full(len(points), fe.max_range)
     pos = radii > 0
     view[pos] = np.minimum(view[pos], 0.8 * radii[pos] / math.sin(min(0.5 * (min_pts + 1) * abs(inc), 1.5)))
+    if view_range is not None:
+        view = np.asarray(view_range, float)
     full = lid.full_circle
-    for k, pose in enumerate(poses):
+    for k in (range(len(poses)) if scans is None else scans):
+        pose = poses[k]
         if fe.ranges[k] is None or not np.all(np.isfinite(pose)):
             continue
         L = _compose(pose, fe.T_bl)
@@ -949,13 +980,18 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         pts = np.array([xy[int(j)] for j in included]).reshape(-1, 2)
         nv = _view_counts(fe, poses, pts, np.full(len(included), st.radius))
         views = dict(zip((int(j) for j in included), nv))
-        for j in included:
+        near_seen, near_view, r_med = _near_views(fe, batch, poses, included, pts, st)
+        for q, j in enumerate(included):
             if int(j) in bad or fe.lm.known[j] >= 0:
                 continue
             seen = n_sight[j]
             if views[int(j)] > 0 and seen < st.min_seen_ratio * views[int(j)]:
                 bad.append(int(j))
                 rejected[int(j)] = f"seen in {seen} of {views[int(j)]} scans that had it in clear view"
+            elif near_view[q] > 0 and near_seen[q] < st.min_seen_ratio * near_view[q]:
+                bad.append(int(j))
+                rejected[int(j)] = (f"seen in {near_seen[q]} of {near_view[q]} scans that had it in clear view "
+                                    f"within {r_med[q]:.1f} m (its median detection range)")
         newly_moved = []
         if known is not None:
             newly_moved = _moved_anchors(batch, anchors, moved_anchor)
