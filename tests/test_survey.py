@@ -292,3 +292,20 @@ def test_nav350_keeps_its_six_reflectors_and_drops_the_glints(tmp_path):
     assert len(r["rows"]) == 6 and r["aligned_rms"] < 0.05
     assert len(r["extra"]) <= 1
     assert sum("median detection range" in c.reason for c in res.rejected) >= 2
+
+
+def test_the_batch_solves_the_odometry_calibration(drive):
+    """The fixture's robot: left wheel 0.2 % large, wheel base b 1 % long. The true motion is then the
+    odometry's path scaled by 1.001, its heading change by 1 / 1.01, plus -0.002 / b rad per metre
+    (the larger left wheel curves it right): the survey's calibration c (scale, curvature per metre,
+    turn scale) comes out near (0.001, -0.002 / b, 1 / 1.01 - 1)."""
+    m, sim, lidar, odom = drive
+    res = survey(sim.scans, odom, lidar, SurveySettings(radius=R, calibrate_odometry=True),
+                 initial_pose=sim.truth[0, 1:])
+    b = DiffDriveRobot().params.wheel_base
+    c = res.stats["odometry_calibration"]
+    assert c[0] == pytest.approx(0.001, abs=0.002)
+    assert c[1] == pytest.approx(-0.002 / b, abs=0.003)
+    assert c[2] == pytest.approx(1 / 1.01 - 1, abs=0.003)
+    off = survey(sim.scans, odom, lidar, SurveySettings(radius=R), initial_pose=sim.truth[0, 1:])
+    assert off.stats["odometry_calibration"] is None

@@ -16,7 +16,16 @@ var_theta,  var_theta = (e a)^2 + k_theta s + q_theta^2 dt; e = ``odom_error`` (
 ``odom_slip`` (m^2/m), k_theta = ``odom_turn_slip`` (rad^2/m), q_p / q_theta a random walk that keeps a
 standstill from being certain. In laser coordinates the covariance is Ad(T_base_laser^-1) Q Ad^T.
 
-The problem:  min over X, L of  sum_k |Log(delta_l^-1 X_k^-1 X_k+1)|^2_Q  +  sum_kj rho(|z_kj - h(X_k, L_j)|^2_Sigma)
+Odometry calibration (``calibrate_odometry``): c = (c_s, c_k, c_t), constant over the drive, a variable of the
+problem with prior N(0, diag(``calibration_sigma``)^2): the increment delta over path s becomes delta(c):
+heading d_theta (1 + c_t) + c_k s, translation (1 + c_s) times delta's turned by half the added heading
+(_calibrated_increment). It absorbs the systematic wheel errors (wheel radii: c_s, c_k; wheel base: c_t)
+whose effect the per-increment noise Q treats as independent though it accumulates. Off by default:
+measured, it estimates the simulated wheel errors (tests) but changes neither the hall200 survey (shape
+RMSE 2.50 mm, 4 % outside the 99.9 % ellipse, with or without) nor the NAV350 one, and costs 1.5-2x the
+solve time (a Python factor per increment); the solved c is in ``stats['odometry_calibration']``.
+
+The problem:  min over X, L (, c) of  sum_k |Log(delta_l(c)^-1 X_k^-1 X_k+1)|^2_Q  +  sum_kj rho(|z_kj - h(X_k, L_j)|^2_Sigma)
                + the frame: a prior on X_0 from ``initial_pose`` (sigma 1e-6: it defines the map frame), or
                  priors on the known beacons (robust anchors, ``known``), rho = Huber (``huber`` sigmas);
 solved by Levenberg-Marquardt (GTSAM), the beacons' covariances from its marginals at the solution.
@@ -120,6 +129,8 @@ class SurveySettings:
     key_turn: float = math.radians(5.0)
     key_interval: float = 1.0
     standstill_tolerance: float = 1e-4       # odometry motion (m, rad) below which the start is a standstill
+    calibrate_odometry: bool = False         # the odometry's systematic errors c as variables (module docstring)
+    calibration_sigma: tuple = (0.02, 0.02, 0.05)   # prior std of c: scale, curvature (rad/m), turn scale
 
     def __post_init__(self):
         for name in ("radius", "min_intensity", "odom_error", "odom_slip", "odom_turn_slip", "random_walk_position",
@@ -621,6 +632,45 @@ def _import_gtsam():
     return gtsam
 
 
+def _calibrated_increment(d, s: float, c) -> np.ndarray:
+    """The base-frame odometry increment d (3,) over path s corrected by c = (scale, curvature per metre,
+    turn scale): heading d_theta (1 + c2) + c1 s, translation (1 + c0) times d's, turned by half the added
+    heading (the chord of the arc)."""
+    dth = c[2] * d[2] + c[1] * s
+    h = 0.5 * dth
+    ch, sh = math.cos(h), math.sin(h)
+    k = 1.0 + c[0]
+    return np.array([k * (ch * d[0] - sh * d[1]), k * (sh * d[0] + ch * d[1]), d[2] + dth])
+
+
+def _calibrated_between(g, d, s: float, T_bl):
+    """GTSAM CustomFactor error on (X_a, X_b, c): Log(m(c)^-1 X_a^-1 X_b), m(c) the calibrated increment in
+    laser coordinates (T_base_laser^-1 d(c) T_base_laser); Jacobians as GTSAM's BetweenFactor (X_a:
+    -Ad(h^-1), X_b: I) and, for c, by forward differences."""
+    Tbl, Tbl_inv = g.Pose2(*T_bl), g.Pose2(*_inverse(T_bl))
+    d = np.asarray(d, float)
+
+    def err(c, hx):
+        return g.Pose2.Logmap(Tbl_inv.compose(g.Pose2(*_calibrated_increment(d, s, c))).compose(Tbl).between(hx))
+
+    def f(this, v, H):
+        keys = this.keys()
+        xa, xb, c = v.atPose2(keys[0]), v.atPose2(keys[1]), v.atVector(keys[2])
+        hx = xa.between(xb)
+        e = err(c, hx)
+        if H is not None:
+            H[0] = -hx.inverse().AdjointMap()
+            H[1] = np.eye(3)
+            J = np.empty((3, 3))
+            for i in range(3):
+                cc = np.array(c, float)
+                cc[i] += 1e-7
+                J[:, i] = (err(cc, hx) - e) / 1e-7
+            H[2] = J
+        return e
+    return f
+
+
 class _Batch:
     """The batch problem over the key scans (scans with a sighting of an included candidate)."""
 
@@ -655,6 +705,12 @@ class _Batch:
         self.X, self.L = X, Lk
         Ad = _adjoint(_inverse(fe.T_bl))
         has_odom = fe.odom is not None
+        self.C = g.symbol("c", 0)
+        self.calibrated = has_odom and st.calibrate_odometry and len(keys) > 1
+        if self.calibrated:
+            values.insert(self.C, np.zeros(3))
+            graph.add(g.PriorFactorVector(self.C, np.zeros(3), g.noiseModel.Diagonal.Sigmas(
+                np.asarray(st.calibration_sigma, float))))
         for a, k in enumerate(keys):
             pose = fe.tracks[k].pose
             values.insert(X(k), g.Pose2(*_compose(pose, fe.T_bl)))
@@ -670,9 +726,12 @@ class _Batch:
             else:
                 d = np.zeros(3)
                 Q = _odometry_noise(0, 0, tb.stamp - ta.stamp, st) + np.eye(3) * 0.25 * (tb.stamp - ta.stamp) + 1e-6
+            noise = g.noiseModel.Gaussian.Covariance(Ad @ Q @ Ad.T)
+            if has_odom and st.calibrate_odometry:
+                graph.add(g.CustomFactor(noise, [X(kp), X(k), self.C], _calibrated_between(g, d, s, fe.T_bl)))
+                continue
             dl = _compose(_compose(_inverse(fe.T_bl), d), fe.T_bl)
-            graph.add(g.BetweenFactorPose2(X(kp), X(k), g.Pose2(*dl),
-                                           g.noiseModel.Gaussian.Covariance(Ad @ Q @ Ad.T)))
+            graph.add(g.BetweenFactorPose2(X(kp), X(k), g.Pose2(*dl), noise))
         if frame_prior is not None:
             pose0, cov0 = frame_prior
             graph.add(g.PriorFactorPose2(X(first_pose), g.Pose2(*_compose(pose0, fe.T_bl)),
@@ -691,6 +750,10 @@ class _Batch:
         self.anchors = anchors or {}
         for j, (kxy, kcov, robust) in self.anchors.items():
             self._add_anchor(j, kxy, kcov, robust)
+
+    def calibration(self):
+        """The solved odometry calibration c (3,): scale, curvature (rad/m), turn scale; None without."""
+        return np.asarray(self.result.atVector(self.C), float) if self.calibrated else None
 
     def _add_anchor(self, j, kxy, kcov, robust):
         g = self.gtsam
@@ -1100,7 +1163,8 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
     cand += cand_extra
     stats = dict(scans=len(fe.tracks), detections=fe.n_detections, sightings=int(len(scan_k)),
                  candidates=int(is_rep.sum()), key_scans=int(len(batch.keys)), factors=int(batch.graph.size()),
-                 rounds=rounds, iterations=int(batch.iterations), standstill_scans=len(fe.standstill), final_error=float(batch.error),
+                 rounds=rounds, iterations=int(batch.iterations), standstill_scans=len(fe.standstill),
+                 odometry_calibration=None if batch.calibration() is None else [float(v) for v in batch.calibration()], final_error=float(batch.error),
                  max_range=fe.max_range, min_points=int(fe.detector.min_points),
                  frame_sigma=None if frame_cov is None else [float(v) for v in np.sqrt(np.diag(frame_cov))],
                  seconds_front_end=t_front - t0, seconds_solve=t_solve - t_front, seconds_marginals=t_marg - t_solve,
