@@ -16,7 +16,16 @@ var_theta,  var_theta = (e a)^2 + k_theta s + q_theta^2 dt; e = ``odom_error`` (
 ``odom_slip`` (m^2/m), k_theta = ``odom_turn_slip`` (rad^2/m), q_p / q_theta a random walk that keeps a
 standstill from being certain. In laser coordinates the covariance is Ad(T_base_laser^-1) Q Ad^T.
 
-The problem:  min over X, L of  sum_k |Log(delta_l^-1 X_k^-1 X_k+1)|^2_Q  +  sum_kj rho(|z_kj - h(X_k, L_j)|^2_Sigma)
+Odometry calibration (``calibrate_odometry``): c = (c_s, c_k, c_t), constant over the drive, a variable of the
+problem with prior N(0, diag(``calibration_sigma``)^2): the increment delta over path s becomes delta(c):
+heading d_theta (1 + c_t) + c_k s, translation (1 + c_s) times delta's turned by half the added heading
+(_calibrated_increment). It absorbs the systematic wheel errors (wheel radii: c_s, c_k; wheel base: c_t)
+whose effect the per-increment noise Q treats as independent though it accumulates. Off by default:
+measured, it estimates the simulated wheel errors (tests) but changes neither the hall200 survey (shape
+RMSE 2.50 mm, 4 % outside the 99.9 % ellipse, with or without) nor the NAV350 one, and costs 1.5-2x the
+solve time (a Python factor per increment); the solved c is in ``stats['odometry_calibration']``.
+
+The problem:  min over X, L (, c) of  sum_k |Log(delta_l(c)^-1 X_k^-1 X_k+1)|^2_Q  +  sum_kj rho(|z_kj - h(X_k, L_j)|^2_Sigma)
                + the frame: a prior on X_0 from ``initial_pose`` (sigma 1e-6: it defines the map frame), or
                  priors on the known beacons (robust anchors, ``known``), rho = Huber (``huber`` sigmas);
 solved by Levenberg-Marquardt (GTSAM), the beacons' covariances from its marginals at the solution.
@@ -30,13 +39,21 @@ Steps
                 combined covariance (detection, pose, beacon), each beacon at most once a scan; the rest
                 start new candidates. Candidates never seen in the same scan and within ``merge_distance``
                 and the gate of each other are merged.
+       A standstill at the start (the commissioning engineer's way: the robot stands at the start pose
+                for a few seconds): the scans from the first while the odometry (at each stamp and the end of
+                its sweep) stays within ``standstill_tolerance`` of the first scan's are all key scans and
+                share the first scan's pose variable (no motion between them, none over their sweeps):
+                their detections of a beacon count as one sighting (_Batch: the rays fall on it at the same
+                places in each, so their error is common), and the frame is exact (_frame_cov).
     3. solve    the batch problem over the candidates seen at least ``min_sightings`` times
     4. reject   a candidate whose sightings disagree with each other (their chi-square per degree of
                 freedom beyond both its 1e-6 tail and ``max_residual_ratio`` times the median of all:
                 clutter of another radius, whose fitted centre moves with the viewpoint), or that was seen in
                 fewer than ``min_seen_ratio`` of the scans that had it in clear view (the scan's ray towards
                 it reaches its surface or passes through where it should stand; an occluded one is not in
-                view); repeat 3-4 until nothing more is rejected
+                view), or in fewer than ``min_seen_ratio`` of the scans that had it in clear view nearer than
+                its median detection range (_near_views: a glint, bright from a few viewpoints only);
+                repeat 3-4 until nothing more is rejected
     5. known map (``known``): each known beacon is an anchor, prior N(known position, its cov or
                 ``anchor_sigma``^2 I) with a Cauchy loss (a moved one does not bend the others); after the
                 robust solve, an anchor whose data-only position (the marginal with its own prior divided
@@ -111,11 +128,14 @@ class SurveySettings:
     key_distance: float = 0.1                # a key scan every key_distance m / key_turn rad / key_interval s
     key_turn: float = math.radians(5.0)
     key_interval: float = 1.0
+    standstill_tolerance: float = 1e-4       # odometry motion (m, rad) below which the start is a standstill
+    calibrate_odometry: bool = False         # the odometry's systematic errors c as variables (module docstring)
+    calibration_sigma: tuple = (0.02, 0.02, 0.05)   # prior std of c: scale, curvature (rad/m), turn scale
 
     def __post_init__(self):
         for name in ("radius", "min_intensity", "odom_error", "odom_slip", "odom_turn_slip", "random_walk_position",
                      "random_walk_heading", "min_seen_ratio", "max_move", "radius_tolerance", "key_distance", "key_turn",
-                     "key_interval"):
+                     "key_interval", "standstill_tolerance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -360,6 +380,9 @@ class _FrontEnd:
         self._last_odom = None   # odometry at the last scan
         self.path = [0.0]        # cumulative odometry path length / absolute turn; path[k + 1] at scan k
         self.turn = [0.0]
+        self.standstill: list[int] = []   # the scans of the start's standstill (they share the first's pose)
+        self._still = True       # the start's standstill may still go on
+        self._still_odom = None
 
     def _deskewed(self, scan: Scan):
         det = detect(scan, config=self.detector)
@@ -405,6 +428,19 @@ class _FrontEnd:
         self._last_odom = o
         self.path.append(self.path[-1] + s)
         self.turn.append(self.turn[-1] + a)
+        still = False
+        if self._still and self.odom is not None and self.pose is not None:
+            still = self._standstill(scan.stamp, sweep, o)
+            if still and self.standstill:       # a later standstill scan: the first scan's pose, exactly
+                self.ranges.append(scan.normalized_ranges().astype(np.float32))
+                obs = self._deskewed(scan)
+                self.n_detections += len(obs)
+                self._prev_odom, self._prev_stamp, self._key = o, scan.stamp, k
+                if len(obs):
+                    self._associate(k, obs)
+                self.tracks.append(_Track(scan.stamp, o, self.pose.copy(), sweep))
+                self.standstill.append(k)
+                return
         if self.pose is not None and not self._is_key(scan.stamp, k):   # between key scans: the odometry only
             d = _between(self._prev_odom, o) if self.odom is not None else np.zeros(3)
             self.tracks.append(_Track(scan.stamp, o, _compose(self.pose, d), sweep, key=False))
@@ -436,9 +472,26 @@ class _FrontEnd:
             G = np.array([[c, -si, 0], [si, c, 0], [0, 0, 1]])
             self.pose = _compose(self.pose, d)
             self.P = F @ self.P @ F.T + G @ Q @ G.T
+        if still and self.pose is not None and not self.standstill and self.odom is not None:
+            self._still_odom = o
+            self.standstill.append(k)        # the first scan of a standstill: it starts one
+        elif self.pose is not None:
+            self._still = False
         if len(obs):
             self._associate(k, obs)
         self.tracks.append(_Track(scan.stamp, o, self.pose.copy(), sweep))
+
+    def _standstill(self, stamp: float, sweep: float, o) -> bool:
+        """The odometry at ``stamp`` and at the end of its sweep within ``standstill_tolerance`` of the
+        standstill's first scan (or, for the first, of its own stamp); False ends the standstill."""
+        ref = self._still_odom if self._still_odom is not None else o
+        tol = self.st.standstill_tolerance
+        for q in (o, self.odom.pose_at(stamp + sweep)):
+            d = _between(ref, q)
+            if not (np.all(np.isfinite(d)) and math.hypot(d[0], d[1]) <= tol and abs(float(_wrap(d[2]))) <= tol):
+                self._still = False
+                return False
+        return True
 
     def _points(self, obs):
         """Detections as map points (n, 2) and covariances (n, 2, 2), pose uncertainty included."""
@@ -516,11 +569,12 @@ def _frame_cov(fe: _FrontEnd, st: SurveySettings) -> np.ndarray:
     the detections (a random walk averaged over the sweep T has variance rate T / 3) is covered by the
     odometry noise Q over half the sweep (path s, turn a, time T / 2; module docstring). The solution is
     that of the pinned frame (the data do not see a rigid motion of everything); the beacons' covariances
-    add J Q J^T (_frame_jacobian). Without odometry or a sweep time (a scan taken at once): 1e-6 m, rad."""
+    add J Q J^T (_frame_jacobian). Without odometry, without a sweep time (a scan taken at once) or at a
+    standstill (the odometry still over the first scan's sweep): 1e-6 m, rad."""
     k0 = next(i for i, t in enumerate(fe.tracks) if np.all(np.isfinite(t.pose)))
     t = fe.tracks[k0]
     pinned = np.diag([1e-12, 1e-12, 1e-12])
-    if fe.odom is None or t.sweep <= 0:
+    if fe.odom is None or t.sweep <= 0 or fe.standstill:   # a standstill: no motion over the sweep to deskew
         return pinned
     half = 0.5 * t.sweep
     d = fe.odom.relative_poses(t.stamp, np.array([t.stamp + half]))[0]
@@ -578,6 +632,45 @@ def _import_gtsam():
     return gtsam
 
 
+def _calibrated_increment(d, s: float, c) -> np.ndarray:
+    """The base-frame odometry increment d (3,) over path s corrected by c = (scale, curvature per metre,
+    turn scale): heading d_theta (1 + c2) + c1 s, translation (1 + c0) times d's, turned by half the added
+    heading (the chord of the arc)."""
+    dth = c[2] * d[2] + c[1] * s
+    h = 0.5 * dth
+    ch, sh = math.cos(h), math.sin(h)
+    k = 1.0 + c[0]
+    return np.array([k * (ch * d[0] - sh * d[1]), k * (sh * d[0] + ch * d[1]), d[2] + dth])
+
+
+def _calibrated_between(g, d, s: float, T_bl):
+    """GTSAM CustomFactor error on (X_a, X_b, c): Log(m(c)^-1 X_a^-1 X_b), m(c) the calibrated increment in
+    laser coordinates (T_base_laser^-1 d(c) T_base_laser); Jacobians as GTSAM's BetweenFactor (X_a:
+    -Ad(h^-1), X_b: I) and, for c, by forward differences."""
+    Tbl, Tbl_inv = g.Pose2(*T_bl), g.Pose2(*_inverse(T_bl))
+    d = np.asarray(d, float)
+
+    def err(c, hx):
+        return g.Pose2.Logmap(Tbl_inv.compose(g.Pose2(*_calibrated_increment(d, s, c))).compose(Tbl).between(hx))
+
+    def f(this, v, H):
+        keys = this.keys()
+        xa, xb, c = v.atPose2(keys[0]), v.atPose2(keys[1]), v.atVector(keys[2])
+        hx = xa.between(xb)
+        e = err(c, hx)
+        if H is not None:
+            H[0] = -hx.inverse().AdjointMap()
+            H[1] = np.eye(3)
+            J = np.empty((3, 3))
+            for i in range(3):
+                cc = np.array(c, float)
+                cc[i] += 1e-7
+                J[:, i] = (err(cc, hx) - e) / 1e-7
+            H[2] = J
+        return e
+    return f
+
+
 class _Batch:
     """The batch problem over the key scans (scans with a sighting of an included candidate)."""
 
@@ -588,7 +681,18 @@ class _Batch:
         T_bl = g.Pose2(*fe.T_bl)
         self.T_bl_g = T_bl
         use = np.isin(lm_j, included)
-        self.scan_k, self.lm_j, self.obs = scan_k[use], lm_j[use], obs[use]
+        alias = _standstill_alias(fe)
+        self.scan_k, self.lm_j, self.obs = alias[scan_k[use]], lm_j[use], obs[use].copy()
+        if fe.standstill:
+            # a standstill's scans see a beacon through the same rays from the same place: the fit's error
+            # from where the few rays fall on it (bearing) and its bias (range: the fitted centre ~1 mm
+            # nearer at 1 cm noise) are common to them and do not average out. Its n sightings there count
+            # as one (each covariance times n): the frame's beacons no surer than one scan makes them.
+            # (Measured, hall30 held-out seeds: counted as n, 9/150 truths outside their 99.9 % ellipse;
+            # as one in bearing only, 26/150; as one, 0/150.)
+            still = self.scan_k == fe.standstill[0]
+            n_j = np.bincount(self.lm_j[still], minlength=len(fe.lm))
+            self.obs[still, 2:5] *= n_j[self.lm_j[still]][:, None]
         keys = np.unique(self.scan_k)
         first_pose = next(i for i, t in enumerate(fe.tracks) if np.all(np.isfinite(t.pose)))
         if frame_prior is not None:
@@ -601,6 +705,12 @@ class _Batch:
         self.X, self.L = X, Lk
         Ad = _adjoint(_inverse(fe.T_bl))
         has_odom = fe.odom is not None
+        self.C = g.symbol("c", 0)
+        self.calibrated = has_odom and st.calibrate_odometry and len(keys) > 1
+        if self.calibrated:
+            values.insert(self.C, np.zeros(3))
+            graph.add(g.PriorFactorVector(self.C, np.zeros(3), g.noiseModel.Diagonal.Sigmas(
+                np.asarray(st.calibration_sigma, float))))
         for a, k in enumerate(keys):
             pose = fe.tracks[k].pose
             values.insert(X(k), g.Pose2(*_compose(pose, fe.T_bl)))
@@ -608,16 +718,20 @@ class _Batch:
                 continue
             kp = keys[a - 1]
             ta, tb = fe.tracks[kp], fe.tracks[k]
+            t_a = fe.tracks[fe.standstill[-1]].stamp if fe.standstill and kp == fe.standstill[0] else ta.stamp
             if has_odom:
                 d = _between(ta.odom, tb.odom)
                 s, turn = fe.path[k + 1] - fe.path[kp + 1], fe.turn[k + 1] - fe.turn[kp + 1]
-                Q = _odometry_noise(s, turn, tb.stamp - ta.stamp, st)
+                Q = _odometry_noise(s, turn, tb.stamp - t_a, st)
             else:
                 d = np.zeros(3)
                 Q = _odometry_noise(0, 0, tb.stamp - ta.stamp, st) + np.eye(3) * 0.25 * (tb.stamp - ta.stamp) + 1e-6
+            noise = g.noiseModel.Gaussian.Covariance(Ad @ Q @ Ad.T)
+            if has_odom and st.calibrate_odometry:
+                graph.add(g.CustomFactor(noise, [X(kp), X(k), self.C], _calibrated_between(g, d, s, fe.T_bl)))
+                continue
             dl = _compose(_compose(_inverse(fe.T_bl), d), fe.T_bl)
-            graph.add(g.BetweenFactorPose2(X(kp), X(k), g.Pose2(*dl),
-                                           g.noiseModel.Gaussian.Covariance(Ad @ Q @ Ad.T)))
+            graph.add(g.BetweenFactorPose2(X(kp), X(k), g.Pose2(*dl), noise))
         if frame_prior is not None:
             pose0, cov0 = frame_prior
             graph.add(g.PriorFactorPose2(X(first_pose), g.Pose2(*_compose(pose0, fe.T_bl)),
@@ -636,6 +750,10 @@ class _Batch:
         self.anchors = anchors or {}
         for j, (kxy, kcov, robust) in self.anchors.items():
             self._add_anchor(j, kxy, kcov, robust)
+
+    def calibration(self):
+        """The solved odometry calibration c (3,): scale, curvature (rad/m), turn scale; None without."""
+        return np.asarray(self.result.atVector(self.C), float) if self.calibrated else None
 
     def _add_anchor(self, j, kxy, kcov, robust):
         g = self.gtsam
@@ -735,8 +853,34 @@ class _Batch:
 
 # --------------------------------------------------------------------------------------- negative information
 
-def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """How many scans had each point (n, 2) in clear view (module docstring, step 4), at base poses (K, 3)."""
+def _near_views(fe: _FrontEnd, batch: _Batch, poses: np.ndarray, included, pts: np.ndarray, st: SurveySettings):
+    """Per included candidate (near_seen, near_view, r_med) (each (n,)): r_med the median range of its
+    sightings, near_seen its sightings in distinct scans at most r_med away, near_view the scans that had it
+    in clear view at most r_med away. A reflector is detected in nearly every scan nearer than where it is
+    usually detected from; a glint (a spot of a wall or a machine bright only from a few angles) is not,
+    even when it was seen often enough to pass the view test over the detection range."""
+    n = len(included)
+    near_seen, r_med = np.zeros(n, int), np.zeros(n)
+    for q, j in enumerate(included):
+        m = batch.lm_j == j
+        r = batch.obs[m, 0]
+        if not r.size:
+            continue
+        r_med[q] = float(np.median(r))
+        near_seen[q] = len(np.unique(batch.scan_k[m][r <= r_med[q]]))
+    near_view = _view_counts(fe, poses, pts, np.full(n, st.radius), view_range=r_med)
+    if fe.standstill:   # a standstill's scans count as one view (its sightings share one pose variable)
+        still = _view_counts(fe, poses, pts, np.full(n, st.radius), view_range=r_med, scans=fe.standstill)
+        near_view = near_view - still + np.minimum(still, 1)
+    return near_seen, near_view, r_med
+
+
+def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np.ndarray,
+                 view_range=None, scans=None) -> np.ndarray:
+    """How many scans had each point (n, 2) in clear view (module docstring, step 4), at base poses (K, 3);
+    ``view_range`` (n,): count only the scans whose laser is nearer than that to the point (default: where
+    a cylinder of its radius spans one more ray than detection needs, at most ``max_range``); ``scans``: only
+    these scan indices (default all)."""
     lid = fe.lidar
     n_rays = lid.n_rays
     inc = lid.angle_increment
@@ -747,8 +891,11 @@ def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np
     view = np.full(len(points), fe.max_range)
     pos = radii > 0
     view[pos] = np.minimum(view[pos], 0.8 * radii[pos] / math.sin(min(0.5 * (min_pts + 1) * abs(inc), 1.5)))
+    if view_range is not None:
+        view = np.asarray(view_range, float)
     full = lid.full_circle
-    for k, pose in enumerate(poses):
+    for k in (range(len(poses)) if scans is None else scans):
+        pose = poses[k]
         if fe.ranges[k] is None or not np.all(np.isfinite(pose)):
             continue
         L = _compose(pose, fe.T_bl)
@@ -896,13 +1043,18 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         pts = np.array([xy[int(j)] for j in included]).reshape(-1, 2)
         nv = _view_counts(fe, poses, pts, np.full(len(included), st.radius))
         views = dict(zip((int(j) for j in included), nv))
-        for j in included:
+        near_seen, near_view, r_med = _near_views(fe, batch, poses, included, pts, st)
+        for q, j in enumerate(included):
             if int(j) in bad or fe.lm.known[j] >= 0:
                 continue
             seen = n_sight[j]
             if views[int(j)] > 0 and seen < st.min_seen_ratio * views[int(j)]:
                 bad.append(int(j))
                 rejected[int(j)] = f"seen in {seen} of {views[int(j)]} scans that had it in clear view"
+            elif near_view[q] > 0 and near_seen[q] < st.min_seen_ratio * near_view[q]:
+                bad.append(int(j))
+                rejected[int(j)] = (f"seen in {near_seen[q]} of {near_view[q]} scans that had it in clear view "
+                                    f"within {r_med[q]:.1f} m (its median detection range)")
         newly_moved = []
         if known is not None:
             newly_moved = _moved_anchors(batch, anchors, moved_anchor)
@@ -1011,7 +1163,8 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
     cand += cand_extra
     stats = dict(scans=len(fe.tracks), detections=fe.n_detections, sightings=int(len(scan_k)),
                  candidates=int(is_rep.sum()), key_scans=int(len(batch.keys)), factors=int(batch.graph.size()),
-                 rounds=rounds, iterations=int(batch.iterations), final_error=float(batch.error),
+                 rounds=rounds, iterations=int(batch.iterations), standstill_scans=len(fe.standstill),
+                 odometry_calibration=None if batch.calibration() is None else [float(v) for v in batch.calibration()], final_error=float(batch.error),
                  max_range=fe.max_range, min_points=int(fe.detector.min_points),
                  frame_sigma=None if frame_cov is None else [float(v) for v in np.sqrt(np.diag(frame_cov))],
                  seconds_front_end=t_front - t0, seconds_solve=t_solve - t_front, seconds_marginals=t_marg - t_solve,
@@ -1077,16 +1230,25 @@ def _moved_anchors(batch: _Batch, anchors: dict, already: set) -> list:
     return out
 
 
+def _standstill_alias(fe: _FrontEnd) -> np.ndarray:
+    """(K,) the pose variable of each scan: its own index, or the standstill's first scan."""
+    alias = np.arange(max(len(fe.tracks), 1))
+    if fe.standstill:
+        alias[fe.standstill] = fe.standstill[0]
+    return alias
+
+
 def _all_poses(fe: _FrontEnd, batch: _Batch) -> np.ndarray:
-    """T_map_base (K, 3) at every scan: the solved key poses, other scans bridged from the nearest
-    earlier key by the front end's relative motion."""
+    """T_map_base (K, 3) at every scan: the solved key poses (a standstill's scans: its first's), other
+    scans bridged from the nearest earlier key by the front end's relative motion."""
     lp = batch.laser_poses()
     inv_bl = _inverse(fe.T_bl)
     out = np.full((len(fe.tracks), 3), np.nan)
     last_key = None
+    alias = _standstill_alias(fe)
     for k, t in enumerate(fe.tracks):
-        if k in lp:
-            out[k] = _compose(lp[k], inv_bl)
+        if k in lp or alias[k] in lp:
+            out[k] = _compose(lp[int(alias[k])], inv_bl)
             last_key = k
         elif last_key is not None and np.all(np.isfinite(t.pose)):
             rel = _between(fe.tracks[last_key].pose, t.pose)
