@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "beaconloc/fix_terms.hpp"
 #include "beaconloc/pipeline.hpp"
 #include "solve_common.hpp"
 
@@ -82,6 +83,26 @@ nb::dict fix_dict(const ScanFix& f) {
   return d;
 }
 
+/// The fix's terms (fix_terms.hpp) into d: variance_factor, residuals (chi2_rays, dof_rays, chi2_beacons,
+/// dof_beacons) or None, skew (G (3, 2), dpose (3,), skew_cov (3, 3)) or None, pose_out (3,) and cov_out
+/// (3, 3) the reported pose and covariance.
+void put_fix_terms(nb::dict& d, const FixTerms& t) {
+  d["variance_factor"] = t.variance_factor;
+  if (t.has_residuals)
+    d["residuals"] = nb::make_tuple(t.residuals.chi2_rays, t.residuals.dof_rays, t.residuals.chi2_beacons,
+                                    t.residuals.dof_beacons);
+  else
+    d["residuals"] = nb::none();
+  if (t.has_skew)
+    d["skew"] = nb::make_tuple(to_numpy(std::vector<double>(t.skew.G, t.skew.G + 6), {3, 2}),
+                               to_numpy(std::vector<double>(t.skew.dpose, t.skew.dpose + 3), {3}),
+                               to_numpy(std::vector<double>(t.skew_cov, t.skew_cov + 9), {3, 3}));
+  else
+    d["skew"] = nb::none();
+  d["pose_out"] = to_numpy(std::vector<double>{t.pose.x, t.pose.y, t.pose.theta}, {3});
+  d["cov_out"] = to_numpy(std::vector<double>(t.cov.m, t.cov.m + 9), {3, 3});
+}
+
 }  // namespace
 
 void bind_pipeline(nb::module_& m) {
@@ -140,6 +161,76 @@ void bind_pipeline(nb::module_& m) {
           "Localize one scan (raw ranges, any no-return encoding). Returns a dict: x, y, theta, cov (3,3),\n"
           "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
           "n_hypotheses, cost, detections (packed columns: detection_columns), beacon_of_detection (beacon index or -1).")
+      .def(
+          "localize_fix",
+          [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
+             nb::object prior_cov, double time_increment, nb::object velocity, double s00, double s01, double s10,
+             double s11, bool scale_covariance, double z_alpha, double prior_dof) {
+            const int n = self.config().lidar.n_rays;
+            check_shape(ranges, "ranges", {n});
+            InArray inten_arr;
+            const double* inten = optional_intensities(intensities, {n}, inten_arr);
+            Pose2 p;
+            Cov3 P;
+            const Pose2* pp = nullptr;
+            const Cov3* PP = nullptr;
+            if (!prior.is_none()) {
+              const InArray pa = nb::cast<InArray>(prior);
+              check_shape(pa, "prior", {3});
+              const InArray ca = nb::cast<InArray>(prior_cov);
+              check_shape(ca, "prior_cov", {3, 3});
+              p = {pa.data()[0], pa.data()[1], pa.data()[2]};
+              for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
+              pp = &p;
+              PP = &P;
+            }
+            FixTermsOptions opt;
+            opt.scale_covariance = scale_covariance;
+            opt.z_alpha = z_alpha;
+            opt.prior_dof = prior_dof;
+            opt.time_increment = time_increment;
+            opt.n_rays = n;
+            if (!velocity.is_none()) {
+              const nb::tuple u = nb::cast<nb::tuple>(velocity);
+              if (u.size() != 2) throw nb::value_error("velocity: expected (v, omega)");
+              opt.has_velocity = true;
+              opt.velocity[0] = nb::cast<double>(u[0]);
+              opt.velocity[1] = nb::cast<double>(u[1]);
+            }
+            opt.S_u[0] = s00;
+            opt.S_u[1] = s01;
+            opt.S_u[2] = s10;
+            opt.S_u[3] = s11;
+            ScanFix f;
+            FixTerms terms;
+            std::vector<Detection> dets;  // this call's, copied out of the workspace under the lock
+            std::vector<int> assoc;
+            {
+              nb::gil_scoped_release release;
+              std::lock_guard<std::mutex> lock(self.mu);
+              f = self.pipeline.localize(ranges.data(), inten, pp, PP);
+              const PipelineWorkspace& ws = self.pipeline.workspace();
+              dets = ws.detections;
+              assoc = ws.beacon_of_detection;
+              if (f.status != FixStatus::no_fix)
+                terms = fix_terms(f.estimate.pose, f.estimate.cov, dets.data(), assoc.data(),
+                                  static_cast<int>(dets.size()), self.config().beacons, self.config().lidar.T_base_laser,
+                                  opt);
+            }
+            nb::dict d = fix_dict(f);
+            d["detections"] = detection_columns(dets, nullptr);
+            const size_t n_assoc = assoc.size();
+            d["beacon_of_detection"] = to_numpy(std::move(assoc), {n_assoc});
+            if (f.status != FixStatus::no_fix) put_fix_terms(d, terms);
+            return d;
+          },
+          nb::arg("ranges"), nb::arg("intensities").none(), nb::arg("prior").none(), nb::arg("prior_cov").none(),
+          nb::arg("time_increment"), nb::arg("velocity").none(), nb::arg("s00"), nb::arg("s01"), nb::arg("s10"),
+          nb::arg("s11"), nb::arg("scale_covariance"), nb::arg("z_alpha"), nb::arg("prior_dof"),
+          "localize and the fix's a posteriori terms (fix_terms.hpp) in one call: velocity None or a (v, omega)\n"
+          "tuple, S_u = [[s00, s01], [s10, s11]]; z_alpha the normal quantile of the variance tests. The dict of\n"
+          "localize plus, unless no_fix: variance_factor, residuals (4-tuple or None), skew ((G (3, 2), dpose (3,),\n"
+          "skew_cov (3, 3)) or None), pose_out (3,) and cov_out (3, 3): the pose and covariance to report.")
       .def(
           "global_hypotheses",
           [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {

@@ -71,15 +71,21 @@ VARIANCE_PRIOR_DOF = 3.0
 _Z_OF_ALPHA = {0.05: 1.6448536269514722, 0.01: 2.3263478740408408, 0.001: 3.090232306167813}
 
 
+def _normal_quantile(p: float) -> float:
+    """Standard normal quantile of p (0 < p < 1), tabulated for the usual test levels."""
+    z = _Z_OF_ALPHA.get(round(1.0 - p, 12))
+    if z is None:
+        from statistics import NormalDist
+        z = NormalDist().inv_cdf(p)
+    return z
+
+
 def chi2_quantile(p: float, dof: float) -> float:
     """Chi-square quantile of ``dof`` degrees of freedom at probability p (Wilson-Hilferty: dof (1 -
     h + z sqrt(h))^3, h = 2 / (9 dof), z the normal quantile of p; within 3 % for dof >= 1)."""
     if not (0.0 < p < 1.0) or not dof > 0:
         raise ValueError(f"chi2_quantile: need 0 < p < 1 and dof > 0, got p={p!r}, dof={dof!r}")
-    z = _Z_OF_ALPHA.get(round(1.0 - p, 12))
-    if z is None:
-        from statistics import NormalDist
-        z = NormalDist().inv_cdf(p)
+    z = _normal_quantile(p)
     h = 2.0 / (9.0 * dof)
     t = 1.0 - h + z * math.sqrt(h)
     return dof * t ** 3 if t > 0 else 0.0
@@ -516,6 +522,13 @@ class Localizer:
         self._beacon_xy = np.asarray(beacon_map.beacon_xy, float)
         self._beacon_radii = np.asarray(beacon_map.beacon_radii, float)
         self._unknown_velocity_cov = self.settings.unknown_velocity_cov()
+        self._unknown_velocity_cov_list = self._unknown_velocity_cov.ravel().tolist()
+        self._z_alpha = _normal_quantile(1.0 - VARIANCE_TEST_ALPHA)
+        #: True: the variance factor and the skew terms are computed by the compiled core
+        #: (``beaconloc/fix_terms.hpp``, one call with the fix); False: by this module's Python functions
+        #: (:func:`fix_residuals`, :func:`variance_factor`, :func:`skew_sensitivity`), the reference the
+        #: compiled side is tested against (tests/test_fix_terms.py). Both give the same fix to rounding.
+        self.terms_in_core = True
         self._core = _core.ScanLocalizer(geometry, self.detector_config.to_core(), ident,
                                          np.ascontiguousarray(beacons), float(self.settings.prior_gate_chi2),
                                          int(self.settings.min_beacons))
@@ -571,6 +584,8 @@ class Localizer:
                     or np.linalg.eigvalsh(0.5 * (prior_cov + prior_cov.T)).min() >= 0):
                 raise ValueError(f"prior covariance must be symmetric positive semi-definite, got {prior_cov.tolist()}")
             prior_cov = np.ascontiguousarray(prior_cov)
+        if self.terms_in_core:
+            return self._localize_in_core(scan, ranges, inten, prior, prior_cov, velocity, velocity_cov)
         d = self._core.localize(ranges, inten, prior, prior_cov)
         pose, cov = _pose_or_nan(d)
         status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
@@ -603,6 +618,33 @@ class Localizer:
                    n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
                    detections=det, beacon_of_detection=assoc, variance_factor=k, residuals=res,
+                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift)
+
+    def _localize_in_core(self, scan: Scan, ranges, inten, prior, prior_cov, velocity, velocity_cov) -> Fix:
+        """:meth:`localize` (its arguments checked) with the fix's terms computed by the compiled core."""
+        u, S_u = None, self._unknown_velocity_cov_list
+        if scan.time_increment > 0 and velocity is not None:
+            u = (float(velocity[0]), float(velocity[1]))
+            S_u = [0.0] * 4 if velocity_cov is None else np.asarray(velocity_cov, float).reshape(2, 2).ravel().tolist()
+        d = self._core.localize_fix(ranges, inten, prior, prior_cov, float(scan.time_increment), u, *S_u,
+                                    bool(self.settings.scale_covariance), self._z_alpha, VARIANCE_PRIOR_DOF)
+        pose, cov = _pose_or_nan(d)
+        status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
+        k, res = 1.0, (0.0, 0, 0.0, 0)
+        skew_cov, gain, shift = None, None, None
+        if status != "no_fix":
+            pose, cov = d["pose_out"], d["cov_out"]
+            if d["residuals"] is not None:
+                res, k = d["residuals"], d["variance_factor"]
+            if d["skew"] is not None:
+                gain, shift, skew_cov = d["skew"]
+        else:
+            u = None
+        return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=status,
+                   n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
+                   n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
+                   detections=Detections._from_core(d["detections"]),
+                   beacon_of_detection=np.asarray(d["beacon_of_detection"], int), variance_factor=k, residuals=res,
                    velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift)
 
     def global_hypotheses(self, scan: Scan, observations) -> list:
