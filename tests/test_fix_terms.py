@@ -121,3 +121,14 @@ def test_core_fix_terms_equal_the_python_reference_on_a_moving_drive(carry_prior
         shifted += p.skew_shift is not None and bool(np.any(p.skew_shift))
     # --tracker prior deskews by the previous fixes' velocity; --tracker none never shifts the pose
     assert fixed >= 100 and ((shifted >= 10) if carry_prior else (shifted == 0)), (fixed, shifted)
+
+
+def test_prior_covariance_symmetry_check_is_numpys_allclose():
+    from beaconloc.pipeline.localizer import _symmetric
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        a = rng.normal(size=(3, 3)) * 10.0 ** rng.integers(-6, 3)
+        a = a + a.T
+        i, j = rng.integers(0, 3, 2)
+        a[i, j] += rng.choice([0.0, 1e-13, 1e-12, 2e-12, 1e-10, 1e-9, 1e-8]) * (1 + abs(a[j, i]))
+        assert _symmetric(a.ravel().tolist()) == np.allclose(a, a.T, rtol=1e-9, atol=1e-12)

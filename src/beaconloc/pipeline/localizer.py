@@ -349,6 +349,13 @@ class Fix:
         return self.status != "no_fix"
 
 
+def _symmetric(c: list, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
+    """The 3x3 matrix c (9 finite floats, row-major) equals its transpose within numpy.allclose's
+    |c_ij - c_ji| <= atol + rtol |c_ji| (plain floats: numpy's per-call cost is most of a fix's)."""
+    return all(abs(c[3 * i + j] - c[3 * j + i]) <= atol + rtol * abs(c[3 * j + i])
+               for i in range(3) for j in range(3) if i != j)
+
+
 def _positive_definite(c: list) -> bool:
     """The symmetrised 3x3 matrix c (9 floats, row-major) has a Cholesky factor (every pivot > 0)."""
     a00, a01, a02 = c[0], 0.5 * (c[1] + c[3]), 0.5 * (c[2] + c[6])
@@ -579,8 +586,9 @@ class Localizer:
                 raise ValueError(f"prior_cov: expected shape (3, 3), got {prior_cov.shape}")
             if not np.isfinite(prior_cov).all():
                 raise ValueError("prior covariance must be finite")
-            if not np.allclose(prior_cov, prior_cov.T, rtol=1e-9, atol=1e-12) or not (
-                    _positive_definite(prior_cov.ravel().tolist())
+            c = prior_cov.ravel().tolist()
+            if not _symmetric(c) or not (
+                    _positive_definite(c)
                     or np.linalg.eigvalsh(0.5 * (prior_cov + prior_cov.T)).min() >= 0):
                 raise ValueError(f"prior covariance must be symmetric positive semi-definite, got {prior_cov.tolist()}")
             prior_cov = np.ascontiguousarray(prior_cov)
