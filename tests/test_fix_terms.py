@@ -5,7 +5,6 @@ single-scan fix, one call with the fix) equal their Python reference in
 robots standing and moving, single scans with the speed bound (``--tracker none``), with a prior and a
 velocity estimate (``--tracker prior``), the covariance scaled or not, noise matching the model or 3x it."""
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
