@@ -140,7 +140,7 @@ def _odometry_with_gaps_and_jumps():
 
 def test_segments_and_prediction_match_numpy():
     od = OdometryTrack(_odometry_with_gaps_and_jumps())
-    s = TrackerSettings()
+    s = TrackerSettings(systematic=0.0)   # Q_sys is added per scan interval (test below), not per segment
     tr = Tracker(RECT, MODEL, s, odometry=od)
     starts = [(0.5, 1.0, 0.2), (0.6, 1.1, 0.25), (2.0, 0.5, -2.5)]
     cov = np.diag([1e-3, 2e-3, 1e-2])
@@ -161,6 +161,21 @@ def test_segments_and_prediction_match_numpy():
             np.testing.assert_allclose(e.pose, f.pose, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(e.cov, f.cov, rtol=1e-10, atol=1e-18)
     assert jumps == jumps_ref == 2
+
+
+def test_systematic_noise_is_per_interval_not_per_segment():
+    """A straight 1 m drive in 10 odometry segments: Q_sys adds (s d)^2 along the heading once (the
+    scale error is shared by the segments), not 10 (s d / 10)^2."""
+    t = np.linspace(0.0, 1.0, 11)
+    od = np.c_[t, t, np.zeros_like(t), np.zeros_like(t), np.ones_like(t), np.zeros_like(t)]
+    cov = np.diag([1e-6, 1e-6, 1e-6])
+    var = {}
+    for sy in (0.0, 0.03):
+        tr = Tracker(RECT, MODEL, TrackerSettings(systematic=sy), odometry=od)
+        e = tr._new_ekf((0.0, 0.0, 0.0), cov)
+        tr._predict_odometry([e], 0.0, 1.0)
+        var[sy] = e.cov[0, 0]
+    assert var[0.03] - var[0.0] == pytest.approx(0.03 ** 2, rel=1e-9)
 
 
 def test_tracker_predict_counts_jumps_once():

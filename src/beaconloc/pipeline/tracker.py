@@ -15,7 +15,9 @@ Symbols (metres, radians, seconds; REP-103)
                                  scale) a white-noise model cannot hold; s = 0.01 covers a wheel base 1 %
                                  off and a wheel radius 0.3 % off (``simulate.REALISTIC_ODOMETRY``); the
                                  error these cause is correlated along the drive, so it is bounded per
-                                 step rather than modelled - the beacons remove it at every scan
+                                 scan interval (d, dtheta of the whole interval, not per odometry
+                                 segment: k segments share one scale error) - the beacons remove it at
+                                 every scan
     random walk                  with no usable odometry over dt: P += diag(q_p^2 dt, q_p^2 dt, q_th^2 dt),
                                  q_p = ``random_walk_position``, q_th = ``random_walk_heading``
     observations                 detections of the (deskewed) scan: range, bearing (laser frame) and
@@ -23,8 +25,14 @@ Symbols (metres, radians, seconds; REP-103)
                                  (the odometry error model over the detection's time offset tau:
                                  var_th = (k_l |d_l| + k_r |d_r|) / b^2 + (s dth)^2, var_t = (k_l |d_l| +
                                  k_r |d_r|) / 4 + (s |t|)^2 over the motion (t, dth) from the stamp to
-                                 tau; var_bearing += sqrt(n) (var_th + var_t / r^2), var_range +=
-                                 sqrt(n) var_t, n = detections in the scan, for the error they share)
+                                 tau; var_bearing += var_th + var_t / r^2, var_range += var_t)
+    deskew error                 the part of that error all detections of a scan share (a wrong odometry
+                                 scale moves them all the same way) as one pose error delta ~ N(0,
+                                 Q_delta), Q_delta = diag(var_t, var_t, var_th) averaged over the
+                                 scan's detections: association and update run on y = x + delta (prior
+                                 P + Q_delta), then x is conditioned on y: A = P (P + Q_delta)^-1, x+ =
+                                 x + A (y+ - x), P+ = P - A P + A P_y+ A^T (treated as independent per
+                                 detection, 24 detections made a 1.5 m/s drive 10-34 % inconsistent)
     lambda_r, lambda_S           adaptive noise (``adapt_noise``). lambda_r scales the measurement noise:
                                  every observation's 2x2 covariance R enters the update as lambda_r R,
                                  lambda_r the circle fits' own variance factor over the detections of the
@@ -505,10 +513,26 @@ class Tracker:
         number of segments not applied as jumps."""
         s, od = self.settings, self.odometry
         nz = s.odometry_noise
+        th0 = [float(e.pose[2]) for e in ekfs]
         jumps, _ = _core.predict_track([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
-                                       s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, s.systematic,
+                                       s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, 0.0,
                                        s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
                                        s.max_speed, s.max_omega)
+        if s.systematic > 0:
+            # Q_sys on the whole interval's arc, not per odometry segment: a scale error is the same on
+            # every segment, so k segments of d / k each err by s d together, not by s d / sqrt(k)
+            p = od.pose_at(np.array([t0, t1]))
+            rel = _relative(p[0], p[1])
+            dth = float(rel[2])
+            half = 0.5 * dth
+            chord = math.hypot(float(rel[0]), float(rel[1]))
+            d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), float(rel[0]))
+            if math.isfinite(d) and chord / (t1 - t0) <= s.max_speed and abs(dth) / (t1 - t0) <= s.max_omega:
+                q = np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2])
+                for e, th in zip(ekfs, th0):
+                    ca, sa = math.cos(th + half), math.sin(th + half)
+                    G = np.array([[ca, -0.5 * d * sa], [sa, 0.5 * d * ca], [0.0, 1.0]])
+                    e.reset(e.pose, e.cov + G @ q @ G.T)
         return int(jumps)
 
     def _fan(self, scan: Scan):
@@ -586,19 +610,20 @@ class Tracker:
         # The motion between the stamp and a detection's time has the errors of the prediction model:
         # wheel slip (k |d_l|, k |d_r|) and the systematic share s. With var_th = (k_l |d_l| + k_r |d_r|)
         # / b^2 + (s dth)^2 and var_t = (k_l |d_l| + k_r |d_r|) / 4 + (s |t|)^2: var_bearing += var_th +
-        # var_t / r^2, var_range += var_t. The error is shared by the detections of a scan (partly: they
-        # are at different times): entered as independent, each gets sqrt(n) times its variance, between
-        # independent (1) and fully shared (n); chosen on the NEES Monte-Carlo of bench/eval_tracking.py.
+        # var_t / r^2, var_range += var_t for each detection's own part, and the part all detections of
+        # the scan share (a wrong odometry scale moves every deskewed detection the same way) as one
+        # pose error delta of the scan, Q_delta = diag(var_t, var_t, var_th) at the detections' mean
+        # motion, that :meth:`step` conditions on (module docstring, "deskew error").
         st, nz, b = self.settings, self.settings.odometry_noise, self.settings.robot.wheel_base
         dist = np.hypot(rel[:, 0], rel[:, 1])
         dl, dr = np.abs(dist - 0.5 * b * rel[:, 2]), np.abs(dist + 0.5 * b * rel[:, 2])
         slip = nz.k_left * dl + nz.k_right * dr
         var_th = slip / b ** 2 + (st.systematic * rel[:, 2]) ** 2
         var_t = 0.25 * slip + (st.systematic * dist) ** 2
-        n = math.sqrt(len(obs))
         r2 = np.maximum(obs[:, 0], 0.05) ** 2
-        obs[:, 4] += n * (var_th + var_t / r2)
-        obs[:, 2] += n * var_t
+        obs[:, 4] += var_th + var_t / r2
+        obs[:, 2] += var_t
+        self._shared = (scan.stamp, float(np.mean(var_t)), float(np.mean(var_th)))
         return det, obs
 
     def _global(self, obs: np.ndarray, scan: Scan, prior: Optional[_Hyp] = None) -> list[_Hyp]:
@@ -719,8 +744,10 @@ class Tracker:
             self._started = True
         n = len(obs)
         nis_of = {}
+        shared = self._shared_q(stamp) if n else None
         for h in self.hyps:
             if n:
+                prior = self._inflate(h, shared)
                 a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
                 if len(self.hyps) == 1 and self._contradicted(int(np.count_nonzero(a.beacon >= 0)), n):
                     # most detections fail the gate: a tracking failure when the scan explains more
@@ -738,6 +765,7 @@ class Tracker:
                 ok = a.beacon >= 0
                 lm[ok] = self.beacons_xy[a.beacon[ok]]
                 res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
+                self._condition(h, prior)
                 used = res.n_used
                 h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
                 seen = a.beacon[(a.beacon >= 0) & (res.status == 0)]
@@ -786,6 +814,43 @@ class Tracker:
                 events.append("relocalized")
                 return self._row(stamp, events, len(det), fresh=True)
         return self._row(stamp, events, len(det))
+
+    def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
+        """Q_delta (3x3, map frame) of the scan at ``stamp`` (its deskew error shared by all detections), or
+        None without deskew."""
+        sh = getattr(self, "_shared", None)
+        if sh is None or sh[0] != stamp or not (sh[1] > 0 or sh[2] > 0):
+            return None
+        return np.diag([sh[1], sh[1], sh[2]])
+
+    @staticmethod
+    def _inflate(h: _Hyp, Q: Optional[np.ndarray]):
+        """Set the hypothesis to the prior of y = x + delta (pose P + Q_delta) for association and update;
+        returns (x, P, Q) to condition on afterwards, or None."""
+        if Q is None:
+            return None
+        x, P = h.ekf.pose.copy(), h.ekf.cov.copy()
+        h.ekf.reset(x, P + Q)
+        return x, P, Q
+
+    @staticmethod
+    def _condition(h: _Hyp, prior) -> None:
+        """The posterior of x from the updated y (module docstring, "deskew error"): with A = P (P + Q)^-1,
+        x+ = x + A (y+ - x), P+ = P - A P + A P_y A^T (exact for the linear-Gaussian y = x + delta)."""
+        if prior is None:
+            return
+        x, P, Q = prior
+        y, Py = h.ekf.pose, h.ekf.cov
+        try:
+            A = np.linalg.solve(P + Q, P).T      # P (P + Q)^-1, both symmetric
+        except np.linalg.LinAlgError:
+            return
+        e = y - x
+        e[2] = _wrap(e[2])
+        xp = x + A @ e
+        xp[2] = _wrap(xp[2])
+        Pp = P - A @ P + A @ Py @ A.T
+        h.ekf.reset(xp, 0.5 * (Pp + Pp.T))
 
     def _lambda_rays(self) -> float:
         """lambda_r of the module docstring from the ring of the last scans' ray chi-squares."""
