@@ -67,6 +67,18 @@ const double* optional_intensities(const nb::object& intensities, std::initializ
   return holder.data();
 }
 
+/// A prior pose (3,) and its covariance (3, 3) from Python into p, P; false for ``prior=None``.
+bool read_prior(const nb::object& prior, const nb::object& prior_cov, Pose2& p, Cov3& P) {
+  if (prior.is_none()) return false;
+  const InArray pa = nb::cast<InArray>(prior);
+  check_shape(pa, "prior", {3});
+  const InArray ca = nb::cast<InArray>(prior_cov);
+  check_shape(ca, "prior_cov", {3, 3});
+  p = {pa.data()[0], pa.data()[1], pa.data()[2]};
+  for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
+  return true;
+}
+
 nb::dict fix_dict(const ScanFix& f) {
   nb::dict d;
   d["x"] = f.estimate.pose.x;
@@ -127,18 +139,9 @@ void bind_pipeline(nb::module_& m) {
             const double* inten = optional_intensities(intensities, {n}, inten_arr);
             Pose2 p;
             Cov3 P;
-            const Pose2* pp = nullptr;
-            const Cov3* PP = nullptr;
-            if (!prior.is_none()) {
-              const InArray pa = nb::cast<InArray>(prior);
-              check_shape(pa, "prior", {3});
-              const InArray ca = nb::cast<InArray>(prior_cov);
-              check_shape(ca, "prior_cov", {3, 3});
-              p = {pa.data()[0], pa.data()[1], pa.data()[2]};
-              for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
-              pp = &p;
-              PP = &P;
-            }
+            const bool has_prior = read_prior(prior, prior_cov, p, P);
+            const Pose2* pp = has_prior ? &p : nullptr;
+            const Cov3* PP = has_prior ? &P : nullptr;
             ScanFix f;
             std::vector<Detection> dets;  // this call's, copied out of the workspace under the lock
             std::vector<int> assoc;
@@ -172,18 +175,9 @@ void bind_pipeline(nb::module_& m) {
             const double* inten = optional_intensities(intensities, {n}, inten_arr);
             Pose2 p;
             Cov3 P;
-            const Pose2* pp = nullptr;
-            const Cov3* PP = nullptr;
-            if (!prior.is_none()) {
-              const InArray pa = nb::cast<InArray>(prior);
-              check_shape(pa, "prior", {3});
-              const InArray ca = nb::cast<InArray>(prior_cov);
-              check_shape(ca, "prior_cov", {3, 3});
-              p = {pa.data()[0], pa.data()[1], pa.data()[2]};
-              for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
-              pp = &p;
-              PP = &P;
-            }
+            const bool has_prior = read_prior(prior, prior_cov, p, P);
+            const Pose2* pp = has_prior ? &p : nullptr;
+            const Cov3* PP = has_prior ? &P : nullptr;
             FixTermsOptions opt;
             opt.scale_covariance = scale_covariance;
             opt.z_alpha = z_alpha;
