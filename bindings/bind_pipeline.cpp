@@ -67,17 +67,34 @@ const double* optional_intensities(const nb::object& intensities, std::initializ
   return holder.data();
 }
 
-/// A prior pose (3,) and its covariance (3, 3) from Python into p, P; false for ``prior=None``.
-bool read_prior(const nb::object& prior, const nb::object& prior_cov, Pose2& p, Cov3& P) {
-  if (prior.is_none()) return false;
-  const InArray pa = nb::cast<InArray>(prior);
-  check_shape(pa, "prior", {3});
-  const InArray ca = nb::cast<InArray>(prior_cov);
-  check_shape(ca, "prior_cov", {3, 3});
-  p = {pa.data()[0], pa.data()[1], pa.data()[2]};
-  for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
-  return true;
-}
+/// One scan's inputs from Python, checked (ValueError on a bad shape): the ranges (n,), optional
+/// intensities (n,) and an optional prior pose (3,) with its covariance (3, 3). The pointers are null
+/// where None was given; the object keeps the arrays they point into alive.
+struct ScanInput {
+  InArray intensity_holder;
+  const double* intensities = nullptr;
+  Pose2 p{};
+  Cov3 P{};
+  const Pose2* prior = nullptr;
+  const Cov3* prior_cov = nullptr;
+
+  ScanInput(const InArray& ranges, int n, const nb::object& inten, const nb::object& prior_obj,
+            const nb::object& prior_cov_obj) {
+    check_shape(ranges, "ranges", {n});
+    intensities = optional_intensities(inten, {n}, intensity_holder);
+    if (prior_obj.is_none()) return;
+    const InArray pa = nb::cast<InArray>(prior_obj);
+    check_shape(pa, "prior", {3});
+    const InArray ca = nb::cast<InArray>(prior_cov_obj);
+    check_shape(ca, "prior_cov", {3, 3});
+    p = {pa.data()[0], pa.data()[1], pa.data()[2]};
+    for (int i = 0; i < 9; ++i) P.m[i] = ca.data()[i];
+    prior = &p;
+    prior_cov = &P;
+  }
+  ScanInput(const ScanInput&) = delete;  // prior / prior_cov point into this object
+  ScanInput& operator=(const ScanInput&) = delete;
+};
 
 nb::dict fix_dict(const ScanFix& f) {
   nb::dict d;
@@ -134,14 +151,10 @@ void bind_pipeline(nb::module_& m) {
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
              nb::object prior_cov) {
             const int n = self.config().lidar.n_rays;
-            check_shape(ranges, "ranges", {n});
-            InArray inten_arr;
-            const double* inten = optional_intensities(intensities, {n}, inten_arr);
-            Pose2 p;
-            Cov3 P;
-            const bool has_prior = read_prior(prior, prior_cov, p, P);
-            const Pose2* pp = has_prior ? &p : nullptr;
-            const Cov3* PP = has_prior ? &P : nullptr;
+            const ScanInput in(ranges, n, intensities, prior, prior_cov);
+            const double* inten = in.intensities;
+            const Pose2* pp = in.prior;
+            const Cov3* PP = in.prior_cov;
             ScanFix f;
             std::vector<Detection> dets;  // this call's, copied out of the workspace under the lock
             std::vector<int> assoc;
@@ -170,14 +183,10 @@ void bind_pipeline(nb::module_& m) {
              nb::object prior_cov, double time_increment, nb::object velocity, double s00, double s01, double s10,
              double s11, bool scale_covariance, double z_alpha, double prior_dof) {
             const int n = self.config().lidar.n_rays;
-            check_shape(ranges, "ranges", {n});
-            InArray inten_arr;
-            const double* inten = optional_intensities(intensities, {n}, inten_arr);
-            Pose2 p;
-            Cov3 P;
-            const bool has_prior = read_prior(prior, prior_cov, p, P);
-            const Pose2* pp = has_prior ? &p : nullptr;
-            const Cov3* PP = has_prior ? &P : nullptr;
+            const ScanInput in(ranges, n, intensities, prior, prior_cov);
+            const double* inten = in.intensities;
+            const Pose2* pp = in.prior;
+            const Cov3* PP = in.prior_cov;
             FixTermsOptions opt;
             opt.scale_covariance = scale_covariance;
             opt.z_alpha = z_alpha;

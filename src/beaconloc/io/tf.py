@@ -110,16 +110,15 @@ class _Edge:
             self._arr = (t, v)
         return self._arr
 
-    def at(self, stamp: float, tolerance: float) -> Tuple[float, float, float]:
+    def at(self, child: str, stamp: float, tolerance: float) -> Tuple[float, float, float]:
         """The edge at one stamp, in pure Python (a live node's per-scan lookups): interpolated between
         the bracketing samples, the yaw along the shorter arc; the end sample within ``tolerance``."""
         t, v = self.t, self.v
         if self.static:
             return v[0]
         if stamp < t[0] - tolerance or stamp > t[-1] + tolerance:
-            bad = stamp
-            raise TFError(f"transform {self.parent} -> (child) is known from {t[0]:.6f} to {t[-1]:.6f} s, "
-                          f"not at {bad:.6f} s (no extrapolation)")
+            raise TFError(f"transform {self.parent} -> {child} is known from {t[0]:.6f} to {t[-1]:.6f} s, "
+                          f"not at {stamp:.6f} s (no extrapolation)")
         if stamp <= t[0]:
             return v[0]
         if stamp >= t[-1]:
@@ -279,10 +278,7 @@ class TransformBuffer:
             return np.zeros(3)
         x = y = yaw = 0.0
         for child, sign in self._chain_edges(target, source):
-            try:
-                ex, ey, eyaw = self._edges[child].at(stamp, tolerance)
-            except TFError as err:
-                raise TFError(str(err).replace("(child)", child)) from None
+            ex, ey, eyaw = self._edges[child].at(child, stamp, tolerance)
             if sign < 0:  # the inverse of T_parent_child
                 c, s = math.cos(eyaw), math.sin(eyaw)
                 ex, ey, eyaw = -(c * ex + s * ey), s * ex - c * ey, -eyaw
