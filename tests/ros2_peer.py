@@ -232,3 +232,60 @@ class Peer:
             if until(self.received):
                 return
             time.sleep(0.02)
+
+
+# ros_discovery_info (rmw_dds_common), as a ROS 2 graph cache reads it; Gid data is char[24] up to Humble,
+# uint8[16] from Iron on: a layout per size.
+def discovery_types(n: int):
+    @dataclass
+    class DGid(IdlStruct, typename="rmw_dds_common.msg.dds_.Gid_"):
+        data: array[uint8, n]
+
+    @dataclass
+    class DNode(IdlStruct, typename="rmw_dds_common.msg.dds_.NodeEntitiesInfo_"):
+        node_namespace: str
+        node_name: str
+        reader_gid_seq: sequence[DGid]
+        writer_gid_seq: sequence[DGid]
+
+    @dataclass
+    class DParticipant(IdlStruct, typename="rmw_dds_common.msg.dds_.ParticipantEntitiesInfo_"):
+        gid: DGid
+        node_entities_info_seq: sequence[DNode]
+
+    return DGid, DNode, DParticipant
+
+
+def graph(domain_id: int, gid_bytes: int, timeout: float = 15.0, want: str = "beaconloc"):
+    """What a ROS 2 graph cache would learn on ``domain_id``: the first ros_discovery_info sample naming node
+    ``want``, and the DDS built-in topics' view of the participants, publications and subscriptions
+    (GUID bytes -> (participant GUID bytes, topic name), participants: GUID bytes -> USER_DATA)."""
+    from cyclonedds.builtin import (BuiltinDataReader, BuiltinTopicDcpsParticipant, BuiltinTopicDcpsPublication,
+                                    BuiltinTopicDcpsSubscription)
+
+    domain = Domain(domain_id, XML)  # noqa: F841 - the loopback configuration lives as long as this object
+    dp = DomainParticipant(domain_id)
+    _, _, DParticipant = discovery_types(gid_bytes)
+    rel = Policy.Reliability.Reliable(duration(milliseconds=200))
+    r = DataReader(dp, Topic(dp, "ros_discovery_info", DParticipant),
+                   Qos(rel, Policy.Durability.TransientLocal, Policy.History.KeepLast(1)))
+    rp = BuiltinDataReader(dp, BuiltinTopicDcpsParticipant)
+    rw = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+    rr = BuiltinDataReader(dp, BuiltinTopicDcpsSubscription)
+    info, parts, pubs, subs = None, {}, {}, {}
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for s in r.take(N=100):
+            if s.sample_info.valid_data and any(n.node_name == want for n in s.node_entities_info_seq):
+                info = s
+        for s in rp.take(N=1000):
+            parts[s.key.bytes] = bytes(s.qos[Policy.Userdata].data) if Policy.Userdata in s.qos else b""
+        for src, dst in ((rw, pubs), (rr, subs)):
+            for s in src.take(N=1000):
+                dst[s.key.bytes] = (s.participant_key.bytes, s.topic_name)
+        if info is not None and info.gid.data and bytes(info.gid.data[:16]) in parts:
+            mine = bytes(info.gid.data[:16])
+            if sum(p == mine for p, _ in pubs.values()) >= 6 and sum(p == mine for p, _ in subs.values()) >= 5:
+                break
+        time.sleep(0.05)
+    return info, parts, pubs, subs

@@ -162,6 +162,42 @@ def test_type_names_are_ros2_dds_names():
             k for k in T[ros].__dataclass_fields__ if k.isupper() or k == "__msgtype__"}, ros
 
 
+@settings(max_examples=25, deadline=None)
+@given(distro=st.sampled_from([("humble", Stores.ROS2_HUMBLE, 24), ("jazzy", Stores.ROS2_JAZZY, 16)]),
+       gids=st.lists(st.binary(min_size=16, max_size=16), min_size=1, max_size=8),
+       name=st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,12}", fullmatch=True), n_readers=st.integers(0, 7))
+def test_discovery_info_bytes_match_rosbags(distro, gids, name, n_readers):
+    """ros_discovery_info's ParticipantEntitiesInfo, byte for byte with rosbags' CDR of the same distribution:
+    Humble's 24-byte Gid and Iron-and-later's 16-byte Gid (the DDS GUID, then zeros)."""
+    label, store_id, n = distro
+    store = get_typestore(store_id)
+    t = store.types
+    Gid, NodeInfo, PInfo = M.discovery_types(M.gid_bytes(label))
+    assert len(Gid().data) == n
+    pad = [0] * (n - 16)
+    ours = PInfo(gid=Gid(list(gids[0]) + pad), node_entities_info_seq=[NodeInfo(
+        node_namespace="/", node_name=name, reader_gid_seq=[Gid(list(g) + pad) for g in gids[:n_readers]],
+        writer_gid_seq=[Gid(list(g) + pad) for g in gids[n_readers:]])])
+
+    def tgid(g):
+        return t["rmw_dds_common/msg/Gid"](data=np.frombuffer(bytes(g) + bytes(n - 16), np.uint8))
+
+    theirs = t["rmw_dds_common/msg/ParticipantEntitiesInfo"](gid=tgid(gids[0]), node_entities_info_seq=[
+        t["rmw_dds_common/msg/NodeEntitiesInfo"](node_namespace="/", node_name=name,
+                                                 reader_gid_seq=[tgid(g) for g in gids[:n_readers]],
+                                                 writer_gid_seq=[tgid(g) for g in gids[n_readers:]])])
+    a = ours.serialize()
+    b = bytes(store.serialize_cdr(theirs, "rmw_dds_common/msg/ParticipantEntitiesInfo"))
+    assert a == b, f"{label}: cyclonedds {a.hex()} != rosbags {b.hex()}"
+    assert PInfo.__idl_typename__.replace(".", "::") == "rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"
+
+
+def test_gid_sizes_by_distribution():
+    assert [M.gid_bytes(d) for d in ("foxy", "Humble", "iron", "jazzy", "kilted", "rolling")] == [24, 24, 16, 16, 16, 16]
+    with pytest.raises(ValueError, match="16 .* or 24"):
+        M.discovery_types(20)
+
+
 def test_time_round_trip():
     for t in (0.0, 1.5, 1700000000.123456789, -0.25):
         m = M.time_msg(t)
@@ -480,3 +516,39 @@ def test_initialpose_resolves_a_symmetric_layout():
     for p in peer.received["pose"]:
         assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01
         assert _ang(rp.yaw(p.pose.pose.orientation) - truth[2]) < math.radians(0.5)
+
+
+@pytest.mark.parametrize("distro,n", [("humble", 24), ("jazzy", 16)])
+def test_the_node_is_named_in_the_ros2_graph(distro, n):
+    """ros_discovery_info names node ``beaconloc`` in namespace ``/`` with the participant's GUID and exactly
+    the GUIDs of the readers and writers the DDS built-in topics show for that participant (so ``ros2 node
+    list`` / ``ros2 node info`` see it), in the Gid layout of the distribution asked for; the participant
+    carries rmw_cyclonedds's USER_DATA ``enclave=/;``."""
+    d = _domain()
+    proc = _node(d, "--map", ASYM5, "--timeout", "6", "--ros-distro", distro, timeout=6)
+    try:
+        info, parts, pubs, subs = rp.graph(d, n, timeout=20)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert info is not None, "no ros_discovery_info naming beaconloc"
+    assert len(info.gid.data) == n and list(info.gid.data[16:]) == [0] * (n - 16)
+    me = bytes(info.gid.data[:16])
+    assert parts.get(me) == b"enclave=/;", parts.get(me)
+    (node,) = info.node_entities_info_seq
+    assert (node.node_namespace, node.node_name) == ("/", "beaconloc")
+    readers = {bytes(g.data[:16]) for g in node.reader_gid_seq}
+    writers = {bytes(g.data[:16]) for g in node.writer_gid_seq}
+    assert readers == {k for k, (p, _) in subs.items() if p == me}
+    assert writers == {k for k, (p, t) in pubs.items() if p == me and t != "ros_discovery_info"}
+    assert {subs[k][1] for k in readers} == {"rt/scan", "rt/odom", "rt/tf", "rt/tf_static", "rt/initialpose"}
+    assert {pubs[k][1] for k in writers} == {"rt/beaconloc/pose", "rt/tf", "rt/beaconloc/beacons",
+                                            "rt/beaconloc/detections", "rt/diagnostics"}
+
+
+def test_node_name_and_distro_checks():
+    with pytest.raises(ValueError, match="--node-name: a ROS node name"):
+        Ros2Config(node_name="my-node").check()
+    with pytest.raises(ValueError, match="--ros-distro: expected a distribution name"):
+        Ros2Config(ros_distro="humble 2").check()

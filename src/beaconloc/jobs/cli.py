@@ -644,6 +644,11 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
          interface: Optional[str] = typer.Option(None, "--interface", help="Network interface name or address "
                                                  "(default: $CYCLONEDDS_URI if set, else loopback only)."),
          range_sigma: Optional[float] = typer.Option(None, "--range-sigma", help="Range noise (m) per ray."),
+         node_name: Optional[str] = typer.Option(None, "--node-name", help="ROS node name announced on "
+                                                 "ros_discovery_info, as ros2 node list shows it (default beaconloc)."),
+         ros_distro: Optional[str] = typer.Option(None, "--ros-distro", help="The ROS 2 distribution of the peers "
+                                                  "(humble and older: 24-byte Gids in ros_discovery_info; iron and "
+                                                  "later: 16; default $ROS_DISTRO, else jazzy)."),
          max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
          timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a scan."),
          status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
@@ -672,7 +677,8 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
                      pose_topic=pose_topic, base_frame=base_frame, odom_frame=odom_frame, map_frame=map_frame,
                      tracker=tracker, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                      laser_mount=parse_triplet(laser_mount, "--laser-mount"),
-                     transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma)
+                     transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma,
+                     node_name=node_name, ros_distro=ros_distro)
         values.update({k: v for k, v in given.items() if v is not None})
         res = run_ros2(Ros2Config(**values), status=status, max_scans=max_scans, timeout=timeout)
     except ValueError as e:

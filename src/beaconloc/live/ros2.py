@@ -22,7 +22,9 @@ Topics (QoS as ROS 2 drivers, tf2 and AMCL use them; ``docs/ros2.md``)
          local, depth 1 like amcl_pose; only ``ok`` fixes), /tf (map_frame -> odom_frame, re-sent at every
          scan once known), /beaconloc/beacons (visualization_msgs/MarkerArray of the map's beacons,
          transient local), /beaconloc/detections (MarkerArray: the scan's detections in its frame),
-         /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency)
+         /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency),
+         ros_discovery_info (rmw_dds_common/ParticipantEntitiesInfo, no ``rt/`` prefix: the node's name and its
+         readers and writers, for ``ros2 node list``; the Gid layout of ``ros_distro``)
 
 Trackers: ``ekf`` (pipeline.tracker.Tracker fed T_odom_base), ``prior`` (single scans, the previous ``ok``
 fix as the next prior), ``none`` (every scan on its own); default (``None``): ekf once odometry has arrived,
@@ -44,6 +46,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -62,6 +65,8 @@ __all__ = ["Ros2Config", "Ros2Node", "Ros2Result", "TFError", "LOOPBACK_XML", "d
            "load_params", "run_ros2", "ODOM_HOLD", "TRACKERS"]
 
 TRACKERS = ("ekf", "prior", "none")
+_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_DISTRO = re.compile(r"[A-Za-z]+")
 #: How long past its last sample odometry is held for a scan's T_odom_base (s): longer and map -> odom
 #: would carry the robot's motion over the gap.
 ODOM_HOLD = 0.1
@@ -154,6 +159,8 @@ class Ros2Config:
     range_sigma: Optional[float] = None
     lidar: Optional[str] = None              # LiDAR preset for the noise model (default: matched to the scan)
     odom_error: float = 0.01                 # EKF: systematic odometry error share
+    node_name: str = "beaconloc"             # the ROS node name announced on ros_discovery_info
+    ros_distro: Optional[str] = None         # its Gid layout (humble: 24 bytes, later: 16); None: $ROS_DISTRO
 
     def check(self) -> "Ros2Config":
         if not (isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232):
@@ -176,6 +183,12 @@ class Ros2Config:
                 raise ValueError(f"--{name.replace('_', '-')}: empty frame name")
         if _name(self.map_frame) in (_name(self.odom_frame), _name(self.base_frame)):
             raise ValueError(f"--map-frame {self.map_frame!r} must differ from the odom and base frames")
+        if not _NODE_NAME.fullmatch(self.node_name or ""):
+            raise ValueError(f"--node-name: a ROS node name is letters, digits and underscores, not starting "
+                             f"with a digit; got {self.node_name!r}")
+        if self.ros_distro is not None and not _DISTRO.fullmatch(self.ros_distro):
+            raise ValueError(f"--ros-distro: expected a distribution name such as humble or jazzy, "
+                             f"got {self.ros_distro!r}")
         for name in ("initial_pose", "laser_mount"):
             v = getattr(self, name)
             if v is not None and (len(v) != 3 or not all(math.isfinite(float(e)) for e in v)):
@@ -189,7 +202,7 @@ AMCL_PARAMS = {"base_frame_id": "base_frame", "odom_frame_id": "odom_frame", "gl
                "tf_broadcast": "tf_broadcast"}
 #: beaconloc's own parameters accepted in the same file.
 OWN_PARAMS = {"map", "tracker", "laser_mount", "odom_topic", "pose_topic", "domain_id", "range_sigma", "lidar",
-              "odom_error", "interface"}
+              "odom_error", "interface", "node_name", "ros_distro"}
 
 
 def load_params(path) -> Tuple[dict, List[str]]:
@@ -410,7 +423,8 @@ class Ros2Node:
 
         xml, self.config_source = dds_config(self.cfg.interface)
         self._domain = Domain(self.cfg.domain_id, xml) if xml is not None else None
-        dp = self.participant = DomainParticipant(self.cfg.domain_id)
+        # USER_DATA "enclave=/;" as rmw_cyclonedds_cpp announces its participants (the ROS 2 graph reads it)
+        dp = self.participant = DomainParticipant(self.cfg.domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
 
         def topic(name, typ):
             return Topic(dp, "rt/" + name.lstrip("/"), typ)
@@ -431,6 +445,7 @@ class Ros2Node:
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
         self._w_det = DataWriter(dp, topic(self.cfg.detections_topic, M.MarkerArray_), Qos(rel, vol, keep(5)))
         self._w_diag = DataWriter(dp, topic("/diagnostics", M.DiagnosticArray_), Qos(rel, vol, keep(10)))
+        self._announce(dp, Topic, DataWriter, Qos(rel, tl, keep(1)))
         self._ws = WaitSet(dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         self._conds = [ReadCondition(r, mask) for r in self._readers.values()]
@@ -441,6 +456,27 @@ class Ros2Node:
         self._opened = True
         self._publish_beacons()
         return self
+
+    def _announce(self, dp, Topic, DataWriter, qos) -> None:
+        """Name this participant's node on ``ros_discovery_info`` (rmw_dds_common/ParticipantEntitiesInfo:
+        the participant's Gid, the node's name and namespace and the Gids of its readers and writers), as
+        every ROS 2 participant does, so that ``ros2 node list`` and ``ros2 node info`` show it. The topic has
+        no ``rt/`` prefix; QoS reliable, transient local, depth 1 (``rmw_cyclonedds_cpp``)."""
+        from beaconloc.live import ros2_msgs as M
+
+        distro = self.cfg.ros_distro or os.environ.get("ROS_DISTRO", "").strip() or "jazzy"
+        Gid, NodeInfo, ParticipantInfo = M.discovery_types(M.gid_bytes(distro))
+        n = len(Gid().data)
+
+        def gid(entity):
+            return Gid(data=list(entity.guid.bytes) + [0] * (n - 16))
+
+        self.discovery_info = ParticipantInfo(gid=gid(dp), node_entities_info_seq=[NodeInfo(
+            node_namespace="/", node_name=self.cfg.node_name,
+            reader_gid_seq=[gid(r) for r in self._readers.values()],
+            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_diag)])])
+        self._w_discovery = DataWriter(dp, Topic(dp, "ros_discovery_info", ParticipantInfo), qos)
+        self._w_discovery.write(self.discovery_info)
 
     def close(self) -> None:
         if not self._opened:
@@ -453,7 +489,7 @@ class Ros2Node:
             pass
         self._readers = {}
         self._ws = self._conds = None
-        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = None
+        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = self._w_discovery = None
         self.participant = self._domain = None
 
     def matched(self) -> Dict[str, int]:

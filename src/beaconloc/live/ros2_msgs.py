@@ -27,7 +27,7 @@ __all__ = ["Time_", "Duration_", "Header_", "ColorRGBA_", "LaserScan_", "Point_"
            "Transform_", "TransformStamped_", "TFMessage_", "Odometry_", "Marker_", "MarkerArray_",
            "CompressedImage_", "UVCoordinate_", "MeshFile_", "KeyValue_",
            "DiagnosticStatus_", "DiagnosticArray_", "ROS_TYPES", "stamp_of", "time_msg",
-           "yaw_of", "quaternion"]
+           "yaw_of", "quaternion", "GID_BYTES", "gid_bytes", "discovery_types"]
 
 
 def _t(pkg: str, name: str) -> str:
@@ -237,6 +237,51 @@ ROS_TYPES = {
     "visualization_msgs/msg/UVCoordinate": UVCoordinate_, "visualization_msgs/msg/MeshFile": MeshFile_,
     "diagnostic_msgs/msg/KeyValue": KeyValue_, "diagnostic_msgs/msg/DiagnosticStatus": DiagnosticStatus_,
 }
+
+#: The size of rmw_dds_common/msg/Gid's ``data`` (ROS ``char[N]``) by distribution: 24 bytes up to Humble,
+#: 16 from Iron on (``rosbags``' Humble and Jazzy stores). The DDS type name is the same in both, so a node
+#: must use the layout of the distribution it talks to.
+GID_BYTES = {"foxy": 24, "galactic": 24, "humble": 24}
+GID_BYTES_DEFAULT = 16   # iron, jazzy, kilted, lyrical, rolling
+
+
+def gid_bytes(distro: str) -> int:
+    """The Gid size (bytes) of ROS 2 distribution ``distro`` (a name such as ``humble`` or ``jazzy``)."""
+    return GID_BYTES.get(distro.strip().lower(), GID_BYTES_DEFAULT)
+
+
+_DISCOVERY = {}
+
+
+def discovery_types(n_bytes: int):
+    """``(Gid_, NodeEntitiesInfo_, ParticipantEntitiesInfo_)``: the rmw_dds_common messages of the
+    ``ros_discovery_info`` topic, which names a participant's ROS nodes and their readers and writers for
+    the ROS 2 graph (``ros2 node list``, ``ros2 node info``), with a Gid of ``n_bytes`` (16 or 24: see
+    :data:`GID_BYTES`). A Gid is the DDS GUID (16 bytes) followed by zeros, as ``rmw_cyclonedds_cpp`` fills it."""
+    if n_bytes not in (16, 24):
+        raise ValueError(f"a Gid has 16 (Iron and later) or 24 (up to Humble) bytes, not {n_bytes}")
+    if n_bytes in _DISCOVERY:
+        return _DISCOVERY[n_bytes]
+
+    @dataclass
+    class Gid_(IdlStruct, typename=_t("rmw_dds_common", "Gid")):
+        data: array[uint8, n_bytes] = field(default_factory=lambda: [0] * n_bytes)
+
+    @dataclass
+    class NodeEntitiesInfo_(IdlStruct, typename=_t("rmw_dds_common", "NodeEntitiesInfo")):
+        node_namespace: str = "/"       # ROS: string<256>
+        node_name: str = ""             # ROS: string<256>
+        reader_gid_seq: sequence[Gid_] = field(default_factory=list)
+        writer_gid_seq: sequence[Gid_] = field(default_factory=list)
+
+    @dataclass
+    class ParticipantEntitiesInfo_(IdlStruct, typename=_t("rmw_dds_common", "ParticipantEntitiesInfo")):
+        gid: Gid_ = field(default_factory=Gid_)
+        node_entities_info_seq: sequence[NodeEntitiesInfo_] = field(default_factory=list)
+
+    _DISCOVERY[n_bytes] = (Gid_, NodeEntitiesInfo_, ParticipantEntitiesInfo_)
+    return _DISCOVERY[n_bytes]
+
 
 def stamp_of(t: Time_) -> float:
     """A builtin_interfaces/Time in seconds."""
