@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32
+from cyclonedds.idl.types import array, float32, float64, int32, int64, sequence, uint8, uint32, uint64
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -289,3 +289,64 @@ def graph(domain_id: int, gid_bytes: int, timeout: float = 15.0, want: str = "be
                 break
         time.sleep(0.05)
     return info, parts, pubs, subs
+
+
+# AMCL's services as rmw_cyclonedds_cpp carries them: rq/<name>Request, rr/<name>Reply; each sample is an
+# 8-byte client GUID half and an int64 sequence number, then the message. (Member names must equal the node's:
+# two Cyclone DDS Python participants exchange type information and match only assignable types; an
+# rmw_cyclonedds_cpp peer sends none and matches on the type name.)
+@dataclass
+class EmptyReq(IdlStruct, typename="std_srvs.srv.dds_.Empty_Request_"):
+    request_guid: uint64
+    request_seq: int64
+    structure_needs_at_least_one_member: uint8
+
+
+@dataclass
+class EmptyRep(IdlStruct, typename="std_srvs.srv.dds_.Empty_Response_"):
+    request_guid: uint64
+    request_seq: int64
+    structure_needs_at_least_one_member: uint8
+
+
+@dataclass
+class InitialReq(IdlStruct, typename="nav2_msgs.srv.dds_.SetInitialPose_Request_"):
+    request_guid: uint64
+    request_seq: int64
+    pose: PCovStamped
+
+
+@dataclass
+class InitialRep(IdlStruct, typename="nav2_msgs.srv.dds_.SetInitialPose_Response_"):
+    request_guid: uint64
+    request_seq: int64
+    structure_needs_at_least_one_member: uint8
+
+
+class ServiceClient:
+    """A ROS 2 service client on ``dp`` (as rclcpp's over rmw_cyclonedds_cpp): ``call`` writes a request and
+    waits for the reply that echoes its GUID half and sequence number."""
+
+    def __init__(self, dp, name: str, req, rep, guid: int):
+        qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=200)), Policy.Durability.Volatile,
+                  Policy.History.KeepLast(10))
+        self.w = DataWriter(dp, Topic(dp, f"rq/{name}Request", req), qos)
+        self.r = DataReader(dp, Topic(dp, f"rr/{name}Reply", rep), qos)
+        self.req, self.guid, self.seq = req, guid, 0
+
+    def ready(self) -> bool:
+        return bool(self.w.get_matched_subscriptions()) and bool(self.r.get_matched_publications())
+
+    def call(self, timeout: float = 5.0, **fields):
+        self.seq += 1
+        if "pose" in fields:
+            self.w.write(self.req(self.guid, self.seq, fields["pose"]))
+        else:
+            self.w.write(self.req(self.guid, self.seq, 0))
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for s in self.r.take(N=10):
+                if s.sample_info.valid_data and s.request_guid == self.guid and s.request_seq == self.seq:
+                    return s
+            time.sleep(0.01)
+        return None

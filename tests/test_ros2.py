@@ -192,6 +192,28 @@ def test_discovery_info_bytes_match_rosbags(distro, gids, name, n_readers):
     assert PInfo.__idl_typename__.replace(".", "::") == "rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"
 
 
+@settings(max_examples=25, deadline=None)
+@given(guid=st.integers(0, 2 ** 64 - 1), seq=st.integers(-2 ** 63, 2 ** 63 - 1), sec=i32, ns=u32, frame=text,
+       p=st.lists(f64, min_size=7, max_size=7), cov=st.lists(f64, min_size=36, max_size=36))
+def test_service_bytes_are_rmw_cyclonedds_wrapped(guid, seq, sec, ns, frame, p, cov):
+    """A service sample is the client's GUID half (uint64) and sequence number (int64), then the ROS message
+    in plain CDR: set_initial_pose's request is that header then rosbags' PoseWithCovarianceStamped; an
+    Empty request or reply is the header and one zero byte."""
+    head = b"\x00\x01\x00\x00" + guid.to_bytes(8, "little") + seq.to_bytes(8, "little", signed=True)
+    for cls in (M.EmptyRequest_, M.EmptyResponse_, M.SetInitialPoseResponse_):
+        assert cls(request_guid=guid, request_seq=seq).serialize() == head + b"\x00"
+    ours, theirs = _pose_pair(p)
+    msg = M.PoseWithCovarianceStamped_(M.Header_(M.Time_(sec, ns), frame), M.PoseWithCovariance_(ours, cov))
+    ref = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=_pair_header(sec, ns, frame)[1],
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=theirs, covariance=np.array(cov)))
+    body = bytes(STORE.serialize_cdr(ref, "geometry_msgs/msg/PoseWithCovarianceStamped"))[4:]
+    req = M.SetInitialPoseRequest_(request_guid=guid, request_seq=seq, pose=msg)
+    assert req.serialize() == head + body
+    assert M.SetInitialPoseRequest_.deserialize(head + body) == req
+    assert M.SetInitialPoseRequest_.__idl_typename__.replace(".", "::") == "nav2_msgs::srv::dds_::SetInitialPose_Request_"
+
+
 def test_gid_sizes_by_distribution():
     assert [M.gid_bytes(d) for d in ("foxy", "Humble", "iron", "jazzy", "kilted", "rolling")] == [24, 24, 16, 16, 16, 16]
     with pytest.raises(ValueError, match="16 .* or 24"):
@@ -542,9 +564,12 @@ def test_the_node_is_named_in_the_ros2_graph(distro, n):
     writers = {bytes(g.data[:16]) for g in node.writer_gid_seq}
     assert readers == {k for k, (p, _) in subs.items() if p == me}
     assert writers == {k for k, (p, t) in pubs.items() if p == me and t != "ros_discovery_info"}
-    assert {subs[k][1] for k in readers} == {"rt/scan", "rt/odom", "rt/tf", "rt/tf_static", "rt/initialpose"}
+    assert {subs[k][1] for k in readers} == {"rt/scan", "rt/odom", "rt/tf", "rt/tf_static", "rt/initialpose",
+                                             "rq/reinitialize_global_localizationRequest",
+                                             "rq/set_initial_poseRequest"}
     assert {pubs[k][1] for k in writers} == {"rt/beaconloc/pose", "rt/tf", "rt/beaconloc/beacons",
-                                            "rt/beaconloc/detections", "rt/diagnostics"}
+                                            "rt/beaconloc/detections", "rt/diagnostics",
+                                            "rr/reinitialize_global_localizationReply", "rr/set_initial_poseReply"}
 
 
 def test_node_name_and_distro_checks():
@@ -552,3 +577,51 @@ def test_node_name_and_distro_checks():
         Ros2Config(node_name="my-node").check()
     with pytest.raises(ValueError, match="--ros-distro: expected a distribution name"):
         Ros2Config(ros_distro="humble 2").check()
+
+
+def test_amcl_services_set_the_pose_and_reinitialize():
+    """On the symmetric robot-at-factory-lite: scans are ambiguous with no prior; the set_initial_pose service
+    (as Nav2 calls AMCL's) near the truth makes them ok at the true pose; reinitialize_global_localization
+    forgets it, and they are ambiguous again. Each call is answered with its own GUID half and sequence."""
+    d = _domain()
+    m = load_map("robot-at-factory-lite")
+    truth = (0.3, 0.2, 0.5)
+    sim = run(World.from_map(m), lidar_preset("simtwo"), scenario=static_poses([truth], scans_per_pose=9), seed=3)
+    proc = _node(d, "--map", "robot-at-factory-lite", "--tracker", "prior", "--max-scans", "9", "--laser-mount", "0,0,0")
+    peer = rp.Peer(d)
+    guid = 0x1122334455667788
+    set_pose = rp.ServiceClient(peer.dp, "set_initial_pose", rp.InitialReq, rp.InitialRep, guid)
+    reinit = rp.ServiceClient(peer.dp, "reinitialize_global_localization", rp.EmptyReq, rp.EmptyRep, guid + 1)
+    statuses = []
+
+    def send(ks):
+        for k in ks:
+            n = len(peer.received["diag"])
+            peer.w_scan.write(rp.laser_scan(sim.scans[k], 30.0 + 0.2 * k))
+            peer.collect(lambda r: len(r["diag"]) > n, 3)
+            statuses.append(peer.received["diag"][-1].status[0].message)
+
+    try:
+        assert peer.wait_for_node(20)
+        end = time.monotonic() + 10
+        while not (set_pose.ready() and reinit.ready()) and time.monotonic() < end:
+            time.sleep(0.05)
+        send(range(3))
+        cov = [0.0] * 36
+        cov[0] = cov[7] = 0.1 ** 2
+        cov[35] = 0.2 ** 2
+        rep = set_pose.call(pose=rp.PCovStamped(rp.Hdr(rp.stamp(30.5), "map"),
+                                                rp.PCov(rp.P(rp.Pt(0.35, 0.15, 0.0), rp.quat(0.6)), cov)))
+        assert rep is not None and (rep.request_guid, rep.request_seq) == (guid, 1), "set_initial_pose not answered"
+        send(range(3, 6))
+        rep = reinit.call()
+        assert rep is not None and (rep.request_guid, rep.request_seq) == (guid + 1, 1), "reinitialize_global_localization not answered"
+        send(range(6, 9))
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert statuses == ["ambiguous"] * 3 + ["ok"] * 3 + ["ambiguous"] * 3, statuses
+    assert len(peer.received["pose"]) == 3
+    for p in peer.received["pose"]:
+        assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01

@@ -23,6 +23,8 @@ Topics (QoS as ROS 2 drivers, tf2 and AMCL use them; ``docs/ros2.md``)
          scan once known), /beaconloc/beacons (visualization_msgs/MarkerArray of the map's beacons,
          transient local), /beaconloc/detections (MarkerArray: the scan's detections in its frame),
          /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency),
+         services reinitialize_global_localization (std_srvs/Empty: forget the pose, localize globally) and
+         set_initial_pose (nav2_msgs/SetInitialPose: as /initialpose), AMCL's two,
          ros_discovery_info (rmw_dds_common/ParticipantEntitiesInfo, no ``rt/`` prefix: the node's name and its
          readers and writers, for ``ros2 node list``; the Gid layout of ``ros_distro``)
 
@@ -440,6 +442,13 @@ class Ros2Node:
             "tf_static": DataReader(dp, topic("/tf_static", M.TFMessage_), Qos(rel, tl, keep(100))),
             "initialpose": DataReader(dp, topic("/initialpose", M.PoseWithCovarianceStamped_), Qos(rel, vol, keep(10))),
         }
+        # AMCL's two services (rmw_cyclonedds_cpp's request/reply topics; services QoS: reliable, volatile, 10)
+        srv = Qos(rel, vol, keep(10))
+        self._services = {}
+        for name, req, rep in (("reinitialize_global_localization", M.EmptyRequest_, M.EmptyResponse_),
+                               ("set_initial_pose", M.SetInitialPoseRequest_, M.SetInitialPoseResponse_)):
+            self._readers[name] = DataReader(dp, Topic(dp, f"rq/{name}Request", req), srv)
+            self._services[name] = (DataWriter(dp, Topic(dp, f"rr/{name}Reply", rep), srv), rep)
         self._w_pose = DataWriter(dp, topic(self.cfg.pose_topic, M.PoseWithCovarianceStamped_), Qos(rel, tl, keep(1)))
         self._w_tf = DataWriter(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100)))
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
@@ -474,7 +483,8 @@ class Ros2Node:
         self.discovery_info = ParticipantInfo(gid=gid(dp), node_entities_info_seq=[NodeInfo(
             node_namespace="/", node_name=self.cfg.node_name,
             reader_gid_seq=[gid(r) for r in self._readers.values()],
-            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_diag)])])
+            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_diag,
+                                              *(w for w, _ in self._services.values()))])])
         self._w_discovery = DataWriter(dp, Topic(dp, "ros_discovery_info", ParticipantInfo), qos)
         self._w_discovery.write(self.discovery_info)
 
@@ -490,6 +500,7 @@ class Ros2Node:
         self._readers = {}
         self._ws = self._conds = None
         self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = self._w_discovery = None
+        self._services = {}
         self.participant = self._domain = None
 
     def matched(self) -> Dict[str, int]:
@@ -520,6 +531,12 @@ class Ros2Node:
             self._on_odom(msg)
         for msg in self._take(r["initialpose"]):
             self._on_initialpose(msg)
+        for msg in self._take(r["set_initial_pose"]):
+            self._on_initialpose(msg.pose, "set_initial_pose")
+            self._reply("set_initial_pose", msg)
+        for msg in self._take(r["reinitialize_global_localization"]):
+            self._reinitialize()
+            self._reply("reinitialize_global_localization", msg)
         scans = self._take(r["scan"])
         scans.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
         self._pending.extend((m, woke) for m in scans)
@@ -601,12 +618,26 @@ class Ros2Node:
             if self.engine is not None and self.engine.mode == "ekf":
                 self.engine.tracker.odometry = self.track
 
-    def _on_initialpose(self, msg) -> None:
+    def _reply(self, service: str, request) -> None:
+        """Answer a service request: the reply carries the request's client GUID half and sequence number."""
+        writer, reply = self._services[service]
+        writer.write(reply(request_guid=request.request_guid, request_seq=request.request_seq))
+
+    def _reinitialize(self) -> None:
+        """``reinitialize_global_localization`` (AMCL's service): forget the pose; the next scan is localized
+        globally, with no prior (until then map -> odom keeps its last value)."""
+        self.initial = None
+        self.engine, self._engine_key = None, None
+        log.info("global localization reinitialized")
+
+    def _on_initialpose(self, msg, source: str = "/initialpose") -> None:
+        """RViz's ``/initialpose`` or the ``set_initial_pose`` service (a PoseWithCovarianceStamped in the map
+        frame): restart the tracker at that pose, with its covariance when it is a usable one."""
         from beaconloc.live.ros2_msgs import yaw_of
 
         frame = _name(msg.header.frame_id)
         if frame not in ("", _name(self.cfg.map_frame)):
-            self._error("initialpose_frame", f"/initialpose in frame {frame!r}, not {self.cfg.map_frame!r}: ignored")
+            self._error("initialpose_frame", f"{source} in frame {frame!r}, not {self.cfg.map_frame!r}: ignored")
             return
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, yaw_of(p.orientation)])
@@ -614,16 +645,16 @@ class Ros2Node:
         from beaconloc.live.run import _cov_ok
 
         if not np.isfinite(pose).all():
-            self._error("initialpose_bad", "/initialpose: pose not finite: ignored")
+            self._error("initialpose_bad", f"{source}: pose not finite: ignored")
             return
         if not (_cov_ok(cov) and np.all(np.diag(cov) > 0)):
             cov = None
         if self.mode == "none" or self.cfg.tracker == "none":
-            self._error("initialpose_none", "/initialpose ignored: --tracker none carries no prior")
+            self._error("initialpose_none", f"{source} ignored: --tracker none carries no prior")
             return
         self.initial = (pose, cov)
         self.engine, self._engine_key = None, None   # restart at the given pose with the next scan
-        log.info("initial pose %s from /initialpose", pose.round(4).tolist())
+        log.info("initial pose %s from %s", pose.round(4).tolist(), source)
 
     # -- a scan ----------------------------------------------------------------------------------
     def _mount(self, frame: str, stamp: float) -> Optional[tuple]:

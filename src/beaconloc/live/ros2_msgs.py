@@ -20,14 +20,15 @@ import math
 from dataclasses import dataclass, field
 
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32
+from cyclonedds.idl.types import array, float32, float64, int32, int64, sequence, uint8, uint32, uint64
 
 __all__ = ["Time_", "Duration_", "Header_", "ColorRGBA_", "LaserScan_", "Point_", "Vector3_", "Quaternion_",
            "Pose_", "PoseWithCovariance_", "PoseWithCovarianceStamped_", "Twist_", "TwistWithCovariance_",
            "Transform_", "TransformStamped_", "TFMessage_", "Odometry_", "Marker_", "MarkerArray_",
            "CompressedImage_", "UVCoordinate_", "MeshFile_", "KeyValue_",
            "DiagnosticStatus_", "DiagnosticArray_", "ROS_TYPES", "stamp_of", "time_msg",
-           "yaw_of", "quaternion", "GID_BYTES", "gid_bytes", "discovery_types"]
+           "yaw_of", "quaternion", "GID_BYTES", "gid_bytes", "discovery_types",
+           "EmptyRequest_", "EmptyResponse_", "SetInitialPoseRequest_", "SetInitialPoseResponse_"]
 
 
 def _t(pkg: str, name: str) -> str:
@@ -219,6 +220,43 @@ class DiagnosticStatus_(IdlStruct, typename=_t("diagnostic_msgs", "DiagnosticSta
 class DiagnosticArray_(IdlStruct, typename=_t("diagnostic_msgs", "DiagnosticArray")):
     header: Header_ = field(default_factory=Header_)
     status: sequence[DiagnosticStatus_] = field(default_factory=list)
+
+
+# Services, as rmw_cyclonedds_cpp carries them: a request goes on DDS topic ``rq/<service>Request`` and its
+# reply on ``rr/<service>Reply``, types ``<pkg>::srv::dds_::<Srv>_Request_`` / ``_Response_``, each sample
+# the message preceded by a header of two 8-byte fields: the last 8 bytes of the client's GUID
+# (``request_guid``) and the request's sequence number (``request_seq``); the server echoes both in its
+# reply, which is how the client matches it. An empty ROS message has one uint8 member.
+def _s(pkg: str, name: str) -> str:
+    return f"{pkg}.srv.dds_.{name}_"
+
+
+@dataclass
+class EmptyRequest_(IdlStruct, typename=_s("std_srvs", "Empty_Request")):
+    request_guid: uint64 = 0
+    request_seq: int64 = 0
+    structure_needs_at_least_one_member: uint8 = 0
+
+
+@dataclass
+class EmptyResponse_(IdlStruct, typename=_s("std_srvs", "Empty_Response")):
+    request_guid: uint64 = 0
+    request_seq: int64 = 0
+    structure_needs_at_least_one_member: uint8 = 0
+
+
+@dataclass
+class SetInitialPoseRequest_(IdlStruct, typename=_s("nav2_msgs", "SetInitialPose_Request")):
+    request_guid: uint64 = 0
+    request_seq: int64 = 0
+    pose: PoseWithCovarianceStamped_ = field(default_factory=PoseWithCovarianceStamped_)
+
+
+@dataclass
+class SetInitialPoseResponse_(IdlStruct, typename=_s("nav2_msgs", "SetInitialPose_Response")):
+    request_guid: uint64 = 0
+    request_seq: int64 = 0
+    structure_needs_at_least_one_member: uint8 = 0
 
 
 #: ROS 2 type name -> class (the types the node reads or writes and their nested types).
