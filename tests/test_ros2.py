@@ -154,6 +154,54 @@ def test_markers_and_diagnostics_bytes_match_rosbags(sec, ns, frame, ns_, ident,
           "diagnostic_msgs/msg/DiagnosticArray")
 
 
+def _padded(b: bytes) -> bytes:
+    return b + b"\x00" * (-len(b) % 4)      # as DataWriter.write pads a sample
+
+
+@settings(max_examples=40, deadline=None)
+@given(sec=i32, ns=u32, frame=text, child=text, p=st.lists(f64, min_size=7, max_size=7),
+       cov=st.lists(f64, min_size=36, max_size=36), tw=st.lists(f64, min_size=6, max_size=6), n_tf=st.integers(0, 3),
+       vals=st.lists(f32, min_size=7, max_size=7), ranges=st.lists(f32, max_size=40), n_int=st.integers(0, 1))
+def test_direct_cdr_codec_matches_cyclonedds_and_rosbags(sec, ns, frame, child, p, cov, tw, n_tf, vals, ranges, n_int):
+    """ros2_cdr's encoders give rosbags' bytes (padded as DataWriter.write pads them) and its decoders
+    the messages cyclonedds' deserialize gives, on every field."""
+    from beaconloc.live import ros2_cdr as C
+
+    oh, th = _pair_header(sec, ns, frame)
+    op, tp = _pose_pair(p)
+    pose = M.PoseWithCovarianceStamped_(oh, M.PoseWithCovariance_(op, cov))
+    theirs = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=th, pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=tp, covariance=np.array(cov)))
+    assert C.encode_pose(pose) == _padded(bytes(STORE.serialize_cdr(theirs, "geometry_msgs/msg/PoseWithCovarianceStamped")))
+    ts = M.TransformStamped_(oh, child, M.Transform_(M.Vector3_(*p[:3]), M.Quaternion_(*p[3:])))
+    tfm = M.TFMessage_([ts] * n_tf)
+    assert C.encode_tf(tfm) == _padded(tfm.serialize())
+    assert C.decode(tfm.serialize(), M.TFMessage_) == tfm
+    odom = M.Odometry_(oh, child, M.PoseWithCovariance_(op, cov),
+                       M.TwistWithCovariance_(M.Twist_(M.Vector3_(*tw[:3]), M.Vector3_(*tw[3:])), cov[::-1]))
+    assert C.decode(odom.serialize(), M.Odometry_) == odom
+    scan = M.LaserScan_(oh, *vals, ranges, ranges if n_int else [])
+    b = scan.serialize()
+    assert C.decode(b, M.LaserScan_) == M.LaserScan_.deserialize(b)
+    assert C.decode(_padded(b), M.LaserScan_) == M.LaserScan_.deserialize(b)
+
+
+def test_direct_cdr_decoder_leaves_malformed_and_other_samples_to_cyclonedds():
+    from beaconloc.live import ros2_cdr as C
+
+    scan = M.LaserScan_(M.Header_(M.Time_(3, 5), "laser"), 0.0, 1.0, 0.5, 0.0, 0.1, 0.1, 8.0, [1.0, 2.0, 3.0], [])
+    b = scan.serialize()
+    assert C.decode(b, M.LaserScan_) == M.LaserScan_.deserialize(b)
+    cut = b[:-12]     # the ranges' count promises more than the sample holds: cyclonedds' own error
+    with pytest.raises(Exception) as direct:
+        C.decode(cut, M.LaserScan_)
+    with pytest.raises(Exception) as theirs:
+        M.LaserScan_.deserialize(cut)
+    assert type(direct.value) is type(theirs.value)
+    ip = M.PoseWithCovarianceStamped_(M.Header_(M.Time_(1, 2), "map"))   # no direct decoder: deserialize
+    assert C.decode(ip.serialize(), M.PoseWithCovarianceStamped_) == ip
+
+
 def test_type_names_are_ros2_dds_names():
     for ros, cls in M.ROS_TYPES.items():
         pkg, _, name = ros.split("/")

@@ -422,7 +422,8 @@ class Ros2Node:
         self._readers = {
             "scan": DataReader(dp, topic(self.cfg.scan_topic, M.LaserScan_), Qos(be, vol, keep(20))),
             "odom": DataReader(dp, topic(self.cfg.odom_topic, M.Odometry_), Qos(be, vol, keep(200))),
-            "tf": DataReader(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100))),
+            # /tf without this participant's own map -> odom (each would be read back and decoded to be skipped)
+            "tf": DataReader(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100), Policy.IgnoreLocal.Participant)),
             "tf_static": DataReader(dp, topic("/tf_static", M.TFMessage_), Qos(rel, tl, keep(100))),
             "initialpose": DataReader(dp, topic("/initialpose", M.PoseWithCovarianceStamped_), Qos(rel, vol, keep(10))),
         }
@@ -431,6 +432,11 @@ class Ros2Node:
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
         self._w_det = DataWriter(dp, topic(self.cfg.detections_topic, M.MarkerArray_), Qos(rel, vol, keep(5)))
         self._w_diag = DataWriter(dp, topic("/diagnostics", M.DiagnosticArray_), Qos(rel, vol, keep(10)))
+        self._types = {"scan": M.LaserScan_, "odom": M.Odometry_, "tf": M.TFMessage_, "tf_static": M.TFMessage_,
+                       "initialpose": M.PoseWithCovarianceStamped_}
+        from beaconloc.live import ros2_cdr
+
+        self._cdr, self._raw = ros2_cdr, ros2_cdr.RawIO()
         self._ws = WaitSet(dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         self._conds = [ReadCondition(r, mask) for r in self._readers.values()]
@@ -466,25 +472,24 @@ class Ros2Node:
                 out[k] = -1
         return out
 
-    @staticmethod
-    def _take(reader) -> list:
-        return [s for s in reader.take(N=256) if getattr(s, "sample_info", None) is None or s.sample_info.valid_data]
+    def _take(self, name: str) -> list:
+        """The valid samples waiting on reader ``name``, decoded (ros2_cdr: direct XCDR1 decoders)."""
+        return self._raw.take(self._readers[name], self._types[name])
 
     def spin_once(self, timeout: float = 0.1) -> int:
         """Wait up to ``timeout`` s for data, handle all of it; the number of scans answered. A scan waits
         (at most :data:`ODOM_WAIT` s) for the odometry that covers it (see :meth:`_ready`)."""
         self._ws.wait(self._duration(seconds=min(timeout, 0.005) if self._pending else timeout))
         woke = time.perf_counter()
-        r = self._readers
-        for msg in self._take(r["tf_static"]):
+        for msg in self._take("tf_static"):
             self._on_tf(msg, static=True)
-        for msg in self._take(r["tf"]):
+        for msg in self._take("tf"):
             self._on_tf(msg, static=False)
-        for msg in self._take(r["odom"]):
+        for msg in self._take("odom"):
             self._on_odom(msg)
-        for msg in self._take(r["initialpose"]):
+        for msg in self._take("initialpose"):
             self._on_initialpose(msg)
-        scans = self._take(r["scan"])
+        scans = self._take("scan")
         scans.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
         self._pending.extend((m, woke) for m in scans)
         done = 0
@@ -668,7 +673,7 @@ class Ros2Node:
                 pose=M.PoseWithCovariance_(pose=M.Pose_(position=M.Point_(float(fix.pose[0]), float(fix.pose[1]), 0.0),
                                                         orientation=M.quaternion(float(fix.pose[2]))),
                                            covariance=_cov6(fix.cov)))
-            self._w_pose.write(pose)
+            self._raw.write(self._w_pose, pose, self._cdr.encode_pose)
             T_odom_base = self._odom_base(stamp)
             if T_odom_base is not None:
                 self.last_tf = np.array(_compose(tuple(fix.pose), _invert(tuple(T_odom_base))))
@@ -679,7 +684,7 @@ class Ros2Node:
                 child_frame_id=self.cfg.odom_frame,
                 transform=M.Transform_(translation=M.Vector3_(float(t[0]), float(t[1]), 0.0),
                                        rotation=M.quaternion(float(t[2])))))
-            self._w_tf.write(M.TFMessage_(transforms=out))
+            self._raw.write(self._w_tf, M.TFMessage_(transforms=out), self._cdr.encode_tf)
         if built:     # the scan that built the localizer for this LiDAR (once, and after /initialpose)
             self.setups.append(time.perf_counter() - woke)
         else:
