@@ -102,6 +102,10 @@ class UpdateResult:
 
 def as_pose(value, name: str = "pose") -> np.ndarray:
     """A finite (3,) float array (x, y, theta) or ValueError."""
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64 and value.flags.c_contiguous:
+        if not all(map(math.isfinite, value.tolist())):   # the common case without numpy's reductions
+            raise ValueError(f"{name} must be finite, got {value.tolist()}")
+        return value
     a = np.asarray(value, dtype=np.float64).reshape(-1) if np.ndim(value) <= 1 else None
     if a is None or a.shape != (3,):
         raise ValueError(f"{name} must be 3 numbers (x, y, theta), got shape {np.shape(value)}")

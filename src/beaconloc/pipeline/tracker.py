@@ -289,6 +289,11 @@ def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = Diff
 
 def _relative(a, b):
     """T_a^-1 T_b for poses (..., 3) (heading not wrapped)."""
+    if np.ndim(a) == 1 and np.ndim(b) == 1:    # one pair (the prediction's, the row's): floats
+        (ax, ay, at), (bx, by, bt) = np.asarray(a, float).tolist(), np.asarray(b, float).tolist()
+        c, s = math.cos(at), math.sin(at)
+        dx, dy = bx - ax, by - ay
+        return np.array([c * dx + s * dy, -s * dx + c * dy, bt - at])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
     return np.stack([c * dx + s * dy, -s * dx + c * dy, b[..., 2] - a[..., 2]], axis=-1)
@@ -396,7 +401,10 @@ class OdometryTrack:
         self.columns()
         if t.size == 0:
             return np.zeros(t.shape + (3,))
-        lo, hi = np.searchsorted(self.t, [np.nanmin(t), np.nanmax(t)])
+        t_lo, t_hi = t.min(), t.max()     # nanmin / nanmax cost 4x more; they are needed only with a NaN
+        if math.isnan(t_lo):
+            t_lo, t_hi = np.nanmin(t), np.nanmax(t)
+        lo, hi = np.searchsorted(self.t, [t_lo, t_hi])
         a, b = max(int(lo) - 1, 0), min(int(hi) + 1, self.t.size)     # the samples around the queries
         return np.stack([np.interp(t, self.t[a:b], c[a:b]) for c in self._cols], axis=-1)
 
@@ -623,7 +631,7 @@ class Tracker:
         r2 = np.maximum(obs[:, 0], 0.05) ** 2
         obs[:, 4] += var_th + var_t / r2
         obs[:, 2] += var_t
-        self._shared = (scan.stamp, float(np.mean(var_t)), float(np.mean(var_th)))
+        self._shared = (scan.stamp, float(var_t.sum() / var_t.size), float(var_th.sum() / var_th.size))  # np.mean
         return det, obs
 
     def _global(self, obs: np.ndarray, scan: Scan, prior: Optional[_Hyp] = None) -> list[_Hyp]:
@@ -712,7 +720,7 @@ class Tracker:
         f = self.map.field
         if f is None:
             return True
-        x, y = float(h.ekf.pose[0]), float(h.ekf.pose[1])
+        x, y, _ = h.ekf.pose.tolist()
         return bool(f.contains(x, y, margin=self.settings.field_margin))
 
     # -- one scan --------------------------------------------------------------------------------
@@ -767,7 +775,8 @@ class Tracker:
                 res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
                 self._condition(h, prior)
                 used = res.n_used
-                h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
+                used_nis = np.where((res.status == 0) & ~np.isnan(res.nis), res.nis, 0.0)   # np.nansum's terms
+                h.score += float(used_nis.sum()) + s.gate * (n - used)
                 seen = a.beacon[(a.beacon >= 0) & (res.status == 0)]
                 nis_of[id(h)] = res.nis[res.status == 0]
             else:
@@ -829,7 +838,7 @@ class Tracker:
         returns (x, P, Q) to condition on afterwards, or None."""
         if Q is None:
             return None
-        x, P = h.ekf.pose.copy(), h.ekf.cov.copy()
+        x, P = h.ekf.pose, h.ekf.cov      # fresh arrays from the compiled filter (no copy needed)
         h.ekf.reset(x, P + Q)
         return x, P, Q
 
@@ -860,12 +869,15 @@ class Tracker:
 
     def _learn_rays(self, det: Detections) -> None:
         """Add a scan's circle-fit chi-squares to the ring and raise lambda to lambda_r."""
-        k = np.maximum(np.asarray(det.n_points, float) - 2.0, 0.0)
-        rms = np.asarray(det.rms_residual, float)
-        good = np.isfinite(rms) & (k > 0)
-        if not good.any():
+        chi2 = dof = 0.0
+        good = False
+        for n_pts, rms in zip(np.asarray(det.n_points, float).tolist(), np.asarray(det.rms_residual, float).tolist()):
+            k = max(n_pts - 2.0, 0.0)
+            if math.isfinite(rms) and k > 0:
+                chi2, dof, good = chi2 + rms ** 2 * k, dof + k, True
+        if not good:
             return
-        self._rays[self._n_rays % self._rays.shape[0]] = (float(np.sum(rms[good] ** 2 * k[good])), float(k[good].sum()))
+        self._rays[self._n_rays % self._rays.shape[0]] = (chi2, dof)
         self._n_rays += 1
         self.noise_scale = max(self._lambda_rays(), 1.0)
 
