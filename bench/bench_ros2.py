@@ -11,6 +11,8 @@ paced in real time) and reads back the poses. Two runs:
 
 Columns: scans published / answered by the node / poses received; the node's latency p50 and p99 (from the
 wake-up that found the scan ready to the pose and map -> odom written) and its wait for odometry (p99);
+``cpu50`` / ``cpu99``: the node thread's CPU time over the same span (the latency minus the time other
+processes held the core: on a loaded machine the tail of the latency is the scheduler's, not the node's);
 position and heading error p95 against the truth; ``out99.9``: the share of poses whose truth lies outside
 the 99.9 % ellipsoid of the reported (x, y, yaw) covariance (chi-square 3 dof, 16.27), expected 0.1 %.
 """
@@ -133,7 +135,10 @@ def bench_static(domain):
     out, err = proc.communicate(timeout=30)
     time.sleep(0.2)
     side.drain()
-    e, n_out = _score(side.poses, lambda t: poses[int(round((t - t0) / 0.05))])
+    def truth_of(t):    # None: a pose of no scan sent here (another participant on the same domain)
+        k = int(round((t - t0) / 0.05))
+        return poses[k] if 0 <= k < len(poses) else None
+    e, n_out = _score(side.poses, truth_of)
     return 60, out, e, n_out, len(side.poses)
 
 
@@ -177,21 +182,21 @@ def main() -> int:
     for name, fn in (("static", lambda d: bench_static(d)), ("drive", lambda d: bench_drive(d, a.seconds))):
         d = random.randint(1, 232)
         n, out, e, n_out, n_poses = fn(d)
-        mt = re.search(r"^(\d+) scans:.*latency p50 ([\d.]+) ms p99 ([\d.]+) ms \(waiting for odometry: p99 ([\d.]+) ms\)",
-                       out)
+        mt = re.search(r"^(\d+) scans:.*latency p50 ([\d.]+) ms p99 ([\d.]+) ms \(waiting for odometry: p99 ([\d.]+) "
+                       r"ms(?:; CPU time p50 ([\d.]+) ms p99 ([\d.]+) ms)?\)", out)
         if mt is None:
             print(f"{name}: node output not understood: {out!r}")
             return 1
         rows.append((name, n, int(mt.group(1)), n_poses, float(mt.group(2)), float(mt.group(3)), float(mt.group(4)),
                      np.percentile(e[:, 0], 95) * 1000 if len(e) else math.nan,
                      np.degrees(np.percentile(e[:, 1], 95)) if len(e) else math.nan,
-                     100.0 * n_out / max(len(e), 1)))
+                     100.0 * n_out / max(len(e), 1), float(mt.group(5) or math.nan), float(mt.group(6) or math.nan)))
         print(f"{name}: {out.strip()}", flush=True)
     print(f"\n{'run':8s} {'sent':>5s} {'answered':>8s} {'poses':>5s} {'p50 ms':>7s} {'p99 ms':>7s} {'wait99':>7s} "
-          f"{'pos95 mm':>8s} {'yaw95 deg':>9s} {'out99.9 %':>9s}")
+          f"{'pos95 mm':>8s} {'yaw95 deg':>9s} {'out99.9 %':>9s} {'cpu50 ms':>8s} {'cpu99 ms':>8s}")
     for r in rows:
         print(f"{r[0]:8s} {r[1]:5d} {r[2]:8d} {r[3]:5d} {r[4]:7.2f} {r[5]:7.2f} {r[6]:7.2f} {r[7]:8.2f} {r[8]:9.3f} "
-              f"{r[9]:9.2f}")
+              f"{r[9]:9.2f} {r[10]:8.2f} {r[11]:8.2f}")
     return 0
 
 

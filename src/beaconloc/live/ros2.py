@@ -379,6 +379,7 @@ class Ros2Node:
         self.latencies: List[float] = []       # s: from a scan's being ready (arrived, odometry in) to its pose out
         self.setups: List[float] = []         # s: the same for the scans that built a localizer (not in latencies)
         self.waits: List[float] = []           # s: from a scan's arrival to its being ready (waiting for odometry)
+        self.cpu: List[float] = []             # s: this thread's CPU time over each latency (the rest: other processes ran)
         self._pending: list = []               # (LaserScan_, arrival) waiting for odometry
         self.n_scans = 0
         self.last_fix: Optional[Fix] = None
@@ -480,7 +481,7 @@ class Ros2Node:
         """Wait up to ``timeout`` s for data, handle all of it; the number of scans answered. A scan waits
         (at most :data:`ODOM_WAIT` s) for the odometry that covers it (see :meth:`_ready`)."""
         self._ws.wait(self._duration(seconds=min(timeout, 0.005) if self._pending else timeout))
-        woke = time.perf_counter()
+        woke, self._woke_cpu = time.perf_counter(), time.thread_time()
         for msg in self._take("tf_static"):
             self._on_tf(msg, static=True)
         for msg in self._take("tf"):
@@ -689,8 +690,9 @@ class Ros2Node:
             self.setups.append(time.perf_counter() - woke)
         else:
             self.latencies.append(time.perf_counter() - woke)
+            self.cpu.append(time.thread_time() - self._woke_cpu)
         if len(self.latencies) > 100000:
-            del self.latencies[:50000], self.waits[:50000]
+            del self.latencies[:50000], self.waits[:50000], self.cpu[:50000]
         self._publish_detections(msg, fix)
         self._publish_diagnostics(msg.header.stamp, fix)
 
@@ -744,8 +746,11 @@ class Ros2Node:
             return {}
         lat = np.asarray(self.latencies[-10000:]) * 1e3
         wait = np.asarray(self.waits[-10000:]) * 1e3
+        cpu = np.asarray(self.cpu[-10000:]) * 1e3
         return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
-                "last": float(lat[-1]), "wait_p99": float(np.percentile(wait, 99)) if wait.size else 0.0}
+                "last": float(lat[-1]), "wait_p99": float(np.percentile(wait, 99)) if wait.size else 0.0,
+                "cpu_p50": float(np.percentile(cpu, 50)) if cpu.size else math.nan,
+                "cpu_p99": float(np.percentile(cpu, 99)) if cpu.size else math.nan}
 
     def status_line(self) -> str:
         c, lat = self.counts, self.latency_ms()
@@ -798,7 +803,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     c, lat = node.counts, node.latency_ms()
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
-                  f"{lat['wait_p99']:.2f} ms)" if lat else "")
+                  f"{lat['wait_p99']:.2f} ms; CPU time p50 {lat['cpu_p50']:.2f} ms p99 {lat['cpu_p99']:.2f} ms)"
+                  if lat else "")
                + (f"; set-up {max(node.setups) * 1e3:.1f} ms on {len(node.setups)} scan(s)" if node.setups else "")
                + ("; " + ", ".join(f"{k} {v}" for k, v in sorted(node.errors.items())) if node.errors else "")
                + (f" (last: {node.last_error})" if node.last_error else ""))
