@@ -258,6 +258,16 @@ def test_transform_cache_yaw_across_pi_and_pruning():
     assert tf.parent("base") == "map" and tf.latest("map", "base") == 9.5
 
 
+@settings(max_examples=100, deadline=None)
+@given(a=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3), b=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3))
+def test_compose_invert_on_floats_match_the_tf_module(a, b):
+    from beaconloc.io.tf import compose, invert
+
+    np.testing.assert_allclose(_compose(a, b), compose(a, b), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(_invert(a), invert(a), rtol=1e-12, atol=1e-9)
+    assert -math.pi < _compose(a, b)[2] <= math.pi and -math.pi < _invert(a)[2] <= math.pi
+
+
 def test_compose_invert():
     a = (1.0, 2.0, 0.7)
     assert np.allclose(_compose(a, _invert(a)), [0, 0, 0], atol=1e-12)

@@ -51,7 +51,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from beaconloc.io.tf import TFError, TransformBuffer, compose, frame_name, invert
+from beaconloc.io.tf import TFError, TransformBuffer, frame_name
 from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.model.scan import Scan
 from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
@@ -110,12 +110,26 @@ def _name(frame: str) -> str:
     return frame_name(frame)
 
 
+def _wrap1(a: float) -> float:
+    """One angle wrapped to (-pi, pi] (beaconloc.io.tf.wrap on a float)."""
+    w = (a + math.pi) % (2 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w
+
+
 def _compose(a, b) -> Tuple[float, float, float]:
-    return tuple(float(v) for v in compose(a, b))
+    """T_a_c = T_a_b * T_b_c of two (x, y, yaw) (beaconloc.io.tf.compose on floats: numpy's per-call
+    overhead on 3-vectors was 0.1 ms of each scan's path)."""
+    ax, ay, at = (float(v) for v in a)
+    bx, by, bt = (float(v) for v in b)
+    c, s = math.cos(at), math.sin(at)
+    return ax + c * bx - s * by, ay + s * bx + c * by, _wrap1(at + bt)
 
 
 def _invert(a) -> Tuple[float, float, float]:
-    return tuple(float(v) for v in invert(a))
+    """T_b_a from T_a_b (beaconloc.io.tf.invert on floats)."""
+    ax, ay, at = (float(v) for v in a)
+    c, s = math.cos(at), math.sin(at)
+    return -(c * ax + s * ay), -(-s * ax + c * ay), _wrap1(-at)
 
 
 def _tf_add(buf: TransformBuffer, parent, child, stamp, x, y, yaw, static: bool = False) -> bool:
