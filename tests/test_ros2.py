@@ -202,6 +202,21 @@ def test_direct_cdr_decoder_leaves_malformed_and_other_samples_to_cyclonedds():
     assert C.decode(ip.serialize(), M.PoseWithCovarianceStamped_) == ip
 
 
+def test_engine_carries_the_ekf_pose_over_to_a_new_engine():
+    """A new LiDAR geometry or mount in EKF mode starts the next engine at the EKF's pose (it called the
+    tracker's ``best`` property as a method: a TypeError that stopped the node)."""
+    from beaconloc.pipeline.localizer import LocalizerSettings
+
+    m = load_map(ASYM5)
+    lidar = lidar_preset("simtwo")
+    eng = ros2._Engine(m, lidar, LocalizerSettings(), "ekf", None, np.array([1.0, 0.5, 0.3]), None, 0.01)
+    pose, cov = eng.last_pose()
+    np.testing.assert_allclose(pose, [1.0, 0.5, 0.3])
+    assert cov.shape == (3, 3) and np.all(np.diag(cov) > 0)
+    eng.tracker.hyps = []
+    assert eng.last_pose() is None
+
+
 def test_type_names_are_ros2_dds_names():
     for ros, cls in M.ROS_TYPES.items():
         pkg, _, name = ros.split("/")

@@ -335,8 +335,8 @@ class _Engine:
 
     def last_pose(self):
         if self.mode == "ekf":
-            b = self.tracker.best() if self.tracker.hyps else None
-            return None if b is None else (b.ekf.pose.copy(), b.ekf.cov.copy())
+            b = self.tracker.best     # (pose, cov) of the best hypothesis, or None (a property)
+            return None if b is None else (b[0].copy(), b[1].copy())
         return None if self.live.prior is None else (self.live.prior.copy(), self.live.prior_cov.copy())
 
 
