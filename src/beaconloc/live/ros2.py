@@ -56,7 +56,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from beaconloc.io.tf import TFError, TransformBuffer, compose, frame_name, invert
+from beaconloc.io.tf import TFError, TransformBuffer, frame_name
 from beaconloc.model.maps import check_initial_pose, load_map
 from beaconloc.model.scan import Scan
 from beaconloc.pipeline.localizer import Fix, Localizer, LocalizerSettings
@@ -117,12 +117,26 @@ def _name(frame: str) -> str:
     return frame_name(frame)
 
 
+def _wrap1(a: float) -> float:
+    """One angle wrapped to (-pi, pi] (beaconloc.io.tf.wrap on a float)."""
+    w = (a + math.pi) % (2 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w
+
+
 def _compose(a, b) -> Tuple[float, float, float]:
-    return tuple(float(v) for v in compose(a, b))
+    """T_a_c = T_a_b * T_b_c of two (x, y, yaw) (beaconloc.io.tf.compose on floats: numpy's per-call
+    overhead on 3-vectors was 0.1 ms of each scan's path)."""
+    ax, ay, at = (float(v) for v in a)
+    bx, by, bt = (float(v) for v in b)
+    c, s = math.cos(at), math.sin(at)
+    return ax + c * bx - s * by, ay + s * bx + c * by, _wrap1(at + bt)
 
 
 def _invert(a) -> Tuple[float, float, float]:
-    return tuple(float(v) for v in invert(a))
+    """T_b_a from T_a_b (beaconloc.io.tf.invert on floats)."""
+    ax, ay, at = (float(v) for v in a)
+    c, s = math.cos(at), math.sin(at)
+    return -(c * ax + s * ay), -(-s * ax + c * ay), _wrap1(-at)
 
 
 def _tf_add(buf: TransformBuffer, parent, child, stamp, x, y, yaw, static: bool = False) -> bool:
@@ -336,8 +350,8 @@ class _Engine:
 
     def last_pose(self):
         if self.mode == "ekf":
-            b = self.tracker.best() if self.tracker.hyps else None
-            return None if b is None else (b.ekf.pose.copy(), b.ekf.cov.copy())
+            b = self.tracker.best     # (pose, cov) of the best hypothesis, or None (a property)
+            return None if b is None else (b[0].copy(), b[1].copy())
         return None if self.live.prior is None else (self.live.prior.copy(), self.live.prior_cov.copy())
 
 
@@ -394,6 +408,7 @@ class Ros2Node:
         self.latencies: List[float] = []       # s: from a scan's being ready (arrived, odometry in) to its pose out
         self.setups: List[float] = []         # s: the same for the scans that built a localizer (not in latencies)
         self.waits: List[float] = []           # s: from a scan's arrival to its being ready (waiting for odometry)
+        self.cpu: List[float] = []             # s: this thread's CPU time over each latency (the rest: other processes ran)
         self._pending: list = []               # (LaserScan_, arrival) waiting for odometry
         self.n_scans = 0
         self.last_fix: Optional[Fix] = None
@@ -438,7 +453,8 @@ class Ros2Node:
         self._readers = {
             "scan": DataReader(dp, topic(self.cfg.scan_topic, M.LaserScan_), Qos(be, vol, keep(20))),
             "odom": DataReader(dp, topic(self.cfg.odom_topic, M.Odometry_), Qos(be, vol, keep(200))),
-            "tf": DataReader(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100))),
+            # /tf without this participant's own map -> odom (each would be read back and decoded to be skipped)
+            "tf": DataReader(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100), Policy.IgnoreLocal.Participant)),
             "tf_static": DataReader(dp, topic("/tf_static", M.TFMessage_), Qos(rel, tl, keep(100))),
             "initialpose": DataReader(dp, topic("/initialpose", M.PoseWithCovarianceStamped_), Qos(rel, vol, keep(10))),
         }
@@ -454,6 +470,13 @@ class Ros2Node:
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
         self._w_det = DataWriter(dp, topic(self.cfg.detections_topic, M.MarkerArray_), Qos(rel, vol, keep(5)))
         self._w_diag = DataWriter(dp, topic("/diagnostics", M.DiagnosticArray_), Qos(rel, vol, keep(10)))
+        self._types = {"scan": M.LaserScan_, "odom": M.Odometry_, "tf": M.TFMessage_, "tf_static": M.TFMessage_,
+                       "initialpose": M.PoseWithCovarianceStamped_,
+                       "reinitialize_global_localization": M.EmptyRequest_,
+                       "set_initial_pose": M.SetInitialPoseRequest_}
+        from beaconloc.live import ros2_cdr
+
+        self._cdr, self._raw = ros2_cdr, ros2_cdr.RawIO()
         self._announce(dp, Topic, DataWriter, Qos(rel, tl, keep(1)))
         self._ws = WaitSet(dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
@@ -513,31 +536,30 @@ class Ros2Node:
                 out[k] = -1
         return out
 
-    @staticmethod
-    def _take(reader) -> list:
-        return [s for s in reader.take(N=256) if getattr(s, "sample_info", None) is None or s.sample_info.valid_data]
+    def _take(self, name: str) -> list:
+        """The valid samples waiting on reader ``name``, decoded (ros2_cdr: direct XCDR1 decoders)."""
+        return self._raw.take(self._readers[name], self._types[name])
 
     def spin_once(self, timeout: float = 0.1) -> int:
         """Wait up to ``timeout`` s for data, handle all of it; the number of scans answered. A scan waits
         (at most :data:`ODOM_WAIT` s) for the odometry that covers it (see :meth:`_ready`)."""
         self._ws.wait(self._duration(seconds=min(timeout, 0.005) if self._pending else timeout))
-        woke = time.perf_counter()
-        r = self._readers
-        for msg in self._take(r["tf_static"]):
+        woke, self._woke_cpu = time.perf_counter(), time.thread_time()
+        for msg in self._take("tf_static"):
             self._on_tf(msg, static=True)
-        for msg in self._take(r["tf"]):
+        for msg in self._take("tf"):
             self._on_tf(msg, static=False)
-        for msg in self._take(r["odom"]):
+        for msg in self._take("odom"):
             self._on_odom(msg)
-        for msg in self._take(r["initialpose"]):
+        for msg in self._take("initialpose"):
             self._on_initialpose(msg)
-        for msg in self._take(r["set_initial_pose"]):
+        for msg in self._take("set_initial_pose"):
             self._on_initialpose(msg.pose, "set_initial_pose")
             self._reply("set_initial_pose", msg)
-        for msg in self._take(r["reinitialize_global_localization"]):
+        for msg in self._take("reinitialize_global_localization"):
             self._reinitialize()
             self._reply("reinitialize_global_localization", msg)
-        scans = self._take(r["scan"])
+        scans = self._take("scan")
         scans.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
         self._pending.extend((m, woke) for m in scans)
         done = 0
@@ -735,7 +757,7 @@ class Ros2Node:
                 pose=M.PoseWithCovariance_(pose=M.Pose_(position=M.Point_(float(fix.pose[0]), float(fix.pose[1]), 0.0),
                                                         orientation=M.quaternion(float(fix.pose[2]))),
                                            covariance=_cov6(fix.cov)))
-            self._w_pose.write(pose)
+            self._raw.write(self._w_pose, pose, self._cdr.encode_pose)
             T_odom_base = self._odom_base(stamp)
             if T_odom_base is not None:
                 self.last_tf = np.array(_compose(tuple(fix.pose), _invert(tuple(T_odom_base))))
@@ -746,13 +768,14 @@ class Ros2Node:
                 child_frame_id=self.cfg.odom_frame,
                 transform=M.Transform_(translation=M.Vector3_(float(t[0]), float(t[1]), 0.0),
                                        rotation=M.quaternion(float(t[2])))))
-            self._w_tf.write(M.TFMessage_(transforms=out))
+            self._raw.write(self._w_tf, M.TFMessage_(transforms=out), self._cdr.encode_tf)
         if built:     # the scan that built the localizer for this LiDAR (once, and after /initialpose)
             self.setups.append(time.perf_counter() - woke)
         else:
             self.latencies.append(time.perf_counter() - woke)
+            self.cpu.append(time.thread_time() - self._woke_cpu)
         if len(self.latencies) > 100000:
-            del self.latencies[:50000], self.waits[:50000]
+            del self.latencies[:50000], self.waits[:50000], self.cpu[:50000]
         self._publish_detections(msg, fix)
         self._publish_diagnostics(msg.header.stamp, fix)
 
@@ -806,8 +829,11 @@ class Ros2Node:
             return {}
         lat = np.asarray(self.latencies[-10000:]) * 1e3
         wait = np.asarray(self.waits[-10000:]) * 1e3
+        cpu = np.asarray(self.cpu[-10000:]) * 1e3
         return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
-                "last": float(lat[-1]), "wait_p99": float(np.percentile(wait, 99)) if wait.size else 0.0}
+                "last": float(lat[-1]), "wait_p99": float(np.percentile(wait, 99)) if wait.size else 0.0,
+                "cpu_p50": float(np.percentile(cpu, 50)) if cpu.size else math.nan,
+                "cpu_p99": float(np.percentile(cpu, 99)) if cpu.size else math.nan}
 
     def status_line(self) -> str:
         c, lat = self.counts, self.latency_ms()
@@ -860,7 +886,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     c, lat = node.counts, node.latency_ms()
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
-                  f"{lat['wait_p99']:.2f} ms)" if lat else "")
+                  f"{lat['wait_p99']:.2f} ms; CPU time p50 {lat['cpu_p50']:.2f} ms p99 {lat['cpu_p99']:.2f} ms)"
+                  if lat else "")
                + (f"; set-up {max(node.setups) * 1e3:.1f} ms on {len(node.setups)} scan(s)" if node.setups else "")
                + ("; " + ", ".join(f"{k} {v}" for k, v in sorted(node.errors.items())) if node.errors else "")
                + (f" (last: {node.last_error})" if node.last_error else ""))
