@@ -149,19 +149,32 @@ void bind_pipeline(nb::module_& m) {
       .def(
           "localize",
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
-             nb::object prior_cov) {
+             nb::object prior_cov, double time_increment, nb::object velocity, double s00, double s01, double s10,
+             double s11) {
             const int n = self.config().lidar.n_rays;
             const ScanInput in(ranges, n, intensities, prior, prior_cov);
             const double* inten = in.intensities;
             const Pose2* pp = in.prior;
             const Cov3* PP = in.prior_cov;
+            ScanMotion motion;
+            motion.time_increment = time_increment;
+            if (!velocity.is_none()) {
+              const nb::tuple u = nb::cast<nb::tuple>(velocity);
+              if (u.size() != 2) throw nb::value_error("velocity: expected (v, omega)");
+              motion.u0[0] = nb::cast<double>(u[0]);
+              motion.u0[1] = nb::cast<double>(u[1]);
+            }
+            motion.S_u[0] = s00;
+            motion.S_u[1] = s01;
+            motion.S_u[2] = s10;
+            motion.S_u[3] = s11;
             ScanFix f;
             std::vector<Detection> dets;  // this call's, copied out of the workspace under the lock
             std::vector<int> assoc;
             {
               nb::gil_scoped_release release;
               std::lock_guard<std::mutex> lock(self.mu);
-              f = self.pipeline.localize(ranges.data(), inten, pp, PP);
+              f = self.pipeline.localize(ranges.data(), inten, pp, PP, &motion);
               const PipelineWorkspace& ws = self.pipeline.workspace();
               dets = ws.detections;
               assoc = ws.beacon_of_detection;
@@ -173,8 +186,11 @@ void bind_pipeline(nb::module_& m) {
             return d;
           },
           nb::arg("ranges"), nb::arg("intensities") = nb::none(), nb::arg("prior") = nb::none(),
-          nb::arg("prior_cov") = nb::none(),
-          "Localize one scan (raw ranges, any no-return encoding). Returns a dict: x, y, theta, cov (3,3),\n"
+          nb::arg("prior_cov") = nb::none(), nb::arg("time_increment") = 0.0, nb::arg("velocity") = nb::none(),
+          nb::arg("s00") = 0.0, nb::arg("s01") = 0.0, nb::arg("s10") = 0.0, nb::arg("s11") = 0.0,
+          "Localize one scan (raw ranges, any no-return encoding); the decision allows for the sweep's motion\n"
+          "(time_increment s per ray, velocity None = (0, 0) or (v, omega), S_u = [[s00, s01], [s10, s11]]).\n"
+          "Returns a dict: x, y, theta, cov (3,3),\n"
           "status (0 ok, 1 ambiguous, 2 no_fix), source (0 none, 1 prior, 2 global), n_detections, n_beacons,\n"
           "n_hypotheses, cost, detections (packed columns: detection_columns), beacon_of_detection (beacon index or -1).")
       .def(
@@ -211,7 +227,14 @@ void bind_pipeline(nb::module_& m) {
             {
               nb::gil_scoped_release release;
               std::lock_guard<std::mutex> lock(self.mu);
-              f = self.pipeline.localize(ranges.data(), inten, pp, PP);
+              ScanMotion motion;  // the decision allows for the sweep's motion as the fix's terms do
+              motion.time_increment = time_increment;
+              if (opt.has_velocity) {
+                motion.u0[0] = opt.velocity[0];
+                motion.u0[1] = opt.velocity[1];
+              }
+              for (int i = 0; i < 4; ++i) motion.S_u[i] = opt.S_u[i];
+              f = self.pipeline.localize(ranges.data(), inten, pp, PP, &motion);
               const PipelineWorkspace& ws = self.pipeline.workspace();
               dets = ws.detections;
               assoc = ws.beacon_of_detection;

@@ -73,10 +73,13 @@ def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
     d, q, n_ok = _errors(moving, sim.truth)
     assert np.mean(q_still > CHI2_3_999) > 0.5
     assert np.mean(q > CHI2_3_999) <= 0.05
-    # the pose itself is not changed by an unknown velocity
-    for a, b in zip(still, moving):
-        if a.has_pose:
-            assert np.allclose(a.pose, b.pose)
+    # an unknown velocity enters the decision (docs/decisions.md, "Skew"), not the pose of a decision:
+    # where both chose the same beacons, the pose is the same
+    same = [(a, b) for a, b in zip(still, moving) if a.has_pose and b.has_pose
+            and np.array_equal(a.beacon_of_detection, b.beacon_of_detection)]
+    assert len(same) > 0.8 * sum(a.has_pose for a in still)
+    for a, b in same:
+        assert np.allclose(a.pose, b.pose)
     # the covariance grew by G S_u G^T, S_u = diag(max_speed^2, max_omega^2) / 3
     f = next(f for f in moving if f.status == "ok")
     S_u = np.diag([0.5 ** 2 / 3, 1.0 ** 2 / 3])
@@ -130,3 +133,18 @@ def test_settings_reject_negative_speed_bounds():
         LocalizerSettings(max_speed=-1.0)
     with pytest.raises(ValueError, match="velocity_tau must be positive"):
         LocalizerSettings(velocity_tau=0.0)
+
+
+def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
+    """A skewed scan in clutter (seed 1, 3 objects, 3.8 s into the figure eight, turning at 0.4 rad/s):
+    the true pose's pair distances are broken by the sweep, the half-turned twin fits 3 of 4 beacons.
+    Decided as a still scan it is a confident wrong pose; with the sweep's motion allowed for
+    (docs/decisions.md, "Skew and the status", R7) it is ambiguous."""
+    m = load_map("robot-at-factory-lite-asym5")
+    sim = run_spec(SimulationSpec(map=m, lidar=make_lidar("simtwo"), seconds=4.0, seed=1, clutter=3))
+    scan, truth = sim.scans[19], sim.truth[19]
+    still = Localizer(m, sim.lidar, LocalizerSettings(max_speed=0.0, max_omega=0.0)).localize(scan)
+    moving = Localizer(m, sim.lidar).localize(scan)
+    off = lambda f: math.hypot(f.pose[0] - truth[1], f.pose[1] - truth[2])
+    assert still.status == "ok" and off(still) > 1.0
+    assert moving.status == "ambiguous" and moving.n_hypotheses >= 2

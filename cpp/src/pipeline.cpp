@@ -1,6 +1,7 @@
 #include "beaconloc/pipeline.hpp"
 
 #include "beaconloc/ekf.hpp"
+#include "beaconloc/fix_terms.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"
 #include "associate_into.hpp"
@@ -76,6 +77,7 @@ struct Engines {
   std::vector<Hypothesis>* pool = nullptr;     ///< the hypotheses' buffers (required with ident)
   const double* cos_a = nullptr;               ///< cos / sin of ws.angles (sincos_fast), for the refinement
   const double* sin_a = nullptr;
+  const ScanMotion* motion = nullptr;          ///< the sweep's motion allowance (time_increment, u0, S_u), or null
 };
 
 PoseEstimate refine(const LocalizerConfig& c, PipelineWorkspace& ws, const double* ranges, const PoseEstimate& est,
@@ -223,6 +225,18 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
                            c.lidar.T_base_laser, all);
     n_hyps = static_cast<int>(hyps.size());
   }
+  // the sweep's motion: each detection's time from its rays (fix_terms.hpp, detection_time)
+  ScanMotion motion;
+  if (eng.motion != nullptr && eng.motion->time_increment > 0.0) {
+    motion = *eng.motion;
+    thread_local std::vector<double> times;
+    times.resize(ws.detections.size());
+    for (size_t d = 0; d < ws.detections.size(); ++d)
+      times[d] = detection_time(ws.detections[d], motion.time_increment, c.lidar.n_rays);
+    motion.obs = ws.observations.data();
+    motion.times = times.data();
+    motion.n_obs = n_obs;
+  }
   if (challengers) {
     // the re-scoring only drops and reorders (n_matched unchanged): with no challenger, B is empty
     int most = 0;
@@ -231,7 +245,7 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
   }
   return select_with_scan_pool(hyps, n_hyps, c.lidar, ranges, c.beacons.data(), static_cast<int>(c.beacons.size()),
                                c.detector.noise, c.identify.miss_penalty, c.identify.cost_margin, intensities,
-                               intensity_gate(c));
+                               intensity_gate(c), motion.active() ? &motion : nullptr);
 }
 
 /// Step 3 (docs/decisions.md): the prior's fix stands unless the best challenger explains more
@@ -314,6 +328,18 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
     ok = false;
     n_alt = std::max(n_alt, 2);
   }
+  // R7: a skewed scan (the winner fits only with the sweep's motion, not as a still scan) that the
+  // winner does not explain whole: the identification's pair test assumed a still scan and may have
+  // missed the true pose, an alternative in no list
+  if (ok && !resolved_by_prior && eng.motion != nullptr && w.decision_cost < w.estimate.cost) {
+    int unexplained = 0;
+    for (int b : w.beacon_of_obs) unexplained += b < 0;
+    const bool skewed = w.estimate.cost > chi2_quantile_upper(std::max(1, 2 * w.n_matched - 3), 1e-3);
+    if (skewed && unexplained > 0 && w.n_missed > 0) {
+      ok = false;
+      n_alt = std::max(n_alt, 2);
+    }
+  }
   fix.status = ok ? FixStatus::ok : FixStatus::ambiguous;
   fix.source = FixSource::global;
   fix.n_beacons = w.n_matched;
@@ -394,6 +420,14 @@ ScanPipeline& ScanPipeline::operator=(ScanPipeline&&) noexcept = default;
 ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P) {
   Impl& m = *impl_;
   return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, m.engines());
+}
+
+ScanFix ScanPipeline::localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P,
+                               const ScanMotion* motion) {
+  Impl& m = *impl_;
+  Engines e = m.engines();
+  e.motion = motion;
+  return localize_one(ranges_raw, intensities, m.c, prior, P, m.ws, e);
 }
 
 void ScanPipeline::localize_batch(const double* ranges_raw, const double* intensities, int n_scans, ScanFix* out) {

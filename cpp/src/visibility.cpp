@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "beaconloc/deskew.hpp"
 #include "beaconloc/ekf.hpp"
 #include "exact_pose.hpp"
 #include "fastmath.hpp"
@@ -34,12 +35,143 @@ double fit_bound(int dof) {
   return dof <= 128 ? t.q[dof] : chi2_quantile_upper(dof, 1e-3);
 }
 
+/// Whitened residuals of the joint fit (ScanMotion) at X = p[0..2], u = p[3..4]: two per matched
+/// observation (C_i = L_i L_i^T, r = L_i^-1 e_i), then two of the velocity prior when n_p = 5.
+/// False when an observation's covariance is not positive definite.
+bool motion_residuals(const double* p, int n_p, const std::vector<int>& assignment, const Beacon* beacons,
+                      const Pose2& T_base_laser, const ScanMotion& m, const double* Lu, double* r) {
+  const Pose2 X{p[0], p[1], p[2]};
+  const double v = n_p == 5 ? p[3] : m.u0[0], w = n_p == 5 ? p[4] : m.u0[1];
+  int k = 0;
+  for (int i = 0; i < m.n_obs && i < static_cast<int>(assignment.size()); ++i) {
+    const int j = assignment[static_cast<size_t>(i)];
+    if (j < 0) continue;
+    const Pose2 L = X * constant_velocity_pose(v, w, m.times[i]) * T_base_laser;
+    const double dx = beacons[j].x - L.x, dy = beacons[j].y - L.y;
+    const Observation& o = m.obs[i];
+    const double er = o.range - std::sqrt(dx * dx + dy * dy);
+    const double eb = std::remainder(o.bearing - (std::atan2(dy, dx) - L.theta), 2.0 * kPi);
+    const double l00 = o.var_range > 0 ? std::sqrt(o.var_range) : NAN;
+    if (!(l00 > 0)) return false;
+    const double l10 = o.cov_range_bearing / l00, d = o.var_bearing - l10 * l10;
+    if (!(d > 0)) return false;
+    const double l11 = std::sqrt(d);
+    r[k] = er / l00;
+    r[k + 1] = (eb - l10 * r[k]) / l11;
+    k += 2;
+  }
+  if (n_p == 5) {  // L_u^-1 (u - u0), S_u = L_u L_u^T (Lu row-major lower)
+    r[k] = (v - m.u0[0]) / Lu[0];
+    r[k + 1] = (w - m.u0[1] - Lu[2] * r[k]) / Lu[3];
+  }
+  return true;
+}
+
+/// Solve the symmetric positive definite n x n system A x = b (n <= 5) by Cholesky; false when singular.
+bool solve_spd(double* A, double* b, int n) {
+  for (int j = 0; j < n; ++j) {
+    double d = A[j * n + j];
+    for (int k = 0; k < j; ++k) d -= A[j * n + k] * A[j * n + k];
+    if (!(d > 0) || !std::isfinite(d)) return false;
+    d = std::sqrt(d);
+    A[j * n + j] = d;
+    for (int i = j + 1; i < n; ++i) {
+      double t = A[i * n + j];
+      for (int k = 0; k < j; ++k) t -= A[i * n + k] * A[j * n + k];
+      A[i * n + j] = t / d;
+    }
+  }
+  for (int i = 0; i < n; ++i) {
+    double t = b[i];
+    for (int k = 0; k < i; ++k) t -= A[i * n + k] * b[k];
+    b[i] = t / A[i * n + i];
+  }
+  for (int i = n - 1; i >= 0; --i) {
+    double t = b[i];
+    for (int k = i + 1; k < n; ++k) t -= A[k * n + i] * b[k];
+    b[i] = t / A[i * n + i];
+  }
+  return true;
+}
+
 }  // namespace
+
+bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, const Beacon* beacons, int n_beacons,
+                     const Pose2& T_base_laser, const ScanMotion& m, Pose2* pose, double velocity[2], double* cost) {
+  int n_m = 0;
+  for (int i = 0; i < m.n_obs && i < static_cast<int>(assignment.size()); ++i) {
+    const int j = assignment[static_cast<size_t>(i)];
+    if (j >= n_beacons) return false;
+    n_m += j >= 0;
+  }
+  if (n_m < 2) return false;
+  // the velocity is free (with its prior) when S_u is positive definite, else held at u0
+  double Lu[4] = {0, 0, 0, 0};
+  int n_p = 3;
+  if (m.S_u[0] > 0) {
+    Lu[0] = std::sqrt(m.S_u[0]);
+    Lu[2] = m.S_u[2] / Lu[0];
+    const double d = m.S_u[3] - Lu[2] * Lu[2];
+    if (d > 0) {
+      Lu[3] = std::sqrt(d);
+      n_p = 5;
+    }
+  }
+  const int n_r = 2 * n_m + (n_p == 5 ? 2 : 0);
+  std::vector<double> r(n_r), r2(n_r), J(static_cast<size_t>(n_r) * n_p);
+  double p[5] = {start.x, start.y, start.theta, m.u0[0], m.u0[1]};
+  auto sq = [](const std::vector<double>& v) {
+    double t = 0;
+    for (double x : v) t += x * x;
+    return t;
+  };
+  if (!motion_residuals(p, n_p, assignment, beacons, T_base_laser, m, Lu, r.data())) return false;
+  double c = sq(r);
+  constexpr double kStep[5] = {1e-6, 1e-6, 1e-7, 1e-6, 1e-6};  // forward differences (m, m, rad, m/s, rad/s)
+  for (int it = 0; it < 8; ++it) {
+    for (int q = 0; q < n_p; ++q) {
+      double pq[5] = {p[0], p[1], p[2], p[3], p[4]};
+      pq[q] += kStep[q];
+      if (!motion_residuals(pq, n_p, assignment, beacons, T_base_laser, m, Lu, r2.data())) return false;
+      for (int k = 0; k < n_r; ++k) J[static_cast<size_t>(k) * n_p + q] = (r2[k] - r[k]) / kStep[q];
+    }
+    double A[25] = {0}, g[5] = {0};
+    for (int k = 0; k < n_r; ++k)
+      for (int a = 0; a < n_p; ++a) {
+        g[a] -= J[static_cast<size_t>(k) * n_p + a] * r[k];
+        for (int b = 0; b <= a; ++b) A[a * n_p + b] += J[static_cast<size_t>(k) * n_p + a] * J[static_cast<size_t>(k) * n_p + b];
+      }
+    for (int a = 0; a < n_p; ++a)
+      for (int b = a + 1; b < n_p; ++b) A[a * n_p + b] = A[b * n_p + a];
+    if (!solve_spd(A, g, n_p)) break;
+    double pn[5] = {p[0], p[1], p[2], p[3], p[4]};
+    double big = 0;
+    for (int a = 0; a < n_p; ++a) {
+      if (!std::isfinite(g[a])) return false;
+      pn[a] += g[a];
+      big = std::max(big, std::fabs(g[a]));
+    }
+    if (!motion_residuals(pn, n_p, assignment, beacons, T_base_laser, m, Lu, r2.data())) return false;
+    const double cn = sq(r2);
+    if (!(cn < c)) break;  // no further decrease: the minimum to the differences' precision
+    std::copy(pn, pn + 5, p);
+    r.swap(r2);
+    c = cn;
+    if (big < 1e-9) break;
+  }
+  *pose = Pose2{p[0], p[1], wrap_angle(p[2])};
+  velocity[0] = n_p == 5 ? p[3] : m.u0[0];
+  velocity[1] = n_p == 5 ? p[4] : m.u0[1];
+  *cost = c;
+  return true;
+}
 
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
                        int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden,
-                       const double* intensities, double min_intensity) {
+                       const double* intensities, double min_intensity, const double* velocity,
+                       double time_increment) {
   const bool gate = intensities != nullptr && min_intensity > 0.0;
+  const bool moving = velocity != nullptr && time_increment > 0.0 && (velocity[0] != 0.0 || velocity[1] != 0.0);
   const Pose2 T_laser_map = exact::inverse_exact(exact::compose_exact(T_map_base, g.T_base_laser));
   const bool full = g.full_circle();
   const double inc = g.angle_increment;
@@ -61,7 +193,20 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   const double ainc = std::fabs(inc);
   for (int j = 0; j < n_beacons; ++j) {
     if (use_mask ? ((matched >> j) & 1u) != 0 : matched_flag[static_cast<size_t>(j)] != 0) continue;
-    const Vec2 p{T_laser_map.x + c * beacons[j].x - s * beacons[j].y, T_laser_map.y + s * beacons[j].x + c * beacons[j].y};
+    Vec2 p{T_laser_map.x + c * beacons[j].x - s * beacons[j].y, T_laser_map.y + s * beacons[j].x + c * beacons[j].y};
+    if (moving) {
+      // from the sensor where it was when the rays at the beacon's bearing were taken
+      double k = (std::atan2(p.y, p.x) - g.angle_min) / inc;
+      if (full) {
+        k = std::fmod(k, static_cast<double>(g.n_rays));
+        if (k < 0) k += g.n_rays;
+      }
+      k = std::min(std::max(k, 0.0), static_cast<double>(g.n_rays - 1));
+      const Pose2 L = (T_map_base * constant_velocity_pose(velocity[0], velocity[1], k * time_increment) *
+                       g.T_base_laser).inverse();
+      const double cl = std::cos(L.theta), sl = std::sin(L.theta);
+      p = Vec2{L.x + cl * beacons[j].x - sl * beacons[j].y, L.y + sl * beacons[j].x + cl * beacons[j].y};
+    }
     const double R = beacons[j].radius;
     const double r = std::sqrt(p.x * p.x + p.y * p.y);
     if (!(r - R > g.range_min + R) || !(r + R < g.range_max)) continue;
@@ -119,21 +264,39 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
 
 int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeometry& lidar, const double* ranges,
                           const Beacon* beacons, int n_beacons, const RangeNoise& noise, double miss_penalty,
-                          double cost_margin, const double* intensities, double min_intensity) {
+                          double cost_margin, const double* intensities, double min_intensity, const ScanMotion* motion) {
+  const bool moving = motion != nullptr && motion->active();
   // Two matches: dof = 2 * 2 - 3 = 1, so the bound is one number (computed once).
   static const double forced_2 = std::max(chi2_quantile_upper(1, 1e-9), 16.0);
   int n_kept = 0;  // the kept ones compacted to the front in order (swaps keep every element's buffers)
   for (int i = 0; i < n; ++i) {
     Hypothesis& h = hyps[i];
     if (!h.estimate.ok || !is_valid_covariance(h.estimate.cov)) continue;
+    h.decision_cost = h.estimate.cost;
+    h.motion_pose = h.estimate.pose;
+    h.motion_velocity[0] = h.motion_velocity[1] = 0.0;
+    const double* velocity = nullptr;
+    if (moving) {
+      Pose2 X;
+      double u[2], cm;
+      if (fit_with_motion(h.estimate.pose, h.beacon_of_obs, beacons, n_beacons, lidar.T_base_laser, *motion, &X, u,
+                          &cm) &&
+          cm < h.decision_cost) {
+        h.decision_cost = cm;
+        h.motion_pose = X;
+        h.motion_velocity[0] = u[0];
+        h.motion_velocity[1] = u[1];
+        velocity = h.motion_velocity;
+      }
+    }
     // (docs/decisions.md, R5) two matches with a cost far beyond their chi-square: a forced match (a clutter object at nearly the
     // right distance from a beacon). Only for two: with three or more the pair distances cross-check each
     // other, and a moving robot's skewed scan inflates the cost of the right answer far beyond its
     // chi-square. Loose: detection covariances of far beacons with few points are optimistic.
-    if (h.n_matched == 2 && h.estimate.cost > forced_2) continue;
+    if (h.n_matched == 2 && h.decision_cost > forced_2) continue;
     int hidden = 0;
-    h.n_missed = count_seen_through(h.estimate.pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
-                                    intensities, min_intensity);
+    h.n_missed = count_seen_through(h.motion_pose, lidar, ranges, beacons, n_beacons, h.beacon_of_obs, noise, &hidden,
+                                    intensities, min_intensity, velocity, moving ? motion->time_increment : 0.0);
     // (docs/decisions.md, R3) two matches cannot be cross-checked: a clutter object at the right distance from one beacon fits as
     // well, so the fix is weak unless nothing else in the scan could be a beacon and no beacon is hidden
     int unexplained = 0;
@@ -149,11 +312,11 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   // order never depends on how the hypotheses came in)
   std::sort(hyps.begin(), hyps.begin() + n_kept, [](const Hypothesis& a, const Hypothesis& b) {
     if (a.score != b.score) return a.score > b.score;
-    if (a.estimate.cost != b.estimate.cost) return a.estimate.cost < b.estimate.cost;
+    if (a.decision_cost != b.decision_cost) return a.decision_cost < b.decision_cost;
     return a.beacon_of_obs < b.beacon_of_obs;
   });
   if (n_kept == 0) return 0;
-  const double best_score = hyps[0].score, best_cost = hyps[0].estimate.cost;
+  const double best_score = hyps[0].score, best_cost = hyps[0].decision_cost;
   // The margin set B of docs/decisions.md.
   // The cost margin tells equally scored hypotheses apart only when the best one fits its measurements
   // (its cost within the 99.9 % chi-square quantile of 2 n_matched - 3 degrees of freedom). Beyond it
@@ -165,7 +328,7 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   int n_out = 0;
   for (int i = 0; i < n_kept; ++i) {
     const Hypothesis& h = hyps[i];
-    if (h.score >= best_score - 1e-9 && (!best_fits || h.estimate.cost <= best_cost + cost_margin)) {
+    if (h.score >= best_score - 1e-9 && (!best_fits || h.decision_cost <= best_cost + cost_margin)) {
       if (i != n_out) std::swap(hyps[n_out], hyps[i]);
       ++n_out;
     }

@@ -19,9 +19,13 @@ inline bool contradicted_by_scan(int n_matched, int n_seen_through) { return 2 *
 
 /// select_with_scan on hyps[0 .. n): the selected hypotheses end up in hyps[0 .. return value), in
 /// the order select_with_scan returns them; the others stay behind them (elements are swapped,
-/// never destroyed, so their buffers serve the next scan).
+/// never destroyed, so their buffers serve the next scan). With an active motion every hypothesis is
+/// judged by its joint fit with the velocity (ScanMotion): decision_cost = c' replaces the cost in the
+/// two-match bound, the order, the fit test and the margin, and the seen-through beacons are predicted
+/// from the moving sensor.
 int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeometry& lidar, const double* ranges,
                           const Beacon* beacons, int n_beacons, const RangeNoise& noise, double miss_penalty,
-                          double cost_margin, const double* intensities = nullptr, double min_intensity = 0.0);
+                          double cost_margin, const double* intensities = nullptr, double min_intensity = 0.0,
+                          const ScanMotion* motion = nullptr);
 
 }  // namespace beaconloc

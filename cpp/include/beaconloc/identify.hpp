@@ -69,6 +69,11 @@ struct Hypothesis {
   int n_missed = 0;                 ///< beacons predicted in clear view but not detected
   double score = 0.0;               ///< n_matched - miss_penalty * n_missed
   bool weak = false;                ///< two matches that the scan cannot cross-check (visibility.hpp)
+  /// The cost the decision compares (visibility.hpp, ScanMotion): estimate.cost, or with a scan motion
+  /// the cost of the joint fit of the pose and the body velocity during the sweep.
+  double decision_cost = 0.0;
+  Pose2 motion_pose{};                ///< that joint fit's pose at the stamp (estimate.pose without a motion)
+  double motion_velocity[2] = {0, 0};  ///< and its velocity (v, omega)
 };
 
 /// Identify the observed beacons with no prior pose. Returns the hypotheses sorted best first (see

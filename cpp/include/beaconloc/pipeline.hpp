@@ -20,6 +20,7 @@
 #include "beaconloc/associate.hpp"
 #include "beaconloc/detect.hpp"
 #include "beaconloc/identify.hpp"
+#include "beaconloc/visibility.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/solve.hpp"
 #include "beaconloc/types.hpp"
@@ -95,6 +96,11 @@ class ScanPipeline {
   ScanPipeline& operator=(const ScanPipeline&) = delete;
 
   ScanFix localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P);
+  /// localize with the sweep's motion allowed for in the decision (docs/decisions.md, "Skew"): motion's
+  /// time_increment, u0 and S_u (its obs / times are filled in from the scan's detections); null or
+  /// inactive: as localize above.
+  ScanFix localize(const double* ranges_raw, const double* intensities, const Pose2* prior, const Cov3* P,
+                   const ScanMotion* motion);
   /// Many scans (n_scans x lidar.n_rays, row-major; intensities likewise or null), each with no prior:
   /// out[k] = localize(scan k) but for rounding (the detector's fits of a group of scans share vector
   /// lanes); workspace() then holds the last scan's. n_scans <= 0: nothing; null ranges or out with

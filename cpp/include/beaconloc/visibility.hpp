@@ -20,13 +20,46 @@
 
 namespace beaconloc {
 
+/// The motion of the sensor during the sweep, as the decision allows for it (docs/decisions.md,
+/// "Skew"). A rotating LiDAR sees observation i at times[i] s after the stamp, from the base moved by
+/// the constant-velocity arc of the body velocity u = (v, omega) (constant_velocity_pose); u is
+/// unknown with the prior u ~ N(u0, S_u) (S_u = 0: u = u0 exactly). A hypothesis is then judged by the
+/// joint fit of its pose X and u (fit_with_motion): its cost
+///     c' = min over X, u of  sum_i e_i(X, u)^T C_i^-1 e_i(X, u) + (u - u0)^T S_u^-1 (u - u0),
+/// e_i the (range, bearing) residual of observation i predicted from X o arc(u, times[i]) o
+/// T_base_laser, has 2 m - 3 degrees of freedom like the static cost (two more unknowns, two more
+/// pseudo-measurements), and its seen-through beacons are predicted from the moving sensor.
+struct ScanMotion {
+  const Observation* obs = nullptr;  ///< the observations beacon_of_obs indexes
+  const double* times = nullptr;     ///< their times after the stamp (s)
+  int n_obs = 0;
+  double time_increment = 0.0;       ///< s between rays (ray k is seen at k time_increment)
+  double u0[2] = {0.0, 0.0};         ///< prior mean of (v, omega)
+  double S_u[4] = {0.0, 0.0, 0.0, 0.0};  ///< its covariance (row-major 2 x 2)
+  /// False when there is nothing to allow for (no times, or u0 = 0 and S_u = 0).
+  bool active() const {
+    return obs != nullptr && times != nullptr && time_increment > 0.0 &&
+           (u0[0] != 0.0 || u0[1] != 0.0 || S_u[0] != 0.0 || S_u[1] != 0.0 || S_u[2] != 0.0 || S_u[3] != 0.0);
+  }
+};
+
+/// The joint fit of ScanMotion for the matched observations of `assignment` (beacon per observation,
+/// -1 unmatched), by Gauss-Newton from `start` and u0 (u held at u0 when S_u is not positive definite).
+/// False when it cannot be done (fewer than two matches, a covariance not positive definite, a
+/// non-finite step); else pose, velocity and cost receive X, u and c'.
+bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, const Beacon* beacons, int n_beacons,
+                     const Pose2& T_base_laser, const ScanMotion& motion, Pose2* pose, double velocity[2],
+                     double* cost);
+
 /// Beacons a hypothesis predicts in clear view that the scan shows free space through (see above).
+/// With a velocity (v, omega) and time_increment > 0, each beacon is predicted from the sensor where it
+/// was when its rays were taken (the base moved by the arc of that velocity since the stamp).
 /// ranges: normalised (NaN = no return); beacon_of_obs marks the matched beacons; n_hidden (optional)
 /// receives the number of beacons in clear view that are occluded or present but not detected.
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& lidar, const double* ranges,
                        const Beacon* beacons, int n_beacons, const std::vector<int>& beacon_of_obs,
                        const RangeNoise& noise, int* n_hidden = nullptr, const double* intensities = nullptr,
-                       double min_intensity = 0.0);
+                       double min_intensity = 0.0, const double* velocity = nullptr, double time_increment = 0.0);
 
 /// Re-score hypotheses with count_seen_through (score = n_matched - miss_penalty * missed), drop
 /// two-match hypotheses whose cost exceeds max(chi-square quantile of dof = 2 n_matched - 3 at a tail of 1e-9, 16 dof)

@@ -594,7 +594,11 @@ class Localizer:
             prior_cov = np.ascontiguousarray(prior_cov)
         if self.terms_in_core:
             return self._localize_in_core(scan, ranges, inten, prior, prior_cov, velocity, velocity_cov)
-        d = self._core.localize(ranges, inten, prior, prior_cov)
+        S_d = self._unknown_velocity_cov if velocity is None else (
+            np.zeros((2, 2)) if velocity_cov is None else np.asarray(velocity_cov, float).reshape(2, 2))
+        u_d = None if velocity is None else (float(velocity[0]), float(velocity[1]))
+        d = self._core.localize(ranges, inten, prior, prior_cov, float(scan.time_increment), u_d,
+                                *S_d.ravel().tolist())
         pose, cov = _pose_or_nan(d)
         status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
         det = Detections._from_core(d["detections"])
