@@ -77,7 +77,12 @@ def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
     # where both chose the same beacons, the pose is the same
     same = [(a, b) for a, b in zip(still, moving) if a.has_pose and b.has_pose
             and np.array_equal(a.beacon_of_detection, b.beacon_of_detection)]
-    assert len(same) > 0.8 * sum(a.has_pose for a in still)
+    # where they differ, the moving scan's identification (skew-widened pair test) explains more detections
+    differ = [(a, b) for a, b in zip(still, moving) if a.has_pose and b.has_pose
+              and not np.array_equal(a.beacon_of_detection, b.beacon_of_detection)]
+    assert len(same) > 0.5 * sum(a.has_pose for a in still)
+    assert all(b.n_beacons > a.n_beacons for a, b in differ)
+    assert sum(b.has_pose for b in moving) >= sum(a.has_pose for a in still)
     for a, b in same:
         assert np.allclose(a.pose, b.pose)
     # the covariance grew by G S_u G^T, S_u = diag(max_speed^2, max_omega^2) / 3
@@ -139,7 +144,8 @@ def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
     """A skewed scan in clutter (seed 1, 3 objects, 3.8 s into the figure eight, turning at 0.4 rad/s):
     the true pose's pair distances are broken by the sweep, the half-turned twin fits 3 of 4 beacons.
     Decided as a still scan it is a confident wrong pose; with the sweep's motion allowed for
-    (docs/decisions.md, "Skew and the status", R7) it is ambiguous."""
+    (docs/decisions.md, "Skew and the status") the identification's pair test gets the detections'
+    skew share and the true pose, explaining all 4 detections, wins."""
     m = load_map("robot-at-factory-lite-asym5")
     sim = run_spec(SimulationSpec(map=m, lidar=make_lidar("simtwo"), seconds=4.0, seed=1, clutter=3))
     scan, truth = sim.scans[19], sim.truth[19]
@@ -147,4 +153,4 @@ def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
     moving = Localizer(m, sim.lidar).localize(scan)
     off = lambda f: math.hypot(f.pose[0] - truth[1], f.pose[1] - truth[2])
     assert still.status == "ok" and off(still) > 1.0
-    assert moving.status == "ambiguous" and moving.n_hypotheses >= 2
+    assert moving.status == "ok" and moving.n_beacons == 4 and off(moving) < 0.05

@@ -203,6 +203,9 @@ PriorCandidate prior_candidate(const double* ranges, const double* intensities, 
   return h;
 }
 
+/// Whether the identification gets skew-widened detections (ScanMotion::active with the scan's times).
+bool skew_widened(const Engines& eng) { return eng.motion != nullptr && eng.motion->moving(); }
+
 /// Step 2 (docs/decisions.md): the global hypotheses G (identify_global: every distinct one), scored
 /// with the scan and cut to the margin set B (select_with_scan, visibility.hpp): B = hyps[0 .. return
 /// value), best first. min_matched > 0 generates only challengers of the prior's fix (m > m_P); the
@@ -215,16 +218,6 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
   const bool challengers = min_matched > 0;
   if (challengers && (min_matched > n_obs || min_matched > static_cast<int>(c.beacons.size()))) return 0;
   if (challengers && eng.ident && !eng.ident->can_match(ws.observations.data(), n_obs, min_matched)) return 0;
-  int n_hyps = 0;
-  if (eng.ident) {
-    n_hyps = eng.ident->identify(ws.observations.data(), n_obs, hyps, min_matched);
-  } else {
-    IdentifyConfig all = identify_all(c);
-    all.min_matched = std::max(all.min_matched, min_matched);
-    hyps = identify_global(ws.observations.data(), n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
-                           c.lidar.T_base_laser, all);
-    n_hyps = static_cast<int>(hyps.size());
-  }
   // the sweep's motion: each detection's time from its rays (fix_terms.hpp, detection_time)
   ScanMotion motion;
   if (eng.motion != nullptr && eng.motion->time_increment > 0.0) {
@@ -236,6 +229,25 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
     motion.obs = ws.observations.data();
     motion.times = times.data();
     motion.n_obs = n_obs;
+  }
+  // the identification assumes a still scan: with a motion to allow for it gets the detections with
+  // their skew share added to their covariances (skew_widened_observations), so that the pair-distance
+  // test keeps the true pose of a skewed scan; the decision below fits the unwidened ones
+  const Observation* id_obs = ws.observations.data();
+  thread_local std::vector<Observation> widened;
+  if (motion.active()) {
+    skew_widened_observations(motion, c.lidar.T_base_laser, widened);
+    id_obs = widened.data();
+  }
+  int n_hyps = 0;
+  if (eng.ident) {
+    n_hyps = eng.ident->identify(id_obs, n_obs, hyps, min_matched);
+  } else {
+    IdentifyConfig all = identify_all(c);
+    all.min_matched = std::max(all.min_matched, min_matched);
+    hyps = identify_global(id_obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
+                           c.lidar.T_base_laser, all);
+    n_hyps = static_cast<int>(hyps.size());
   }
   if (challengers) {
     // the re-scoring only drops and reorders (n_matched unchanged): with no challenger, B is empty
@@ -313,7 +325,16 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
     ws.beacon_of_detection[d] = w.beacon_of_obs[d];
   ScanFix fix;
   fix.n_detections = n_det;
-  fix.estimate = c.refine_on_rays ? refine(c, ws, ranges, w.estimate, eng) : w.estimate;
+  // the hypotheses of a moving scan were solved on the skew-widened detections (global_candidates),
+  // whose weights favour the middle of the sweep: the fix is the still scan's, solved again on the
+  // detections themselves, so that the caller's skew model (fix_terms.hpp, skew_sensitivity: the
+  // deskew by u0, G S_u G^T) applies to it and a velocity enters the decision, not the pose
+  PoseEstimate start = w.estimate;
+  if (skew_widened(eng)) {
+    PoseEstimate still = solve_associated(c, ws, &w.estimate.pose);
+    if (still.ok && is_valid_covariance(still.cov)) start = still;
+  }
+  fix.estimate = c.refine_on_rays ? refine(c, ws, ranges, start, eng) : start;
   if (!fix.estimate.ok || !informative_cov(fix.estimate.cov)) {
     ws.beacon_of_detection.assign(ws.detections.size(), -1);
     return no_fix;
@@ -327,18 +348,6 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
   if (ok && hp.admissible && w.n_matched < n_det && !prior.admits(w.estimate)) {
     ok = false;
     n_alt = std::max(n_alt, 2);
-  }
-  // R7: a skewed scan (the winner fits only with the sweep's motion, not as a still scan) that the
-  // winner does not explain whole: the identification's pair test assumed a still scan and may have
-  // missed the true pose, an alternative in no list
-  if (ok && !resolved_by_prior && eng.motion != nullptr && w.decision_cost < w.estimate.cost) {
-    int unexplained = 0;
-    for (int b : w.beacon_of_obs) unexplained += b < 0;
-    const bool skewed = w.estimate.cost > chi2_quantile_upper(std::max(1, 2 * w.n_matched - 3), 1e-3);
-    if (skewed && unexplained > 0 && w.n_missed > 0) {
-      ok = false;
-      n_alt = std::max(n_alt, 2);
-    }
   }
   fix.status = ok ? FixStatus::ok : FixStatus::ambiguous;
   fix.source = FixSource::global;

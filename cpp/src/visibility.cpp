@@ -166,6 +166,43 @@ bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, con
   return true;
 }
 
+void skew_widened_observations(const ScanMotion& m, const Pose2& T_base_laser, std::vector<Observation>& out) {
+  out.assign(m.obs, m.obs + m.n_obs);
+  if (m.n_obs == 0 || m.times == nullptr) return;
+  double t_lo = m.times[0], t_hi = m.times[0];
+  for (int i = 1; i < m.n_obs; ++i) {
+    t_lo = std::min(t_lo, m.times[i]);
+    t_hi = std::max(t_hi, m.times[i]);
+  }
+  const double tau = 0.5 * (t_lo + t_hi);
+  // M = S_u + u0 u0^T (symmetric; S_u row-major)
+  const double M00 = m.S_u[0] + m.u0[0] * m.u0[0], M01 = 0.5 * (m.S_u[1] + m.S_u[2]) + m.u0[0] * m.u0[1],
+               M11 = m.S_u[3] + m.u0[1] * m.u0[1];
+  // the laser's displacement in the stamp laser frame per unit v and per unit omega (per second), and
+  // its turn per unit omega: the base moves (v t, 0) and turns omega t, the mount at (lx, ly, lth)
+  const double cl = std::cos(T_base_laser.theta), sl = std::sin(T_base_laser.theta);
+  const double dvx = cl, dvy = -sl;
+  const double bwx = -T_base_laser.y, bwy = T_base_laser.x;
+  const double dwx = cl * bwx + sl * bwy, dwy = -sl * bwx + cl * bwy;
+  for (int i = 0; i < m.n_obs; ++i) {
+    Observation& o = out[static_cast<size_t>(i)];
+    if (!o.has_range() || !o.has_bearing() || !(o.range > 0)) continue;
+    const double t = m.times[i] - tau;
+    const double cb = std::cos(o.bearing), sb = std::sin(o.bearing);
+    const double px = o.range * cb, py = o.range * sb;
+    // the point in the moved laser frame: p' = R(-omega t) (p - displacement)
+    const double av_x = -t * dvx, av_y = -t * dvy;                         // d p' / d v
+    const double aw_x = -t * dwx + t * py, aw_y = -t * dwy - t * px;       // d p' / d omega
+    const double J00 = cb * av_x + sb * av_y, J01 = cb * aw_x + sb * aw_y;  // range
+    const double J10 = (-sb * av_x + cb * av_y) / o.range, J11 = (-sb * aw_x + cb * aw_y) / o.range;  // bearing
+    const double a00 = J00 * M00 + J01 * M01, a01 = J00 * M01 + J01 * M11;
+    const double a10 = J10 * M00 + J11 * M01, a11 = J10 * M01 + J11 * M11;
+    o.var_range += 2.0 * (a00 * J00 + a01 * J01);
+    o.cov_range_bearing += 2.0 * (a00 * J10 + a01 * J11);
+    o.var_bearing += 2.0 * (a10 * J10 + a11 * J11);
+  }
+}
+
 int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const double* ranges, const Beacon* beacons,
                        int n_beacons, const std::vector<int>& beacon_of_obs, const RangeNoise& noise, int* n_hidden,
                        const double* intensities, double min_intensity, const double* velocity,

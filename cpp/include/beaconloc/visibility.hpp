@@ -36,11 +36,13 @@ struct ScanMotion {
   double time_increment = 0.0;       ///< s between rays (ray k is seen at k time_increment)
   double u0[2] = {0.0, 0.0};         ///< prior mean of (v, omega)
   double S_u[4] = {0.0, 0.0, 0.0, 0.0};  ///< its covariance (row-major 2 x 2)
-  /// False when there is nothing to allow for (no times, or u0 = 0 and S_u = 0).
-  bool active() const {
-    return obs != nullptr && times != nullptr && time_increment > 0.0 &&
+  /// False when the sweep cannot move (no time_increment, or u0 = 0 and S_u = 0).
+  bool moving() const {
+    return time_increment > 0.0 &&
            (u0[0] != 0.0 || u0[1] != 0.0 || S_u[0] != 0.0 || S_u[1] != 0.0 || S_u[2] != 0.0 || S_u[3] != 0.0);
   }
+  /// False when there is nothing to allow for (not moving, or no observations' times).
+  bool active() const { return obs != nullptr && times != nullptr && moving(); }
 };
 
 /// The joint fit of ScanMotion for the matched observations of `assignment` (beacon per observation,
@@ -50,6 +52,15 @@ struct ScanMotion {
 bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, const Beacon* beacons, int n_beacons,
                      const Pose2& T_base_laser, const ScanMotion& motion, Pose2* pose, double velocity[2],
                      double* cost);
+
+/// The still-scan observations the identification's pair-distance test can use for a moving scan:
+/// observation i (motion.obs[i], seen at motion.times[i]) with C_i + 2 J_i M J_i^T, where J_i (2 x 2) is
+/// the first-order change of its (range, bearing) per unit body velocity (v, omega) at the time
+/// t_i - tau after the sweep's middle tau (the midpoint of the earliest and the latest times), and
+/// M = S_u + u0 u0^T the velocity's second moment. A pair's distance changes with the difference of
+/// its members' skews, (J_i - J_j) u, whose covariance is at most 2 (J_i M J_i^T + J_j M J_j^T); a
+/// skew common to all (the pose at tau instead of the stamp) moves no distance. out gets n_obs entries.
+void skew_widened_observations(const ScanMotion& motion, const Pose2& T_base_laser, std::vector<Observation>& out);
 
 /// Beacons a hypothesis predicts in clear view that the scan shows free space through (see above).
 /// With a velocity (v, omega) and time_increment > 0, each beacon is predicted from the sensor where it
