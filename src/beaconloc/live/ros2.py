@@ -22,7 +22,11 @@ Topics (QoS as ROS 2 drivers, tf2 and AMCL use them; ``docs/ros2.md``)
          local, depth 1 like amcl_pose; only ``ok`` fixes), /tf (map_frame -> odom_frame, re-sent at every
          scan once known), /beaconloc/beacons (visualization_msgs/MarkerArray of the map's beacons,
          transient local), /beaconloc/detections (MarkerArray: the scan's detections in its frame),
-         /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency)
+         /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency),
+         services reinitialize_global_localization (std_srvs/Empty: forget the pose, localize globally) and
+         set_initial_pose (nav2_msgs/SetInitialPose: as /initialpose), AMCL's two,
+         ros_discovery_info (rmw_dds_common/ParticipantEntitiesInfo, no ``rt/`` prefix: the node's name and its
+         readers and writers, for ``ros2 node list``; the Gid layout of ``ros_distro``)
 
 Trackers: ``ekf`` (pipeline.tracker.Tracker fed T_odom_base), ``prior`` (single scans, the previous ``ok``
 fix as the next prior), ``none`` (every scan on its own); default (``None``): ekf once odometry has arrived,
@@ -44,6 +48,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -62,6 +67,8 @@ __all__ = ["Ros2Config", "Ros2Node", "Ros2Result", "TFError", "LOOPBACK_XML", "d
            "load_params", "run_ros2", "ODOM_HOLD", "TRACKERS"]
 
 TRACKERS = ("ekf", "prior", "none")
+_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_DISTRO = re.compile(r"[A-Za-z]+")
 #: How long past its last sample odometry is held for a scan's T_odom_base (s): longer and map -> odom
 #: would carry the robot's motion over the gap.
 ODOM_HOLD = 0.1
@@ -154,6 +161,8 @@ class Ros2Config:
     range_sigma: Optional[float] = None
     lidar: Optional[str] = None              # LiDAR preset for the noise model (default: matched to the scan)
     odom_error: float = 0.01                 # EKF: systematic odometry error share
+    node_name: str = "beaconloc"             # the ROS node name announced on ros_discovery_info
+    ros_distro: Optional[str] = None         # its Gid layout (humble: 24 bytes, later: 16); None: $ROS_DISTRO
 
     def check(self) -> "Ros2Config":
         if not (isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232):
@@ -176,6 +185,12 @@ class Ros2Config:
                 raise ValueError(f"--{name.replace('_', '-')}: empty frame name")
         if _name(self.map_frame) in (_name(self.odom_frame), _name(self.base_frame)):
             raise ValueError(f"--map-frame {self.map_frame!r} must differ from the odom and base frames")
+        if not _NODE_NAME.fullmatch(self.node_name or ""):
+            raise ValueError(f"--node-name: a ROS node name is letters, digits and underscores, not starting "
+                             f"with a digit; got {self.node_name!r}")
+        if self.ros_distro is not None and not _DISTRO.fullmatch(self.ros_distro):
+            raise ValueError(f"--ros-distro: expected a distribution name such as humble or jazzy, "
+                             f"got {self.ros_distro!r}")
         for name in ("initial_pose", "laser_mount"):
             v = getattr(self, name)
             if v is not None and (len(v) != 3 or not all(math.isfinite(float(e)) for e in v)):
@@ -189,7 +204,7 @@ AMCL_PARAMS = {"base_frame_id": "base_frame", "odom_frame_id": "odom_frame", "gl
                "tf_broadcast": "tf_broadcast"}
 #: beaconloc's own parameters accepted in the same file.
 OWN_PARAMS = {"map", "tracker", "laser_mount", "odom_topic", "pose_topic", "domain_id", "range_sigma", "lidar",
-              "odom_error", "interface"}
+              "odom_error", "interface", "node_name", "ros_distro"}
 
 
 def load_params(path) -> Tuple[dict, List[str]]:
@@ -410,7 +425,8 @@ class Ros2Node:
 
         xml, self.config_source = dds_config(self.cfg.interface)
         self._domain = Domain(self.cfg.domain_id, xml) if xml is not None else None
-        dp = self.participant = DomainParticipant(self.cfg.domain_id)
+        # USER_DATA "enclave=/;" as rmw_cyclonedds_cpp announces its participants (the ROS 2 graph reads it)
+        dp = self.participant = DomainParticipant(self.cfg.domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
 
         def topic(name, typ):
             return Topic(dp, "rt/" + name.lstrip("/"), typ)
@@ -426,11 +442,19 @@ class Ros2Node:
             "tf_static": DataReader(dp, topic("/tf_static", M.TFMessage_), Qos(rel, tl, keep(100))),
             "initialpose": DataReader(dp, topic("/initialpose", M.PoseWithCovarianceStamped_), Qos(rel, vol, keep(10))),
         }
+        # AMCL's two services (rmw_cyclonedds_cpp's request/reply topics; services QoS: reliable, volatile, 10)
+        srv = Qos(rel, vol, keep(10))
+        self._services = {}
+        for name, req, rep in (("reinitialize_global_localization", M.EmptyRequest_, M.EmptyResponse_),
+                               ("set_initial_pose", M.SetInitialPoseRequest_, M.SetInitialPoseResponse_)):
+            self._readers[name] = DataReader(dp, Topic(dp, f"rq/{name}Request", req), srv)
+            self._services[name] = (DataWriter(dp, Topic(dp, f"rr/{name}Reply", rep), srv), rep)
         self._w_pose = DataWriter(dp, topic(self.cfg.pose_topic, M.PoseWithCovarianceStamped_), Qos(rel, tl, keep(1)))
         self._w_tf = DataWriter(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100)))
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
         self._w_det = DataWriter(dp, topic(self.cfg.detections_topic, M.MarkerArray_), Qos(rel, vol, keep(5)))
         self._w_diag = DataWriter(dp, topic("/diagnostics", M.DiagnosticArray_), Qos(rel, vol, keep(10)))
+        self._announce(dp, Topic, DataWriter, Qos(rel, tl, keep(1)))
         self._ws = WaitSet(dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         self._conds = [ReadCondition(r, mask) for r in self._readers.values()]
@@ -441,6 +465,28 @@ class Ros2Node:
         self._opened = True
         self._publish_beacons()
         return self
+
+    def _announce(self, dp, Topic, DataWriter, qos) -> None:
+        """Name this participant's node on ``ros_discovery_info`` (rmw_dds_common/ParticipantEntitiesInfo:
+        the participant's Gid, the node's name and namespace and the Gids of its readers and writers), as
+        every ROS 2 participant does, so that ``ros2 node list`` and ``ros2 node info`` show it. The topic has
+        no ``rt/`` prefix; QoS reliable, transient local, depth 1 (``rmw_cyclonedds_cpp``)."""
+        from beaconloc.live import ros2_msgs as M
+
+        distro = self.cfg.ros_distro or os.environ.get("ROS_DISTRO", "").strip() or "jazzy"
+        Gid, NodeInfo, ParticipantInfo = M.discovery_types(M.gid_bytes(distro))
+        n = len(Gid().data)
+
+        def gid(entity):
+            return Gid(data=list(entity.guid.bytes) + [0] * (n - 16))
+
+        self.discovery_info = ParticipantInfo(gid=gid(dp), node_entities_info_seq=[NodeInfo(
+            node_namespace="/", node_name=self.cfg.node_name,
+            reader_gid_seq=[gid(r) for r in self._readers.values()],
+            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_diag,
+                                              *(w for w, _ in self._services.values()))])])
+        self._w_discovery = DataWriter(dp, Topic(dp, "ros_discovery_info", ParticipantInfo), qos)
+        self._w_discovery.write(self.discovery_info)
 
     def close(self) -> None:
         if not self._opened:
@@ -453,7 +499,8 @@ class Ros2Node:
             pass
         self._readers = {}
         self._ws = self._conds = None
-        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = None
+        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = self._w_discovery = None
+        self._services = {}
         self.participant = self._domain = None
 
     def matched(self) -> Dict[str, int]:
@@ -484,6 +531,12 @@ class Ros2Node:
             self._on_odom(msg)
         for msg in self._take(r["initialpose"]):
             self._on_initialpose(msg)
+        for msg in self._take(r["set_initial_pose"]):
+            self._on_initialpose(msg.pose, "set_initial_pose")
+            self._reply("set_initial_pose", msg)
+        for msg in self._take(r["reinitialize_global_localization"]):
+            self._reinitialize()
+            self._reply("reinitialize_global_localization", msg)
         scans = self._take(r["scan"])
         scans.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
         self._pending.extend((m, woke) for m in scans)
@@ -565,12 +618,26 @@ class Ros2Node:
             if self.engine is not None and self.engine.mode == "ekf":
                 self.engine.tracker.odometry = self.track
 
-    def _on_initialpose(self, msg) -> None:
+    def _reply(self, service: str, request) -> None:
+        """Answer a service request: the reply carries the request's client GUID half and sequence number."""
+        writer, reply = self._services[service]
+        writer.write(reply(request_guid=request.request_guid, request_seq=request.request_seq))
+
+    def _reinitialize(self) -> None:
+        """``reinitialize_global_localization`` (AMCL's service): forget the pose; the next scan is localized
+        globally, with no prior (until then map -> odom keeps its last value)."""
+        self.initial = None
+        self.engine, self._engine_key = None, None
+        log.info("global localization reinitialized")
+
+    def _on_initialpose(self, msg, source: str = "/initialpose") -> None:
+        """RViz's ``/initialpose`` or the ``set_initial_pose`` service (a PoseWithCovarianceStamped in the map
+        frame): restart the tracker at that pose, with its covariance when it is a usable one."""
         from beaconloc.live.ros2_msgs import yaw_of
 
         frame = _name(msg.header.frame_id)
         if frame not in ("", _name(self.cfg.map_frame)):
-            self._error("initialpose_frame", f"/initialpose in frame {frame!r}, not {self.cfg.map_frame!r}: ignored")
+            self._error("initialpose_frame", f"{source} in frame {frame!r}, not {self.cfg.map_frame!r}: ignored")
             return
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, yaw_of(p.orientation)])
@@ -578,16 +645,16 @@ class Ros2Node:
         from beaconloc.live.run import _cov_ok
 
         if not np.isfinite(pose).all():
-            self._error("initialpose_bad", "/initialpose: pose not finite: ignored")
+            self._error("initialpose_bad", f"{source}: pose not finite: ignored")
             return
         if not (_cov_ok(cov) and np.all(np.diag(cov) > 0)):
             cov = None
         if self.mode == "none" or self.cfg.tracker == "none":
-            self._error("initialpose_none", "/initialpose ignored: --tracker none carries no prior")
+            self._error("initialpose_none", f"{source} ignored: --tracker none carries no prior")
             return
         self.initial = (pose, cov)
         self.engine, self._engine_key = None, None   # restart at the given pose with the next scan
-        log.info("initial pose %s from /initialpose", pose.round(4).tolist())
+        log.info("initial pose %s from %s", pose.round(4).tolist(), source)
 
     # -- a scan ----------------------------------------------------------------------------------
     def _mount(self, frame: str, stamp: float) -> Optional[tuple]:
