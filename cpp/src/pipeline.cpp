@@ -203,53 +203,22 @@ PriorCandidate prior_candidate(const double* ranges, const double* intensities, 
   return h;
 }
 
-/// Whether the identification gets skew-widened detections (ScanMotion::active with the scan's times).
-bool skew_widened(const Engines& eng) { return eng.motion != nullptr && eng.motion->moving(); }
-
-/// Step 2 (docs/decisions.md): the global hypotheses G (identify_global: every distinct one), scored
-/// with the scan and cut to the margin set B (select_with_scan, visibility.hpp): B = hyps[0 .. return
-/// value), best first. min_matched > 0 generates only challengers of the prior's fix (m > m_P); the
-/// others could not replace it (step 3), so they are not searched for, and when no hypothesis can
-/// have that many matches (more than the detections or the beacons, IdentifyEngine::can_match, none
-/// found) B is empty without the rest of the work.
-int global_candidates(const double* ranges, const double* intensities, const LocalizerConfig& c,
-                      PipelineWorkspace& ws, const Engines& eng, int min_matched, std::vector<Hypothesis>& hyps) {
-  const int n_obs = static_cast<int>(ws.observations.size());
-  const bool challengers = min_matched > 0;
-  if (challengers && (min_matched > n_obs || min_matched > static_cast<int>(c.beacons.size()))) return 0;
-  if (challengers && eng.ident && !eng.ident->can_match(ws.observations.data(), n_obs, min_matched)) return 0;
-  // the sweep's motion: each detection's time from its rays (fix_terms.hpp, detection_time)
-  ScanMotion motion;
-  if (eng.motion != nullptr && eng.motion->time_increment > 0.0) {
-    motion = *eng.motion;
-    thread_local std::vector<double> times;
-    times.resize(ws.detections.size());
-    for (size_t d = 0; d < ws.detections.size(); ++d)
-      times[d] = detection_time(ws.detections[d], motion.time_increment, c.lidar.n_rays);
-    motion.obs = ws.observations.data();
-    motion.times = times.data();
-    motion.n_obs = n_obs;
-  }
-  // the identification assumes a still scan: with a motion to allow for it gets the detections with
-  // their skew share added to their covariances (skew_widened_observations), so that the pair-distance
-  // test keeps the true pose of a skewed scan; the decision below fits the unwidened ones
-  const Observation* id_obs = ws.observations.data();
-  thread_local std::vector<Observation> widened;
-  if (motion.active()) {
-    skew_widened_observations(motion, c.lidar.T_base_laser, widened);
-    id_obs = widened.data();
-  }
+/// One search of step 2 on the observations obs (the scan's, or skew-widened): hypotheses into hyps,
+/// scored and cut to the margin set (select_with_scan_pool, judged with motion when non-null).
+int search_candidates(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                      const Engines& eng, const Observation* obs, int n_obs, int min_matched,
+                      const ScanMotion* motion, std::vector<Hypothesis>& hyps) {
   int n_hyps = 0;
   if (eng.ident) {
-    n_hyps = eng.ident->identify(id_obs, n_obs, hyps, min_matched);
+    n_hyps = eng.ident->identify(obs, n_obs, hyps, min_matched);
   } else {
     IdentifyConfig all = identify_all(c);
     all.min_matched = std::max(all.min_matched, min_matched);
-    hyps = identify_global(id_obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()),
-                           c.lidar.T_base_laser, all);
+    hyps = identify_global(obs, n_obs, c.beacons.data(), static_cast<int>(c.beacons.size()), c.lidar.T_base_laser,
+                           all);
     n_hyps = static_cast<int>(hyps.size());
   }
-  if (challengers) {
+  if (min_matched > 0) {
     // the re-scoring only drops and reorders (n_matched unchanged): with no challenger, B is empty
     int most = 0;
     for (int h = 0; h < n_hyps; ++h) most = std::max(most, hyps[h].n_matched);
@@ -257,7 +226,48 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
   }
   return select_with_scan_pool(hyps, n_hyps, c.lidar, ranges, c.beacons.data(), static_cast<int>(c.beacons.size()),
                                c.detector.noise, c.identify.miss_penalty, c.identify.cost_margin, intensities,
-                               intensity_gate(c), motion.active() ? &motion : nullptr);
+                               intensity_gate(c), motion);
+}
+
+/// Step 2 (docs/decisions.md): the global hypotheses G (identify_global: every distinct one), scored
+/// with the scan and cut to the margin set B (select_with_scan, visibility.hpp): B = hyps[0 .. return
+/// value), best first. min_matched > 0 generates only challengers of the prior's fix (m > m_P); the
+/// others could not replace it (step 3), so they are not searched for, and when no hypothesis can
+/// have that many matches (more than the detections or the beacons, IdentifyEngine::can_match, none
+/// found) B is empty without the rest of the work.
+/// The first search takes the scan as still (the same as with no motion). Only when the sweep can move
+/// (eng.motion, ScanMotion::active) and that search leaves no hypothesis whose still fit passes its
+/// chi-square bound (B empty, or its best's cost beyond hypothesis_fits: what a skewed scan does to the
+/// right answer) is it searched again allowing for the motion (docs/decisions.md, "Skew"): the
+/// identification gets each detection with its skew share in its covariance
+/// (skew_widened_observations) and each hypothesis is judged by its joint fit with the velocity;
+/// *moved (optional) then receives true.
+int global_candidates(const double* ranges, const double* intensities, const LocalizerConfig& c,
+                      PipelineWorkspace& ws, const Engines& eng, int min_matched, std::vector<Hypothesis>& hyps,
+                      bool* moved = nullptr) {
+  if (moved) *moved = false;
+  const int n_obs = static_cast<int>(ws.observations.size());
+  const bool challengers = min_matched > 0;
+  if (challengers && (min_matched > n_obs || min_matched > static_cast<int>(c.beacons.size()))) return 0;
+  if (challengers && eng.ident && !eng.ident->can_match(ws.observations.data(), n_obs, min_matched)) return 0;
+  const int n_still = search_candidates(ranges, intensities, c, eng, ws.observations.data(), n_obs, min_matched,
+                                        nullptr, hyps);
+  if (n_still > 0 && hypothesis_fits(hyps[0])) return n_still;
+  // the sweep's motion: each detection's time from its rays (fix_terms.hpp, detection_time)
+  if (eng.motion == nullptr || !(eng.motion->time_increment > 0.0)) return n_still;
+  ScanMotion motion = *eng.motion;
+  thread_local std::vector<double> times;
+  times.resize(ws.detections.size());
+  for (size_t d = 0; d < ws.detections.size(); ++d)
+    times[d] = detection_time(ws.detections[d], motion.time_increment, c.lidar.n_rays);
+  motion.obs = ws.observations.data();
+  motion.times = times.data();
+  motion.n_obs = n_obs;
+  if (!motion.active()) return n_still;
+  thread_local std::vector<Observation> widened;
+  skew_widened_observations(motion, c.lidar.T_base_laser, widened);
+  if (moved) *moved = true;
+  return search_candidates(ranges, intensities, c, eng, widened.data(), n_obs, min_matched, &motion, hyps);
 }
 
 /// Step 3 (docs/decisions.md): the prior's fix stands unless the best challenger explains more
@@ -301,7 +311,9 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
   // step 2: the global candidates and their margin set B = hyps[0 .. n_B)
   std::vector<Hypothesis> local;
   std::vector<Hypothesis>& hyps = eng.ident ? *eng.pool : local;
-  const int n_B = global_candidates(ranges, intensities, c, ws, eng, hp.admissible ? hp.matched + 1 : 0, hyps);
+  bool moved = false;
+  const int n_B =
+      global_candidates(ranges, intensities, c, ws, eng, hp.admissible ? hp.matched + 1 : 0, hyps, &moved);
 
   // step 3: the prior's fix against the best challenger
   if (hp.admissible && !(n_B > 0 && replaces(hyps[0], hp))) {
@@ -325,12 +337,12 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
     ws.beacon_of_detection[d] = w.beacon_of_obs[d];
   ScanFix fix;
   fix.n_detections = n_det;
-  // the hypotheses of a moving scan were solved on the skew-widened detections (global_candidates),
+  // the hypotheses of a moved search were solved on the skew-widened detections (global_candidates),
   // whose weights favour the middle of the sweep: the fix is the still scan's, solved again on the
   // detections themselves, so that the caller's skew model (fix_terms.hpp, skew_sensitivity: the
   // deskew by u0, G S_u G^T) applies to it and a velocity enters the decision, not the pose
   PoseEstimate start = w.estimate;
-  if (skew_widened(eng)) {
+  if (moved) {
     PoseEstimate still = solve_associated(c, ws, &w.estimate.pose);
     if (still.ok && is_valid_covariance(still.cov)) start = still;
   }

@@ -299,6 +299,8 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   return missed;
 }
 
+bool hypothesis_fits(const Hypothesis& h) { return h.decision_cost <= fit_bound(std::max(1, 2 * h.n_matched - 3)); }
+
 int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeometry& lidar, const double* ranges,
                           const Beacon* beacons, int n_beacons, const RangeNoise& noise, double miss_penalty,
                           double cost_margin, const double* intensities, double min_intensity, const ScanMotion* motion) {
@@ -360,8 +362,7 @@ int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeome
   // (a moving robot's skewed scan, a clutter object taken for a beacon) the costs say more about the
   // distortion than about the pose: the right pose can cost 2031 where its half-turned twin costs 135.
   // Then every hypothesis of the best score is equally good (ambiguous), never a confident pick.
-  const int best_dof = std::max(1, 2 * hyps[0].n_matched - 3);
-  const bool best_fits = best_cost <= fit_bound(best_dof);
+  const bool best_fits = hypothesis_fits(hyps[0]);
   int n_out = 0;
   for (int i = 0; i < n_kept; ++i) {
     const Hypothesis& h = hyps[i];

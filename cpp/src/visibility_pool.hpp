@@ -17,6 +17,10 @@ inline double scan_score(int n_matched, int n_seen_through, double miss_penalty)
 /// many places where beacons should stand as it matched detections (2 s >= m).
 inline bool contradicted_by_scan(int n_matched, int n_seen_through) { return 2 * n_seen_through >= n_matched; }
 
+/// Whether hypothesis h fits its measurements: its decision_cost within the 99.9 % chi-square quantile
+/// of 2 n_matched - 3 degrees of freedom (at least 1), the test of select_with_scan's cost margin.
+bool hypothesis_fits(const Hypothesis& h);
+
 /// select_with_scan on hyps[0 .. n): the selected hypotheses end up in hyps[0 .. return value), in
 /// the order select_with_scan returns them; the others stay behind them (elements are swapped,
 /// never destroyed, so their buffers serve the next scan). With an active motion every hypothesis is
