@@ -236,15 +236,16 @@ int search_candidates(const double* ranges, const double* intensities, const Loc
 /// have that many matches (more than the detections or the beacons, IdentifyEngine::can_match, none
 /// found) B is empty without the rest of the work.
 /// The first search takes the scan as still (the same as with no motion). Only when the sweep can move
-/// (eng.motion, ScanMotion::active) and that search leaves no hypothesis whose still fit passes its
-/// chi-square bound (B empty, or its best's cost beyond hypothesis_fits: what a skewed scan does to the
-/// right answer) is it searched again allowing for the motion (docs/decisions.md, "Skew"): the
-/// identification gets each detection with its skew share in its covariance
-/// (skew_widened_observations) and each hypothesis is judged by its joint fit with the velocity;
-/// *moved (optional) then receives true.
+/// (eng.motion, ScanMotion::active) and that search gives up on its costs (B empty, or its best's
+/// cost beyond the 99.9 % bound, hypothesis_fits: select_with_scan then calls every hypothesis of the
+/// best score equally good, what a skewed scan does to the right answer), and the prior's candidate
+/// is absent or beyond the same bound (prior_fits false: fit_passes), is the scan searched
+/// again allowing for the motion (docs/decisions.md, "Skew"): the identification gets each detection
+/// with its skew share in its covariance (skew_widened_observations) and each hypothesis is judged by
+/// its joint fit with the velocity; *moved (optional) then receives true.
 int global_candidates(const double* ranges, const double* intensities, const LocalizerConfig& c,
                       PipelineWorkspace& ws, const Engines& eng, int min_matched, std::vector<Hypothesis>& hyps,
-                      bool* moved = nullptr) {
+                      bool prior_fits = false, bool* moved = nullptr) {
   if (moved) *moved = false;
   const int n_obs = static_cast<int>(ws.observations.size());
   const bool challengers = min_matched > 0;
@@ -252,7 +253,7 @@ int global_candidates(const double* ranges, const double* intensities, const Loc
   if (challengers && eng.ident && !eng.ident->can_match(ws.observations.data(), n_obs, min_matched)) return 0;
   const int n_still = search_candidates(ranges, intensities, c, eng, ws.observations.data(), n_obs, min_matched,
                                         nullptr, hyps);
-  if (n_still > 0 && hypothesis_fits(hyps[0])) return n_still;
+  if (prior_fits || (n_still > 0 && hypothesis_fits(hyps[0]))) return n_still;
   // the sweep's motion: each detection's time from its rays (fix_terms.hpp, detection_time)
   if (eng.motion == nullptr || !(eng.motion->time_increment > 0.0)) return n_still;
   ScanMotion motion = *eng.motion;
@@ -313,7 +314,8 @@ ScanFix localize_detected(const double* ranges, const double* intensities, const
   std::vector<Hypothesis>& hyps = eng.ident ? *eng.pool : local;
   bool moved = false;
   const int n_B =
-      global_candidates(ranges, intensities, c, ws, eng, hp.admissible ? hp.matched + 1 : 0, hyps, &moved);
+      global_candidates(ranges, intensities, c, ws, eng, hp.admissible ? hp.matched + 1 : 0, hyps,
+                        hp.admissible && fit_passes(hp.estimate.cost, hp.matched), &moved);
 
   // step 3: the prior's fix against the best challenger
   if (hp.admissible && !(n_B > 0 && replaces(hyps[0], hp))) {

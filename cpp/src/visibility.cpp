@@ -299,7 +299,7 @@ int count_seen_through(const Pose2& T_map_base, const LidarGeometry& g, const do
   return missed;
 }
 
-bool hypothesis_fits(const Hypothesis& h) { return h.decision_cost <= fit_bound(std::max(1, 2 * h.n_matched - 3)); }
+bool fit_passes(double cost, int n_matched) { return cost <= fit_bound(std::max(1, 2 * n_matched - 3)); }
 
 int select_with_scan_pool(std::vector<Hypothesis>& hyps, int n, const LidarGeometry& lidar, const double* ranges,
                           const Beacon* beacons, int n_beacons, const RangeNoise& noise, double miss_penalty,

@@ -17,9 +17,11 @@ inline double scan_score(int n_matched, int n_seen_through, double miss_penalty)
 /// many places where beacons should stand as it matched detections (2 s >= m).
 inline bool contradicted_by_scan(int n_matched, int n_seen_through) { return 2 * n_seen_through >= n_matched; }
 
-/// Whether hypothesis h fits its measurements: its decision_cost within the 99.9 % chi-square quantile
-/// of 2 n_matched - 3 degrees of freedom (at least 1), the test of select_with_scan's cost margin.
-bool hypothesis_fits(const Hypothesis& h);
+/// Whether a fit of n_matched range-bearing matches with this cost fits its measurements: the cost
+/// within the 99.9 % chi-square quantile of 2 n_matched - 3 degrees of freedom (at least 1).
+bool fit_passes(double cost, int n_matched);
+/// fit_passes for hypothesis h's decision_cost: the test of select_with_scan's cost margin.
+inline bool hypothesis_fits(const Hypothesis& h) { return fit_passes(h.decision_cost, h.n_matched); }
 
 /// select_with_scan on hyps[0 .. n): the selected hypotheses end up in hyps[0 .. return value), in
 /// the order select_with_scan returns them; the others stay behind them (elements are swapped,
