@@ -154,3 +154,31 @@ def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
     off = lambda f: math.hypot(f.pose[0] - truth[1], f.pose[1] - truth[2])
     assert still.status == "ok" and off(still) > 1.0
     assert moving.status == "ok" and moving.n_beacons == 4 and off(moving) < 0.05
+
+
+def test_still_scans_in_clutter_decided_as_with_no_motion_allowance():
+    """A scan taken standing still, judged with the default unknown-velocity allowance (max_speed,
+    max_omega), gets the decision and pose of the still-scan path (max_speed = max_omega = 0): the
+    moving search runs only when the still one gives up on its costs. Round 2 widened every detection
+    of such scans and let a clutter object in: at these poses next to 10 clutter objects it reported
+    ok with the heading 0.07 rad off (eval_identification)."""
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.sim.simulate import random_clutter
+    from beaconloc.sim.simulator import World, simulate_scan
+
+    m, lid = load_map(MAP), lidar_preset("simtwo")
+    world = World.from_map(m, clutter=random_clutter(m, 10, 0))
+    moving, still = Localizer(m, lid), Localizer(m, lid, LocalizerSettings(max_speed=0.0, max_omega=0.0))
+    rng = np.random.default_rng(3)
+    n_ok = 0
+    for x, y in ((-0.8, -0.55), (-0.7, -0.55), (-0.7, -0.45), (-0.6, -0.55)):
+        for h in np.arange(12) * math.pi / 6:
+            scan = simulate_scan(world, lid, np.array([x, y, h]), rng=rng)[0]
+            a, b = moving.localize(scan), still.localize(scan)
+            assert a.status == b.status
+            if b.has_pose:
+                np.testing.assert_array_equal(a.pose, b.pose)
+            if a.status == "ok":
+                n_ok += 1
+                assert abs(math.remainder(a.pose[2] - h, 2 * math.pi)) < math.radians(3)
+    assert n_ok > 0
