@@ -73,10 +73,18 @@ def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
     d, q, n_ok = _errors(moving, sim.truth)
     assert np.mean(q_still > CHI2_3_999) > 0.5
     assert np.mean(q > CHI2_3_999) <= 0.05
-    # the pose itself is not changed by an unknown velocity
-    for a, b in zip(still, moving):
-        if a.has_pose:
-            assert np.allclose(a.pose, b.pose)
+    # an unknown velocity enters the decision (docs/decisions.md, "Skew"), not the pose of a decision:
+    # where both chose the same beacons, the pose is the same
+    same = [(a, b) for a, b in zip(still, moving) if a.has_pose and b.has_pose
+            and np.array_equal(a.beacon_of_detection, b.beacon_of_detection)]
+    # where they differ, the moving scan's identification (skew-widened pair test) explains more detections
+    differ = [(a, b) for a, b in zip(still, moving) if a.has_pose and b.has_pose
+              and not np.array_equal(a.beacon_of_detection, b.beacon_of_detection)]
+    assert len(same) > 0.5 * sum(a.has_pose for a in still)
+    assert all(b.n_beacons > a.n_beacons for a, b in differ)
+    assert sum(b.has_pose for b in moving) >= sum(a.has_pose for a in still)
+    for a, b in same:
+        assert np.allclose(a.pose, b.pose)
     # the covariance grew by G S_u G^T, S_u = diag(max_speed^2, max_omega^2) / 3
     f = next(f for f in moving if f.status == "ok")
     S_u = np.diag([0.5 ** 2 / 3, 1.0 ** 2 / 3])
@@ -130,3 +138,47 @@ def test_settings_reject_negative_speed_bounds():
         LocalizerSettings(max_speed=-1.0)
     with pytest.raises(ValueError, match="velocity_tau must be positive"):
         LocalizerSettings(velocity_tau=0.0)
+
+
+def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
+    """A skewed scan in clutter (seed 1, 3 objects, 3.8 s into the figure eight, turning at 0.4 rad/s):
+    the true pose's pair distances are broken by the sweep, the half-turned twin fits 3 of 4 beacons.
+    Decided as a still scan it is a confident wrong pose; with the sweep's motion allowed for
+    (docs/decisions.md, "Skew and the status") the identification's pair test gets the detections'
+    skew share and the true pose, explaining all 4 detections, wins."""
+    m = load_map("robot-at-factory-lite-asym5")
+    sim = run_spec(SimulationSpec(map=m, lidar=make_lidar("simtwo"), seconds=4.0, seed=1, clutter=3))
+    scan, truth = sim.scans[19], sim.truth[19]
+    still = Localizer(m, sim.lidar, LocalizerSettings(max_speed=0.0, max_omega=0.0)).localize(scan)
+    moving = Localizer(m, sim.lidar).localize(scan)
+    off = lambda f: math.hypot(f.pose[0] - truth[1], f.pose[1] - truth[2])
+    assert still.status == "ok" and off(still) > 1.0
+    assert moving.status == "ok" and moving.n_beacons == 4 and off(moving) < 0.05
+
+
+def test_still_scans_in_clutter_decided_as_with_no_motion_allowance():
+    """A scan taken standing still, judged with the default unknown-velocity allowance (max_speed,
+    max_omega), gets the decision and pose of the still-scan path (max_speed = max_omega = 0): the
+    moving search runs only when the still one gives up on its costs. Round 2 widened every detection
+    of such scans and let a clutter object in: at these poses next to 10 clutter objects it reported
+    ok with the heading 0.07 rad off (eval_identification)."""
+    from beaconloc.model.sensors import lidar_preset
+    from beaconloc.sim.simulate import random_clutter
+    from beaconloc.sim.simulator import World, simulate_scan
+
+    m, lid = load_map(MAP), lidar_preset("simtwo")
+    world = World.from_map(m, clutter=random_clutter(m, 10, 0))
+    moving, still = Localizer(m, lid), Localizer(m, lid, LocalizerSettings(max_speed=0.0, max_omega=0.0))
+    rng = np.random.default_rng(3)
+    n_ok = 0
+    for x, y in ((-0.8, -0.55), (-0.7, -0.55), (-0.7, -0.45), (-0.6, -0.55)):
+        for h in np.arange(12) * math.pi / 6:
+            scan = simulate_scan(world, lid, np.array([x, y, h]), rng=rng)[0]
+            a, b = moving.localize(scan), still.localize(scan)
+            assert a.status == b.status
+            if b.has_pose:
+                np.testing.assert_array_equal(a.pose, b.pose)
+            if a.status == "ok":
+                n_ok += 1
+                assert abs(math.remainder(a.pose[2] - h, 2 * math.pi)) < math.radians(3)
+    assert n_ok > 0
