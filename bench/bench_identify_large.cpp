@@ -7,7 +7,8 @@
 // scan), correct scans (a returned hypothesis within 5 cm / 3 deg of the truth) and the engine's build
 // time; --save / --compare dump every hypothesis (as bench_identify_core) for "unchanged" checks.
 //   g++ -std=c++17 -O3 -march=x86-64-v2 -DBEACONLOC_VERSION=\"0\" -Icpp/include bench/bench_identify_large.cpp cpp/src/*.cpp -o /tmp/bench_identify_large
-//   /tmp/bench_identify_large [--beacons 1000] [--scans 30] [--repeats 3] [--index 0|1] [--save F] [--compare F]
+//   /tmp/bench_identify_large [--beacons 1000] [--scans 30] [--repeats 3] [--index 0|1] [--seed 0] [--per-scan 1]
+//                             [--save F] [--compare F]
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -27,7 +28,7 @@
 using namespace beaconloc;
 
 int main(int argc, char** argv) {
-  int n_b = 1000, n_scans = 30, repeats = 3, index = 1, seed = 0;
+  int n_b = 1000, n_scans = 30, repeats = 3, index = 1, seed = 0, per_scan = 0;
   const char *save = nullptr, *compare = nullptr;
   for (int i = 1; i + 1 < argc; ++i) {
     if (!std::strcmp(argv[i], "--beacons")) n_b = std::atoi(argv[++i]);
@@ -35,6 +36,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--repeats")) repeats = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--index")) index = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--seed")) seed = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--per-scan")) per_scan = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--save")) save = argv[++i];
     else if (!std::strcmp(argv[i], "--compare")) compare = argv[++i];
   }
@@ -123,6 +125,7 @@ int main(int argc, char** argv) {
       ok = ok || (std::hypot(p.x - X.x, p.y - X.y) < 0.05 && std::fabs(wrap_angle(p.theta - X.theta)) < 3 * kPi / 180);
     }
     correct += ok;
+    if (per_scan) std::printf("scan %d  %.3f ms  detections %zu  hypotheses %d  %s\n", s, best, obs.size(), n, ok ? "correct" : "NOT correct");
     char buf[256];
     dumped << "scan " << s << " n=" << n << '\n';
     for (int i = 0; i < n; ++i) {

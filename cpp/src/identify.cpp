@@ -256,6 +256,46 @@ class Identifier {
   /// (the pipeline's stale-prior check, which wants more than the prior's fix explains).
   int run_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out, int min_matched = 0) {
     min_matched_ = std::max(cfg_.min_matched, min_matched);
+    // A large map's index (constellation_index): first the search for hypotheses of three or more
+    // matched observations (the third-point rule: a two-point fix whose loose gate matches no third
+    // observation is not refined; the full search refines every one of them while nothing better is
+    // known, tens of thousands of chance fits per window in a hall of 10,000 reflectors). Only when
+    // its result leaves room for a two-match hypothesis to be returned (none found, or the best
+    // matching at most 3 in report_all, scoring at most 2 otherwise) is the search run again without
+    // the rule, so what is returned is the full search's.
+    const bool third_point = n_b_ > kLinearSearchMax && cfg_.constellation_index && min_matched_ < 3;
+    if (!third_point) return search_into(obs, n_obs, out, 0);
+    // the floors tried in turn: half the detections (most scans of a large map match far more), 3, none
+    int n_pos = 0;  // observations with range and bearing (the ones a loose gate can match)
+    for (int d = 0; obs && d < n_obs; ++d) n_pos += !std::isnan(obs[d].range) && !std::isnan(obs[d].bearing);
+    const int floors[3] = {n_pos / 2, 3, 0};
+    int k = 0;
+    for (int i = 0; i < 3; ++i) {
+      if (i == 0 && floors[0] <= 3) continue;  // (no floor above the next one's)
+      k = search_into(obs, n_obs, out, floors[i]);
+      if (floors[i] == 0 || settled(out, k, floors[i])) break;
+    }
+    return k;
+  }
+
+  /// True when the hypotheses out[0 .. k) of a search with need_floor `floor` are those of the full
+  /// search: it finds every hypothesis matching `floor` or more, so the result stands unless one
+  /// matching fewer could be returned (select(): report_all keeps n_matched >= most - 1; otherwise
+  /// the best score, and a hypothesis of n matches scores at most n).
+  bool settled(const std::vector<Hypothesis>& out, int k, int floor) const {
+    if (k <= 0) return false;
+    if (cfg_.report_all) {
+      int most = 0;
+      for (int i = 0; i < k; ++i) most = std::max(most, out[static_cast<size_t>(i)].n_matched);
+      return most - 1 >= floor;
+    }
+    return out[0].score > (floor - 1) + 1e-9;
+  }
+
+  /// run_into's search: need_floor > 0 refines only fixes whose loose gate matches that many.
+  int search_into(const Observation* obs, int n_obs, std::vector<Hypothesis>& out, int need_floor) {
+    const int floor_need = std::max(min_matched_, need_floor);
+    gate_A_ = gate_B_ = nullptr;
     obs_ = obs;
     n_obs_ = n_obs;
     n_found_ = 0;
@@ -328,6 +368,35 @@ class Identifier {
     // of chance matches before, 0.6 s, for the same hypotheses.
     if (n_b_ > kLinearSearchMax && np > 1)
       std::stable_sort(P, P + np, [](const ObsPair& a, const ObsPair& b) { return a.len > b.len; });
+    // With the index (constellation_index), two changes of that order, neither of which changes the
+    // set of hypotheses found (the early end's bounds hold for any order; see ends_before):
+    //  - by the window's relative width (hi - lo) / len, the rotation's precision, then by length: a
+    //    detection with a poor range (a window of metres: 20,000 map pairs and thousands of chance
+    //    three-point fits at 1,000 reflectors) no longer leads the search because it is far;
+    //  - greedily, every pair that extends the matching of the pairs taken so far (both observations
+    //    not in it) first, in that order, then the rest in that order: the constellation bound counts
+    //    that matching, so the search ends after (unmatched + 2) pairs instead of after every long pair
+    //    through the same far observation.
+    if (n_b_ > kLinearSearchMax && cfg_.constellation_index && np > 1) {
+      auto rel = [](const ObsPair& a) {
+        const double w = (a.hi - a.lo) / a.len;
+        return w == w ? w : std::numeric_limits<double>::infinity();
+      };
+      std::stable_sort(P, P + np, [&](const ObsPair& a, const ObsPair& b) { return rel(a) < rel(b); });
+      ObsPair* Q = opairs2_.get(np);
+      char* in = cover_.get(static_cast<size_t>(n_obs_));
+      std::fill(in, in + n_obs_, 0);
+      size_t nq = 0;
+      for (size_t q = 0; q < np; ++q)
+        if (!in[P[q].d] && !in[P[q].e]) {
+          in[P[q].d] = in[P[q].e] = 1;
+          Q[nq++] = P[q];
+          P[q].len = -1.0;  // taken (len > 1e-9 otherwise)
+        }
+      for (size_t q = 0; q < np; ++q)
+        if (P[q].len > 0) Q[nq++] = P[q];
+      std::copy(Q, Q + np, P);
+    }
     // 1b: the map pairs in each window (distance in [lo, hi], in the table's order: lower_bound's
     // scan; a NaN lo, for which lower_bound stops at the first pair, is no bound), both flips
     const bool mask_windows = n_b_ <= kLinearSearchMax && pairs_.size() <= kWindowMaskMax;
@@ -456,7 +525,7 @@ class Identifier {
         }
         ++qp;
       }
-      const int need = std::max(min_matched_, best_matched - 1);
+      const int need = std::max(floor_need, best_matched - 1);
       int most = 0;
       for (int i = 0; i < n_rb_; ++i) most = std::max(most, left[rb[static_cast<size_t>(i)]]);
       if (1 + most + (n_obs_ - n_rb_) < need) return true;
@@ -467,29 +536,38 @@ class Identifier {
       const ObsInfo &A = info_[d], &B = info_[e];
       // a hypothesis found already pairs d with m and e with n: two correspondences fix the pose,
       // so this fix would only find that hypothesis again
-      bool known = false;
-      if (known_mask_) {
-        known = (known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL;
-      } else if (hashed_) {
-        known = known_set_.count(known_key(d, e, m, n)) != 0;
-      } else {
-        for (int g = 0; g < n_found_ && !known; ++g) {
+      auto known = [&]() {
+        if (known_mask_) return ((known_[d * n_obs_ + e] >> (m * n_b_ + n)) & 1ULL) != 0;
+        if (hashed_) return known_set_.count(known_key(d, e, m, n)) != 0;
+        for (int g = 0; g < n_found_; ++g) {
           const std::vector<int>& bo = found_[g].beacon_of_obs;
-          known = bo[d] == m && bo[e] == n;
+          if (bo[d] == m && bo[e] == n) return true;
         }
-      }
-      if (known) return;
+        return false;
+      };
+      // Each test below is a final rejection, so their order changes nothing found. A small map:
+      // "known" (a bit) first. A large map (hashed_): the fix's position, the field and the loose
+      // gate before the hash lookup and the heading; the loose gate is the third-point test, where
+      // a chance fix dies after (n_rb - need + 1) lookups that find no beacon.
+      if (!hashed_ && known()) return;
       Pose2 T_map_laser{f.tx, f.ty, 0.0};
       const double c = f.c, s = f.s;
       if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) return;
       if (use_field && !field_.inside(f.bx, f.by)) return;
-      T_map_laser.theta = fastmath::atan2_fast(s, c);
-      if (!finite(T_map_laser.theta)) return;
+      if (!hashed_) {
+        T_map_laser.theta = fastmath::atan2_fast(s, c);
+        if (!finite(T_map_laser.theta)) return;
+      }
       int k = 0;
-      const int need = std::max(min_matched_, best_matched - 1);
+      const int need = std::max(floor_need, best_matched - 1);
       std::vector<int>& a0 = a0_;
       loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
       if (k < need) return;
+      if (hashed_) {
+        if (known()) return;
+        T_map_laser.theta = fastmath::atan2_fast(s, c);
+        if (!finite(T_map_laser.theta)) return;
+      }
       if (!add_tried(a0, tried)) return;
       if (static_cast<int>(found_.size()) <= n_found_) found_.resize(static_cast<size_t>(n_found_) + 1);
       Hypothesis& h = found_[n_found_];
@@ -825,18 +903,32 @@ class Identifier {
     }
 #endif
     cands.clear();
-    for (int d = 0; d < n_obs_; ++d) {
+    // the gates' squared radii and radii depend on the observation pair only: once per pair (the
+    // fixes of one pair come in a row), gate_r2_[i] / gate_r_[i] for rb observation i
+    if (gate_A_ != &A || gate_B_ != &B) {
+      gate_A_ = &A;
+      gate_B_ = &B;
+      double* g2 = gate_r2_.get(static_cast<size_t>(n_rb_));
+      double* gr = gate_r_.get(static_cast<size_t>(n_rb_));
+      for (int i = 0; i < n_rb_; ++i) {
+        const ObsInfo& I = info_[rbq_ptr_[i].d];
+        const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
+        g2[i] = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
+        gr[i] = std::sqrt(g2[i]);
+      }
+    }
+    const double* g2 = gate_r2_.get(static_cast<size_t>(n_rb_));
+    const double* gr = gate_r_.get(static_cast<size_t>(n_rb_));
+    for (int i = 0; i < n_rb_; ++i) {
+      const int d = rbq_ptr_[i].d;
       const ObsInfo& I = info_[d];
-      if (!(I.has_r && I.has_b)) continue;
       if (possible < need) {
         *k = 0;
         return;
       }
       const size_t before = cands.size();
       const Vec2 p{T_map_laser.x + c * I.qx - s * I.qy, T_map_laser.y + s * I.qx + c * I.qy};
-      const double L2 = (I.qx - mqx) * (I.qx - mqx) + (I.qy - mqy) * (I.qy - mqy);
-      const double gate2 = k2 * (I.sxx + I.syy + fl2 + var_t + L2 * var_th);
-      const double R = std::sqrt(gate2);
+      const double gate2 = g2[i], R = gr[i];
       near(p.x, p.y, R, [&](int m) {
         const double dx = p.x - b_[m].x, dy = p.y - b_[m].y, d2 = dx * dx + dy * dy;
         if (d2 <= gate2) cands.push_back({d2 / gate2, d, m});
@@ -1160,6 +1252,7 @@ class Identifier {
     int d, e;
   };
   Scratch<ObsPair, 64> opairs_;
+  Scratch<ObsPair, 64> opairs2_;  // run_into's reordering of opairs_ (the index)
   alignas(16) double pair_dist_[kWindowMaskMax];  // pairs_[k].dist (small tables), NaN padded
   Scratch<int, 64> order_;  // select(): the hypotheses' order
   bool known_mask_ = false;
@@ -1167,6 +1260,9 @@ class Identifier {
   detail::FieldTest field_;  // inside_polygon(cfg_.field, ., cfg_.field_margin), precomputed
   alignas(16) double sbx_[kLinearSearchMax], sby_[kLinearSearchMax];  // small maps: beacon centres, NaN padded
   alignas(16) mutable double d2_[kLinearSearchMax];                   // loose_gate's squared distances
+  /// loose_gate's gate terms of the observation pair (gate_A_, gate_B_) (nullptr: none yet this call)
+  mutable const ObsInfo *gate_A_ = nullptr, *gate_B_ = nullptr;
+  mutable Scratch<double, 64> gate_r2_, gate_r_;
   const IdentifyConfig& cfg_;
   std::vector<ObsInfo> info_;
   std::vector<MapPair> pairs_;
