@@ -34,6 +34,10 @@ constexpr size_t kWindowMaskMax = 28;  // (even: two at a time)
 /// Layouts with at most this many beacons are searched for symmetries (n^2 candidate motions, n^2
 /// checks each, once per engine).
 constexpr int kMaxSymmetryBeacons = 64;
+/// Maps of more than this many beacons (with the index) search for three or more matches first and
+/// take the observation pairs in the index's order (run_into); smaller ones keep the full search's
+/// passes and order (few map pairs per window: little to gain, and its hypotheses bit for bit).
+constexpr int kIndexOrderMinBeacons = 64;
 
 bool finite(double v) { return std::isfinite(v); }
 
@@ -263,7 +267,7 @@ class Identifier {
     // its result leaves room for a two-match hypothesis to be returned (none found, or the best
     // matching at most 3 in report_all, scoring at most 2 otherwise) is the search run again without
     // the rule, so what is returned is the full search's.
-    const bool third_point = n_b_ > kLinearSearchMax && cfg_.constellation_index && min_matched_ < 3;
+    const bool third_point = n_b_ > kIndexOrderMinBeacons && cfg_.constellation_index && min_matched_ < 3;
     if (!third_point) return search_into(obs, n_obs, out, 0);
     // the floors tried in turn: half the detections (most scans of a large map match far more), 3, none
     int n_pos = 0;  // observations with range and bearing (the ones a loose gate can match)
@@ -279,17 +283,19 @@ class Identifier {
   }
 
   /// True when the hypotheses out[0 .. k) of a search with need_floor `floor` are those of the full
-  /// search: it finds every hypothesis matching `floor` or more, so the result stands unless one
-  /// matching fewer could be returned (select(): report_all keeps n_matched >= most - 1; otherwise
+  /// search. That search refines only fixes whose loose gate matches `floor` or more, so it can miss
+  /// a hypothesis matching `floor` or fewer (one whose refinement added an inlier), never one of more
+  /// (that would take two added inliers: the pruning's own limit, header); the result stands when no
+  /// such hypothesis could be returned (select(): report_all keeps n_matched >= most - 1; otherwise
   /// the best score, and a hypothesis of n matches scores at most n).
   bool settled(const std::vector<Hypothesis>& out, int k, int floor) const {
     if (k <= 0) return false;
     if (cfg_.report_all) {
       int most = 0;
       for (int i = 0; i < k; ++i) most = std::max(most, out[static_cast<size_t>(i)].n_matched);
-      return most - 1 >= floor;
+      return most - 1 > floor;
     }
-    return out[0].score > (floor - 1) + 1e-9;
+    return out[0].score > floor + 1e-9;
   }
 
   /// run_into's search: need_floor > 0 refines only fixes whose loose gate matches that many.
@@ -377,7 +383,7 @@ class Identifier {
     //    not in it) first, in that order, then the rest in that order: the constellation bound counts
     //    that matching, so the search ends after (unmatched + 2) pairs instead of after every long pair
     //    through the same far observation.
-    if (n_b_ > kLinearSearchMax && cfg_.constellation_index && np > 1) {
+    if (n_b_ > kIndexOrderMinBeacons && cfg_.constellation_index && np > 1) {
       auto rel = [](const ObsPair& a) {
         const double w = (a.hi - a.lo) / a.len;
         return w == w ? w : std::numeric_limits<double>::infinity();
@@ -545,16 +551,18 @@ class Identifier {
         }
         return false;
       };
-      // Each test below is a final rejection, so their order changes nothing found. A small map:
-      // "known" (a bit) first. A large map (hashed_): the fix's position, the field and the loose
-      // gate before the hash lookup and the heading; the loose gate is the third-point test, where
-      // a chance fix dies after (n_rb - need + 1) lookups that find no beacon.
-      if (!hashed_ && known()) return;
+      // Each test below is a final rejection, so their order changes nothing found. Up to
+      // kIndexOrderMinBeacons beacons: "known" first (most fixes of a map in full view are). Beyond
+      // (gate_first): the fix's position, the field and the loose gate before the hash lookup and the
+      // heading; the loose gate is the third-point test, where a chance fix dies after
+      // (n_rb - need + 1) lookups that find no beacon.
+      const bool gate_first = n_b_ > kIndexOrderMinBeacons;
+      if (!gate_first && known()) return;
       Pose2 T_map_laser{f.tx, f.ty, 0.0};
       const double c = f.c, s = f.s;
       if (!(finite(T_map_laser.x) && finite(T_map_laser.y))) return;
       if (use_field && !field_.inside(f.bx, f.by)) return;
-      if (!hashed_) {
+      if (!gate_first) {
         T_map_laser.theta = fastmath::atan2_fast(s, c);
         if (!finite(T_map_laser.theta)) return;
       }
@@ -563,7 +571,7 @@ class Identifier {
       std::vector<int>& a0 = a0_;
       loose_gate(T_map_laser, c, s, A, B, need, &k, a0);
       if (k < need) return;
-      if (hashed_) {
+      if (gate_first) {
         if (known()) return;
         T_map_laser.theta = fastmath::atan2_fast(s, c);
         if (!finite(T_map_laser.theta)) return;
