@@ -328,3 +328,71 @@ TEST(IdentPairs, LargeMapReportAllHasNoChanceFits) {
   EXPECT_TRUE(truth);
   EXPECT_EQ(h[0].n_matched, static_cast<int>(seen.size()));
 }
+
+// Beyond 64 beacons the index searches for three or more matches first (floors of half the
+// detections, then 3, then the full search's none, while a hypothesis at the floor could be
+// returned) and takes the observation pairs by relative window width, extending a matching first
+// (identify.cpp, run_into). Halls of 70-200 beacons seen to 6-14 m (a third to 2.5-4.5 m), with clutter, dropped
+// detections, a detection with a poor range (a window of a metre) and a laser offset: every
+// hypothesis of three or more matches that the full pair search returns is returned with the index
+// too, with the same assignment and pose (1e-6: one assignment refined from another seed differs in
+// its last digits), and in the best-set config the same number of hypotheses.
+TEST(IdentPairs, ThirdPointRuleAndPairOrderFindEveryHypothesisOfTheFullSearch) {
+  std::mt19937 rng(41);
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  int compared = 0, hyps = 0, poor = 0;
+  for (int trial = 0; trial < 36; ++trial) {
+    std::vector<Vec2> xy;
+    const int n_b = 70 + static_cast<int>(u01(rng) * 130);
+    const std::vector<Beacon> beacons = random_hall(n_b, rng, &xy);
+    const double side = 3.0 * std::sqrt(static_cast<double>(n_b));
+    const Pose2 T_bl{0.1 * (trial % 2), 0.0, trial % 3 == 0 ? kPi : 0.0};
+    const Pose2 X{side * (0.1 + 0.8 * u01(rng)), side * (0.1 + 0.8 * u01(rng)), kPi * (2 * u01(rng) - 1)};
+    const double view = trial % 3 == 2 ? 2.5 + 2.0 * u01(rng) : 6.0 + 8.0 * u01(rng);  // (few in view: the floors fall back)
+    std::vector<Vec2> seen;
+    for (const Vec2& b : xy) {
+      const double r = std::hypot(b.x - X.x, b.y - X.y);
+      if (r < view && r > 0.2 && u01(rng) < 0.9) seen.push_back(b);
+    }
+    std::vector<Observation> obs = beaconloc_test::simulate(X, T_bl, seen, 0.01, 0.002, &rng);
+    if (trial % 4 == 1 && !obs.empty()) {  // a detection with a poor range (sigma 25 cm)
+      obs[0].range += 0.2 * (2 * u01(rng) - 1);
+      obs[0].var_range = 0.0625;
+      ++poor;
+    }
+    for (int k = 0; k < trial % 5; ++k) {
+      const Vec2 c{X.x + view * (2 * u01(rng) - 1), X.y + view * (2 * u01(rng) - 1)};
+      obs.push_back(beaconloc_test::simulate(X, T_bl, {c}, 0.01, 0.002, &rng)[0]);
+    }
+    if (obs.size() < 2) continue;
+    for (int variant = 0; variant < 2; ++variant) {
+      IdentifyConfig on;
+      on.report_all = variant == 0;
+      on.use_visibility = variant == 1;
+      on.range_max = view;
+      on.field = {{0, 0}, {side, 0}, {side, side}, {0, side}};
+      IdentifyConfig off = on;
+      off.constellation_index = false;
+      const auto a = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), n_b, T_bl, off);
+      const auto b = identify_global(obs.data(), static_cast<int>(obs.size()), beacons.data(), n_b, T_bl, on);
+      ++compared;
+      for (const Hypothesis& h : a) {
+        if (h.n_matched < 3) continue;
+        ++hyps;
+        bool found = false;
+        for (const Hypothesis& g : b)
+          found = found || (g.beacon_of_obs == h.beacon_of_obs &&
+                            std::hypot(g.estimate.pose.x - h.estimate.pose.x, g.estimate.pose.y - h.estimate.pose.y) < 1e-6 &&
+                            std::fabs(g.estimate.pose.theta - h.estimate.pose.theta) < 1e-6);
+        EXPECT_TRUE(found) << "trial " << trial << " variant " << variant << " n_b " << n_b << " obs " << obs.size()
+                           << " matched " << h.n_matched;
+      }
+      if (!on.report_all) {
+        EXPECT_EQ(a.size(), b.size()) << "trial " << trial;
+      }
+    }
+  }
+  EXPECT_GT(compared, 65);
+  EXPECT_GT(hyps, 65);
+  EXPECT_GE(poor, 9);
+}
