@@ -42,9 +42,13 @@ def hall(n_beacons: int, seed: int) -> Map:
     side = 3.0 * math.sqrt(n_beacons)
     rng = np.random.default_rng(np.random.SeedSequence([seed, n_beacons]))
     xy: list = []
+    cells: dict = {}  # 1 m cells -> indices into xy (the spacing test only looks at the 3 x 3 around p)
     while len(xy) < n_beacons:
         p = rng.uniform(0.0, side, 2)
-        if all(math.hypot(p[0] - q[0], p[1] - q[1]) > 2 * RADIUS + 0.05 for q in xy):
+        cx, cy = int(p[0]), int(p[1])
+        near = (k for i in (-1, 0, 1) for j in (-1, 0, 1) for k in cells.get((cx + i, cy + j), ()))
+        if all(math.hypot(p[0] - xy[k][0], p[1] - xy[k][1]) > 2 * RADIUS + 0.05 for k in near):
+            cells.setdefault((cx, cy), []).append(len(xy))
             xy.append(p)
     return map_from_dict({"name": f"hall-{n_beacons}",
                           "beacons": [{"id": i + 1, "x": float(x), "y": float(y), "radius": RADIUS}

@@ -343,6 +343,17 @@ def test_map_from_dict_ids():
         map_from_dict({"beacons": [{"id": 1.5, "x": 0, "y": 0}]})
 
 
+def test_map_overlap_check_in_blocks():
+    """A large map's overlap check runs over blocks of rows (model.maps._check_apart: 3,000 beacons are
+    ~350 rows a block): the first overlapping pair in row order is named, also across blocks."""
+    xy = [{"id": i, "x": float(i % 60), "y": float(i // 60), "radius": 0.1} for i in range(3000)]
+    xy[2500] = dict(xy[2500], x=xy[700]["x"] + 0.05, y=xy[700]["y"])  # overlaps 700 (another block)
+    xy[2900] = dict(xy[2900], x=xy[2600]["x"], y=xy[2600]["y"] + 0.1)  # a later pair: not the one named
+    with pytest.raises(MapError, match=r"beacons\[2500\]: overlaps beacons\[700\] \(ids '2500' and '700': centres 0.05 m"):
+        map_from_dict({"beacons": xy})
+    assert len(map_from_dict({"beacons": xy[:2500]}).beacons) == 2500
+
+
 def test_map_from_dict_geometry():
     with pytest.raises(MapError, match=r"beacons\[1\]: overlaps beacons\[0\]"):
         map_from_dict({"beacons": [{"id": 1, "x": 0, "y": 0, "radius": 0.1}, {"id": 2, "x": 0.15, "y": 0, "radius": 0.1}]})

@@ -333,13 +333,19 @@ def _check_apart(beacons: list, src: str) -> None:
         return
     xy = np.array([[b.x, b.y] for b in beacons], float)
     r = np.array([b.radius for b in beacons], float)
-    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-    bad = (d < r[:, None] + r[None, :]) | (d == 0)
-    np.fill_diagonal(bad, False)
-    if bad.any():
-        i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise MapError(f"{src}: beacons[{j}]: overlaps beacons[{i}] (ids {beacons[j].id!r} and {beacons[i].id!r}: "
-                       f"centres {d[i, j]:.4g} m apart, radii {r[i]:g} + {r[j]:g} m)")
+    n = len(beacons)
+    step = max(1, (1 << 20) // n)  # rows of the distance matrix per block (8 MB an array; 10,000 beacons: 2.4 GB at once)
+    for i0 in range(0, n, step):
+        rows = slice(i0, min(n, i0 + step))
+        d = np.hypot(xy[rows, None, 0] - xy[None, :, 0], xy[rows, None, 1] - xy[None, :, 1])
+        bad = (d < r[rows, None] + r[None, :]) | (d == 0)
+        k = np.arange(rows.stop - i0)
+        bad[k, k + i0] = False  # (the diagonal)
+        if bad.any():  # the first pair in row order, as over the whole matrix
+            a, j = (int(v) for v in np.argwhere(bad)[0])
+            i = i0 + a
+            raise MapError(f"{src}: beacons[{j}]: overlaps beacons[{i}] (ids {beacons[j].id!r} and {beacons[i].id!r}: "
+                           f"centres {d[a, j]:.4g} m apart, radii {r[i]:g} + {r[j]:g} m)")
 
 
 def map_from_dict(data: Any, source: str = "<memory>") -> Map:
