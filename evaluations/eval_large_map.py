@@ -15,7 +15,7 @@ same scans: the halls differ), ``--seconds`` each; per hall the time per ``Track
 and the whole run's total divided by its scans, and the ratio of the two halls' whole-run costs.
 
     python -m evaluations.eval_large_map [--beacons 20,50,100,200,1000] [--scans 100] [--lidar hokuyo-270] [--seed 0]
-    python -m evaluations.eval_large_map --beacons 10000 --scans 20
+    python -m evaluations.eval_large_map --beacons 10000 --scans 20   (about 40 s: the simulator's scans and the engine's pair table)
     python -m evaluations.eval_large_map --beacons "" --tracking [--seconds 20]
 """
 from __future__ import annotations
