@@ -25,7 +25,10 @@
 // instead of being found and refined again. Map pairs are indexed by distance in a sorted table (binary search) and beacons by x
 // (a uniform grid of cells for the gates), so large maps work. A two-point fix whose loose gate cannot reach
 // (best n_matched so far - 1) observations is not refined (pruning; exact unless a refinement adds two
-// or more inliers).
+// or more inliers). Maps of more than 64 beacons with constellation_index: the search first refines
+// only fixes whose loose gate matches a third observation (and more: floors of half the detections,
+// then 3), falling back to the next floor whenever a hypothesis at or below the floor could be returned,
+// and takes the observation pairs by relative window width, extending a matching first (identify.cpp).
 #pragma once
 #include <vector>
 
