@@ -132,16 +132,18 @@ def simulate(seed: int, seconds: float = 60.0, rate: float = 10.0):
             "nlos_share": share, "range": r}
 
 
-def run_tracker(sim, robust: bool, initial_pose=None):
-    """Rows of the tracker: pose (N, 3), cov (N, 3, 3), status (N,) str."""
+def run_tracker(sim, robust: bool, initial_pose=None, **settings):
+    """Rows of the tracker: pose (N, 3), cov (N, 3, 3), status (N,) str, and the tracker (its ``fixes``:
+    the live rows; ``lagged``: the rows delayed by ``lag_s``). ``settings``: ``RobustSettings`` fields."""
     m = uwb_map()
     loc = ObservationLocalizer(m, ObservationSettings(range_sigma=DATASHEET_SIGMA))
     odom = {"stamp": sim["odometry"][:, 0], "v": sim["odometry"][:, 1], "omega": sim["odometry"][:, 2]}
     tr = ObservationTracker(loc, odom, initial_pose=initial_pose,
                             initial_cov=np.diag([0.05 ** 2, 0.05 ** 2, 0.05 ** 2]), gate=math.inf,
-                            motion=MOTION, robust=RobustSettings(robust=robust))
+                            motion=MOTION, robust=RobustSettings(robust=robust, **settings))
     fixes = [tr.step(e, loc.localize(e)) for e in sim["epochs"]]
     tr.fixes = fixes
+    tr.lagged = tr.finish()
     return _rows(fixes) + (tr,)
 
 
@@ -176,6 +178,29 @@ def run_oracle(sim):
     return res.poses
 
 
+def run_causal_oracle(sim, span: int = 100, iterations: int = 3):
+    """The causal oracle: at every epoch k, the oracle's least squares cut at k (the LOS ranges of epochs
+    <= k at their true sigma, the odometry factors up to k) over its last ``span`` epochs, and its newest
+    pose: the best a filter that knows which ranges are NLOS can do. Each solve starts from the previous
+    one's poses (the new pose at the truth), ``iterations`` Gauss-Newton steps. (Over the whole history
+    instead of ``span`` = 100 epochs, seeds 0 and 4 move by < 0.3 %.) Returns poses (N, 3)."""
+    truth = sim["truth"]
+    U, C = increments(sim["odometry"][:, 0], sim["odometry"][:, 1], sim["odometry"][:, 2], truth[:, 0], MOTION)
+    los = ~sim["nlos"]
+    K = len(truth)
+    X = truth[:, 1:4].copy()
+    out = np.full((K, 3), np.nan)
+    for k in range(K):
+        a = max(0, k - span)
+        kk = a + np.flatnonzero(los[a:k + 1])
+        res = solve_window(X[a:k + 1], U[a:k], C[a:k], kk - a, ANCHORS[sim["anchor"][kk]], sim["range"][kk],
+                           np.full(kk.size, sim["sigma"]), np.ones(kk.size, bool), robust=False,
+                           iterations=iterations)
+        X[a:k + 1] = res.poses
+        out[k] = res.poses[-1]
+    return out
+
+
 def metrics(sim, pose, cov, status, rows=None):
     """RMSE (m) over the rows with a pose of status ok (all rows with a pose when status is None), share ok,
     share of ok rows outside the 99.9 % position ellipse."""
@@ -200,7 +225,7 @@ def _group_line(label, rows):
     o = np.concatenate([r[1] for r in rows])
     ok = np.concatenate([r[3] for r in rows])
     rm, om = math.sqrt(np.mean(e)), math.sqrt(np.mean(o))
-    txt = f"  {label:<9} {1e3 * rm:6.1f} mm on {100 * ok.mean():5.1f} % ok rows"
+    txt = f"  {label:<23} {1e3 * rm:6.1f} mm on {100 * ok.mean():5.1f} % ok rows"
     if rows[0][2] is not None:
         out = np.concatenate([r[2] for r in rows])
         txt += f", {100 * out.mean():5.2f} % outside the 99.9 % ellipse"
@@ -213,56 +238,86 @@ def _outside(sim, pose, cov, ok):
     return np.einsum("ki,kij,kj->k", e, np.linalg.inv(cov[ok, :2, :2]), e) > CHI2_2_999
 
 
+def _acc(sim, P, Cv, ok, ref):
+    """One method's pooled-figure record (``_group_line``) against the reference poses ``ref``."""
+    t = sim["truth"]
+    return (np.sum((P[ok, :2] - t[ok, 1:3]) ** 2, axis=1), np.sum((ref[ok, :2] - t[ok, 1:3]) ** 2, axis=1),
+            None if Cv is None else _outside(sim, P, Cv, ok), ok)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--seeds", default="0,1,2,3,4")
     ap.add_argument("--held-out", default="100,101,102,103,104")
+    ap.add_argument("--lags", default="1,2", help="output lags (s) of the fixed-lag rows to report ('' none)")
+    ap.add_argument("--live-window", type=float, default=None,
+                    help="RobustSettings.live_window_s of the causal rows (default: the tracker's)")
+    ap.add_argument("--no-causal-oracle", action="store_true", help="skip the causal oracle (slow: a solve per epoch)")
     args = ap.parse_args(argv)
+    lags = [float(v) for v in args.lags.split(",") if v]
+    live = {} if args.live_window is None else {"live_window_s": args.live_window}
     groups = [("tuning", [int(s) for s in args.seeds.split(",") if s]),
               ("held-out", [int(s) for s in args.held_out.split(",") if s])]
-    worst = {"causal": [0.0, 0.0], "smoothed": [0.0, 0.0]}
+    keys = ["causal", "smoothed"] + [f"lag {v:g} s" for v in lags]
+    worst = {k: [0.0, 0.0] for k in keys}
     for name, seeds in groups:
         if not seeds:
             continue
         print(f"\n{name} seeds ({args.seconds:g} s drives, 10 Hz round robin, 4 anchors, 2.4 m square)")
         print(f"{'seed':>5} {'sigma':>6} {'NLOS':>5} | {'causal':>8} {'ok':>6} {'out99.9':>7} {'ratio':>5} "
               f"{'recov':>5} | {'smoothed':>8} {'ok':>6} {'out99.9':>7} {'ratio':>5} {'s':>5} | "
-              f"{'oracle':>7} | {'plain EKF':>9} {'out99.9':>7} | lam (true) mu")
-        acc = {"causal": [], "smoothed": [], "plain": []}
+              f"{'oracle':>7} {'causal':>7} | {'plain EKF':>9} {'out99.9':>7} | lam (true) mu")
+        acc = {k: [] for k in keys + ["plain", "causal vs causal oracle"]}
         for seed in seeds:
             sim = simulate(seed, args.seconds)
             truth = sim["truth"]
             t0 = time.perf_counter()
-            pose, cov, status, tr = run_tracker(sim, robust=True)
+            pose, cov, status, tr = run_tracker(sim, robust=True, **live)
             t1 = time.perf_counter()
             spose, scov, sstatus, info = run_smoothed(sim, tr)
             t2 = time.perf_counter()
             orc = run_oracle(sim)
+            corc = None if args.no_causal_oracle else run_causal_oracle(sim)
             ppose, pcov, pstatus, _ = run_tracker(sim, robust=False, initial_pose=truth[0, 1:4])
             line = f"{seed:5d} {100 * sim['sigma']:5.1f}c {100 * sim['nlos'].mean():4.0f}% |"
             for key, (P, Cv, S) in (("causal", (pose, cov, status)), ("smoothed", (spose, scov, sstatus))):
                 rmse, share_ok, out, ok = metrics(sim, P, Cv, S)
                 o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
-                acc[key].append((np.sum((P[ok, :2] - truth[ok, 1:3]) ** 2, axis=1),
-                                 np.sum((orc[ok, :2] - truth[ok, 1:3]) ** 2, axis=1), _outside(sim, P, Cv, ok), ok))
+                acc[key].append(_acc(sim, P, Cv, ok, orc))
+                if key == "causal" and corc is not None:
+                    acc["causal vs causal oracle"].append(_acc(sim, P, Cv, ok, corc))
                 line += f" {1e3 * rmse:5.1f} mm {100 * share_ok:5.1f}% {100 * out:6.2f}% {rmse / o_rmse:5.2f}"
                 line += f" {tr.n_recoveries:5d} |" if key == "causal" else f" {t2 - t1:5.2f} |"
             _, _, _, sok = metrics(sim, spose, scov, sstatus)
             o_rmse, *_ = metrics(sim, orc, None, None, rows=sok)
+            _, _, _, cok = metrics(sim, pose, cov, status)
+            c_rmse = math.nan if corc is None else metrics(sim, corc, None, None, rows=cok)[0]
             p_rmse, _, p_out, pok = metrics(sim, ppose, pcov, pstatus)
-            acc["plain"].append((np.sum((ppose[pok, :2] - truth[pok, 1:3]) ** 2, axis=1),
-                                 np.sum((orc[pok, :2] - truth[pok, 1:3]) ** 2, axis=1), _outside(sim, ppose, pcov, pok),
-                                 pok))
-            print(f"{line} {1e3 * o_rmse:4.1f} mm | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | "
+            acc["plain"].append(_acc(sim, ppose, pcov, pok, orc))
+            print(f"{line} {1e3 * o_rmse:4.1f} mm {1e3 * c_rmse:4.1f} mm | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | "
                   f"{info['range_noise_scale']:.2f} ({(sim['sigma'] / DATASHEET_SIGMA) ** 2:.2f}) "
                   f"{info['odometry_noise_scale']:.2f}   [causal {1e3 * (t1 - t0) / len(truth):.1f} ms/epoch]")
-        for key, label in (("causal", "causal"), ("smoothed", "smoothed"), ("plain", "plain EKF")):
-            txt, ratio, out = _group_line(label, acc[key])
+            for lag in lags:
+                t3 = time.perf_counter()
+                _, _, _, ltr = run_tracker(sim, robust=True, lag_s=lag, **live)
+                dt = time.perf_counter() - t3
+                P, Cv, S = _rows(ltr.lagged)
+                rmse, share_ok, out, ok = metrics(sim, P, Cv, S)
+                o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
+                acc[f"lag {lag:g} s"].append(_acc(sim, P, Cv, ok, orc))
+                print(f"{'':5} lag {lag:g} s: {1e3 * rmse:5.1f} mm {100 * share_ok:5.1f}% ok {100 * out:5.2f}% outside, "
+                      f"{rmse / o_rmse:4.2f}x the oracle [{1e3 * dt / len(truth):.1f} ms/epoch]")
+        for key in keys + ["causal vs causal oracle", "plain"]:
+            if not acc[key]:
+                continue
+            txt, ratio, out = _group_line(key, acc[key])
+            if key == "causal vs causal oracle":
+                txt = txt.replace("; oracle", "; causal oracle")
             print(txt)
             if key in worst:
                 worst[key] = [max(worst[key][0], ratio), max(worst[key][1], out)]
-    for key in ("smoothed", "causal"):
+    for key in keys:
         print(f"\ntargets ({key}): RMSE <= 1.2x the oracle (worst group {worst[key][0]:.2f}x), <= 2 % outside the "
               f"99.9 % ellipse (worst group {100 * worst[key][1]:.2f} %)", end="")
     print()

@@ -303,6 +303,9 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
              smooth: bool = typer.Option(True, "--smooth/--no-smooth", help="Observations CSV with --tracker ekf: "
                                          "after the causal filter, smooth the whole drive (robust pose graph, noise "
                                          "scales estimated); --no-smooth writes the causal filter's rows."),
+             lag: float = typer.Option(0.0, "--lag", help="Observations CSV with --tracker ekf --no-smooth: write "
+                                       "each epoch's row from the fixed-lag window once LAG seconds of later "
+                                       "epochs were seen (0: the live row)."),
              odom_noise: Optional[str] = typer.Option(None, "--odom-noise", help="Observations CSV with --tracker "
                                                       "ekf: odometry noise SIGMA_V,SIGMA_OMEGA[,K_D,K_THETA_D,"
                                                       "K_THETA_A] (m/sqrt s, rad/sqrt s, m^2/m, rad^2/m, rad^2/rad; "
@@ -330,7 +333,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       laser_mount=parse_triplet(laser_mount, "--laser-mount"), base_frame=base_frame, odom_frame=odom_frame,
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
-                      odom_error=odom_error, smooth=smooth, odom_noise=_parse_odom_noise(odom_noise),
+                      odom_error=odom_error, smooth=smooth, lag=lag, odom_noise=_parse_odom_noise(odom_noise),
                       max_speed=max_speed, max_omega=max_omega)
     try:
         summary = run_localize(job)

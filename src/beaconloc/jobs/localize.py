@@ -40,6 +40,7 @@ class LocalizeJob:
     base_frame: Optional[str] = None  # None: base_link, else base_footprint (io.tf.DEFAULT_BASE_FRAMES)
     odom_frame: Optional[str] = None  # None: odom
     smooth: bool = True  # observations CSV, --tracker ekf: smooth the whole drive after the causal filter
+    lag: float = 0.0  # observations CSV, --tracker ekf --no-smooth: output lag (s) of the fixed-lag rows
     odom_noise: Optional[tuple] = None  # observations CSV, --tracker ekf: MotionNoise fields (2 or 5 numbers)
     max_speed: float = 0.5  # --tracker none / prior: LocalizerSettings.max_speed (m/s) when the velocity is unknown
     max_omega: float = 1.0  # LocalizerSettings.max_omega (rad/s)

@@ -25,6 +25,7 @@ from beaconloc.pipeline.observations import (
     MotionNoise,
     ObservationSettings,
     ObservationTracker,
+    RobustSettings,
 )
 
 __all__ = ["run_observations"]
@@ -75,7 +76,14 @@ def run_observations(job) -> str:
         check_odometry_span(job.odom_csv, odometry["stamp"], epochs[0].stamp, epochs[-1].stamp)
         noise = getattr(job, "odom_noise", None)
         motion = MotionNoise(*noise) if noise else MotionNoise()
-        tracker = ObservationTracker(loc, odometry, job.initial_pose, motion=motion)
+        lag = float(getattr(job, "lag", 0.0) or 0.0)
+        if not (math.isfinite(lag) and 0 <= lag <= 4.0):
+            raise ValueError(f"--lag: expected seconds in [0, 4] (the fixed-lag window is 6 s), got {lag:g}")
+        if lag > 0 and getattr(job, "smooth", True):
+            raise ValueError("--lag delays the live rows of --no-smooth; with --smooth (the default) the whole "
+                             "file is smoothed: add --no-smooth")
+        tracker = ObservationTracker(loc, odometry, job.initial_pose, motion=motion,
+                                     robust=RobustSettings(lag_s=lag))
     smooth = tracker is not None and getattr(job, "smooth", True)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     modes = {k: 0 for k in MODES}
@@ -102,6 +110,10 @@ def run_observations(job) -> str:
     if smooth:
         fixes, sinfo = tracker.smooth(epochs, fixes)
         smoothing.update(sinfo)
+    elif tracker is not None and tracker.rs.lag_s > 0:
+        fixes = tracker.finish()
+        smoothing["why"] = f"--no-smooth --lag {tracker.rs.lag_s:g}: the fixed-lag window's rows, {tracker.rs.lag_s:g} s late"
+        smoothing["lag_s"] = tracker.rs.lag_s
     elif tracker is not None:
         smoothing["why"] = "--no-smooth: the causal filter's rows"
     with PosesWriter(job.out, extra_columns=COLUMNS) as w:

@@ -48,6 +48,7 @@ Before it starts, rows are the single-epoch solution.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections import deque
@@ -381,6 +382,13 @@ class RobustSettings:
         noise-scale (variance component) estimation, whether the odometry's noise scale is estimated
         too (else the given ``MotionNoise`` holds), and the half-width (s) of the stretch around each pose
         whose ranges must fit for the pose to be ``ok``.
+    live_smoother, live_window_s, live_iterations, lag_s: the live fixed-lag smoother
+        (``ObservationTracker._live_step``): the last ``live_window_s`` seconds of epochs re-solved at every
+        epoch with the offline smoother's robust factors, older epochs marginalised into a prior, at most
+        ``live_iterations`` Gauss-Newton steps, the range-noise scale by variance components over the
+        window. It runs when ``live_smoother`` (the live rows are then its newest pose) or ``lag_s`` > 0:
+        row k is then its estimate of epoch k once the epochs up to ``lag_s`` seconds later are in
+        (``ObservationTracker.finish``).
     """
 
     robust: bool = True
@@ -403,6 +411,15 @@ class RobustSettings:
     smooth_rounds: int = 6
     adapt_odometry: bool = True
     local_s: float = 3.0
+    live_smoother: bool = True
+    live_window_s: float = 6.0
+    live_iterations: int = 1
+    lag_s: float = 0.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.lag_s) and 0 <= self.lag_s < self.live_window_s - 1.0):
+            raise ValueError(f"lag_s must be in [0, live_window_s - 1) = [0, {self.live_window_s - 1.0:g}), "
+                             f"got {self.lag_s!r}")
 
 
 class ObservationTracker:
@@ -435,10 +452,18 @@ class ObservationTracker:
         self._monitor: deque = deque(maxlen=self.rs.monitor_window)  # per range: 0 LOS, 1 NLOS, 2 outlier
         self._nis: deque = deque(maxlen=self.rs.nis_window)  # NIS of the recent LOS ranges (NaN: not LOS)
         self._hist: deque = deque()  # [stamp, lm (n, 2), z (n,), sigma (n,), is_range (n,), rows' beacons,
-        #                               ekf pose or None, beacon per factor (n,)]
+        #                               ekf pose or None, beacon per factor (n,), epoch number]
         self._p_nlos = np.full(len(self.loc.xy), self.rs.mixture.p_nlos)  # per beacon, follows bursts
         self._since_check = 0
         self.n_recoveries = 0
+        self._k = -1  # epochs stepped, minus one
+        self.lagged: List[Optional[EpochFix]] = []  # per epoch: the row delayed by lag_s (``finish``)
+        self._live: deque = deque()  # the live window's entries (``_live_entry``)
+        self._live_prior = None  # (x0, L, b): the prior on the live window's first pose (information form)
+        self._live_res = None  # its last solution (``smoother.WindowResult``)
+        self._live_good = False
+        self._lam_live = None  # the live window's range-noise scale (variance components), None: not yet
+        self._emitted = -1  # the last epoch written into ``lagged``
         self.why = ""  # why the last window solution was not used (diagnostics)
         if initial_pose is not None:
             c = np.diag([0.25 ** 2, 0.25 ** 2, 0.5 ** 2]) if initial_cov is None else initial_cov
@@ -584,7 +609,7 @@ class ObservationTracker:
                     isr.append(is_range)
                     grp.append(int(idx[i]))
         self._hist.append([stamp, np.array(lm, float).reshape(-1, 2), np.array(z, float), np.array(sg, float),
-                           np.array(isr, bool), idx[idx >= 0].copy(), None, np.array(grp, int)])
+                           np.array(isr, bool), idx[idx >= 0].copy(), None, np.array(grp, int), self._k])
         while self._hist and self._hist[0][0] < stamp - self.rs.window_s:
             self._hist.popleft()
 
@@ -688,7 +713,31 @@ class ObservationTracker:
         return True
 
     def step(self, epoch: Epoch, single: EpochFix) -> EpochFix:
-        """Advance to ``epoch`` and update; ``single`` is that epoch's single-epoch fix."""
+        """Advance to ``epoch`` and update; ``single`` is that epoch's single-epoch fix. Returns the
+        epoch's live row (no later epoch used); with ``RobustSettings.lag_s`` the delayed rows collect in
+        ``lagged`` (see ``finish``)."""
+        self._k += 1
+        self.lagged.append(None)
+        fix = self._step(epoch, single)
+        if self.lagged[self._k] is None:
+            self.lagged[self._k] = fix
+        return fix
+
+    def finish(self) -> List[EpochFix]:
+        """The rows delayed by ``lag_s`` (``RobustSettings``), one per epoch stepped: row k is the fixed-lag
+        window's estimate of epoch k once the first epoch ``lag_s`` seconds after it was processed (the
+        last ``lag_s`` seconds of a drive: from the final window); rows the live window never held are the
+        live rows. With ``lag_s`` 0 (or no live window) these are the live rows."""
+        if self.rs.lag_s > 0 and self._live_res is not None:
+            self._emit(math.inf)
+        return list(self.lagged)
+
+    @property
+    def _windowed(self) -> bool:
+        """Whether the live fixed-lag window runs (``live_smoother`` or a ``lag_s``; robust only)."""
+        return self.rs.robust and (self.rs.live_smoother or self.rs.lag_s > 0)
+
+    def _step(self, epoch: Epoch, single: EpochFix) -> EpochFix:
         obs = self.loc.rows(epoch)
         known = self.loc.beacon_index(epoch)
         rs = self.rs
@@ -719,6 +768,8 @@ class ObservationTracker:
             self.heading_known = True
             self.t = float(epoch.stamp)
             self._hist[-1][6] = self.ekf.pose.copy()
+            if self._windowed:
+                self._live_restart()
             return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), self.ekf.cov.copy(), "ok",
                             len(epoch), 1, self.loc.mode_of(obs), True, known)
         self._predict_to(float(epoch.stamp))
@@ -729,22 +780,162 @@ class ObservationTracker:
             if use.any():
                 n_used = self.ekf.update(obs[use], self.loc.xy[idx[use]], gate=self.gate).n_used
         else:
+            before = (self.ekf.pose.copy(), self.ekf.cov.copy())
             n_used = self._robust_update(obs, idx)
             self._remember(float(epoch.stamp), obs, idx)
             self._hist[-1][6] = self.ekf.pose.copy()
             self.lost = self.lost or self._is_lost()
             self._since_check += 1
+            recovered = False
             if self.lost or self._since_check >= rs.check_every:
                 if self._check(force_grid=False):
                     self._hist[-1][6] = self.ekf.pose.copy()
+                    recovered = True
+            if self._windowed:
+                self._live_step(before, recovered)
         if n_used and self.loc.mode_of(obs[use]) != "range_only":
             self.heading_known = True
         cov = self.ekf.cov.copy()
         if cov[2, 2] < (0.5) ** 2:
             self.heading_known = True
         status = "ambiguous" if self.lost else "ok"
+        if self._windowed and self._live_res is not None:
+            if not self._live_good:
+                status = "ambiguous"
+            if rs.lag_s > 0:
+                self._emit(float(epoch.stamp) - rs.lag_s, status)
         return EpochFix(float(epoch.stamp), self.ekf.pose.copy(), cov, status, int(n_used), 1,
                         self.loc.mode_of(obs), bool(self.heading_known), idx)
+
+    # -- the live fixed-lag smoother --------------------------------------------------------------
+    def _live_entry(self, h, X, u=None, C=None) -> list:
+        """A live-window entry from a history entry ``h`` (``_remember``): [stamp, lm, z, sigma, is_range,
+        beacon per factor, pose estimate X (3,), LOS weights (n,) or None, odometry increment from the
+        previous entry u (3,) and its covariance C (3, 3) (None for the first), epoch number]."""
+        return [h[0], h[1], h[2], h[3], h[4], h[7], np.array(X, float), None, u, C, h[8]]
+
+    def _live_restart(self) -> None:
+        """(Re)start the live window from the recovery window's solution (every ``_hist`` pose set), no prior."""
+        from beaconloc.pipeline.smoother import increments
+
+        H = [h for h in self._hist if h[6] is not None]
+        stamps = np.array([h[0] for h in H])
+        U, C = increments(self.t_odo, self.v, self.w, stamps, self.motion)
+        self._live = deque(self._live_entry(h, h[6], None if j == 0 else U[j - 1], None if j == 0 else C[j - 1])
+                           for j, h in enumerate(H))
+        self._live_prior = None
+        self._live_res = None
+
+    def _live_step(self, before, recovered: bool) -> None:
+        """One epoch of the live fixed-lag smoother: the newest epoch (its factors from ``_hist``) joins the
+        window (started from the filter's updated pose), epochs older than ``live_window_s`` are
+        marginalised into a Gaussian prior on the first pose kept (``smoother.marginalize_first``, their
+        weights frozen), and the window is re-solved with the robust factors of the offline smoother
+        (``solve_window``: per-anchor LOS / NLOS burst chains, noise scaled by lam), warm-started, at most
+        ``live_iterations`` Gauss-Newton steps. The filter is then set to the newest pose and its marginal.
+        ``before``: the filter's (pose, cov) before this epoch's update (the prior of a window started
+        here); ``recovered``: the window check just re-initialised the filter (restart from its window)."""
+        from beaconloc.pipeline.smoother import _residuals, increments, marginalize_first, solve_window
+
+        rs = self.rs
+        h = self._hist[-1]
+        stamp = float(h[0])
+        if recovered:
+            self._live_restart()
+        elif not self._live:
+            self._live = deque([self._live_entry(h, before[0])])
+            self._live_prior = (before[0].copy(), np.linalg.inv(before[1]), np.zeros(3))
+        else:
+            prev = self._live[-1]
+            U, C = increments(self.t_odo, self.v, self.w, np.array([prev[0], stamp]), self.motion)
+            self._live.append(self._live_entry(h, self.ekf.pose, U[0], C[0]))
+        if self._lam_live is None:
+            self._lam_live = self.lam[True]
+        lam = {True: self._lam_live, False: self.lam[False]}
+        while len(self._live) > 2 and self._live[0][0] < stamp - rs.live_window_s:
+            a, b = self._live[0], self._live[1]
+            sig = a[3] * np.sqrt(np.where(a[4], lam[True], lam[False]))
+            w = np.ones(a[2].size) if a[7] is None else a[7]
+            try:
+                self._live_prior = marginalize_first(np.array([a[6], b[6]]), b[8], b[9], a[1], a[2], sig, a[4],
+                                                     w, 1.0, self._live_prior)
+            except np.linalg.LinAlgError:
+                self._live_prior = None
+            self._live.popleft()
+        L = self._live
+        k_of = np.concatenate([np.full(e[2].size, j, int) for j, e in enumerate(L)])
+        lm = np.concatenate([e[1] for e in L]).reshape(-1, 2)
+        z = np.concatenate([e[2] for e in L])
+        isr = np.concatenate([e[4] for e in L]).astype(bool)
+        sig = np.concatenate([e[3] for e in L]) * np.sqrt(np.where(isr, lam[True], lam[False]))
+        grp = np.concatenate([e[5] for e in L])
+        stamps = np.array([e[0] for e in L])
+        U = np.array([e[8] for e in list(L)[1:]], float).reshape(-1, 3)
+        C = np.array([e[9] for e in list(L)[1:]], float).reshape(-1, 3, 3)
+        X0 = np.array([e[6] for e in L])
+        self._live_good = False
+        if self._live_prior is None and int(np.sum(isr)) < rs.min_ranges:
+            self._live_res = None
+            return
+        # every pose's marginal for the noise estimate every ``check_every`` epochs (and while it is being
+        # learned), else only the newest pose's and those of the epochs whose lagged row is not yet written
+        vce = self._k % rs.check_every == 0 or len(self._noise[True]) < rs.min_noise_samples
+        start = len(L) - 1
+        if rs.lag_s > 0:
+            start = min([j for j, e in enumerate(L) if e[10] > self._emitted] + [start])
+        res = solve_window(X0, U, C, k_of, lm, z, sig, isr, rs.mixture, prior_info=self._live_prior,
+                           iterations=rs.live_iterations, t=stamps[k_of], group=grp, burst_s=rs.burst_s,
+                           all_marginals=True, tol=1e-4, relinearise=False,
+                           marginals_from=0 if vce else start)
+        if not (np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.cov[start:]))):
+            self._live_res = None
+            return
+        n = np.cumsum([0] + [e[2].size for e in L])
+        for j, e in enumerate(L):
+            e[6] = res.poses[j].copy()
+            e[7] = res.w[n[j]:n[j + 1]].copy()
+        # the range-noise scale by variance components over the window (as the offline smoother): each
+        # range's redundancy r_i = w_i (1 - w_i J_i S_k J_i^T / s_i^2), lam *= sum w chi^2 / sum r
+        f = 1.0
+        red = 0.0
+        if vce:
+            ev, J = _residuals(res.poses, k_of, lm, z, isr)
+            hat = (res.w / sig ** 2) * np.einsum("ni,nij,nj->n", J, res.cov[k_of], J)
+            red = float(np.sum((res.w * (1 - hat))[isr]))
+        if red >= rs.min_noise_samples / 2:
+            new_lam = float(np.clip(self._lam_live * np.sum((res.w * (ev / sig) ** 2)[isr]) / red, 1.0,
+                                    rs.max_scale))
+            f = new_lam / self._lam_live
+            self._lam_live = new_lam
+        if len(self._noise[True]) < rs.min_noise_samples:
+            # no noise scale learned yet: the window's own variance factor, its 95 % upper bound
+            dof = max(int(round(res.n_eff)) - 3, 1)
+            f = max(f, res.chi2_los / _chi2(dof, 0.95))
+        res.cov = res.cov * max(f, 1e-3)
+        cov = res.cov[-1]
+        self._live_res = res
+        self._live_good = bool(cov[0, 0] + cov[1, 1] <= rs.position_std_max ** 2)
+        self.ekf.reset(res.poses[-1], 0.5 * (cov + cov.T) + np.eye(3) * 1e-9)
+        self._hist[-1][6] = self.ekf.pose.copy()
+
+    def _emit(self, upto: float, status: Optional[str] = None) -> None:
+        """Write the window's estimate (and marginal) of every epoch at or before ``upto`` not yet written
+        into ``lagged`` (``status``: the current live status; None: each epoch's live status)."""
+        res = self._live_res
+        if res is None or res.cov is None:
+            return
+        for j, e in enumerate(self._live):
+            k = e[10]
+            if k <= self._emitted or e[0] > upto + 1e-9 or k >= len(self.lagged) or self.lagged[k] is None:
+                continue
+            f = self.lagged[k]
+            st = f.status if status is None else status
+            if st == "ok" and res.cov[j, 0, 0] + res.cov[j, 1, 1] > self.rs.position_std_max ** 2:
+                st = "ambiguous"
+            th = bool(f.theta_observed or res.cov[j, 2, 2] < self.rs.heading_std_max ** 2)
+            self.lagged[k] = dataclasses.replace(f, pose=res.poses[j].copy(), cov=res.cov[j].copy(), status=st,
+                                                 theta_observed=th)
+            self._emitted = k
 
     # -- offline: the whole drive -----------------------------------------------------------------
     def smooth(self, epochs: List[Epoch], fixes: List[EpochFix]):

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MotionNoise", "RangeMixture", "increments", "WindowResult", "solve_window", "initial_guesses",
+__all__ = ["MotionNoise", "RangeMixture", "increments", "WindowResult", "solve_window", "marginalize_first",
+           "initial_guesses",
            "mixture_weights", "burst_weights", "robust_weights", "marginals", "DriveResult", "smooth_drive"]
 
 _SQRT2PI = math.sqrt(2 * math.pi)
@@ -169,7 +170,8 @@ class WindowResult:
     """poses (K, 3); cov_last (3, 3): marginal covariance of the last pose; cost: the mixture's negative
     log-likelihood plus half the odometry chi-square; w (n,): LOS weight per measurement factor;
     nlos (n,): NLOS probability; chi2_los: sum of w e^2 / s^2; n_eff: sum of w; odo_chi2: odometry
-    factors' chi-square (3 (K-1) expected when mu is right); converged: the last step was small."""
+    factors' chi-square (3 (K-1) expected when mu is right); converged: the last step was small;
+    cov (K, 3, 3): every pose's marginal covariance (``solve_window(all_marginals=True)``, else None)."""
 
     poses: np.ndarray
     cov_last: np.ndarray
@@ -180,6 +182,7 @@ class WindowResult:
     n_eff: float
     odo_chi2: float
     converged: bool
+    cov: np.ndarray | None = None
 
 
 def _residuals(X, k_of, lm, z, is_range):
@@ -255,8 +258,13 @@ def _solve_tridiagonal(D, Up, g):
     """Solve the symmetric positive definite block-tridiagonal system (diagonal D (K,3,3), upper Up
     (K-1,3,3), rhs g (K,3)); returns x (K, 3) and the inverse of the last eliminated block (the last pose's
     marginal covariance)."""
-    K = len(D)
     N, Y = _factor(D, Up)
+    return _solve_factored(N, Y, g), N[-1].T @ N[-1]
+
+
+def _solve_factored(N, Y, g):
+    """x (K, 3) solving the system factored by ``_factor`` (N, Y) for the right side g (K, 3)."""
+    K = len(N)
     h = np.empty_like(g)  # h_k = N_k gp_k, gp_k = g_k - Up_k-1^T Dp_k-1^-1 gp_k-1
     h[0] = N[0] @ g[0]
     for k in range(1, K):
@@ -265,13 +273,15 @@ def _solve_tridiagonal(D, Up, g):
     x[K - 1] = N[K - 1].T @ h[K - 1]
     for k in range(K - 2, -1, -1):
         x[k] = N[k].T @ (h[k] - Y[k] @ x[k + 1])
-    return x, N[K - 1].T @ N[K - 1]
+    return x
 
 
-def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=None, reg=1e-9):
+def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=None, reg=1e-9, prior_info=None):
     """Gauss-Newton normal equations at X: diagonal blocks D (K, 3, 3), upper blocks Up (K-1, 3, 3),
     gradient side g (K, 3) (the step solves H dx = g), measurement residuals e (n,) and Jacobian rows J
-    (n, 3), odometry residuals eo (K-1, 3). ``wi`` (n,): weight / variance of each measurement factor."""
+    (n, 3), odometry residuals eo (K-1, 3). ``wi`` (n,): weight / variance of each measurement factor.
+    ``Wp``, ``prior``: a Gaussian on X_0 (information, mean); ``prior_info`` = (x0, L, b): a prior on X_0 in
+    information form, cost 0.5 d^T L d - b^T d with d = X_0 - x0 (``marginalize_first``; L may be singular)."""
     K = len(X)
     e, J = _residuals(X, k_of, lm, z, is_range)
     D = np.zeros((K, 3, 3)) + np.eye(3) * reg
@@ -294,6 +304,12 @@ def _normal_equations(X, U, W_odo, k_of, lm, z, wi, is_range, Wp=None, prior=Non
         ep[2] = _wrap(ep[2])
         D[0] += Wp
         g[0] -= Wp @ ep
+    if prior_info is not None:
+        x0, L, b = prior_info
+        d = X[0] - x0
+        d[2] = _wrap(d[2])
+        D[0] += L
+        g[0] += b - L @ d
     return D, Up, g, e, J, eo
 
 
@@ -319,13 +335,20 @@ def robust_weights(e, s, is_range, mix: RangeMixture = RangeMixture(), p_nlos=No
 
 def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = RangeMixture(), mu: float = 1.0,
                  prior=None, prior_cov=None, robust: bool = True, iterations: int = 15,
-                 p_nlos=None, t=None, group=None, burst_s: float = 2.0) -> WindowResult:
+                 p_nlos=None, t=None, group=None, burst_s: float = 2.0, all_marginals: bool = False,
+                 tol: float = 1e-5, prior_info=None, relinearise: bool = True,
+                 marginals_from: int = 0) -> WindowResult:
     """Robust Gauss-Newton over K poses from X0 (K, 3): odometry U (K-1, 3), C (K-1, 3, 3) scaled by mu;
     measurements z (n,) of beacons lm (n, 2) at poses k_of (n,), LOS standard deviations sigma (n,),
     ``is_range`` (n,) bool. ``prior``/``prior_cov``: optional Gaussian on X_0. ``robust`` False: plain
     least squares (every weight 1). ``p_nlos``: per-factor prior NLOS share (None: the mixture's).
     ``t``, ``group`` (n,): the factors' stamps and anchors: the ranges are weighted by their anchor's
-    NLOS burst chain (``robust_weights``; ``p_nlos`` then a scalar or None)."""
+    NLOS burst chain (``robust_weights``; ``p_nlos`` then a scalar or None). ``all_marginals``: also every
+    pose's marginal covariance (``WindowResult.cov``). ``tol``: the step (m, rad) below which it stops.
+    ``prior_info``: a prior on X_0 in information form (``marginalize_first``), beside or instead of ``prior``.
+    ``relinearise`` False: the weights, cost and covariances returned are those of the last iteration's
+    linearisation (before its step; one factorisation fewer: the live window, warm-started each epoch);
+    then ``marginals_from``: ``cov`` only for the poses from that index on (NaN before)."""
     X = np.array(X0, float)
     K = len(X)
     k_of = np.asarray(k_of, int)
@@ -336,38 +359,81 @@ def solve_window(X0, U, C, k_of, lm, z, sigma, is_range, mix: RangeMixture = Ran
     W_odo = np.linalg.inv(np.asarray(C, float) * mu + np.eye(3) * 1e-12) if K > 1 else np.zeros((0, 3, 3))
     Wp = None if prior is None else np.linalg.inv(np.asarray(prior_cov, float))
     converged = False
+    last = None  # the last iteration's (N, Y, e, w, nl, nll, eo) for relinearise=False
     for it in range(iterations):
         e, _ = _residuals(X, k_of, lm, z, is_range)
         if robust:
-            w, _, _ = robust_weights(e, sigma, is_range, mix, p_nlos, t, group, burst_s)
+            w, nl, nll = robust_weights(e, sigma, is_range, mix, p_nlos, t, group, burst_s)
         else:
-            w = np.ones_like(e)
-        D, Up, g, *_ = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
+            w, nl, nll = np.ones_like(e), np.zeros_like(e), 0.5 * (e / sigma) ** 2
+        D, Up, g, _, _, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior,
+                                               prior_info=prior_info)
         try:
-            dx, _ = _solve_tridiagonal(D, Up, g)
+            N, Y = _factor(D, Up)
         except np.linalg.LinAlgError:
             break
+        dx = _solve_factored(N, Y, g)
+        last = (N, Y, e, w, nl, nll, eo)
         step = np.clip(dx, -0.5, 0.5)  # metres / radians: a trust bound for far starts
         X = X + step
         X[:, 2] = _wrap(X[:, 2])
-        if np.max(np.abs(dx[:, :2])) < 1e-5 and np.max(np.abs(dx[:, 2])) < 1e-5:
+        if np.max(np.abs(dx)) < tol:
             converged = True
             break
+    if not relinearise and last is not None:
+        N, Y, e, w, nl, nll, eo = last
+        odo_chi2 = float(np.einsum("ki,kij,kj->", eo, W_odo, eo)) if K > 1 else 0.0
+        cov_all = _marginals_factored(N, Y, marginals_from)[0] if all_marginals else None
+        cov_last = cov_all[-1] if all_marginals else N[-1].T @ N[-1]
+        cost = float(np.sum(nll) + 0.5 * odo_chi2)
+        return WindowResult(X, cov_last, cost, w, nl, float(np.sum(w * (e / sigma) ** 2)), float(np.sum(w)),
+                            odo_chi2, converged, cov_all)
     # final weights, cost and the last pose's covariance at the solution
     e, J = _residuals(X, k_of, lm, z, is_range)
     if robust:
         w, nl, nll = robust_weights(e, sigma, is_range, mix, p_nlos, t, group, burst_s)
     else:
         w, nl, nll = np.ones_like(e), np.zeros_like(e), 0.5 * (e / sigma) ** 2
-    D, Up, _, _, _, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior)
+    D, Up, _, _, _, eo = _normal_equations(X, U, W_odo, k_of, lm, z, w / sigma ** 2, is_range, Wp, prior,
+                                          prior_info=prior_info)
     odo_chi2 = float(np.einsum("ki,kij,kj->", eo, W_odo, eo)) if K > 1 else 0.0
+    cov_all = None
     try:
-        _, cov_last = _solve_tridiagonal(D, Up, np.zeros((K, 3)))
+        if all_marginals:
+            cov_all, _ = marginals(D, Up)
+            cov_last = cov_all[-1]
+        else:
+            _, cov_last = _solve_tridiagonal(D, Up, np.zeros((K, 3)))
     except np.linalg.LinAlgError:
         cov_last = np.full((3, 3), np.inf)
+        cov_all = None if cov_all is None else np.full((K, 3, 3), np.inf)
     cost = float(np.sum(nll) + 0.5 * odo_chi2)
     return WindowResult(X, cov_last, cost, w, nl, float(np.sum(w * (e / sigma) ** 2)), float(np.sum(w)),
-                        odo_chi2, converged)
+                        odo_chi2, converged, cov_all)
+
+
+def marginalize_first(X, u0, C0, lm, z, sigma, is_range, w, mu: float = 1.0, prior_info=None):
+    """Fixed-lag marginalisation: the prior on pose X[1] that replaces pose X[0] (X: (2, 3), the current
+    estimates), its measurement factors (beacons lm (n, 2), values z (n,), LOS standard deviations sigma
+    (n,), ``is_range`` (n,), LOS weights w (n,) kept from the last solve), the odometry factor u0 (3,) with
+    covariance mu C0 (3, 3) from X[0] to X[1], and X[0]'s own prior ``prior_info`` (information form, as
+    returned here; None: none). Linearised at X: the quadratic cost in (X_0, X_1) with blocks D_00, D_01,
+    D_11 and gradient side g (``_normal_equations``), X_0 eliminated: information L = D_11 - D_01^T D_00^-1
+    D_01, side b = g_1 - D_01^T D_00^-1 g_0. Returns (X[1], L (3, 3), b (3,)): the cost 0.5 d^T L d - b^T d
+    in d = X_1 - X[1] (L is singular while the dropped factors do not fix X_1: one range fixes one
+    direction). LinAlgError when D_00 is singular."""
+    X = np.asarray(X, float)[:2]
+    n = len(z)
+    W_odo = np.linalg.inv(np.asarray(C0, float)[None] * mu + np.eye(3) * 1e-12)
+    sig = np.asarray(sigma, float)
+    D, Up, g, *_ = _normal_equations(X, np.asarray(u0, float)[None], W_odo, np.zeros(n, int),
+                                     np.asarray(lm, float).reshape(-1, 2), np.asarray(z, float),
+                                     np.asarray(w, float) / sig ** 2, np.asarray(is_range, bool), reg=0.0,
+                                     prior_info=prior_info)
+    A = np.linalg.solve(D[0], np.column_stack([Up[0], g[0]]))
+    L = D[1] - Up[0].T @ A[:, :3]
+    b = g[1] - Up[0].T @ A[:, 3]
+    return X[1].copy(), 0.5 * (L + L.T), b
 
 
 def initial_guesses(U, k_of, lm, z, sigma, is_range, mix: RangeMixture = RangeMixture(), n_headings: int = 24,
@@ -432,12 +498,17 @@ def marginals(D, Up):
     upper Up (K-1, 3, 3)): S (K, 3, 3) with S_k = cov(X_k) and Cx (K-1, 3, 3) with Cx_k = cov(X_k, X_k+1).
     Forward elimination Dp_k = D_k - Up_k-1^T Dp_k-1^-1 Up_k-1, then backward S_K-1 = Dp_K-1^-1,
     G_k = Dp_k^-1 Up_k, Cx_k = -G_k S_k+1, S_k = Dp_k^-1 + G_k S_k+1 G_k^T. O(K)."""
-    K = len(D)
-    N, Y = _factor(D, Up)
-    S = np.empty_like(D)
+    return _marginals_factored(*_factor(D, Up))
+
+
+def _marginals_factored(N, Y, start: int = 0):
+    """``marginals`` of the matrix factored by ``_factor`` (N, Y); with ``start`` only S_k for k >= start
+    (the backward pass stops there; the rest NaN)."""
+    K = len(N)
+    S = np.full_like(N, np.nan)
     Cx = np.empty((max(K - 1, 0), 3, 3))
     S[K - 1] = N[K - 1].T @ N[K - 1]
-    for k in range(K - 2, -1, -1):
+    for k in range(K - 2, max(int(start), 0) - 1, -1):
         G = N[k].T @ Y[k]
         Cx[k] = -G @ S[k + 1]
         S[k] = N[k].T @ N[k] + G @ S[k + 1] @ G.T
