@@ -1,6 +1,7 @@
 """Range-only (UWB) tracking of a small robot: the robust tracker against an oracle smoother and a plain EKF.
 
     python -m evaluations.eval_uwb [--seconds 60] [--seeds 0,1,2,3,4] [--held-out 100,101,102,103,104]
+                                   [--lags 1,2] [--live-window S] [--no-causal-oracle]
 
 The setting (anchors.md, "Range-only (UWB) recordings"): four anchors at the corners of a 2.4 m square;
 the tag ranges one anchor per epoch in round robin at 10 Hz; each anchor's line of sight is blocked in
@@ -11,17 +12,23 @@ waypoints at 0.25 m/s and turns on the spot up to 2 rad/s; its odometry (50 Hz, 
 wheel-arc noise (variance K_WHEEL per metre per wheel) and a 2 % wheel-base error: a noisy heading.
 
 Methods, each over every epoch of the drive:
-  causal   ``ObservationTracker.step`` (mixture weights, noise scale, monitor, window recovery), no start
-           pose: what a live / streaming user gets (``localize --no-smooth``)
+  causal   ``ObservationTracker.step`` (mixture weights, noise scale, monitor, window recovery, the live
+           fixed-lag smoother's newest pose), no start pose: what a live / streaming user gets
+           (``localize --no-smooth``)
+  lag L s  the same tracker's rows delayed by L seconds (``RobustSettings.lag_s``, ``localize --no-smooth
+           --lag L``): epoch k's pose from the fixed-lag window once the epochs up to t_k + L are in
   smoothed ``ObservationTracker.smooth`` after the causal pass: the robust pose graph over the whole
            drive, NLOS burst chains per anchor, noise scales estimated (``localize``'s default on a file)
   plain    the same EKF with every range at its given sigma and no gate, started at the true pose
   oracle   batch least squares over the whole drive (``smoother.solve_window``, non-robust) with the
            odometry factors and only the LOS ranges at their true sigma, started at the truth
+  causal oracle  the same least squares cut at each epoch k (the last 100 epochs up to k), its newest
+           pose: the best a causal filter that knows the NLOS ranges can do (the fair bound for ``causal``)
 
 Reported per seed, for the causal and the smoothed rows: position RMSE over the ``ok`` rows, the share
 of ``ok`` rows, the share of ``ok`` rows whose position lies outside their own 99.9 % ellipse (2-dof
-chi-square 13.82), the ratio to the oracle's RMSE over the same rows, the smoothing time, and the
+chi-square 13.82), the ratio to the oracle's RMSE over the same rows (and the causal oracle's RMSE on the
+causal rows), the smoothing time, and the
 estimated range-noise factor lam (the true (sigma / 5 cm)^2 beside it) and odometry-noise factor mu. Seeds 0-4 were used for tuning; the
 held-out seeds were not looked at while tuning and are reported separately.
 """

@@ -284,6 +284,22 @@ def test_localize_job_smooths_a_file_by_default_and_no_smooth_keeps_the_causal_r
         if flag == "--smooth":
             assert ok.mean() > 0.97 and cfg["smoothing"]["range_noise_scale"] > 1.0
     assert rmse["--smooth"] < 0.8 * rmse["--no-smooth"]
+    base = ["localize", str(tmp_path / "obs.csv"), "--map", str(tmp_path / "uwb.yaml"), "--tracker", "ekf",
+            "--odom", str(tmp_path / "odom.csv"), "--odom-noise", noise]
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "L.csv"), "--no-smooth", "--lag", "1"])
+    assert r.exit_code == 0, r.output
+    cfg = json.loads((tmp_path / "L.config.json").read_text())
+    assert cfg["smoothing"]["lag_s"] == 1.0 and not cfg["smoothing"]["smoothed"]
+    p = read_poses(tmp_path / "L.csv")
+    ok = p["status"] == "ok"
+    e = np.hypot(p["x"][ok] - sim["truth"][ok, 1], p["y"][ok] - sim["truth"][ok, 2])
+    assert math.sqrt(np.mean(e ** 2)) < rmse["--no-smooth"]
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "M.csv"), "--lag", "1"])
+    assert r.exit_code == 2
+    assert "--lag delays the live rows of --no-smooth; with --smooth (the default) the whole file is smoothed: " \
+           "add --no-smooth" in r.output
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "M.csv"), "--no-smooth", "--lag", "9"])
+    assert r.exit_code == 2 and "--lag: expected seconds in [0, 4] (the fixed-lag window is 6 s), got 9" in r.output
     r = CliRunner().invoke(app, ["localize", str(tmp_path / "obs.csv"), "--map", str(tmp_path / "uwb.yaml"),
                                  "--out", str(tmp_path / "x.csv"), "--tracker", "ekf", "--odom",
                                  str(tmp_path / "odom.csv"), "--odom-noise", "0.02,-1"])
@@ -362,3 +378,73 @@ def test_single_epoch_variance_factor_makes_the_covariance_hold():
         if window:
             assert 6.0 < loc.variance_factor < 12.0  # (0.09 / 0.03)^2 = 9
     assert out[0] > 0.2 and out[50] < 0.02
+
+
+def test_fixed_lag_marginalisation_equals_the_full_batch():
+    """A 3 s window slid over 15 s of LOS ranges, each dropped pose marginalised into the next one's prior
+    (``marginalize_first``, information form: one range leaves a rank-1 prior), gives the full batch's
+    newest pose and covariance (both non-robust, at the true sigma)."""
+    from beaconloc.pipeline.smoother import marginalize_first
+
+    sim = simulate(0, seconds=15.0)
+    t = sim["truth"]
+    U, C = increments(sim["odometry"][:, 0], sim["odometry"][:, 1], sim["odometry"][:, 2], t[:, 0], MOTION)
+    los = ~sim["nlos"]
+    an, z, sg = ANCHORS[sim["anchor"]], sim["range"], sim["sigma"]
+    kk = np.flatnonzero(los)
+    full = solve_window(t[:, 1:4], U, C, kk, an[kk], z[kk], np.full(kk.size, sg), np.ones(kk.size, bool),
+                        robust=False, iterations=20)
+    X = t[:, 1:4].copy()
+    prior, a, n = None, 0, 30
+    for k in range(1, len(t)):
+        while k - a + 1 > n:
+            sel = a + np.flatnonzero(los[a:a + 1])
+            prior = marginalize_first(X[a:a + 2], U[a], C[a], an[sel], z[sel], np.full(sel.size, sg),
+                                      np.ones(sel.size, bool), np.ones(sel.size), 1.0, prior)
+            a += 1
+        sel = a + np.flatnonzero(los[a:k + 1])
+        res = solve_window(X[a:k + 1], U[a:k], C[a:k], sel - a, an[sel], z[sel], np.full(sel.size, sg),
+                           np.ones(sel.size, bool), robust=False, iterations=10, prior_info=prior)
+        X[a:k + 1] = res.poses
+    assert np.hypot(*(res.poses[-1, :2] - full.poses[-1, :2])) < 2e-3
+    assert abs(_wrap(res.poses[-1, 2] - full.poses[-1, 2])) < 5e-3
+    assert np.allclose(res.cov_last, full.cov_last, rtol=0.05, atol=1e-6)
+
+
+def test_partial_marginals_equal_the_full_ones():
+    from beaconloc.pipeline.smoother import _factor, _marginals_factored
+
+    rng = np.random.default_rng(1)
+    K = 6
+    B = rng.standard_normal((K, 3, 3))
+    D = np.einsum("kij,klj->kil", B, B) + 4 * np.eye(3)
+    Up = 0.3 * rng.standard_normal((K - 1, 3, 3))
+    S, _ = marginals(D, Up)
+    S2, _ = _marginals_factored(*_factor(D, Up), start=3)
+    assert np.allclose(S2[3:], S[3:]) and np.all(np.isnan(S2[:3]))
+
+
+def test_live_and_lagged_rows_are_causal_and_the_lag_helps():
+    """The live row of epoch k is the same whether or not later epochs exist; the row delayed by lag_s uses
+    the epochs up to lag_s after it and no more; over a drive the lagged rows are more accurate than the
+    live ones, and both hold their 99.9 % ellipse."""
+    sim = simulate(3, seconds=30.0)
+    _, _, _, tr = run_tracker(sim, robust=True, lag_s=1.0)
+    live, lagged = tr.fixes, tr.lagged
+    k = 150  # 15 s: tracking
+    cut = dict(sim, epochs=sim["epochs"][:k + 1])
+    _, _, _, tr_cut = run_tracker(cut, robust=True, lag_s=1.0)
+    assert np.allclose(tr_cut.fixes[k].pose, live[k].pose) and np.allclose(tr_cut.fixes[k].cov, live[k].cov)
+    k_lag = k + 10  # the epoch 1 s after k: lagged row k is written when it comes in
+    cut = dict(sim, epochs=sim["epochs"][:k_lag + 1])
+    _, _, _, tr_cut = run_tracker(cut, robust=True, lag_s=1.0)
+    assert np.allclose(tr_cut.lagged[k].pose, lagged[k].pose) and np.allclose(tr_cut.lagged[k].cov, lagged[k].cov)
+    assert not np.allclose(tr_cut.lagged[k + 5].pose, lagged[k + 5].pose)  # less than 1 s of its future seen
+    rows = {}
+    for name, fx in (("live", live), ("lagged", lagged)):
+        pose = np.array([f.pose for f in fx])
+        cov = np.array([f.cov for f in fx])
+        status = np.array([f.status for f in fx])
+        rows[name] = metrics(sim, pose, cov, status)
+        assert rows[name][1] > 0.9 and rows[name][2] <= 0.02
+    assert rows["lagged"][0] < 0.85 * rows["live"][0]

@@ -39,8 +39,13 @@ bearing weighted by its LOS probability under a mixture (``RobustSettings``: LOS
 outlier; no hard gate), with the given variances scaled by a running estimate from the innovations.
 The filter is lost (rows ``ambiguous``) when the recent ranges stop fitting; a robust pose-graph solve of
 the last ``window_s`` seconds (``smoother.solve_window``) then re-initialises it, and also starts it
-when no single epoch gives a fix (one range per epoch). ``RobustSettings(robust=False)``: the plain EKF
-with the ``gate``. Rows of
+when no single epoch gives a fix (one range per epoch). Once started, a live fixed-lag smoother
+(``RobustSettings.live_smoother``, ``_live_step``) re-solves the last ``live_window_s`` seconds at every
+epoch (the robust factors of the offline smoother, the epochs that leave the window marginalised into an
+information-form prior on its first pose, ``smoother.marginalize_first``); the row is its newest pose and
+marginal, and the EKF restarts from them (its mixture weights and monitor see the smoother's
+prediction). ``lag_s`` > 0 also writes each epoch's row ``lag_s`` seconds late from the same window
+(``finish``). ``RobustSettings(robust=False)``: the plain EKF with the ``gate``. Rows of
 unknown identity are associated to the beacon of smallest NIS ``nu^T (H P H^T + R)^-1 nu`` when it
 passes the gate and the second best does not. The filter starts at ``--initial-pose`` (cov from the
 localizer settings) or at the first ``ok`` single-epoch fix (range-only: heading 0 with variance pi^2).

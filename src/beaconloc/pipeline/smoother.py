@@ -1,6 +1,6 @@
 """Pose-graph least squares over a stretch of epochs: poses linked by velocity odometry, beacon ranges
-(and bearings) as robust factors. The range-only tracker's start-up and recovery
-(``observations.ObservationTracker``) and the UWB evaluation's oracle use it.
+(and bearings) as robust factors. The range-only tracker's start-up, recovery and live fixed-lag window
+(``observations.ObservationTracker``; ``marginalize_first``) and the UWB evaluation's oracles use it.
 
 Symbols
     X_k = (t_k, theta_k)     robot base pose at epoch k (k = 0..K-1) in the map frame
