@@ -148,8 +148,13 @@ def run_tracker(sim, robust: bool, initial_pose=None, **settings):
     tr = ObservationTracker(loc, odom, initial_pose=initial_pose,
                             initial_cov=np.diag([0.05 ** 2, 0.05 ** 2, 0.05 ** 2]), gate=math.inf,
                             motion=MOTION, robust=RobustSettings(robust=robust, **settings))
-    fixes = [tr.step(e, loc.localize(e)) for e in sim["epochs"]]
+    fixes, cpu = [], []
+    for e in sim["epochs"]:
+        t0 = time.process_time()
+        fixes.append(tr.step(e, loc.localize(e)))
+        cpu.append(time.process_time() - t0)
     tr.fixes = fixes
+    tr.cpu = np.array(cpu)  # CPU seconds per epoch (single-epoch fix and tracker step)
     tr.lagged = tr.finish()
     return _rows(fixes) + (tr,)
 
@@ -304,17 +309,16 @@ def main(argv=None) -> int:
             acc["plain"].append(_acc(sim, ppose, pcov, pok, orc))
             print(f"{line} {1e3 * o_rmse:4.1f} mm {1e3 * c_rmse:4.1f} mm | {1e3 * p_rmse:6.1f} mm {100 * p_out:6.2f}% | "
                   f"{info['range_noise_scale']:.2f} ({(sim['sigma'] / DATASHEET_SIGMA) ** 2:.2f}) "
-                  f"{info['odometry_noise_scale']:.2f}   [causal {1e3 * (t1 - t0) / len(truth):.1f} ms/epoch]")
+                  f"{info['odometry_noise_scale']:.2f}   [causal CPU per epoch: median {1e3 * np.median(tr.cpu):.1f} ms, "
+                  f"mean {1e3 * tr.cpu.mean():.1f} ms, p99 {1e3 * np.percentile(tr.cpu, 99):.0f} ms]")
             for lag in lags:
-                t3 = time.perf_counter()
                 _, _, _, ltr = run_tracker(sim, robust=True, lag_s=lag, **live)
-                dt = time.perf_counter() - t3
                 P, Cv, S = _rows(ltr.lagged)
                 rmse, share_ok, out, ok = metrics(sim, P, Cv, S)
                 o_rmse, *_ = metrics(sim, orc, None, None, rows=ok)
                 acc[f"lag {lag:g} s"].append(_acc(sim, P, Cv, ok, orc))
                 print(f"{'':5} lag {lag:g} s: {1e3 * rmse:5.1f} mm {100 * share_ok:5.1f}% ok {100 * out:5.2f}% outside, "
-                      f"{rmse / o_rmse:4.2f}x the oracle [{1e3 * dt / len(truth):.1f} ms/epoch]")
+                      f"{rmse / o_rmse:4.2f}x the oracle [CPU median {1e3 * np.median(ltr.cpu):.1f} ms/epoch]")
         for key in keys + ["causal vs causal oracle", "plain"]:
             if not acc[key]:
                 continue
