@@ -152,6 +152,8 @@ __all__ = ["COV_COLUMNS", "TrackerSettings", "TrackRow", "OdometryTrack", "Track
 #: The pose covariance's off-diagonal terms as POSES.csv extra columns (``beaconloc evaluate`` then
 #: judges each row against its full covariance).
 COV_COLUMNS = ("cov_xy", "cov_xtheta", "cov_ytheta")
+#: The standard error at which a learned odometry scale is applied (module docstring, "odometry scale").
+SCALE_SIGMA = 0.03
 #: Columns after the nine POSES.csv columns.
 TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event") + COV_COLUMNS + ("noise_scale", "cov_scale")
 
@@ -185,6 +187,9 @@ class TrackerSettings:
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
     adapt_noise: bool = True              # lambda: the measurement noise scaled to the innovations
+    estimate_scale: bool = True           # k_d, k_th: the odometry's distance and turn scale learned online
+    scale_tau: float = 30.0               # s: memory of the scale estimator (exponential forgetting)
+    max_scale_error: float = 0.5          # |k - 1| beyond this is not applied (a model error, not a scale)
     noise_window: int = 50                # observations in lambda's window
     localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as the single-scan Localizer)
     detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
@@ -195,7 +200,8 @@ class TrackerSettings:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
-        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau"):
+        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau",
+                     "scale_tau", "max_scale_error"):
             v = float(getattr(self, name))
             if math.isnan(v) or v <= 0:
                 raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
@@ -285,6 +291,22 @@ def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = Diff
         out[1:, 4] = np.where(dt > 0, d / dt, 0.0)
         out[1:, 5] = np.where(dt > 0, dth / dt, 0.0)
     return out
+
+
+def _arc(d: float, dth: float) -> np.ndarray:
+    """The constant-curvature increment (dx, dy, dtheta) of arc length d turning by dth."""
+    h = 0.5 * dth
+    chord = d * (math.sin(h) / h if abs(h) > 1e-9 else 1.0)
+    return np.array([chord * math.cos(h), chord * math.sin(h), dth])
+
+
+def _compose_right(e: Ekf, c) -> None:
+    """x <- x c (c = (cx, cy, ctheta) in the robot frame), P <- F P F^T with F = d(x c)/dx."""
+    x, P = e.pose, e.cov
+    ct, st = math.cos(x[2]), math.sin(x[2])
+    dx, dy = ct * c[0] - st * c[1], st * c[0] + ct * c[1]
+    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+    e.reset(np.array([x[0] + dx, x[1] + dy, x[2] + c[2]]), F @ P @ F.T)
 
 
 def _relative(a, b):
@@ -478,6 +500,10 @@ class Tracker:
         self._c_gate = _truncated_chi2_2_mean(s.gate) / 2.0
         self._rays = np.zeros((max(int(s.noise_window) // 5, 1), 2))   # ring of the scans' (chi2_r, dof_r)
         self._n_rays = 0
+        self.odometry_scale = (1.0, 1.0)   # (k_d, k_th) applied to the odometry (module docstring)
+        self.odometry_scale_var = (0.0, 0.0)   # their variances once applied (added to Q_sys)
+        self._scale_sums = [0.0, 0.0, 0.0, 0.0]   # S_dd, S_dz, S_tt, S_tz (forgotten, weighted)
+        self._scale_anchor = None          # (stamp, pose, cov) of the last posterior the estimator used
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -518,7 +544,9 @@ class Tracker:
                                        s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, 0.0,
                                        s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
                                        s.max_speed, s.max_omega)
-        if s.systematic > 0:
+        kd, kt = self.odometry_scale
+        scaled = kd != 1.0 or kt != 1.0
+        if s.systematic > 0 or scaled:
             # Q_sys on the whole interval's arc, not per odometry segment: a scale error is the same on
             # every segment, so k segments of d / k each err by s d together, not by s d / sqrt(k)
             p = od.pose_at(np.array([t0, t1]))
@@ -528,12 +556,62 @@ class Tracker:
             chord = math.hypot(float(rel[0]), float(rel[1]))
             d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), float(rel[0]))
             if math.isfinite(d) and chord / (t1 - t0) <= s.max_speed and abs(dth) / (t1 - t0) <= s.max_omega:
-                q = np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2])
+                if scaled:   # the learned scale: move each filter by arc(d, dth)^-1 arc(k_d d, k_th dth)
+                    c = _relative(_arc(d, dth), _arc(kd * d, kt * dth))
+                    for e in ekfs:
+                        _compose_right(e, c)
+                    d, dth, half = kd * d, kt * dth, 0.5 * kt * dth
+                vd, vt = self.odometry_scale_var
+                q = np.diag([(s.systematic ** 2 + vd) * d * d, (s.systematic ** 2 + vt) * dth * dth])
                 for e, th in zip(ekfs, th0):
                     ca, sa = math.cos(th + half), math.sin(th + half)
                     G = np.array([[ca, -0.5 * d * sa], [sa, 0.5 * d * ca], [0.0, 1.0]])
                     e.reset(e.pose, e.cov + G @ q @ G.T)
         return int(jumps)
+
+    def _learn_scale(self, stamp: float) -> None:
+        """Feed the odometry-scale estimator with the posterior of the only hypothesis (module docstring,
+        "odometry scale"): the fixes' turn and forward motion since the last anchor against the raw
+        odometry's over the same time."""
+        s = self.settings
+        h = self.hyps[0] if len(self.hyps) == 1 else None
+        if h is None or h.n_used < 2 or self._position_std(h) > s.max_position_std:
+            self._scale_anchor = None
+            return
+        pose, cov = h.ekf.pose, h.ekf.cov
+        a, self._scale_anchor = self._scale_anchor, (stamp, pose, cov)
+        od = self.odometry
+        if a is None or not (0.0 < stamp - a[0] <= 1.0) or not od.covers(a[0], stamp):
+            return
+        p = od.pose_at(np.array([a[0], stamp]))
+        (th_a, th_b) = float(p[0, 2]), float(p[1, 2])
+        u_t = th_b - th_a                                   # raw odometry turn (unwrapped)
+        u_d = math.cos(th_a) * (p[1, 0] - p[0, 0]) + math.sin(th_a) * (p[1, 1] - p[0, 1])
+        c0, s0 = math.cos(a[1][2]), math.sin(a[1][2])
+        z_t = math.remainder(float(pose[2] - a[1][2]), 2 * math.pi)   # the fixes' turn
+        z_d = c0 * float(pose[0] - a[1][0]) + s0 * float(pose[1] - a[1][1])
+        nz, b = s.odometry_noise, s.robot.wheel_base
+        slip = (nz.k_left + nz.k_right) * (abs(u_d) + 0.5 * b * abs(u_t))
+        v_t = float(a[2][2, 2] + cov[2, 2]) + slip / b ** 2
+        v_d = 0.5 * float(a[2][0, 0] + a[2][1, 1] + cov[0, 0] + cov[1, 1]) + 0.25 * slip
+        lam = math.exp(-(stamp - a[0]) / s.scale_tau)
+        S = self._scale_sums
+        kd, kt = self.odometry_scale
+        m = s.max_scale_error
+        for i, (u, z, v, k) in enumerate(((u_d, z_d, v_d, kd), (u_t, z_t, v_t, kt))):
+            S[2 * i] *= lam
+            S[2 * i + 1] *= lam
+            if (z - k * u) ** 2 <= 25.0 * (v + (m * u) ** 2):   # a gross error (a bad fix) is not fed
+                S[2 * i] += u * u / v
+                S[2 * i + 1] += u * z / v
+        est = list(self.odometry_scale)
+        var = list(self.odometry_scale_var)
+        for i in range(2):
+            if S[2 * i] > 1.0 / SCALE_SIGMA ** 2:   # determined to SCALE_SIGMA: apply (else keep the last)
+                k = S[2 * i + 1] / S[2 * i]
+                if abs(k - 1.0) <= m:
+                    est[i], var[i] = k, 1.0 / S[2 * i]
+        self.odometry_scale, self.odometry_scale_var = tuple(est), tuple(var)
 
     def _fan(self, scan: Scan):
         """The scan's ray angles and ray times after the stamp (n,), cached for a fan seen before."""
@@ -552,7 +630,11 @@ class Tracker:
         t_end = scan.stamp + scan.time_increment * scan.n_rays
         if self.odometry is not None and self.odometry.covers(scan.stamp, scan.stamp):
             if self.odometry.covers(scan.stamp, t_end) or self._velocity is None:
-                return self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+                rel = self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+                kd, kt = self.odometry_scale
+                if kd != 1.0 or kt != 1.0:   # the learned scale, to first order in the sweep's turn
+                    rel = rel * np.array([kd, kd * kt, kt])
+                return rel
         if self._velocity is not None:
             return _core.constant_velocity_poses(self._velocity[0], self._velocity[1],
                                                  np.ascontiguousarray(times, dtype=float))
@@ -813,6 +895,8 @@ class Tracker:
                 self.hyps = new
                 events.append("relocalized")
                 return self._row(stamp, events, len(det), fresh=True)
+        if s.estimate_scale and self.odometry is not None:
+            self._learn_scale(stamp)
         return self._row(stamp, events, len(det))
 
     def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
@@ -885,6 +969,11 @@ class Tracker:
 
     def _row(self, stamp, events, n_det, fresh=False, unconfirmed=False) -> TrackRow:
         ev = ";".join(dict.fromkeys(events))
+        if unconfirmed or (fresh and len(self.hyps) != 1):
+            self._scale_anchor = None     # no pose to learn the odometry scale from
+        elif fresh:                       # a new pose: the next increment starts from it, not across the jump
+            h = self.hyps[0]
+            self._scale_anchor = (stamp, h.ekf.pose, h.ekf.cov)
         if not self.hyps:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
                             n_detections=n_det)
