@@ -152,8 +152,6 @@ __all__ = ["COV_COLUMNS", "TrackerSettings", "TrackRow", "OdometryTrack", "Track
 #: The pose covariance's off-diagonal terms as POSES.csv extra columns (``beaconloc evaluate`` then
 #: judges each row against its full covariance).
 COV_COLUMNS = ("cov_xy", "cov_xtheta", "cov_ytheta")
-#: The standard error at which a learned odometry scale is applied (module docstring, "odometry scale").
-SCALE_SIGMA = 0.03
 #: Columns after the nine POSES.csv columns.
 TRACK_EXTRA_COLUMNS = ("n_hypotheses", "event") + COV_COLUMNS + ("noise_scale", "cov_scale")
 
@@ -189,6 +187,7 @@ class TrackerSettings:
     adapt_noise: bool = True              # lambda: the measurement noise scaled to the innovations
     estimate_scale: bool = True           # k_d, k_th: the odometry's distance and turn scale learned online
     scale_tau: float = 30.0               # s: memory of the scale estimator (exponential forgetting)
+    scale_prior_sigma: float = 0.1        # sigma_0: the prior k ~ N(1, sigma_0^2) of each scale
     max_scale_error: float = 0.5          # |k - 1| beyond this is not applied (a model error, not a scale)
     noise_window: int = 50                # observations in lambda's window
     localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as the single-scan Localizer)
@@ -201,7 +200,7 @@ class TrackerSettings:
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
         for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau",
-                     "scale_tau", "max_scale_error"):
+                     "scale_tau", "max_scale_error", "scale_prior_sigma"):
             v = float(getattr(self, name))
             if math.isnan(v) or v <= 0:
                 raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
@@ -501,9 +500,11 @@ class Tracker:
         self._rays = np.zeros((max(int(s.noise_window) // 5, 1), 2))   # ring of the scans' (chi2_r, dof_r)
         self._n_rays = 0
         self.odometry_scale = (1.0, 1.0)   # (k_d, k_th) applied to the odometry (module docstring)
-        self.odometry_scale_var = (0.0, 0.0)   # their variances once applied (added to Q_sys)
+        self.odometry_scale_var = (0.0, 0.0)   # their variances (added to Q_sys)
         self._scale_sums = [0.0, 0.0, 0.0, 0.0]   # S_dd, S_dz, S_tt, S_tz (forgotten, weighted)
         self._scale_anchor = None          # (stamp, pose, cov) of the last posterior the estimator used
+        if s.estimate_scale and self.odometry is not None:
+            self._apply_scale()            # the prior: k = 1, var = sigma_0^2
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -546,7 +547,7 @@ class Tracker:
                                        s.max_speed, s.max_omega)
         kd, kt = self.odometry_scale
         scaled = kd != 1.0 or kt != 1.0
-        if s.systematic > 0 or scaled:
+        if s.systematic > 0 or scaled or any(v > 0 for v in self.odometry_scale_var):
             # Q_sys on the whole interval's arc, not per odometry segment: a scale error is the same on
             # every segment, so k segments of d / k each err by s d together, not by s d / sqrt(k)
             p = od.pose_at(np.array([t0, t1]))
@@ -604,13 +605,19 @@ class Tracker:
             if (z - k * u) ** 2 <= 25.0 * (v + (m * u) ** 2):   # a gross error (a bad fix) is not fed
                 S[2 * i] += u * u / v
                 S[2 * i + 1] += u * z / v
-        est = list(self.odometry_scale)
-        var = list(self.odometry_scale_var)
+        self._apply_scale()
+
+    def _apply_scale(self) -> None:
+        """k = (S_uz + 1 / sigma_0^2) / (S_uu + 1 / sigma_0^2), var = 1 / (S_uu + 1 / sigma_0^2): the sums
+        with the prior k ~ N(1, sigma_0^2) (sigma_0 = ``scale_prior_sigma``, never forgotten); a k further
+        than ``max_scale_error`` from 1 keeps the last estimate."""
+        s, S = self.settings, self._scale_sums
+        w0 = 1.0 / s.scale_prior_sigma ** 2
+        est, var = list(self.odometry_scale), list(self.odometry_scale_var)
         for i in range(2):
-            if S[2 * i] > 1.0 / SCALE_SIGMA ** 2:   # determined to SCALE_SIGMA: apply (else keep the last)
-                k = S[2 * i + 1] / S[2 * i]
-                if abs(k - 1.0) <= m:
-                    est[i], var[i] = k, 1.0 / S[2 * i]
+            k = (S[2 * i + 1] + w0) / (S[2 * i] + w0)
+            if abs(k - 1.0) <= s.max_scale_error:
+                est[i], var[i] = k, 1.0 / (S[2 * i] + w0)
         self.odometry_scale, self.odometry_scale_var = tuple(est), tuple(var)
 
     def _fan(self, scan: Scan):
