@@ -140,7 +140,9 @@ def _odometry_with_gaps_and_jumps():
 
 def test_segments_and_prediction_match_numpy():
     od = OdometryTrack(_odometry_with_gaps_and_jumps())
-    s = TrackerSettings(systematic=0.0)   # Q_sys is added per scan interval (test below), not per segment
+    # Q_sys is added per scan interval (test below), not per segment; the odometry-scale layer (its prior's
+    # variance in Q_sys) is tested in test_odometry_scale.py
+    s = TrackerSettings(systematic=0.0, estimate_scale=False)
     tr = Tracker(RECT, MODEL, s, odometry=od)
     starts = [(0.5, 1.0, 0.2), (0.6, 1.1, 0.25), (2.0, 0.5, -2.5)]
     cov = np.diag([1e-3, 2e-3, 1e-2])
@@ -171,7 +173,7 @@ def test_systematic_noise_is_per_interval_not_per_segment():
     cov = np.diag([1e-6, 1e-6, 1e-6])
     var = {}
     for sy in (0.0, 0.03):
-        tr = Tracker(RECT, MODEL, TrackerSettings(systematic=sy), odometry=od)
+        tr = Tracker(RECT, MODEL, TrackerSettings(systematic=sy, estimate_scale=False), odometry=od)
         e = tr._new_ekf((0.0, 0.0, 0.0), cov)
         tr._predict_odometry([e], 0.0, 1.0)
         var[sy] = e.cov[0, 0]

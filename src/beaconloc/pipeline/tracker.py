@@ -51,6 +51,19 @@ Symbols (metres, radians, seconds; REP-103)
                                  scaling R alone would then trust the odometry more); either way the
                                  posterior is too small by about as much. Neither factor goes below 1.
                                  The row's ``noise_scale`` reports lambda_r, ``cov_scale`` lambda_S
+    odometry scale               k_d, k_th (``estimate_scale``): the odometry's distance and turn scale,
+                                 learned online. After each update of the only hypothesis (>= 2
+                                 beacons used), the fixes' forward motion z_d and turn z_th since the
+                                 last such posterior (<= 1 s before) are paired with the raw odometry's
+                                 u_d, u_th over the same time; S_uu = sum u^2 / v, S_uz = sum u z / v
+                                 (v: the two posteriors' variances plus the slip model), forgotten with
+                                 exp(-dt / ``scale_tau``); a pair with (z - k u)^2 > 25 (v + (m u)^2),
+                                 m = ``max_scale_error``, is not fed. k = (S_uz + w0) / (S_uu + w0),
+                                 var_k = 1 / (S_uu + w0), w0 = 1 / ``scale_prior_sigma``^2 (the prior k ~
+                                 N(1, sigma_0^2)); a k with |k - 1| > m keeps the last value. The
+                                 prediction moves each filter by arc(d, dth)^-1 arc(k_d d, k_th dth) after
+                                 the raw odometry, Q_sys uses (s^2 + var_k) on the scaled (d, dth), and
+                                 the deskew's ray poses are scaled (x k_d, y k_d k_th, theta k_th)
     association                  joint compatibility at the predicted pose (beaconloc.pipeline.associate), gate =
                                  ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
     gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
