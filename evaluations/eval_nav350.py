@@ -92,7 +92,7 @@ def derive_map(bag, path, cluster_radius: float = 0.3, min_share: float = 0.2) -
     return centres
 
 
-def run(bag=BAG, out=Path("out/nav350")) -> dict:
+def run(bag=BAG, out=Path("out/nav350"), scan_stamp: str = "auto") -> dict:
     """Map, truth, localize (ekf, prior and none), evaluate with each alignment; a dict of results."""
     from typer.testing import CliRunner
 
@@ -108,7 +108,8 @@ def run(bag=BAG, out=Path("out/nav350")) -> dict:
     for tracker in ("ekf", "prior", "none"):
         poses = out / f"POSES_{tracker}.csv"
         r = runner.invoke(app, ["localize", str(bag), "--map", str(map_path), "--scan-topic", SCAN_TOPIC,
-                                "--min-intensity", "3", "--tracker", tracker, "--out", str(poses)])
+                                "--min-intensity", "3", "--tracker", tracker, "--scan-stamp", scan_stamp,
+                                "--out", str(poses)])
         if r.exit_code != 0:
             raise RuntimeError(r.output)
         res = {"summary": r.output.strip().splitlines()[-1],
@@ -132,15 +133,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", type=Path, default=BAG)
     ap.add_argument("--out", type=Path, default=Path("out/nav350"))
+    ap.add_argument("--scan-stamp", default="auto", choices=("first", "last", "auto"),
+                    help="localize --scan-stamp (auto: the driver stamps near the end of the sweep)")
     a = ap.parse_args(argv)
     if not a.bag.exists():
         print(f"{a.bag}: not found")
         return 2
-    res = run(a.bag, a.out)
+    res = run(a.bag, a.out, a.scan_stamp)
     for tracker, r in res.items():
         c = r["config"]
         print(f"--tracker {tracker}: {r['summary']}")
-        print(f"  mount {c['laser_mount']} ({c['laser_mount_source']}), odometry: {c['odometry_source']}")
+        print(f"  mount {c['laser_mount']} ({c['laser_mount_source']}), odometry: {c['odometry_source']}, "
+              f"scan stamp: {c['scan_stamp']}")
         for align in ALIGNS:
             m = r[align]
             ok = m["by_status"].get("ok", {})

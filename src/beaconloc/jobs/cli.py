@@ -311,7 +311,10 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                                              "bound (m/s) during a scan whose velocity is unknown; its scan skew "
                                              "goes into the covariance (0: the robot stands still)."),
              max_omega: float = typer.Option(1.0, "--max-omega", help="--tracker none / prior: the turn-rate bound "
-                                             "(rad/s), as --max-speed.")):
+                                             "(rad/s), as --max-speed."),
+             scan_stamp: str = typer.Option("first", "--scan-stamp", help="What a scan's stamp marks: first (the "
+                                            "first ray, LaserScan's convention), last (the last ray) or auto "
+                                            "(the offset to the odometry estimated from the scans' fixes)."),):
     """Localize every scan of a recording and write POSES.csv (stamp,x,y,theta,var_x,var_y,var_theta,n_beacons,status)."""
     from beaconloc.io.recording import RecordingError
     from beaconloc.jobs.localize import LocalizeJob, run_localize
@@ -331,7 +334,7 @@ def localize(source: Path = typer.Argument(..., help="ROS 2 bag folder, .mcap or
                       range_sigma=range_sigma, bearing_sigma=bearing_sigma, lidar=lidar, min_intensity=min_intensity, scan_topic=scan_topic,
                       odom_topic=odom_topic, odom_csv=odom_csv, scan_period=scan_period,
                       odom_error=odom_error, smooth=smooth, odom_noise=_parse_odom_noise(odom_noise),
-                      max_speed=max_speed, max_omega=max_omega)
+                      max_speed=max_speed, max_omega=max_omega, scan_stamp=scan_stamp)
     try:
         summary = run_localize(job)
     except (ValueError, RecordingError) as e:  # MapError, SourceError, FormatError; a corrupt message mid-recording

@@ -43,6 +43,7 @@ class LocalizeJob:
     odom_noise: Optional[tuple] = None  # observations CSV, --tracker ekf: MotionNoise fields (2 or 5 numbers)
     max_speed: float = 0.5  # --tracker none / prior: LocalizerSettings.max_speed (m/s) when the velocity is unknown
     max_omega: float = 1.0  # LocalizerSettings.max_omega (rad/s)
+    scan_stamp: str = "first"  # first / last / auto: what a scan's stamp marks (pipeline.scan_time)
     progress: bool = True
     counts: dict = field(default_factory=dict)
 
@@ -188,15 +189,45 @@ def _describe_gate(g: dict) -> str:
             f"{g['ratio']:.1f}x their median)")
 
 
+def resolve_scan_stamp(job: LocalizeJob, src, frames: Frames, m, model, settings: LocalizerSettings):
+    """The offset added to every scan stamp (``--scan-stamp``, :mod:`beaconloc.pipeline.scan_time`) and the
+    source with its scans shifted by it."""
+    from dataclasses import replace
+
+    from beaconloc.pipeline.scan_time import TimeOffset, last_ray_offset, learn_scan_offset
+    from beaconloc.pipeline.tracker import TrackerSettings
+
+    if job.scan_stamp == "first":
+        return TimeOffset("first", 0.0), src
+    if job.scan_stamp == "last":
+        off = TimeOffset("last", last_ray_offset(src.first))
+    else:
+        off = learn_scan_offset(src.scans, frames.odometry, m, model,
+                                TrackerSettings(localizer=settings, systematic=job.odom_error))
+    if off.offset == 0.0:
+        return off, src
+    base = src.scans
+    shifted = replace(src, scans=lambda: (replace(sc, stamp=sc.stamp + off.offset) for sc in base()),
+                      first=replace(src.first, stamp=src.first.stamp + off.offset))
+    return off, shifted
+
+
 def run_localize(job: LocalizeJob) -> str:
     """Run the job; returns a one-line summary. Raises ValueError (with the path named) on bad input."""
     if job.tracker not in TRACKERS:
         raise ValueError(f"--tracker: expected one of {', '.join(TRACKERS)}, got {job.tracker!r}")
+    from beaconloc.pipeline.scan_time import SCAN_STAMPS
+
+    if job.scan_stamp not in SCAN_STAMPS:
+        raise ValueError(f"--scan-stamp: expected one of {', '.join(SCAN_STAMPS)}, got {job.scan_stamp!r}")
     if job.tracker == "none" and job.initial_pose is not None:
         raise ValueError("--initial-pose is a prior carried into the sequence; --tracker none uses none "
                          "(use --tracker prior or ekf)")
     if Path(job.source).suffix.lower() == ".csv":  # an observations CSV (range-only / bearing-only / both)
         from beaconloc.jobs.observations import run_observations
+
+        if job.scan_stamp != "first":
+            raise ValueError(f"--scan-stamp {job.scan_stamp}: for LiDAR scans; {job.source} is an observations CSV")
 
         return run_observations(job)
     group = map_group_names(job.map_name)  # e.g. eurobot-2018: the robot is on one of these maps
@@ -207,11 +238,12 @@ def run_localize(job: LocalizeJob) -> str:
     except RecordingError as e:
         raise ValueError(str(e)) from None
     frames = resolve_frames(src, job.laser_mount, job.base_frame, job.odom_frame, job.odom_topic, job.odom_csv,
-                            need_odometry=job.tracker == "ekf")
+                            need_odometry=job.tracker == "ekf" or job.scan_stamp == "auto")
     model = lidar_for(src.first, frames.laser_mount, job.range_sigma, job.lidar, src.noise)
     gate = resolve_intensity_gate(job.min_intensity, src.scans)
     settings = LocalizerSettings(range_sigma=job.range_sigma, min_intensity=gate["min_intensity"],
                                  max_speed=job.max_speed, max_omega=job.max_omega)
+    stamp_offset, src = resolve_scan_stamp(job, src, frames, m, model, settings)
     counts = {"ok": 0, "ambiguous": 0, "no_fix": 0}
     job.out.parent.mkdir(parents=True, exist_ok=True)
     if job.tracker in ("none", "prior"):
@@ -242,6 +274,7 @@ def run_localize(job: LocalizeJob) -> str:
         config = _track(job, m, model, settings, src, counts, frames)
     config.update(frames.as_config())
     config["intensity_gate"] = gate
+    config["scan_stamp"] = stamp_offset.as_dict()
     config["job"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in job.__dict__.items() if k != "counts"}
     cfg_path = job.out.with_suffix(".config.json")
     cfg_path.write_text(json.dumps(config, indent=2, default=str))
@@ -249,4 +282,4 @@ def run_localize(job: LocalizeJob) -> str:
     n = sum(counts.values())
     return (f"{n} scans: ok {counts['ok']}, ambiguous {counts['ambiguous']}, no_fix {counts['no_fix']} "
             f"; {_describe_gate(gate)} -> {job.out} (config: {cfg_path}); mount: {frames.laser_mount_source}, "
-            f"odometry: {frames.odometry_source}")
+            f"odometry: {frames.odometry_source}; {stamp_offset.describe()}")

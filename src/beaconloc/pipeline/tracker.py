@@ -827,6 +827,7 @@ class Tracker:
             raise ValueError(f"scan at {stamp!r} is before the previous one at {self.t!r}: scans must be in order")
         self.localizer._check_scan(scan)    # ray count and fan must match the LiDAR model: ValueError
         s = self.settings
+        self._fix_obs = None
         self._predict(stamp)
         det, obs = self.detect(scan)
         if s.adapt_noise and len(det):
@@ -867,6 +868,8 @@ class Tracker:
                 ok = a.beacon >= 0
                 lm[ok] = self.beacons_xy[a.beacon[ok]]
                 res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
+                if len(self.hyps) == 1:   # the scan's own evidence, for a scan-only pose fix (scan_fix)
+                    self._fix_obs = (stamp, obs, lm, res.status == 0)
                 self._condition(h, prior)
                 used = res.n_used
                 h.score += float(np.nansum(np.where(res.status == 0, res.nis, 0.0))) + s.gate * (n - used)
@@ -918,6 +921,21 @@ class Tracker:
         if s.estimate_scale and self.odometry is not None:
             self._learn_scale(stamp)
         return self._row(stamp, events, len(det))
+
+    def scan_fix(self):
+        """The last scan's own pose fix (stamp, pose (3,), cov (3, 3)): its deskewed observations that
+        updated the only hypothesis (>= 2), solved alone (Gauss-Newton from the posterior); None when that
+        scan did not update a single hypothesis or the solve failed."""
+        f = getattr(self, "_fix_obs", None)
+        if f is None or not self.hyps or int(np.count_nonzero(f[3])) < 2:
+            return None
+        obs, lm = f[1][f[3]], f[2][f[3]]
+        from beaconloc.pipeline.solvers import solve_pose_batch
+
+        r = solve_pose_batch(obs[None], lm[None], self.T_base_laser, self.hyps[0].ekf.pose[None])
+        if not r.ok[0] or not np.all(np.isfinite(r.cov[0])):
+            return None
+        return f[0], r.pose[0], r.cov[0]
 
     def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
         """Q_delta (3x3, map frame) of the scan at ``stamp`` (its deskew error shared by all detections), or
