@@ -305,20 +305,39 @@ def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = Diff
     return out
 
 
-def _arc(d: float, dth: float) -> np.ndarray:
+def _arc(d: float, dth: float) -> tuple:
     """The constant-curvature increment (dx, dy, dtheta) of arc length d turning by dth."""
     h = 0.5 * dth
     chord = d * (math.sin(h) / h if abs(h) > 1e-9 else 1.0)
-    return np.array([chord * math.cos(h), chord * math.sin(h), dth])
+    return chord * math.cos(h), chord * math.sin(h), dth
 
 
-def _compose_right(e: Ekf, c) -> None:
-    """x <- x c (c = (cx, cy, ctheta) in the robot frame), P <- F P F^T with F = d(x c)/dx."""
-    x, P = e.pose, e.cov
-    ct, st = math.cos(x[2]), math.sin(x[2])
-    dx, dy = ct * c[0] - st * c[1], st * c[0] + ct * c[1]
-    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-    e.reset(np.array([x[0] + dx, x[1] + dy, x[2] + c[2]]), F @ P @ F.T)
+def _rescaled_arc(d: float, dth: float, kd: float, kt: float) -> tuple:
+    """c = arc(d, dth)^-1 arc(k_d d, k_th dth) (robot frame, scalar maths): what the learned scale adds
+    to the raw odometry's increment."""
+    ax, ay, at = _arc(d, dth)
+    bx, by, bt = _arc(kd * d, kt * dth)
+    ca, sa = math.cos(at), math.sin(at)
+    ex, ey = bx - ax, by - ay
+    return ca * ex + sa * ey, -sa * ex + ca * ey, bt - at
+
+
+def _move_and_inflate(e: Ekf, c, g1, qd: float, g2, qt: float) -> None:
+    """x <- x c (c = (cx, cy, ctheta) in the robot frame, None: no move) and P <- F P F^T + qd g1 g1^T +
+    qt g2 g2^T, F = d(x c)/dx = I + u e_3^T with u = (-dy, dx, 0), (dx, dy) = R(theta) (cx, cy); one
+    reset, scalar maths (3x3)."""
+    x, P = e.pose, e.cov.tolist()
+    ux = uy = 0.0
+    if c is not None:
+        ct, st = math.cos(x[2]), math.sin(x[2])
+        dx, dy = ct * c[0] - st * c[1], st * c[0] + ct * c[1]
+        x = np.array([x[0] + dx, x[1] + dy, x[2] + c[2]])
+        ux, uy = -dy, dx
+    p3 = (P[0][2], P[1][2], P[2][2])
+    u = (ux, uy, 0.0)
+    out = [[P[i][j] + u[i] * p3[j] + p3[i] * u[j] + p3[2] * u[i] * u[j] + qd * g1[i] * g1[j]
+            + qt * g2[i] * g2[j] for j in range(3)] for i in range(3)]
+    e.reset(x, np.array(out))
 
 
 def _relative(a, b):
@@ -515,7 +534,8 @@ class Tracker:
         self.odometry_scale = (1.0, 1.0)   # (k_d, k_th) applied to the odometry (module docstring)
         self.odometry_scale_var = (0.0, 0.0)   # their variances (added to Q_sys)
         self._scale_sums = [0.0, 0.0, 0.0, 0.0]   # S_dd, S_dz, S_tt, S_tz (forgotten, weighted)
-        self._scale_anchor = None          # (stamp, pose, cov) of the last posterior the estimator used
+        self._scale_anchor = None          # (stamp, pose, var_theta, var_xy, odometry pose) (_anchor)
+        self._odom_at = None               # (t, odometry pose at t): the last one the prediction computed
         if s.estimate_scale and self.odometry is not None:
             self._apply_scale()            # the prior: k = 1, var = sigma_0^2
         if initial_pose is not None:
@@ -563,51 +583,68 @@ class Tracker:
         if s.systematic > 0 or scaled or any(v > 0 for v in self.odometry_scale_var):
             # Q_sys on the whole interval's arc, not per odometry segment: a scale error is the same on
             # every segment, so k segments of d / k each err by s d together, not by s d / sqrt(k)
-            p = od.pose_at(np.array([t0, t1]))
-            rel = _relative(p[0], p[1])
-            dth = float(rel[2])
+            (x0, y0, a0), (x1, y1, a1) = od.pose_at(np.array([t0, t1])).tolist()
+            self._odom_at = (t1, (x1, y1, a1))
+            c0, s0 = math.cos(a0), math.sin(a0)
+            rx, ry = c0 * (x1 - x0) + s0 * (y1 - y0), -s0 * (x1 - x0) + c0 * (y1 - y0)
+            dth = a1 - a0
             half = 0.5 * dth
-            chord = math.hypot(float(rel[0]), float(rel[1]))
-            d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), float(rel[0]))
+            chord = math.hypot(rx, ry)
+            d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), rx)
             if math.isfinite(d) and chord / (t1 - t0) <= s.max_speed and abs(dth) / (t1 - t0) <= s.max_omega:
+                c = None
                 if scaled:   # the learned scale: move each filter by arc(d, dth)^-1 arc(k_d d, k_th dth)
-                    c = _relative(_arc(d, dth), _arc(kd * d, kt * dth))
-                    for e in ekfs:
-                        _compose_right(e, c)
+                    c = _rescaled_arc(d, dth, kd, kt)
                     d, dth, half = kd * d, kt * dth, 0.5 * kt * dth
                 vd, vt = self.odometry_scale_var
-                q = np.diag([(s.systematic ** 2 + vd) * d * d, (s.systematic ** 2 + vt) * dth * dth])
+                qd, qt = (s.systematic ** 2 + vd) * d * d, (s.systematic ** 2 + vt) * dth * dth
                 for e, th in zip(ekfs, th0):
+                    # G = d(pose)/d(d, dth) at the arc's mid heading (th0: the heading before the move)
                     ca, sa = math.cos(th + half), math.sin(th + half)
-                    G = np.array([[ca, -0.5 * d * sa], [sa, 0.5 * d * ca], [0.0, 1.0]])
-                    e.reset(e.pose, e.cov + G @ q @ G.T)
+                    _move_and_inflate(e, c, (ca, sa, 0.0), qd, (-0.5 * d * sa, 0.5 * d * ca, 1.0), qt)
         return int(jumps)
+
+    def _odom_pose(self, t: float):
+        """The odometry's pose at t as a tuple (the prediction's when it computed that one), None when the
+        odometry does not cover t."""
+        c = self._odom_at
+        if c is not None and c[0] == t:
+            return c[1]
+        if not self.odometry.covers(t, t):
+            return None
+        p = tuple(self.odometry.pose_at(np.array([t]))[0].tolist())
+        self._odom_at = (t, p)
+        return p
+
+    def _anchor(self, stamp: float, h: _Hyp) -> tuple:
+        """(stamp, pose, var_theta, var_x + var_y, odometry pose) of a posterior, in Python floats."""
+        P = h.ekf.cov.tolist()
+        return stamp, h.ekf.pose.tolist(), P[2][2], P[0][0] + P[1][1], self._odom_pose(stamp)
 
     def _learn_scale(self, stamp: float) -> None:
         """Feed the odometry-scale estimator with the posterior of the only hypothesis (module docstring,
         "odometry scale"): the fixes' turn and forward motion since the last anchor against the raw
-        odometry's over the same time."""
+        odometry's over the same time (scalar maths)."""
         s = self.settings
         h = self.hyps[0] if len(self.hyps) == 1 else None
         if h is None or h.n_used < 2 or self._position_std(h) > s.max_position_std:
             self._scale_anchor = None
             return
-        pose, cov = h.ekf.pose, h.ekf.cov
-        a, self._scale_anchor = self._scale_anchor, (stamp, pose, cov)
-        od = self.odometry
-        if a is None or not (0.0 < stamp - a[0] <= 1.0) or not od.covers(a[0], stamp):
+        a, self._scale_anchor = self._scale_anchor, self._anchor(stamp, h)
+        b_ = self._scale_anchor
+        if a is None or not (0.0 < stamp - a[0] <= 1.0) or a[4] is None or b_[4] is None:
             return
-        p = od.pose_at(np.array([a[0], stamp]))
-        (th_a, th_b) = float(p[0, 2]), float(p[1, 2])
+        (xa, ya, th_a), (xb, yb, th_b) = a[4], b_[4]
         u_t = th_b - th_a                                   # raw odometry turn (unwrapped)
-        u_d = math.cos(th_a) * (p[1, 0] - p[0, 0]) + math.sin(th_a) * (p[1, 1] - p[0, 1])
-        c0, s0 = math.cos(a[1][2]), math.sin(a[1][2])
-        z_t = math.remainder(float(pose[2] - a[1][2]), 2 * math.pi)   # the fixes' turn
-        z_d = c0 * float(pose[0] - a[1][0]) + s0 * float(pose[1] - a[1][1])
+        u_d = math.cos(th_a) * (xb - xa) + math.sin(th_a) * (yb - ya)
+        pa, pb = a[1], b_[1]
+        c0, s0 = math.cos(pa[2]), math.sin(pa[2])
+        z_t = math.remainder(pb[2] - pa[2], 2 * math.pi)   # the fixes' turn
+        z_d = c0 * (pb[0] - pa[0]) + s0 * (pb[1] - pa[1])
         nz, b = s.odometry_noise, s.robot.wheel_base
         slip = (nz.k_left + nz.k_right) * (abs(u_d) + 0.5 * b * abs(u_t))
-        v_t = float(a[2][2, 2] + cov[2, 2]) + slip / b ** 2
-        v_d = 0.5 * float(a[2][0, 0] + a[2][1, 1] + cov[0, 0] + cov[1, 1]) + 0.25 * slip
+        v_t = a[2] + b_[2] + slip / b ** 2
+        v_d = 0.5 * (a[3] + b_[3]) + 0.25 * slip
         lam = math.exp(-(stamp - a[0]) / s.scale_tau)
         S = self._scale_sums
         kd, kt = self.odometry_scale
@@ -1011,7 +1048,7 @@ class Tracker:
             self._scale_anchor = None     # no pose to learn the odometry scale from
         elif fresh:                       # a new pose: the next increment starts from it, not across the jump
             h = self.hyps[0]
-            self._scale_anchor = (stamp, h.ekf.pose, h.ekf.cov)
+            self._scale_anchor = self._anchor(stamp, h) if self.odometry is not None else None
         if not self.hyps:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
                             n_detections=n_det)
