@@ -76,7 +76,10 @@ Life of the tracker
     hypotheses    each hypothesis is its own EKF, predicted and updated at every scan, with a score
                   accumulated since it was created: sum of the NIS of its used observations + ``gate``
                   per detection it does not explain + ``miss_penalty`` per beacon it predicts in clear
-                  view (within ``visible_range``, in the fan) that was not seen. One that fails its gates
+                  view (within ``visible_range``, in the fan) that was not seen + ``gate`` per beacon
+                  it predicts where the scan sees through (while more than one hypothesis lives:
+                  ``_n_seen_through``, the scan's own negative information; twins that explain the same
+                  detections differ there). One that fails its gates
                   ``fail_scans`` scans in a row, whose score exceeds the best's by more than
                   ``drop_margin``, or whose position leaves the map's field (by more than
                   ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
@@ -520,6 +523,7 @@ class Tracker:
         self.identify_config = self.localizer.identify_config
         self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
         self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
+        self._radii = np.asarray(map.beacon_radii, float).tolist()
         self.hyps: list[_Hyp] = []
         self.t: Optional[float] = None
         self._started = False
@@ -847,6 +851,39 @@ class Tracker:
         vis[np.asarray(seen, int)] = False
         return int(np.count_nonzero(vis))
 
+    def _n_seen_through(self, h: _Hyp, seen, check: Scan) -> int:
+        """Beacons the hypothesis predicts in clear view (as :meth:`_n_missed`), not used, where every ray
+        of ``check`` (the deskewed scan, :meth:`_check_scan`) across the beacon's width (at least its
+        nearest ray) reads no return or a range beyond the beacon's centre + 0.1 m: the scan sees
+        through where the hypothesis puts a beacon. A beacon hidden behind something closer is not
+        counted."""
+        pr, _ = _core.predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)
+        r, b = pr[:, 0], pr[:, 1]
+        lid = self.lidar
+        vis = (r >= lid.range_min + 0.05) & (r <= min(lid.range_max, self.settings.visible_range))
+        if not lid.full_circle:
+            lo, hi = sorted((lid.angle_min, lid.angle_max))
+            vis &= (b >= lo + 0.05) & (b <= hi - 0.05)
+        vis[np.asarray(seen, int)] = False
+        if not vis.any():
+            return 0
+        z = check.normalized_ranges()
+        radii = self._radii
+        inc, n = abs(check.angle_increment), check.n_rays
+        count = 0
+        for j in np.nonzero(vis)[0]:
+            half = math.asin(min(1.0, radii[j] / r[j])) if radii[j] > 0 else 0.0
+            k0 = (b[j] - check.angle_min) / check.angle_increment
+            w = max(int(half / inc), 0)
+            ks = np.arange(int(round(k0)) - w, int(round(k0)) + w + 1)
+            ks = np.mod(ks, n) if lid.full_circle else ks[(ks >= 0) & (ks < n)]
+            if ks.size == 0:
+                continue
+            zz = z[ks]
+            if np.all(~np.isfinite(zz) | (zz > r[j] + 0.1)):
+                count += 1
+        return count
+
     def _inside(self, h: _Hyp) -> bool:
         f = self.map.field
         if f is None:
@@ -884,6 +921,7 @@ class Tracker:
             self._started = True
         n = len(obs)
         nis_of = {}
+        check = None        # the scan as negative information sees it (_check_scan), when needed
         shared = self._shared_q(stamp) if n else None
         for h in self.hyps:
             if n:
@@ -916,6 +954,10 @@ class Tracker:
                 used = 0
                 seen = np.zeros(0, int)
             h.score += s.miss_penalty * self._n_missed(h, seen)
+            if len(self.hyps) > 1:
+                if check is None:
+                    check = self._check_scan(scan)
+                h.score += s.gate * self._n_seen_through(h, seen, check)
             h.n_used = used
             failed = n >= 2 and used < 2 and (n - used) >= 2
             h.fails = h.fails + 1 if failed else 0
