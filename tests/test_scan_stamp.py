@@ -6,6 +6,7 @@ held out."""
 import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -76,10 +77,15 @@ def _drive(seed, seconds=30.0):
 
 
 def _rmse_mm(M, L, od, scans, truth):
-    """Position RMSE of the tracker's rows against the truth of the same scans (a wrong stamp counts)."""
+    """Position RMSE of the tracker's rows against the truth at each row's stamp (the truth's stamps are
+    the first rays'; linear between them): a wrong stamp counts, as it does for whoever uses the row."""
     tr = Tracker(M, L, TrackerSettings(), odometry=od)
-    P = np.array([tr.step(s).pose for s in scans])
-    return 1e3 * math.sqrt(np.nanmean(np.sum((P[:, :2] - truth[:, 1:3]) ** 2, axis=1)))
+    rows = [tr.step(s) for s in scans]
+    t = np.array([r.stamp for r in rows])
+    P = np.array([r.pose for r in rows])
+    T = np.c_[np.interp(t, truth[:, 0], truth[:, 1]), np.interp(t, truth[:, 0], truth[:, 2])]
+    inside = (t >= truth[0, 0]) & (t <= truth[-1, 0])
+    return 1e3 * math.sqrt(np.nanmean(np.sum((P[inside, :2] - T[inside]) ** 2, axis=1)))
 
 
 def test_scans_stamped_at_the_last_ray_give_back_the_first_ray_result():
@@ -95,7 +101,7 @@ def test_scans_stamped_at_the_last_ray_give_back_the_first_ray_result():
     fixed = _rmse_mm(M, L, od, [replace(s, stamp=s.stamp + off.offset) for s in last], sim.truth)
     # back to the millimetre level: what is left is the stamp's error times the speed (0.25 m/s)
     assert fixed <= first + 2.0, (first, fixed, raw)
-    assert raw > 20 * first, (first, fixed, raw)
+    assert raw > 10 * first, (first, fixed, raw)
 
 
 def test_scans_stamped_at_the_first_ray_keep_them():
@@ -163,3 +169,38 @@ def test_cli_scan_stamp_bad_values(late_bag, tmp_path):
                             "--out", str(tmp_path / "Q.csv")])
     assert r.exit_code != 0
     assert "--scan-stamp last: for LiDAR scans" in r.output and "Traceback" not in r.output
+
+
+NAV350 = Path("/work/shared/data/nav350-crob-lab/jarvis_circular_path_fast.bag")
+
+
+def test_nav350_scans_are_stamped_after_their_sweep_and_a_weak_relocalization_is_refused(tmp_path):
+    """The real NAV350 drive: the driver stamps each LaserScan about 0.17 s after its first ray (one
+    0.125 s sweep and the transfer). With deskew off the scans are smeared and the tracker relocalizes
+    often; a global hypothesis that leaves most detections unexplained (2 of 5) is no longer taken (it
+    put 11 ok rows 7-12 m off; now 4, 2 of 4 detections explained: not "most")."""
+    if not NAV350.exists():
+        pytest.skip(f"{NAV350} not found (the shared data)")
+    from evaluations.eval_nav350 import SCAN_TOPIC, TRUTH_TOPIC, derive_map
+    from beaconloc.io.recording import open_recording
+    from beaconloc.io.sources import lidar_for, read_recording
+    from beaconloc.jobs.localize import resolve_frames
+    from beaconloc.pipeline.localizer import LocalizerSettings
+
+    derive_map(NAV350, tmp_path / "map.yaml")
+    M = load_map(str(tmp_path / "map.yaml"))
+    src = read_recording(NAV350, SCAN_TOPIC)
+    fr = resolve_frames(src, need_odometry=True)
+    L = lidar_for(src.first, fr.laser_mount)
+    s = TrackerSettings(localizer=LocalizerSettings(min_intensity=3.0))
+    off = learn_scan_offset(src.scans, fr.odometry, M, L, s)
+    assert -0.2 < off.offset < -0.14 and off.std < 0.02, off
+    with open_recording(NAV350) as rec:
+        truth = rec.ground_truth(TRUTH_TOPIC)
+    tr = Tracker(M, L, replace(s, deskew=False), odometry=fr.odometry)
+    rows = [tr.step(replace(sc, stamp=sc.stamp + off.offset)) for sc in src.scans()]
+    ok = [r for r in rows if r.status == "ok"]
+    t = np.array([r.stamp for r in ok])
+    e = np.hypot(np.array([r.x for r in ok]) - np.interp(t, truth[:, 0], truth[:, 1]),
+                 np.array([r.y for r in ok]) - np.interp(t, truth[:, 0], truth[:, 2]))
+    assert np.count_nonzero(e > 0.3) <= 4, np.round(e[e > 0.3], 2)

@@ -201,7 +201,8 @@ class TrackerSettings:
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
     adapt_noise: bool = True              # lambda: the measurement noise scaled to the innovations
-    estimate_scale: bool = True           # k_d, k_th: the odometry's distance and turn scale learned online
+    estimate_scale: bool = False          # k_d, k_th: the odometry's distance and turn scale learned online
+                                          # (opt-in: on the fast hall drive it drifts, k_th 0.7; results.md)
     scale_tau: float = 30.0               # s: memory of the scale estimator (exponential forgetting)
     scale_prior_sigma: float = 0.1        # sigma_0: the prior k ~ N(1, sigma_0^2) of each scale
     max_scale_error: float = 0.5          # |k - 1| beyond this is not applied (a model error, not a scale)
@@ -780,9 +781,12 @@ class Tracker:
             return []
         by_map = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
         by_scan = self.localizer.global_hypotheses(self._check_scan(scan), obs)
+        # a pose that leaves most of the scan's detections unexplained is one the tracking would call
+        # contradicted at once (_contradicted): no start for a track either
         hyps = [h for h in by_map
-                if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
-                       and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
+                if not self._contradicted(int(h.n_matched), len(obs))
+                and any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
+                        and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
         floor = np.diag(np.asarray(self.settings.min_cov, float))
         out = [_Hyp(self._new_ekf(h.pose, h.cov * self.noise_scale + floor), n_used=h.n_matched)
                for h in hyps[: self.settings.max_hypotheses]]
@@ -853,10 +857,10 @@ class Tracker:
 
     def _n_seen_through(self, h: _Hyp, seen, check: Scan) -> int:
         """Beacons the hypothesis predicts in clear view (as :meth:`_n_missed`), not used, where every ray
-        of ``check`` (the deskewed scan, :meth:`_check_scan`) across the beacon's width (at least its
-        nearest ray) reads no return or a range beyond the beacon's centre + 0.1 m: the scan sees
-        through where the hypothesis puts a beacon. A beacon hidden behind something closer is not
-        counted."""
+        of ``check`` (the deskewed scan, :meth:`_check_scan`) inside the beacon's width (at least three
+        rays: a narrower beacon may fall between two) reads no return or a range beyond the beacon's
+        centre + 0.1 m: the scan sees through where the hypothesis puts a beacon. A beacon hidden behind
+        something closer is not counted."""
         pr, _ = _core.predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)
         r, b = pr[:, 0], pr[:, 1]
         lid = self.lidar
@@ -873,8 +877,10 @@ class Tracker:
         count = 0
         for j in np.nonzero(vis)[0]:
             half = math.asin(min(1.0, radii[j] / r[j])) if radii[j] > 0 else 0.0
+            w = int(half / inc - 0.5)      # rays 0, +-1, .., +-w fall inside the beacon's width
+            if w < 1:                      # under three rays: it may fall between two, no evidence
+                continue
             k0 = (b[j] - check.angle_min) / check.angle_increment
-            w = max(int(half / inc), 0)
             ks = np.arange(int(round(k0)) - w, int(round(k0)) + w + 1)
             ks = np.mod(ks, n) if lid.full_circle else ks[(ks >= 0) & (ks < n)]
             if ks.size == 0:
