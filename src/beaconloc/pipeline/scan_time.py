@@ -7,7 +7,9 @@ drivers also stamp the last ray or the time of receipt. ``--scan-stamp`` says wh
     last    offset = -(n - 1) dt_ray (n rays, dt_ray = ``time_increment``; ``scan_time`` when that is 0)
     auto    offset estimated from the data (:func:`estimate_time_offset`)
 
-Every scan's stamp becomes ``stamp + offset`` before tracking.
+Every scan's stamp becomes ``stamp + offset`` before tracking (``jobs/localize.py``).
+``learn_scan_offset`` runs ``passes`` tracker passes over the first ``max_scans`` scans, each on the
+stamps shifted by the offset found so far, and adds up the offsets.
 
 Symbols (metres, radians, seconds)
     t_i, z_i, C_i   a scan's stamp, its scan-only pose fix T_map_base (deskewed observations solved
@@ -26,8 +28,9 @@ Symbols (metres, radians, seconds)
                     ``systematic`` (d, dth: the pair's odometry motion)
     J(tau)          sum over pairs of r^T W r; tau = its minimum on a grid of 4 ``step`` over
                     [-``search``, ``search``], then of ``step`` about that, refined by the parabola
-                    through the three grid points around it (J is assumed to have one minimum). Pairs with r^T W r > 25 at the first minimum are dropped and the grid
-                    searched again (a bad fix is not evidence)
+                    through the three grid points around it (J is assumed to have one minimum). Pairs
+                    with r^T W r > 25 at the first minimum are dropped and the grid searched again
+                    about it (a bad fix is not evidence)
     std             the block jackknife's: the pairs cut into ``blocks`` runs in time, tau_k found without
                     run k, std^2 = (K - 1) / K sum (tau_k - mean)^2. The pairs overlap in time and the
                     odometry's errors over overlapping pairs are correlated, so the curvature of J would
