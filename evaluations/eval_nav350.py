@@ -8,10 +8,10 @@ pose of the same stamp (``/pose_ground_truth`` = T_map_base) and the laser mount
 fewer than a fifth of the scans dropped, each reflector the mean of its cluster (radius 0.045 m: 9 cm
 reflectors). :func:`export_truth` writes ``/pose_ground_truth`` as TRUTH.csv.
 
-    python -m evaluations.eval_nav350 [--bag BAG] [--out out/nav350]
+    python -m evaluations.eval_nav350 [--bag BAG] [--out out/nav350] [--scan-stamp auto|first|last]
 
-runs ``localize`` (``--min-intensity 3``, ``--tracker ekf``, ``prior`` and ``none``, mount and odometry
-from /tf) and ``evaluate`` with no alignment, ``--align offset`` and ``--align offset+time`` (a constant
+runs ``localize`` (``--min-intensity 3``, ``--scan-stamp auto`` by default: the driver stamps each scan
+about 0.17 s after its first ray; ``--tracker ekf``, ``prior`` and ``none``, mount and odometry from /tf) and ``evaluate`` with no alignment, ``--align offset`` and ``--align offset+time`` (a constant
 time offset too: the NAV350 stamps its pose at another point of its sweep than the LaserScan), and
 prints the numbers with the share of ``ok`` rows outside their 99.9 % ellipse. The NAV350's pose is an
 estimate, not the truth: the comparison adds its covariance (``--truth-sigma``, :data:`REFERENCE_SIGMA`:
