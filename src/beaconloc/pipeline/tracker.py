@@ -51,6 +51,19 @@ Symbols (metres, radians, seconds; REP-103)
                                  scaling R alone would then trust the odometry more); either way the
                                  posterior is too small by about as much. Neither factor goes below 1.
                                  The row's ``noise_scale`` reports lambda_r, ``cov_scale`` lambda_S
+    odometry scale               k_d, k_th (``estimate_scale``): the odometry's distance and turn scale,
+                                 learned online. After each update of the only hypothesis (>= 2
+                                 beacons used), the fixes' forward motion z_d and turn z_th since the
+                                 last such posterior (<= 1 s before) are paired with the raw odometry's
+                                 u_d, u_th over the same time; S_uu = sum u^2 / v, S_uz = sum u z / v
+                                 (v: the two posteriors' variances plus the slip model), forgotten with
+                                 exp(-dt / ``scale_tau``); a pair with (z - k u)^2 > 25 (v + (m u)^2),
+                                 m = ``max_scale_error``, is not fed. k = (S_uz + w0) / (S_uu + w0),
+                                 var_k = 1 / (S_uu + w0), w0 = 1 / ``scale_prior_sigma``^2 (the prior k ~
+                                 N(1, sigma_0^2)); a k with |k - 1| > m keeps the last value. The
+                                 prediction moves each filter by arc(d, dth)^-1 arc(k_d d, k_th dth) after
+                                 the raw odometry, Q_sys uses (s^2 + var_k) on the scaled (d, dth), and
+                                 the deskew's ray poses are scaled (x k_d, y k_d k_th, theta k_th)
     association                  joint compatibility at the predicted pose (beaconloc.pipeline.associate), gate =
                                  ``gate`` (2-dof chi-square, 9.21 = 1 % tail)
     gate failure of a hypothesis a scan with >= 2 detections of which fewer than 2 were used and at least
@@ -63,7 +76,10 @@ Life of the tracker
     hypotheses    each hypothesis is its own EKF, predicted and updated at every scan, with a score
                   accumulated since it was created: sum of the NIS of its used observations + ``gate``
                   per detection it does not explain + ``miss_penalty`` per beacon it predicts in clear
-                  view (within ``visible_range``, in the fan) that was not seen. One that fails its gates
+                  view (within ``visible_range``, in the fan) that was not seen + ``gate`` per beacon
+                  it predicts where the scan sees through (while more than one hypothesis lives:
+                  ``_n_seen_through``, the scan's own negative information; twins that explain the same
+                  detections differ there). One that fails its gates
                   ``fail_scans`` scans in a row, whose score exceeds the best's by more than
                   ``drop_margin``, or whose position leaves the map's field (by more than
                   ``field_margin``) is dropped (event ``hypothesis_dropped``); two that meet
@@ -185,6 +201,11 @@ class TrackerSettings:
     velocity_tau: float = 0.5             # s: smoothing of the velocity tracked without odometry
     min_cov: tuple = (1e-6, 1e-6, 1e-5)   # floor added to a hypothesis from global identification
     adapt_noise: bool = True              # lambda: the measurement noise scaled to the innovations
+    estimate_scale: bool = False          # k_d, k_th: the odometry's distance and turn scale learned online
+                                          # (opt-in: on the fast hall drive it drifts, k_th 0.7; results.md)
+    scale_tau: float = 30.0               # s: memory of the scale estimator (exponential forgetting)
+    scale_prior_sigma: float = 0.1        # sigma_0: the prior k ~ N(1, sigma_0^2) of each scale
+    max_scale_error: float = 0.5          # |k - 1| beyond this is not applied (a model error, not a scale)
     noise_window: int = 50                # observations in lambda's window
     localizer: Optional[LocalizerSettings] = None  # range_sigma override, min_intensity (as the single-scan Localizer)
     detector: Optional[DetectorConfig] = None   # None: the single-scan Localizer's (DetectorConfig.for_lidar)
@@ -195,7 +216,8 @@ class TrackerSettings:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerSettings.{name} must be finite and >= 0, got {v!r}")
-        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau"):
+        for name in ("gate", "max_position_std", "max_odom_gap", "max_speed", "max_omega", "velocity_tau",
+                     "scale_tau", "max_scale_error", "scale_prior_sigma"):
             v = float(getattr(self, name))
             if math.isnan(v) or v <= 0:
                 raise ValueError(f"TrackerSettings.{name} must be > 0, got {v!r}")
@@ -285,6 +307,41 @@ def odometry_from_ticks(stamps, ticks_left, ticks_right, robot: DiffDrive = Diff
         out[1:, 4] = np.where(dt > 0, d / dt, 0.0)
         out[1:, 5] = np.where(dt > 0, dth / dt, 0.0)
     return out
+
+
+def _arc(d: float, dth: float) -> tuple:
+    """The constant-curvature increment (dx, dy, dtheta) of arc length d turning by dth."""
+    h = 0.5 * dth
+    chord = d * (math.sin(h) / h if abs(h) > 1e-9 else 1.0)
+    return chord * math.cos(h), chord * math.sin(h), dth
+
+
+def _rescaled_arc(d: float, dth: float, kd: float, kt: float) -> tuple:
+    """c = arc(d, dth)^-1 arc(k_d d, k_th dth) (robot frame, scalar maths): what the learned scale adds
+    to the raw odometry's increment."""
+    ax, ay, at = _arc(d, dth)
+    bx, by, bt = _arc(kd * d, kt * dth)
+    ca, sa = math.cos(at), math.sin(at)
+    ex, ey = bx - ax, by - ay
+    return ca * ex + sa * ey, -sa * ex + ca * ey, bt - at
+
+
+def _move_and_inflate(e: Ekf, c, g1, qd: float, g2, qt: float) -> None:
+    """x <- x c (c = (cx, cy, ctheta) in the robot frame, None: no move) and P <- F P F^T + qd g1 g1^T +
+    qt g2 g2^T, F = d(x c)/dx = I + u e_3^T with u = (-dy, dx, 0), (dx, dy) = R(theta) (cx, cy); one
+    reset, scalar maths (3x3)."""
+    x, P = e.pose, e.cov.tolist()
+    ux = uy = 0.0
+    if c is not None:
+        ct, st = math.cos(x[2]), math.sin(x[2])
+        dx, dy = ct * c[0] - st * c[1], st * c[0] + ct * c[1]
+        x = np.array([x[0] + dx, x[1] + dy, x[2] + c[2]])
+        ux, uy = -dy, dx
+    p3 = (P[0][2], P[1][2], P[2][2])
+    u = (ux, uy, 0.0)
+    out = [[P[i][j] + u[i] * p3[j] + p3[i] * u[j] + p3[2] * u[i] * u[j] + qd * g1[i] * g1[j]
+            + qt * g2[i] * g2[j] for j in range(3)] for i in range(3)]
+    e.reset(x, np.array(out))
 
 
 def _relative(a, b):
@@ -475,6 +532,7 @@ class Tracker:
         self.identify_config = self.localizer.identify_config
         self.T_base_laser = as_pose(lidar.T_base_laser, "T_base_laser")
         self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
+        self._radii = np.asarray(map.beacon_radii, float).tolist()
         self.hyps: list[_Hyp] = []
         self.t: Optional[float] = None
         self._started = False
@@ -486,6 +544,13 @@ class Tracker:
         self._c_gate = _truncated_chi2_2_mean(s.gate) / 2.0
         self._rays = np.zeros((max(int(s.noise_window) // 5, 1), 2))   # ring of the scans' (chi2_r, dof_r)
         self._n_rays = 0
+        self.odometry_scale = (1.0, 1.0)   # (k_d, k_th) applied to the odometry (module docstring)
+        self.odometry_scale_var = (0.0, 0.0)   # their variances (added to Q_sys)
+        self._scale_sums = [0.0, 0.0, 0.0, 0.0]   # S_dd, S_dz, S_tt, S_tz (forgotten, weighted)
+        self._scale_anchor = None          # (stamp, pose, var_theta, var_xy, odometry pose) (_anchor)
+        self._odom_at = None               # (t, odometry pose at t): the last one the prediction computed
+        if s.estimate_scale and self.odometry is not None:
+            self._apply_scale()            # the prior: k = 1, var = sigma_0^2
         if initial_pose is not None:
             cov = np.diag(np.asarray(s.initial_sigma, float) ** 2) if initial_cov is None else initial_cov
             self.hyps = [_Hyp(self._new_ekf(as_pose(initial_pose, "initial_pose"), cov))]
@@ -526,22 +591,97 @@ class Tracker:
                                        s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, 0.0,
                                        s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
                                        s.max_speed, s.max_omega)
-        if s.systematic > 0:
+        kd, kt = self.odometry_scale
+        scaled = kd != 1.0 or kt != 1.0
+        if s.systematic > 0 or scaled or any(v > 0 for v in self.odometry_scale_var):
             # Q_sys on the whole interval's arc, not per odometry segment: a scale error is the same on
             # every segment, so k segments of d / k each err by s d together, not by s d / sqrt(k)
-            p = od.pose_at(np.array([t0, t1]))
-            rel = _relative(p[0], p[1])
-            dth = float(rel[2])
+            (x0, y0, a0), (x1, y1, a1) = od.pose_at(np.array([t0, t1])).tolist()
+            self._odom_at = (t1, (x1, y1, a1))
+            c0, s0 = math.cos(a0), math.sin(a0)
+            rx, ry = c0 * (x1 - x0) + s0 * (y1 - y0), -s0 * (x1 - x0) + c0 * (y1 - y0)
+            dth = a1 - a0
             half = 0.5 * dth
-            chord = math.hypot(float(rel[0]), float(rel[1]))
-            d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), float(rel[0]))
+            chord = math.hypot(rx, ry)
+            d = math.copysign(chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0), rx)
             if math.isfinite(d) and chord / (t1 - t0) <= s.max_speed and abs(dth) / (t1 - t0) <= s.max_omega:
-                q = np.diag([(s.systematic * d) ** 2, (s.systematic * dth) ** 2])
+                c = None
+                if scaled:   # the learned scale: move each filter by arc(d, dth)^-1 arc(k_d d, k_th dth)
+                    c = _rescaled_arc(d, dth, kd, kt)
+                    d, dth, half = kd * d, kt * dth, 0.5 * kt * dth
+                vd, vt = self.odometry_scale_var
+                qd, qt = (s.systematic ** 2 + vd) * d * d, (s.systematic ** 2 + vt) * dth * dth
                 for e, th in zip(ekfs, th0):
+                    # G = d(pose)/d(d, dth) at the arc's mid heading (th0: the heading before the move)
                     ca, sa = math.cos(th + half), math.sin(th + half)
-                    G = np.array([[ca, -0.5 * d * sa], [sa, 0.5 * d * ca], [0.0, 1.0]])
-                    e.reset(e.pose, e.cov + G @ q @ G.T)
+                    _move_and_inflate(e, c, (ca, sa, 0.0), qd, (-0.5 * d * sa, 0.5 * d * ca, 1.0), qt)
         return int(jumps)
+
+    def _odom_pose(self, t: float):
+        """The odometry's pose at t as a tuple (the prediction's when it computed that one), None when the
+        odometry does not cover t."""
+        c = self._odom_at
+        if c is not None and c[0] == t:
+            return c[1]
+        if not self.odometry.covers(t, t):
+            return None
+        p = tuple(self.odometry.pose_at(np.array([t]))[0].tolist())
+        self._odom_at = (t, p)
+        return p
+
+    def _anchor(self, stamp: float, h: _Hyp) -> tuple:
+        """(stamp, pose, var_theta, var_x + var_y, odometry pose) of a posterior, in Python floats."""
+        P = h.ekf.cov.tolist()
+        return stamp, h.ekf.pose.tolist(), P[2][2], P[0][0] + P[1][1], self._odom_pose(stamp)
+
+    def _learn_scale(self, stamp: float) -> None:
+        """Feed the odometry-scale estimator with the posterior of the only hypothesis (module docstring,
+        "odometry scale"): the fixes' turn and forward motion since the last anchor against the raw
+        odometry's over the same time (scalar maths)."""
+        s = self.settings
+        h = self.hyps[0] if len(self.hyps) == 1 else None
+        if h is None or h.n_used < 2 or self._position_std(h) > s.max_position_std:
+            self._scale_anchor = None
+            return
+        a, self._scale_anchor = self._scale_anchor, self._anchor(stamp, h)
+        b_ = self._scale_anchor
+        if a is None or not (0.0 < stamp - a[0] <= 1.0) or a[4] is None or b_[4] is None:
+            return
+        (xa, ya, th_a), (xb, yb, th_b) = a[4], b_[4]
+        u_t = th_b - th_a                                   # raw odometry turn (unwrapped)
+        u_d = math.cos(th_a) * (xb - xa) + math.sin(th_a) * (yb - ya)
+        pa, pb = a[1], b_[1]
+        c0, s0 = math.cos(pa[2]), math.sin(pa[2])
+        z_t = math.remainder(pb[2] - pa[2], 2 * math.pi)   # the fixes' turn
+        z_d = c0 * (pb[0] - pa[0]) + s0 * (pb[1] - pa[1])
+        nz, b = s.odometry_noise, s.robot.wheel_base
+        slip = (nz.k_left + nz.k_right) * (abs(u_d) + 0.5 * b * abs(u_t))
+        v_t = a[2] + b_[2] + slip / b ** 2
+        v_d = 0.5 * (a[3] + b_[3]) + 0.25 * slip
+        lam = math.exp(-(stamp - a[0]) / s.scale_tau)
+        S = self._scale_sums
+        kd, kt = self.odometry_scale
+        m = s.max_scale_error
+        for i, (u, z, v, k) in enumerate(((u_d, z_d, v_d, kd), (u_t, z_t, v_t, kt))):
+            S[2 * i] *= lam
+            S[2 * i + 1] *= lam
+            if (z - k * u) ** 2 <= 25.0 * (v + (m * u) ** 2):   # a gross error (a bad fix) is not fed
+                S[2 * i] += u * u / v
+                S[2 * i + 1] += u * z / v
+        self._apply_scale()
+
+    def _apply_scale(self) -> None:
+        """k = (S_uz + 1 / sigma_0^2) / (S_uu + 1 / sigma_0^2), var = 1 / (S_uu + 1 / sigma_0^2): the sums
+        with the prior k ~ N(1, sigma_0^2) (sigma_0 = ``scale_prior_sigma``, never forgotten); a k further
+        than ``max_scale_error`` from 1 keeps the last estimate."""
+        s, S = self.settings, self._scale_sums
+        w0 = 1.0 / s.scale_prior_sigma ** 2
+        est, var = list(self.odometry_scale), list(self.odometry_scale_var)
+        for i in range(2):
+            k = (S[2 * i + 1] + w0) / (S[2 * i] + w0)
+            if abs(k - 1.0) <= s.max_scale_error:
+                est[i], var[i] = k, 1.0 / (S[2 * i] + w0)
+        self.odometry_scale, self.odometry_scale_var = tuple(est), tuple(var)
 
     def _fan(self, scan: Scan):
         """The scan's ray angles and ray times after the stamp (n,), cached for a fan seen before."""
@@ -560,7 +700,11 @@ class Tracker:
         t_end = scan.stamp + scan.time_increment * scan.n_rays
         if self.odometry is not None and self.odometry.covers(scan.stamp, scan.stamp):
             if self.odometry.covers(scan.stamp, t_end) or self._velocity is None:
-                return self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+                rel = self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
+                kd, kt = self.odometry_scale
+                if kd != 1.0 or kt != 1.0:   # the learned scale, to first order in the sweep's turn
+                    rel = rel * np.array([kd, kd * kt, kt])
+                return rel
         if self._velocity is not None:
             return _core.constant_velocity_poses(self._velocity[0], self._velocity[1],
                                                  np.ascontiguousarray(times, dtype=float))
@@ -645,9 +789,12 @@ class Tracker:
             return []
         by_map = identify_global(obs, self.map, self.T_base_laser, self.identify_config)
         by_scan = self.localizer.global_hypotheses(self._check_scan(scan), obs)
+        # a pose that leaves most of the scan's detections unexplained is one the tracking would call
+        # contradicted at once (_contradicted): no start for a track either
         hyps = [h for h in by_map
-                if any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
-                       and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
+                if not self._contradicted(int(h.n_matched), len(obs))
+                and any(math.hypot(h.pose[0] - g.pose[0], h.pose[1] - g.pose[1]) < 0.05
+                        and abs(_wrap(h.pose[2] - g.pose[2])) < 0.05 for g in by_scan)]
         floor = np.diag(np.asarray(self.settings.min_cov, float))
         out = [_Hyp(self._new_ekf(h.pose, h.cov * self.noise_scale + floor), n_used=h.n_matched)
                for h in hyps[: self.settings.max_hypotheses]]
@@ -716,6 +863,41 @@ class Tracker:
         vis[np.asarray(seen, int)] = False
         return int(np.count_nonzero(vis))
 
+    def _n_seen_through(self, h: _Hyp, seen, check: Scan) -> int:
+        """Beacons the hypothesis predicts in clear view (as :meth:`_n_missed`), not used, where every ray
+        of ``check`` (the deskewed scan, :meth:`_check_scan`) inside the beacon's width (at least three
+        rays: a narrower beacon may fall between two) reads no return or a range beyond the beacon's
+        centre + 0.1 m: the scan sees through where the hypothesis puts a beacon. A beacon hidden behind
+        something closer is not counted."""
+        pr, _ = _core.predict_observations(h.ekf.pose, self.T_base_laser, self.beacons_xy)
+        r, b = pr[:, 0], pr[:, 1]
+        lid = self.lidar
+        vis = (r >= lid.range_min + 0.05) & (r <= min(lid.range_max, self.settings.visible_range))
+        if not lid.full_circle:
+            lo, hi = sorted((lid.angle_min, lid.angle_max))
+            vis &= (b >= lo + 0.05) & (b <= hi - 0.05)
+        vis[np.asarray(seen, int)] = False
+        if not vis.any():
+            return 0
+        z = check.normalized_ranges()
+        radii = self._radii
+        inc, n = abs(check.angle_increment), check.n_rays
+        count = 0
+        for j in np.nonzero(vis)[0]:
+            half = math.asin(min(1.0, radii[j] / r[j])) if radii[j] > 0 else 0.0
+            w = int(half / inc - 0.5)      # rays 0, +-1, .., +-w fall inside the beacon's width
+            if w < 1:                      # under three rays: it may fall between two, no evidence
+                continue
+            k0 = (b[j] - check.angle_min) / check.angle_increment
+            ks = np.arange(int(round(k0)) - w, int(round(k0)) + w + 1)
+            ks = np.mod(ks, n) if lid.full_circle else ks[(ks >= 0) & (ks < n)]
+            if ks.size == 0:
+                continue
+            zz = z[ks]
+            if np.all(~np.isfinite(zz) | (zz > r[j] + 0.1)):
+                count += 1
+        return count
+
     def _inside(self, h: _Hyp) -> bool:
         f = self.map.field
         if f is None:
@@ -733,6 +915,7 @@ class Tracker:
             raise ValueError(f"scan at {stamp!r} is before the previous one at {self.t!r}: scans must be in order")
         self.localizer._check_scan(scan)    # ray count and fan must match the LiDAR model: ValueError
         s = self.settings
+        self._fix_obs = None
         self._predict(stamp)
         det, obs = self.detect(scan)
         if s.adapt_noise and len(det):
@@ -752,6 +935,7 @@ class Tracker:
             self._started = True
         n = len(obs)
         nis_of = {}
+        check = None        # the scan as negative information sees it (_check_scan), when needed
         shared = self._shared_q(stamp) if n else None
         for h in self.hyps:
             if n:
@@ -773,6 +957,8 @@ class Tracker:
                 ok = a.beacon >= 0
                 lm[ok] = self.beacons_xy[a.beacon[ok]]
                 res = h.ekf.update(obs, lm, self.T_base_laser, s.gate)
+                if len(self.hyps) == 1:   # the scan's own evidence, for a scan-only pose fix (scan_fix)
+                    self._fix_obs = (stamp, obs, lm, res.status == 0)
                 self._condition(h, prior)
                 used = res.n_used
                 used_nis = np.where((res.status == 0) & ~np.isnan(res.nis), res.nis, 0.0)   # np.nansum's terms
@@ -783,6 +969,10 @@ class Tracker:
                 used = 0
                 seen = np.zeros(0, int)
             h.score += s.miss_penalty * self._n_missed(h, seen)
+            if len(self.hyps) > 1:
+                if check is None:
+                    check = self._check_scan(scan)
+                h.score += s.gate * self._n_seen_through(h, seen, check)
             h.n_used = used
             failed = n >= 2 and used < 2 and (n - used) >= 2
             h.fails = h.fails + 1 if failed else 0
@@ -822,7 +1012,24 @@ class Tracker:
                 self.hyps = new
                 events.append("relocalized")
                 return self._row(stamp, events, len(det), fresh=True)
+        if s.estimate_scale and self.odometry is not None:
+            self._learn_scale(stamp)
         return self._row(stamp, events, len(det))
+
+    def scan_fix(self):
+        """The last scan's own pose fix (stamp, pose (3,), cov (3, 3)): its deskewed observations that
+        updated the only hypothesis (>= 2), solved alone (Gauss-Newton from the posterior); None when that
+        scan did not update a single hypothesis or the solve failed."""
+        f = getattr(self, "_fix_obs", None)
+        if f is None or not self.hyps or int(np.count_nonzero(f[3])) < 2:
+            return None
+        obs, lm = f[1][f[3]], f[2][f[3]]
+        from beaconloc.pipeline.solvers import solve_pose_batch
+
+        r = solve_pose_batch(obs[None], lm[None], self.T_base_laser, self.hyps[0].ekf.pose[None])
+        if not r.ok[0] or not np.all(np.isfinite(r.cov[0])):
+            return None
+        return f[0], r.pose[0], r.cov[0]
 
     def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
         """Q_delta (3x3, map frame) of the scan at ``stamp`` (its deskew error shared by all detections), or
@@ -897,6 +1104,11 @@ class Tracker:
 
     def _row(self, stamp, events, n_det, fresh=False, unconfirmed=False) -> TrackRow:
         ev = ";".join(dict.fromkeys(events))
+        if unconfirmed or (fresh and len(self.hyps) != 1):
+            self._scale_anchor = None     # no pose to learn the odometry scale from
+        elif fresh:                       # a new pose: the next increment starts from it, not across the jump
+            h = self.hyps[0]
+            self._scale_anchor = self._anchor(stamp, h) if self.odometry is not None else None
         if not self.hyps:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, 0, "no_fix", 0, ev,
                             n_detections=n_det)
