@@ -112,7 +112,8 @@ void bind_detect(nb::module_& m) {
       .def_rw("reflector_width", &DetectorConfig::reflector_width)
       .def_rw("min_intensity", &DetectorConfig::min_intensity)
       .def_rw("min_ray_intensity", &DetectorConfig::min_ray_intensity)
-      .def_rw("max_iterations", &DetectorConfig::max_iterations);
+      .def_rw("max_iterations", &DetectorConfig::max_iterations)
+      .def_rw("bias_correction", &DetectorConfig::bias_correction);
 
   m.def(
       "detect_beacons",

@@ -379,15 +379,17 @@ __attribute__((target("avx2"))) int lanes_round(LaneState& S, const double (*T)[
   return md | mf << 4;
 }
 
-/// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0).
+/// Detector::covariance_info's sums four rays at a time (m a multiple of 4; padded rays, pw = 0, add 0),
+/// and the bias sums B = sum_k w_k J_k d_k (detect.hpp, "Bias"; sd_h = sqrt(var_h)).
 __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, const double* puy, const double* pv,
                                                          const double* pw, int m, double R, double cx, double cy,
-                                                         double var_h, double& H00, double& H01, double& H11) {
+                                                         double var_h, double& H00, double& H01, double& H11,
+                                                         double& B0, double& B1) {
   const double R2 = R * R, c2 = cx * cx + cy * cy;
   const __m256d vcx = _mm256_set1_pd(cx), vcy = _mm256_set1_pd(cy), vc2 = _mm256_set1_pd(c2),
                 vR2 = _mm256_set1_pd(R2), vfloor = _mm256_set1_pd(kGrazingFloor * R), zero = _mm256_setzero_pd(),
                 one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5), kcurv = _mm256_set1_pd(R2 * var_h);
-  __m256d s00 = zero, s01 = zero, s11 = zero;
+  __m256d s00 = zero, s01 = zero, s11 = zero, b0 = zero, b1 = zero;
   for (int k = 0; k < m; k += 4) {
     const __m256d ux = _mm256_loadu_pd(pux + k), uy = _mm256_loadu_pd(puy + k), w0 = _mm256_loadu_pd(pw + k);
     const __m256d a = _mm256_fmadd_pd(uy, vcy, _mm256_mul_pd(ux, vcx));
@@ -397,6 +399,7 @@ __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, cons
     const __m256d gx = _mm256_blendv_pd(ux, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, ux, vcx), iq, ux), hit);
     const __m256d gy = _mm256_blendv_pd(uy, _mm256_fnmadd_pd(_mm256_fmsub_pd(a, uy, vcy), iq, uy), hit);
     const __m256d curv = _mm256_mul_pd(kcurv, _mm256_mul_pd(iq, _mm256_mul_pd(iq, iq)));
+    const __m256d dk = _mm256_and_pd(hit, _mm256_mul_pd(w0, curv));  // w_k d_k: misses are linear (d_k = 0)
     const __m256d wc = _mm256_div_pd(one, _mm256_fmadd_pd(_mm256_mul_pd(half, curv), curv, _mm256_loadu_pd(pv + k)));
     // a real ray that hits: the curvature-inflated weight; one that misses: its weight; padding: 0
     const __m256d w = _mm256_and_pd(_mm256_blendv_pd(w0, wc, hit), _mm256_cmp_pd(w0, zero, _CMP_GT_OQ));
@@ -404,12 +407,17 @@ __attribute__((target("avx2,fma"))) void covariance_avx2(const double* pux, cons
     s00 = _mm256_fmadd_pd(wgx, gx, s00);
     s01 = _mm256_fmadd_pd(wgx, gy, s01);
     s11 = _mm256_fmadd_pd(_mm256_mul_pd(w, gy), gy, s11);
+    b0 = _mm256_fmadd_pd(dk, gx, b0);
+    b1 = _mm256_fmadd_pd(dk, gy, b1);
   }
   alignas(32) double out[4];
-  _mm256_store_pd(out, hsum4(s00, s01, s11, zero));
+  _mm256_store_pd(out, hsum4(s00, s01, s11, b0));
   H00 = out[0];
   H01 = out[1];
   H11 = out[2];
+  B0 = out[3];
+  _mm256_store_pd(out, hsum4(b1, zero, zero, zero));
+  B1 = out[0];
 }
 
 /// normalize_ranges four at a time; returns how many it did (n rounded down to 4).
@@ -885,7 +893,9 @@ class Detector {
   /// offset h across it: d^2 rho / dh^2 = R^2 / s^3, s = sqrt(disc). With sigma_h^2 the centre's
   /// variance across the beam, the linearisation error adds 0.5 (R^2 sigma_h^2 / s^3)^2 to the ray's
   /// variance (second-order term of a Gaussian); sigma_h from the plain information, then one pass.
-  void covariance_info(double R, double cx, double cy, double& H00, double& H01, double& H11) const {
+  /// The same pass sums B = sum_k w_k J_k d_k; with bias_correction c moves by -b = Sigma B / 2
+  /// (Sigma the plain (J^T W J)^-1; detect.hpp, "Bias").
+  void covariance_info(double R, double& cx, double& cy, double& H00, double& H01, double& H11) const {
     // H00, H01, H11 come in as the plain J^T W J (var_h = 0, the fit's last pass): sigma_h from it,
     // then one pass with the curvature term at that sigma_h.
     const double R2 = R * R, c2 = cx * cx + cy * cy, rr = std::sqrt(c2);
@@ -894,28 +904,46 @@ class Detector {
     double det = H00 * H11 - H01 * H01;
     if (!(det > 0.0)) return;
     const double var_h = (H11 * vx * vx - 2.0 * H01 * vx * vy + H00 * vy * vy) / det;
+    const double S00 = H11 / det, S01 = -H01 / det, S11 = H00 / det;  // the plain Sigma
     H00 = H01 = H11 = 0.0;
+    double B0 = 0.0, B1 = 0.0;
     int k = 0;
 #if BEACONLOC_AVX2_PATHS
     if (detail::avx2_enabled()) {
-      covariance_avx2(pux_.data() + o_, puy_.data() + o_, pv_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy, var_h, H00, H01, H11);
+      covariance_avx2(pux_.data() + o_, puy_.data() + o_, pv_.data() + o_, pw_.data() + o_, m_pad_, R, cx, cy, var_h,
+                      H00, H01, H11, B0, B1);
       k = m;
     }
 #endif
     for (; k < m; ++k) {
       const double ux = pux_[o_ + k], uy = puy_[o_ + k];
       const double a = ux * cx + uy * cy, disc = a * a - c2 + R2;
-      double gx = ux, gy = uy, w = pw_[o_ + k];
+      double gx = ux, gy = uy, w = pw_[o_ + k], dk = 0.0;  // dk = w_k d_k (a miss is linear: d_k = 0)
       if (disc > 0.0) {
         const double sq = std::max(std::sqrt(disc), kGrazingFloor * R), iq = 1.0 / sq;
         gx = ux - (a * ux - cx) * iq;
         gy = uy - (a * uy - cy) * iq;
         const double curv = R2 * var_h * iq * iq * iq;
         w = 1.0 / (pv_[o_ + k] + 0.5 * curv * curv);
+        dk = pw_[o_ + k] * curv;
       }
       H00 += w * gx * gx;
       H01 += w * gx * gy;
       H11 += w * gy * gy;
+      B0 += dk * gx;
+      B1 += dk * gy;
+    }
+    if (cfg_.bias_correction) {
+      // -b = Sigma B / 2, its range part only (the bearing's bias is nil by symmetry over where the rays
+      // fall, and its estimate at c_hat is noise: +12 % lateral spread at 1-4 m), at most the range's sigma
+      const double ex = cx / rr, ey = cy / rr;
+      const double dr = 0.5 * (ex * (S00 * B0 + S01 * B1) + ey * (S01 * B0 + S11 * B1));
+      const double sr = std::sqrt(ex * ex * S00 + 2.0 * ex * ey * S01 + ey * ey * S11);
+      const double step = std::max(-sr, std::min(sr, dr));
+      if (std::isfinite(step)) {
+        cx += step * ex;
+        cy += step * ey;
+      }
     }
   }
 
@@ -1006,8 +1034,9 @@ class Detector {
     return finish(R, cx, cy, N, H00, H01, H11, rms);
   }
 
-  /// The fit's end at the centre c with its chi2: the information for Sigma_c and the rms residual.
-  bool finish(double R, double cx, double cy, const Normal& N, double& H00, double& H01, double& H11,
+  /// The fit's end at the centre c with its chi2: the information for Sigma_c, the rms residual, and c
+  /// with its bias removed (bias_correction).
+  bool finish(double R, double& cx, double& cy, const Normal& N, double& H00, double& H01, double& H11,
               double& rms) const {
     H00 = N.H00;
     H01 = N.H01;

@@ -24,6 +24,16 @@
 // 1-deg rays): Sigma_c matches the spread along the beam within ~10 %; across it within ~20 % up to
 // 1 m, and it underestimates by up to ~30 % at 1.5 m and ~50 % at 2 m (2-3 points), depending on
 // where the rays fall on the beacon.
+// Bias. The least-squares centre of a curved model is biased at second order in the noise (Box 1971):
+// E[c_hat - c] ~ b = -1/2 Sigma J^T W d, d_k = tr(Hess rho_k Sigma) = kappa_k sigma_h^2, with Sigma the
+// plain (J^T W J)^-1, sigma_h^2 the centre's variance across the beam and kappa_k = R^2 / s_k^3 the
+// curvature of rho_k in the centre's offset across ray k (s_k floored as in the Jacobian; a ray that
+// misses is linear, d_k = 0). rho_k is convex there, so the centre comes out short in range: about
+// sigma^2 / 2R for a far beacon with two rays near its axis, less with many rays, and by where the rays
+// fall (bench/mc_detect_bias.py, R = 4 cm, sigma = 1 cm, 0.25 deg rays: -0.16 mm at 1 m, -1.0 mm at
+// 4 m, -2.4 mm at 8 m; at 4 m -1.6 mm with 4 rays, -0.6 mm with 5). With bias_correction the reported
+// centre moves by the range part of -b (b at c_hat), at most the range's sigma: the bearing's bias
+// averages to nil over where the rays fall, and its estimate at c_hat would only add lateral noise.
 // The fit starts from c0 = t v (v the mean ray direction, t the far root of
 // mean_k |p_k - t v|^2 = R^2) with Gauss-Newton steps; once the Gauss-Newton step predicts a chi2
 // decrease below 1 (within about a sigma of the optimum) it takes Newton steps on the exact Hessian
@@ -73,6 +83,8 @@ struct DetectorConfig {
   double min_ray_intensity = 0.0;  ///< > 0: rays dimmer than this are not returns (segmentation by
                                    ///< intensity: a taped beacon in front of a wall at its range)
   int max_iterations = 10;     ///< Gauss-Newton iterations per run
+  bool bias_correction = true;  ///< radius > 0: remove the fit's second-order bias from the centre
+                                ///< (see "Bias" above; false: the plain least-squares centre)
 };
 
 /// One detected beacon.
