@@ -55,6 +55,11 @@ def polar(r, b):
     return r * math.cos(b), r * math.sin(b)
 
 
+# The plain least-squares fit: exact on noise-free rays. (The default config moves the centre by the
+# fit's expected second-order bias, which noise-free rays do not have: test_bias_correction_*.)
+EXACT = DetectorConfig(bias_correction=False)
+
+
 @pytest.mark.parametrize("model, R, ranges", [
     (SIMTWO, 0.05, (0.2, 0.5, 1.0, 2.0)),
     (YDLIDAR, 0.05, (0.3, 1.0, 2.5)),
@@ -63,6 +68,7 @@ def polar(r, b):
 def test_noise_free_centre(model, R, ranges):
     a = model.angles()
     cfg = DetectorConfig.for_lidar(model, R)
+    cfg.bias_correction = False
     for r in ranges:
         for b in (-2.0, -0.4, 0.0, 0.31, 1.7):
             x, y = polar(r, b)
@@ -80,11 +86,11 @@ def test_non_uniform_angles_use_real_ray_directions():
     rng = np.random.default_rng(3)
     a = SIMTWO.angles() + rng.uniform(-0.004, 0.004, 360)  # a deskewed scan is not uniform
     x, y = polar(0.8, 0.5)
-    det = detect(ray_circles(a, [(x, y, 0.05)]), a)
+    det = detect(ray_circles(a, [(x, y, 0.05)]), a, config=EXACT)
     assert len(det) == 1
     assert math.hypot(det.x[0] - x, det.y[0] - y) < 1e-4
     # Assuming uniform angles instead moves the centre by millimetres.
-    det_u = detect(ray_circles(a, [(x, y, 0.05)]), SIMTWO.angles())
+    det_u = detect(ray_circles(a, [(x, y, 0.05)]), SIMTWO.angles(), config=EXACT)
     assert math.hypot(det_u.x[0] - x, det_u.y[0] - y) > 1e-3
 
 
@@ -123,7 +129,7 @@ def test_wrap_around_is_one_detection():
     x, y = polar(1.2, math.pi - 0.01)
     z = ray_circles(a, [(x, y, 0.05)])
     assert not np.isnan(z[0]) and not np.isnan(z[359])
-    det = detect(z, a)
+    det = detect(z, a, config=EXACT)
     assert len(det) == 1
     assert det.first_ray[0] > det.last_ray[0]
     assert abs(math.remainder(det.bearing[0] - (math.pi - 0.01), 2 * math.pi)) < 1e-4
@@ -143,7 +149,7 @@ def test_clutter_rejected():
                          (-0.45, -0.45, -0.6, -0.45),  # box corner-on, two 0.15 m faces
                          (-0.45, -0.45, -0.45, -0.6)], z)
     z[[60, 62]] = [0.45, 0.9]  # stray points
-    det = detect(z, a)
+    det = detect(z, a, config=EXACT)
     assert len(det) == 1
     assert math.hypot(det.x[0] - beacon[0], det.y[0] - beacon[1]) < 1e-4
     # A beacon of radius 0.15 is found when asked for.
@@ -227,7 +233,9 @@ def test_scan_input_uses_geometry_and_times():
     x, y = polar(1.0, 0.0)
     z = ray_circles(SIMTWO.angles(), [(x, y, 0.05)])
     scan = Scan.from_model(SIMTWO, 12.5, np.where(np.isnan(z), -1.0, z))
-    det = detect(scan, config=DetectorConfig.for_lidar(SIMTWO, 0.05))
+    cfg = DetectorConfig.for_lidar(SIMTWO, 0.05)
+    cfg.bias_correction = False
+    det = detect(scan, config=cfg)
     assert len(det) == 1 and abs(det.x[0] - x) < 1e-4
     # bearing 0 lies between rays 179 and 180: the time is one of theirs
     k = det.time_offset[0] / SIMTWO.time_increment
@@ -285,7 +293,7 @@ def test_bad_shapes_and_values():
 def test_decreasing_angles_supported():
     a = SIMTWO.angles()[::-1].copy()  # a LaserScan with negative angle_increment
     x, y = polar(0.7, 1.0)
-    det = detect(ray_circles(a, [(x, y, 0.05)]), a)
+    det = detect(ray_circles(a, [(x, y, 0.05)]), a, config=EXACT)
     assert len(det) == 1 and math.hypot(det.x[0] - x, det.y[0] - y) < 1e-4
 
 
@@ -342,7 +350,7 @@ def test_columns_unpacked_into_the_right_fields():
     a = SIMTWO.angles()
     beacons = [(*polar(0.6, -1.0), 0.05), (*polar(1.1, 0.5), 0.05), (*polar(1.7, 2.0), 0.05)]
     z = ray_circles(a, beacons)
-    det = detect(z, a, intensities=np.full(a.size, 7.0), times=SIMTWO.ray_times())
+    det = detect(z, a, intensities=np.full(a.size, 7.0), times=SIMTWO.ray_times(), config=EXACT)
     k = len(det)
     assert k == 3
     for name in ("range", "bearing", "x", "y", "rms_residual", "width", "mean_intensity", "time_offset", "quality"):
@@ -369,3 +377,78 @@ def test_columns_unpacked_into_the_right_fields():
     np.testing.assert_array_equal(det.scan_index, 0)
     empty = detect(np.full(a.size, np.nan), a)
     assert len(empty) == 0 and empty.cov.shape == (0, 2, 2) and empty.occluded.dtype == bool
+
+
+def _box_range_shift(a, x, y, R, sigma):
+    """The range part of the known-radius fit's second-order bias correction -b (detect.hpp, "Bias"),
+    in numpy at the centre (x, y) for the rays `a`, capped at the range's sigma: b = -1/2 S J^T W d,
+    S = (J^T W J)^-1, J_k = d rho_k / dc, d_k = R^2 / s_k^3 v^T S v for a ray that meets the circle
+    (s_k = sqrt(disc_k) floored at 0.05 R), J_k = u_k and d_k = 0 for one that misses it."""
+    c = np.array([x, y])
+    u = np.stack([np.cos(a), np.sin(a)], axis=1)
+    p = u @ c
+    disc = p * p - c @ c + R * R
+    hit = disc > 0
+    s = np.maximum(np.sqrt(np.where(hit, disc, 0.0)), 0.05 * R)
+    J = np.where(hit[:, None], u - (p[:, None] * u - c) / s[:, None], u)
+    w = 1.0 / sigma ** 2
+    S = np.linalg.inv(w * J.T @ J)
+    r = math.hypot(x, y)
+    e, v = c / r, np.array([-y, x]) / r
+    d = np.where(hit, R * R / s ** 3 * (v @ S @ v), 0.0)
+    b = -0.5 * S @ (w * J.T @ d)
+    return float(np.clip(-b @ e, -math.sqrt(e @ S @ e), math.sqrt(e @ S @ e)))
+
+
+def test_bias_correction_is_the_box_formula_on_noise_free_rays():
+    """Noise-free rays: the plain fit is exact; the corrected centre lies farther along the same
+    bearing by the predicted shift (here 0.1-4 mm: sigma^2 / 2R = 1.25 mm for a far beacon)."""
+    R, sigma = 0.04, 0.01
+    a = HOKUYO.angles()
+    on = DetectorConfig.for_lidar(HOKUYO.with_(noise=RangeNoise(constant=sigma)), R)
+    on.min_points = 2
+    off = DetectorConfig(**{**on.to_dict(), "noise": on.noise, "bias_correction": False})
+    shifts = []
+    for r in (1.0, 2.5, 4.0, 6.0, 8.0):
+        for b in (-1.3, -0.0011, 0.0, 0.3007, 2.1):
+            x, y = polar(r, b)
+            z = ray_circles(a, [(x, y, R)])
+            d_off, d_on = detect(z, a, config=off), detect(z, a, config=on)
+            assert len(d_off) == len(d_on) == 1, (r, b)
+            assert abs(d_off.range[0] - r) < 1e-7
+            assert d_on.bearing[0] == pytest.approx(d_off.bearing[0], abs=1e-12)
+            shift = d_on.range[0] - d_off.range[0]
+            run = np.isfinite(z)  # the detection's rays, at the plain fit's centre
+            pred = _box_range_shift(a[run], d_off.x[0], d_off.y[0], R, sigma)
+            # (the fit takes Sigma from its last pass, up to 1e-2 sigma before its end: an edge ray
+            # near grazing makes that a few per cent of the shift)
+            assert shift == pytest.approx(pred, rel=0.1), (r, b)
+            shifts.append(shift)
+    assert 1e-4 < min(shifts) and max(shifts) < 5e-3
+
+
+def test_bias_correction_removes_the_range_bias():
+    """Monte-Carlo, 4 m, R = 4 cm, sigma = 1 cm, 0.25 deg rays at random phases: the plain fit is
+    ~1 mm short in range (bench/mc_detect_bias.py); corrected, within 0.35 mm; the bearing untouched
+    and the range's spread about the same."""
+    R, sigma, r, trials = 0.04, 0.01, 4.0, 2000
+    a = HOKUYO.angles()[500:581]  # 81 rays around bearing 0 (0.25 deg apart)
+    rng = np.random.default_rng(5)
+    inc = abs(a[1] - a[0])
+    phis = rng.uniform(-0.5 * inc, 0.5 * inc, trials)
+    z = np.stack([ray_circles(a, [(*polar(r, p), R)]) for p in phis])
+    z = z + sigma * rng.standard_normal(z.shape)
+    cfg = DetectorConfig.for_lidar(HOKUYO.with_(noise=RangeNoise(constant=sigma)), R)
+    cfg.min_points = 2
+    out = {}
+    for corr in (False, True):
+        cfg.bias_correction = corr
+        det = detect_batch(z, a, config=cfg)
+        assert len(det) >= 0.99 * trials and np.unique(det.scan_index).size == len(det)
+        out[corr] = (det.range - r, r * (det.bearing - phis[det.scan_index]))
+    (er0, lat0), (er1, lat1) = out[False], out[True]
+    se = er0.std() / math.sqrt(er0.size)  # ~0.11 mm
+    assert er0.mean() < -0.0006 and er0.mean() < -5 * se
+    assert abs(er1.mean()) < 0.00035
+    np.testing.assert_allclose(lat0, lat1, rtol=0, atol=1e-12)
+    assert er1.std() / er0.std() == pytest.approx(1.0, abs=0.03)
