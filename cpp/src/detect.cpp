@@ -935,9 +935,12 @@ class Detector {
     }
     if (cfg_.bias_correction) {
       // -b = Sigma B / 2, its range part only (the bearing's bias is nil by symmetry over where the rays
-      // fall, and its estimate at c_hat is noise: +12 % lateral spread at 1-4 m), at most the range's sigma
-      const double ex = cx / rr, ey = cy / rr;
-      const double dr = 0.5 * (ex * (S00 * B0 + S01 * B1) + ey * (S01 * B0 + S11 * B1));
+      // fall, and its estimate at c_hat is noise: +12 % lateral spread at 1-4 m), at most the range's sigma,
+      // and tapered by 1 / (1 + q^2), q = (sigma_h^2 + sigma_1^2) / R^2 (sigma_1: the run's first ray),
+      // where the second-order expansion fails: the centre's sigma across the beam, or a ray's, near R
+      // (SimTwo beyond 2 m, sigma >= 4 cm, R = 5 cm); 0.97 for sigma_h = R / 3 and sigma = R / 4
+      const double ex = cx / rr, ey = cy / rr, q = (var_h + pv_[o_]) / R2;
+      const double dr = 0.5 * (ex * (S00 * B0 + S01 * B1) + ey * (S01 * B0 + S11 * B1)) / (1.0 + q * q);
       const double sr = std::sqrt(ex * ex * S00 + 2.0 * ex * ey * S01 + ey * ey * S11);
       const double step = std::max(-sr, std::min(sr, dr));
       if (std::isfinite(step)) {
