@@ -74,6 +74,7 @@ TEST(Detect, NormalizeRanges) {
 
 TEST(Detect, NoiseFreeCentreAtSeveralRanges) {
   DetectorConfig cfg;
+  cfg.bias_correction = false;  // the plain fit: exact on noise-free rays
   for (double r : {0.2, 0.5, 1.0, 2.0}) {
     for (double b : {-2.5, -0.3, 0.0, 0.77, 2.0}) {
       Scene s;
@@ -101,6 +102,7 @@ TEST(Detect, WrapAroundJoinsIntoOneDetection) {
   ASSERT_FALSE(std::isnan(s.ranges[0]));
   ASSERT_FALSE(std::isnan(s.ranges[359]));
   DetectorConfig cfg;
+  cfg.bias_correction = false;  // the plain fit: exact on noise-free rays
   auto dets = detect_beacons(s.ranges.data(), s.angles.data(), nullptr, nullptr, 360, true, cfg);
   ASSERT_EQ(dets.size(), 1u);
   EXPECT_GT(dets[0].first_ray, dets[0].last_ray);
@@ -121,6 +123,7 @@ TEST(Detect, RejectsWallsBoxesBigCylindersAndStrayPoints) {
   s.cast();
   s.ranges[300] = 0.7;  // stray point
   DetectorConfig cfg;
+  cfg.bias_correction = false;  // the plain fit: exact on noise-free rays
   auto dets = detect_beacons(s.ranges.data(), s.angles.data(), nullptr, nullptr, 360, true, cfg);
   ASSERT_EQ(dets.size(), 1u);
   EXPECT_NEAR(dets[0].x, 1.0, 1e-4);
@@ -136,6 +139,7 @@ TEST(Detect, IntensityGate) {
   for (int i = 0; i < 360; ++i)
     if (!std::isnan(s.ranges[i]) && std::fabs(s.angles[i]) < 0.3) inten[i] = 9000.0;
   DetectorConfig cfg;
+  cfg.bias_correction = false;  // the plain fit: exact on noise-free rays
   cfg.min_intensity = 3000.0;
   auto dets = detect_beacons(s.ranges.data(), s.angles.data(), inten.data(), nullptr, 360, true, cfg);
   ASSERT_EQ(dets.size(), 1u);
@@ -248,6 +252,7 @@ TEST(Detect, DegenerateFitsAreNotDetections) {
   // returns of that one direction, joined across the seam: the centre is not fixed across the beam (a
   // covariance of ~1e80 m^2 if it were kept), so it is no detection.
   DetectorConfig cfg;
+  cfg.bias_correction = false;  // the plain fit: exact on noise-free rays
   cfg.noise = {0.0, 0.0, 0.001524, 1.3103};
   const std::vector<double> angles = simtwo_angles();
   std::vector<double> z(360, kNan);

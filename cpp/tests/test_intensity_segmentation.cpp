@@ -56,6 +56,7 @@ TEST(IntensitySegmentation, BeaconAgainstWallNeedsRayGate) {
   const double R = 0.048, cx = 1.15;
   const Fan f = wall_and_beacon(cx + 0.02, cx, R);  // wall 2 cm behind the beacon's centre
   DetectorConfig c = hokuyo_config();
+  c.bias_correction = false;  // the plain fit: exact on noise-free rays
   const int n = static_cast<int>(f.angles.size());
   // Geometry only, or a mean-intensity gate over the joined run: the beacon is lost in the wall.
   auto geo = detect_beacons(f.ranges.data(), f.angles.data(), nullptr, nullptr, n, false, c);

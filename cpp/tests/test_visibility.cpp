@@ -65,6 +65,7 @@ TEST(Visibility, GlobalHypothesesOfARectangleAndAnAsymmetricLayout) {
     LocalizerConfig c;
     c.beacons = b;
     c.detector.noise = RangeNoise{0.002, 0, 0, 0};
+    c.detector.bias_correction = false;  // noise-free rays: the plain fit's exact centres
     Scene scene;
     for (size_t i = 0; i < b.size(); ++i) scene.circles.push_back({b[i].x, b[i].y, b[i].radius, static_cast<int>(i)});
     const Pose2 truth{0.2, -0.1, 0.7};
