@@ -939,8 +939,12 @@ class Detector {
       // and tapered by 1 / (1 + q^2), q = (sigma_h^2 + sigma_1^2) / R^2 (sigma_1: the run's first ray),
       // where the second-order expansion fails: the centre's sigma across the beam, or a ray's, near R
       // (SimTwo beyond 2 m, sigma >= 4 cm, R = 5 cm); 0.97 for sigma_h = R / 3 and sigma = R / 4
+      // The bias grows with the rays' true noise variance; the fit weighs them by sigma floored at
+      // min_sigma: scaled by (sigma / floored sigma)^2 (0 for a noise-free model, whose rays are exact).
       const double ex = cx / rr, ey = cy / rr, q = (var_h + pv_[o_]) / R2;
-      const double dr = 0.5 * (ex * (S00 * B0 + S01 * B1) + ey * (S01 * B0 + S11 * B1)) / (1.0 + q * q);
+      const double sn = fastmath::range_sigma_fast(cfg_.noise, pz_[o_]);
+      const double noise_share = std::min(1.0, sn * sn / pv_[o_]);
+      const double dr = 0.5 * (ex * (S00 * B0 + S01 * B1) + ey * (S01 * B0 + S11 * B1)) * noise_share / (1.0 + q * q);
       const double sr = std::sqrt(ex * ex * S00 + 2.0 * ex * ey * S01 + ey * ey * S11);
       const double step = std::max(-sr, std::min(sr, dr));
       if (std::isfinite(step)) {

@@ -33,7 +33,8 @@
 // fall (bench/mc_detect_bias.py, R = 4 cm, sigma = 1 cm, 0.25 deg rays: -0.16 mm at 1 m, -1.0 mm at
 // 4 m, -2.4 mm at 8 m; at 4 m -1.6 mm with 4 rays, -0.6 mm with 5). With bias_correction the reported
 // centre moves by the range part of -b (b at c_hat) times 1 / (1 + q^2), q = (sigma_h^2 + sigma^2) / R^2
-// (the expansion fails as sigma_h or the ray's sigma nears R), at most the range's sigma: the bearing's bias
+// (the expansion fails as sigma_h or the ray's sigma nears R) and by (noise.sigma / sigma_k)^2 (a
+// noise-free model's rays, weighed at min_sigma, have no bias), at most the range's sigma: the bearing's bias
 // averages to nil over where the rays fall, and its estimate at c_hat would only add lateral noise.
 // The fit starts from c0 = t v (v the mean ray direction, t the far root of
 // mean_k |p_k - t v|^2 = R^2) with Gauss-Newton steps; once the Gauss-Newton step predicts a chi2

@@ -500,10 +500,12 @@ class Localizer:
         _check_lidar(lidar)
         self.map = beacon_map
         self.settings = settings or LocalizerSettings()
+        noise_free = False
         if self.settings.range_sigma is not None:
             lidar = lidar.with_(noise=RangeNoise(constant=self.settings.range_sigma))
         elif lidar.noise.is_zero:
             lidar = lidar.with_(noise=RangeNoise(constant=0.001))  # noise-free data: weights need a scale
+            noise_free = True
         self.lidar = lidar
         if len(beacon_map.beacons) < 2:
             raise ValueError(f"{beacon_map.source}: a map needs at least 2 beacons to localize")
@@ -513,6 +515,8 @@ class Localizer:
                              "are not supported by the single-scan detector yet")
         self.detector_config = detector or DetectorConfig.for_lidar(lidar, float(radii[0]),
                                                                     min_intensity=self.settings.min_intensity)
+        if noise_free and detector is None:
+            self.detector_config.bias_correction = False  # exact rays: the fit has no noise bias to remove
         self.identify_config = identify or IdentifyConfig.for_lidar(lidar)
         ident = asdict(self.identify_config)
         fld = ident.pop("field")
