@@ -23,8 +23,8 @@ fit predicted at the truth for the same rays:
     b = -1/2 Sigma J^T W d,  d_k = tr(Hess_k Sigma) = kappa_k v_k^T Sigma v_k,  kappa_k = R^2 / s_k^3,
     Sigma = (J^T W J)^-1, J_k = d rho_k / d c, s_k = sqrt((u_k.c)^2 - |c|^2 + R^2), v_k across ray k
 
-(range part b.c / |c|, averaged over the trials). ``--compare`` runs the detector twice, with its bias
-correction off and on (``DetectorConfig.bias_correction``), in the same minutes.
+(range part b.c / |c|, averaged over the trials). The detector runs with its bias correction
+(``DetectorConfig.bias_correction``); ``--compare`` runs it twice, off and on, in the same minutes.
 """
 from __future__ import annotations
 
@@ -89,8 +89,7 @@ def run_scene(scene: str, D: float, trials: int, rng: np.random.Generator, bias_
     z, inten, _ = measure(lidar, true_r, tags, rng)
     cfg = DetectorConfig.for_lidar(lidar, R, min_intensity=GATE if gated else 0.0)
     cfg.min_points = 2
-    if bias_correction is not None:
-        cfg.bias_correction = bool(bias_correction)
+    cfg.bias_correction = True if bias_correction is None else bool(bias_correction)
     det = detect_batch(z, lidar.angles(), intensities=inten if gated else None, config=cfg)
     # the detection nearest the truth in each scan (within 10 cm): the cylinder's
     er, el, npts = np.full(trials, np.nan), np.full(trials, np.nan), np.zeros(trials, int)

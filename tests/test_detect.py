@@ -55,7 +55,7 @@ def polar(r, b):
     return r * math.cos(b), r * math.sin(b)
 
 
-# The plain least-squares fit: exact on noise-free rays. (The default config moves the centre by the
+# The plain least-squares fit: exact on noise-free rays. (With bias_correction the centre moves by the
 # fit's expected second-order bias, which noise-free rays do not have: test_bias_correction_*.)
 EXACT = DetectorConfig(bias_correction=False)
 
@@ -407,6 +407,7 @@ def test_bias_correction_is_the_box_formula_on_noise_free_rays():
     a = HOKUYO.angles()
     on = DetectorConfig.for_lidar(HOKUYO.with_(noise=RangeNoise(constant=sigma)), R)
     on.min_points = 2
+    on.bias_correction = True
     off = DetectorConfig(**{**on.to_dict(), "noise": on.noise, "bias_correction": False})
     shifts = []
     for r in (1.0, 2.5, 4.0, 6.0, 8.0):

@@ -36,6 +36,8 @@
 // (the expansion fails as sigma_h or the ray's sigma nears R) and by (noise.sigma / sigma_k)^2 (a
 // noise-free model's rays, weighed at min_sigma, have no bias), at most the range's sigma: the bearing's bias
 // averages to nil over where the rays fall, and its estimate at c_hat would only add lateral noise.
+// Off by default: it helps what averages many sightings of a beacon (the survey turns it on) but costs
+// single-scan fixes 2-5 % RMSE and the EKF tracker on fast drives consistency (docs/results.md).
 // The fit starts from c0 = t v (v the mean ray direction, t the far root of
 // mean_k |p_k - t v|^2 = R^2) with Gauss-Newton steps; once the Gauss-Newton step predicts a chi2
 // decrease below 1 (within about a sigma of the optimum) it takes Newton steps on the exact Hessian
@@ -85,8 +87,8 @@ struct DetectorConfig {
   double min_ray_intensity = 0.0;  ///< > 0: rays dimmer than this are not returns (segmentation by
                                    ///< intensity: a taped beacon in front of a wall at its range)
   int max_iterations = 10;     ///< Gauss-Newton iterations per run
-  bool bias_correction = true;  ///< radius > 0: remove the fit's second-order bias from the centre
-                                ///< (see "Bias" above; false: the plain least-squares centre)
+  bool bias_correction = false;  ///< radius > 0: remove the fit's second-order range bias from the
+                                 ///< centre (see "Bias" above; false: the plain least-squares centre)
 };
 
 /// One detected beacon.

@@ -42,8 +42,9 @@ class DetectorConfig:
     reflector_width: widest flat reflector (radius 0 only, m). min_intensity: > 0 gates on the run's
     mean intensity. min_ray_intensity: > 0 drops rays dimmer than it before segmentation (a taped
     beacon standing in front of a wall at its own range is a run of its own). max_iterations:
-    Gauss-Newton iterations. bias_correction: radius > 0: the centre with the fit's second-order bias
-    removed (the least-squares centre is ~sigma^2 / 2R short in range with few rays; ``detect.hpp``).
+    Gauss-Newton iterations. bias_correction: radius > 0: the centre with the fit's second-order range
+    bias removed (the least-squares centre is up to ~sigma^2 / 2R short with few rays; ``detect.hpp``);
+    off by default, on in the survey.
     """
 
     radius: float = 0.05
@@ -59,7 +60,7 @@ class DetectorConfig:
     min_intensity: float = 0.0
     min_ray_intensity: float = 0.0
     max_iterations: int = 10
-    bias_correction: bool = True
+    bias_correction: bool = False
 
     @classmethod
     def for_lidar(cls, model: LidarModel, radius: float, max_range: float | None = None,

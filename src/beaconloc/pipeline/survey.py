@@ -364,6 +364,9 @@ class _FrontEnd:
         self.max_range = float(default_max_range(lidar, st) if st.max_range is None else st.max_range)
         self.detector = DetectorConfig.for_lidar(lidar, st.radius, max_range=self.max_range,
                                                  min_intensity=st.min_intensity)
+        # hundreds of sightings a beacon: the fit's second-order range bias (~1 mm, common to every
+        # sighting from one side) would outlast the averaging (docs/results.md, "A beacon survey")
+        self.detector.bias_correction = not lidar.noise.is_zero
         self.lm = _Landmarks()
         if known is not None:
             for i, b in enumerate(known.beacons):
