@@ -13,7 +13,8 @@ Columns: scans published / answered by the node / poses received; the node's lat
 wake-up that found the scan ready to the pose and map -> odom written) and its wait for odometry (p99);
 ``cpu50`` / ``cpu99``: the node thread's CPU time over the same span (the latency minus the time other
 processes held the core: on a loaded machine the tail of the latency is the scheduler's, not the node's);
-position and heading error p95 against the truth; ``out99.9``: the share of poses whose truth lies outside
+position and heading error p95 against the truth; first, the machine's own tail (:func:`machine_jitter`: a
+fixed workload the size of the node's median scan, its p99 against its p50); ``out99.9``: the share of poses whose truth lies outside
 the 99.9 % ellipsoid of the reported (x, y, yaw) covariance (chi-square 3 dof, 16.27), expected 0.1 %.
 """
 from __future__ import annotations
@@ -174,10 +175,37 @@ def bench_drive(domain, seconds):
     return n, out, e, n_out, len(side.poses)
 
 
+def machine_jitter(ms: float = 2.0, n: int = 2000) -> tuple:
+    """The machine's own tail: a fixed pure-Python workload of about ``ms`` ms (the node's median CPU time per
+    scan) run ``n`` times in this thread, nothing else of ours running -> (CPU p50, p99, wall p50, p99) in ms.
+    On a shared or virtual machine the p99 is several times the p50 (other processes, the hypervisor taking
+    the core: counted in the thread's CPU time too), and no code of the node's can beat that floor."""
+    def work(k):
+        s = 0
+        for i in range(k):
+            s += i * i
+        return s
+
+    k, t = 1000, time.thread_time()
+    work(k)
+    k = max(1000, int(k * ms * 1e-3 / max(time.thread_time() - t, 1e-6)))
+    cpu, wall = [], []
+    for _ in range(n):
+        t, w = time.thread_time(), time.perf_counter()
+        work(k)
+        cpu.append(time.thread_time() - t)
+        wall.append(time.perf_counter() - w)
+    c, w = np.array(cpu) * 1e3, np.array(wall) * 1e3
+    return (np.percentile(c, 50), np.percentile(c, 99), np.percentile(w, 50), np.percentile(w, 99))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the drive (s)")
     a = ap.parse_args()
+    j = machine_jitter()
+    print(f"machine: a fixed {j[0]:.2f} ms workload takes p99 {j[1]:.2f} ms of CPU time, {j[3]:.2f} ms wall "
+          f"(p50 {j[2]:.2f} ms): the floor of any p99 here", flush=True)
     rows = []
     for name, fn in (("static", lambda d: bench_static(d)), ("drive", lambda d: bench_drive(d, a.seconds))):
         d = random.randint(1, 232)
