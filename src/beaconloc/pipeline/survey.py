@@ -28,7 +28,13 @@ solve time (a Python factor per increment); the solved c is in ``stats['odometry
 The problem:  min over X, L (, c) of  sum_k |Log(delta_l(c)^-1 X_k^-1 X_k+1)|^2_Q  +  sum_kj rho(|z_kj - h(X_k, L_j)|^2_Sigma)
                + the frame: a prior on X_0 from ``initial_pose`` (sigma 1e-6: it defines the map frame), or
                  priors on the known beacons (robust anchors, ``known``), rho = Huber (``huber`` sigmas);
-solved by Levenberg-Marquardt (GTSAM), the beacons' covariances from its marginals at the solution.
+solved by Levenberg-Marquardt (GTSAM), the beacons' covariances from its marginals at the solution,
+plus the effect of a range error beta common to every detection (the detector's residual bias after its
+bias correction: RMS ~0.4 mm over 1-14 m in bench/mc_detect_bias.py, up to +0.9 mm with two rays), which
+no number of sightings averages out and which scales the map about its frame (a beacon 40 m from the
+start moves ~6.5 mm per mm of beta): beta ~ N(0, ``range_bias_sigma``^2) is a consider parameter, each
+beacon's covariance gains sigma_beta^2 s_j s_j^T, s_j = d l_j / d beta from a second solve with every
+range longer by ``range_bias_step`` (_range_bias_sensitivity; 0 sigma: none).
 
 Steps
     1. detect   cylinders of ``radius`` (or flat reflectors: radius 0 and ``min_intensity``) in every
@@ -131,15 +137,18 @@ class SurveySettings:
     standstill_tolerance: float = 1e-4       # odometry motion (m, rad) below which the start is a standstill
     calibrate_odometry: bool = False         # the odometry's systematic errors c as variables (module docstring)
     calibration_sigma: tuple = (0.02, 0.02, 0.05)   # prior std of c: scale, curvature (rad/m), turn scale
+    range_bias_sigma: float = 0.0005         # sigma_beta: a range error common to all detections (consider
+                                             # parameter, module docstring; 0: none, also for a noise-free LiDAR)
+    range_bias_step: float = 0.001           # the range offset of the sensitivity solve (the problem is linear in it)
 
     def __post_init__(self):
         for name in ("radius", "min_intensity", "odom_error", "odom_slip", "odom_turn_slip", "random_walk_position",
                      "random_walk_heading", "min_seen_ratio", "max_move", "radius_tolerance", "key_distance", "key_turn",
-                     "key_interval", "standstill_tolerance"):
+                     "key_interval", "standstill_tolerance", "range_bias_sigma"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
-        for name in ("gate", "huber", "anchor_sigma", "max_residual_ratio", "max_sigma"):
+        for name in ("gate", "huber", "anchor_sigma", "max_residual_ratio", "max_sigma", "range_bias_step"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: expected a finite number > 0, got {v!r}")
@@ -927,6 +936,20 @@ def _view_counts(fe: _FrontEnd, poses: np.ndarray, points: np.ndarray, radii: np
 
 # --------------------------------------------------------------------------------------- the survey
 
+def _range_bias_sensitivity(batch: "_Batch", fe, st: SurveySettings, scan_k, lm_j, obs, included, frame_prior,
+                            anchors) -> dict:
+    """s_j = d l_j / d beta (2,) per included beacon j: the solved positions' shift per metre of a range
+    offset beta common to every detection, by solving again (from ``batch``'s solution) with every range
+    longer by ``range_bias_step`` (module docstring)."""
+    shifted = np.array(obs, float, copy=True)
+    shifted[:, 0] += st.range_bias_step
+    b2 = _Batch(fe, st, scan_k, lm_j, shifted, included, frame_prior, anchors)
+    b2.values = batch.result
+    b2.solve()
+    xy0, xy1 = batch.landmark_xy(), b2.landmark_xy()
+    return {j: (xy1[j] - xy0[j]) / st.range_bias_step for j in xy0}
+
+
 def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optional[SurveySettings] = None,
            initial_pose=None, known: Optional[Map] = None, known_cov=None, localize_first=None,
            progress=None) -> SurveyResult:
@@ -1078,6 +1101,9 @@ def survey(scans: Iterable[Scan], odometry, lidar: LidarModel, settings: Optiona
         poses = _all_poses(fe, batch)
     xy = batch.landmark_xy()
     cov_rel = batch.marginals()
+    if st.range_bias_sigma > 0 and not lidar.noise.is_zero:
+        sens = _range_bias_sensitivity(batch, fe, st, scan_k, lm_j, obs, included, frame_prior, anchors)
+        cov_rel = {j: c + st.range_bias_sigma ** 2 * np.outer(sens[j], sens[j]) for j, c in cov_rel.items()}
     cov = dict(cov_rel)
     frame_cov = None
     if initial_pose is not None and known is None:   # the frame's own uncertainty (_frame_cov), added rigidly
