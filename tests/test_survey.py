@@ -309,3 +309,26 @@ def test_the_batch_solves_the_odometry_calibration(drive):
     assert c[2] == pytest.approx(1 / 1.01 - 1, abs=0.003)
     off = survey(sim.scans, odom, lidar, SurveySettings(radius=R), initial_pose=sim.truth[0, 1:])
     assert off.stats["odometry_calibration"] is None
+
+
+def test_a_common_range_error_widens_each_beacon_along_its_line_of_sight():
+    """From one pose at rest (a standstill survey, the pose pinned by the frame), a range offset beta common
+    to every detection moves each beacon by beta along the unit vector u from the laser to it: the consider
+    term adds exactly sigma_beta^2 u u^T to its covariance (and to its shape covariance)."""
+    lidar = lidar_preset("hokuyo-270").with_(noise=RangeNoise(constant=0.01))
+    world = World.from_map(hall(), include_walls=True, clutter=CLUTTER)
+    sim = run(world, lidar, DiffDriveRobot(), PathFollow(PATH, closed=True, speed=0.5, pause=1.5), seconds=1.0,
+              seed=5)
+    odom = np.column_stack([sim.odometry[:, 0], sim.odometry[:, 3:8]])
+    sig = 0.002
+    res = [survey(sim.scans, odom, lidar, SurveySettings(radius=R, range_bias_sigma=s), initial_pose=sim.truth[0, 1:])
+           for s in (0.0, sig)]
+    assert res[0].stats["standstill_scans"] == len(sim.scans) and len(res[0].beacons) >= 6
+    p = sim.truth[0, 1:3]
+    for a, b in zip(*(r.beacons for r in res)):
+        assert (a.x, a.y) == (b.x, b.y)                      # the positions are not touched
+        u = np.array([a.x - p[0], a.y - p[1]]) / math.hypot(a.x - p[0], a.y - p[1])
+        assert np.allclose((b.cov - a.cov) / sig ** 2, np.outer(u, u), atol=1e-3)
+        assert np.allclose(b.cov_shape - a.cov_shape, b.cov - a.cov)
+    with pytest.raises(ValueError, match="range_bias_sigma: expected a finite number >= 0"):
+        SurveySettings(range_bias_sigma=-1e-3)
