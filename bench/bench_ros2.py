@@ -14,7 +14,8 @@ wake-up that found the scan ready to the pose and map -> odom written) and its w
 ``cpu50`` / ``cpu99``: the node thread's CPU time over the same span (the latency minus the time other
 processes held the core: on a loaded machine the tail of the latency is the scheduler's, not the node's);
 position and heading error p95 against the truth; first, the machine's own tail (:func:`machine_jitter`: a
-fixed workload the size of the node's median scan, its p99 against its p50); ``out99.9``: the share of poses whose truth lies outside
+fixed workload the size of the node's median scan, its p99 against its p50) and its cold start
+(:func:`machine_cold`: numpy-heavy code after a 50 ms pause against the same code again at once); ``out99.9``: the share of poses whose truth lies outside
 the 99.9 % ellipsoid of the reported (x, y, yaw) covariance (chi-square 3 dof, 16.27), expected 0.1 %.
 """
 from __future__ import annotations
@@ -199,6 +200,34 @@ def machine_jitter(ms: float = 2.0, n: int = 2000) -> tuple:
     return (np.percentile(c, 50), np.percentile(c, 99), np.percentile(w, 50), np.percentile(w, 99))
 
 
+def machine_cold(pause: float = 0.05, n: int = 100) -> tuple:
+    """The machine's cold start: a numpy-heavy workload of ~0.5 ms (many small calls, as a tracker step) run
+    after a ``pause`` s sleep, then at once again, ``n`` times -> (CPU p50 after the pause, p50 at once) in ms.
+    Here code that waited a scan period costs about twice its warm CPU time (caches, branch predictors and
+    TLB refilled; a tight loop such as :func:`machine_jitter`'s does not show it): the node, which sleeps
+    between scans, always runs cold, a benchmark looping back to back never does."""
+    a = np.random.default_rng(0).random(500)
+
+    def work():
+        for _ in range(10):
+            b = np.sort(a)
+            c = np.cumsum(b)
+            d = np.hypot(a, np.interp(a, b, c))
+            f = np.stack([a, d])
+            f.T @ f[:, :3]
+
+    cold, warm = [], []
+    for _ in range(n):
+        time.sleep(pause)
+        t0 = time.thread_time()
+        work()
+        t1 = time.thread_time()
+        work()
+        cold.append(t1 - t0)
+        warm.append(time.thread_time() - t1)
+    return np.percentile(cold, 50) * 1e3, np.percentile(warm, 50) * 1e3
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the drive (s)")
@@ -206,6 +235,9 @@ def main() -> int:
     j = machine_jitter()
     print(f"machine: a fixed {j[0]:.2f} ms workload takes p99 {j[1]:.2f} ms of CPU time, {j[3]:.2f} ms wall "
           f"(p50 {j[2]:.2f} ms): the floor of any p99 here", flush=True)
+    c = machine_cold()
+    print(f"machine: numpy-heavy code after a 50 ms pause takes {c[0]:.2f} ms of CPU time, {c[1]:.2f} ms again at "
+          f"once ({c[0] / c[1]:.1f}x): the node sleeps between scans and runs cold", flush=True)
     rows = []
     for name, fn in (("static", lambda d: bench_static(d)), ("drive", lambda d: bench_drive(d, a.seconds))):
         d = random.randint(1, 232)
