@@ -3,8 +3,8 @@
 ``python -m bench.bench_ros2_step [--seconds S] [--pause P]``. The node (``beaconloc ros2`` in a subprocess,
 as bench_ros2 runs it) has ``Tracker.step`` wrapped (:data:`_WRAP`): per step the thread's CPU time,
 ``getrusage(RUSAGE_THREAD)`` minor page faults and involuntary context switches, and the garbage
-collections that ran (``gc.callbacks``); the node also keeps the step's inputs (the Scan and the odometry
-track at that step). This process then replays those inputs in a fresh tracker, in process, twice: back to
+collections that ran (``gc.callbacks``); the node also keeps the step's inputs (the Scan, and the length of
+the append-only odometry track at that step: the track itself is saved once, at the end). This process then replays those inputs in a fresh tracker, in process, twice: back to
 back, and with a ``P`` s pause before each step (default 0.05 s, the node's scan period). Prints the
 node's summary line, the in-node figures and the two replays (first 5 steps left out).
 """
@@ -28,7 +28,7 @@ import bench.bench_ros2 as B
 _WRAP = r'''
 import gc, os, pickle, resource, sys, time
 from beaconloc.pipeline import tracker as T
-rec, n_gc, step0 = [], [0], T.Tracker.step
+rec, n_gc, step0, last = [], [0], T.Tracker.step, [None]
 gc.callbacks.append(lambda phase, info: n_gc.__setitem__(0, n_gc[0] + (phase == "start")))
 def step(self, scan):
     r0, g0 = resource.getrusage(resource.RUSAGE_THREAD), n_gc[0]
@@ -37,7 +37,8 @@ def step(self, scan):
     dt = time.thread_time() - t
     r1, od = resource.getrusage(resource.RUSAGE_THREAD), self.odometry
     rec.append((dt, r1.ru_minflt - r0.ru_minflt, r1.ru_nivcsw - r0.ru_nivcsw, n_gc[0] - g0, scan,
-                None if od is None else (od.t.copy(), [c.copy() for c in od.columns()])))
+                len(od), float(od.t[0])))
+    last[0] = od
     return row
 T.Tracker.step = step
 sys.argv = ["beaconloc"] + sys.argv[1:]
@@ -47,12 +48,14 @@ try:
 except SystemExit:
     pass
 with open(os.environ["BENCH_STEP_OUT"], "wb") as f:
-    pickle.dump(rec, f)
+    od = last[0]
+    pickle.dump((rec, (od.t.copy(), [c.copy() for c in od.columns()])), f)
 '''
 
 
-def replay(rec, pause: float) -> np.ndarray:
-    """The node's step inputs replayed in a fresh tracker -> CPU time per step (ms)."""
+def replay(rec, final, pause: float) -> np.ndarray:
+    """The node's step inputs replayed in a fresh tracker -> CPU time per step (ms). ``final``: the node's
+    odometry track at the end (stamps, [x, y, theta]), of which each step saw the first ``n`` samples."""
     from beaconloc.io.sources import lidar_for
     from beaconloc.model.maps import load_map
     from beaconloc.pipeline.localizer import LocalizerSettings
@@ -62,9 +65,11 @@ def replay(rec, pause: float) -> np.ndarray:
     track = OdometryTrack(np.zeros((0, 6)))
     tr = Tracker(load_map(B.ASYM5), lidar, TrackerSettings(localizer=LocalizerSettings(), systematic=0.01),
                  odometry=track)
-    i, out = 0, []
-    for *_, scan, (t, cols) in rec:
-        while i < len(t):
+    (t, cols), i, out = final, 0, []
+    for *_, scan, n, t0 in rec:
+        if t0 != t[0]:
+            raise SystemExit("the node rebuilt its odometry track during the run: not replayable (shorter --seconds)")
+        while i < n:
             track.append(t[i], cols[0][i], cols[1][i], cols[2][i])
             i += 1
         if pause:
@@ -94,7 +99,7 @@ def main() -> int:
         _, out, *_ = B.bench_drive(random.randint(1, 232), a.seconds)
         print(f"node: {out.strip()}")
         with open(out_path, "rb") as f:
-            rec = pickle.load(f)
+            rec, final = pickle.load(f)
     dt = np.array([r[0] for r in rec[5:]]) * 1e3
     flt, ivc, ngc = (np.array([r[k] for r in rec[5:]]) for k in (1, 2, 3))
     pre = ivc > 0
@@ -105,8 +110,8 @@ def main() -> int:
     print(f"in the node: Tracker.step {pct(dt)} over {dt.size} steps; minor page faults {flt.mean():.2f} per step, "
           f"garbage collections during steps {int(ngc.sum())}; preempted steps (involuntary switch) {int(pre.sum())}: "
           f"{pct(dt[pre])}, the others {pct(dt[~pre])}")
-    print(f"replayed in process, back to back: {pct(replay(rec, 0.0))}")
-    print(f"replayed in process, {a.pause * 1e3:g} ms pause before each step: {pct(replay(rec, a.pause))}")
+    print(f"replayed in process, back to back: {pct(replay(rec, final, 0.0))}")
+    print(f"replayed in process, {a.pause * 1e3:g} ms pause before each step: {pct(replay(rec, final, a.pause))}")
     return 0
 
 
