@@ -698,3 +698,44 @@ def test_amcl_services_set_the_pose_and_reinitialize():
     assert len(peer.received["pose"]) == 3
     for p in peer.received["pose"]:
         assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01
+
+
+def test_scans_stamped_at_their_last_ray():
+    """A driver stamping each scan at its last ray (``--scan-stamp last``) and one known to stamp 30 ms late
+    (``--scan-offset``): the poses come back stamped at the first ray's time (within 1 us: LaserScan's
+    time_increment is a float32) and right."""
+    d = _domain()
+    m = load_map(ASYM5)
+    rng = np.random.default_rng(3)
+    lo, hi = m.field.polygon.min(0) + 0.2, m.field.polygon.max(0) - 0.2
+    poses = np.c_[rng.uniform(lo[0], hi[0], 6), rng.uniform(lo[1], hi[1], 6), rng.uniform(-math.pi, math.pi, 6)]
+    sim = run(World.from_map(m), lidar_preset("simtwo"), scenario=static_poses(poses), seed=4)
+    sweep = sim.scans[0].time_increment * (len(sim.scans[0].ranges) - 1)
+    assert sweep > 0.1
+    proc = _node(d, "--map", ASYM5, "--tracker", "none", "--max-scans", "6", "--laser-mount", "0,0,0",
+                 "--scan-stamp", "last", "--scan-offset", "-0.03")
+    peer = rp.Peer(d)
+    firsts = 500.0 + 0.5 * np.arange(6)
+    try:
+        assert peer.wait_for_node(20)
+        for k, sc in enumerate(sim.scans):
+            peer.w_scan.write(rp.laser_scan(sc, firsts[k] + sweep + 0.03))   # stamped 30 ms after its last ray
+            time.sleep(0.1)
+        peer.collect(lambda r: len(r["pose"]) >= 6, 5)
+        out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    got = sorted(peer.received["pose"], key=lambda p: rp.seconds(p.header.stamp))
+    assert len(got) == 6, out + err
+    for k, p in enumerate(got):
+        want = rp.stamp(firsts[k])
+        assert abs((p.header.stamp.sec - want.sec) * 1e9 + p.header.stamp.nanosec - want.nanosec) <= 1000, (p.header.stamp, want)
+        assert math.hypot(p.pose.pose.position.x - poses[k, 0], p.pose.pose.position.y - poses[k, 1]) < 0.01
+
+
+def test_scan_stamp_checks():
+    with pytest.raises(ValueError, match="--scan-stamp: expected one of first, last"):
+        Ros2Config(scan_stamp="auto").check()
+    with pytest.raises(ValueError, match="--scan-offset: expected seconds within"):
+        Ros2Config(scan_offset=2.0).check()

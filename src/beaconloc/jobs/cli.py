@@ -655,6 +655,11 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
          ros_distro: Optional[str] = typer.Option(None, "--ros-distro", help="The ROS 2 distribution of the peers "
                                                   "(humble and older: 24-byte Gids in ros_discovery_info; iron and "
                                                   "later: 16; default $ROS_DISTRO, else jazzy)."),
+         scan_stamp: Optional[str] = typer.Option(None, "--scan-stamp", help="What a LaserScan's stamp marks: "
+                                                  "first (its first ray, the ROS convention; default) or last."),
+         scan_offset: Optional[float] = typer.Option(None, "--scan-offset", help="Seconds added to every scan "
+                                                   "stamp after --scan-stamp: a driver's delay, e.g. the offset "
+                                                   "localize --scan-stamp auto learned from a bag of it."),
          max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
          timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a scan."),
          status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
@@ -684,7 +689,7 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
                      tracker=tracker, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                      laser_mount=parse_triplet(laser_mount, "--laser-mount"),
                      transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma,
-                     node_name=node_name, ros_distro=ros_distro)
+                     node_name=node_name, ros_distro=ros_distro, scan_stamp=scan_stamp, scan_offset=scan_offset)
         values.update({k: v for k, v in given.items() if v is not None})
         res = run_ros2(Ros2Config(**values), status=status, max_scans=max_scans, timeout=timeout)
     except ValueError as e:

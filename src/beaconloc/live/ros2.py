@@ -67,6 +67,8 @@ __all__ = ["Ros2Config", "Ros2Node", "Ros2Result", "TFError", "LOOPBACK_XML", "d
            "load_params", "run_ros2", "ODOM_HOLD", "TRACKERS"]
 
 TRACKERS = ("ekf", "prior", "none")
+#: What a LaserScan's header.stamp marks (``--scan-stamp``): ``first`` ray (sensor_msgs' convention) or ``last``.
+SCAN_STAMPS = ("first", "last")
 _NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _DISTRO = re.compile(r"[A-Za-z]+")
 #: How long past its last sample odometry is held for a scan's T_odom_base (s): longer and map -> odom
@@ -176,6 +178,8 @@ class Ros2Config:
     lidar: Optional[str] = None              # LiDAR preset for the noise model (default: matched to the scan)
     odom_error: float = 0.01                 # EKF: systematic odometry error share
     node_name: str = "beaconloc"             # the ROS node name announced on ros_discovery_info
+    scan_stamp: str = "first"                # what a LaserScan's stamp marks: its first ray (ROS) or its last
+    scan_offset: float = 0.0                 # s added to every scan stamp after that (a driver's known delay)
     ros_distro: Optional[str] = None         # its Gid layout (humble: 24 bytes, later: 16); None: $ROS_DISTRO
 
     def check(self) -> "Ros2Config":
@@ -202,6 +206,11 @@ class Ros2Config:
         if not _NODE_NAME.fullmatch(self.node_name or ""):
             raise ValueError(f"--node-name: a ROS node name is letters, digits and underscores, not starting "
                              f"with a digit; got {self.node_name!r}")
+        if self.scan_stamp not in SCAN_STAMPS:
+            raise ValueError(f"--scan-stamp: expected one of {', '.join(SCAN_STAMPS)} (auto is for recordings: "
+                             f"localize --scan-stamp auto learns the offset to give here), got {self.scan_stamp!r}")
+        if not (math.isfinite(self.scan_offset) and abs(self.scan_offset) <= 1.0):
+            raise ValueError(f"--scan-offset: expected seconds within +-1, got {self.scan_offset}")
         if self.ros_distro is not None and not _DISTRO.fullmatch(self.ros_distro):
             raise ValueError(f"--ros-distro: expected a distribution name such as humble or jazzy, "
                              f"got {self.ros_distro!r}")
@@ -218,7 +227,7 @@ AMCL_PARAMS = {"base_frame_id": "base_frame", "odom_frame_id": "odom_frame", "gl
                "tf_broadcast": "tf_broadcast"}
 #: beaconloc's own parameters accepted in the same file.
 OWN_PARAMS = {"map", "tracker", "laser_mount", "odom_topic", "pose_topic", "domain_id", "range_sigma", "lidar",
-              "odom_error", "interface", "node_name", "ros_distro"}
+              "odom_error", "interface", "node_name", "ros_distro", "scan_stamp", "scan_offset"}
 
 
 def load_params(path) -> Tuple[dict, List[str]]:
@@ -262,7 +271,7 @@ def load_params(path) -> Tuple[dict, List[str]]:
         if k in AMCL_PARAMS or k in OWN_PARAMS:
             name = AMCL_PARAMS.get(k, k)
             t = str(types[name])
-            if name == "transform_tolerance" or name in ("range_sigma", "odom_error"):
+            if name == "transform_tolerance" or name in ("range_sigma", "odom_error", "scan_offset"):
                 v = num(k, v)
             elif name == "domain_id":
                 v = num(k, v, integer=True)
@@ -580,7 +589,7 @@ class Ros2Node:
 
         if self.odom_source is None or not len(self.track):
             return True
-        t = stamp_of(msg.header.stamp)
+        t = stamp_of(msg.header.stamp) + self._stamp_offset_ns(msg) * 1e-9
         if (self.cfg.tracker or "ekf") == "ekf":
             sweep = float(msg.scan_time) if msg.scan_time > 0 else float(msg.time_increment) * max(len(msg.ranges) - 1, 0)
             t += min(max(sweep, 0.0), 1.0)
@@ -727,11 +736,29 @@ class Ros2Node:
         self._engine_key, self.mode = key, mode
         return self.engine
 
+    def _stamp_offset_ns(self, msg) -> int:
+        """Nanoseconds to add to the scan's stamp to get its first ray's time: ``--scan-stamp last`` moves it
+        back by (n - 1) time_increment (``scan_time`` (n - 1) / n when that is 0), then ``--scan-offset``."""
+        off = self.cfg.scan_offset
+        if self.cfg.scan_stamp == "last":
+            n = len(msg.ranges)
+            if msg.time_increment > 0:
+                off -= float(msg.time_increment) * (n - 1)
+            elif msg.scan_time > 0 and n:
+                off -= float(msg.scan_time) * (n - 1) / n
+        return int(round(off * 1e9))
+
     def _on_scan(self, msg, woke: float) -> None:
         from beaconloc.live.ros2_msgs import stamp_of
 
         M = self.M
-        stamp = stamp_of(msg.header.stamp)
+        shift = self._stamp_offset_ns(msg)
+        if shift:   # the pose and TF are stamped at the first ray's time, to the nanosecond
+            ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + shift
+            stamp_msg = M.Time_(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        else:
+            stamp_msg = msg.header.stamp
+        stamp = stamp_of(stamp_msg)
         frame = _name(msg.header.frame_id)
         self.n_scans += 1
         fix, built = None, False
@@ -753,7 +780,7 @@ class Ros2Node:
         out = []
         if fix.status == "ok":
             pose = M.PoseWithCovarianceStamped_(
-                header=M.Header_(stamp=msg.header.stamp, frame_id=self.cfg.map_frame),
+                header=M.Header_(stamp=stamp_msg, frame_id=self.cfg.map_frame),
                 pose=M.PoseWithCovariance_(pose=M.Pose_(position=M.Point_(float(fix.pose[0]), float(fix.pose[1]), 0.0),
                                                         orientation=M.quaternion(float(fix.pose[2]))),
                                            covariance=_cov6(fix.cov)))
@@ -777,7 +804,7 @@ class Ros2Node:
         if len(self.latencies) > 100000:
             del self.latencies[:50000], self.waits[:50000], self.cpu[:50000]
         self._publish_detections(msg, fix)
-        self._publish_diagnostics(msg.header.stamp, fix)
+        self._publish_diagnostics(stamp_msg, fix)
 
     # -- markers and diagnostics -----------------------------------------------------------------
     def _publish_beacons(self) -> None:
