@@ -418,7 +418,7 @@ class Ros2Node:
         self.setups: List[float] = []         # s: the same for the scans that built a localizer (not in latencies)
         self.waits: List[float] = []           # s: from a scan's arrival to its being ready (waiting for odometry)
         self.cpu: List[float] = []             # s: this thread's CPU time over each latency (the rest: other processes ran)
-        self._pending: list = []               # (LaserScan_, arrival) waiting for odometry
+        self._pending: list = []               # (LaserScan_, arrival, first ray's Time_) waiting for odometry
         self.n_scans = 0
         self.last_fix: Optional[Fix] = None
         self.last_tf: Optional[np.ndarray] = None  # T_map_odom
@@ -570,26 +570,27 @@ class Ros2Node:
             self._reply("reinitialize_global_localization", msg)
         scans = self._take("scan")
         scans.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
-        self._pending.extend((m, woke) for m in scans)
+        self._pending.extend((m, woke, self._first_ray_stamp(m)) for m in scans)
         done = 0
         while self._pending:
-            msg, arrived = self._pending[0]
-            if not self._ready(msg) and woke - arrived < ODOM_WAIT:
+            msg, arrived, first = self._pending[0]
+            if not self._ready(msg, first) and woke - arrived < ODOM_WAIT:
                 break
             self._pending.pop(0)
             self.waits.append(woke - arrived)
-            self._on_scan(msg, woke)
+            self._on_scan(msg, woke, first)
             done += 1
         return done
 
-    def _ready(self, msg) -> bool:
-        """Whether the odometry covers the scan: up to its last ray for the EKF (it deskews the sweep with
-        it), up to its stamp otherwise (map -> odom); always when no odometry has been seen."""
+    def _ready(self, msg, first) -> bool:
+        """Whether the odometry covers the scan (``first``: its first ray's time): up to its last ray for the
+        EKF (it deskews the sweep with it), up to its first ray otherwise (map -> odom); always when no
+        odometry has been seen."""
         from beaconloc.live.ros2_msgs import stamp_of
 
         if self.odom_source is None or not len(self.track):
             return True
-        t = stamp_of(msg.header.stamp) + self._stamp_offset_ns(msg) * 1e-9
+        t = stamp_of(first)
         if (self.cfg.tracker or "ekf") == "ekf":
             sweep = float(msg.scan_time) if msg.scan_time > 0 else float(msg.time_increment) * max(len(msg.ranges) - 1, 0)
             t += min(max(sweep, 0.0), 1.0)
@@ -736,28 +737,32 @@ class Ros2Node:
         self._engine_key, self.mode = key, mode
         return self.engine
 
-    def _stamp_offset_ns(self, msg) -> int:
-        """Nanoseconds to add to the scan's stamp to get its first ray's time: ``--scan-stamp last`` moves it
-        back by (n - 1) time_increment (``scan_time`` (n - 1) / n when that is 0), then ``--scan-offset``."""
+    def _first_ray_stamp(self, msg):
+        """The scan's first ray's time as a Time_ (the pose and TF are stamped with it, to the nanosecond):
+        its stamp, moved back by the sweep with ``--scan-stamp last`` (``pipeline.scan_time.sweep_offset``; a
+        scan with no timing fields is an error counted and shown, and moved by ``--scan-offset`` alone),
+        then by ``--scan-offset``."""
         off = self.cfg.scan_offset
         if self.cfg.scan_stamp == "last":
-            n = len(msg.ranges)
-            if msg.time_increment > 0:
-                off -= float(msg.time_increment) * (n - 1)
-            elif msg.scan_time > 0 and n:
-                off -= float(msg.scan_time) * (n - 1) / n
-        return int(round(off * 1e9))
+            from beaconloc.pipeline.scan_time import sweep_offset
 
-    def _on_scan(self, msg, woke: float) -> None:
+            try:
+                off += sweep_offset(len(msg.ranges), msg.time_increment, msg.scan_time)
+            except ValueError as e:
+                self._error("scan_stamp", f"{self.cfg.scan_topic}: {e}")
+        shift = int(round(off * 1e9))
+        if not shift:
+            return msg.header.stamp
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + shift
+        return self.M.Time_(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def _on_scan(self, msg, woke: float, stamp_msg=None) -> None:
+        """Localize one scan (``stamp_msg``: its first ray's time, :meth:`_first_ray_stamp`) and publish."""
         from beaconloc.live.ros2_msgs import stamp_of
 
         M = self.M
-        shift = self._stamp_offset_ns(msg)
-        if shift:   # the pose and TF are stamped at the first ray's time, to the nanosecond
-            ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + shift
-            stamp_msg = M.Time_(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-        else:
-            stamp_msg = msg.header.stamp
+        if stamp_msg is None:
+            stamp_msg = self._first_ray_stamp(msg)
         stamp = stamp_of(stamp_msg)
         frame = _name(msg.header.frame_id)
         self.n_scans += 1

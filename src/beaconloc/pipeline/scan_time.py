@@ -86,10 +86,15 @@ class TimeOffset:
 def last_ray_offset(scan) -> float:
     """-(n - 1) dt_ray of a scan stamped at its last ray (``scan_time`` when ``time_increment`` is 0).
     Raises ValueError when the scan has neither."""
-    if scan.time_increment > 0:
-        return -float(scan.time_increment) * (scan.n_rays - 1)
-    if scan.scan_time > 0:
-        return -float(scan.scan_time) * (scan.n_rays - 1) / scan.n_rays
+    return sweep_offset(scan.n_rays, scan.time_increment, scan.scan_time)
+
+
+def sweep_offset(n_rays: int, time_increment: float, scan_time: float) -> float:
+    """:func:`last_ray_offset` of a scan given by its ray count and LaserScan's two timing fields."""
+    if time_increment > 0:
+        return -float(time_increment) * (n_rays - 1)
+    if scan_time > 0 and n_rays > 0:
+        return -float(scan_time) * (n_rays - 1) / n_rays
     raise ValueError("--scan-stamp last: the scans have neither time_increment nor scan_time")
 
 
@@ -228,4 +233,5 @@ def learn_scan_offset(scans, odometry, map, lidar, settings=None, max_scans: int
     return res
 
 
-__all__ = ["SCAN_STAMPS", "TimeOffset", "last_ray_offset", "estimate_time_offset", "learn_scan_offset"]
+__all__ = ["SCAN_STAMPS", "TimeOffset", "last_ray_offset", "sweep_offset", "estimate_time_offset",
+           "learn_scan_offset"]
