@@ -756,13 +756,11 @@ class Ros2Node:
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + shift
         return self.M.Time_(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
-    def _on_scan(self, msg, woke: float, stamp_msg=None) -> None:
+    def _on_scan(self, msg, woke: float, stamp_msg) -> None:
         """Localize one scan (``stamp_msg``: its first ray's time, :meth:`_first_ray_stamp`) and publish."""
         from beaconloc.live.ros2_msgs import stamp_of
 
         M = self.M
-        if stamp_msg is None:
-            stamp_msg = self._first_ray_stamp(msg)
         stamp = stamp_of(stamp_msg)
         frame = _name(msg.header.frame_id)
         self.n_scans += 1
