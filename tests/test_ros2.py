@@ -2,6 +2,7 @@
 parameter file, and the node end to end against a ROS 2 peer (tests/ros2_peer.py: its own message
 definitions) in this process while the node runs as ``beaconloc ros2`` in another, over loopback DDS on a
 random domain id."""
+import contextlib
 import math
 import os
 import random
@@ -422,6 +423,16 @@ def _node(domain: int, *args, timeout: float = 20.0):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
+@contextlib.contextmanager
+def _running(proc):
+    """The node's process, killed on the way out if it has not stopped (a failed assertion, a timeout)."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def _finish(proc, timeout=30):
     try:
         out, err = proc.communicate(timeout=timeout)
@@ -456,7 +467,7 @@ def test_static_held_out_poses_against_a_ros2_peer():
     T_map_odom = (0.3, -0.2, 0.4)
     proc = _node(d, "--map", ASYM5, "--tracker", "none", "--max-scans", "60", "--transform-tolerance", "0.2")
     peer = rp.Peer(d)
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20), "the node was not discovered on loopback"
         peer.w_tf_static.write(rp.TF([rp.transform("base_link", "laser", 0.0, mount)]))
         t0 = 1000.0
@@ -469,9 +480,6 @@ def test_static_held_out_poses_against_a_ros2_peer():
             peer.drain()
         peer.collect(lambda r: len(r["pose"]) >= 60, 5)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert out.startswith("60 scans:"), out + err
     good = 0
     for p in peer.received["pose"]:
@@ -509,7 +517,7 @@ def test_drive_at_20_hz_with_odometry_no_scan_dropped():
     proc = _node(d, "--map", ASYM5, "--max-scans", str(n), "--laser-mount", "0,0,3.141592653589793")
     peer = rp.Peer(d)
     t0 = 500.0
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20), "the node was not discovered on loopback"
         j = 0
         start = time.monotonic()
@@ -526,9 +534,6 @@ def test_drive_at_20_hz_with_odometry_no_scan_dropped():
                 time.sleep(delay)
         peer.collect(lambda r: len(r["pose"]) >= n - 5, 5)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert out.startswith(f"{n} scans:"), out + err     # every scan answered: none dropped
     got = {p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec: p for p in peer.received["pose"]}
     errs = []
@@ -560,16 +565,13 @@ def test_missing_laser_mount_is_an_error_naming_the_frames():
     sim = run(World.from_map(m), lidar, scenario=static_poses([[0.1, 0.1, 0.2]]), seed=1)
     proc = _node(d, "--map", ASYM5, "--max-scans", "3")
     peer = rp.Peer(d)
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20)
         for k in range(3):
             peer.w_scan.write(rp.laser_scan(sim.scans[0], 10.0 + k, frame="front_laser"))
             time.sleep(0.1)
         peer.collect(lambda r: len(r["diag"]) >= 1, 3)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert "no_fix 3" in out and "no_laser_mount 3" in out
     msg = "no transform base_link -> front_laser on /tf_static or /tf"
     assert msg in out and "--laser-mount" in out
@@ -586,7 +588,7 @@ def test_initialpose_resolves_a_symmetric_layout():
     sim = run(World.from_map(m), lidar_preset("simtwo"), scenario=static_poses([truth], scans_per_pose=8), seed=2)
     proc = _node(d, "--map", "robot-at-factory-lite", "--tracker", "prior", "--max-scans", "8", "--laser-mount", "0,0,0")
     peer = rp.Peer(d)
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20)
         for k in range(3):
             peer.w_scan.write(rp.laser_scan(sim.scans[k], 20.0 + 0.2 * k))
@@ -604,9 +606,6 @@ def test_initialpose_resolves_a_symmetric_layout():
             time.sleep(0.1)
         peer.collect(lambda r: len(r["pose"]) >= 5, 3)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert "ambiguous 3" in out and "ok 5" in out, out
     for p in peer.received["pose"]:
         assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01
@@ -621,12 +620,9 @@ def test_the_node_is_named_in_the_ros2_graph(distro, n):
     carries rmw_cyclonedds's USER_DATA ``enclave=/;``."""
     d = _domain()
     proc = _node(d, "--map", ASYM5, "--timeout", "6", "--ros-distro", distro, timeout=6)
-    try:
+    with _running(proc):
         info, parts, pubs, subs = rp.graph(d, n, timeout=20)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert info is not None, "no ros_discovery_info naming beaconloc"
     assert len(info.gid.data) == n and list(info.gid.data[16:]) == [0] * (n - 16)
     me = bytes(info.gid.data[:16])
@@ -674,7 +670,7 @@ def test_amcl_services_set_the_pose_and_reinitialize():
             peer.collect(lambda r: len(r["diag"]) > n, 3)
             statuses.append(peer.received["diag"][-1].status[0].message)
 
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20)
         end = time.monotonic() + 10
         while not (set_pose.ready() and reinit.ready()) and time.monotonic() < end:
@@ -691,9 +687,6 @@ def test_amcl_services_set_the_pose_and_reinitialize():
         assert rep is not None and (rep.request_guid, rep.request_seq) == (guid + 1, 1), "reinitialize_global_localization not answered"
         send(range(6, 9))
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert statuses == ["ambiguous"] * 3 + ["ok"] * 3 + ["ambiguous"] * 3, statuses
     assert len(peer.received["pose"]) == 3
     for p in peer.received["pose"]:
@@ -716,16 +709,13 @@ def test_scans_stamped_at_their_last_ray():
                  "--scan-stamp", "last", "--scan-offset", "-0.03")
     peer = rp.Peer(d)
     firsts = 500.0 + 0.5 * np.arange(6)
-    try:
+    with _running(proc):
         assert peer.wait_for_node(20)
         for k, sc in enumerate(sim.scans):
             peer.w_scan.write(rp.laser_scan(sc, firsts[k] + sweep + 0.03))   # stamped 30 ms after its last ray
             time.sleep(0.1)
         peer.collect(lambda r: len(r["pose"]) >= 6, 5)
         out, err = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     got = sorted(peer.received["pose"], key=lambda p: rp.seconds(p.header.stamp))
     assert len(got) == 6, out + err
     for k, p in enumerate(got):
