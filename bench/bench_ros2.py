@@ -1,6 +1,6 @@
 """Benchmark of ``beaconloc ros2`` over loopback DDS: latency in the node's own timing, accuracy and covariance.
 
-``python -m bench.bench_ros2 [--seconds S]``. The node runs as ``beaconloc ros2`` in a subprocess on a
+``python -m bench.bench_ros2 [--seconds S] [--realtime-priority N]``. The node runs as ``beaconloc ros2`` in a subprocess on a
 random domain id; this process is the ROS 2 side (scans best effort, odometry, TF, as drivers publish them,
 paced in real time) and reads back the poses. Two runs:
 
@@ -90,10 +90,14 @@ def _scan(sc, t, frame="laser"):
                         [float(r) for r in sc.ranges], [])
 
 
+#: Extra options of every node this benchmark starts (``--realtime-priority N``: main's flag).
+NODE_ARGS: list = []
+
+
 def _node(domain, *args):
     env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", "ROS_DOMAIN_ID")}
     return subprocess.Popen([sys.executable, "-m", "beaconloc.jobs.cli", "ros2", "--domain-id", str(domain),
-                             "--no-status", "--timeout", "10", "--map", ASYM5, *args],
+                             "--no-status", "--timeout", "10", "--map", ASYM5, *NODE_ARGS, *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
@@ -231,7 +235,12 @@ def machine_cold(pause: float = 0.05, n: int = 100) -> tuple:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the drive (s)")
+    ap.add_argument("--realtime-priority", type=int, default=None,
+                    help="run the node with --realtime-priority N (SCHED_FIFO; needs the permission)")
     a = ap.parse_args()
+    if a.realtime_priority is not None:
+        NODE_ARGS[:] = ["--realtime-priority", str(a.realtime_priority)]
+        print(f"node: --realtime-priority {a.realtime_priority} (SCHED_FIFO)", flush=True)
     j = machine_jitter()
     print(f"machine: a fixed {j[0]:.2f} ms workload takes p99 {j[1]:.2f} ms of CPU time, {j[3]:.2f} ms wall "
           f"(p50 {j[2]:.2f} ms): the floor of any p99 here", flush=True)

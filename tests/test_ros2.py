@@ -729,3 +729,66 @@ def test_scan_stamp_checks():
         Ros2Config(scan_stamp="auto").check()
     with pytest.raises(ValueError, match="--scan-offset: expected seconds within"):
         Ros2Config(scan_offset=2.0).check()
+
+
+def test_realtime_priority_checks_and_refusal(tmp_path, monkeypatch):
+    for bad in (0, 100, True, 5.0, "50"):
+        with pytest.raises(ValueError, match=r"--realtime-priority: expected a SCHED_FIFO priority 1..99"):
+            Ros2Config(realtime_priority=bad).check()
+    p = tmp_path / "p.yaml"
+    p.write_text("beaconloc:\n  ros__parameters:\n    realtime_priority: 40\n")
+    assert load_params(p) == ({"realtime_priority": 40}, [])
+    p.write_text("beaconloc:\n  ros__parameters:\n    realtime_priority: 40.5\n")
+    with pytest.raises(ValueError, match=r"realtime_priority: expected a whole number, got 40.5"):
+        load_params(p)
+    import beaconloc.live.ros2 as R
+
+    def refuse(pid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(R.os, "sched_setscheduler", refuse)
+    with pytest.raises(ValueError, match=r"--realtime-priority 30: the system refused SCHED_FIFO .*rtprio.*"
+                                         r"`chrt -f 30`"):
+        R.set_realtime(30)
+
+
+def _fifo_allowed() -> bool:
+    """Whether this process may use SCHED_FIFO (root or an rtprio limit): probed on a short-lived thread."""
+    import threading
+
+    ok = []
+
+    def probe():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            ok.append(True)
+        except (PermissionError, AttributeError, OSError):
+            pass
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return bool(ok)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler") or not _fifo_allowed(),
+                    reason="SCHED_FIFO is not permitted to this user here (needs CAP_SYS_NICE or an rtprio limit)")
+def test_realtime_priority_puts_every_thread_of_the_node_under_sched_fifo():
+    """--realtime-priority 7: the node's main thread and the Cyclone DDS threads it started (receive, timed
+    events...) all run SCHED_FIFO at priority 7 while it answers scans, as under `chrt -f 7`."""
+    d = _domain()
+    m = load_map(ASYM5)
+    lidar = lidar_preset("simtwo")
+    sim = run(World.from_map(m), lidar, scenario=static_poses([[0.6, 0.4, 0.3]]), seed=2)
+    proc = _node(d, "--map", ASYM5, "--tracker", "none", "--laser-mount", "0,0,0", "--max-scans", "4",
+                 "--realtime-priority", "7")
+    peer = rp.Peer(d)
+    with _running(proc):
+        assert peer.wait_for_node(20)
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        policies = {t: (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+        for k in range(4):
+            peer.w_scan.write(rp.laser_scan(sim.scans[0], 20.0 + 0.1 * k))
+            time.sleep(0.1)
+        out, err = _finish(proc)
+    assert len(tids) >= 3, "the DDS threads should be there"   # main + Cyclone's receive / event threads
+    assert set(policies.values()) == {(os.SCHED_FIFO, 7)}, policies
+    assert "4 scans: ok 4" in out

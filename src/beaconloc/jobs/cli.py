@@ -660,6 +660,9 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
          scan_offset: Optional[float] = typer.Option(None, "--scan-offset", help="Seconds added to every scan "
                                                    "stamp after --scan-stamp: a driver's delay, e.g. the offset "
                                                    "localize --scan-stamp auto learned from a bag of it."),
+         realtime_priority: Optional[int] = typer.Option(None, "--realtime-priority", help="Run the node's threads "
+                                                         "under SCHED_FIFO at this priority (1..99, as chrt -f; "
+                                                         "needs CAP_SYS_NICE or an rtprio limit)."),
          max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
          timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a scan."),
          status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
@@ -689,7 +692,8 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
                      tracker=tracker, initial_pose=parse_triplet(initial_pose, "--initial-pose"),
                      laser_mount=parse_triplet(laser_mount, "--laser-mount"),
                      transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma,
-                     node_name=node_name, ros_distro=ros_distro, scan_stamp=scan_stamp, scan_offset=scan_offset)
+                     node_name=node_name, ros_distro=ros_distro, scan_stamp=scan_stamp, scan_offset=scan_offset,
+                     realtime_priority=realtime_priority)
         values.update({k: v for k, v in given.items() if v is not None})
         res = run_ros2(Ros2Config(**values), status=status, max_scans=max_scans, timeout=timeout)
     except ValueError as e:

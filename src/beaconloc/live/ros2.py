@@ -76,6 +76,8 @@ _DISTRO = re.compile(r"[A-Za-z]+")
 ODOM_HOLD = 0.1
 #: How long a scan may wait for the odometry that covers it (s) before it is localized without.
 ODOM_WAIT = 0.1
+#: Seconds between two refreshes of the status line (rich's Live draws at 4 Hz).
+STATUS_PERIOD = 0.25
 #: Seconds of /tf history kept per frame (tf2's default buffer length).
 TF_CACHE = 10.0
 
@@ -181,6 +183,7 @@ class Ros2Config:
     scan_stamp: str = "first"                # what a LaserScan's stamp marks: its first ray (ROS) or its last
     scan_offset: float = 0.0                 # s added to every scan stamp after that (a driver's known delay)
     ros_distro: Optional[str] = None         # its Gid layout (humble: 24 bytes, later: 16); None: $ROS_DISTRO
+    realtime_priority: Optional[int] = None  # SCHED_FIFO priority 1..99 of the node's threads; None: as started
 
     def check(self) -> "Ros2Config":
         if not (isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232):
@@ -214,6 +217,9 @@ class Ros2Config:
         if self.ros_distro is not None and not _DISTRO.fullmatch(self.ros_distro):
             raise ValueError(f"--ros-distro: expected a distribution name such as humble or jazzy, "
                              f"got {self.ros_distro!r}")
+        p = self.realtime_priority
+        if p is not None and not (isinstance(p, int) and not isinstance(p, bool) and 1 <= p <= 99):
+            raise ValueError(f"--realtime-priority: expected a SCHED_FIFO priority 1..99, got {p!r}")
         for name in ("initial_pose", "laser_mount"):
             v = getattr(self, name)
             if v is not None and (len(v) != 3 or not all(math.isfinite(float(e)) for e in v)):
@@ -227,7 +233,7 @@ AMCL_PARAMS = {"base_frame_id": "base_frame", "odom_frame_id": "odom_frame", "gl
                "tf_broadcast": "tf_broadcast"}
 #: beaconloc's own parameters accepted in the same file.
 OWN_PARAMS = {"map", "tracker", "laser_mount", "odom_topic", "pose_topic", "domain_id", "range_sigma", "lidar",
-              "odom_error", "interface", "node_name", "ros_distro", "scan_stamp", "scan_offset"}
+              "odom_error", "interface", "node_name", "ros_distro", "scan_stamp", "scan_offset", "realtime_priority"}
 
 
 def load_params(path) -> Tuple[dict, List[str]]:
@@ -273,7 +279,7 @@ def load_params(path) -> Tuple[dict, List[str]]:
             t = str(types[name])
             if name == "transform_tolerance" or name in ("range_sigma", "odom_error", "scan_offset"):
                 v = num(k, v)
-            elif name == "domain_id":
+            elif name in ("domain_id", "realtime_priority"):
                 v = num(k, v, integer=True)
             elif name == "tf_broadcast":
                 if not isinstance(v, bool):
@@ -875,6 +881,49 @@ class Ros2Node:
                 + (f" error: {self.last_error}" if self.last_error and (f is None or f.status == "no_fix") else ""))
 
 
+def _threads() -> List[int]:
+    """The thread ids of this process (Linux: /proc/self/task; elsewhere just this one, 0)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
+def set_realtime(priority: int) -> Dict[int, tuple]:
+    """Put every thread of this process under SCHED_FIFO at ``priority`` (1..99), as ``chrt -a -f`` does;
+    threads started afterwards (Cyclone DDS's receive and timer threads, created when the node opens)
+    inherit it. A scan then preempts every ordinary process at once instead of queueing behind them on a
+    busy computer (the LiDAR driver, Nav2, a compiler). Returns each thread's previous (policy, priority),
+    for :func:`restore_scheduling`. Refused (no CAP_SYS_NICE and no rtprio limit), or not Linux: ValueError
+    saying how to permit it, nothing changed."""
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError("--realtime-priority: SCHED_FIFO is a Linux scheduling policy; not available here")
+    old: Dict[int, tuple] = {}
+    try:
+        for tid in _threads():
+            try:
+                before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:   # a thread that ended meanwhile
+                continue
+            old[tid] = before
+    except PermissionError:
+        restore_scheduling(old)
+        raise ValueError(f"--realtime-priority {priority}: the system refused SCHED_FIFO (it needs CAP_SYS_NICE "
+                         f"or an rtprio limit of at least {priority}: `ulimit -r`, a line `<user> - rtprio 98` in "
+                         f"/etc/security/limits.conf; or start the node under `chrt -f {priority}`)") from None
+    return old
+
+
+def restore_scheduling(old: Dict[int, tuple]) -> None:
+    """Undo :func:`set_realtime` on the threads it changed that still run (``old``: what it returned)."""
+    for tid, (policy, prio) in old.items():
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
+        except OSError:
+            pass
+
+
 def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = None,
              timeout: Optional[float] = None, settings: Optional[LocalizerSettings] = None,
              on_ready=None) -> Ros2Result:
@@ -890,6 +939,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     node = Ros2Node(cfg, settings)
     con = _console()
     interrupted = False
+    # before open(): Cyclone's threads, started there, inherit the policy (as under chrt)
+    old_sched = None if cfg.realtime_priority is None else set_realtime(cfg.realtime_priority)
     try:
         node.open()
         con.print(f"ROS 2 node on DDS domain {cfg.domain_id} ({node.config_source}): {cfg.scan_topic} -> "
@@ -897,14 +948,16 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
                   highlight=False)
         if on_ready is not None:
             on_ready(node)
-        last = time.monotonic()
+        last = shown = time.monotonic()
         with _status_live(con, node.status_line(), status) as live:
             while True:
                 n = node.spin_once(0.1)
                 now = time.monotonic()
                 if n:
                     last = now
-                    live.update(Text(node.status_line()))
+                    if status and now - shown >= STATUS_PERIOD:   # percentiles over 10,000 scans: not per scan
+                        shown = now
+                        live.update(Text(node.status_line()))
                 if max_scans is not None and node.n_scans >= max_scans:
                     break
                 if timeout is not None and now - last >= timeout:
@@ -913,6 +966,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
         interrupted = True
     finally:
         node.close()
+        if old_sched is not None:
+            restore_scheduling(old_sched)
     c, lat = node.counts, node.latency_ms()
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
