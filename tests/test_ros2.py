@@ -792,3 +792,23 @@ def test_realtime_priority_puts_every_thread_of_the_node_under_sched_fifo():
     assert len(tids) >= 3, "the DDS threads should be there"   # main + Cyclone's receive / event threads
     assert set(policies.values()) == {(os.SCHED_FIFO, 7)}, policies
     assert "4 scans: ok 4" in out
+
+
+def test_odom_base_prefers_tf_and_names_what_is_missing():
+    """map -> odom's odometry: /tf's odom -> base_link when /tf has it, else /odom's (held ODOM_HOLD s past
+    its last sample); neither: None and a no_odom error naming the missing frame."""
+    node = ros2.Ros2Node(Ros2Config(map=ASYM5))
+    assert node._odom_base(5.0) is None
+    assert node.errors == {"no_odom": 1}
+    assert "no odom -> base_link at the scan's stamp 5.000000 s on /tf or /odom (no frame 'odom' in the " \
+           "transforms; frames: (none)): map -> odom not updated" == node.last_error
+    node.odom.add("odom", "base_link", 4.9, 1.0, 2.0, 0.5)
+    node.odom.add("odom", "base_link", 5.1, 1.2, 2.0, 0.5)
+    np.testing.assert_allclose(node._odom_base(5.0), [1.1, 2.0, 0.5], atol=1e-12)
+    assert node._odom_base(5.25) is None and "known from 4.900000 to 5.100000 s" in node.last_error
+    node.tf.add("odom", "base_link", 5.0, -3.0, 0.0, 0.0)   # /tf has it too: the tree Nav2 uses wins
+    np.testing.assert_allclose(node._odom_base(5.0), [-3.0, 0.0, 0.0], atol=1e-12)
+    node2 = ros2.Ros2Node(Ros2Config(map=ASYM5))
+    node2.tf.add("odom", "chassis", 5.0, 0.0, 0.0, 0.0)
+    assert node2._odom_base(5.0) is None
+    assert "(no frame 'base_link' in the transforms; frames: chassis, odom)" in node2.last_error

@@ -712,20 +712,19 @@ class Ros2Node:
         odom, base = _name(self.cfg.odom_frame), _name(self.cfg.base_frame)
         if odom == base:
             return np.zeros(3)
-        first = None     # why /tf (else /odom) had none: an error, or the buffer missing a frame
+        why = None    # the first lookup error of a buffer holding both frames, else /tf's missing frame
         for buf in (self.tf, self.odom):    # /tf first: the tree Nav2 uses
-            if base not in buf or odom not in buf:   # the lookup's error, without raising it per scan
-                first = buf if first is None else first
+            if base not in buf or odom not in buf:   # (without raising and catching a TFError per scan)
                 continue
             try:
                 return buf.lookup(odom, base, stamp, tolerance=ODOM_HOLD)
             except TFError as e:
-                first = str(e) if first is None else first
-        if isinstance(first, TransformBuffer):
-            first = (f"no frame {odom if odom not in first else base!r} in the transforms; frames: "
-                     f"{', '.join(first.frames()) or '(none)'}")
+                why = why or str(e)
+        if why is None:
+            why = (f"no frame {odom if odom not in self.tf else base!r} in the transforms; frames: "
+                   f"{', '.join(self.tf.frames()) or '(none)'}")
         self._error("no_odom", f"no {odom} -> {base} at the scan's stamp {stamp:.6f} s on /tf or "
-                    f"{self.cfg.odom_topic} ({first}): map -> odom not updated")
+                    f"{self.cfg.odom_topic} ({why}): map -> odom not updated")
         return None
 
     def _engine_for(self, scan: Scan, mount) -> _Engine:
