@@ -12,6 +12,7 @@ void bind_identify(nb::module_& m);
 void bind_ekf(nb::module_& m);
 void bind_pipeline(nb::module_& m);
 void bind_deskew(nb::module_& m);
+void bind_tracker(nb::module_& m);
 
 NB_MODULE(_core, m) {
   m.doc() = "beaconloc compiled core (C++17)";
@@ -27,4 +28,5 @@ NB_MODULE(_core, m) {
   bind_ekf(m);
   bind_pipeline(m);
   bind_deskew(m);
+  bind_tracker(m);
 }

@@ -6,6 +6,7 @@
 #include "beaconloc/raycast.hpp"
 #include "beaconloc/detect.hpp"
 #include "beaconloc/deskew.hpp"
+#include "beaconloc/tracker_step.hpp"
 #include "beaconloc/solve.hpp"
 #include "beaconloc/identify.hpp"
 #include "beaconloc/associate.hpp"

@@ -514,6 +514,12 @@ class Tracker:
     ``map``: a :class:`beaconloc.model.maps.Map`; ``lidar``: its LidarModel (fan, noise, T_base_laser);
     ``odometry``: (M, 6) / (M, 3) array, an :class:`OdometryTrack`, or None."""
 
+    #: True: the deskew of a scan on the odometry and each hypothesis's inflate -> associate -> update ->
+    #: condition -> miss count run as one compiled call each (beaconloc/tracker_step.hpp); False: the
+    #: same maths as separate numpy and compiled calls (the reference tests/test_tracker_reference.py
+    #: compares the rows with).
+    _fused = True
+
     def __init__(self, map: Map, lidar: LidarModel, settings: Optional[TrackerSettings] = None,
                  odometry=None, initial_pose=None, initial_cov=None):
         self.map = map
@@ -692,6 +698,13 @@ class Tracker:
                                np.ascontiguousarray(scan.time_increment * k))
         return self._fan_cache[1], self._fan_cache[2]
 
+    def _deskew_on_odometry(self, scan: Scan) -> bool:
+        """True when :meth:`_ray_poses` takes the scan's ray poses from the odometry."""
+        od = self.odometry
+        if not (self.deskew and scan.time_increment > 0) or od is None or not od.covers(scan.stamp, scan.stamp):
+            return False
+        return self._velocity is None or od.covers(scan.stamp, scan.stamp + scan.time_increment * scan.n_rays)
+
     def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
         """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
         it covers the scan, else from the tracked constant velocity, else None (no deskew)."""
@@ -749,6 +762,19 @@ class Tracker:
                                                          bool(self.lidar.full_circle), self._core_detector))
         obs = scan_observations(det)
         if not len(obs):
+            return det, obs
+        if self._fused and self._deskew_on_odometry(scan):
+            # the common path in one compiled call (beaconloc::deskew_detections): the same rows as below
+            od, (kd, kt) = self.odometry, self.odometry_scale
+            st, nz = self.settings, self.settings.odometry_noise
+            obs, rel_rays, qt, qth = _core.tracker_deskew(
+                z, ii if ii is not None and ii.size == scan.n_rays else None, float(scan.angle_min),
+                float(scan.angle_increment), times, od.t, *od.columns(), float(scan.stamp), kd, kt, obs,
+                det.time_offset, np.ascontiguousarray(det.first_ray, dtype=np.int32),
+                np.ascontiguousarray(det.last_ray, dtype=np.int32), self.T_base_laser, self._core_detector, True,
+                st.robot.wheel_base, nz.k_left, nz.k_right, st.systematic)
+            self._rel_rays = (scan.stamp, rel_rays)
+            self._shared = (scan.stamp, qt, qth)
             return det, obs
         rel = self._ray_poses(scan, det.time_offset)
         if rel is None:
@@ -937,9 +963,24 @@ class Tracker:
         nis_of = {}
         check = None        # the scan as negative information sees it (_check_scan), when needed
         shared = self._shared_q(stamp) if n else None
+        view = self._view() if n and self._fused else None
         for h in self.hyps:
-            if n:
-                prior = self._inflate(h, shared)
+            missed = None
+            r = None
+            if n and self._fused:   # inflate, associate, update, condition, miss count: one compiled call
+                r = _core.tracker_step_hypothesis(h.ekf.core, obs, self.beacons_xy, self.T_base_laser, s.gate,
+                                                  shared is not None, *(self._shared[1:] if shared is not None
+                                                                          else (0.0, 0.0)),
+                                                  len(self.hyps) == 1, *view)
+            if r is not None and not r[0]:
+                _, _, used, used_nis, missed, lm, used_ok, nis_used, seen = r
+                if len(self.hyps) == 1:
+                    self._fix_obs = (stamp, obs, lm, used_ok)
+                h.score += used_nis + s.gate * (n - used)
+                nis_of[id(h)] = nis_used
+            elif n:
+                # r: contradicted in the compiled call, the filter left inflated as _inflate leaves it
+                prior = self._inflate(h, shared) if r is None else (None if shared is None else (r[2], r[3], shared))
                 a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
                 if len(self.hyps) == 1 and self._contradicted(int(np.count_nonzero(a.beacon >= 0)), n):
                     # most detections fail the gate: a tracking failure when the scan explains more
@@ -968,7 +1009,7 @@ class Tracker:
             else:
                 used = 0
                 seen = np.zeros(0, int)
-            h.score += s.miss_penalty * self._n_missed(h, seen)
+            h.score += s.miss_penalty * (self._n_missed(h, seen) if missed is None else missed)
             if len(self.hyps) > 1:
                 if check is None:
                     check = self._check_scan(scan)
@@ -1030,6 +1071,13 @@ class Tracker:
         if not r.ok[0] or not np.all(np.isfinite(r.cov[0])):
             return None
         return f[0], r.pose[0], r.cov[0]
+
+    def _view(self) -> tuple:
+        """The clear-view bounds of :meth:`_n_missed` (range_lo, range_hi, full_circle, bearing_lo, bearing_hi)."""
+        lid = self.lidar
+        lo, hi = sorted((lid.angle_min, lid.angle_max))
+        return (lid.range_min + 0.05, min(lid.range_max, self.settings.visible_range), bool(lid.full_circle),
+                lo + 0.05, hi - 0.05)
 
     def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
         """Q_delta (3x3, map frame) of the scan at ``stamp`` (its deskew error shared by all detections), or
