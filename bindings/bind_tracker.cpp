@@ -137,6 +137,45 @@ void bind_tracker(nb::module_& m) {
       "(observations (k, 5), rel_rays (n, 3), qt, qth).");
 
   m.def(
+      "tracker_predict",
+      [](nb::list ekfs, In1 t, In1 x, In1 y, In1 th, double t0, double t1, double wheel_base, double k_left,
+         double k_right, double var_floor, double q_p, double q_th, double max_gap, double max_speed,
+         double max_omega, double systematic, double k_d, double k_th, double var_k_d, double var_k_th) {
+        const size_t mm = t.shape(0);
+        need(x.shape(0) == mm && y.shape(0) == mm && th.shape(0) == mm, "t, x, y and theta must have the same length");
+        need(mm >= 2, "the odometry track needs at least two samples");
+        std::vector<Ekf*> filters;
+        for (nb::handle h : ekfs) filters.push_back(&nb::cast<Ekf&>(h));
+        IntervalModel md;
+        md.segments.wheel_base = wheel_base;
+        md.segments.wheel = {k_left, k_right, var_floor};
+        md.segments.random_walk_position = q_p;
+        md.segments.random_walk_heading = q_th;
+        md.segments.max_gap = max_gap;
+        md.segments.max_speed = max_speed;
+        md.segments.max_omega = max_omega;
+        md.systematic = systematic;
+        md.k_d = k_d;
+        md.k_th = k_th;
+        md.var_k_d = var_k_d;
+        md.var_k_th = var_k_th;
+        Pose2 odom{};
+        bool have = false;
+        // with the GIL held: the filters are Python objects that other threads may use
+        const int jumps = predict_interval(filters.data(), static_cast<int>(filters.size()), t.data(), x.data(),
+                                           y.data(), th.data(), static_cast<int>(mm), t0, t1, md, &odom, &have);
+        if (!have) return nb::make_tuple(jumps, nb::none());
+        return nb::make_tuple(jumps, nb::make_tuple(odom.x, odom.y, odom.theta));
+      },
+      nb::arg("ekfs"), nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("t0"), nb::arg("t1"),
+      nb::arg("wheel_base"), nb::arg("k_left"), nb::arg("k_right"), nb::arg("var_floor"),
+      nb::arg("random_walk_position"), nb::arg("random_walk_heading"), nb::arg("max_gap"), nb::arg("max_speed"),
+      nb::arg("max_omega"), nb::arg("systematic"), nb::arg("k_d"), nb::arg("k_th"), nb::arg("var_k_d"),
+      nb::arg("var_k_th"),
+      "The tracker's prediction of every Ekf over one scan interval (tracker_step.hpp predict_interval). "
+      "Returns (jumps, the track's pose (x, y, theta) at t1 when Q_sys applied, else None).");
+
+  m.def(
       "tracker_step_hypothesis",
       [](Ekf& e, In2 obs, In2 beacons, In1 mount, double gate, bool has_q, double qt, double qth,
          bool check_contradiction, double range_lo, double range_hi, bool full_circle, double bearing_lo,

@@ -177,4 +177,93 @@ HypothesisScan step_hypothesis(Ekf& ekf, const Observation* obs, int n, const Ve
   return out;
 }
 
+namespace {
+/// The constant-curvature increment (dx, dy, dtheta) of arc length d turning by dth.
+Pose2 arc(double d, double dth) {
+  const double h = 0.5 * dth;
+  const double chord = d * (std::fabs(h) > 1e-9 ? std::sin(h) / h : 1.0);
+  return {chord * std::cos(h), chord * std::sin(h), dth};
+}
+
+/// x <- x c (c in the robot frame; none: no move) and P <- F P F^T + qd g1 g1^T + qt g2 g2^T with
+/// F = I + u e_3^T, u = (-dy, dx, 0), (dx, dy) = R(theta) (cx, cy) (the heading is not wrapped here).
+void move_and_inflate(Ekf& e, const Pose2* c, const double g1[3], double qd, const double g2[3], double qt) {
+  Pose2 x = e.pose();
+  const Cov3& P = e.cov();
+  double ux = 0.0, uy = 0.0;
+  if (c) {
+    const double ct = std::cos(x.theta), st = std::sin(x.theta);
+    const double dx = ct * c->x - st * c->y, dy = st * c->x + ct * c->y;
+    x = {x.x + dx, x.y + dy, x.theta + c->theta};
+    ux = -dy;
+    uy = dx;
+  }
+  const double p3[3] = {P(0, 2), P(1, 2), P(2, 2)};
+  const double u[3] = {ux, uy, 0.0};
+  Cov3 out;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      out(i, j) = P(i, j) + u[i] * p3[j] + p3[i] * u[j] + p3[2] * u[i] * u[j] + qd * g1[i] * g1[j] +
+                  qt * g2[i] * g2[j];
+  e.reset(x, out);
+}
+}  // namespace
+
+int predict_interval(Ekf* const* ekfs, int n_ekfs, const double* t, const double* x, const double* y,
+                     const double* th, int m, double t0, double t1, const IntervalModel& model, Pose2* odom_t1,
+                     bool* have_odom) {
+  if (m < 2) throw std::invalid_argument("predict_interval: the odometry track needs at least two samples");
+  if (n_ekfs < 0 || (n_ekfs > 0 && !ekfs) || !odom_t1 || !have_odom)
+    throw std::invalid_argument("predict_interval: null buffer");
+  *have_odom = false;
+  std::vector<double> th0(n_ekfs);
+  for (int i = 0; i < n_ekfs; ++i) th0[i] = ekfs[i]->pose().theta;
+  SegmentModel sm = model.segments;
+  sm.systematic = 0.0;
+  std::vector<OdometrySegment> seg;
+  odometry_segments(t, x, y, th, m, t0, t1, seg);
+  int jumps = 0;
+  for (int i = 0; i < n_ekfs; ++i) {
+    const int j = predict_segments(*ekfs[i], seg.data(), static_cast<int>(seg.size()), sm);
+    if (i == 0) jumps = j;
+  }
+  const double s = model.systematic, kd = model.k_d, kt = model.k_th;
+  const bool scaled = kd != 1.0 || kt != 1.0;
+  if (!(s > 0 || scaled || model.var_k_d > 0 || model.var_k_th > 0)) return jumps;
+  // Q_sys on the whole interval's arc: a scale error is the same on every segment
+  const double q[2] = {t0, t1};
+  Pose2 p[2];
+  interpolate_pose_track(t, x, y, th, m, q, 2, p);
+  *odom_t1 = p[1];
+  *have_odom = true;
+  const double c0 = std::cos(p[0].theta), s0 = std::sin(p[0].theta);
+  const double ex = p[1].x - p[0].x, ey = p[1].y - p[0].y;
+  const double rx = c0 * ex + s0 * ey, ry = -s0 * ex + c0 * ey;
+  double dth = p[1].theta - p[0].theta;
+  double half = 0.5 * dth;
+  const double chord = std::hypot(rx, ry);
+  double d = std::copysign(chord * (std::fabs(half) > 1e-9 ? half / std::sin(half) : 1.0), rx);
+  if (!(std::isfinite(d) && chord / (t1 - t0) <= sm.max_speed && std::fabs(dth) / (t1 - t0) <= sm.max_omega))
+    return jumps;
+  Pose2 c;
+  if (scaled) {  // the learned scale: move each filter by arc(d, dth)^-1 arc(k_d d, k_th dth)
+    const Pose2 a = arc(d, dth), b = arc(kd * d, kt * dth);
+    const double ca = std::cos(a.theta), sa = std::sin(a.theta);
+    const double bx = b.x - a.x, by = b.y - a.y;
+    c = {ca * bx + sa * by, -sa * bx + ca * by, b.theta - a.theta};
+    half = 0.5 * kt * dth;
+    d = kd * d;
+    dth = kt * dth;
+  }
+  const double s2 = s * s;
+  const double qd = (s2 + model.var_k_d) * d * d, qt = (s2 + model.var_k_th) * dth * dth;
+  for (int i = 0; i < n_ekfs; ++i) {
+    // G = d(pose)/d(d, dth) at the arc's mid heading (th0: the heading before the move)
+    const double ca = std::cos(th0[i] + half), sa = std::sin(th0[i] + half);
+    const double g1[3] = {ca, sa, 0.0}, g2[3] = {-0.5 * d * sa, 0.5 * d * ca, 1.0};
+    move_and_inflate(*ekfs[i], scaled ? &c : nullptr, g1, qd, g2, qt);
+  }
+  return jumps;
+}
+
 }  // namespace beaconloc

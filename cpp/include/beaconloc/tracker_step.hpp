@@ -82,4 +82,22 @@ HypothesisScan step_hypothesis(Ekf& ekf, const Observation* obs, int n, const Ve
                                const Pose2& T_base_laser, double gate_chi2, bool has_q, double qt, double qth,
                                bool check_contradiction, const ViewModel& view);
 
+/// The tracker's odometry prediction of one scan interval (Tracker._predict_odometry): the segment model
+/// (wheel arcs, gaps, jumps; its own systematic share 0), then Q_sys = diag((s^2 + var_k_d) d^2, (s^2 +
+/// var_k_th) dth^2) on the interval's whole arc (d, dth) and, with a learned scale, the move arc(d, dth)^-1
+/// arc(k_d d, k_th dth) (the arc's (d, dth) then scaled).
+struct IntervalModel {
+  SegmentModel segments{};  ///< its systematic is ignored (0): the share is applied per interval
+  double systematic = 0.01; ///< s
+  double k_d = 1.0, k_th = 1.0;          ///< the learned odometry scale
+  double var_k_d = 0.0, var_k_th = 0.0;  ///< its variances
+};
+
+/// Predicts every filter from t0 to t1 on the pose track (t, x, y, th)[0..m), m >= 2; returns the number of
+/// segments applied as jumps (counted once). When the interval's Q_sys applies (s > 0, a scale != 1 or a
+/// scale variance > 0) writes the track's pose at t1 to *odom_t1 and sets *have_odom (else false).
+int predict_interval(Ekf* const* ekfs, int n_ekfs, const double* t, const double* x, const double* y,
+                     const double* th, int m, double t0, double t1, const IntervalModel& model, Pose2* odom_t1,
+                     bool* have_odom);
+
 }  // namespace beaconloc

@@ -592,6 +592,16 @@ class Tracker:
         number of segments not applied as jumps."""
         s, od = self.settings, self.odometry
         nz = s.odometry_noise
+        if self._fused:    # the same maths in one compiled call (beaconloc::predict_interval)
+            kd, kt = self.odometry_scale
+            vd, vt = self.odometry_scale_var
+            jumps, at = _core.tracker_predict([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
+                                              s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor,
+                                              s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
+                                              s.max_speed, s.max_omega, s.systematic, kd, kt, vd, vt)
+            if at is not None:
+                self._odom_at = (t1, at)
+            return int(jumps)
         th0 = [float(e.pose[2]) for e in ekfs]
         jumps, _ = _core.predict_track([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
                                        s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, 0.0,
@@ -754,8 +764,10 @@ class Tracker:
         and run segmentation needs the rays in order; runs are found on the raw scan (the motion over a
         beacon's few rays does not split or merge runs), then fitted on deskewed rays.
         The deskewed rows get the odometry's own error over their time offset (module docstring)."""
-        # beaconloc.pipeline.detect.detect(scan, ...) with the scan normalised once and the fan cached
-        z = scan.normalized_ranges()
+        # beaconloc.pipeline.detect.detect(scan, ...) with the scan normalised once (the compiled twin of
+        # Scan.normalized_ranges) and the fan cached
+        z = _core.normalize_ranges(np.ascontiguousarray(scan.ranges, dtype=np.float64), float(scan.range_min),
+                                   float(scan.range_max))
         angles, times = self._fan(scan)
         ii = np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size else None
         det = Detections._from_core(_core.detect_beacons(z, angles, ii, times if scan.time_increment else None,
@@ -872,8 +884,8 @@ class Tracker:
 
     def _position_std(self, h: _Hyp) -> float:
         """sqrt of the largest eigenvalue of the 2x2 position covariance (closed form)."""
-        c = h.ekf.cov
-        a, d, b = float(c[0, 0]), float(c[1, 1]), 0.5 * (float(c[0, 1]) + float(c[1, 0]))
+        c = h.ekf.cov.tolist()
+        a, d, b = c[0][0], c[1][1], 0.5 * (c[0][1] + c[1][0])
         lam = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
         return math.sqrt(max(lam, 0.0))
 
@@ -1119,7 +1131,7 @@ class Tracker:
     def _lambda_rays(self) -> float:
         """lambda_r of the module docstring from the ring of the last scans' ray chi-squares."""
         m = min(self._n_rays, self._rays.shape[0])
-        chi2, dof = self._rays[:m].sum(axis=0) if m else (0.0, 0.0)
+        chi2, dof = self._rays[:m].sum(axis=0).tolist() if m else (0.0, 0.0)
         return chi2 / dof if dof > 0 and chi2 > chi2_quantile(0.95, dof) else 1.0
 
     def _learn_rays(self, det: Detections) -> None:
@@ -1140,14 +1152,14 @@ class Tracker:
         """Add the best hypothesis's used NIS values to lambda_S's window and re-estimate lambda_S (module
         docstring)."""
         w = self._q.size
-        for v in np.asarray(nis, float):
+        for v in (nis.tolist() if isinstance(nis, np.ndarray) else nis):
             if math.isfinite(v):
                 self._q[self._n_q % w] = 0.5 * v
                 self._n_q += 1
         m = min(self._n_q, w)
         if m < 10:
             return
-        q_bar = float(np.mean(self._q[:m])) / self._c_gate
+        q_bar = sum(self._q[:m].tolist()) / m / self._c_gate     # np.mean, on floats
         self.cov_scale = max(q_bar if 2 * m * q_bar > chi2_quantile(0.95, 2 * m) else 1.0, 1.0)
 
     def _row(self, stamp, events, n_det, fresh=False, unconfirmed=False) -> TrackRow:
@@ -1173,7 +1185,8 @@ class Tracker:
             if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
                 dt = stamp - self._last_ok[0]
                 rel = _relative(self._last_ok[1], p)
-                v = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt), float(_wrap(rel[2]) / dt))
+                rx, ry, rt = rel.tolist()
+                v = (math.copysign(math.hypot(rx, ry), rx) / dt, ((rt + math.pi) % (2 * math.pi) - math.pi) / dt)
                 if self._velocity is not None:
                     # exponential smoothing over velocity_tau: the difference of two noisy poses is a noisy
                     # velocity, and it deskews the next scan, whose pose gives the next difference: unsmoothed,
@@ -1189,8 +1202,8 @@ class Tracker:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
                             "no_fix", nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
                             cov_scale=self.cov_scale)
-        return TrackRow(stamp, float(p[0]), float(p[1]), float(p[2]), float(c[0, 0]), float(c[1, 1]), float(c[2, 2]),
-                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
+        (px, py, pt), cl = p.tolist(), c.tolist()
+        return TrackRow(stamp, px, py, pt, cl[0][0], cl[1][1], cl[2][2], int(best.n_used), status, nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
                         cov_scale=self.cov_scale)
 
     @property
