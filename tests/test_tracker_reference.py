@@ -2,7 +2,9 @@
 
 Each ``_ref_*`` below is the code as it was before the speed-up (kept here as the reference): the
 rays' chi-square ring with numpy reductions, ``_relative`` and ``OdometryTrack.pose_at`` with numpy on one pose pair, ``as_pose`` through
-numpy's checks, ``_inflate`` with copies. Property tests compare each with its replacement on random
+numpy's checks, ``_inflate`` with copies; ``Tracker._fused = False``: the deskew, the prediction's Q_sys
+and each hypothesis's inflate -> associate -> update -> condition as separate numpy / compiled calls
+instead of one compiled call each (beaconloc/tracker_step.hpp). Property tests compare each with its replacement on random
 input, and a simulated 20 Hz drive runs the tracker with all references patched in against the tracker
 as it is: every row (pose, full covariance, beacons used, noise and covariance scales) equal to 1e-12.
 """
@@ -116,11 +118,57 @@ def test_tracker_rows_equal_the_reference_code_on_a_drive(monkeypatch):
         mp.setattr(T, "_relative", _ref_relative)
         mp.setattr(ekf_mod, "as_pose", _ref_as_pose)
         mp.setattr(T, "as_pose", _ref_as_pose)
+        mp.setattr(T.Tracker, "_fused", False)     # the per-step maths as numpy + small compiled calls
         ref = _drive_rows(5, 6.0)
     assert len(fast) == len(ref) == 120
     assert sum(r.status == "ok" for r in fast) >= 100      # a real tracking run, not rows of no_fix
     for a, b in zip(fast, ref):
         assert (a.status, a.n_beacons, a.n_hypotheses, a.event) == (b.status, b.n_beacons, b.n_hypotheses, b.event)
+        np.testing.assert_allclose(a.pose, b.pose, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.cov, b.cov, rtol=1e-10, atol=1e-15)
+        assert abs(a.noise_scale - b.noise_scale) <= 1e-12 and abs(a.cov_scale - b.cov_scale) <= 1e-12
+
+
+def _rows(map_name: str, seed: int, seconds: float, fused: bool, odometry: bool = True, **settings):
+    m = load_map(map_name)
+    lidar = lidar_preset("simtwo").with_(scan_period=0.05, T_base_laser=(0.0, 0.0, math.pi))
+    sim = run(World.from_map(m), lidar, seconds=seconds, seed=seed)
+    odo = np.column_stack([sim.odometry[:, [0, 3, 4, 5]], np.zeros((len(sim.odometry), 2))]) if odometry else None
+    tr = T.Tracker(m, lidar, T.TrackerSettings(**settings), odometry=odo)
+    old = T.Tracker._fused
+    T.Tracker._fused = fused
+    try:
+        out = []
+        for sc in sim.scans:     # each row with its hypotheses' poses and scores, in pose order
+            row = tr.step(sc)
+            hyps = sorted(((h.ekf.pose.tolist(), h.score) for h in tr.hyps), key=lambda p: p[0])
+            out.append((row, hyps))
+        return out
+    finally:
+        T.Tracker._fused = old
+
+
+@pytest.mark.parametrize("map_name, seed, odometry, settings", [
+    ("robot-at-factory-lite-asym5", 7, True, {}),                          # held out (seed 5 was compared while writing)
+    ("robot-at-factory-lite-asym5", 11, True, {"estimate_scale": True}),  # the learned scale moves the prediction
+    ("robot-at-factory-lite-asym5", 7, False, {}),                         # no odometry: velocity deskew, fused update
+    ("robot-at-factory-lite", 3, True, {}),                                # the symmetric field: two hypotheses
+])
+def test_fused_step_gives_the_rows_of_the_numpy_path(map_name, seed, odometry, settings):
+    fast = _rows(map_name, seed, 5.0, True, odometry, **settings)
+    ref = _rows(map_name, seed, 5.0, False, odometry, **settings)
+    assert sum(r.status != "no_fix" for r, _ in fast) >= 80     # tracking, not rows of no_fix
+    if map_name == "robot-at-factory-lite":
+        assert any(r.n_hypotheses == 2 for r, _ in fast)         # the multi-hypothesis path ran
+    for (a, ha), (b, hb) in zip(fast, ref):
+        assert (a.status, a.n_beacons, a.n_hypotheses, a.event, a.n_detections) == \
+            (b.status, b.n_beacons, b.n_hypotheses, b.event, b.n_detections)
+        assert len(ha) == len(hb)
+        for (pa, sa), (pb, sb) in zip(ha, hb):
+            np.testing.assert_allclose(pa, pb, rtol=1e-12, atol=1e-12)
+            assert abs(sa - sb) <= 1e-9 * max(1.0, abs(sb))
+        if a.status == "ambiguous":
+            continue     # exact twins (a symmetric field) tie in score: rounding picks the row's one
         np.testing.assert_allclose(a.pose, b.pose, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a.cov, b.cov, rtol=1e-10, atol=1e-15)
         assert abs(a.noise_scale - b.noise_scale) <= 1e-12 and abs(a.cov_scale - b.cov_scale) <= 1e-12
