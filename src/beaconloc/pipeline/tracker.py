@@ -115,7 +115,12 @@ Life of the tracker
                   True) with odometry, or with the tracked velocity without it. The per-scan work runs
                   in C++: the rays' poses (beaconloc::relative_pose_track), the refit of every beacon
                   (beaconloc::refit_deskewed) and the prediction over the odometry segments
-                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py.
+                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py. On
+                  odometry the deskew with its error terms (beaconloc::deskew_detections), the
+                  interval's prediction with Q_sys (beaconloc::predict_interval) and each hypothesis's
+                  inflate -> associate -> update -> condition -> miss count (beaconloc::step_hypothesis)
+                  are one compiled call each; ``Tracker._fused = False`` runs the same maths as the
+                  separate calls (tests/test_tracker_reference.py compares the two).
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
 n_hypotheses, event, cov_xy, cov_xtheta, cov_ytheta, noise_scale, cov_scale - exactly the POSES.csv columns of
