@@ -10,6 +10,7 @@
 #include "beaconloc/identify.hpp"
 #include "beaconloc/associate.hpp"
 #include "beaconloc/ekf.hpp"
+#include "beaconloc/tracker_step.hpp"
 #include "beaconloc/pipeline.hpp"
 #include "beaconloc/refine.hpp"
 #include "beaconloc/visibility.hpp"

@@ -115,7 +115,12 @@ Life of the tracker
                   True) with odometry, or with the tracked velocity without it. The per-scan work runs
                   in C++: the rays' poses (beaconloc::relative_pose_track), the refit of every beacon
                   (beaconloc::refit_deskewed) and the prediction over the odometry segments
-                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py.
+                  (beaconloc::predict_segments); their numpy twins are in bench/bench_simtwo.py. On
+                  odometry the deskew with its error terms (beaconloc::deskew_detections), the
+                  interval's prediction with Q_sys (beaconloc::predict_interval) and each hypothesis's
+                  inflate -> associate -> update -> condition -> miss count (beaconloc::step_hypothesis)
+                  are one compiled call each; ``Tracker._fused = False`` runs the same maths as the
+                  separate calls (tests/test_tracker_reference.py compares the two).
 
 Row of output (``TrackRow``): stamp, x, y, theta, var_x, var_y, var_theta, n_beacons, status,
 n_hypotheses, event, cov_xy, cov_xtheta, cov_ytheta, noise_scale, cov_scale - exactly the POSES.csv columns of
@@ -514,6 +519,12 @@ class Tracker:
     ``map``: a :class:`beaconloc.model.maps.Map`; ``lidar``: its LidarModel (fan, noise, T_base_laser);
     ``odometry``: (M, 6) / (M, 3) array, an :class:`OdometryTrack`, or None."""
 
+    #: True: the deskew of a scan on the odometry and each hypothesis's inflate -> associate -> update ->
+    #: condition -> miss count run as one compiled call each (beaconloc/tracker_step.hpp); False: the
+    #: same maths as separate numpy and compiled calls (the reference tests/test_tracker_reference.py
+    #: compares the rows with).
+    _fused = True
+
     def __init__(self, map: Map, lidar: LidarModel, settings: Optional[TrackerSettings] = None,
                  odometry=None, initial_pose=None, initial_cov=None):
         self.map = map
@@ -586,6 +597,16 @@ class Tracker:
         number of segments not applied as jumps."""
         s, od = self.settings, self.odometry
         nz = s.odometry_noise
+        if self._fused:    # the same maths in one compiled call (beaconloc::predict_interval)
+            kd, kt = self.odometry_scale
+            vd, vt = self.odometry_scale_var
+            jumps, at = _core.tracker_predict([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
+                                              s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor,
+                                              s.random_walk_position, s.random_walk_heading, s.max_odom_gap,
+                                              s.max_speed, s.max_omega, s.systematic, kd, kt, vd, vt)
+            if at is not None:
+                self._odom_at = (t1, at)
+            return int(jumps)
         th0 = [float(e.pose[2]) for e in ekfs]
         jumps, _ = _core.predict_track([e.core for e in ekfs], od.t, *od.columns(), float(t0), float(t1),
                                        s.robot.wheel_base, nz.k_left, nz.k_right, nz.var_floor, 0.0,
@@ -692,6 +713,13 @@ class Tracker:
                                np.ascontiguousarray(scan.time_increment * k))
         return self._fan_cache[1], self._fan_cache[2]
 
+    def _deskew_on_odometry(self, scan: Scan) -> bool:
+        """True when :meth:`_ray_poses` takes the scan's ray poses from the odometry."""
+        od = self.odometry
+        if not (self.deskew and scan.time_increment > 0) or od is None or not od.covers(scan.stamp, scan.stamp):
+            return False
+        return self._velocity is None or od.covers(scan.stamp, scan.stamp + scan.time_increment * scan.n_rays)
+
     def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
         """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
         it covers the scan, else from the tracked constant velocity, else None (no deskew)."""
@@ -741,14 +769,29 @@ class Tracker:
         and run segmentation needs the rays in order; runs are found on the raw scan (the motion over a
         beacon's few rays does not split or merge runs), then fitted on deskewed rays.
         The deskewed rows get the odometry's own error over their time offset (module docstring)."""
-        # beaconloc.pipeline.detect.detect(scan, ...) with the scan normalised once and the fan cached
-        z = scan.normalized_ranges()
+        # beaconloc.pipeline.detect.detect(scan, ...) with the scan normalised once (the compiled twin of
+        # Scan.normalized_ranges) and the fan cached
+        z = _core.normalize_ranges(np.ascontiguousarray(scan.ranges, dtype=np.float64), float(scan.range_min),
+                                   float(scan.range_max))
         angles, times = self._fan(scan)
         ii = np.ascontiguousarray(scan.intensities, dtype=np.float64) if scan.intensities.size else None
         det = Detections._from_core(_core.detect_beacons(z, angles, ii, times if scan.time_increment else None,
                                                          bool(self.lidar.full_circle), self._core_detector))
         obs = scan_observations(det)
         if not len(obs):
+            return det, obs
+        if self._fused and self._deskew_on_odometry(scan):
+            # the common path in one compiled call (beaconloc::deskew_detections): the same rows as below
+            od, (kd, kt) = self.odometry, self.odometry_scale
+            st, nz = self.settings, self.settings.odometry_noise
+            obs, rel_rays, qt, qth = _core.tracker_deskew(
+                z, ii if ii is not None and ii.size == scan.n_rays else None, float(scan.angle_min),
+                float(scan.angle_increment), times, od.t, *od.columns(), float(scan.stamp), kd, kt, obs,
+                det.time_offset, np.ascontiguousarray(det.first_ray, dtype=np.int32),
+                np.ascontiguousarray(det.last_ray, dtype=np.int32), self.T_base_laser, self._core_detector, True,
+                st.robot.wheel_base, nz.k_left, nz.k_right, st.systematic)
+            self._rel_rays = (scan.stamp, rel_rays)
+            self._shared = (scan.stamp, qt, qth)
             return det, obs
         rel = self._ray_poses(scan, det.time_offset)
         if rel is None:
@@ -846,8 +889,8 @@ class Tracker:
 
     def _position_std(self, h: _Hyp) -> float:
         """sqrt of the largest eigenvalue of the 2x2 position covariance (closed form)."""
-        c = h.ekf.cov
-        a, d, b = float(c[0, 0]), float(c[1, 1]), 0.5 * (float(c[0, 1]) + float(c[1, 0]))
+        c = h.ekf.cov.tolist()
+        a, d, b = c[0][0], c[1][1], 0.5 * (c[0][1] + c[1][0])
         lam = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
         return math.sqrt(max(lam, 0.0))
 
@@ -937,9 +980,24 @@ class Tracker:
         nis_of = {}
         check = None        # the scan as negative information sees it (_check_scan), when needed
         shared = self._shared_q(stamp) if n else None
+        view = self._view() if n and self._fused else None
         for h in self.hyps:
-            if n:
-                prior = self._inflate(h, shared)
+            missed = None
+            r = None
+            if n and self._fused:   # inflate, associate, update, condition, miss count: one compiled call
+                r = _core.tracker_step_hypothesis(h.ekf.core, obs, self.beacons_xy, self.T_base_laser, s.gate,
+                                                  shared is not None, *(self._shared[1:] if shared is not None
+                                                                          else (0.0, 0.0)),
+                                                  len(self.hyps) == 1, *view)
+            if r is not None and not r[0]:
+                _, _, used, used_nis, missed, lm, used_ok, nis_used, seen = r
+                if len(self.hyps) == 1:
+                    self._fix_obs = (stamp, obs, lm, used_ok)
+                h.score += used_nis + s.gate * (n - used)
+                nis_of[id(h)] = nis_used
+            elif n:
+                # r: contradicted in the compiled call, the filter left inflated as _inflate leaves it
+                prior = self._inflate(h, shared) if r is None else (None if shared is None else (r[2], r[3], shared))
                 a = associate(obs, self.beacons_xy, h.ekf.pose, h.ekf.cov, self.T_base_laser, s.gate)
                 if len(self.hyps) == 1 and self._contradicted(int(np.count_nonzero(a.beacon >= 0)), n):
                     # most detections fail the gate: a tracking failure when the scan explains more
@@ -968,7 +1026,7 @@ class Tracker:
             else:
                 used = 0
                 seen = np.zeros(0, int)
-            h.score += s.miss_penalty * self._n_missed(h, seen)
+            h.score += s.miss_penalty * (self._n_missed(h, seen) if missed is None else missed)
             if len(self.hyps) > 1:
                 if check is None:
                     check = self._check_scan(scan)
@@ -1031,6 +1089,13 @@ class Tracker:
             return None
         return f[0], r.pose[0], r.cov[0]
 
+    def _view(self) -> tuple:
+        """The clear-view bounds of :meth:`_n_missed` (range_lo, range_hi, full_circle, bearing_lo, bearing_hi)."""
+        lid = self.lidar
+        lo, hi = sorted((lid.angle_min, lid.angle_max))
+        return (lid.range_min + 0.05, min(lid.range_max, self.settings.visible_range), bool(lid.full_circle),
+                lo + 0.05, hi - 0.05)
+
     def _shared_q(self, stamp: float) -> Optional[np.ndarray]:
         """Q_delta (3x3, map frame) of the scan at ``stamp`` (its deskew error shared by all detections), or
         None without deskew."""
@@ -1071,7 +1136,7 @@ class Tracker:
     def _lambda_rays(self) -> float:
         """lambda_r of the module docstring from the ring of the last scans' ray chi-squares."""
         m = min(self._n_rays, self._rays.shape[0])
-        chi2, dof = self._rays[:m].sum(axis=0) if m else (0.0, 0.0)
+        chi2, dof = self._rays[:m].sum(axis=0).tolist() if m else (0.0, 0.0)
         return chi2 / dof if dof > 0 and chi2 > chi2_quantile(0.95, dof) else 1.0
 
     def _learn_rays(self, det: Detections) -> None:
@@ -1092,14 +1157,14 @@ class Tracker:
         """Add the best hypothesis's used NIS values to lambda_S's window and re-estimate lambda_S (module
         docstring)."""
         w = self._q.size
-        for v in np.asarray(nis, float):
+        for v in (nis.tolist() if isinstance(nis, np.ndarray) else nis):
             if math.isfinite(v):
                 self._q[self._n_q % w] = 0.5 * v
                 self._n_q += 1
         m = min(self._n_q, w)
         if m < 10:
             return
-        q_bar = float(np.mean(self._q[:m])) / self._c_gate
+        q_bar = sum(self._q[:m].tolist()) / m / self._c_gate     # np.mean, on floats
         self.cov_scale = max(q_bar if 2 * m * q_bar > chi2_quantile(0.95, 2 * m) else 1.0, 1.0)
 
     def _row(self, stamp, events, n_det, fresh=False, unconfirmed=False) -> TrackRow:
@@ -1125,7 +1190,8 @@ class Tracker:
             if self._last_ok is not None and stamp - self._last_ok[0] > 1e-6:
                 dt = stamp - self._last_ok[0]
                 rel = _relative(self._last_ok[1], p)
-                v = (float(math.copysign(math.hypot(rel[0], rel[1]), rel[0]) / dt), float(_wrap(rel[2]) / dt))
+                rx, ry, rt = rel.tolist()
+                v = (math.copysign(math.hypot(rx, ry), rx) / dt, ((rt + math.pi) % (2 * math.pi) - math.pi) / dt)
                 if self._velocity is not None:
                     # exponential smoothing over velocity_tau: the difference of two noisy poses is a noisy
                     # velocity, and it deskews the next scan, whose pose gives the next difference: unsmoothed,
@@ -1141,8 +1207,8 @@ class Tracker:
             return TrackRow(stamp, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, best.n_used,
                             "no_fix", nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
                             cov_scale=self.cov_scale)
-        return TrackRow(stamp, float(p[0]), float(p[1]), float(p[2]), float(c[0, 0]), float(c[1, 1]), float(c[2, 2]),
-                        int(best.n_used), status, nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
+        (px, py, pt), cl = p.tolist(), c.tolist()
+        return TrackRow(stamp, px, py, pt, cl[0][0], cl[1][1], cl[2][2], int(best.n_used), status, nh, ev, cov=c, n_detections=n_det, noise_scale=self.noise_scale,
                         cov_scale=self.cov_scale)
 
     @property
