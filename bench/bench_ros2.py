@@ -16,7 +16,9 @@ processes held the core: on a loaded machine the tail of the latency is the sche
 position and heading error p95 against the truth; first, the machine's own tail (:func:`machine_jitter`: a
 fixed workload the size of the node's median scan, its p99 against its p50) and its cold start
 (:func:`machine_cold`: numpy-heavy code after a 50 ms pause against the same code again at once); ``out99.9``: the share of poses whose truth lies outside
-the 99.9 % ellipsoid of the reported (x, y, yaw) covariance (chi-square 3 dof, 16.27), expected 0.1 %.
+the 99.9 % ellipsoid of the reported (x, y, yaw) covariance (chi-square 3 dof, 16.27), expected 0.1 %;
+``steal %``: the share of the machine's time a hypervisor took its cores during the run (:func:`host_steal`):
+on a virtual machine the tail follows it (``bench_ros2_tail`` takes the slow scans apart).
 """
 from __future__ import annotations
 
@@ -232,6 +234,17 @@ def machine_cold(pause: float = 0.05, n: int = 100) -> tuple:
     return np.percentile(cold, 50) * 1e3, np.percentile(warm, 50) * 1e3
 
 
+def host_steal() -> tuple:
+    """(steal ticks, all ticks) of this machine so far (/proc/stat's first line; (0, 0) where there is none):
+    the time a hypervisor ran something else on the cores this machine thought it had."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (v[7], sum(v[:8])) if len(v) >= 8 else (0, 0)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the drive (s)")
@@ -250,7 +263,10 @@ def main() -> int:
     rows = []
     for name, fn in (("static", lambda d: bench_static(d)), ("drive", lambda d: bench_drive(d, a.seconds))):
         d = random.randint(1, 232)
+        s0 = host_steal()
         n, out, e, n_out, n_poses = fn(d)
+        s1 = host_steal()
+        steal = 100.0 * (s1[0] - s0[0]) / max(s1[1] - s0[1], 1)
         mt = re.search(r"^(\d+) scans:.*latency p50 ([\d.]+) ms p99 ([\d.]+) ms \(waiting for odometry: p99 ([\d.]+) "
                        r"ms(?:; CPU time p50 ([\d.]+) ms p99 ([\d.]+) ms)?\)", out)
         if mt is None:
@@ -259,13 +275,14 @@ def main() -> int:
         rows.append((name, n, int(mt.group(1)), n_poses, float(mt.group(2)), float(mt.group(3)), float(mt.group(4)),
                      np.percentile(e[:, 0], 95) * 1000 if len(e) else math.nan,
                      np.degrees(np.percentile(e[:, 1], 95)) if len(e) else math.nan,
-                     100.0 * n_out / max(len(e), 1), float(mt.group(5) or math.nan), float(mt.group(6) or math.nan)))
+                     100.0 * n_out / max(len(e), 1), float(mt.group(5) or math.nan), float(mt.group(6) or math.nan),
+                     steal))
         print(f"{name}: {out.strip()}", flush=True)
     print(f"\n{'run':8s} {'sent':>5s} {'answered':>8s} {'poses':>5s} {'p50 ms':>7s} {'p99 ms':>7s} {'wait99':>7s} "
-          f"{'pos95 mm':>8s} {'yaw95 deg':>9s} {'out99.9 %':>9s} {'cpu50 ms':>8s} {'cpu99 ms':>8s}")
+          f"{'pos95 mm':>8s} {'yaw95 deg':>9s} {'out99.9 %':>9s} {'cpu50 ms':>8s} {'cpu99 ms':>8s} {'steal %':>7s}")
     for r in rows:
         print(f"{r[0]:8s} {r[1]:5d} {r[2]:8d} {r[3]:5d} {r[4]:7.2f} {r[5]:7.2f} {r[6]:7.2f} {r[7]:8.2f} {r[8]:9.3f} "
-              f"{r[9]:9.2f} {r[10]:8.2f} {r[11]:8.2f}")
+              f"{r[9]:9.2f} {r[10]:8.2f} {r[11]:8.2f} {r[12]:7.1f}")
     return 0
 
 

@@ -32,6 +32,7 @@ from beaconloc.live.ros2 import (  # noqa: E402
     load_params,
 )
 from beaconloc.model.maps import load_map  # noqa: E402
+from beaconloc.model.scan import Scan  # noqa: E402
 from beaconloc.model.sensors import lidar_preset  # noqa: E402
 from beaconloc.sim.scenarios import run, static_poses  # noqa: E402
 from beaconloc.sim.simulator import World  # noqa: E402
@@ -812,3 +813,31 @@ def test_odom_base_prefers_tf_and_names_what_is_missing():
     node2.tf.add("odom", "chassis", 5.0, 0.0, 0.0, 0.0)
     assert node2._odom_base(5.0) is None
     assert "(no frame 'base_link' in the transforms; frames: chassis, odom)" in node2.last_error
+
+
+@settings(max_examples=60, deadline=None)
+@given(stamp=st.floats(5.0, 50.0), dt=st.floats(1e-5, 1e-3), n=st.integers(3, 2000),
+       end=st.sampled_from(["last_ray", "scan_time", "just_before", "later"]))
+def test_a_scan_ready_for_the_ekf_is_deskewed_on_the_odometry(stamp, dt, n, end):
+    """The node answers an EKF scan once the odometry reaches its last ray; the tracker then deskews it on
+    that odometry, not on the tracked velocity, whatever the float32 rounding of LaserScan's timing fields
+    (a scan ready by the node's test and not by the tracker's was deskewed by velocity: 91 of 400 in
+    bench_ros2's drive when answered as soon as its odometry arrived)."""
+    from beaconloc.pipeline.tracker import last_ray_time
+
+    ti, scan_time = float(np.float32(dt)), float(np.float32(dt * n))
+    stamp = M.stamp_of(M.time_msg(stamp))    # as the node reads it back: whole nanoseconds
+    node = ros2.Ros2Node(Ros2Config(map=ASYM5, laser_mount=(0.0, 0.0, 0.0)))
+    node.odom_source = "odom"
+    t_last = {"last_ray": last_ray_time(stamp, ti, n), "scan_time": stamp + scan_time,
+              "just_before": math.nextafter(last_ray_time(stamp, ti, n), 0.0), "later": stamp + scan_time + 0.02}[end]
+    for t in (stamp - 0.04, stamp - 0.02, t_last):
+        node.track.append(t, 0.1 * t, 0.0, 0.0)
+    msg = M.LaserScan_(M.Header_(M.time_msg(stamp), "laser"), -math.pi, -math.pi + (n - 1) * 2 * math.pi / n,
+                       2 * math.pi / n, ti, scan_time, 0.05, 10.0, [5.0] * n, [])
+    first = msg.header.stamp
+    scan = Scan(M.stamp_of(first), np.full(n, 5.0, np.float32), msg.angle_min, msg.angle_increment, 0.05, 10.0,
+                ti, scan_time, np.zeros(0, np.float32), "laser")
+    tracker = node._engine_for(scan, (0.0, 0.0, 0.0)).tracker
+    tracker._velocity = (0.1, 0.0)     # the branch that falls back to the velocity when the odometry is short
+    assert node._ready(msg, first) == tracker._deskew_on_odometry(scan) == (end != "just_before")

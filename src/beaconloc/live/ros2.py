@@ -590,16 +590,17 @@ class Ros2Node:
 
     def _ready(self, msg, first) -> bool:
         """Whether the odometry covers the scan (``first``: its first ray's time): up to its last ray for the
-        EKF (it deskews the sweep with it), up to its first ray otherwise (map -> odom); always when no
-        odometry has been seen."""
+        EKF, which deskews the sweep with it (``tracker.last_ray_time``, the same float the tracker tests: a
+        scan answered as soon as it is ready is deskewed on the odometry, not on the tracked velocity),
+        up to its first ray otherwise (map -> odom); always when no odometry has been seen."""
         from beaconloc.live.ros2_msgs import stamp_of
+        from beaconloc.pipeline.tracker import last_ray_time
 
         if self.odom_source is None or not len(self.track):
             return True
         t = stamp_of(first)
-        if (self.cfg.tracker or "ekf") == "ekf":
-            sweep = float(msg.scan_time) if msg.scan_time > 0 else float(msg.time_increment) * max(len(msg.ranges) - 1, 0)
-            t += min(max(sweep, 0.0), 1.0)
+        if (self.cfg.tracker or "ekf") == "ekf" and msg.time_increment > 0:
+            return self.track.t[-1] >= last_ray_time(t, float(msg.time_increment), len(msg.ranges))
         return self.track.t[-1] >= t - 1e-6
 
     # -- inputs ----------------------------------------------------------------------------------

@@ -181,6 +181,13 @@ def _wrap(a):
     return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
 
 
+def last_ray_time(stamp: float, time_increment: float, n_rays: int) -> float:
+    """stamp + time_increment (n_rays - 1): the last ray's time, up to which the odometry must reach for the
+    tracker to deskew a scan on it (else on the tracked velocity). A live feed waits for the odometry up to
+    this same float (beaconloc.live.ros2), so the two decide alike to the last bit."""
+    return stamp + time_increment * max(n_rays - 1, 0)
+
+
 @dataclass
 class TrackerSettings:
     """Tuning of the tracker; see the module docstring for each symbol."""
@@ -718,14 +725,15 @@ class Tracker:
         od = self.odometry
         if not (self.deskew and scan.time_increment > 0) or od is None or not od.covers(scan.stamp, scan.stamp):
             return False
-        return self._velocity is None or od.covers(scan.stamp, scan.stamp + scan.time_increment * scan.n_rays)
+        return self._velocity is None or od.covers(scan.stamp, last_ray_time(scan.stamp, scan.time_increment,
+                                                                              scan.n_rays))
 
     def _ray_poses(self, scan: Scan, times) -> Optional[np.ndarray]:
         """Base poses at stamp + times relative to the base at the stamp (n, 3), from the odometry when
         it covers the scan, else from the tracked constant velocity, else None (no deskew)."""
         if not (self.deskew and scan.time_increment > 0):
             return None
-        t_end = scan.stamp + scan.time_increment * scan.n_rays
+        t_end = last_ray_time(scan.stamp, scan.time_increment, scan.n_rays)
         if self.odometry is not None and self.odometry.covers(scan.stamp, scan.stamp):
             if self.odometry.covers(scan.stamp, t_end) or self._velocity is None:
                 rel = self.odometry.relative_poses(scan.stamp, scan.stamp + np.asarray(times, float))
