@@ -1,6 +1,6 @@
 """Benchmark of ``beaconloc ros2`` over loopback DDS: latency in the node's own timing, accuracy and covariance.
 
-``python -m bench.bench_ros2 [--seconds S] [--realtime-priority N]``. The node runs as ``beaconloc ros2`` in a subprocess on a
+``python -m bench.bench_ros2 [--seconds S] [--realtime-priority N] [--cpu-affinity CPUS]``. The node runs as ``beaconloc ros2`` in a subprocess on a
 random domain id; this process is the ROS 2 side (scans best effort, odometry, TF, as drivers publish them,
 paced in real time) and reads back the poses. Two runs:
 
@@ -250,10 +250,14 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the drive (s)")
     ap.add_argument("--realtime-priority", type=int, default=None,
                     help="run the node with --realtime-priority N (SCHED_FIFO; needs the permission)")
+    ap.add_argument("--cpu-affinity", default=None, help="run the node with --cpu-affinity CPUS")
     a = ap.parse_args()
     if a.realtime_priority is not None:
-        NODE_ARGS[:] = ["--realtime-priority", str(a.realtime_priority)]
-        print(f"node: --realtime-priority {a.realtime_priority} (SCHED_FIFO)", flush=True)
+        NODE_ARGS.extend(["--realtime-priority", str(a.realtime_priority)])
+    if a.cpu_affinity is not None:
+        NODE_ARGS.extend(["--cpu-affinity", a.cpu_affinity])
+    if NODE_ARGS:
+        print(f"node: {' '.join(NODE_ARGS)}", flush=True)
     j = machine_jitter()
     print(f"machine: a fixed {j[0]:.2f} ms workload takes p99 {j[1]:.2f} ms of CPU time, {j[3]:.2f} ms wall "
           f"(p50 {j[2]:.2f} ms): the floor of any p99 here", flush=True)

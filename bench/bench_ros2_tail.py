@@ -1,6 +1,6 @@
 """Where the ROS 2 node's slow scans lose their time: bench_ros2's drive with each scan's window taken apart.
 
-``python -m bench.bench_ros2_tail [--runs R] [--seconds S] [--realtime-priority N]``. The node
+``python -m bench.bench_ros2_tail [--runs R] [--seconds S] [--realtime-priority N] [--cpu-affinity CPUS]``. The node
 (``beaconloc ros2`` in a subprocess, as ``bench_ros2`` runs it) has its scan handler wrapped
 (:data:`_WRAP`); over each scan's latency window (from the wake-up that found the scan to the pose and
 ``map -> odom`` written, the node's own figure) it records:
@@ -95,8 +95,10 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=20.0, help="length of each drive (s)")
     ap.add_argument("--realtime-priority", type=int, default=None, help="the node's --realtime-priority")
+    ap.add_argument("--cpu-affinity", default=None, help="the node's --cpu-affinity")
     a = ap.parse_args()
-    extra = [] if a.realtime_priority is None else ["--realtime-priority", str(a.realtime_priority)]
+    extra = ([] if a.realtime_priority is None else ["--realtime-priority", str(a.realtime_priority)]) + \
+        ([] if a.cpu_affinity is None else ["--cpu-affinity", a.cpu_affinity])
     with tempfile.TemporaryDirectory() as tmp:
         out_path = os.path.join(tmp, "tail.pkl")
 
@@ -117,7 +119,7 @@ def main() -> int:
             lat, cpu, queued, steal = rec[:, 0] * 1e3, rec[:, 1] * 1e3, rec[:, 2] * 1e3, rec[:, 3]
             slow = lat > 10.0
             hit = steal > 0
-            print(f"run {run + 1}{' (SCHED_FIFO ' + str(a.realtime_priority) + ')' if extra else ''}: {out.strip()}")
+            print(f"run {run + 1}{' (' + ' '.join(extra) + ')' if extra else ''}: {out.strip()}")
             print(f"  window p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms over {lat.size} "
                   f"scans; CPU p50 {np.percentile(cpu, 50):.2f} ms; queued behind other threads p50 "
                   f"{np.percentile(queued, 50):.2f} p99 {np.percentile(queued, 99):.2f} ms; machine steal "

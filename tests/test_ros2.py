@@ -752,6 +752,17 @@ def test_realtime_priority_checks_and_refusal(tmp_path, monkeypatch):
         R.set_realtime(30)
 
 
+def _per_thread(pid: int, f) -> dict:
+    """{thread id: f(thread id)} for the threads of process ``pid`` (one that ends meanwhile left out)."""
+    out = {}
+    for t in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out[int(t)] = f(int(t))
+        except ProcessLookupError:
+            pass
+    return out
+
+
 def _fifo_allowed() -> bool:
     """Whether this process may use SCHED_FIFO (root or an rtprio limit): probed on a short-lived thread."""
     import threading
@@ -784,8 +795,8 @@ def test_realtime_priority_puts_every_thread_of_the_node_under_sched_fifo():
     peer = rp.Peer(d)
     with _running(proc):
         assert peer.wait_for_node(20)
-        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
-        policies = {t: (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+        policies = _per_thread(proc.pid, lambda t: (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority))
+        tids = list(policies)
         for k in range(4):
             peer.w_scan.write(rp.laser_scan(sim.scans[0], 20.0 + 0.1 * k))
             time.sleep(0.1)
@@ -841,3 +852,45 @@ def test_a_scan_ready_for_the_ekf_is_deskewed_on_the_odometry(stamp, dt, n, end)
     tracker = node._engine_for(scan, (0.0, 0.0, 0.0)).tracker
     tracker._velocity = (0.1, 0.0)     # the branch that falls back to the velocity when the odometry is short
     assert node._ready(msg, first) == tracker._deskew_on_odometry(scan) == (end != "just_before")
+
+
+def test_cpu_affinity_option_checks(tmp_path):
+    from beaconloc.jobs.cli import parse_cpus
+
+    assert parse_cpus("1") == (1,) and parse_cpus("0-2,5") == (0, 1, 2, 5) and parse_cpus("2,2-3") == (2, 3)
+    import typer
+
+    for bad in ("", "a", "3-1", "-1", "1,,2"):
+        with pytest.raises(typer.Exit):
+            parse_cpus(bad)
+    for bad in ((), (-1,), (1.0,), (True,)):
+        with pytest.raises(ValueError, match=r"--cpu-affinity: expected CPU numbers"):
+            Ros2Config(cpu_affinity=bad).check()
+    p = tmp_path / "p.yaml"
+    p.write_text("beaconloc:\n  ros__parameters:\n    cpu_affinity: [0, 1]\n")
+    assert load_params(p) == ({"cpu_affinity": (0, 1)}, [])
+    p.write_text("beaconloc:\n  ros__parameters:\n    cpu_affinity: 1\n")
+    assert load_params(p) == ({"cpu_affinity": (1,)}, [])
+    with pytest.raises(ValueError, match=r"--cpu-affinity: CPU 4096 not available to this process \(it may use "):
+        ros2.set_affinity((4096,))
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux's")
+def test_cpu_affinity_keeps_every_thread_of_the_node_on_the_given_cpu():
+    """--cpu-affinity C: the main thread and the Cyclone DDS threads it started all run on CPU C only."""
+    cpu = max(os.sched_getaffinity(0))
+    d = _domain()
+    m = load_map(ASYM5)
+    sim = run(World.from_map(m), lidar_preset("simtwo"), scenario=static_poses([[0.6, 0.4, 0.3]]), seed=2)
+    proc = _node(d, "--map", ASYM5, "--tracker", "none", "--laser-mount", "0,0,0", "--max-scans", "2",
+                 "--cpu-affinity", str(cpu))
+    peer = rp.Peer(d)
+    with _running(proc):
+        assert peer.wait_for_node(20)
+        sets = _per_thread(proc.pid, os.sched_getaffinity)
+        for k in range(2):
+            peer.w_scan.write(rp.laser_scan(sim.scans[0], 30.0 + 0.1 * k))
+            time.sleep(0.1)
+        out, err = _finish(proc)
+    assert len(sets) >= 3 and all(s == {cpu} for s in sets.values()), sets
+    assert "2 scans: ok 2" in out

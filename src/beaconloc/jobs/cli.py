@@ -158,6 +158,23 @@ def _finite(value: float, what: str, minimum: float | None = None, positive: boo
     return value
 
 
+def parse_cpus(text: Optional[str], what: str = "--cpu-affinity"):
+    """'1', '2,3' or '0-2,5' (taskset's list) -> a tuple of CPU numbers; None passes through."""
+    if text is None:
+        return None
+    out = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a < 0 or b < a:
+                raise ValueError
+            out.extend(range(a, b + 1))
+    except ValueError:
+        _fail(f"{what}: expected CPU numbers such as 1, 2,3 or 0-2, got {text!r}")
+    return tuple(dict.fromkeys(out))
+
+
 def parse_triplet(text: Optional[str], what: str):
     """'X,Y,THETA' -> (x, y, theta) floats, all finite; None passes through."""
     if text is None:
@@ -663,6 +680,8 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
          realtime_priority: Optional[int] = typer.Option(None, "--realtime-priority", help="Run the node's threads "
                                                          "under SCHED_FIFO at this priority (1..99, as chrt -f; "
                                                          "needs CAP_SYS_NICE or an rtprio limit)."),
+         cpu_affinity: Optional[str] = typer.Option(None, "--cpu-affinity", help="Keep the node's threads on these "
+                                                    "CPUs: 1, 2,3 or 2-3 (as taskset)."),
          max_scans: Optional[int] = typer.Option(None, "--max-scans", help="Stop after N scans."),
          timeout: Optional[float] = typer.Option(None, "--timeout", help="Stop after S seconds without a scan."),
          status: bool = typer.Option(True, "--status/--no-status", help="Live status line on stderr.")):
@@ -693,7 +712,7 @@ def ros2(map_name: Optional[str] = typer.Option(None, "--map", help="Built-in ma
                      laser_mount=parse_triplet(laser_mount, "--laser-mount"),
                      transform_tolerance=transform_tolerance, interface=interface, range_sigma=range_sigma,
                      node_name=node_name, ros_distro=ros_distro, scan_stamp=scan_stamp, scan_offset=scan_offset,
-                     realtime_priority=realtime_priority)
+                     realtime_priority=realtime_priority, cpu_affinity=parse_cpus(cpu_affinity))
         values.update({k: v for k, v in given.items() if v is not None})
         res = run_ros2(Ros2Config(**values), status=status, max_scans=max_scans, timeout=timeout)
     except ValueError as e:

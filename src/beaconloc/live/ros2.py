@@ -184,6 +184,7 @@ class Ros2Config:
     scan_offset: float = 0.0                 # s added to every scan stamp after that (a driver's known delay)
     ros_distro: Optional[str] = None         # its Gid layout (humble: 24 bytes, later: 16); None: $ROS_DISTRO
     realtime_priority: Optional[int] = None  # SCHED_FIFO priority 1..99 of the node's threads; None: as started
+    cpu_affinity: Optional[tuple] = None     # the CPUs the node's threads may run on; None: as started
 
     def check(self) -> "Ros2Config":
         if not (isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232):
@@ -220,6 +221,9 @@ class Ros2Config:
         p = self.realtime_priority
         if p is not None and not (isinstance(p, int) and not isinstance(p, bool) and 1 <= p <= 99):
             raise ValueError(f"--realtime-priority: expected a SCHED_FIFO priority 1..99, got {p!r}")
+        c = self.cpu_affinity
+        if c is not None and (not c or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in c)):
+            raise ValueError(f"--cpu-affinity: expected CPU numbers such as 1 or 2,3, got {c!r}")
         for name in ("initial_pose", "laser_mount"):
             v = getattr(self, name)
             if v is not None and (len(v) != 3 or not all(math.isfinite(float(e)) for e in v)):
@@ -233,7 +237,8 @@ AMCL_PARAMS = {"base_frame_id": "base_frame", "odom_frame_id": "odom_frame", "gl
                "tf_broadcast": "tf_broadcast"}
 #: beaconloc's own parameters accepted in the same file.
 OWN_PARAMS = {"map", "tracker", "laser_mount", "odom_topic", "pose_topic", "domain_id", "range_sigma", "lidar",
-              "odom_error", "interface", "node_name", "ros_distro", "scan_stamp", "scan_offset", "realtime_priority"}
+              "odom_error", "interface", "node_name", "ros_distro", "scan_stamp", "scan_offset", "realtime_priority",
+              "cpu_affinity"}
 
 
 def load_params(path) -> Tuple[dict, List[str]]:
@@ -284,6 +289,11 @@ def load_params(path) -> Tuple[dict, List[str]]:
             elif name == "tf_broadcast":
                 if not isinstance(v, bool):
                     raise ValueError(f"--params {where}.{k}: expected true or false, got {v!r}")
+            elif name == "cpu_affinity":
+                v = [v] if isinstance(v, int) and not isinstance(v, bool) else v
+                if not isinstance(v, (list, tuple)):
+                    raise ValueError(f"--params {where}.{k}: expected a list of CPU numbers, got {v!r}")
+                v = tuple(num(k, e, integer=True) for e in v)
             elif name == "laser_mount":
                 if not (isinstance(v, (list, tuple)) and len(v) == 3):
                     raise ValueError(f"--params {where}.{k}: expected [x, y, yaw], got {v!r}")
@@ -930,6 +940,38 @@ def restore_scheduling(old: Dict[int, tuple]) -> None:
             pass
 
 
+def set_affinity(cpus) -> Dict[int, set]:
+    """Pin every thread of this process to the CPUs ``cpus`` (as ``taskset -a -p``); threads started
+    afterwards inherit it. A node kept on one core finds its code and data still in that core's caches
+    at the next scan. Returns each thread's previous CPU set, for :func:`restore_affinity`. A CPU this
+    process may not use (``os.sched_getaffinity``: cgroup, container), or not Linux: ValueError naming the
+    allowed ones, nothing changed."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError("--cpu-affinity: CPU affinity is set through Linux's sched_setaffinity; not available here")
+    want, allowed = set(cpus), os.sched_getaffinity(0)
+    if not want <= allowed:
+        raise ValueError(f"--cpu-affinity: CPU {', '.join(map(str, sorted(want - allowed)))} not available to this "
+                         f"process (it may use {', '.join(map(str, sorted(allowed)))})")
+    old: Dict[int, set] = {}
+    for tid in _threads():
+        try:
+            before = os.sched_getaffinity(tid)
+            os.sched_setaffinity(tid, want)
+        except ProcessLookupError:
+            continue
+        old[tid] = before
+    return old
+
+
+def restore_affinity(old: Dict[int, set]) -> None:
+    """Undo :func:`set_affinity` on the threads it changed that still run."""
+    for tid, cpus in old.items():
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:
+            pass
+
+
 def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = None,
              timeout: Optional[float] = None, settings: Optional[LocalizerSettings] = None,
              on_ready=None) -> Ros2Result:
@@ -946,7 +988,13 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     con = _console()
     interrupted = False
     # before open(): Cyclone's threads, started there, inherit the policy (as under chrt)
-    old_sched = None if cfg.realtime_priority is None else set_realtime(cfg.realtime_priority)
+    old_cpus = None if cfg.cpu_affinity is None else set_affinity(cfg.cpu_affinity)
+    try:
+        old_sched = None if cfg.realtime_priority is None else set_realtime(cfg.realtime_priority)
+    except ValueError:
+        if old_cpus is not None:
+            restore_affinity(old_cpus)
+        raise
     try:
         node.open()
         con.print(f"ROS 2 node on DDS domain {cfg.domain_id} ({node.config_source}): {cfg.scan_topic} -> "
@@ -974,6 +1022,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
         node.close()
         if old_sched is not None:
             restore_scheduling(old_sched)
+        if old_cpus is not None:
+            restore_affinity(old_cpus)
     c, lat = node.counts, node.latency_ms()
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
