@@ -219,6 +219,30 @@ def test_engine_carries_the_ekf_pose_over_to_a_new_engine():
     assert eng.last_pose() is None
 
 
+def test_engine_keeps_each_scans_detections_for_the_markers():
+    """The EKF engine's detections (drawn on /beaconloc/detections) are the last stepped scan's, in the
+    laser frame: one per beacon in view at the true pose's ranges; a scan that fails leaves none."""
+    from beaconloc.pipeline.localizer import LocalizerSettings
+
+    m = load_map(ASYM5)
+    lidar = lidar_preset("simtwo").with_(T_base_laser=(0.0, 0.0, 0.0))
+    truth = np.array([[0.6, 0.4, 0.3], [0.6, 0.4, 0.3]])
+    sim = run(World.from_map(m), lidar, scenario=static_poses(truth), seed=4)
+    eng = ros2._Engine(m, lidar, LocalizerSettings(), "ekf", None, truth[0], None, 0.01)
+    for k, sc in enumerate(sim.scans):
+        fix = eng.step(sc)
+        det = eng.detections
+        assert fix.status == "ok" and len(det) == fix.n_detections >= 3
+        c, s_ = math.cos(truth[k, 2]), math.sin(truth[k, 2])
+        laser = [(c * (b.x - truth[k, 0]) + s_ * (b.y - truth[k, 1]), -s_ * (b.x - truth[k, 0]) + c * (b.y - truth[k, 1]))
+                 for b in m.beacons]
+        for x, y in zip(det.x, det.y):    # each detection at a beacon's centre (radius and noise: < 5 cm)
+            assert min(math.hypot(x - bx, y - by) for bx, by in laser) < 0.05
+    with pytest.raises(ValueError):
+        eng.step(sim.scans[0])          # before the previous scan: refused
+    assert eng.detections is None
+
+
 def test_type_names_are_ros2_dds_names():
     for ros, cls in M.ROS_TYPES.items():
         pkg, _, name = ros.split("/")

@@ -348,13 +348,6 @@ class _Engine:
 
             ts = TrackerSettings(localizer=settings, systematic=odom_error)
             self.tracker = Tracker(m, lidar, ts, odometry=odometry, initial_pose=initial_pose, initial_cov=initial_cov)
-            detect = self.tracker.detect
-
-            def keep(scan):   # the tracker's detections, for the markers
-                out = detect(scan)
-                self.detections = out[0]
-                return out
-            self.tracker.detect = keep
         else:
             self.live = LiveLocalizer(Localizer(m, lidar, settings), initial_pose, carry_prior=mode == "prior")
             if initial_pose is not None and initial_cov is not None:
@@ -367,7 +360,9 @@ class _Engine:
             fix = self.live.step(scan)
             self.detections = fix.detections
             return fix
+        self.detections = None
         row = self.tracker.step(scan)
+        self.detections = self.tracker.last_detections    # for the markers
         ok = row.status != "no_fix" and _cov_ok(row.cov) and np.isfinite(row.pose).all()
         return Fix(row.stamp, row.pose if ok else np.full(3, np.nan), row.cov if ok else np.full((3, 3), np.nan),
                    row.status if ok else "no_fix", int(row.n_beacons) if ok else 0, int(row.n_hypotheses),

@@ -552,6 +552,7 @@ class Tracker:
         self.beacons_xy = np.ascontiguousarray(map.beacon_xy)
         self._radii = np.asarray(map.beacon_radii, float).tolist()
         self.hyps: list[_Hyp] = []
+        self.last_detections: Optional[Detections] = None   # the last stepped scan's (for markers, plots)
         self.t: Optional[float] = None
         self._started = False
         self._fan_cache = None         # ((angle_min, increment, time_increment, n), angles, times)
@@ -967,8 +968,10 @@ class Tracker:
         self.localizer._check_scan(scan)    # ray count and fan must match the LiDAR model: ValueError
         s = self.settings
         self._fix_obs = None
+        self.last_detections = None
         self._predict(stamp)
         det, obs = self.detect(scan)
+        self.last_detections = det
         if s.adapt_noise and len(det):
             self._learn_rays(det)
         if self.noise_scale != 1.0 and len(obs):
