@@ -535,6 +535,11 @@ class Ros2Node:
         if not self._opened:
             return
         self._opened = False
+        for w in (self._w_pose, self._w_tf):   # the last pose and map -> odom delivered (reliable) before leaving
+            try:
+                w.wait_for_acks(self._duration(seconds=0.25))
+            except Exception:   # no reader, or one gone: nothing to wait for
+                pass
         try:
             for c in self._conds:
                 self._ws.detach(c)
