@@ -918,3 +918,29 @@ def test_cpu_affinity_keeps_every_thread_of_the_node_on_the_given_cpu():
         out, err = _finish(proc)
     assert len(sets) >= 3 and all(s == {cpu} for s in sets.values()), sets
     assert "2 scans: ok 2" in out
+
+
+def _without_sys_nice() -> list:
+    """A command prefix that runs a program without the right to real-time scheduling: as root,
+    ``setpriv`` drops CAP_SYS_NICE (the rtprio limit here is 0); a user who may not use SCHED_FIFO needs
+    none; None when neither applies."""
+    import shutil
+
+    if os.geteuid() == 0:
+        return ["setpriv", "--bounding-set", "-sys_nice"] if shutil.which("setpriv") else None
+    return [] if not _fifo_allowed() else None
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler") or _without_sys_nice() is None,
+                    reason="no way here to run the node without the right to SCHED_FIFO (setpriv)")
+def test_realtime_priority_refused_is_a_one_line_error_from_the_cli():
+    """Without CAP_SYS_NICE or an rtprio limit, `beaconloc ros2 --realtime-priority 20` stops at once with
+    exit code 2 and says how to permit it (no traceback, no node left running)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", "ROS_DOMAIN_ID")}
+    p = subprocess.run(_without_sys_nice() + [sys.executable, "-m", "beaconloc.jobs.cli", "ros2", "--map", ASYM5,
+                                              "--domain-id", str(_domain()), "--no-status", "--timeout", "5",
+                                              "--realtime-priority", "20"],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert "--realtime-priority 20: the system refused SCHED_FIFO" in p.stderr and "chrt -f 20" in p.stderr
+    assert "Traceback" not in p.stderr
