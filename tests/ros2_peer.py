@@ -107,6 +107,12 @@ class PCovStamped(IdlStruct, typename="geometry_msgs.msg.dds_.PoseWithCovariance
 
 
 @dataclass
+class PArray(IdlStruct, typename="geometry_msgs.msg.dds_.PoseArray_"):
+    header: Hdr
+    poses: sequence[P]
+
+
+@dataclass
 class Tw(IdlStruct, typename="geometry_msgs.msg.dds_.Twist_"):
     linear: V3
     angular: V3
@@ -185,10 +191,11 @@ def laser_scan(scan, t: float, frame: str = "laser") -> Scan:
 @dataclass
 class Peer:
     """The ROS 2 side: writers of /scan (best effort, as drivers), /odom, /tf, /tf_static (transient local)
-    and /initialpose; readers of /beaconloc/pose, /tf and /diagnostics, the way Nav2 and RViz read them."""
+    and /initialpose; readers of /beaconloc/pose, /tf, /diagnostics and /beaconloc/hypotheses, the way Nav2
+    and RViz read them."""
 
     domain_id: int
-    received: dict = field(default_factory=lambda: {"pose": [], "tf": [], "diag": []})
+    received: dict = field(default_factory=lambda: {"pose": [], "tf": [], "diag": [], "hyp": []})
 
     def __post_init__(self):
         self.domain = Domain(self.domain_id, XML)
@@ -207,6 +214,7 @@ class Peer:
         self.r_pose = DataReader(dp, Topic(dp, "rt/beaconloc/pose", PCovStamped), Qos(rel, tl, kl(1000)))
         self.r_tf = DataReader(dp, tf_topic, Qos(rel, vol, kl(1000)))
         self.r_diag = DataReader(dp, Topic(dp, "rt/diagnostics", Diag), Qos(rel, vol, kl(1000)))
+        self.r_hyp = DataReader(dp, Topic(dp, "rt/beaconloc/hypotheses", PArray), Qos(rel, vol, kl(1000)))
 
     def wait_for_node(self, timeout: float = 15.0) -> bool:
         """Until the node's scan reader and pose writer are matched (discovery done)."""
@@ -219,7 +227,7 @@ class Peer:
         return False
 
     def drain(self) -> None:
-        for key, r in (("pose", self.r_pose), ("tf", self.r_tf), ("diag", self.r_diag)):
+        for key, r in (("pose", self.r_pose), ("tf", self.r_tf), ("diag", self.r_diag), ("hyp", self.r_hyp)):
             for s in r.take(N=1000):
                 if s.sample_info.valid_data:
                     self.received[key].append(s)

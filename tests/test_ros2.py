@@ -100,6 +100,9 @@ def test_pose_odometry_tf_bytes_match_rosbags(sec, ns, frame, child, p, cov, tw)
     theirs = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
         header=th, pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=tp, covariance=np.array(cov)))
     _same(ours, theirs, "geometry_msgs/msg/PoseWithCovarianceStamped")
+    _same(M.PoseArray_(oh, [op, op]), T["geometry_msgs/msg/PoseArray"](header=th, poses=[tp, tp]),
+          "geometry_msgs/msg/PoseArray")
+    _same(M.PoseArray_(oh, []), T["geometry_msgs/msg/PoseArray"](header=th, poses=[]), "geometry_msgs/msg/PoseArray")
 
     V = T["geometry_msgs/msg/Vector3"]
     otw = M.TwistWithCovariance_(M.Twist_(M.Vector3_(*tw[:3]), M.Vector3_(*tw[3:])), cov)
@@ -241,6 +244,29 @@ def test_engine_keeps_each_scans_detections_for_the_markers():
     with pytest.raises(ValueError):
         eng.step(sim.scans[0])          # before the previous scan: refused
     assert eng.detections is None
+
+
+@pytest.mark.parametrize("mode", ["ekf", "prior", "none"])
+def test_engine_hypotheses_of_an_ambiguous_fix_are_the_truth_and_its_twin(mode):
+    """On the symmetric layout, with no initial pose, a scan is ambiguous in every mode and the engine's
+    hypotheses (published on /beaconloc/hypotheses) are the true pose and its half-turn twin about the
+    field's centre."""
+    from beaconloc.pipeline.localizer import LocalizerSettings
+
+    m = load_map("robot-at-factory-lite")
+    lidar = lidar_preset("simtwo").with_(T_base_laser=(0.0, 0.0, 0.0))
+    truth = (0.3, 0.2, 0.5)
+    c = m.field.polygon.mean(0)
+    twin = (2 * c[0] - truth[0], 2 * c[1] - truth[1], truth[2] + math.pi)
+    sim = run(World.from_map(m), lidar, scenario=static_poses([truth], scans_per_pose=2), seed=3)
+    eng = ros2._Engine(m, lidar, LocalizerSettings(), mode, None, None, None, 0.01)
+    for sc in sim.scans:
+        fix = eng.step(sc)
+        assert fix.status == "ambiguous"
+        hyps = sorted(eng.hypotheses(sc), key=lambda q: math.hypot(q[0] - truth[0], q[1] - truth[1]))
+        assert len(hyps) == 2
+        for g, want in zip(hyps, (truth, twin)):
+            assert math.hypot(g[0] - want[0], g[1] - want[1]) < 0.01 and _ang(g[2] - want[2]) < math.radians(0.5)
 
 
 def test_type_names_are_ros2_dds_names():
@@ -618,8 +644,17 @@ def test_initialpose_resolves_a_symmetric_layout():
         for k in range(3):
             peer.w_scan.write(rp.laser_scan(sim.scans[k], 20.0 + 0.2 * k))
             time.sleep(0.1)
-        peer.collect(lambda r: bool(r["diag"]), 3)
+        peer.collect(lambda r: bool(r["diag"]) and len(r["hyp"]) >= 3, 3)
         assert not peer.received["pose"] and peer.received["diag"][0].status[0].message == "ambiguous"
+        # the candidates on /beaconloc/hypotheses: the truth and its half-turn twin about the field's centre
+        c = m.field.polygon.mean(0)
+        twin = (2 * c[0] - truth[0], 2 * c[1] - truth[1], truth[2] + math.pi)
+        for h in peer.received["hyp"][:3]:
+            assert h.header.frame_id == "map" and len(h.poses) == 2
+            got = sorted(((p.position.x, p.position.y, rp.yaw(p.orientation)) for p in h.poses),
+                         key=lambda q: math.hypot(q[0] - truth[0], q[1] - truth[1]))
+            for g, want in zip(got, (truth, twin)):
+                assert math.hypot(g[0] - want[0], g[1] - want[1]) < 0.01 and _ang(g[2] - want[2]) < math.radians(0.5)
         cov = [0.0] * 36
         cov[0] = cov[7] = 0.1 ** 2
         cov[35] = 0.2 ** 2
@@ -632,6 +667,7 @@ def test_initialpose_resolves_a_symmetric_layout():
         peer.collect(lambda r: len(r["pose"]) >= 5, 3)
         out, err = _finish(proc)
     assert "ambiguous 3" in out and "ok 5" in out, out
+    assert [len(h.poses) for h in peer.received["hyp"][-5:]] == [1] * 5    # resolved: the fix alone
     for p in peer.received["pose"]:
         assert math.hypot(p.pose.pose.position.x - truth[0], p.pose.pose.position.y - truth[1]) < 0.01
         assert _ang(rp.yaw(p.pose.pose.orientation) - truth[2]) < math.radians(0.5)
@@ -662,7 +698,7 @@ def test_the_node_is_named_in_the_ros2_graph(distro, n):
                                              "rq/reinitialize_global_localizationRequest",
                                              "rq/set_initial_poseRequest"}
     assert {pubs[k][1] for k in writers} == {"rt/beaconloc/pose", "rt/tf", "rt/beaconloc/beacons",
-                                            "rt/beaconloc/detections", "rt/diagnostics",
+                                            "rt/beaconloc/detections", "rt/beaconloc/hypotheses", "rt/diagnostics",
                                             "rr/reinitialize_global_localizationReply", "rr/set_initial_poseReply"}
 
 

@@ -22,6 +22,7 @@ Topics (QoS as ROS 2 drivers, tf2 and AMCL use them; ``docs/ros2.md``)
          local, depth 1 like amcl_pose; only ``ok`` fixes), /tf (map_frame -> odom_frame, re-sent at every
          scan once known), /beaconloc/beacons (visualization_msgs/MarkerArray of the map's beacons,
          transient local), /beaconloc/detections (MarkerArray: the scan's detections in its frame),
+         /beaconloc/hypotheses (PoseArray, map frame: the ok fix, or each pose of an ambiguous one),
          /diagnostics (diagnostic_msgs/DiagnosticArray: status ok/ambiguous/no_fix, beacons used, latency),
          services reinitialize_global_localization (std_srvs/Empty: forget the pose, localize globally) and
          set_initial_pose (nav2_msgs/SetInitialPose: as /initialpose), AMCL's two,
@@ -167,6 +168,7 @@ class Ros2Config:
     pose_topic: str = "/beaconloc/pose"
     beacons_topic: str = "/beaconloc/beacons"
     detections_topic: str = "/beaconloc/detections"
+    hypotheses_topic: str = "/beaconloc/hypotheses"
     base_frame: str = "base_link"
     odom_frame: str = "odom"
     map_frame: str = "map"
@@ -368,6 +370,21 @@ class _Engine:
                    row.status if ok else "no_fix", int(row.n_beacons) if ok else 0, int(row.n_hypotheses),
                    int(row.n_detections), "tracker")
 
+    def hypotheses(self, scan: Optional[Scan]) -> list:
+        """The poses (x, y, yaw) of an ambiguous fix's hypotheses, best first: the EKF's tracked ones, or
+        for a single scan (``scan``) its global identification on the last fix's detections."""
+        if self.mode == "ekf":
+            return [h.ekf.pose for h in self.tracker.hyps]
+        det = self.detections
+        if scan is None or det is None or len(det) < 2:
+            return []
+        from beaconloc.pipeline.tracker import scan_observations
+
+        try:
+            return [h.pose for h in self.live.localizer.global_hypotheses(scan, scan_observations(det))]
+        except ValueError:   # detections no identification takes (not finite): none to show
+            return []
+
     def last_pose(self):
         if self.mode == "ekf":
             b = self.tracker.best     # (pose, cov) of the best hypothesis, or None (a property)
@@ -489,6 +506,7 @@ class Ros2Node:
         self._w_tf = DataWriter(dp, topic("/tf", M.TFMessage_), Qos(rel, vol, keep(100)))
         self._w_beacons = DataWriter(dp, topic(self.cfg.beacons_topic, M.MarkerArray_), Qos(rel, tl, keep(1)))
         self._w_det = DataWriter(dp, topic(self.cfg.detections_topic, M.MarkerArray_), Qos(rel, vol, keep(5)))
+        self._w_hyp = DataWriter(dp, topic(self.cfg.hypotheses_topic, M.PoseArray_), Qos(rel, vol, keep(1)))
         self._w_diag = DataWriter(dp, topic("/diagnostics", M.DiagnosticArray_), Qos(rel, vol, keep(10)))
         self._types = {"scan": M.LaserScan_, "odom": M.Odometry_, "tf": M.TFMessage_, "tf_static": M.TFMessage_,
                        "initialpose": M.PoseWithCovarianceStamped_,
@@ -526,7 +544,8 @@ class Ros2Node:
         self.discovery_info = ParticipantInfo(gid=gid(dp), node_entities_info_seq=[NodeInfo(
             node_namespace="/", node_name=self.cfg.node_name,
             reader_gid_seq=[gid(r) for r in self._readers.values()],
-            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_diag,
+            writer_gid_seq=[gid(w) for w in (self._w_pose, self._w_tf, self._w_beacons, self._w_det, self._w_hyp,
+                                              self._w_diag,
                                               *(w for w, _ in self._services.values()))])])
         self._w_discovery = DataWriter(dp, Topic(dp, "ros_discovery_info", ParticipantInfo), qos)
         self._w_discovery.write(self.discovery_info)
@@ -547,7 +566,8 @@ class Ros2Node:
             pass
         self._readers = {}
         self._ws = self._conds = None
-        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_diag = self._w_discovery = None
+        self._w_pose = self._w_tf = self._w_beacons = self._w_det = self._w_hyp = self._w_diag = None
+        self._w_discovery = None
         self._services = {}
         self.participant = self._domain = None
 
@@ -786,7 +806,7 @@ class Ros2Node:
         stamp = stamp_of(stamp_msg)
         frame = _name(msg.header.frame_id)
         self.n_scans += 1
-        fix, built = None, False
+        fix, built, scan = None, False, None
         try:
             scan = Scan(stamp, np.asarray(msg.ranges, np.float32), float(msg.angle_min), float(msg.angle_increment),
                         float(msg.range_min), float(msg.range_max), float(msg.time_increment), float(msg.scan_time),
@@ -829,6 +849,7 @@ class Ros2Node:
         if len(self.latencies) > 100000:
             del self.latencies[:50000], self.waits[:50000], self.cpu[:50000]
         self._publish_detections(msg, fix)
+        self._publish_hypotheses(stamp_msg, fix, scan)
         self._publish_diagnostics(stamp_msg, fix)
 
     # -- markers and diagnostics -----------------------------------------------------------------
@@ -857,6 +878,22 @@ class Ros2Node:
                            color=M.ColorRGBA_(1.0, 0.5, 0.0, 1.0) if fix.status == "ok" else M.ColorRGBA_(1.0, 0.0, 0.0, 1.0),
                            points=pts)
         self._w_det.write(M.MarkerArray_(markers=[marker]))
+
+    def _publish_hypotheses(self, stamp_msg, fix: Fix, scan: Optional[Scan]) -> None:
+        """The scan's candidate poses T_map_base on ``hypotheses_topic`` (geometry_msgs/PoseArray in the map
+        frame, AMCL's particle cloud for beacons): ``ok``: the fix; ``ambiguous``: every pose that explains
+        the scan as well (the EKF's hypotheses; for single scans, the scan's global identification:
+        ``scan``: the scan, None when it could not be read), so RViz shows where "2D Pose Estimate" should point;
+        ``no_fix``: none."""
+        M = self.M
+        poses = []
+        if fix.status == "ok":
+            poses = [fix.pose]
+        elif fix.status == "ambiguous" and self.engine is not None:
+            poses = self.engine.hypotheses(scan)
+        self._w_hyp.write(M.PoseArray_(header=M.Header_(stamp=stamp_msg, frame_id=self.cfg.map_frame), poses=[
+            M.Pose_(position=M.Point_(float(p[0]), float(p[1]), 0.0), orientation=M.quaternion(float(p[2])))
+            for p in poses]))
 
     def _publish_diagnostics(self, stamp_msg, fix: Fix) -> None:
         M = self.M

@@ -23,7 +23,7 @@ from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import array, float32, float64, int32, int64, sequence, uint8, uint32, uint64
 
 __all__ = ["Time_", "Duration_", "Header_", "ColorRGBA_", "LaserScan_", "Point_", "Vector3_", "Quaternion_",
-           "Pose_", "PoseWithCovariance_", "PoseWithCovarianceStamped_", "Twist_", "TwistWithCovariance_",
+           "Pose_", "PoseArray_", "PoseWithCovariance_", "PoseWithCovarianceStamped_", "Twist_", "TwistWithCovariance_",
            "Transform_", "TransformStamped_", "TFMessage_", "Odometry_", "Marker_", "MarkerArray_",
            "CompressedImage_", "UVCoordinate_", "MeshFile_", "KeyValue_",
            "DiagnosticStatus_", "DiagnosticArray_", "ROS_TYPES", "stamp_of", "time_msg",
@@ -108,6 +108,12 @@ class Quaternion_(IdlStruct, typename=_t("geometry_msgs", "Quaternion")):
 class Pose_(IdlStruct, typename=_t("geometry_msgs", "Pose")):
     position: Point_ = field(default_factory=Point_)
     orientation: Quaternion_ = field(default_factory=Quaternion_)
+
+
+@dataclass
+class PoseArray_(IdlStruct, typename=_t("geometry_msgs", "PoseArray")):
+    header: Header_ = field(default_factory=Header_)
+    poses: sequence[Pose_] = field(default_factory=list)
 
 
 @dataclass
@@ -265,6 +271,7 @@ ROS_TYPES = {
     "std_msgs/msg/Header": Header_, "std_msgs/msg/ColorRGBA": ColorRGBA_,
     "sensor_msgs/msg/LaserScan": LaserScan_,
     "geometry_msgs/msg/PoseWithCovarianceStamped": PoseWithCovarianceStamped_,
+    "geometry_msgs/msg/PoseArray": PoseArray_,
     "geometry_msgs/msg/TransformStamped": TransformStamped_, "tf2_msgs/msg/TFMessage": TFMessage_,
     "nav_msgs/msg/Odometry": Odometry_, "visualization_msgs/msg/Marker": Marker_,
     "visualization_msgs/msg/MarkerArray": MarkerArray_, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray_,
