@@ -1,8 +1,8 @@
 """--scan-stamp first|last|auto: what a scan's stamp marks (beaconloc.pipeline.scan_time).
 
 Simulated drives: robot-at-factory-lite-asym5, simtwo (360 rays, 5 Hz: the last ray 0.1994 s after the
-first), a figure eight with wheel slip. The estimator was looked at on seeds 1-14; the seeds here are
-held out."""
+first), a figure eight with wheel slip. The estimator was looked at on seeds 1-14 and 100-159
+(bench/mc_scan_offset.py); the seeds here (31-43) are held out."""
 import json
 import math
 from dataclasses import replace
@@ -18,7 +18,7 @@ from beaconloc.jobs.cli import app
 from beaconloc.model.maps import load_map
 from beaconloc.model.scan import Scan
 from beaconloc.model.sensors import lidar_preset
-from beaconloc.pipeline.scan_time import estimate_time_offset, last_ray_offset, learn_scan_offset
+from beaconloc.pipeline.scan_time import Z_999, estimate_time_offset, last_ray_offset, learn_scan_offset, t_quantile
 from beaconloc.pipeline.tracker import OdometryTrack, Tracker, TrackerSettings
 from beaconloc.sim.robot import DiffDriveRobot, OdometryErrors
 from beaconloc.sim.scenarios import figure_eight, run
@@ -38,6 +38,15 @@ def test_last_ray_offset_by_hand():
     assert last_ray_offset(_scan(4, 0.0, 0.2)) == pytest.approx(-0.15)   # scan_time / n per ray
     with pytest.raises(ValueError, match="neither time_increment nor scan_time"):
         last_ray_offset(_scan(4, 0.0, 0.0))
+
+
+def test_t_quantile_against_the_tables():
+    # Student's t two-sided quantiles (the printed tables: 0.999 -> 636.62, 31.599, 12.924, 4.781, 3.646)
+    for nu, q in ((1, 636.619), (2, 31.599), (3, 12.924), (9, 4.781), (30, 3.646)):
+        assert t_quantile(0.999, nu) == pytest.approx(q, abs=1e-3)
+    assert t_quantile(0.95, 9) == pytest.approx(2.262, abs=1e-3)
+    assert t_quantile(0.95, 4) == pytest.approx(2.776, abs=1e-3)
+    assert t_quantile(0.999, 100000) == pytest.approx(Z_999, rel=1e-4)   # the normal's
 
 
 def _odometry(t):
@@ -60,6 +69,8 @@ def test_estimate_recovers_a_known_offset_from_exact_fixes():
     assert off.offset == pytest.approx(tau, abs=0.002)
     assert 0 < off.std < 0.002 and off.n_pairs > 200
     assert off.scale == pytest.approx((1.0, 1.0), abs=0.01)
+    # the std is the jackknife's t_{K-1} 99.9 % interval as a normal's: x 4.781 / 3.2905 for K = 10
+    assert off.blocks == 10 and off.std == pytest.approx(off.std_jackknife * 4.7809 / 3.2905, rel=1e-4)
 
 
 def test_estimate_without_enough_pairs_says_why():
@@ -108,6 +119,27 @@ def test_scans_stamped_at_the_first_ray_keep_them():
     M, L, sim, od = _drive(32)
     off0 = learn_scan_offset(sim.scans, od, M, L, TrackerSettings())
     assert abs(off0.offset) < 0.025 and abs(off0.offset) < 4 * off0.std, off0
+
+
+def test_the_std_covers_the_spread_over_held_out_drives():
+    """Ten drives (seeds 34-43, not looked at before this test) stamped at the last ray: the RMS of the
+    reported std is at least the estimates' RMS error against the truth and no error is beyond the
+    99.9 % interval (|z| < 3.29). The jackknife's own std (the reported one before) is about 13 % short
+    of the spread over 200 drives (bench/mc_scan_offset.py: RMSE 4.5 ms, its RMS 4.0 ms)."""
+    e, s, s_jk = [], [], []
+    for seed in range(34, 44):
+        M, L, sim, od = _drive(seed)
+        late = -last_ray_offset(sim.scans[0])
+        off = learn_scan_offset([replace(x, stamp=x.stamp + late) for x in sim.scans], od, M, L, TrackerSettings())
+        e.append(off.offset + late)
+        s.append(off.std)
+        s_jk.append(off.std_jackknife)
+    e, s, s_jk = map(np.array, (e, s, s_jk))
+    rmse, rms = math.sqrt(np.mean(e ** 2)), math.sqrt(np.mean(s ** 2))
+    assert rmse < 0.01, e
+    assert rms >= rmse, (rmse, rms, e, s)
+    assert np.all(np.abs(e) < Z_999 * s), e / s
+    np.testing.assert_allclose(s / s_jk, t_quantile(0.999, 9) / Z_999)
 
 
 @pytest.fixture(scope="module")

@@ -31,11 +31,19 @@ Symbols (metres, radians, seconds)
                     through the three grid points around it (J is assumed to have one minimum). Pairs
                     with r^T W r > 25 at the first minimum are dropped and the grid searched again
                     about it (a bad fix is not evidence)
-    std             the block jackknife's: the pairs cut into ``blocks`` runs in time, tau_k found without
-                    run k, std^2 = (K - 1) / K sum (tau_k - mean)^2. The pairs overlap in time and the
-                    odometry's errors over overlapping pairs are correlated, so the curvature of J would
-                    promise too much; a run of pairs is about independent of the others
-
+    s_jk            the block jackknife's standard error: the pairs cut into K = ``blocks`` runs in time
+                    (at most n / 5 for n pairs), tau_k found without run k, s_jk^2 = (K - 1) / K
+                    sum (tau_k - mean)^2. The pairs overlap in time and the odometry's errors over
+                    overlapping pairs are correlated, so the curvature of J would promise too much (by
+                    about 2x); a run of pairs (3 s of 30) is about independent of the others
+    std             the reported standard error: s_jk t_{K-1}(0.9995) / z(0.9995), the std of the normal
+                    whose 99.9 % interval is the jackknife's Student-t interval (K - 1 degrees of freedom;
+                    x 1.45 for K = 10). s_jk is itself an estimate from K numbers (its own relative
+                    error about 1 / sqrt(2 (K - 1)), 24 % for K = 10) and the time information sits in a
+                    few runs (the turns); taken as the std, the error / s_jk of simulated drives was
+                    t-like with a spread 1.35 and |z| > 3 in 3-5 % of them (bench/mc_scan_offset.py).
+                    More, shorter runs do not help: the slip's effect on tau is correlated over more
+                    than a run, and shorter runs miss it (s_jk too small again)
 A time offset shows where the velocity changes: when the robot keeps a constant speed and turn rate, a
 shifted trajectory is the same one moved rigidly, and J(tau) is flat (``std`` says so).
 """
@@ -63,12 +71,15 @@ class TimeOffset:
     n_fixes: int = 0
     scale: Optional[tuple] = None
     reason: Optional[str] = None
+    std_jackknife: Optional[float] = None
+    blocks: int = 0
 
     def as_dict(self) -> dict:
         d = {"mode": self.mode, "offset": self.offset}
         if self.mode == "auto":
             d.update(std=self.std, n_pairs=self.n_pairs, n_fixes=self.n_fixes,
-                     scale=None if self.scale is None else [float(v) for v in self.scale])
+                     scale=None if self.scale is None else [float(v) for v in self.scale],
+                     std_jackknife=self.std_jackknife, blocks=self.blocks)
             if self.reason:
                 d["reason"] = self.reason
         return d
@@ -96,6 +107,42 @@ def sweep_offset(n_rays: int, time_increment: float, scan_time: float) -> float:
     if scan_time > 0 and n_rays > 0:
         return -float(scan_time) * (n_rays - 1) / n_rays
     raise ValueError("--scan-stamp last: the scans have neither time_increment nor scan_time")
+
+
+def _t_coverage(x: float, nu: int) -> float:
+    """P(|T| < x) for Student's T with ``nu`` >= 1 (integer) degrees of freedom (the closed forms in
+    theta = atan(x / sqrt(nu)): odd nu (2 / pi)(theta + sin theta sum), even nu sin theta sum)."""
+    th = math.atan2(x, math.sqrt(nu))
+    c2, term, acc = math.cos(th) ** 2, 1.0, 0.0
+    if nu % 2:
+        if nu > 1:
+            term = math.cos(th)
+            acc = term
+            for k in range(3, nu - 1, 2):
+                term *= c2 * (k - 1) / k
+                acc += term
+        return 2.0 / math.pi * (th + math.sin(th) * acc)
+    acc = 1.0
+    for k in range(2, nu - 1, 2):
+        term *= c2 * (k - 1) / k
+        acc += term
+    return math.sin(th) * acc
+
+
+def t_quantile(coverage: float, nu: int) -> float:
+    """x with P(|T| < x) = ``coverage`` for Student's T with ``nu`` degrees of freedom (bisection)."""
+    lo, hi = 0.0, 1.0
+    while _t_coverage(hi, nu) < coverage:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _t_coverage(mid, nu) < coverage else (lo, mid)
+        if hi - lo < 1e-12 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+Z_999 = 3.2905267314918945   # the normal's two-sided 99.9 % quantile
 
 
 def _relative(a, b):
@@ -191,8 +238,10 @@ def estimate_time_offset(stamps, poses, covs, odometry, window: float = 1.0, sea
     K = max(2, min(int(blocks), n // 5))
     run = np.minimum((np.arange(i.size) * K) // i.size, K - 1)
     taus = np.array([search_min(keep & (run != b), tau) for b in range(K)])
-    std = math.sqrt((K - 1) / K * float(np.sum((taus - taus.mean()) ** 2)))
-    return TimeOffset("auto", float(tau), float(std), n, int(t.size), (float(k[0]), float(k[1])))
+    s_jk = math.sqrt((K - 1) / K * float(np.sum((taus - taus.mean()) ** 2)))
+    std = s_jk * t_quantile(0.999, K - 1) / Z_999
+    return TimeOffset("auto", float(tau), float(std), n, int(t.size), (float(k[0]), float(k[1])),
+                      std_jackknife=float(s_jk), blocks=int(K))
 
 
 def learn_scan_offset(scans, odometry, map, lidar, settings=None, max_scans: int = 600, passes: int = 2,
@@ -234,4 +283,4 @@ def learn_scan_offset(scans, odometry, map, lidar, settings=None, max_scans: int
 
 
 __all__ = ["SCAN_STAMPS", "TimeOffset", "last_ray_offset", "sweep_offset", "estimate_time_offset",
-           "learn_scan_offset"]
+           "learn_scan_offset", "t_quantile"]
