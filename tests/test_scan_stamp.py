@@ -104,7 +104,7 @@ def test_scans_stamped_at_the_last_ray_give_back_the_first_ray_result():
     late = -last_ray_offset(sim.scans[0])             # 0.1994 s
     last = [replace(s, stamp=s.stamp + late) for s in sim.scans]
     off = learn_scan_offset(last, od, M, L, TrackerSettings())
-    # 30 s of a wheel-slipping drive: the estimate's spread over seeds is about 8 ms (its std ~5 ms)
+    # 30 s of a wheel-slipping drive: the estimate's spread over seeds is about 5 ms (its std ~6 ms)
     assert off.offset == pytest.approx(-late, abs=0.025), off
     assert abs(off.offset + late) < 4 * off.std and off.std < 0.01
     first = _rmse_mm(M, L, od, sim.scans, sim.truth)

@@ -9,7 +9,9 @@ drivers also stamp the last ray or the time of receipt. ``--scan-stamp`` says wh
 
 Every scan's stamp becomes ``stamp + offset`` before tracking (``jobs/localize.py``).
 ``learn_scan_offset`` runs ``passes`` tracker passes over the first ``max_scans`` scans, each on the
-stamps shifted by the offset found so far, and adds up the offsets.
+stamps shifted by the offset found so far, and adds up the offsets. The std is the last pass's: the
+sum's error is the last pass's error (a first pass on stamps 0.2 s late is biased, +5.8 ms over
+simulated drives, by fixes deskewed with the wrong odometry; the second is not, -0.4 +- 0.3 ms).
 
 Symbols (metres, radians, seconds)
     t_i, z_i, C_i   a scan's stamp, its scan-only pose fix T_map_base (deskewed observations solved
@@ -34,16 +36,18 @@ Symbols (metres, radians, seconds)
     s_jk            the block jackknife's standard error: the pairs cut into K = ``blocks`` runs in time
                     (at most n / 5 for n pairs), tau_k found without run k, s_jk^2 = (K - 1) / K
                     sum (tau_k - mean)^2. The pairs overlap in time and the odometry's errors over
-                    overlapping pairs are correlated, so the curvature of J would promise too much (by
-                    about 2x); a run of pairs (3 s of 30) is about independent of the others
-    std             the reported standard error: s_jk t_{K-1}(0.9995) / z(0.9995), the std of the normal
-                    whose 99.9 % interval is the jackknife's Student-t interval (K - 1 degrees of freedom;
-                    x 1.45 for K = 10). s_jk is itself an estimate from K numbers (its own relative
-                    error about 1 / sqrt(2 (K - 1)), 24 % for K = 10) and the time information sits in a
-                    few runs (the turns); taken as the std, the error / s_jk of simulated drives was
-                    t-like with a spread 1.35 and |z| > 3 in 3-5 % of them (bench/mc_scan_offset.py).
-                    More, shorter runs do not help: the slip's effect on tau is correlated over more
-                    than a run, and shorter runs miss it (s_jk too small again)
+                    overlapping pairs are correlated, so the curvature of J would promise too much (about
+                    2x too small a std in simulation); a run of pairs (3 s of a 30 s drive) is nearly
+                    independent of the others (neighbouring runs' shares of the error correlate ~0.1)
+    std             the reported standard error: s_jk q / z, q = t_{K-1}(0.999) the two-sided 99.9 %
+                    quantile of Student's t with K - 1 degrees of freedom, z = 3.29 the normal's: the std
+                    of the normal whose 99.9 % interval is the jackknife's t interval (x 1.45 for K = 10).
+                    s_jk is itself estimated from K numbers (relative error ~ 1 / sqrt(2 (K - 1)), 24 %
+                    for K = 10) and most of the timing information comes from a few runs (the turns), so
+                    error / s_jk is t-like: over 200 simulated drives its spread was 1.29 and 3 % had
+                    |z| > 3; error / std: 0.89 and 0.5 % (``python -m bench.mc_scan_offset``). More,
+                    shorter runs give s_jk more degrees of freedom but miss more of the correlation (the
+                    wheel slip's effect on tau reaches beyond a run): no better (K = 20, 30 tried)
 A time offset shows where the velocity changes: when the robot keeps a constant speed and turn rate, a
 shifted trajectory is the same one moved rigidly, and J(tau) is flat (``std`` says so).
 """
