@@ -11,8 +11,9 @@ Per run: e = offset - truth, s = the reported std, z = e / s. Reported over the 
 spread (std across runs) of e, its RMSE, the mean s, the spread of z and its RMS, and the fractions with
 |z| > 2, > 3, > 3.29 (a Gaussian z: 4.6 %, 0.27 %, 0.1 %), max |z|. ``s_jk`` is the block jackknife's own
 std (``TimeOffset.std_jackknife``; the reported std before the small-sample factor) and its z the same
-way. Seeds 1-14 and 100-159 were looked at while choosing the estimator (100-159 in this script); 31-33
-are the tests'; 200-299 were held out (run once the estimator was fixed)."""
+way. Seeds 1-14 and 100-159 were looked at while choosing the estimator; 31-43 are the tests'; 200-299
+were held out (run once before the change, once after), 300-499 too (run once after). About 0.4 s a
+run."""
 from __future__ import annotations
 
 import argparse
