@@ -3,6 +3,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
 
 #include <memory>
 #include <mutex>
@@ -11,6 +12,7 @@
 
 #include "beaconloc/fix_terms.hpp"
 #include "beaconloc/pipeline.hpp"
+#include "beaconloc/visibility.hpp"
 #include "solve_common.hpp"
 
 namespace nb = nanobind;
@@ -128,6 +130,8 @@ void put_fix_terms(nb::dict& d, const FixTerms& t) {
                                to_numpy(std::vector<double>(t.skew_cov, t.skew_cov + 9), {3, 3}));
   else
     d["skew"] = nb::none();
+  d["motion_velocity"] = t.motion_fit ? nb::object(nb::make_tuple(t.motion_velocity[0], t.motion_velocity[1]))
+                                      : nb::object(nb::none());
   d["pose_out"] = to_numpy(std::vector<double>{t.pose.x, t.pose.y, t.pose.theta}, {3});
   d["cov_out"] = to_numpy(std::vector<double>(t.cov.m, t.cov.m + 9), {3, 3});
 }
@@ -135,6 +139,59 @@ void put_fix_terms(nb::dict& d, const FixTerms& t) {
 }  // namespace
 
 void bind_pipeline(nb::module_& m) {
+  m.def(
+      "fit_with_motion",
+      [](const InArray& start, const InArray& obs, const InArray& times, const std::vector<int>& assignment,
+         const InArray& beacon_xy, const InArray& mount, double time_increment, double s00, double s01, double s10,
+         double s11, double var_av, double var_aw) -> nb::object {
+        check_shape(start, "start", {3});
+        check_shape(obs, "observations", {-1, 5});
+        const size_t n = obs.shape(0);
+        check_shape(times, "times", {static_cast<long>(n)});
+        check_shape(beacon_xy, "beacon_xy", {-1, 2});
+        check_shape(mount, "T_base_laser", {3});
+        if (assignment.size() != n) throw nb::value_error("assignment: expected one beacon index per observation");
+        std::vector<Observation> o(n);
+        for (size_t i = 0; i < n; ++i) {
+          const double* r = obs.data() + 5 * i;
+          o[i].range = r[0];
+          o[i].bearing = r[1];
+          o[i].var_range = r[2];
+          o[i].cov_range_bearing = r[3];
+          o[i].var_bearing = r[4];
+        }
+        std::vector<Beacon> b(beacon_xy.shape(0));
+        for (size_t j = 0; j < b.size(); ++j) {
+          b[j].x = beacon_xy.data()[2 * j];
+          b[j].y = beacon_xy.data()[2 * j + 1];
+        }
+        ScanMotion mo;
+        mo.obs = o.data();
+        mo.times = times.data();
+        mo.n_obs = static_cast<int>(n);
+        mo.time_increment = time_increment;
+        mo.S_u[0] = s00;
+        mo.S_u[1] = s01;
+        mo.S_u[2] = s10;
+        mo.S_u[3] = s11;
+        mo.var_a[0] = var_av;
+        mo.var_a[1] = var_aw;
+        Pose2 X;
+        double u[2], cost, C[9];
+        if (!fit_with_motion(pose_from(start, "start"), assignment, b.data(), static_cast<int>(b.size()),
+                             pose_from(mount, "T_base_laser"), mo, &X, u, &cost, C))
+          return nb::none();
+        return nb::make_tuple(to_numpy(std::vector<double>{X.x, X.y, X.theta}, {3}), nb::make_tuple(u[0], u[1]), cost,
+                              to_numpy(std::vector<double>(C, C + 9), {3, 3}));
+      },
+      nb::arg("start"), nb::arg("observations"), nb::arg("times"), nb::arg("assignment"), nb::arg("beacon_xy"),
+      nb::arg("T_base_laser"), nb::arg("time_increment"), nb::arg("s00"), nb::arg("s01"), nb::arg("s10"),
+      nb::arg("s11"), nb::arg("var_av") = 0.0, nb::arg("var_aw") = 0.0,
+      "The joint fit of a pose and the body velocity during the sweep (visibility.hpp fit_with_motion; u0 = 0):\n"
+      "observations (n, 5) seen at times (n,) s after the stamp, assignment (n,) their beacon rows of beacon_xy\n"
+      "(M, 2) (-1: unused), S_u = [[s00, s01], [s10, s11]] (0: u held at 0), var_av / var_aw the acceleration's\n"
+      "prior variances (ScanMotion::var_a). (pose (3,), (v, omega), cost, marginal covariance of the pose (3, 3))\n"
+      "or None when the fit cannot be done.");
   nb::class_<ScanLocalizer>(m, "ScanLocalizer",
                             "The single-scan pipeline with its working memory (beaconloc::localize_scan).")
       .def("__init__",
@@ -197,7 +254,8 @@ void bind_pipeline(nb::module_& m) {
           "localize_fix",
           [](ScanLocalizer& self, const InArray& ranges, nb::object intensities, nb::object prior,
              nb::object prior_cov, double time_increment, nb::object velocity, double s00, double s01, double s10,
-             double s11, bool scale_covariance, double z_alpha, double prior_dof) {
+             double s11, bool scale_covariance, double z_alpha, double prior_dof, double motion_fit_lr, double var_av,
+             double var_aw) {
             const int n = self.config().lidar.n_rays;
             const ScanInput in(ranges, n, intensities, prior, prior_cov);
             const double* inten = in.intensities;
@@ -207,6 +265,9 @@ void bind_pipeline(nb::module_& m) {
             opt.scale_covariance = scale_covariance;
             opt.z_alpha = z_alpha;
             opt.prior_dof = prior_dof;
+            opt.motion_fit_lr = motion_fit_lr;
+            opt.var_a[0] = var_av;
+            opt.var_a[1] = var_aw;
             opt.time_increment = time_increment;
             opt.n_rays = n;
             if (!velocity.is_none()) {
@@ -253,10 +314,14 @@ void bind_pipeline(nb::module_& m) {
           nb::arg("ranges"), nb::arg("intensities").none(), nb::arg("prior").none(), nb::arg("prior_cov").none(),
           nb::arg("time_increment"), nb::arg("velocity").none(), nb::arg("s00"), nb::arg("s01"), nb::arg("s10"),
           nb::arg("s11"), nb::arg("scale_covariance"), nb::arg("z_alpha"), nb::arg("prior_dof"),
+          nb::arg("motion_fit_lr") = FixTermsOptions{}.motion_fit_lr, nb::arg("var_av") = 0.0, nb::arg("var_aw") = 0.0,
           "localize and the fix's a posteriori terms (fix_terms.hpp) in one call: velocity None or a (v, omega)\n"
-          "tuple, S_u = [[s00, s01], [s10, s11]]; z_alpha the normal quantile of the variance tests. The dict of\n"
+          "tuple, S_u = [[s00, s01], [s10, s11]]; z_alpha the normal quantile of the variance tests; motion_fit_lr\n"
+          "the likelihood-ratio bound of the joint pose-velocity fit with no velocity (negative: never), var_av /\n"
+          "var_aw its prior variances of the body acceleration (ScanMotion::var_a). The dict of\n"
           "localize plus, unless no_fix: variance_factor, residuals (4-tuple or None), skew ((G (3, 2), dpose (3,),\n"
-          "skew_cov (3, 3)) or None), pose_out (3,) and cov_out (3, 3): the pose and covariance to report.")
+          "skew_cov (3, 3)) or None), motion_velocity ((v, omega) of the joint fit when it replaced the still one,\n"
+          "else None), pose_out (3,) and cov_out (3, 3): the pose and covariance to report.")
       .def(
           "global_hypotheses",
           [](ScanLocalizer& self, const InArray& ranges, const InArray& obs, nb::object intensities) {

@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "beaconloc/deskew.hpp"
+#include "beaconloc/visibility.hpp"
 
 namespace beaconloc {
 
@@ -30,6 +31,58 @@ bool inv3(const double m[9], double out[9]) {
   out[7] = -(a * h - b * g) * r;
   out[8] = (a * e - b * d) * r;
   return true;
+}
+}  // namespace
+
+namespace {
+/// FixTerms::motion_fit: the joint fit of the pose and u (u0 = 0, S_u = o.S_u) against the still fit
+/// (u = 0) on the same detections; when the likelihood ratio passes o.motion_fit_lr, f's pose and
+/// covariance become the joint fit's. f holds the still fix's terms (cov0 = C0 before k).
+void apply_motion_fit(const Pose2& pose, const Cov3& cov0, const Detection* detections, const int* beacon_of_detection,
+                      int n, const std::vector<Beacon>& beacons, const Pose2& T_base_laser, const FixTermsOptions& o,
+                      const double* tau, FixTerms& f) {
+  std::vector<Observation> obs(static_cast<size_t>(n));
+  std::vector<int> assign(beacon_of_detection, beacon_of_detection + n);
+  for (int d = 0; d < n; ++d) obs[static_cast<size_t>(d)] = detections[d].obs;
+  ScanMotion m;
+  m.obs = obs.data();
+  m.times = tau;
+  m.n_obs = n;
+  m.time_increment = o.time_increment;
+  for (int i = 0; i < 4; ++i) m.S_u[i] = o.S_u[i];
+  ScanMotion still = m;
+  for (double& v : still.S_u) v = 0.0;  // u held at u0 = 0
+  m.var_a[0] = o.var_a[0];
+  m.var_a[1] = o.var_a[1];
+  const int nb = static_cast<int>(beacons.size());
+  Pose2 Xs, Xj;
+  double us[2], uj[2], cs = 0, cj = 0, Cj[9], Cs[9];
+  if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, still, &Xs, us, &cs, Cs)) return;
+  if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, m, &Xj, uj, &cj, Cj)) return;
+  f.motion_lr = cs - cj;
+  if (!(f.motion_lr > o.motion_fit_lr)) return;
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(Cj[i]) || !std::isfinite(Cs[i])) return;
+  const double k_still = f.variance_factor;
+  double k = 1.0;  // the motion share's factor: the rays' level as the still fix's, the beacons' the joint cost
+  if (o.scale_covariance) {
+    FixResiduals r = f.residuals;
+    r.chi2_beacons = cj;
+    k = variance_factor(r, o.z_alpha, o.prior_dof);
+  }
+  f.motion_fit = true;
+  f.motion_velocity[0] = uj[0];
+  f.motion_velocity[1] = uj[1];
+  // the motion's share: the joint fit's shift from the still fit on the same detections, and its
+  // covariance beyond the still fit's (the Schur complement of u, a), on top of the ray-refined fix
+  f.skew.dpose[0] = Xj.x - Xs.x;
+  f.skew.dpose[1] = Xj.y - Xs.y;
+  f.skew.dpose[2] = std::remainder(Xj.theta - Xs.theta, kTwoPi);
+  f.pose = Pose2{pose.x + f.skew.dpose[0], pose.y + f.skew.dpose[1], std::remainder(pose.theta + f.skew.dpose[2], kTwoPi)};
+  for (int i = 0; i < 9; ++i) {
+    f.skew_cov[i] = k * (Cj[i] - Cs[i]);
+    f.cov.m[i] = k_still * cov0.m[i] + f.skew_cov[i];
+  }
 }
 }  // namespace
 
@@ -207,6 +260,8 @@ FixTerms fix_terms(const Pose2& pose, const Cov3& cov, const Detection* detectio
           f.skew_cov[3 * i + k] = M[2 * i] * G[2 * k] + M[2 * i + 1] * G[2 * k + 1];
           f.cov.m[3 * i + k] += f.skew_cov[3 * i + k];
         }
+      if (!o.has_velocity && o.motion_fit_lr >= 0.0) apply_motion_fit(pose, cov, detections, beacon_of_detection, n,
+                                                                       beacons, T_base_laser, o, tau.data(), f);
     }
   }
   return f;

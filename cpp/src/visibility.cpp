@@ -35,18 +35,21 @@ double fit_bound(int dof) {
   return dof <= 128 ? t.q[dof] : chi2_quantile_upper(dof, 1e-3);
 }
 
-/// Whitened residuals of the joint fit (ScanMotion) at X = p[0..2], u = p[3..4]: two per matched
-/// observation (C_i = L_i L_i^T, r = L_i^-1 e_i), then two of the velocity prior when n_p = 5.
-/// False when an observation's covariance is not positive definite.
+/// Whitened residuals of the joint fit (ScanMotion) at X = p[0..2], u = p[3..4], a = p[5..6]: two per
+/// matched observation (C_i = L_i L_i^T, r = L_i^-1 e_i), then two of the velocity prior when n_p >= 5,
+/// then two of the acceleration prior when n_p = 7. False when an observation's covariance is not
+/// positive definite.
 bool motion_residuals(const double* p, int n_p, const std::vector<int>& assignment, const Beacon* beacons,
                       const Pose2& T_base_laser, const ScanMotion& m, const double* Lu, double* r) {
   const Pose2 X{p[0], p[1], p[2]};
-  const double v = n_p == 5 ? p[3] : m.u0[0], w = n_p == 5 ? p[4] : m.u0[1];
+  const double v = n_p >= 5 ? p[3] : m.u0[0], w = n_p >= 5 ? p[4] : m.u0[1];
+  const double av = n_p == 7 ? p[5] : 0.0, aw = n_p == 7 ? p[6] : 0.0;
   int k = 0;
   for (int i = 0; i < m.n_obs && i < static_cast<int>(assignment.size()); ++i) {
     const int j = assignment[static_cast<size_t>(i)];
     if (j < 0) continue;
-    const Pose2 L = X * constant_velocity_pose(v, w, m.times[i]) * T_base_laser;
+    const double t = m.times[i];
+    const Pose2 L = X * constant_velocity_pose(v + 0.5 * av * t, w + 0.5 * aw * t, t) * T_base_laser;
     const double dx = beacons[j].x - L.x, dy = beacons[j].y - L.y;
     const Observation& o = m.obs[i];
     const double er = o.range - std::sqrt(dx * dx + dy * dy);
@@ -60,14 +63,18 @@ bool motion_residuals(const double* p, int n_p, const std::vector<int>& assignme
     r[k + 1] = (eb - l10 * r[k]) / l11;
     k += 2;
   }
-  if (n_p == 5) {  // L_u^-1 (u - u0), S_u = L_u L_u^T (Lu row-major lower)
+  if (n_p >= 5) {  // L_u^-1 (u - u0), S_u = L_u L_u^T (Lu row-major lower)
     r[k] = (v - m.u0[0]) / Lu[0];
     r[k + 1] = (w - m.u0[1] - Lu[2] * r[k]) / Lu[3];
+  }
+  if (n_p == 7) {  // a / sigma_a
+    r[k + 2] = av / std::sqrt(m.var_a[0]);
+    r[k + 3] = aw / std::sqrt(m.var_a[1]);
   }
   return true;
 }
 
-/// Solve the symmetric positive definite n x n system A x = b (n <= 5) by Cholesky; false when singular.
+/// Solve the symmetric positive definite n x n system A x = b (n <= 7) by Cholesky; false when singular.
 bool solve_spd(double* A, double* b, int n) {
   for (int j = 0; j < n; ++j) {
     double d = A[j * n + j];
@@ -97,7 +104,8 @@ bool solve_spd(double* A, double* b, int n) {
 }  // namespace
 
 bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, const Beacon* beacons, int n_beacons,
-                     const Pose2& T_base_laser, const ScanMotion& m, Pose2* pose, double velocity[2], double* cost) {
+                     const Pose2& T_base_laser, const ScanMotion& m, Pose2* pose, double velocity[2], double* cost,
+                     double* cov_pose) {
   int n_m = 0;
   for (int i = 0; i < m.n_obs && i < static_cast<int>(assignment.size()); ++i) {
     const int j = assignment[static_cast<size_t>(i)];
@@ -115,11 +123,12 @@ bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, con
     if (d > 0) {
       Lu[3] = std::sqrt(d);
       n_p = 5;
+      if (m.var_a[0] > 0 && m.var_a[1] > 0) n_p = 7;
     }
   }
-  const int n_r = 2 * n_m + (n_p == 5 ? 2 : 0);
+  const int n_r = 2 * n_m + (n_p - 3);
   std::vector<double> r(n_r), r2(n_r), J(static_cast<size_t>(n_r) * n_p);
-  double p[5] = {start.x, start.y, start.theta, m.u0[0], m.u0[1]};
+  double p[7] = {start.x, start.y, start.theta, m.u0[0], m.u0[1], 0.0, 0.0};
   auto sq = [](const std::vector<double>& v) {
     double t = 0;
     for (double x : v) t += x * x;
@@ -127,15 +136,17 @@ bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, con
   };
   if (!motion_residuals(p, n_p, assignment, beacons, T_base_laser, m, Lu, r.data())) return false;
   double c = sq(r);
-  constexpr double kStep[5] = {1e-6, 1e-6, 1e-7, 1e-6, 1e-6};  // forward differences (m, m, rad, m/s, rad/s)
-  for (int it = 0; it < 8; ++it) {
+  constexpr double kStep[7] = {1e-6, 1e-6, 1e-7, 1e-6, 1e-6, 1e-5, 1e-5};  // forward differences (m, m, rad, m/s, rad/s, m/s^2, rad/s^2)
+  // the normal matrix A = J^T J and g = -J^T r at p (J by forward differences); false: a residual failed
+  auto normal = [&](double* A, double* g) {
     for (int q = 0; q < n_p; ++q) {
-      double pq[5] = {p[0], p[1], p[2], p[3], p[4]};
+      double pq[7] = {p[0], p[1], p[2], p[3], p[4], p[5], p[6]};
       pq[q] += kStep[q];
       if (!motion_residuals(pq, n_p, assignment, beacons, T_base_laser, m, Lu, r2.data())) return false;
       for (int k = 0; k < n_r; ++k) J[static_cast<size_t>(k) * n_p + q] = (r2[k] - r[k]) / kStep[q];
     }
-    double A[25] = {0}, g[5] = {0};
+    std::fill(A, A + 49, 0.0);
+    std::fill(g, g + 7, 0.0);
     for (int k = 0; k < n_r; ++k)
       for (int a = 0; a < n_p; ++a) {
         g[a] -= J[static_cast<size_t>(k) * n_p + a] * r[k];
@@ -143,8 +154,13 @@ bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, con
       }
     for (int a = 0; a < n_p; ++a)
       for (int b = a + 1; b < n_p; ++b) A[a * n_p + b] = A[b * n_p + a];
+    return true;
+  };
+  for (int it = 0; it < 8; ++it) {
+    double A[49], g[7];
+    if (!normal(A, g)) return false;
     if (!solve_spd(A, g, n_p)) break;
-    double pn[5] = {p[0], p[1], p[2], p[3], p[4]};
+    double pn[7] = {p[0], p[1], p[2], p[3], p[4], p[5], p[6]};
     double big = 0;
     for (int a = 0; a < n_p; ++a) {
       if (!std::isfinite(g[a])) return false;
@@ -154,14 +170,27 @@ bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, con
     if (!motion_residuals(pn, n_p, assignment, beacons, T_base_laser, m, Lu, r2.data())) return false;
     const double cn = sq(r2);
     if (!(cn < c)) break;  // no further decrease: the minimum to the differences' precision
-    std::copy(pn, pn + 5, p);
+    std::copy(pn, pn + 7, p);
     r.swap(r2);
     c = cn;
     if (big < 1e-9) break;
   }
+  if (cov_pose != nullptr) {
+    // columns e_0, e_1, e_2 of (J^T J)^-1: the marginal covariance of X
+    double A[49], g[7], Af[49];
+    bool ok = normal(A, g);
+    for (int q = 0; q < 3 && ok; ++q) {
+      std::copy(A, A + 49, Af);
+      double e[7] = {0, 0, 0, 0, 0, 0, 0};
+      e[q] = 1.0;
+      ok = solve_spd(Af, e, n_p);
+      for (int a = 0; a < 3 && ok; ++a) cov_pose[3 * a + q] = e[a];
+    }
+    if (!ok) std::fill(cov_pose, cov_pose + 9, NAN);
+  }
   *pose = Pose2{p[0], p[1], wrap_angle(p[2])};
-  velocity[0] = n_p == 5 ? p[3] : m.u0[0];
-  velocity[1] = n_p == 5 ? p[4] : m.u0[1];
+  velocity[0] = n_p >= 5 ? p[3] : m.u0[0];
+  velocity[1] = n_p >= 5 ? p[4] : m.u0[1];
   *cost = c;
   return true;
 }

@@ -61,10 +61,18 @@ struct FixTermsOptions {
   bool has_velocity = false;     ///< a velocity estimate u is given (else u = 0 and S_u the speed bound's)
   double velocity[2] = {0, 0};   ///< u = (v, omega) (m/s, rad/s)
   double S_u[4] = {0, 0, 0, 0};  ///< its covariance, row-major 2 x 2
+  /// With no velocity estimate (u unknown, S_u != 0): the joint fit of the pose and u
+  /// (visibility.hpp, fit_with_motion, u0 = 0) replaces the still fit when its cost is lower than the
+  /// still fit's on the same detections (u held at 0) by more than this (a likelihood-ratio test of the
+  /// 2 extra unknowns: chi-square of 2 dof; 13.8 = its 99.9 % quantile). Negative: never.
+  double motion_fit_lr = 13.815510557964274;
+  /// The joint fit's prior variances of the body acceleration during the sweep (ScanMotion::var_a; 0:
+  /// constant velocity).
+  double var_a[2] = {0, 0};
 };
 
 /// The terms of one fix and the reported pose / covariance: pose + dpose (theta wrapped to [-pi, pi]),
-/// k C0 + G S_u G^T.
+/// k C0 + G S_u G^T; or, with an unknown velocity and a moving scan, the joint fit's (motion_fit).
 struct FixTerms {
   bool has_residuals = false;  ///< computed (scale_covariance)
   FixResiduals residuals{};
@@ -72,6 +80,14 @@ struct FixTerms {
   bool has_skew = false;       ///< the skew model applies (time_increment > 0, u given or S_u != 0, determined)
   SkewTerms skew{};
   double skew_cov[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+  /// The joint fit replaced the still fit (FixTermsOptions::motion_fit_lr). On the same detections, the
+  /// still fit (u = 0) gives X_s with covariance C_s, the joint fit X_j with the marginal covariance C_j
+  /// of X (u, a unknown): skew.dpose = X_j - X_s (the motion's shift), skew_cov = k' (C_j - C_s) (what the
+  /// unknown motion adds: the Schur complement of u, a; k' the variance factor with the joint cost at the
+  /// beacon level), pose = the fix + dpose, cov = k C0 + skew_cov (replacing G S_u G^T).
+  bool motion_fit = false;
+  double motion_velocity[2] = {0, 0};  ///< its u = (v, omega)
+  double motion_lr = 0.0;              ///< still cost - joint cost on the detections (computed when tried)
   Pose2 pose{};
   Cov3 cov{};
 };

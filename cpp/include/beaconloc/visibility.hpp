@@ -36,6 +36,11 @@ struct ScanMotion {
   double time_increment = 0.0;       ///< s between rays (ray k is seen at k time_increment)
   double u0[2] = {0.0, 0.0};         ///< prior mean of (v, omega)
   double S_u[4] = {0.0, 0.0, 0.0, 0.0};  ///< its covariance (row-major 2 x 2)
+  /// Prior variances of a constant body acceleration a = (dv/dt, domega/dt) during the sweep, mean 0
+  /// (m^2/s^4, rad^2/s^4). 0 (the decision's): none, the arc of u. Both positive (and u free):
+  /// fit_with_motion fits a too, the base at time t moved by the arc of u + a t / 2 (exact for the
+  /// heading: omega t + domega/dt t^2 / 2), and its cost gets a's two prior pseudo-measurements.
+  double var_a[2] = {0.0, 0.0};
   /// False when the sweep cannot move (no time_increment, or u0 = 0 and S_u = 0).
   bool moving() const {
     return time_increment > 0.0 &&
@@ -48,10 +53,13 @@ struct ScanMotion {
 /// The joint fit of ScanMotion for the matched observations of `assignment` (beacon per observation,
 /// -1 unmatched), by Gauss-Newton from `start` and u0 (u held at u0 when S_u is not positive definite).
 /// False when it cannot be done (fewer than two matches, a covariance not positive definite, a
-/// non-finite step); else pose, velocity and cost receive X, u and c'.
+/// non-finite step); else pose, velocity and cost receive X, u and c'. cov_pose (optional, 3 x 3
+/// row-major) receives the marginal covariance of X at the solution, the (x, y, theta) block of
+/// (J^T J)^-1 of the whitened residuals (u unknown within its prior; X alone when u is held); when that
+/// normal matrix is singular the fit still succeeds and cov_pose gets NaN.
 bool fit_with_motion(const Pose2& start, const std::vector<int>& assignment, const Beacon* beacons, int n_beacons,
                      const Pose2& T_base_laser, const ScanMotion& motion, Pose2* pose, double velocity[2],
-                     double* cost);
+                     double* cost, double* cov_pose = nullptr);
 
 /// The still-scan observations the identification's pair-distance test can use for a moving scan:
 /// observation i (motion.obs[i], seen at motion.times[i]) with C_i + 2 J_i M J_i^T, where J_i (2 x 2) is

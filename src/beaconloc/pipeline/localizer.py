@@ -246,6 +246,39 @@ def skew_sensitivity(pose, detections, beacon_of_detection, beacon_xy, T_base_la
     return G, dpose
 
 
+
+def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, times, time_increment, S_u,
+               accel_var, residuals, lr_min):
+    """The joint pose-velocity fit of a fix with no velocity (module docstring, "Scan skew"):
+    (dpose (3,), skew_cov (3, 3), u (v, omega)) to report instead of the still fit's skew terms, or None
+    when the likelihood ratio of the still fit (u = 0) against the joint one on the same detections is
+    not above ``lr_min`` (or a fit fails). dpose = X_j - X_s, skew_cov = k' (C_j - C_s) (C_j the joint
+    fit's marginal covariance of X with u ~ N(0, S_u) and an acceleration of variances ``accel_var``
+    unknown, C_s the still fit's; k' the variance factor of ``residuals`` (None: 1) with the joint cost at
+    the beacon level). ``pose`` the still fix both fits start from."""
+    obs = np.ascontiguousarray(np.column_stack([detections.range, detections.bearing,
+                                                np.asarray(detections.cov).reshape(-1, 4)[:, [0, 1, 3]]]), float)
+    assign = [int(a) for a in beacon_of_detection]
+    xy = np.ascontiguousarray(beacon_xy, float)
+    mount = np.ascontiguousarray(T_base_laser, float)
+    t = np.ascontiguousarray(times, float)
+    start = np.ascontiguousarray(pose, float)
+    still = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), 0.0, 0.0, 0.0, 0.0)
+    S = np.asarray(S_u, float).ravel()
+    joint = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), *S.tolist(),
+                                  float(accel_var[0]), float(accel_var[1]))
+    if still is None or joint is None or not (still[2] - joint[2] > lr_min):
+        return None
+    if not (np.isfinite(joint[3]).all() and np.isfinite(still[3]).all()):
+        return None
+    k = 1.0
+    if residuals is not None:
+        k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3])
+    d = np.asarray(joint[0]) - np.asarray(still[0])
+    d[2] = math.remainder(d[2], 2 * math.pi)
+    return d, k * (np.asarray(joint[3]) - np.asarray(still[3])), joint[1]
+
+
 def detection_times(detections, time_increment: float, n_rays: int) -> list:
     """Each detection's time after the stamp (s): its middle ray's, time_increment x (first_ray +
     last_ray) / 2, a run across the seam of a full circle (last_ray < first_ray) unwrapped."""
@@ -275,6 +308,12 @@ class LocalizerSettings:
     max_speed, max_omega: the robot's speed (m/s) and turn rate (rad/s) bounds during a scan when no
     velocity is known (a single scan, ``--tracker none``, the first scans of a sequence): their skew
     enters the covariance (module docstring, "Scan skew"); 0 for a robot known to stand still.
+    max_acceleration, max_angular_acceleration: the bounds (m/s^2, rad/s^2) of the body acceleration
+    during a scan that the joint pose-velocity fit of a scan with no velocity allows for (module
+    docstring, "Scan skew": its prior variance max^2 / 3); 0: constant velocity over the sweep.
+    motion_fit_lr: with no velocity known, the joint fit replaces the still fit when it lowers the
+    detections' cost by more than this (a likelihood-ratio test of u's 2 unknowns; 13.8 = the 99.9 %
+    chi-square quantile of 2 dof); negative: never (the still fit with the skew of S_u in its covariance).
     velocity_tau: in a sequence (``--tracker prior``), the velocity that deskews the next scan is the
     difference of consecutive ``ok`` fixes smoothed exponentially over this time (s), as the EKF's
     no-odometry model (``TrackerSettings.velocity_tau``; shorter here, since the velocity is measured
@@ -293,6 +332,9 @@ class LocalizerSettings:
     scale_covariance: bool = True
     max_speed: float = 0.5
     max_omega: float = 1.0
+    max_acceleration: float = 0.5
+    max_angular_acceleration: float = 2.0
+    motion_fit_lr: float = 13.815510557964274
     velocity_tau: float = 0.2
 
     def __post_init__(self):
@@ -305,7 +347,9 @@ class LocalizerSettings:
                 raise ValueError(f"{name} must be positive and finite, got {v!r}")
         if int(self.min_beacons) < 2:
             raise ValueError("min_beacons must be at least 2")
-        for name in ("max_speed", "max_omega"):
+        if not math.isfinite(self.motion_fit_lr):
+            raise ValueError(f"motion_fit_lr must be finite, got {self.motion_fit_lr!r}")
+        for name in ("max_speed", "max_omega", "max_acceleration", "max_angular_acceleration"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -315,6 +359,10 @@ class LocalizerSettings:
     def unknown_velocity_cov(self) -> np.ndarray:
         """S_u (2, 2) of an unknown velocity: diag(max_speed^2, max_omega^2) / 3 (module docstring)."""
         return np.diag([self.max_speed ** 2 / 3.0, self.max_omega ** 2 / 3.0])
+
+    def acceleration_var(self) -> tuple:
+        """The joint fit's prior variances (dv/dt, domega/dt) of the acceleration: max^2 / 3 each."""
+        return (self.max_acceleration ** 2 / 3.0, self.max_angular_acceleration ** 2 / 3.0)
 
 
 @dataclass
@@ -339,6 +387,7 @@ class Fix:
     skew_cov: Optional[np.ndarray] = None  # G S_u G^T (3, 3) included in cov (module docstring); None: none
     skew_gain: Optional[np.ndarray] = None   # G (3, 2): the pose's sensitivity to u (None: not computed)
     skew_shift: Optional[np.ndarray] = None  # A (z(u) - z) (3,) added to the pose by the deskew (None: none)
+    motion_velocity: Optional[tuple] = None  # u = (v, omega) of the joint pose-velocity fit reported (None: still fit)
 
     @property
     def ok(self) -> bool:
@@ -613,7 +662,7 @@ class Localizer:
             k = variance_factor(*res)
             if k != 1.0:
                 cov = cov * k
-        u, skew_cov, gain, shift = None, None, None, None
+        u, skew_cov, gain, shift, u_fit = None, None, None, None, None
         if status != "no_fix" and scan.time_increment > 0:
             if velocity is None:
                 S_u = self._unknown_velocity_cov
@@ -626,15 +675,22 @@ class Localizer:
                 if sk is not None:
                     G, dpose = sk
                     gain, shift = G, dpose
+                    skew_cov = G @ S_u @ G.T
+                    mf = None if u is not None or self.settings.motion_fit_lr < 0 else motion_fit(
+                        pose, det, assoc, self._beacon_xy, self.lidar.T_base_laser, tau, scan.time_increment, S_u,
+                        self.settings.acceleration_var(), res if self.settings.scale_covariance else None,
+                        self.settings.motion_fit_lr)
+                    if mf is not None:
+                        dpose, skew_cov, u_fit = mf
+                        shift = dpose
                     pose = pose + dpose
                     pose[2] = math.remainder(pose[2], 2 * math.pi)
-                    skew_cov = G @ S_u @ G.T
                     cov = cov + skew_cov
         return Fix(stamp=float(scan.stamp), pose=pose, cov=cov, status=status,
                    n_beacons=int(d["n_beacons"]) if status != "no_fix" else 0, n_hypotheses=int(d["n_hypotheses"]),
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
                    detections=det, beacon_of_detection=assoc, variance_factor=k, residuals=res,
-                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift)
+                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift, motion_velocity=u_fit)
 
     def _localize_in_core(self, scan: Scan, ranges, inten, prior, prior_cov, velocity, velocity_cov) -> Fix:
         """:meth:`localize` (its arguments checked) with the fix's terms computed by the compiled core."""
@@ -643,12 +699,14 @@ class Localizer:
             u = (float(velocity[0]), float(velocity[1]))
             S_u = [0.0] * 4 if velocity_cov is None else np.asarray(velocity_cov, float).reshape(2, 2).ravel().tolist()
         d = self._core.localize_fix(ranges, inten, prior, prior_cov, float(scan.time_increment), u, *S_u,
-                                    bool(self.settings.scale_covariance), self._z_alpha, VARIANCE_PRIOR_DOF)
+                                    bool(self.settings.scale_covariance), self._z_alpha, VARIANCE_PRIOR_DOF,
+                                    float(self.settings.motion_fit_lr), *self.settings.acceleration_var())
         pose, cov = _pose_or_nan(d)
         status = STATUS_NAMES[d["status"]] if np.isfinite(pose).all() else "no_fix"
         k, res = 1.0, (0.0, 0, 0.0, 0)
-        skew_cov, gain, shift = None, None, None
+        skew_cov, gain, shift, u_fit = None, None, None, None
         if status != "no_fix":
+            u_fit = d["motion_velocity"]
             pose, cov = d["pose_out"], d["cov_out"]
             if d["residuals"] is not None:
                 res, k = d["residuals"], d["variance_factor"]
@@ -661,7 +719,7 @@ class Localizer:
                    n_detections=int(d["n_detections"]), source=SOURCE_NAMES[d["source"]],
                    detections=Detections._from_core(d["detections"]),
                    beacon_of_detection=np.asarray(d["beacon_of_detection"], int), variance_factor=k, residuals=res,
-                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift)
+                   velocity=u, skew_cov=skew_cov, skew_gain=gain, skew_shift=shift, motion_velocity=u_fit)
 
     def global_hypotheses(self, scan: Scan, observations) -> list:
         """Global identification of ``observations`` (N, 5) rows [range, bearing, var_range,
@@ -759,4 +817,4 @@ class Localizer:
 
 
 __all__ = ["Localizer", "LocalizerSettings", "Fix", "STATUS_NAMES", "variance_factor", "fix_residuals",
-           "chi2_quantile", "skew_sensitivity", "detection_times", "VelocityEstimate"]
+           "chi2_quantile", "skew_sensitivity", "motion_fit", "detection_times", "VelocityEstimate"]
