@@ -108,7 +108,7 @@ def test_core_fix_terms_equal_the_python_reference_on_a_moving_drive(carry_prior
     fc = list(core.localize_sequence(sim.scans, initial_pose=start, carry_prior=carry_prior))
     fp = list(ref.localize_sequence(sim.scans, initial_pose=start, carry_prior=carry_prior))
     assert len(fc) == len(fp) == len(sim.scans) >= 140
-    shifted = fixed = joint = 0
+    shifted = fixed = joint = unknown = 0
     for c, p in zip(fc, fp):
         assert c.status == p.status and c.velocity == p.velocity
         assert (c.motion_velocity is None) == (p.motion_velocity is None)
@@ -122,10 +122,11 @@ def test_core_fix_terms_equal_the_python_reference_on_a_moving_drive(carry_prior
         assert c.variance_factor == pytest.approx(p.variance_factor, rel=REL, abs=0)
         shifted += p.skew_shift is not None and bool(np.any(p.skew_shift))
         joint += p.motion_velocity is not None
-    # --tracker prior deskews by the previous fixes' velocity (the first fixes, with no velocity yet, may
-    # take the joint fit); --tracker none shifts a pose only by the joint pose-velocity fit
+        unknown += p.velocity is None
+    # --tracker prior deskews by the previous fixes' velocity; a fix with no velocity yet (and every fix of
+    # --tracker none) is shifted only by the joint pose-velocity fit, on most scans of this moving drive
     assert fixed >= 100 and shifted >= 10, (fixed, shifted)
-    assert joint <= 3 if carry_prior else joint == shifted, (joint, shifted)
+    assert 10 <= joint <= unknown and (carry_prior or joint == shifted), (joint, unknown, shifted)
 
 
 def test_prior_covariance_symmetry_check_is_numpys_allclose():
