@@ -59,17 +59,20 @@ void apply_motion_fit(const Pose2& pose, const Cov3& cov0, const Detection* dete
   double us[2], uj[2], cs = 0, cj = 0, Cj[9], Cs[9];
   if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, still, &Xs, us, &cs, Cs)) return;
   if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, m, &Xj, uj, &cj, Cj)) return;
-  f.motion_lr = cs - cj;
-  if (!(f.motion_lr > o.motion_fit_lr)) return;
-  for (int i = 0; i < 9; ++i)
-    if (!std::isfinite(Cj[i]) || !std::isfinite(Cs[i])) return;
-  const double k_still = f.variance_factor;
-  double k = 1.0;  // the motion share's factor: the rays' level as the still fix's, the beacons' the joint cost
+  // k: the joint fit's variance factor (the rays' level as the still fix's, the beacons' the joint cost);
+  // the ratio is judged at the variance the joint fit's residuals leave (a still scan whose detections
+  // fit badly for another reason, e.g. a grazed beacon, is not taken for a moving one)
+  double k = 1.0;
   if (o.scale_covariance) {
     FixResiduals r = f.residuals;
     r.chi2_beacons = cj;
     k = variance_factor(r, o.z_alpha, o.prior_dof);
   }
+  f.motion_lr = (cs - cj) / k;
+  if (!(f.motion_lr > o.motion_fit_lr)) return;
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(Cj[i]) || !std::isfinite(Cs[i])) return;
+  const double k_still = f.variance_factor;
   f.motion_fit = true;
   f.motion_velocity[0] = uj[0];
   f.motion_velocity[1] = uj[1];

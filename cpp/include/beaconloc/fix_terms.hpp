@@ -63,9 +63,12 @@ struct FixTermsOptions {
   double S_u[4] = {0, 0, 0, 0};  ///< its covariance, row-major 2 x 2
   /// With no velocity estimate (u unknown, S_u != 0): the joint fit of the pose and u
   /// (visibility.hpp, fit_with_motion, u0 = 0) replaces the still fit when its cost is lower than the
-  /// still fit's on the same detections (u held at 0) by more than this (a likelihood-ratio test of the
-  /// 2 extra unknowns: chi-square of 2 dof; 13.8 = its 99.9 % quantile). Negative: never.
-  double motion_fit_lr = 13.815510557964274;
+  /// still fit's on the same detections (u held at 0) by more than this times k' (FixTerms::skew_cov's
+  /// variance factor of the joint fit): a likelihood-ratio test of u's 2 unknowns, chi-square of 2 dof,
+  /// at the variance the joint fit's residuals estimate. 27.6 = -2 ln 1e-6, its quantile at a tail of
+  /// 1e-6: loose on purpose, the detections' covariances are optimistic (still scans of eval_teleport
+  /// reach 22, their 99th percentile 16.6 against chi-square's 9.2). Negative: never.
+  double motion_fit_lr = 27.631021115928547;
   /// The joint fit's prior variances of the body acceleration during the sweep (ScanMotion::var_a; 0:
   /// constant velocity).
   double var_a[2] = {0, 0};
@@ -87,7 +90,7 @@ struct FixTerms {
   /// beacon level), pose = the fix + dpose, cov = k C0 + skew_cov (replacing G S_u G^T).
   bool motion_fit = false;
   double motion_velocity[2] = {0, 0};  ///< its u = (v, omega)
-  double motion_lr = 0.0;              ///< still cost - joint cost on the detections (computed when tried)
+  double motion_lr = 0.0;              ///< (still cost - joint cost) / k' on the detections (when tried)
   Pose2 pose{};
   Cov3 cov{};
 };

@@ -251,8 +251,8 @@ def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, t
                accel_var, residuals, lr_min):
     """The joint pose-velocity fit of a fix with no velocity (module docstring, "Scan skew"):
     (dpose (3,), skew_cov (3, 3), u (v, omega)) to report instead of the still fit's skew terms, or None
-    when the likelihood ratio of the still fit (u = 0) against the joint one on the same detections is
-    not above ``lr_min`` (or a fit fails). dpose = X_j - X_s, skew_cov = k' (C_j - C_s) (C_j the joint
+    when the likelihood ratio of the still fit (u = 0) against the joint one on the same detections,
+    divided by k', is not above ``lr_min`` (or a fit fails). dpose = X_j - X_s, skew_cov = k' (C_j - C_s) (C_j the joint
     fit's marginal covariance of X with u ~ N(0, S_u) and an acceleration of variances ``accel_var``
     unknown, C_s the still fit's; k' the variance factor of ``residuals`` (None: 1) with the joint cost at
     the beacon level). ``pose`` the still fix both fits start from."""
@@ -267,13 +267,15 @@ def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, t
     S = np.asarray(S_u, float).ravel()
     joint = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), *S.tolist(),
                                   float(accel_var[0]), float(accel_var[1]))
-    if still is None or joint is None or not (still[2] - joint[2] > lr_min):
-        return None
-    if not (np.isfinite(joint[3]).all() and np.isfinite(still[3]).all()):
+    if still is None or joint is None:
         return None
     k = 1.0
     if residuals is not None:
         k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3])
+    if not ((still[2] - joint[2]) / k > lr_min):
+        return None
+    if not (np.isfinite(joint[3]).all() and np.isfinite(still[3]).all()):
+        return None
     d = np.asarray(joint[0]) - np.asarray(still[0])
     d[2] = math.remainder(d[2], 2 * math.pi)
     return d, k * (np.asarray(joint[3]) - np.asarray(still[3])), joint[1]
@@ -312,8 +314,9 @@ class LocalizerSettings:
     during a scan that the joint pose-velocity fit of a scan with no velocity allows for (module
     docstring, "Scan skew": its prior variance max^2 / 3); 0: constant velocity over the sweep.
     motion_fit_lr: with no velocity known, the joint fit replaces the still fit when it lowers the
-    detections' cost by more than this (a likelihood-ratio test of u's 2 unknowns; 13.8 = the 99.9 %
-    chi-square quantile of 2 dof); negative: never (the still fit with the skew of S_u in its covariance).
+    detections' cost by more than this times its variance factor (a likelihood-ratio test of u's 2
+    unknowns; 27.6 = -2 ln 1e-6, the chi-square tail of 1e-6 at 2 dof, loose because the detections'
+    covariances are optimistic); negative: never (the still fit with the skew of S_u in its covariance).
     velocity_tau: in a sequence (``--tracker prior``), the velocity that deskews the next scan is the
     difference of consecutive ``ok`` fixes smoothed exponentially over this time (s), as the EKF's
     no-odometry model (``TrackerSettings.velocity_tau``; shorter here, since the velocity is measured
@@ -334,7 +337,7 @@ class LocalizerSettings:
     max_omega: float = 1.0
     max_acceleration: float = 0.5
     max_angular_acceleration: float = 2.0
-    motion_fit_lr: float = 13.815510557964274
+    motion_fit_lr: float = 27.631021115928547
     velocity_tau: float = 0.2
 
     def __post_init__(self):
