@@ -1,6 +1,7 @@
 """Single scans of a moving robot (issue 16, "Covariances that hold"): the scan skew model of
 ``beaconloc.pipeline.localizer`` (module docstring, "Scan skew"): the deskew by a velocity, the
-unknown-velocity covariance of ``--tracker none`` and the velocity of ``--tracker prior``."""
+unknown-velocity covariance and the joint pose-velocity fit of ``--tracker none`` and the velocity of
+``--tracker prior``."""
 import math
 
 import numpy as np
@@ -43,12 +44,16 @@ def _errors(fixes, truth):
     return np.array(d), np.array(q), n_ok
 
 
+#: the still fit with the skew of S_u in its covariance (no joint pose-velocity fit)
+STILL_FIT = LocalizerSettings(motion_fit_lr=-1.0)
+
+
 def test_deskew_by_the_true_velocity_removes_the_skew(drive):
     m, sim = drive
-    loc = Localizer(m, sim.lidar)
+    loc, still = Localizer(m, sim.lidar), Localizer(m, sim.lidar, STILL_FIT)
     raw, desk = [], []
     for i, scan in enumerate(sim.scans):
-        raw.append(loc.localize(scan))
+        raw.append(still.localize(scan))
         desk.append(loc.localize(scan, velocity=_truth_velocity(sim.truth, i)))
     d_raw, _, _ = _errors(raw, sim.truth)
     d_desk, _, _ = _errors(desk, sim.truth)
@@ -63,12 +68,12 @@ def test_deskew_by_the_true_velocity_removes_the_skew(drive):
 
 
 def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
-    """--tracker none: no deskew; with the robot said to stand still most fixes lie outside their
-    ellipse, with the default speed bounds (0.5 m/s, 1 rad/s) few do."""
+    """--tracker none with the still fit: no deskew; with the robot said to stand still most fixes lie
+    outside their ellipse, with the default speed bounds (0.5 m/s, 1 rad/s) few do."""
     m, sim = drive
     still = list(Localizer(m, sim.lidar, LocalizerSettings(max_speed=0.0, max_omega=0.0))
                  .localize_sequence(sim.scans, carry_prior=False))
-    moving = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
+    moving = list(Localizer(m, sim.lidar, STILL_FIT).localize_sequence(sim.scans, carry_prior=False))
     _, q_still, _ = _errors(still, sim.truth)
     d, q, n_ok = _errors(moving, sim.truth)
     assert np.mean(q_still > CHI2_3_999) > 0.5
@@ -93,7 +98,7 @@ def test_unknown_velocity_covariance_holds_on_a_moving_drive(drive):
 
 def test_prior_sequence_deskews_by_the_fixes_velocity(drive):
     m, sim = drive
-    none = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
+    none = list(Localizer(m, sim.lidar, STILL_FIT).localize_sequence(sim.scans, carry_prior=False))
     prior = list(Localizer(m, sim.lidar).localize_sequence(sim.scans))
     d_none, _, _ = _errors(none, sim.truth)
     d, q, n_ok = _errors(prior, sim.truth)
@@ -133,11 +138,64 @@ def test_velocity_estimate_of_a_straight_drive_and_a_jump():
     assert ve.current() == (None, None)
 
 
+def test_joint_fit_of_a_turning_scan_with_no_velocity(drive):
+    """Seed 1, 6.6 s into the figure eight, turning at about -1.5 rad/s: the still fit of the scan (its
+    skew only in the covariance) lands 9 cm off, inside its own ellipse; the joint pose-velocity fit
+    (module docstring, "Scan skew") lands within a few mm, its velocity the turn, the truth inside its
+    ellipse, the same beacons and status (the decision is unchanged)."""
+    m, sim = drive
+    scan, t = sim.scans[33], sim.truth[33]
+    a = Localizer(m, sim.lidar, STILL_FIT).localize(scan)
+    b = Localizer(m, sim.lidar).localize(scan)
+    v_true, w_true = _truth_velocity(sim.truth, 33)
+    off = lambda f: math.hypot(f.pose[0] - t[1], f.pose[1] - t[2])
+    assert a.status == b.status == "ok" and np.array_equal(a.beacon_of_detection, b.beacon_of_detection)
+    assert a.motion_velocity is None and off(a) > 0.08
+    assert off(b) < 0.005
+    v, w = b.motion_velocity
+    assert abs(v - v_true) < 0.1 and abs(w - w_true) < 0.2 and w < -1.0
+    e = np.array([b.pose[0] - t[1], b.pose[1] - t[2], math.remainder(b.pose[2] - t[3], 2 * math.pi)])
+    assert float(e @ np.linalg.solve(b.cov, e)) < CHI2_3_999
+    # the pose moved from the still fix by the shift reported, the covariance by skew_cov
+    np.testing.assert_allclose(b.pose, a.pose - a.skew_shift + b.skew_shift, atol=1e-9)
+    np.testing.assert_allclose(b.cov, a.cov - a.skew_cov + b.skew_cov, rtol=1e-9, atol=1e-15)
+
+
+def test_joint_fit_on_a_moving_drive_and_a_still_robot(drive):
+    """--tracker none on the drive: every ok row within 5 cm with the joint fit (the still fit: up to
+    9 cm), position RMSE below 1 cm (the still fit's: about 4 cm), the covariance holding; a robot standing
+    still in the same place and heading gets exactly the still fit (the likelihood ratio stays below
+    its bound: module docstring, "Scan skew")."""
+    m, sim = drive
+    still_fit = list(Localizer(m, sim.lidar, STILL_FIT).localize_sequence(sim.scans, carry_prior=False))
+    joint = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
+    d0, _, _ = _errors(still_fit, sim.truth)
+    d, q, n_ok = _errors(joint, sim.truth)
+    assert len(d) == n_ok and d.max() < 0.05 and math.sqrt(np.mean(d ** 2)) < 0.01
+    assert d0.max() > 0.08 and math.sqrt(np.mean(d0 ** 2)) > 0.03
+    assert np.mean(q > CHI2_3_999) <= 0.01
+    assert sum(f.motion_velocity is not None for f in joint) > 0.9 * n_ok
+    from beaconloc.sim.simulator import World, simulate_scan
+    world, rng = World.from_map(m), np.random.default_rng(5)
+    loc, ref = Localizer(m, sim.lidar), Localizer(m, sim.lidar, STILL_FIT)
+    for t in sim.truth[::5]:
+        scan = simulate_scan(world, sim.lidar, np.array(t[1:4]), rng=rng)[0]
+        a, b = loc.localize(scan), ref.localize(scan)
+        assert a.motion_velocity is None and a.status == b.status
+        if a.has_pose:
+            np.testing.assert_array_equal(a.pose, b.pose)
+            np.testing.assert_array_equal(a.cov, b.cov)
+
+
 def test_settings_reject_negative_speed_bounds():
     with pytest.raises(ValueError, match="max_speed must be finite and >= 0"):
         LocalizerSettings(max_speed=-1.0)
     with pytest.raises(ValueError, match="velocity_tau must be positive"):
         LocalizerSettings(velocity_tau=0.0)
+    with pytest.raises(ValueError, match="max_angular_acceleration must be finite and >= 0"):
+        LocalizerSettings(max_angular_acceleration=-1.0)
+    with pytest.raises(ValueError, match="motion_fit_lr must be finite"):
+        LocalizerSettings(motion_fit_lr=math.nan)
 
 
 def test_sweep_motion_in_the_decision_keeps_a_skewed_twin_from_ok():
