@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "beaconloc/deskew.hpp"
+#include "beaconloc/ekf.hpp"
 #include "beaconloc/visibility.hpp"
 
 namespace beaconloc {
@@ -41,6 +42,15 @@ namespace {
 void apply_motion_fit(const Pose2& pose, const Cov3& cov0, const Detection* detections, const int* beacon_of_detection,
                       int n, const std::vector<Beacon>& beacons, const Pose2& T_base_laser, const FixTermsOptions& o,
                       const double* tau, FixTerms& f) {
+  // tried only where the still fix's detections show a misfit (FixTermsOptions::motion_fit_lr): their
+  // cost at the fix beyond its 99.9 % chi-square quantile, and beyond the bound (the ratio is at most the
+  // still fit's minimum, at most the cost at the fix). Still scans end here without a fit.
+  const FixResiduals at_fix = f.has_residuals ? f.residuals
+                                              : fix_residuals(pose, detections, beacon_of_detection, n, beacons,
+                                                              T_base_laser);
+  if (!(at_fix.chi2_beacons > o.motion_fit_lr) || at_fix.dof_beacons < 1 ||
+      !(at_fix.chi2_beacons > chi2_quantile_upper(at_fix.dof_beacons, 1e-3)))
+    return;
   std::vector<Observation> obs(static_cast<size_t>(n));
   std::vector<int> assign(beacon_of_detection, beacon_of_detection + n);
   for (int d = 0; d < n; ++d) obs[static_cast<size_t>(d)] = detections[d].obs;

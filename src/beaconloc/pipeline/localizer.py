@@ -248,14 +248,19 @@ def skew_sensitivity(pose, detections, beacon_of_detection, beacon_xy, T_base_la
 
 
 def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, times, time_increment, S_u,
-               accel_var, residuals, lr_min):
+               accel_var, residuals, lr_min, scale=True):
     """The joint pose-velocity fit of a fix with no velocity (module docstring, "Scan skew"):
     (dpose (3,), skew_cov (3, 3), u (v, omega)) to report instead of the still fit's skew terms, or None
     when the likelihood ratio of the still fit (u = 0) against the joint one on the same detections,
     divided by k', is not above ``lr_min`` (or a fit fails). dpose = X_j - X_s, skew_cov = k' (C_j - C_s) (C_j the joint
     fit's marginal covariance of X with u ~ N(0, S_u) and an acceleration of variances ``accel_var``
-    unknown, C_s the still fit's; k' the variance factor of ``residuals`` (None: 1) with the joint cost at
-    the beacon level). ``pose`` the still fix both fits start from."""
+    unknown, C_s the still fit's; k' the variance factor of the fix's ``residuals`` (:func:`fix_residuals`)
+    with the joint cost at the beacon level, 1 when not ``scale``). Tried only when those residuals show a
+    misfit: their beacon-level chi-square beyond ``lr_min`` and its 99.9 % quantile. ``pose`` the still
+    fix both fits start from."""
+    if not (residuals[2] > lr_min and residuals[3] >= 1
+            and residuals[2] > _core.chi2_quantile_upper(int(residuals[3]), 1e-3)):
+        return None   # no misfit at the fix (module docstring, "Scan skew")
     obs = np.ascontiguousarray(np.column_stack([detections.range, detections.bearing,
                                                 np.asarray(detections.cov).reshape(-1, 4)[:, [0, 1, 3]]]), float)
     assign = [int(a) for a in beacon_of_detection]
@@ -269,9 +274,7 @@ def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, t
                                   float(accel_var[0]), float(accel_var[1]))
     if still is None or joint is None:
         return None
-    k = 1.0
-    if residuals is not None:
-        k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3])
+    k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3]) if scale else 1.0
     if not ((still[2] - joint[2]) / k > lr_min):
         return None
     if not (np.isfinite(joint[3]).all() and np.isfinite(still[3]).all()):
@@ -681,8 +684,10 @@ class Localizer:
                     skew_cov = G @ S_u @ G.T
                     mf = None if u is not None or self.settings.motion_fit_lr < 0 else motion_fit(
                         pose, det, assoc, self._beacon_xy, self.lidar.T_base_laser, tau, scan.time_increment, S_u,
-                        self.settings.acceleration_var(), res if self.settings.scale_covariance else None,
-                        self.settings.motion_fit_lr)
+                        self.settings.acceleration_var(),
+                        res if self.settings.scale_covariance else fix_residuals(
+                            pose, det, assoc, self._beacon_xy, self._beacon_radii, self.lidar.T_base_laser),
+                        self.settings.motion_fit_lr, self.settings.scale_covariance)
                     if mf is not None:
                         dpose, skew_cov, u_fit = mf
                         shift = dpose
