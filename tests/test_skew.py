@@ -162,8 +162,9 @@ def test_joint_fit_of_a_turning_scan_with_no_velocity(drive):
 
 
 def test_joint_fit_on_a_moving_drive_and_a_still_robot(drive):
-    """--tracker none on the drive: every ok row within 5 cm with the joint fit (the still fit: up to
-    9 cm), position RMSE below 1 cm (the still fit's: about 4 cm), the covariance holding; a robot standing
+    """--tracker none on the drive: with the joint fit most ok rows within 1 cm (the still fit: none)
+    and the position RMSE less than 0.4 times the still fit's (1.2 against 4.1 cm; the scans below the
+    ratio's bound keep the still fit), the covariance holding; a robot standing
     still in the same place and heading gets exactly the still fit (the likelihood ratio stays below
     its bound: module docstring, "Scan skew")."""
     m, sim = drive
@@ -171,10 +172,10 @@ def test_joint_fit_on_a_moving_drive_and_a_still_robot(drive):
     joint = list(Localizer(m, sim.lidar).localize_sequence(sim.scans, carry_prior=False))
     d0, _, _ = _errors(still_fit, sim.truth)
     d, q, n_ok = _errors(joint, sim.truth)
-    assert len(d) == n_ok and d.max() < 0.05 and math.sqrt(np.mean(d ** 2)) < 0.01
-    assert d0.max() > 0.08 and math.sqrt(np.mean(d0 ** 2)) > 0.03
+    assert len(d) == n_ok and math.sqrt(np.mean(d ** 2)) < 0.4 * math.sqrt(np.mean(d0 ** 2))
+    assert math.sqrt(np.mean(d0 ** 2)) > 0.03 and np.mean(d0 < 0.01) < 0.05 and np.mean(d < 0.01) > 0.75
     assert np.mean(q > CHI2_3_999) <= 0.01
-    assert sum(f.motion_velocity is not None for f in joint) > 0.9 * n_ok
+    assert sum(f.motion_velocity is not None for f in joint) > 0.8 * n_ok
     from beaconloc.sim.simulator import World, simulate_scan
     world, rng = World.from_map(m), np.random.default_rng(5)
     loc, ref = Localizer(m, sim.lidar), Localizer(m, sim.lidar, STILL_FIT)

@@ -62,12 +62,11 @@ void apply_motion_fit(const Pose2& pose, const Cov3& cov0, const Detection* dete
   for (int i = 0; i < 4; ++i) m.S_u[i] = o.S_u[i];
   ScanMotion still = m;
   for (double& v : still.S_u) v = 0.0;  // u held at u0 = 0
-  m.var_a[0] = o.var_a[0];
-  m.var_a[1] = o.var_a[1];
   const int nb = static_cast<int>(beacons.size());
   Pose2 Xs, Xj;
   double us[2], uj[2], cs = 0, cj = 0, Cj[9], Cs[9];
   if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, still, &Xs, us, &cs, Cs)) return;
+  // the test: constant velocity (u's 2 unknowns) against still
   if (!fit_with_motion(pose, assign, beacons.data(), nb, T_base_laser, m, &Xj, uj, &cj, Cj)) return;
   // k: the joint fit's variance factor (the rays' level as the still fix's, the beacons' the joint cost);
   // the ratio is judged at the variance the joint fit's residuals leave (a still scan whose detections
@@ -80,6 +79,17 @@ void apply_motion_fit(const Pose2& pose, const Cov3& cov0, const Detection* dete
   }
   f.motion_lr = (cs - cj) / k;
   if (!(f.motion_lr > o.motion_fit_lr)) return;
+  if (o.var_a[0] > 0 && o.var_a[1] > 0) {
+    // the reported fit: with the acceleration during the sweep unknown too (its share in C_j)
+    m.var_a[0] = o.var_a[0];
+    m.var_a[1] = o.var_a[1];
+    if (!fit_with_motion(Xj, assign, beacons.data(), nb, T_base_laser, m, &Xj, uj, &cj, Cj)) return;
+    if (o.scale_covariance) {
+      FixResiduals r = f.residuals;
+      r.chi2_beacons = cj;
+      k = variance_factor(r, o.z_alpha, o.prior_dof);
+    }
+  }
   for (int i = 0; i < 9; ++i)
     if (!std::isfinite(Cj[i]) || !std::isfinite(Cs[i])) return;
   const double k_still = f.variance_factor;

@@ -65,12 +65,14 @@ struct FixTermsOptions {
   /// (visibility.hpp, fit_with_motion, u0 = 0) replaces the still fit when its cost is lower than the
   /// still fit's on the same detections (u held at 0) by more than this times k' (FixTerms::skew_cov's
   /// variance factor of the joint fit): a likelihood-ratio test of u's 2 unknowns, chi-square of 2 dof,
-  /// at the variance the joint fit's residuals estimate. 27.6 = -2 ln 1e-6, its quantile at a tail of
-  /// 1e-6: loose on purpose, the detections' covariances are optimistic (still scans of eval_teleport
-  /// reach 22, their 99th percentile 16.6 against chi-square's 9.2). Negative: never.
-  double motion_fit_lr = 27.631021115928547;
-  /// The joint fit's prior variances of the body acceleration during the sweep (ScanMotion::var_a; 0:
-  /// constant velocity).
+  /// at the variance the joint fit's residuals estimate. 41.4 = -2 ln 1e-9, its quantile at a tail of
+  /// 1e-9 (as R5's bound, docs/decisions.md): loose on purpose, the detections' covariances are
+  /// optimistic (still scans reach 21.5 in eval_teleport, 38.8 in beaconloc thesis; their 99th
+  /// percentile in eval_teleport 16.6 against chi-square's 9.2). Negative: never.
+  double motion_fit_lr = 41.44653167389282;
+  /// The reported joint fit's prior variances of the body acceleration during the sweep
+  /// (ScanMotion::var_a; 0: constant velocity). The test above is of the constant-velocity fit; once it
+  /// passes, the fit is done again with the acceleration unknown too, whose share enters C_j.
   double var_a[2] = {0, 0};
 };
 

@@ -270,13 +270,18 @@ def motion_fit(pose, detections, beacon_of_detection, beacon_xy, T_base_laser, t
     start = np.ascontiguousarray(pose, float)
     still = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), 0.0, 0.0, 0.0, 0.0)
     S = np.asarray(S_u, float).ravel()
-    joint = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), *S.tolist(),
-                                  float(accel_var[0]), float(accel_var[1]))
+    joint = _core.fit_with_motion(start, obs, t, assign, xy, mount, float(time_increment), *S.tolist())
     if still is None or joint is None:
         return None
     k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3]) if scale else 1.0
     if not ((still[2] - joint[2]) / k > lr_min):
         return None
+    if accel_var[0] > 0 and accel_var[1] > 0:
+        joint = _core.fit_with_motion(np.ascontiguousarray(joint[0]), obs, t, assign, xy, mount,
+                                      float(time_increment), *S.tolist(), float(accel_var[0]), float(accel_var[1]))
+        if joint is None:
+            return None
+        k = variance_factor(residuals[0], residuals[1], joint[2], residuals[3]) if scale else 1.0
     if not (np.isfinite(joint[3]).all() and np.isfinite(still[3]).all()):
         return None
     d = np.asarray(joint[0]) - np.asarray(still[0])
@@ -318,7 +323,7 @@ class LocalizerSettings:
     docstring, "Scan skew": its prior variance max^2 / 3); 0: constant velocity over the sweep.
     motion_fit_lr: with no velocity known, the joint fit replaces the still fit when it lowers the
     detections' cost by more than this times its variance factor (a likelihood-ratio test of u's 2
-    unknowns; 27.6 = -2 ln 1e-6, the chi-square tail of 1e-6 at 2 dof, loose because the detections'
+    unknowns; 41.4 = -2 ln 1e-9, the chi-square tail of 1e-9 at 2 dof, loose because the detections'
     covariances are optimistic); negative: never (the still fit with the skew of S_u in its covariance).
     velocity_tau: in a sequence (``--tracker prior``), the velocity that deskews the next scan is the
     difference of consecutive ``ok`` fixes smoothed exponentially over this time (s), as the EKF's
@@ -340,7 +345,7 @@ class LocalizerSettings:
     max_omega: float = 1.0
     max_acceleration: float = 0.5
     max_angular_acceleration: float = 2.0
-    motion_fit_lr: float = 27.631021115928547
+    motion_fit_lr: float = 41.44653167389282
     velocity_tau: float = 0.2
 
     def __post_init__(self):
