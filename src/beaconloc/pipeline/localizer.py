@@ -45,6 +45,18 @@ the detections deskewed by u, and cov + G S_u G^T. With no velocity (a single sc
 none``) the velocity is unknown within the settings' ``max_speed`` / ``max_omega``: u = 0 and S_u =
 diag(max_speed^2, max_omega^2) / 3 (the variance of a speed uniform in [-max, max]); 0 for a robot
 known to stand still. Scans with no time_increment have no skew.
+Joint pose-velocity fit (no velocity known; :func:`motion_fit`, ``fix_terms.hpp``). Where the fix's
+detections misfit (their beacon-level chi-square beyond its 99.9 % quantile and beyond the bound below),
+two fits on the same detections are compared (``fit_with_motion``, ``visibility.hpp``): the still one
+(u = 0: X_s, cost c_s, covariance C_s) and the joint one of X and u with the prior u ~ N(0, S_u) (X_j,
+c_j). When (c_s - c_j) / k' > ``motion_fit_lr`` (k' the variance factor with c_j at the beacon level;
+41.4 = -2 ln 1e-9, loose because detection covariances are optimistic), the scan is taken as moving: the
+joint fit is done again with a constant body acceleration during the sweep unknown too (variances
+``max_acceleration^2 / 3``, ``max_angular_acceleration^2 / 3``), and the fix reports pose + (X_j - X_s)
+and k C0 + k' (C_j - C_s) (C_j its marginal covariance of X) instead of G S_u G^T: the ray-refined fix
+moved by the motion's shift, with the motion's share of the uncertainty. ``skew_shift`` is X_j - X_s,
+``skew_cov`` k' (C_j - C_s), ``motion_velocity`` the fitted u. A still scan's detections fit, or the
+ratio stays below the bound: its fix is unchanged.
 """
 from __future__ import annotations
 
