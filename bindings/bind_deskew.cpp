@@ -15,45 +15,11 @@
 
 #include "beaconloc/deskew.hpp"
 #include "beaconloc/detect.hpp"
+#include "array_common.hpp"
 
 namespace nb = nanobind;
 using namespace beaconloc;
-
-namespace {
-using In1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using In2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
-using InI = nb::ndarray<const std::int32_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-
-void need(bool ok, const std::string& what) {
-  if (!ok) throw std::invalid_argument(what);
-}
-
-template <class T>
-nb::ndarray<nb::numpy, T> owned(std::vector<T>&& v, std::initializer_list<size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(v));
-  if (heap->empty()) heap->resize(1);
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
-}
-
-/// The four columns of a pose track, checked: (t, x, y, th), all of length m >= 1.
-int track_size(const In1& t, const In1& x, const In1& y, const In1& th) {
-  const size_t m = t.shape(0);
-  need(m >= 1, "the pose track needs at least one sample");
-  need(x.shape(0) == m && y.shape(0) == m && th.shape(0) == m, "t, x, y and theta must have the same length");
-  return static_cast<int>(m);
-}
-
-nb::ndarray<nb::numpy, double> poses_array(const std::vector<Pose2>& P) {
-  std::vector<double> out(3 * P.size());
-  for (size_t i = 0; i < P.size(); ++i) {
-    out[3 * i] = P[i].x;
-    out[3 * i + 1] = P[i].y;
-    out[3 * i + 2] = P[i].theta;
-  }
-  return owned(std::move(out), {P.size(), 3});
-}
-}  // namespace
+using namespace beaconloc_bind;
 
 void bind_deskew(nb::module_& m) {
   m.def("wrap_half_open", &wrap_half_open, nb::arg("a"), "(a + pi) mod 2 pi - pi, floored modulo: [-pi, pi).");

@@ -18,27 +18,13 @@
 #include "beaconloc/detect.hpp"
 #include "beaconloc/ekf.hpp"
 #include "beaconloc/tracker_step.hpp"
+#include "array_common.hpp"
 
 namespace nb = nanobind;
 using namespace beaconloc;
+using namespace beaconloc_bind;
 
 namespace {
-using In1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using In2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
-using InI = nb::ndarray<const std::int32_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-
-void need(bool ok, const std::string& what) {
-  if (!ok) throw std::invalid_argument(what);
-}
-
-template <class T>
-nb::ndarray<nb::numpy, T> owned(std::vector<T>&& v, std::initializer_list<size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(v));
-  if (heap->empty()) heap->resize(1);
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
-}
-
 Pose2 pose3(const In1& a, const char* name) {
   need(a.shape(0) == 3, std::string(name) + " must have shape (3,) = (x, y, theta)");
   return {a(0), a(1), a(2)};
@@ -94,11 +80,10 @@ void bind_tracker(nb::module_& m) {
          In1 t, In1 x, In1 y, In1 th, double stamp, double kd, double kt, In2 obs, In1 time_offset,
          InI first_ray, InI last_ray, In1 mount, const DetectorConfig& config, bool refit, double wheel_base,
          double k_left, double k_right, double systematic) {
-        const size_t n = ranges.shape(0), mm = t.shape(0);
+        const size_t n = ranges.shape(0);
         need(n >= 1 && ray_times.shape(0) == n, "ranges and ray_times must have the same length >= 1");
         if (intensities) need(intensities->shape(0) == n, "intensities must have one value per ray");
-        need(mm >= 1 && x.shape(0) == mm && y.shape(0) == mm && th.shape(0) == mm,
-             "the pose track's t, x, y and theta must have the same length >= 1");
+        track_size(t, x, y, th);
         std::vector<Observation> o = rows_of(obs);
         const size_t k = o.size();
         need(time_offset.shape(0) == k && first_ray.shape(0) == k && last_ray.shape(0) == k,
@@ -118,13 +103,7 @@ void bind_tracker(nb::module_& m) {
                           angle_increment, refit ? rel_rays.data() : nullptr, l, config, first.data(), last.data(),
                           rel_obs.data(), o.data(), static_cast<int>(k), {wheel_base, k_left, k_right, systematic},
                           shared);
-        std::vector<double> rr(3 * n);
-        for (size_t i = 0; i < n; ++i) {
-          rr[3 * i] = rel_rays[i].x;
-          rr[3 * i + 1] = rel_rays[i].y;
-          rr[3 * i + 2] = rel_rays[i].theta;
-        }
-        return nb::make_tuple(rows_array(o), owned(std::move(rr), {n, 3}), shared[0], shared[1]);
+        return nb::make_tuple(rows_array(o), poses_array(rel_rays), shared[0], shared[1]);
       },
       nb::arg("ranges"), nb::arg("intensities").none(), nb::arg("angle_min"), nb::arg("angle_increment"),
       nb::arg("ray_times"), nb::arg("t"), nb::arg("x"), nb::arg("y"), nb::arg("theta"), nb::arg("stamp"),
@@ -141,9 +120,7 @@ void bind_tracker(nb::module_& m) {
       [](nb::list ekfs, In1 t, In1 x, In1 y, In1 th, double t0, double t1, double wheel_base, double k_left,
          double k_right, double var_floor, double q_p, double q_th, double max_gap, double max_speed,
          double max_omega, double systematic, double k_d, double k_th, double var_k_d, double var_k_th) {
-        const size_t mm = t.shape(0);
-        need(x.shape(0) == mm && y.shape(0) == mm && th.shape(0) == mm, "t, x, y and theta must have the same length");
-        need(mm >= 2, "the odometry track needs at least two samples");
+        const int mm = track_size(t, x, y, th, 2);
         std::vector<Ekf*> filters;
         for (nb::handle h : ekfs) filters.push_back(&nb::cast<Ekf&>(h));
         IntervalModel md;
@@ -163,7 +140,7 @@ void bind_tracker(nb::module_& m) {
         bool have = false;
         // with the GIL held: the filters are Python objects that other threads may use
         const int jumps = predict_interval(filters.data(), static_cast<int>(filters.size()), t.data(), x.data(),
-                                           y.data(), th.data(), static_cast<int>(mm), t0, t1, md, &odom, &have);
+                                           y.data(), th.data(), mm, t0, t1, md, &odom, &have);
         if (!have) return nb::make_tuple(jumps, nb::none());
         return nb::make_tuple(jumps, nb::make_tuple(odom.x, odom.y, odom.theta));
       },
