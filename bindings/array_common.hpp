@@ -35,8 +35,9 @@ nb::ndarray<nb::numpy, T> owned(std::vector<T>&& v, std::initializer_list<size_t
 /// The four columns of a pose track, checked: (t, x, y, th), all of length m >= min_samples.
 inline int track_size(const In1& t, const In1& x, const In1& y, const In1& th, size_t min_samples = 1) {
   const size_t m = t.shape(0);
-  need(m >= min_samples, "the pose track needs at least " + std::to_string(min_samples) +
-                             (min_samples == 1 ? " sample" : " samples"));
+  need(m >= min_samples, min_samples <= 1 ? std::string("the pose track needs at least one sample")
+                                          : "the odometry track needs at least " + std::to_string(min_samples) +
+                                                " samples");
   need(x.shape(0) == m && y.shape(0) == m && th.shape(0) == m, "t, x, y and theta must have the same length");
   return static_cast<int>(m);
 }
