@@ -32,13 +32,13 @@ nb::ndarray<nb::numpy, T> owned(std::vector<T>&& v, std::initializer_list<size_t
   return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
 }
 
-/// The four columns of a pose track, checked: (t, x, y, th), all of length m >= min_samples.
+/// The four columns of a pose track, checked: (t, x, y, th), all of length m >= min_samples (1, or 2 for a
+/// prediction over the track's segments).
 inline int track_size(const In1& t, const In1& x, const In1& y, const In1& th, size_t min_samples = 1) {
   const size_t m = t.shape(0);
-  need(m >= min_samples, min_samples <= 1 ? std::string("the pose track needs at least one sample")
-                                          : "the odometry track needs at least " + std::to_string(min_samples) +
-                                                " samples");
   need(x.shape(0) == m && y.shape(0) == m && th.shape(0) == m, "t, x, y and theta must have the same length");
+  need(m >= min_samples, min_samples <= 1 ? "the pose track needs at least one sample"
+                                          : "the odometry track needs at least two samples");
   return static_cast<int>(m);
 }
 
