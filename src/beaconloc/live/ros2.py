@@ -942,71 +942,64 @@ def _threads() -> List[int]:
         return [0]
 
 
-def set_realtime(priority: int) -> Dict[int, tuple]:
-    """Put every thread of this process under SCHED_FIFO at ``priority`` (1..99), as ``chrt -a -f`` does;
-    threads started afterwards (Cyclone DDS's receive and timer threads, created when the node opens)
-    inherit it. A scan then preempts every ordinary process at once instead of queueing behind them on a
-    busy computer (the LiDAR driver, Nav2, a compiler). Returns each thread's previous (policy, priority),
-    for :func:`restore_scheduling`. Refused (no CAP_SYS_NICE and no rtprio limit), or not Linux: ValueError
-    saying how to permit it, nothing changed."""
-    if not hasattr(os, "sched_setscheduler"):
-        raise ValueError("--realtime-priority: SCHED_FIFO is a Linux scheduling policy; not available here")
-    old: Dict[int, tuple] = {}
+def _for_each_thread(get, put, put_back):
+    """``put(tid)`` on every thread of this process (a thread that ended meanwhile skipped) -> a function
+    that gives each changed thread still running its setting ``get(tid)`` had before (``put_back(tid,
+    value)``). A PermissionError undoes the threads already changed and propagates."""
+    old = {}
+
+    def undo() -> None:
+        for tid, v in old.items():
+            try:
+                put_back(tid, v)
+            except OSError:
+                pass
     try:
         for tid in _threads():
             try:
-                before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            except ProcessLookupError:   # a thread that ended meanwhile
+                before = get(tid)
+                put(tid)
+            except ProcessLookupError:
                 continue
             old[tid] = before
     except PermissionError:
-        restore_scheduling(old)
+        undo()
+        raise
+    return undo
+
+
+def set_realtime(priority: int):
+    """Put every thread of this process under SCHED_FIFO at ``priority`` (1..99), as ``chrt -a -f`` does;
+    threads started afterwards (Cyclone DDS's receive and timer threads, created when the node opens)
+    inherit it. A scan then preempts every ordinary process at once instead of queueing behind them on a
+    busy computer (the LiDAR driver, Nav2, a compiler). Returns a function that puts the threads back.
+    Refused (no CAP_SYS_NICE and no rtprio limit), or not Linux: ValueError saying how to permit it,
+    nothing changed."""
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError("--realtime-priority: SCHED_FIFO is a Linux scheduling policy; not available here")
+    try:
+        return _for_each_thread(lambda t: (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority),
+                                lambda t: os.sched_setscheduler(t, os.SCHED_FIFO, os.sched_param(priority)),
+                                lambda t, v: os.sched_setscheduler(t, v[0], os.sched_param(v[1])))
+    except PermissionError:
         raise ValueError(f"--realtime-priority {priority}: the system refused SCHED_FIFO (it needs CAP_SYS_NICE "
                          f"or an rtprio limit of at least {priority}: `ulimit -r`, a line `<user> - rtprio 98` in "
                          f"/etc/security/limits.conf; or start the node under `chrt -f {priority}`)") from None
-    return old
 
 
-def restore_scheduling(old: Dict[int, tuple]) -> None:
-    """Undo :func:`set_realtime` on the threads it changed that still run (``old``: what it returned)."""
-    for tid, (policy, prio) in old.items():
-        try:
-            os.sched_setscheduler(tid, policy, os.sched_param(prio))
-        except OSError:
-            pass
-
-
-def set_affinity(cpus) -> Dict[int, set]:
+def set_affinity(cpus):
     """Pin every thread of this process to the CPUs ``cpus`` (as ``taskset -a -p``); threads started
     afterwards inherit it. A node kept on one core finds its code and data still in that core's caches
-    at the next scan. Returns each thread's previous CPU set, for :func:`restore_affinity`. A CPU this
-    process may not use (``os.sched_getaffinity``: cgroup, container), or not Linux: ValueError naming the
-    allowed ones, nothing changed."""
+    at the next scan. Returns a function that puts the threads back. A CPU this process may not use
+    (``os.sched_getaffinity``: cgroup, container), or not Linux: ValueError naming the allowed ones,
+    nothing changed."""
     if not hasattr(os, "sched_setaffinity"):
         raise ValueError("--cpu-affinity: CPU affinity is set through Linux's sched_setaffinity; not available here")
     want, allowed = set(cpus), os.sched_getaffinity(0)
     if not want <= allowed:
         raise ValueError(f"--cpu-affinity: CPU {', '.join(map(str, sorted(want - allowed)))} not available to this "
                          f"process (it may use {', '.join(map(str, sorted(allowed)))})")
-    old: Dict[int, set] = {}
-    for tid in _threads():
-        try:
-            before = os.sched_getaffinity(tid)
-            os.sched_setaffinity(tid, want)
-        except ProcessLookupError:
-            continue
-        old[tid] = before
-    return old
-
-
-def restore_affinity(old: Dict[int, set]) -> None:
-    """Undo :func:`set_affinity` on the threads it changed that still run."""
-    for tid, cpus in old.items():
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except OSError:
-            pass
+    return _for_each_thread(os.sched_getaffinity, lambda t: os.sched_setaffinity(t, want), os.sched_setaffinity)
 
 
 def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = None,
@@ -1025,12 +1018,15 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
     con = _console()
     interrupted = False
     # before open(): Cyclone's threads, started there, inherit the policy (as under chrt)
-    old_cpus = None if cfg.cpu_affinity is None else set_affinity(cfg.cpu_affinity)
+    undo = []     # put the threads back afterwards (in-process callers keep their own scheduling)
     try:
-        old_sched = None if cfg.realtime_priority is None else set_realtime(cfg.realtime_priority)
+        if cfg.cpu_affinity is not None:
+            undo.append(set_affinity(cfg.cpu_affinity))
+        if cfg.realtime_priority is not None:
+            undo.append(set_realtime(cfg.realtime_priority))
     except ValueError:
-        if old_cpus is not None:
-            restore_affinity(old_cpus)
+        for f in reversed(undo):
+            f()
         raise
     try:
         node.open()
@@ -1057,10 +1053,8 @@ def run_ros2(cfg: Ros2Config, status: bool = True, max_scans: Optional[int] = No
         interrupted = True
     finally:
         node.close()
-        if old_sched is not None:
-            restore_scheduling(old_sched)
-        if old_cpus is not None:
-            restore_affinity(old_cpus)
+        for f in reversed(undo):
+            f()
     c, lat = node.counts, node.latency_ms()
     summary = (f"{node.n_scans} scans: ok {c['ok']}, ambiguous {c['ambiguous']}, no_fix {c['no_fix']}"
                + (f"; latency p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms (waiting for odometry: p99 "
