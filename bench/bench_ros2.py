@@ -92,13 +92,18 @@ def _scan(sc, t, frame="laser"):
                         [float(r) for r in sc.ranges], [])
 
 
-#: Extra options of every node this benchmark starts (``--realtime-priority N``: main's flag).
+#: Extra options of every node this benchmark starts (``--realtime-priority N``, ``--cpu-affinity CPUS``).
 NODE_ARGS: list = []
+#: How the node's Python starts: the CLI module, or ``["-c", script]`` for a wrapper that instruments the
+#: node's process before running the CLI (bench_ros2_step, bench_ros2_tail); NODE_ENV: variables added.
+NODE_LAUNCH: list = ["-m", "beaconloc.jobs.cli"]
+NODE_ENV: dict = {}
 
 
 def _node(domain, *args):
     env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", "ROS_DOMAIN_ID")}
-    return subprocess.Popen([sys.executable, "-m", "beaconloc.jobs.cli", "ros2", "--domain-id", str(domain),
+    env.update(NODE_ENV)
+    return subprocess.Popen([sys.executable, *NODE_LAUNCH, "ros2", "--domain-id", str(domain),
                              "--no-status", "--timeout", "10", "--map", ASYM5, *NODE_ARGS, *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 

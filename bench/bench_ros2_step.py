@@ -15,8 +15,6 @@ import math
 import os
 import pickle
 import random
-import subprocess
-import sys
 import tempfile
 import time
 
@@ -88,14 +86,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out_path = os.path.join(tmp, "steps.pkl")
 
-        def node(domain, *args):
-            env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", "ROS_DOMAIN_ID")}
-            env["BENCH_STEP_OUT"] = out_path
-            return subprocess.Popen([sys.executable, "-c", _WRAP, "ros2", "--domain-id", str(domain), "--no-status",
-                                     "--timeout", "10", "--map", B.ASYM5, *args],
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-
-        B._node = node
+        B.NODE_LAUNCH[:] = ["-c", _WRAP]
+        B.NODE_ENV["BENCH_STEP_OUT"] = out_path
         _, out, *_ = B.bench_drive(random.randint(1, 232), a.seconds)
         print(f"node: {out.strip()}")
         with open(out_path, "rb") as f:

@@ -23,8 +23,6 @@ import argparse
 import os
 import pickle
 import random
-import subprocess
-import sys
 import tempfile
 
 import numpy as np
@@ -83,13 +81,6 @@ with open(os.environ["BENCH_TAIL_OUT"], "wb") as f:
 '''
 
 
-def _stat_steal() -> tuple:
-    """(steal ticks, all ticks) of the machine so far (/proc/stat's first line)."""
-    with open("/proc/stat") as f:
-        v = [int(x) for x in f.readline().split()[1:]]
-    return v[7], sum(v[:8])
-
-
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
@@ -102,18 +93,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out_path = os.path.join(tmp, "tail.pkl")
 
-        def node(domain, *args):
-            env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", "ROS_DOMAIN_ID")}
-            env["BENCH_TAIL_OUT"] = out_path
-            return subprocess.Popen([sys.executable, "-c", _WRAP, "ros2", "--domain-id", str(domain), "--no-status",
-                                     "--timeout", "10", "--map", B.ASYM5, *extra, *args],
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-
-        B._node = node
+        B.NODE_LAUNCH[:] = ["-c", _WRAP]
+        B.NODE_ENV["BENCH_TAIL_OUT"] = out_path
+        B.NODE_ARGS[:] = extra
         for run in range(a.runs):
-            s0 = _stat_steal()
+            s0 = B.host_steal()
             _, out, *_ = B.bench_drive(random.randint(1, 232), a.seconds)
-            s1 = _stat_steal()
+            s1 = B.host_steal()
             with open(out_path, "rb") as f:
                 rec = np.array(pickle.load(f)).reshape(-1, 4)
             lat, cpu, queued, steal = rec[:, 0] * 1e3, rec[:, 1] * 1e3, rec[:, 2] * 1e3, rec[:, 3]
